@@ -1,0 +1,473 @@
+"""The sequence runner: rest state, then each locking/tension step by continuous loading (MODEL.md 5-6).
+
+Before step 1 the robot rests: no tension, no locked portion, gravity growing from zero. Each step ``e``:
+
+1. Locked lengths ``ell*`` of the new layout (MODEL.md section 5): a portion whose two ends were both engaged
+   in step ``e-1`` sums the ``ell*`` of the old portions it spans; a portion inside an old portion splits that
+   portion's ``ell*`` in proportion to the rod lengths of step ``e-1``'s shape; every other portion takes the
+   rod lengths of that shape.
+2. Layout change at the old loads: the previous shape is carried over (internal moments of kept or split
+   portions too). Whatever residual ``r0`` the new layout leaves there (a released portion's action, a split)
+   fades out continuously: ``r(x, p_old) = s r0``, ``s`` from 1 to 0.
+3. Loads move linearly from the old to the new values (tensions, wrenches, friction directions).
+
+Continuation is adaptive: a tangent predictor ``dx = -J^{-1} (dr/dp) dp`` (implicit-function theorem) and a
+corrector from the solver chain; a substep is accepted when the corrector converges and moves less than
+``corrector_ratio`` times the predicted step (so the solution stays on the branch reached by continuous
+loading); otherwise the substep is halved. One substep is a direct warm-started solve.
+
+Stability (MODEL.md section 6): eigenvalues of the stiffness ``K = dr/du`` (``u = (-ky, kx, eps)``, the
+rotation conjugate to the moment balance) at fixed loads; for ``internal_moment`` projected onto the null
+space of the locked-length constraints, ``Z^T K Z``. Unstable when an eigenvalue has a real part below
+``-1e-9`` times the largest magnitude.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tdcr_nlp.loading import PULL, RELEASE, Environment, LoadCase, Step, wrench_array
+from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem
+from tdcr_nlp.robot import Robot
+from tdcr_nlp.solve.backends import SolverChain, SolverOptions
+from tdcr_nlp.solve.results import EquilibriumSolution
+
+Portion = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class ContinuationOptions:
+    """Settings of the continuation.
+
+    Attributes
+    ----------
+    corrector_ratio : float
+        Largest accepted ratio of the corrector's move to the predicted step.
+    min_substep : float
+        Smallest load increment (fraction of the step) before the step is reported failed.
+    """
+
+    corrector_ratio: float = 0.3
+    min_substep: float = 1.0 / 4096
+    absolute_move: float = 1e-7
+
+
+@dataclass(frozen=True)
+class Stability:
+    """Stability of an equilibrium: ``stable`` and the eigenvalue of smallest real part (dimensionless)."""
+
+    stable: bool
+    min_real_eigenvalue: float
+    max_abs_eigenvalue: float
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One solved step of a sequence (all SI; arrays are NumPy).
+
+    Attributes
+    ----------
+    index : int
+        0 for the rest state, then 1..T.
+    locked : tuple of int
+        Engaged locks.
+    portions : tuple of (int, int)
+    success : bool
+    message : str
+    curvatures : ndarray, shape (n, 3)
+        ``(kx, ky, eps)`` per subsegment [1/m].
+    internal_moments : ndarray, shape (d, m)
+        ``M_int`` per locked portion [N m] (empty for ``rod_axial``).
+    disk_frames : ndarray, shape (n+1, 4, 4)
+        ``T_base_disk`` [m], base first.
+    locked_lengths : ndarray, shape (d, n_b)
+        ``ell*`` [m] per locked portion.
+    rod_lengths : ndarray, shape (d, n_b)
+        Rod lengths [m] of each locked portion at the solution.
+    rod_forces : ndarray, shape (d, n_b)
+        Axial rod forces [N] (``rod_axial``; zeros otherwise).
+    tendon_tensions : ndarray, shape (n_tendons, n)
+        Piece tensions [N] (friction makes them differ from the actuator tensions).
+    tensions : ndarray, shape (n_tendons,)
+        Actuator tensions [N].
+    friction_direction : ndarray, shape (n_tendons,)
+    residual_norm : float
+    iterations : int
+    solve_time_s : float
+    substeps : int
+        Accepted continuation substeps (layout fade and loading).
+    stability : Stability
+    method : str
+    """
+
+    index: int
+    label: str
+    locked: tuple[int, ...]
+    portions: tuple[Portion, ...]
+    success: bool
+    message: str
+    x: np.ndarray = field(repr=False)
+    curvatures: np.ndarray = field(repr=False)
+    internal_moments: np.ndarray = field(repr=False)
+    disk_frames: np.ndarray = field(repr=False)
+    locked_lengths: np.ndarray = field(repr=False)
+    rod_lengths: np.ndarray = field(repr=False)
+    rod_forces: np.ndarray = field(repr=False)
+    tendon_tensions: np.ndarray = field(repr=False)
+    tensions: np.ndarray = field(repr=False)
+    friction_direction: np.ndarray = field(repr=False)
+    wrenches: np.ndarray = field(repr=False)
+    gravity: np.ndarray = field(repr=False)
+    residual_norm: float
+    iterations: int
+    solve_time_s: float
+    substeps: int
+    stability: Stability
+    method: str
+    problem: StaticsProblem = field(repr=False)
+    parameters: np.ndarray = field(repr=False)
+
+    @property
+    def tip_position(self) -> np.ndarray:
+        """Tip (disk n centre) position [m], base frame, shape (3,)."""
+        return self.disk_frames[-1, :3, 3]
+
+    @property
+    def disk_positions(self) -> np.ndarray:
+        """Disk centres [m], shape (n+1, 3), base first."""
+        return self.disk_frames[:, :3, 3]
+
+
+@dataclass(frozen=True)
+class SequenceResult:
+    """A solved sequence: the rest state and every step."""
+
+    rest: StepResult
+    steps: tuple[StepResult, ...]
+    build_time_s: float
+
+    @property
+    def success(self) -> bool:
+        """Every step (rest included) converged."""
+        return self.rest.success and all(s.success for s in self.steps)
+
+    @property
+    def final(self) -> StepResult:
+        """The last step (the rest state for an empty sequence)."""
+        return self.steps[-1] if self.steps else self.rest
+
+
+# ------------------------------------------------------------------------------------------ helpers
+def _span_length(rod_lengths_sub: np.ndarray, portion: Portion) -> np.ndarray:
+    return rod_lengths_sub[portion[0] : portion[1]].sum(axis=0)
+
+
+def next_locked_lengths(
+    old_engaged: tuple[int, ...],
+    old_locked: dict[Portion, np.ndarray],
+    rod_lengths_sub: np.ndarray,
+    new_portions: tuple[Portion, ...],
+) -> dict[Portion, np.ndarray]:
+    """``ell*`` of each new portion from the previous step (MODEL.md section 5).
+
+    Parameters
+    ----------
+    old_engaged : engaged locks of step e-1
+    old_locked : ``ell*`` [m] (n_b,) of each portion of step e-1
+    rod_lengths_sub : (n, n_b) rod lengths [m] per subsegment of step e-1's solved shape
+    new_portions : portions of step e
+    """
+    result = {}
+    for portion in new_portions:
+        p, q = portion
+        if p in old_engaged and q in old_engaged:
+            result[portion] = sum(ell for (a, b), ell in old_locked.items() if p <= a and b <= q)
+            continue
+        parent = next(((a, b) for (a, b) in old_locked if a <= p and q <= b), None)
+        if parent is not None:
+            ratio = _span_length(rod_lengths_sub, portion) / _span_length(rod_lengths_sub, parent)
+            result[portion] = old_locked[parent] * ratio
+        else:
+            result[portion] = _span_length(rod_lengths_sub, portion)
+    return result
+
+
+def _carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> np.ndarray:
+    """The previous solution in the new layout (kept or split portions keep their internal moment)."""
+    q, moments = old.split_x(x_old)
+    new_moments = np.zeros((len(new.portions), new.n_moment_components))
+    if new.n_moment_components and old.n_moment_components:
+        for i, (p, r) in enumerate(new.portions):
+            for k, (a, b) in enumerate(old.portions):
+                if a <= p and r <= b:
+                    new_moments[i] = moments[k]
+    return np.concatenate([q.ravel(), new_moments.ravel()])
+
+
+def _tangent(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, dp: np.ndarray) -> np.ndarray:
+    jac, _ = problem.residual_jacobian(x, p)
+    dr = problem.residual_parameter_direction(x, p, dp).full().ravel()
+    try:
+        tangent = -np.linalg.solve(jac.full(), dr)
+    except np.linalg.LinAlgError:
+        return np.zeros_like(x)
+    return tangent if np.all(np.isfinite(tangent)) else np.zeros_like(x)
+
+
+@dataclass
+class _PathReport:
+    x: np.ndarray
+    success: bool
+    message: str
+    iterations: int = 0
+    substeps: int = 0
+    residual_norm: float = float("nan")
+    method: str = ""
+
+
+def continue_along(
+    problem: StaticsProblem,
+    chain: SolverChain,
+    x0: np.ndarray,
+    p_start: np.ndarray,
+    p_end: np.ndarray,
+    options: ContinuationOptions = ContinuationOptions(),
+) -> _PathReport:
+    """Follow the equilibrium from ``(x0, p_start)`` to ``p_end`` along ``p(l) = p_start + l (p_end - p_start)``."""
+    dp = np.asarray(p_end) - np.asarray(p_start)
+    x = np.asarray(x0, dtype=float)
+    lam, h = 0.0, 1.0
+    report = _PathReport(x=x, success=True, message="no load change")
+    last: EquilibriumSolution | None = None
+    while lam < 1.0:
+        h = min(h, 1.0 - lam)
+        p_here = p_start + lam * dp
+        tangent = _tangent(problem, x, p_here, dp)
+        x_pred = x + h * tangent
+        p_next = p_start + (lam + h) * dp if lam + h < 1.0 else np.asarray(p_end)
+        sol = chain.solve(problem, x_pred, p_next, primary_only=True)
+        report.iterations += sol.iterations
+        move = problem.scaled_norm(sol.x - x_pred)
+        predicted = problem.scaled_norm(x_pred - x)
+        on_branch = move <= options.corrector_ratio * predicted + options.absolute_move
+        if sol.success and on_branch:
+            x, lam, last = sol.x, lam + h, sol
+            report.substeps += 1
+            h = min(2.0 * h, 1.0)
+            continue
+        if h > options.min_substep:
+            h *= 0.5
+            continue
+        # the primary method cannot continue: last resort, the whole fallback chain on this substep
+        rescue = chain.solve(problem, x_pred, p_next)
+        report.iterations += rescue.iterations
+        if rescue.success and problem.scaled_norm(rescue.x - x_pred) <= options.corrector_ratio * predicted + options.absolute_move:
+            x, lam, last = rescue.x, lam + h, rescue
+            report.substeps += 1
+            continue
+        report.x = rescue.x if rescue.residual_norm < sol.residual_norm else sol.x
+        report.success = False
+        report.residual_norm = min(rescue.residual_norm, sol.residual_norm)
+        report.method = rescue.method
+        report.message = f"continuation stopped at {lam:.4f} of the step: {rescue.message}"
+        return report
+    report.x = x
+    if last is not None:
+        report.message = last.message
+        report.residual_norm = last.residual_norm
+        report.method = last.method
+    return report
+
+
+def stability(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> Stability:
+    """Stability of the equilibrium ``x`` at parameters ``p`` (see the module docstring)."""
+    jac = problem.residual_jacobian(x, p)[0].full()
+    n_q = problem.n_q
+    block = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # dq/du
+    dq_du = np.kron(np.eye(problem.robot.n_disks), block)
+    stiffness = jac[:n_q, :n_q] @ dq_du
+    if problem.n_moment_components and problem.portions:
+        constraints = jac[n_q:, :n_q] @ dq_du
+        _, singular, vt = np.linalg.svd(constraints)
+        rank = int(np.sum(singular > 1e-12 * max(singular.max(initial=0.0), 1e-300)))
+        basis = vt[rank:].T
+        stiffness = basis.T @ stiffness @ basis
+    eigenvalues = np.linalg.eigvals(stiffness)
+    min_real = float(np.min(eigenvalues.real))
+    max_abs = float(np.max(np.abs(eigenvalues)))
+    return Stability(stable=bool(min_real > -1e-9 * max_abs), min_real_eigenvalue=min_real, max_abs_eigenvalue=max_abs)
+
+
+def _friction_direction(step: Step, previous_tensions: np.ndarray, previous_direction: np.ndarray, first: bool) -> np.ndarray:
+    if step.friction_direction is not None:
+        return np.asarray(step.friction_direction, dtype=float)
+    tensions = np.asarray(step.tensions, dtype=float)
+    if first:
+        return np.full(len(tensions), PULL)
+    direction = np.array(previous_direction, dtype=float)
+    direction[tensions > previous_tensions] = PULL
+    direction[tensions < previous_tensions] = RELEASE
+    return direction
+
+
+# ------------------------------------------------------------------------------------------ runner
+class SequenceRunner:
+    """Solves sequences for one robot and model setting; problems are built once per lock layout."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        model: ModelOptions = ModelOptions(),
+        solver: SolverOptions | None = None,
+        continuation: ContinuationOptions = ContinuationOptions(),
+    ):
+        self.robot = robot
+        self.model = model
+        self.chain = SolverChain(solver)
+        self.continuation = continuation
+        self.build_time_s = 0.0
+
+    def problem(self, engaged: tuple[int, ...]) -> StaticsProblem:
+        """The (cached) problem of a lock layout; first-build time is accumulated in ``build_time_s``."""
+        before = build_statics_problem.cache_info().misses
+        problem = build_statics_problem(self.robot, self.model, tuple(sorted(set(engaged))))
+        if build_statics_problem.cache_info().misses > before:
+            self.build_time_s += problem.build_time_s
+        return problem
+
+    def _result(self, index, label, problem, x, p, loads, locked_lengths, report, elapsed) -> StepResult:
+        robot = self.robot
+        q, moments = problem.split_x(x)
+        d = len(problem.portions)
+        rod_sub = problem.rod_lengths_per_subsegment(x) if robot.n_rods else np.zeros((robot.n_disks, 0))
+        portion_lengths = np.array([_span_length(rod_sub, pq) for pq in problem.portions]).reshape(d, robot.n_rods)
+        rod_forces = problem.rod_forces(x, p).full().T[:d, : robot.n_rods] if d else np.zeros((0, robot.n_rods))
+        return StepResult(
+            index=index,
+            label=label,
+            locked=problem.engaged,
+            portions=problem.portions,
+            success=report.success,
+            message=report.message,
+            x=x,
+            curvatures=q,
+            internal_moments=moments,
+            disk_frames=problem.frames(x),
+            locked_lengths=np.asarray(locked_lengths).reshape(d, robot.n_rods),
+            rod_lengths=portion_lengths,
+            rod_forces=rod_forces if problem.options.locking == "rod_axial" else np.zeros((d, robot.n_rods)),
+            tendon_tensions=problem.tendon_piece_tensions(x, p).full(),
+            tensions=np.array(loads.tensions),
+            friction_direction=np.array(loads.friction_direction),
+            wrenches=np.array(loads.wrenches),
+            gravity=np.array(loads.gravity),
+            residual_norm=float(np.max(np.abs(problem.residual(x, p).full()), initial=0.0)),
+            iterations=report.iterations,
+            solve_time_s=elapsed,
+            substeps=report.substeps,
+            stability=stability(problem, x, p),
+            method=report.method,
+            problem=problem,
+            parameters=p,
+        )
+
+    def _params(self, problem: StaticsProblem, loads: LoadCase, locked: dict[Portion, np.ndarray]) -> np.ndarray:
+        lengths = np.concatenate([locked[pq] for pq in problem.portions]) if problem.portions else None
+        return problem.parameters(
+            tensions=loads.tensions,
+            wrenches=loads.wrenches,
+            gravity=loads.gravity,
+            friction_direction=loads.friction_direction,
+            locked_lengths=lengths,
+        )
+
+    def rest_state(self, environment: Environment = Environment()) -> StepResult:
+        """Solve the rest state: no tension, no locked portion, gravity growing from zero."""
+        robot = self.robot
+        problem = self.problem(())
+        start = time.perf_counter()
+        zero = LoadCase.zero(robot.n_disks, len(robot.tendons))
+        loads = LoadCase(zero.tensions, zero.wrenches, np.asarray(environment.gravity, float), zero.friction_direction)
+        p0 = self._params(problem, zero, {})
+        p1 = self._params(problem, loads, {})
+        report = continue_along(problem, self.chain, np.zeros(problem.n_x), p0, p1, self.continuation)
+        if report.success and report.substeps == 0:  # nothing to load: check the straight state itself
+            norm = float(np.max(np.abs(problem.residual(report.x, p1).full()), initial=0.0))
+            report.residual_norm, report.method = norm, "none"
+            report.success = norm <= self.chain.tolerance
+            report.message = "straight, unloaded" if report.success else "straight state is not an equilibrium"
+        return self._result(0, "rest", problem, report.x, p1, loads, np.zeros(0), report, time.perf_counter() - start)
+
+    def step(self, previous: StepResult, step: Step, index: int, environment: Environment, first: bool) -> StepResult:
+        """Solve ``step`` by continuous loading from the solved ``previous`` step."""
+        robot = self.robot
+        old_problem = previous.problem
+        new_problem = self.problem(step.locked)
+        start = time.perf_counter()
+        old_locked = {pq: previous.locked_lengths[i] for i, pq in enumerate(previous.portions)}
+        rod_sub = old_problem.rod_lengths_per_subsegment(previous.x) if robot.n_rods else np.zeros((robot.n_disks, 0))
+        locked = next_locked_lengths(previous.locked, old_locked, rod_sub, new_problem.portions)
+        direction = _friction_direction(step, previous.tensions, previous.friction_direction, first)
+        old_loads = LoadCase(previous.tensions, previous.wrenches, previous.gravity, previous.friction_direction)
+        new_loads = LoadCase(
+            np.asarray(step.tensions, dtype=float),
+            wrench_array(step.loads, robot.n_disks),
+            np.asarray(environment.gravity, dtype=float),
+            direction,
+        )
+        x_init = _carry_over(old_problem, previous.x, new_problem)
+        p_old = self._params(new_problem, old_loads, locked)
+        p_new = self._params(new_problem, new_loads, locked)
+        offset = new_problem.residual(x_init, p_old).full().ravel()
+        iterations, substeps = 0, 0
+        x = x_init
+        report = _PathReport(x=x, success=True, message="")
+        if np.max(np.abs(offset), initial=0.0) > 0.1 * self.chain.tolerance:
+            # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
+            faded = new_problem.layout.with_block(p_old, "residual_offset", offset)
+            report = continue_along(new_problem, self.chain, x_init, faded, p_old, self.continuation)
+            iterations, substeps, x = report.iterations, report.substeps, report.x
+        if report.success:
+            report = continue_along(new_problem, self.chain, x, p_old, p_new, self.continuation)
+            report.iterations += iterations
+            report.substeps += substeps
+        if report.success and report.method == "":
+            report.method = "none"
+            report.residual_norm = float(np.max(np.abs(new_problem.residual(report.x, p_new).full()), initial=0.0))
+            report.success = report.residual_norm <= self.chain.tolerance
+            report.message = "unchanged" if report.success else "carried-over state is not an equilibrium"
+        lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
+        return self._result(
+            index, step.label, new_problem, report.x, p_new, new_loads, lengths, report, time.perf_counter() - start
+        )
+
+    def run(self, steps: tuple[Step, ...] | list[Step], environment: Environment = Environment()) -> SequenceResult:
+        """Solve the rest state and every step in order, each from the previous one.
+
+        A failed step is reported (``success=False``) and the following steps are not solved.
+        """
+        rest = self.rest_state(environment)
+        results = []
+        previous = rest
+        if rest.success:
+            for index, step in enumerate(steps, start=1):
+                result = self.step(previous, step, index, environment, first=index == 1)
+                results.append(result)
+                if not result.success:
+                    break
+                previous = result
+        return SequenceResult(rest=rest, steps=tuple(results), build_time_s=self.build_time_s)
+
+
+def run_sequence(
+    robot: Robot,
+    steps: tuple[Step, ...] | list[Step],
+    environment: Environment = Environment(),
+    model: ModelOptions = ModelOptions(),
+    solver: SolverOptions | None = None,
+) -> SequenceResult:
+    """Solve a locking/tension sequence (see :class:`SequenceRunner`)."""
+    return SequenceRunner(robot, model, solver).run(steps, environment)

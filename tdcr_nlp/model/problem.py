@@ -1,0 +1,496 @@
+"""The locked-TDCR static equilibrium as named CasADi Functions, built once per robot and lock layout.
+
+Equations (MODEL.md sections 2-5; seed paper Rao et al. 2023, eqs. 4-16; routing and tendon forces of
+Rao et al. 2021, Front. Robot. AI 7:223):
+
+Kinematics: ``T_j = T_{j-1} [R_j p_j; 0 1]`` with the smooth PCC arc of :mod:`tdcr_nlp.model.kinematics`.
+
+Tendon ``k`` (angle ``psi_k``, radius ``r_k``, end disk ``e_k``), holes ``h_j = O_j + Q_j b_k``,
+piece tensions ``t_j`` (piece ``j`` between disks ``j-1`` and ``j``), ``a(x) = x / |x|``:
+
+    f = t_j a(h_{j-1} - h_j) + [j < e_k] t_{j+1} a(h_{j+1} - h_j)
+    pass-through (j < e_k):  F = f - (z_j . f) z_j - (t_j - t_{j+1}) z_j
+    terminating  (j = e_k):  F = f
+
+Capstan friction at every hole the tendon passes (base included, entering along the base z axis):
+``t_out = t_in exp(-s mu beta)``, ``beta`` the (smoothed) angle between the incoming and outgoing pieces,
+``s`` = +1 pull / -1 release.
+
+Gravity ``m_j g`` at ``O_j``; point wrenches at ``O_j``. For subsegment ``j`` (moments about ``O_{j-1}``,
+frame ``j-1``):
+
+    M_net,j = Q_{j-1}^T sum_{i>=j} [ sum_P (x_P - O_{j-1}) x F_P + sum M_P ]
+    M_el,j  = E (I_c + sum_k I_b / (1 - r_b (kx cos psi_b,k + ky sin psi_b,k))) (-ky, kx, 0)
+              + G (J_c + sum_k J_b) eps R_j e_3
+    M_el,j + g(j) R_j M_int,i - M_net,j = 0
+
+Locking (MODEL.md section 5), rod lengths by ``w`` chords per subsegment,
+``ell_j,k = sum_m |P(s_m) - P(s_{m-1})|`` with ``P(s) = p(s) + R(s) c_k``:
+
+* ``internal_moment``: unknown ``M_int,i = (mx, my, 0)`` per locked portion and the two constraints
+  ``sum_k (ell_i,k - ell*_i,k) (cos psi_b,k, sin psi_b,k) = 0``.
+* ``internal_moment_paper``: the seed's literal form, ``M_int,i = (mx, my, mz)`` and ``ell_i,k = ell*_i,k``
+  for every rod (offered for comparison; singular in planar scenes, MODEL.md section 5).
+* ``rod_axial``: locked rod ``k`` of portion ``(p, q)`` carries ``f = E A_b (ell - ell*) / ell*`` and acts
+  on disks ``p..q`` like a frictionless tendon anchored at both ends.
+
+Scaling: moment rows are divided by ``M_s = E I_total / L``, length rows by ``L``; the residual is
+dimensionless. A ``residual_offset`` parameter (subtracted from the scaled residual) lets the sequence runner
+fade an action continuously (a released portion's action, a layout change) without a rebuild.
+
+Only this package creates CasADi symbols.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.model.kinematics import arc_transform, smooth_angle, unit
+from tdcr_nlp.robot import Robot
+
+LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """Model settings (hashable; they key the problem cache).
+
+    Attributes
+    ----------
+    locking : str
+        ``internal_moment`` (default), ``rod_axial`` or ``internal_moment_paper``.
+    rod_points : int
+        ``w``: chords per subsegment for rod lengths (>= 1).
+    friction_smoothing : float
+        Smoothing ``d`` [rad] of the hole angle in the capstan rule.
+    """
+
+    locking: str = "internal_moment"
+    rod_points: int = 10
+    friction_smoothing: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.locking not in LOCKING_FORMULATIONS:
+            raise ModelError(f"locking must be one of {LOCKING_FORMULATIONS}; got {self.locking!r}")
+        if self.rod_points < 1:
+            raise ModelError(f"rod_points must be >= 1; got {self.rod_points}")
+
+
+def locked_portions(engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
+    """Consecutive pairs ``(p, q)`` of the sorted engaged locks (subsegments ``p+1..q`` locked)."""
+    locks = sorted(set(engaged))
+    return tuple((locks[i], locks[i + 1]) for i in range(len(locks) - 1))
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """Named slices of the parameter vector ``p`` (the only place that knows the offsets)."""
+
+    slices: dict[str, slice]
+    size: int
+
+    def pack(self, **blocks: np.ndarray) -> np.ndarray:
+        """Assemble ``p`` from named blocks; missing blocks are zero."""
+        p = np.zeros(self.size)
+        for name, value in blocks.items():
+            p[self.slices[name]] = np.ravel(value)
+        return p
+
+    def get(self, p: np.ndarray, name: str) -> np.ndarray:
+        """The block ``name`` of ``p`` (a copy)."""
+        return np.array(p[self.slices[name]])
+
+    def with_block(self, p: np.ndarray, name: str, value: np.ndarray) -> np.ndarray:
+        """A copy of ``p`` with block ``name`` replaced."""
+        out = np.array(p, dtype=float)
+        out[self.slices[name]] = np.ravel(value)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class StaticsProblem:
+    """The equilibrium of one robot, model setting and engaged-lock set, as named CasADi Functions.
+
+    Unknowns ``x`` (size ``n_x``): ``q_1..q_n`` (3 each, [1/m]) then the internal moments of the locked
+    portions (2 each, 3 for ``internal_moment_paper``, [N m]). Parameters ``p``: see ``layout``.
+
+    Functions (all named, inputs ``x``/``p``):
+
+    * ``residual(x, p) -> r`` (n_x,), dimensionless;
+    * ``residual_jacobian(x, p) -> (J, r)``;
+    * ``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p);
+    * ``residual_parameter_direction(x, p, dp) -> dr``;
+    * ``disk_frames(x) -> T`` (4, 4 (n+1)), ``T_base_disk`` side by side, base first;
+    * ``tip_pose_jacobian(x) -> (pose, J_pose)``: ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian;
+    * ``rod_lengths(x) -> ell`` (n_b, n) [m] per rod and subsegment;
+    * ``tendon_piece_tensions(x, p) -> t`` (n_tendons, n) [N] (zero past the end disk);
+    * ``rod_forces(x, p) -> f`` (n_b, d) [N] (``rod_axial``; zeros otherwise).
+    """
+
+    robot: Robot
+    options: ModelOptions
+    engaged: tuple[int, ...]
+    portions: tuple[tuple[int, int], ...]
+    n_x: int
+    n_moment_components: int
+    layout: ParameterLayout
+    x_scale: np.ndarray
+    moment_scale: float
+    residual: ca.Function
+    residual_jacobian: ca.Function
+    residual_parameter_jacobian: ca.Function
+    residual_parameter_direction: ca.Function
+    disk_frames: ca.Function
+    tip_pose_jacobian: ca.Function
+    rod_lengths: ca.Function
+    tendon_piece_tensions: ca.Function
+    rod_forces: ca.Function
+    build_time_s: float
+    locked_subsegments: np.ndarray = field(repr=False)
+
+    @property
+    def n_q(self) -> int:
+        """Number of curvature unknowns ``3 n``."""
+        return 3 * self.robot.n_disks
+
+    @property
+    def n_p(self) -> int:
+        """Size of the parameter vector."""
+        return self.layout.size
+
+    def parameters(
+        self,
+        tensions: np.ndarray,
+        wrenches: np.ndarray | None = None,
+        gravity: np.ndarray | None = None,
+        friction_direction: np.ndarray | None = None,
+        locked_lengths: np.ndarray | None = None,
+        youngs_modulus: float | None = None,
+        friction_coefficient: float | None = None,
+        disk_masses: np.ndarray | None = None,
+        residual_offset: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Pack a parameter vector (SI units); defaults come from the robot description.
+
+        Parameters
+        ----------
+        tensions : (n_tendons,) [N]
+        wrenches : (n, 6) [N, N m], base frame, row ``j-1`` for disk ``j``
+        gravity : (3,) [m/s^2]
+        friction_direction : (n_tendons,) +1 pull / -1 release
+        locked_lengths : (d, n_b) [m], reference rod lengths ``ell*`` of each locked portion
+        """
+        robot = self.robot
+        n_t = len(robot.tendons)
+        return self.layout.pack(
+            tensions=np.asarray(tensions, dtype=float),
+            wrenches=np.zeros((robot.n_disks, 6)) if wrenches is None else wrenches,
+            gravity=np.zeros(3) if gravity is None else gravity,
+            friction_direction=np.ones(n_t) if friction_direction is None else friction_direction,
+            friction_coefficient=robot.friction_coefficient if friction_coefficient is None else friction_coefficient,
+            disk_masses=robot.disk_masses if disk_masses is None else disk_masses,
+            locked_lengths=np.zeros(len(self.portions) * robot.n_rods) if locked_lengths is None else locked_lengths,
+            youngs_modulus=robot.youngs_modulus if youngs_modulus is None else youngs_modulus,
+            residual_offset=np.zeros(self.n_x) if residual_offset is None else residual_offset,
+        )
+
+    def split_x(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q (n, 3) [1/m], internal moments (d, m) [N m])`` from ``x``."""
+        q = np.asarray(x[: self.n_q]).reshape(self.robot.n_disks, 3)
+        moments = np.asarray(x[self.n_q :]).reshape(len(self.portions), self.n_moment_components)
+        return q, moments
+
+    def frames(self, x: np.ndarray) -> np.ndarray:
+        """Disk frames ``T_base_disk`` [m], shape (n+1, 4, 4), base first."""
+        flat = self.disk_frames(x).full()
+        return flat.reshape(4, self.robot.n_disks + 1, 4).transpose(1, 0, 2)
+
+    def rod_lengths_per_subsegment(self, x: np.ndarray) -> np.ndarray:
+        """Rod lengths [m], shape (n, n_b): row ``j-1`` is subsegment ``j``."""
+        return self.rod_lengths(x[: self.n_q]).full().T
+
+    def scaled_norm(self, dx: np.ndarray) -> float:
+        """Max-norm of ``dx / x_scale`` (curvatures times L, moments over the moment scale)."""
+        return float(np.max(np.abs(np.asarray(dx) / self.x_scale))) if len(dx) else 0.0
+
+
+def _parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayout:
+    sizes = [
+        ("tensions", len(robot.tendons)),
+        ("friction_direction", len(robot.tendons)),
+        ("friction_coefficient", 1),
+        ("gravity", 3),
+        ("disk_masses", robot.n_disks),
+        ("wrenches", 6 * robot.n_disks),
+        ("locked_lengths", n_portions * robot.n_rods),
+        ("youngs_modulus", 1),
+        ("residual_offset", n_x),
+    ]
+    slices, offset = {}, 0
+    for name, size in sizes:
+        slices[name] = slice(offset, offset + size)
+        offset += size
+    return ParameterLayout(slices=slices, size=offset)
+
+
+def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
+    return force - ca.dot(axis, force) * axis
+
+
+@lru_cache(maxsize=64)
+def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[int, ...]) -> StaticsProblem:
+    """Build (once, cached) the equilibrium Functions for ``robot`` with locks ``engaged`` in place.
+
+    Parameters
+    ----------
+    robot : Robot
+    options : ModelOptions
+    engaged : tuple of int
+        Engaged lock disks ``D``; consecutive pairs are the locked portions.
+    """
+    start = time.perf_counter()
+    engaged = tuple(sorted(set(engaged)))
+    for lock in engaged:
+        if lock not in robot.lock_disks:
+            raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
+    portions = locked_portions(engaged)
+    n = robot.n_disks
+    n_rods = robot.n_rods
+    if portions and n_rods == 0:
+        raise ModelError("a locked portion needs passive rods")
+    locking = options.locking
+    paper = locking == "internal_moment_paper"
+    if paper and portions and n_rods != 3:
+        raise ModelError("internal_moment_paper is square only for exactly three rods")
+    if locking == "internal_moment" and portions:
+        angles = np.array(robot.rods.angles)
+        directions = np.column_stack([np.cos(angles), np.sin(angles)])
+        if np.linalg.matrix_rank(directions, tol=1e-9) < 2:
+            raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")
+    n_m = 0 if locking == "rod_axial" else (3 if paper else 2)
+    n_portions = len(portions)
+    n_x = 3 * n + n_m * n_portions
+    layout = _parameter_layout(robot, n_portions, n_x)
+    ell_len = robot.subsegment_length
+    total_length = robot.length
+    moment_scale = robot.bending_stiffness_total / total_length
+
+    # ---- symbols
+    q = ca.SX.sym("q", 3, n)
+    m_int = ca.SX.sym("m_int", n_m, n_portions)
+    x = ca.vertcat(ca.vec(q), ca.vec(m_int))
+    p = ca.SX.sym("p", layout.size)
+
+    def block(name: str) -> ca.SX:
+        return p[layout.slices[name]]
+
+    tensions = block("tensions")
+    friction_direction = block("friction_direction")
+    mu = block("friction_coefficient")
+    gravity = block("gravity")
+    disk_masses = block("disk_masses")
+    wrenches = ca.reshape(block("wrenches"), 6, n)
+    locked_lengths = ca.reshape(block("locked_lengths"), max(n_rods, 1), n_portions) if n_portions else None
+    youngs = block("youngs_modulus")
+    offset = block("residual_offset")
+    shear = youngs / (2.0 * (1.0 + robot.poisson_ratio))
+
+    # ---- kinematics
+    rel_rot, rel_pos = [], []
+    for j in range(n):
+        r_j, p_j = arc_transform(q[:, j], ell_len)
+        rel_rot.append(r_j)
+        rel_pos.append(p_j)
+    rot = [ca.SX.eye(3)]
+    pos = [ca.SX.zeros(3)]
+    for j in range(n):
+        rot.append(ca.mtimes(rot[j], rel_rot[j]))
+        pos.append(pos[j] + ca.mtimes(rot[j], rel_pos[j]))
+    axis = [rot[j][:, 2] for j in range(n + 1)]
+
+    def hole(j: int, angle: float, radius: float) -> ca.SX:
+        local = ca.DM([radius * math.cos(angle), radius * math.sin(angle), 0.0])
+        return pos[j] + ca.mtimes(rot[j], local)
+
+    # per-disk resultant force and moment about the base origin (base frame), disks 1..n
+    disk_force = [ca.SX.zeros(3) for _ in range(n + 1)]
+    disk_moment = [ca.SX.zeros(3) for _ in range(n + 1)]
+
+    def apply(j: int, force: ca.SX, point: ca.SX) -> None:
+        disk_force[j] += force
+        disk_moment[j] += ca.cross(point, force)
+
+    # ---- tendons
+    use_friction = robot.friction_coefficient > 0.0
+    piece_tensions = ca.SX.zeros(len(robot.tendons), n)
+    for k, tendon in enumerate(robot.tendons):
+        end = tendon.end_disk
+        holes = [hole(j, tendon.angle, tendon.radius) for j in range(end + 1)]
+        chords = [unit(holes[j] - holes[j - 1]) for j in range(1, end + 1)]  # chords[j-1]: piece j, upwards
+        t = [None] * (end + 2)
+        if use_friction:
+            sign_mu = friction_direction[k] * mu
+            incoming = ca.DM([0.0, 0.0, 1.0])
+            t_in = tensions[k]
+            for j in range(0, end):  # holes the tendon passes: 0..end-1
+                outgoing = chords[j]
+                beta = smooth_angle(incoming, outgoing, options.friction_smoothing)
+                t[j + 1] = t_in * ca.exp(-sign_mu * beta)
+                t_in = t[j + 1]
+                incoming = outgoing
+        else:
+            for j in range(1, end + 1):
+                t[j] = tensions[k]
+        for j in range(1, end + 1):
+            piece_tensions[k, j - 1] = t[j]
+            f = -t[j] * chords[j - 1]  # towards the hole below
+            if j < end:
+                f = f + t[j + 1] * chords[j]
+                force = _in_plane(f, axis[j]) - (t[j] - t[j + 1]) * axis[j]
+            else:
+                force = f
+            apply(j, force, holes[j])
+
+    # ---- gravity and point wrenches
+    for j in range(1, n + 1):
+        apply(j, disk_masses[j - 1] * gravity, pos[j])
+        apply(j, wrenches[0:3, j - 1], pos[j])
+        disk_moment[j] += wrenches[3:6, j - 1]
+
+    # ---- rod lengths per subsegment (chord sums over w points)
+    w = options.rod_points
+    rod_length = ca.SX.zeros(max(n_rods, 1), n)
+    if n_rods:
+        rods = robot.rods
+        rod_local = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
+        for j in range(n):
+            points = [[c] for c in rod_local]
+            for m in range(1, w + 1):
+                r_s, p_s = arc_transform(q[:, j], m * ell_len / w)
+                for k, c in enumerate(rod_local):
+                    points[k].append(p_s + ca.mtimes(r_s, c))
+            for k in range(n_rods):
+                rod_length[k, j] = sum(ca.norm_2(points[k][m] - points[k][m - 1]) for m in range(1, w + 1))
+
+    portion_lengths = [
+        ca.sum2(rod_length[:, pq[0] : pq[1]]) for pq in portions
+    ]  # each (n_b, 1): subsegments p+1..q are columns p..q-1
+
+    # ---- rod-axial forces
+    rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))
+    if locking == "rod_axial" and n_portions:
+        rods = robot.rods
+        area = rods.area
+        for i, (pa, pb) in enumerate(portions):
+            for k, angle in enumerate(rods.angles):
+                rest = locked_lengths[k, i]
+                f = youngs * area * (portion_lengths[i][k] - rest) / rest
+                rod_force_out[k, i] = f
+                g = [hole(j, angle, rods.radius) for j in range(pa, pb + 1)]
+                for idx, j in enumerate(range(pa, pb + 1)):
+                    if j == 0:
+                        continue  # loads on the fixed base disk do not enter any balance
+                    force = ca.SX.zeros(3)
+                    if j > pa:
+                        force += f * unit(g[idx - 1] - g[idx])
+                    if j < pb:
+                        force += f * unit(g[idx + 1] - g[idx])
+                    if pa < j < pb:
+                        force = _in_plane(force, axis[j])
+                    apply(j, force, g[idx])
+
+    # ---- moment balance per subsegment
+    locked_sub = np.full(n, -1, dtype=int)
+    for i, (pa, pb) in enumerate(portions):
+        locked_sub[pa:pb] = i
+    residual_rows = []
+    suffix_force = ca.SX.zeros(3)
+    suffix_moment = ca.SX.zeros(3)
+    net = [None] * (n + 1)
+    for j in range(n, 0, -1):
+        suffix_force = suffix_force + disk_force[j]
+        suffix_moment = suffix_moment + disk_moment[j]
+        net[j] = ca.mtimes(rot[j - 1].T, suffix_moment - ca.cross(pos[j - 1], suffix_force))
+    i_c = robot.backbone_second_moment
+    i_b = robot.rods.second_moment if n_rods else 0.0
+    j_total = 2.0 * i_c + n_rods * 2.0 * i_b
+    for j in range(1, n + 1):
+        kx, ky, eps = q[0, j - 1], q[1, j - 1], q[2, j - 1]
+        factor = i_c
+        if n_rods:
+            for angle in robot.rods.angles:
+                factor = factor + i_b / (1.0 - robot.rods.radius * (kx * math.cos(angle) + ky * math.sin(angle)))
+        m_el = youngs * factor * ca.vertcat(-ky, kx, 0) + shear * j_total * eps * rel_rot[j - 1][:, 2]
+        row = m_el - net[j]
+        portion = locked_sub[j - 1]
+        if portion >= 0 and n_m:
+            m_vec = m_int[:, portion] if paper else ca.vertcat(m_int[:, portion], 0)
+            row = row + ca.mtimes(rel_rot[j - 1], m_vec)
+        residual_rows.append(row / moment_scale)
+    if n_m and n_portions:
+        rods = robot.rods
+        for i in range(n_portions):
+            diff = portion_lengths[i] - locked_lengths[:, i]
+            if paper:
+                residual_rows.append(diff / total_length)
+            else:
+                cos_b = ca.DM([math.cos(a) for a in rods.angles])
+                sin_b = ca.DM([math.sin(a) for a in rods.angles])
+                residual_rows.append(ca.vertcat(ca.dot(diff, cos_b), ca.dot(diff, sin_b)) / total_length)
+    r = ca.vertcat(*residual_rows) - offset
+
+    # ---- named Functions
+    residual = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
+    jac = ca.jacobian(r, x)
+    residual_jacobian = ca.Function("residual_jacobian", [x, p], [jac, r], ["x", "p"], ["J", "r"])
+    residual_parameter_jacobian = ca.Function(
+        "residual_parameter_jacobian", [x, p], [ca.jacobian(r, p)], ["x", "p"], ["Jp"]
+    )
+    dp = ca.SX.sym("dp", layout.size)
+    residual_parameter_direction = ca.Function(
+        "residual_parameter_direction", [x, p, dp], [ca.jtimes(r, p, dp)], ["x", "p", "dp"], ["dr"]
+    )
+    frames = ca.horzcat(
+        *[ca.vertcat(ca.horzcat(rot[j], pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
+    )
+    disk_frames = ca.Function("disk_frames", [x], [frames], ["x"], ["T_base_disk"])
+    tip_pose = ca.vertcat(pos[n], ca.vec(rot[n]))
+    tip_pose_jacobian = ca.Function(
+        "tip_pose_jacobian", [x], [tip_pose, ca.jacobian(tip_pose, x)], ["x"], ["pose", "J_pose"]
+    )
+    rod_lengths = ca.Function("rod_lengths", [ca.vec(q)], [rod_length], ["q"], ["ell"])
+    tendon_piece_tensions = ca.Function(
+        "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]
+    )
+    rod_forces = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
+
+    x_scale = np.concatenate([np.full(3 * n, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
+    return StaticsProblem(
+        robot=robot,
+        options=options,
+        engaged=engaged,
+        portions=portions,
+        n_x=n_x,
+        n_moment_components=n_m,
+        layout=layout,
+        x_scale=x_scale,
+        moment_scale=moment_scale,
+        residual=residual,
+        residual_jacobian=residual_jacobian,
+        residual_parameter_jacobian=residual_parameter_jacobian,
+        residual_parameter_direction=residual_parameter_direction,
+        disk_frames=disk_frames,
+        tip_pose_jacobian=tip_pose_jacobian,
+        rod_lengths=rod_lengths,
+        tendon_piece_tensions=tendon_piece_tensions,
+        rod_forces=rod_forces,
+        build_time_s=time.perf_counter() - start,
+        locked_subsegments=locked_sub,
+    )

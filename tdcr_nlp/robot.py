@@ -1,0 +1,233 @@
+"""Robot description: plain, frozen dataclasses in SI units (layer 1 of the pipeline).
+
+The robot is the one of MODEL.md section 1 (Rao et al., IEEE RA-L 8(6), 2023, section III):
+a central backbone of length ``L`` with ``n`` equally spaced disks after the fixed base disk 0,
+any number of tendons (angle, radius, terminating disk), any number of passive rods that pass through
+every disk, disk and lock-mechanism masses and a tendon friction coefficient.
+
+Section properties of a solid round rod of diameter ``d``:
+
+    I = pi d^4 / 64,   J = 2 I,   A = pi d^2 / 4,   G = E / (2 (1 + nu)).
+
+Nothing here knows CasADi, YAML, degrees or millimetres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tdcr_nlp.errors import ModelError
+
+
+def second_moment_of_area(diameter: float) -> float:
+    """Second moment of area ``pi d^4 / 64`` [m^4] of a solid round section of diameter [m]."""
+    return math.pi * diameter**4 / 64.0
+
+
+@dataclass(frozen=True)
+class Tendon:
+    """One tendon, routed straight between holes (partially constrained routing).
+
+    Attributes
+    ----------
+    angle : float
+        Angular position ``psi_k`` of the tendon's holes in every disk frame [rad].
+    radius : float
+        Distance of the holes from the backbone [m].
+    end_disk : int
+        Terminating disk ``e_k`` (1..n); a multi-segment robot has tendons ending at different disks.
+    """
+
+    angle: float
+    radius: float
+    end_disk: int
+
+
+@dataclass(frozen=True)
+class RodSet:
+    """Passive rods ("secondary backbones") that pass through every disk, same material as the backbone.
+
+    Attributes
+    ----------
+    radius : float
+        Distance ``r_b`` of the rods from the backbone [m].
+    angles : tuple of float
+        Angular positions ``psi_b,k`` [rad], one per rod.
+    diameter : float
+        Rod diameter ``d_b`` [m].
+    """
+
+    radius: float
+    angles: tuple[float, ...]
+    diameter: float
+
+    @property
+    def count(self) -> int:
+        """Number of rods ``n_b``."""
+        return len(self.angles)
+
+    @property
+    def second_moment(self) -> float:
+        """``I_b`` [m^4] of one rod."""
+        return second_moment_of_area(self.diameter)
+
+    @property
+    def area(self) -> float:
+        """Cross-section area ``A_b`` [m^2] of one rod."""
+        return math.pi * self.diameter**2 / 4.0
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A tendon-driven continuum robot with lockable passive rods (MODEL.md section 1), SI units.
+
+    Attributes
+    ----------
+    length : float
+        Backbone length ``L`` [m].
+    n_disks : int
+        Disks after the base disk 0; subsegment ``j`` joins disk ``j-1`` to disk ``j``.
+    backbone_diameter : float
+        Central rod diameter ``d_c`` [m].
+    youngs_modulus : float
+        ``E`` [Pa] of the backbone and the rods.
+    poisson_ratio : float
+        ``nu`` [-]; ``G = E / (2 (1 + nu))``.
+    tendons : tuple of Tendon
+    rods : RodSet or None
+        Passive rods; ``None`` for a plain TDCR (no locking possible).
+    disk_mass : float
+        Mass of every disk 1..n [kg].
+    lock_disks : tuple of int
+        Disks (0..n) that carry a locking mechanism.
+    lock_mass : float
+        Mass of one locking mechanism [kg], added to its disk.
+    friction_coefficient : float
+        Capstan friction coefficient ``mu`` at every tendon hole [-].
+    """
+
+    length: float
+    n_disks: int
+    backbone_diameter: float
+    youngs_modulus: float
+    poisson_ratio: float
+    tendons: tuple[Tendon, ...]
+    rods: RodSet | None = None
+    disk_mass: float = 0.0
+    lock_disks: tuple[int, ...] = ()
+    lock_mass: float = 0.0
+    friction_coefficient: float = 0.0
+    disk_masses_override: tuple[float, ...] | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not self.length > 0:
+            problems.append(f"length must be > 0 m; got {self.length}")
+        if self.n_disks < 1:
+            problems.append(f"n_disks must be >= 1; got {self.n_disks}")
+        if not self.backbone_diameter > 0:
+            problems.append(f"backbone_diameter must be > 0 m; got {self.backbone_diameter}")
+        if not self.youngs_modulus > 0:
+            problems.append(f"youngs_modulus must be > 0 Pa; got {self.youngs_modulus}")
+        if not -1.0 < self.poisson_ratio < 0.5:
+            problems.append(f"poisson_ratio must lie in (-1, 0.5); got {self.poisson_ratio}")
+        if not self.tendons:
+            problems.append("at least one tendon is needed")
+        for k, tendon in enumerate(self.tendons):
+            if not 1 <= tendon.end_disk <= self.n_disks:
+                problems.append(f"tendons[{k}].end_disk must lie in 1..{self.n_disks}; got {tendon.end_disk}")
+            if not tendon.radius > 0:
+                problems.append(f"tendons[{k}].radius must be > 0 m; got {tendon.radius}")
+        for lock in self.lock_disks:
+            if not 0 <= lock <= self.n_disks:
+                problems.append(f"lock disk {lock} is outside 0..{self.n_disks}")
+        if len(set(self.lock_disks)) != len(self.lock_disks):
+            problems.append(f"lock_disks has duplicates: {list(self.lock_disks)}")
+        if self.lock_disks and self.rods is None:
+            problems.append("lock_disks given but the robot has no passive rods to lock")
+        if self.disk_mass < 0 or self.lock_mass < 0:
+            problems.append("masses must be >= 0 kg")
+        if self.friction_coefficient < 0:
+            problems.append(f"friction_coefficient must be >= 0; got {self.friction_coefficient}")
+        if self.disk_masses_override is not None and len(self.disk_masses_override) != self.n_disks:
+            problems.append("disk_masses_override needs one mass per disk 1..n")
+        if problems:
+            raise ModelError("invalid robot: " + "; ".join(problems))
+
+    # ----------------------------------------------------------------- derived quantities
+    @property
+    def subsegment_length(self) -> float:
+        """``l = L / n`` [m]."""
+        return self.length / self.n_disks
+
+    @property
+    def shear_modulus(self) -> float:
+        """``G = E / (2 (1 + nu))`` [Pa]."""
+        return self.youngs_modulus / (2.0 * (1.0 + self.poisson_ratio))
+
+    @property
+    def backbone_second_moment(self) -> float:
+        """``I_c`` [m^4]."""
+        return second_moment_of_area(self.backbone_diameter)
+
+    @property
+    def n_rods(self) -> int:
+        """Number of passive rods."""
+        return 0 if self.rods is None else self.rods.count
+
+    @property
+    def bending_stiffness_total(self) -> float:
+        """Straight-robot bending stiffness ``E (I_c + n_b I_b)`` [N m^2]."""
+        rods = 0.0 if self.rods is None else self.rods.count * self.rods.second_moment
+        return self.youngs_modulus * (self.backbone_second_moment + rods)
+
+    @property
+    def disk_masses(self) -> np.ndarray:
+        """Masses of disks 1..n [kg], shape (n,), lock mechanisms included."""
+        if self.disk_masses_override is not None:
+            return np.asarray(self.disk_masses_override, dtype=float)
+        masses = np.full(self.n_disks, self.disk_mass, dtype=float)
+        for lock in self.lock_disks:
+            if lock >= 1:
+                masses[lock - 1] += self.lock_mass
+        return masses
+
+    def ninety_degree_tension(self) -> float:
+        """Tension [N] for about a 90 degree bend, ``pi E (I_c + n_b I_b) / (2 L r_d)`` (seed VI-C).
+
+        ``r_d`` is the radius of the first tendon.
+        """
+        return math.pi * self.bending_stiffness_total / (2.0 * self.length * self.tendons[0].radius)
+
+
+def seed_robot(
+    n_disks: int = 16,
+    lock_disks: tuple[int, ...] = (0, 8, 16),
+    disk_mass: float = 0.2e-3,
+    lock_mass: float = 1.0e-3,
+    friction_coefficient: float = 0.0,
+) -> Robot:
+    """The seed paper's prototype with MODEL.md section 8's assumed defaults.
+
+    L = 0.24 m, tendons at 0/120/240 deg and rods at 60/180/300 deg, both at 4.25 mm,
+    E = 53 GPa, nu = 0.3, central rod 0.7 mm, passive rods 0.5 mm.
+    """
+    radius = 4.25e-3
+    tendons = tuple(Tendon(math.radians(a), radius, n_disks) for a in (0.0, 120.0, 240.0))
+    rods = RodSet(radius, tuple(math.radians(a) for a in (60.0, 180.0, 300.0)), 0.5e-3)
+    return Robot(
+        length=0.24,
+        n_disks=n_disks,
+        backbone_diameter=0.7e-3,
+        youngs_modulus=53.0e9,
+        poisson_ratio=0.3,
+        tendons=tendons,
+        rods=rods,
+        disk_mass=disk_mass,
+        lock_disks=lock_disks,
+        lock_mass=lock_mass,
+        friction_coefficient=friction_coefficient,
+    )

@@ -1,0 +1,254 @@
+"""Pluggable equilibrium solvers on a :class:`~tdcr_nlp.model.problem.StaticsProblem` (layer 3).
+
+Every back-end solves ``r(x, p) = 0`` (the dimensionless residual) from a start ``x0`` and is judged the same
+way: the residual is re-evaluated at the returned point, and the solve is successful only if every value is
+finite and ``max|r| <= tolerance``. CasADi's ``newton`` reports success on a NaN Jacobian
+(casadi-practice section 1), so its own flag is never trusted alone.
+
+* :class:`NewtonSolver` - CasADi ``rootfinder('newton')``, exact Jacobian, backtracking line search.
+* :class:`IpoptSolver` - IPOPT on the square system (CasADi ``rootfinder('nlpsol')``).
+* :class:`LeastSquaresSolver` - Levenberg-Marquardt on ``0.5 |r|^2`` with the exact CasADi Jacobian
+  (a trust-region method that also makes progress where the Jacobian is singular).
+* :class:`SolverChain` - the primary method, then each fallback until one succeeds; every attempt is reported.
+
+Back-ends build their CasADi solver objects lazily, once per problem.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp.model.problem import StaticsProblem
+from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
+
+METHODS = ("newton", "ipopt", "least_squares")
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Solver settings.
+
+    Attributes
+    ----------
+    method : str
+        Primary method: ``newton`` (default), ``ipopt`` or ``least_squares``.
+    tolerance : float
+        Max-norm of the dimensionless residual for success.
+    max_iterations : int
+        Per attempt.
+    fallback : tuple of str
+        Methods tried, in order, when the primary one fails.
+    """
+
+    method: str = "newton"
+    tolerance: float = 1e-10
+    max_iterations: int = 100
+    fallback: tuple[str, ...] = ("least_squares", "ipopt")
+
+    def __post_init__(self) -> None:
+        for name in (self.method, *self.fallback):
+            if name not in METHODS:
+                raise ValueError(f"solver method must be one of {METHODS}; got {name!r}")
+        if not self.tolerance > 0:
+            raise ValueError(f"tolerance must be > 0; got {self.tolerance}")
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1; got {self.max_iterations}")
+
+
+def residual_norm(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> float:
+    """Max-norm of the residual at ``x`` (inf when anything is not finite)."""
+    if not np.all(np.isfinite(x)):
+        return float("inf")
+    r = problem.residual(x, p).full().ravel()
+    if not np.all(np.isfinite(r)):
+        return float("inf")
+    return float(np.max(np.abs(r))) if r.size else 0.0
+
+
+class _Backend:
+    name = "backend"
+
+    def __init__(self, tolerance: float = 1e-10, max_iterations: int = 100):
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        self._cache: dict[int, object] = {}
+
+    def _solver_for(self, problem: StaticsProblem):
+        key = id(problem)
+        if key not in self._cache:
+            self._cache[key] = (problem, self._build(problem))  # keep the problem alive with its solver
+        return self._cache[key][1]
+
+    def _build(self, problem: StaticsProblem):
+        return None
+
+    def _run(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, int, str]:
+        raise NotImplementedError
+
+    def attempt(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, Attempt]:
+        """One call of this back-end; returns the point reached and its report."""
+        start = time.perf_counter()
+        try:
+            x, iterations, message = self._run(problem, np.asarray(x0, dtype=float), np.asarray(p, dtype=float))
+        except RuntimeError as error:  # CasADi evaluation errors (NaN with regularity checks and the like)
+            x, iterations, message = np.array(x0, dtype=float), 0, f"error: {error}"
+        elapsed = time.perf_counter() - start
+        norm = residual_norm(problem, x, p)
+        success = bool(np.isfinite(norm) and norm <= self.tolerance)
+        return x, Attempt(self.name, success, iterations, norm, elapsed, message)
+
+
+class NewtonSolver(_Backend):
+    """CasADi ``newton`` rootfinder with the problem's exact Jacobian and a backtracking line search."""
+
+    name = "newton"
+
+    def _build(self, problem: StaticsProblem):
+        opts = {
+            "abstol": self.tolerance * 1e-2,
+            "abstolStep": 1e-16,
+            "max_iter": self.max_iterations,
+            "error_on_fail": False,
+            "line_search": True,
+            "jacobian_function": problem.residual_jacobian,
+        }
+        return ca.rootfinder(f"newton_{problem.residual.name()}", "newton", problem.residual, opts)
+
+    def _run(self, problem, x0, p):
+        solver = self._solver_for(problem)
+        x = solver(x0, p).full().ravel()
+        stats = solver.stats()
+        return x, int(stats.get("iter_count", 0)), str(stats.get("return_status", "")) or "line search failed"
+
+
+class IpoptSolver(_Backend):
+    """IPOPT on the square system ``r(x, p) = 0`` (no objective), through CasADi's ``nlpsol`` rootfinder."""
+
+    name = "ipopt"
+
+    def _build(self, problem: StaticsProblem):
+        opts = {
+            "nlpsol": "ipopt",
+            "error_on_fail": False,
+            "nlpsol_options": {
+                "ipopt.tol": self.tolerance * 1e-2,
+                "ipopt.constr_viol_tol": self.tolerance * 1e-2,
+                "ipopt.max_iter": self.max_iterations,
+                "ipopt.print_level": 0,
+                "ipopt.sb": "yes",
+                "print_time": False,
+            },
+        }
+        return ca.rootfinder(f"ipopt_{problem.residual.name()}", "nlpsol", problem.residual, opts)
+
+    def _run(self, problem, x0, p):
+        solver = self._solver_for(problem)
+        x = solver(x0, p).full().ravel()
+        stats = solver.stats()
+        inner = stats.get("nlpsol", {}) or {}
+        return x, int(inner.get("iter_count", 0)), str(inner.get("return_status", stats.get("return_status", "")))
+
+
+class LeastSquaresSolver(_Backend):
+    """Levenberg-Marquardt on ``0.5 |r|^2`` with the exact Jacobian (Nielsen's damping update)."""
+
+    name = "least_squares"
+
+    def _run(self, problem, x0, p):
+        x = np.array(x0, dtype=float)
+        jac, r = problem.residual_jacobian(x, p)
+        jac, r = jac.full(), r.full().ravel()
+        damping, nu = None, 2.0
+        cost = 0.5 * r @ r
+        for iteration in range(1, self.max_iterations + 1):
+            if not np.all(np.isfinite(r)) or not np.all(np.isfinite(jac)):
+                return x, iteration, "non-finite residual or Jacobian"
+            if np.max(np.abs(r), initial=0.0) <= self.tolerance * 1e-2:
+                return x, iteration - 1, "converged"
+            jtj = jac.T @ jac
+            grad = jac.T @ r
+            if damping is None:
+                damping = 1e-6 * max(np.max(np.diag(jtj)), 1e-300)
+            try:
+                step = -np.linalg.solve(jtj + damping * np.diag(np.maximum(np.diag(jtj), 1e-12)), grad)
+            except np.linalg.LinAlgError:
+                damping *= 10.0
+                continue
+            x_trial = x + step
+            jac_trial, r_trial = problem.residual_jacobian(x_trial, p)
+            r_trial = r_trial.full().ravel()
+            cost_trial = 0.5 * r_trial @ r_trial
+            predicted = -(grad @ step + 0.5 * step @ (jtj @ step))
+            gain = (cost - cost_trial) / predicted if predicted > 0 else -1.0
+            if np.isfinite(cost_trial) and gain > 0:
+                x, r, jac, cost = x_trial, r_trial, jac_trial.full(), cost_trial
+                damping *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+                nu = 2.0
+            else:
+                damping *= nu
+                nu *= 2.0
+                if damping > 1e30:
+                    return x, iteration, "damping exploded (no descent)"
+        return x, self.max_iterations, "max_iterations"
+
+
+BACKENDS = {"newton": NewtonSolver, "ipopt": IpoptSolver, "least_squares": LeastSquaresSolver}
+
+
+class SolverChain:
+    """The primary back-end, then each fallback in turn until one succeeds.
+
+    ``solve`` never raises on non-convergence: the result says ``success=False`` with every attempt.
+    """
+
+    def __init__(self, options: SolverOptions | None = None):
+        self.options = options or SolverOptions()
+        names = [self.options.method] + [m for m in self.options.fallback if m != self.options.method]
+        self.backends = [BACKENDS[name](self.options.tolerance, self.options.max_iterations) for name in names]
+
+    @property
+    def tolerance(self) -> float:
+        """Residual tolerance for success."""
+        return self.options.tolerance
+
+    def solve(
+        self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray, primary_only: bool = False
+    ) -> EquilibriumSolution:
+        """Solve ``r(x, p) = 0`` from ``x0``; with ``primary_only`` no fallback is tried."""
+        attempts = []
+        best_x, best = None, None
+        backends = self.backends[:1] if primary_only else self.backends
+        for backend in backends:
+            x, attempt = backend.attempt(problem, x0, p)
+            attempts.append(attempt)
+            if best is None or attempt.residual_norm < best.residual_norm:
+                best_x, best = x, attempt
+            if attempt.success:
+                break
+        return _solution(best_x, best, tuple(attempts))
+
+
+def _solution(x: np.ndarray, best: Attempt, attempts: tuple[Attempt, ...]) -> EquilibriumSolution:
+    if best.success:
+        status, message = SolveStatus.CONVERGED, f"converged ({best.method}: {best.message})"
+    elif not np.isfinite(best.residual_norm):
+        status, message = SolveStatus.NUMERICAL_ERROR, "non-finite values at every attempt"
+    else:
+        status = SolveStatus.MAX_ITER if "max_iter" in best.message else SolveStatus.NOT_CONVERGED
+        tried = ", ".join(f"{a.method}: {a.message} (residual {a.residual_norm:.2e})" for a in attempts)
+        message = f"not converged; {tried}"
+    return EquilibriumSolution(
+        success=best.success,
+        status=status,
+        message=message,
+        x=np.asarray(x, dtype=float),
+        residual_norm=best.residual_norm,
+        iterations=sum(a.iterations for a in attempts),
+        solve_time_s=sum(a.solve_time_s for a in attempts),
+        method=best.method,
+        attempts=attempts,
+    )
