@@ -131,7 +131,9 @@ class StaticsProblem:
     * ``tip_pose_jacobian(x) -> (pose, J_pose)``: ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian;
     * ``rod_lengths(x) -> ell`` (n_b, n) [m] per rod and subsegment;
     * ``tendon_piece_tensions(x, p) -> t`` (n_tendons, n) [N] (zero past the end disk);
-    * ``rod_forces(x, p) -> f`` (n_b, d) [N] (``rod_axial``; zeros otherwise).
+    * ``rod_forces(x, p) -> f`` (n_b, d) [N] (``rod_axial``; zeros otherwise);
+    * ``backbone_curves(x) -> (backbone, rods)``: points [m] along the backbone (3, 8 n + 1) and the rods
+      (3 n_b, 8 n + 1), base frame, for drawing.
     """
 
     robot: Robot
@@ -152,6 +154,7 @@ class StaticsProblem:
     rod_lengths: ca.Function
     tendon_piece_tensions: ca.Function
     rod_forces: ca.Function
+    backbone_curves: ca.Function
     build_time_s: float
     locked_subsegments: np.ndarray = field(repr=False)
 
@@ -238,6 +241,27 @@ def _parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayou
         slices[name] = slice(offset, offset + size)
         offset += size
     return ParameterLayout(slices=slices, size=offset)
+
+
+CURVE_POINTS_PER_SUBSEGMENT = 8
+
+
+def _backbone_curves(robot: Robot, q: ca.SX, rot: list, pos: list) -> ca.Function:
+    """Points along the backbone and the rods (the same arc kinematics), for plots."""
+    k = CURVE_POINTS_PER_SUBSEGMENT
+    rod_local = []
+    if robot.rods is not None:
+        rod_local = [ca.DM([robot.rods.radius * math.cos(a), robot.rods.radius * math.sin(a), 0.0]) for a in robot.rods.angles]
+    backbone, rods = [pos[0]], [ca.vertcat(*rod_local) if rod_local else ca.SX.zeros(0)]
+    for j in range(robot.n_disks):
+        for m in range(1, k + 1):
+            r_s, p_s = arc_transform(q[:, j], m * robot.subsegment_length / k)
+            rotation, origin = ca.mtimes(rot[j], r_s), pos[j] + ca.mtimes(rot[j], p_s)
+            backbone.append(origin)
+            rods.append(ca.vertcat(*[origin + ca.mtimes(rotation, c) for c in rod_local]) if rod_local else ca.SX.zeros(0))
+    return ca.Function(
+        "backbone_curves", [ca.vec(q)], [ca.horzcat(*backbone), ca.horzcat(*rods)], ["q"], ["backbone", "rods"]
+    )
 
 
 def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
@@ -470,6 +494,7 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
         "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]
     )
     rod_forces = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
+    backbone_curves = _backbone_curves(robot, q, rot, pos)
 
     x_scale = np.concatenate([np.full(3 * n, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
     return StaticsProblem(
@@ -491,6 +516,7 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
         rod_lengths=rod_lengths,
         tendon_piece_tensions=tendon_piece_tensions,
         rod_forces=rod_forces,
+        backbone_curves=backbone_curves,
         build_time_s=time.perf_counter() - start,
         locked_subsegments=locked_sub,
     )

@@ -1,0 +1,111 @@
+"""Tip compliance by the implicit-function theorem, and the compliance manipulability index (MODEL.md 7).
+
+At a solved step ``r(x, p) = 0`` with tensions, friction directions and locked lengths held, a tip wrench
+``w = (f, l)`` (base frame, at the centre of disk n; it is the disk-n entry of the ``wrenches`` parameter)
+moves the equilibrium by
+
+    dx/dw = -(dr/dx)^{-1} dr/dw
+
+and the tip by ``dp = (dO_n/dx) dx`` and ``[dtheta]x = dQ_n Q_n^T`` (rotation vector, base frame). The 6x6
+compliance ``C = d(dp, dtheta)/dw`` has rows ``(dp [m], dtheta [rad])`` and columns ``(force [N],
+moment [N m])``. ``CMI = prod(singular values of C[0:3, 0:3])`` [m/N] (Khadem et al., IROS 2018, as used by
+Rao et al. 2023 section VI). Derivatives are exact (CasADi), not finite differences.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tdcr_nlp.analysis.sequence import StepResult
+
+NEAR_SINGULAR_CONDITION = 1e12
+
+
+@dataclass(frozen=True)
+class ComplianceResult:
+    """Tip compliance of one equilibrium.
+
+    Attributes
+    ----------
+    matrix : ndarray, shape (6, 6)
+        Rows (dp [m], dtheta [rad]), columns (force [N], moment [N m]), base frame.
+    singular_values : ndarray, shape (3,)
+        Of the translational block ``matrix[:3, :3]`` [m/N].
+    cmi : float
+        Product of ``singular_values`` (the ellipsoid volume measure; m/N as in MODEL.md).
+    jacobian_condition : float
+        2-norm condition number of the equilibrium Jacobian ``dr/dx`` in scaled unknowns
+        (curvatures times L, internal moments over E I_total / L).
+    near_singular : bool
+        ``jacobian_condition > 1e12``: the matrix then means little.
+    """
+
+    matrix: np.ndarray
+    singular_values: np.ndarray
+    cmi: float
+    jacobian_condition: float
+    near_singular: bool
+
+    @property
+    def translational(self) -> np.ndarray:
+        """``C[0:3, 0:3]`` [m/N]."""
+        return self.matrix[:3, :3]
+
+    @property
+    def rotational(self) -> np.ndarray:
+        """``C[3:6, 3:6]`` [rad/(N m)]."""
+        return self.matrix[3:, 3:]
+
+    @property
+    def coupling(self) -> np.ndarray:
+        """``C[0:3, 3:6]`` [m/(N m)] (translation per moment)."""
+        return self.matrix[:3, 3:]
+
+
+def _vee(skew_matrix: np.ndarray) -> np.ndarray:
+    return np.array([skew_matrix[2, 1] - skew_matrix[1, 2], skew_matrix[0, 2] - skew_matrix[2, 0], skew_matrix[1, 0] - skew_matrix[0, 1]]) / 2.0
+
+
+def compliance(step: StepResult) -> ComplianceResult:
+    """The exact 6x6 tip compliance of a solved step (see the module docstring)."""
+    problem, x, p = step.problem, step.x, step.parameters
+    n = problem.robot.n_disks
+    jac = problem.residual_jacobian(x, p)[0].full()
+    param_jac = problem.residual_parameter_jacobian(x, p).full()
+    wrench_slice = problem.layout.slices["wrenches"]
+    tip_columns = np.arange(wrench_slice.start + 6 * (n - 1), wrench_slice.start + 6 * n)
+    dr_dw = param_jac[:, tip_columns]
+    dx_dw = -np.linalg.solve(jac, dr_dw)
+    pose, pose_jac = problem.tip_pose_jacobian(x)
+    pose, pose_jac = pose.full().ravel(), pose_jac.full()
+    dpose_dw = pose_jac @ dx_dw
+    rotation = pose[3:].reshape(3, 3, order="F")
+    matrix = np.zeros((6, 6))
+    matrix[:3] = dpose_dw[:3]
+    for column in range(6):
+        d_rotation = dpose_dw[3:, column].reshape(3, 3, order="F")
+        matrix[3:, column] = _vee(d_rotation @ rotation.T)
+    singular = np.linalg.svd(matrix[:3, :3], compute_uv=False)
+    condition = float(np.linalg.cond(jac * problem.x_scale[None, :]))
+    return ComplianceResult(
+        matrix=matrix,
+        singular_values=singular,
+        cmi=float(np.prod(singular)),
+        jacobian_condition=condition,
+        near_singular=bool(not np.isfinite(condition) or condition > NEAR_SINGULAR_CONDITION),
+    )
+
+
+def compliance_record(step: StepResult) -> dict:
+    """``compliance`` entry of result.json: ``matrix``, ``cmi`` and diagnostics."""
+    result = compliance(step)
+    return {
+        "matrix": result.matrix.tolist(),
+        "cmi": result.cmi,
+        "singular_values_m_N": result.singular_values.tolist(),
+        "jacobian_condition": result.jacobian_condition,
+        "near_singular": result.near_singular,
+        "step": int(step.index),
+    }

@@ -1,0 +1,128 @@
+"""Command line: ``tdcr-nlp solve SCENARIO --out DIR`` and ``tdcr-nlp validate SCENARIO...`` (layer 5).
+
+Exit codes (SCENARIO.md): 0 every step converged; 1 a step did not converge (the result file is still
+written, that step marked failed); 2 invalid input (nothing solved or written; every problem printed, one
+per line, with key path, expectation and what was found).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from tdcr_nlp.errors import ScenarioError
+
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID = 0, 1, 2
+
+
+def _summary_line(step) -> str:
+    tip = step.tip_position * 1e3
+    status = "ok    " if step.success else "FAILED"
+    stable = "stable" if step.stability.stable else "UNSTABLE"
+    return (
+        f"step {step.index} {status} locked={list(step.locked)} tip=({tip[0]:7.2f}, {tip[1]:7.2f}, {tip[2]:7.2f}) mm "
+        f"residual={step.residual_norm:.1e} iterations={step.iterations} time={step.solve_time_s * 1e3:.1f} ms "
+        f"{stable} [{step.method}]"
+    )
+
+
+def _settings(scenario) -> dict:
+    return {
+        "locking": scenario.model.locking,
+        "rod_points": scenario.model.rod_points,
+        "solver": {
+            "method": scenario.solver.method,
+            "tolerance": scenario.solver.tolerance,
+            "max_iterations": scenario.solver.max_iterations,
+            "fallback": list(scenario.solver.fallback),
+        },
+        "residual_norm_units": "dimensionless: moment rows / (E I_total / L), length rows / L",
+    }
+
+
+def solve_command(args: argparse.Namespace) -> int:
+    """Validate, solve and write ``result.json`` (and figures) for one scenario."""
+    from tdcr_nlp.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as error:
+        print(str(error), file=sys.stderr)
+        return EXIT_INVALID
+
+    from tdcr_nlp.analysis.compliance import compliance_record
+    from tdcr_nlp.analysis.sequence import SequenceRunner
+    from tdcr_nlp.results_io import result_document, write_json
+
+    runner = SequenceRunner(scenario.robot, scenario.model, scenario.solver)
+    result = runner.run(scenario.steps, scenario.environment)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.quiet:
+        print(f"{scenario.name}: {len(scenario.steps)} steps, {scenario.model.locking}, build {result.build_time_s:.2f} s")
+        print("rest   " + _summary_line(result.rest)[7:])
+        for step in result.steps:
+            print(_summary_line(step))
+            if not step.success:
+                print(f"       {step.message}")
+    complete = result.success and len(result.steps) == len(scenario.steps)
+    compliance = None
+    if scenario.compliance and complete:
+        compliance = compliance_record(result.final)
+        if not args.quiet:
+            print(f"compliance: CMI {compliance['cmi']:.4g} m/N")
+    document = result_document(scenario.name, result, [s.locked for s in scenario.steps], _settings(scenario), compliance)
+    write_json(out / "result.json", document)
+    if not args.no_plots:
+        from tdcr_nlp.plotting import plot_step
+
+        for step in result.steps:
+            plot_step(step, out / f"shape_step{step.index}.png", title=scenario.name)
+    if not args.quiet:
+        print(f"wrote {out / 'result.json'}")
+    return EXIT_OK if complete else EXIT_NOT_CONVERGED
+
+
+def validate_command(args: argparse.Namespace) -> int:
+    """Validate scenario files only; exit 2 if any is invalid."""
+    from tdcr_nlp.scenario import load_scenario
+
+    status = EXIT_OK
+    for path in args.scenarios:
+        try:
+            scenario = load_scenario(path)
+            print(f"{path}: ok ({scenario.name}, {len(scenario.steps)} steps)")
+        except ScenarioError as error:
+            print(str(error), file=sys.stderr)
+            status = EXIT_INVALID
+    return status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``tdcr-nlp``."""
+    parser = argparse.ArgumentParser(prog="tdcr-nlp", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    solve = sub.add_parser("solve", help="solve a scenario's sequence and write DIR/result.json")
+    solve.add_argument("scenario", help="scenario YAML file")
+    solve.add_argument("--out", required=True, help="output directory")
+    solve.add_argument("--no-plots", action="store_true", help="skip the shape figures")
+    solve.add_argument("--quiet", action="store_true", help="no summary on stdout")
+    solve.set_defaults(handler=solve_command)
+    validate = sub.add_parser("validate", help="check scenario files without solving")
+    validate.add_argument("scenarios", nargs="+")
+    validate.set_defaults(handler=validate_command)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``tdcr-nlp`` console script."""
+    np.set_printoptions(precision=4)
+    args = build_parser().parse_args(argv)
+    return int(args.handler(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

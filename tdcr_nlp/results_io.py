@@ -1,0 +1,109 @@
+"""Result files: ``result.json`` exactly as SCENARIO.md specifies, plus documented extra keys (layer 5).
+
+Contract keys per step: ``success``, ``locked``, ``disk_frames`` (n+1 4x4 frames, base first, metres),
+``tip_position_m``, ``residual_norm``, ``iterations``, ``solve_time_s``; top-level ``name``, ``steps`` and,
+when asked for, ``compliance`` (``matrix`` 6x6, ``cmi``). Extra keys carry their units in their names.
+A step after a failed one is listed with ``solved: false`` and no frames. Files are written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp import __version__
+from tdcr_nlp.analysis.sequence import SequenceResult, StepResult
+
+
+def _step_record(step: StepResult) -> dict[str, Any]:
+    return {
+        "success": bool(step.success),
+        "solved": True,
+        "label": step.label,
+        "locked": [int(d) for d in step.locked],
+        "disk_frames": step.disk_frames.tolist(),
+        "tip_position_m": step.tip_position.tolist(),
+        "residual_norm": float(step.residual_norm),
+        "iterations": int(step.iterations),
+        "solve_time_s": float(step.solve_time_s),
+        "message": step.message,
+        "method": step.method,
+        "continuation_substeps": int(step.substeps),
+        "stable": bool(step.stability.stable),
+        "min_stiffness_eigenvalue": float(step.stability.min_real_eigenvalue),
+        "tensions_N": step.tensions.tolist(),
+        "friction_direction": ["pull" if d > 0 else "release" for d in step.friction_direction],
+        "curvatures_1_m": step.curvatures.tolist(),
+        "locked_portions": [list(pq) for pq in step.portions],
+        "internal_moments_Nm": step.internal_moments.tolist(),
+        "locked_lengths_m": step.locked_lengths.tolist(),
+        "rod_lengths_m": step.rod_lengths.tolist(),
+        "rod_forces_N": step.rod_forces.tolist(),
+        "tendon_piece_tensions_N": step.tendon_tensions.tolist(),
+    }
+
+
+def result_document(
+    name: str,
+    result: SequenceResult,
+    requested_steps: list[tuple[int, ...]],
+    settings: dict[str, Any],
+    compliance: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The JSON document of a solved sequence.
+
+    Parameters
+    ----------
+    name : scenario name
+    result : the solved sequence
+    requested_steps : engaged locks of every requested step (unsolved ones are listed as such)
+    settings : model and solver settings, echoed under ``settings``
+    compliance : ``{"matrix": 6x6 list, "cmi": float, ...}`` or None
+    """
+    steps = [_step_record(s) for s in result.steps]
+    for index in range(len(result.steps), len(requested_steps)):
+        steps.append(
+            {
+                "success": False,
+                "solved": False,
+                "locked": [int(d) for d in requested_steps[index]],
+                "disk_frames": None,
+                "tip_position_m": None,
+                "residual_norm": None,
+                "iterations": 0,
+                "solve_time_s": 0.0,
+                "message": "not solved: an earlier step failed",
+            }
+        )
+    if not result.rest.success and not result.steps:
+        steps = [dict(s, message="not solved: the rest state failed") for s in steps]
+    document: dict[str, Any] = {
+        "name": name,
+        "success": bool(result.success and len(result.steps) == len(requested_steps)),
+        "steps": steps,
+        "rest_state": _step_record(result.rest),
+        "build_time_s": float(result.build_time_s),
+        "settings": settings,
+        "versions": {"tdcr_nlp": __version__, "casadi": ca.__version__, "numpy": np.__version__},
+    }
+    if compliance is not None:
+        document["compliance"] = compliance
+    return document
+
+
+def write_json(path: str | os.PathLike, document: dict[str, Any]) -> Path:
+    """Write ``document`` to ``path`` atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
+    with os.fdopen(fd, "w") as handle:
+        json.dump(document, handle, indent=1, allow_nan=True)
+        handle.write("\n")
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,122 @@
+"""Shared factories for the tdcr_nlp tests (no fixtures here: plain cached functions).
+
+Problem builds take about a second each, so everything expensive is cached for the whole test session:
+``build_statics_problem`` is itself an ``lru_cache`` keyed on (robot, options, engaged), and the robots made
+here are equal frozen dataclasses, so every test module shares the same built problems. Sequences are cached
+by their (hashable) description.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+from tdcr_nlp.analysis.sequence import SequenceResult, run_sequence
+from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem
+from tdcr_nlp.robot import Robot, seed_robot
+from tdcr_nlp.solve.backends import SolverChain, SolverOptions
+from tdcr_nlp.solve.results import EquilibriumSolution
+
+FORMULATIONS = ("internal_moment", "rod_axial")
+GRAVITY = (0.0, 0.0, -9.81)
+NO_GRAVITY = (0.0, 0.0, 0.0)
+
+# Tensions of the seed's case 1 [N]: 300 g / 50 g / 50 g and 50 g / 250 g / 50 g hanging weights (50 g pretension).
+TAU1 = (2.94, 0.49, 0.49)
+TAU2 = (0.49, 2.45, 0.49)
+TAU3 = (0.49, 0.49, 2.45)
+
+
+@lru_cache(maxsize=None)
+def robot(
+    n_disks: int = 16,
+    lock_disks: tuple[int, ...] = (0, 4, 8, 12, 16),
+    disk_mass: float = 0.2e-3,
+    friction_coefficient: float = 0.0,
+) -> Robot:
+    """The seed robot (MODEL.md section 8 defaults) with every lock disk the tests need."""
+    return seed_robot(
+        n_disks=n_disks, lock_disks=lock_disks, disk_mass=disk_mass, friction_coefficient=friction_coefficient
+    )
+
+
+def problem(
+    locking: str = "internal_moment", engaged: tuple[int, ...] = (), robot_: Robot | None = None
+) -> StaticsProblem:
+    """The (session-cached) statics problem of a robot, locking formulation and engaged-lock set."""
+    return build_statics_problem(robot() if robot_ is None else robot_, ModelOptions(locking=locking), engaged)
+
+
+def solve(
+    prob: StaticsProblem,
+    p: np.ndarray,
+    x0: np.ndarray | None = None,
+    method: str = "newton",
+    fallback: tuple[str, ...] = (),
+    **options,
+) -> EquilibriumSolution:
+    """One direct solve with a single back-end (no continuation)."""
+    chain = SolverChain(SolverOptions(method=method, fallback=fallback, **options))
+    return chain.solve(prob, np.zeros(prob.n_x) if x0 is None else np.asarray(x0, float), p)
+
+
+def straight_portion_lengths(prob: StaticsProblem) -> np.ndarray:
+    """Rod lengths [m] of each locked portion of ``prob`` at the straight state, shape (d, n_b)."""
+    sub = prob.rod_lengths_per_subsegment(np.zeros(prob.n_x))
+    return np.array([sub[a:b].sum(axis=0) for a, b in prob.portions]).reshape(len(prob.portions), -1)
+
+
+@lru_cache(maxsize=None)
+def sequence(
+    steps: tuple[Step, ...],
+    locking: str = "internal_moment",
+    gravity: tuple[float, float, float] = NO_GRAVITY,
+    robot_: Robot | None = None,
+) -> SequenceResult:
+    """A solved sequence (session-cached; Step, Robot and the tuples are hashable)."""
+    return run_sequence(
+        robot() if robot_ is None else robot_, steps, Environment(gravity), ModelOptions(locking=locking)
+    )
+
+
+def case1(locking: str, gravity=GRAVITY) -> SequenceResult:
+    """MODEL.md section 8, case 1: locks {0, 8}: ({0}, tau1), ({0, 8}, tau2)."""
+    return sequence((Step((0,), TAU1), Step((0, 8), TAU2)), locking, gravity)
+
+
+def case3(locking: str, gravity=GRAVITY) -> SequenceResult:
+    """MODEL.md section 8, case 3: locks {0, 4, 12}: ({0}, tau1), ({0, 4}, tau2), ({0, 4, 12}, tau3)."""
+    return sequence((Step((0,), TAU1), Step((0, 4), TAU2), Step((0, 4, 12), TAU3)), locking, gravity)
+
+
+# ------------------------------------------------------------------------------------------ geometry
+def rot_z(angle: float) -> np.ndarray:
+    """3x3 rotation about z by ``angle`` [rad]."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def homogeneous_rot_z(angle: float) -> np.ndarray:
+    """4x4 homogeneous rotation about z by ``angle`` [rad]."""
+    t = np.eye(4)
+    t[:3, :3] = rot_z(angle)
+    return t
+
+
+def tip_bending_angle(frames: np.ndarray) -> float:
+    """Angle [rad] between the tip frame's z axis and the base z axis."""
+    return float(np.arccos(np.clip(frames[-1, 2, 2], -1.0, 1.0)))
+
+
+def rotate_frames(frames: np.ndarray, angle: float) -> np.ndarray:
+    """Every disk frame of a configuration rotated rigidly by ``angle`` about the base z axis.
+
+    A rigid rotation ``Rz`` maps the hole at local angle ``psi`` of each disk to the hole at ``psi + angle``
+    of the rotated disk, so the rotated disk frames are ``Rz T_j Rz^T`` (origin ``Rz O_j``, orientation
+    ``Rz Q_j Rz^T``); the base frame stays the identity.
+    """
+    h = homogeneous_rot_z(angle)
+    return np.einsum("ab,jbc,cd->jad", h, frames, h.T)
