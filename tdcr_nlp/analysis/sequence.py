@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tdcr_nlp.loading import PULL, RELEASE, Environment, LoadCase, Step, wrench_array
-from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem
+from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_core, build_statics_problem
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverChain, SolverOptions
 from tdcr_nlp.solve.results import EquilibriumSolution
@@ -331,10 +331,10 @@ class SequenceRunner:
         self.build_time_s = 0.0
 
     def problem(self, engaged: tuple[int, ...]) -> StaticsProblem:
-        """The (cached) problem of a lock layout; first-build time is accumulated in ``build_time_s``."""
-        before = build_statics_problem.cache_info().misses
+        """The (cached) problem of a lock layout; symbolic build time is accumulated in ``build_time_s``."""
+        before = build_core.cache_info().misses
         problem = build_statics_problem(self.robot, self.model, tuple(sorted(set(engaged))))
-        if build_statics_problem.cache_info().misses > before:
+        if build_core.cache_info().misses > before:
             self.build_time_s += problem.build_time_s
         return problem
 

@@ -1,4 +1,4 @@
-"""The locked-TDCR static equilibrium as named CasADi Functions, built once per robot and lock layout.
+"""The locked-TDCR static equilibrium as named CasADi Functions, built once per robot and portion count.
 
 Equations (MODEL.md sections 2-5; seed paper Rao et al. 2023, eqs. 4-16; routing and tendon forces of
 Rao et al. 2021, Front. Robot. AI 7:223):
@@ -34,6 +34,12 @@ Locking (MODEL.md section 5), rod lengths by ``w`` chords per subsegment,
 * ``rod_axial``: locked rod ``k`` of portion ``(p, q)`` carries ``f = E A_b (ell - ell*) / ell*`` and acts
   on disks ``p..q`` like a frictionless tendon anchored at both ends.
 
+The lock layout is a parameter too: portion membership masks ``m_i,j`` (subsegment ``j`` in portion ``i``)
+and clamp flags ``c_j`` (disk ``j`` carries an engaged lock) select where the internal moments act, which rod
+lengths are constrained and where rod forces act in full. One symbolic build therefore serves every lock
+layout with the same number of portions; :func:`build_statics_problem` returns a cheap view of it with the
+layout's masks filled in.
+
 Scaling: moment rows are divided by ``M_s = E I_total / L``, length rows by ``L``; the residual is
 dimensionless. A ``residual_offset`` parameter (subtracted from the scaled residual) lets the sequence runner
 fade an action continuously (a released portion's action, a layout change) without a rebuild.
@@ -45,7 +51,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import casadi as ca
@@ -114,12 +120,44 @@ class ParameterLayout:
         return out
 
 
+FUNCTION_NAMES = (
+    "residual",
+    "residual_jacobian",
+    "residual_parameter_jacobian",
+    "residual_parameter_direction",
+    "disk_frames",
+    "tip_pose_jacobian",
+    "rod_lengths",
+    "tendon_piece_tensions",
+    "rod_forces",
+    "backbone_curves",
+)
+
+
+@dataclass(frozen=True, eq=False)
+class StaticsCore:
+    """The symbolic equilibrium of one robot geometry, model setting and number of locked portions.
+
+    Built once (cached); every lock layout with ``n_portions`` portions is a parameter setting of it.
+    """
+
+    n_x: int
+    n_portions: int
+    n_moment_components: int
+    layout: "ParameterLayout"
+    x_scale: np.ndarray
+    moment_scale: float
+    functions: dict
+    build_time_s: float
+
+
 @dataclass(frozen=True, eq=False)
 class StaticsProblem:
     """The equilibrium of one robot, model setting and engaged-lock set, as named CasADi Functions.
 
     Unknowns ``x`` (size ``n_x``): ``q_1..q_n`` (3 each, [1/m]) then the internal moments of the locked
-    portions (2 each, 3 for ``internal_moment_paper``, [N m]). Parameters ``p``: see ``layout``.
+    portions (2 each, 3 for ``internal_moment_paper``, [N m]). Parameters ``p``: see ``layout``; the layout
+    blocks (``portion_masks``, ``clamped``) are filled by :meth:`parameters` from ``engaged``.
 
     Functions (all named, inputs ``x``/``p``):
 
@@ -129,10 +167,10 @@ class StaticsProblem:
     * ``residual_parameter_direction(x, p, dp) -> dr``;
     * ``disk_frames(x) -> T`` (4, 4 (n+1)), ``T_base_disk`` side by side, base first;
     * ``tip_pose_jacobian(x) -> (pose, J_pose)``: ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian;
-    * ``rod_lengths(x) -> ell`` (n_b, n) [m] per rod and subsegment;
+    * ``rod_lengths(q) -> ell`` (n_b, n) [m] per rod and subsegment;
     * ``tendon_piece_tensions(x, p) -> t`` (n_tendons, n) [N] (zero past the end disk);
     * ``rod_forces(x, p) -> f`` (n_b, d) [N] (``rod_axial``; zeros otherwise);
-    * ``backbone_curves(x) -> (backbone, rods)``: points [m] along the backbone (3, 8 n + 1) and the rods
+    * ``backbone_curves(q) -> (backbone, rods)``: points [m] along the backbone (3, 8 n + 1) and the rods
       (3 n_b, 8 n + 1), base frame, for drawing.
     """
 
@@ -140,23 +178,45 @@ class StaticsProblem:
     options: ModelOptions
     engaged: tuple[int, ...]
     portions: tuple[tuple[int, int], ...]
-    n_x: int
-    n_moment_components: int
-    layout: ParameterLayout
-    x_scale: np.ndarray
-    moment_scale: float
-    residual: ca.Function
-    residual_jacobian: ca.Function
-    residual_parameter_jacobian: ca.Function
-    residual_parameter_direction: ca.Function
-    disk_frames: ca.Function
-    tip_pose_jacobian: ca.Function
-    rod_lengths: ca.Function
-    tendon_piece_tensions: ca.Function
-    rod_forces: ca.Function
-    backbone_curves: ca.Function
-    build_time_s: float
+    core: StaticsCore = field(repr=False)
+    portion_masks: np.ndarray = field(repr=False)
+    clamped: np.ndarray = field(repr=False)
     locked_subsegments: np.ndarray = field(repr=False)
+
+    def __getattr__(self, name: str):
+        if name in FUNCTION_NAMES:
+            return self.core.functions[name]
+        raise AttributeError(name)
+
+    @property
+    def n_x(self) -> int:
+        """Number of unknowns."""
+        return self.core.n_x
+
+    @property
+    def n_moment_components(self) -> int:
+        """Internal-moment components per portion (0 for ``rod_axial``)."""
+        return self.core.n_moment_components
+
+    @property
+    def layout(self) -> "ParameterLayout":
+        """Named slices of the parameter vector."""
+        return self.core.layout
+
+    @property
+    def x_scale(self) -> np.ndarray:
+        """Scale of each unknown: ``1/L`` for curvatures, ``E I_total / L`` for moments."""
+        return self.core.x_scale
+
+    @property
+    def moment_scale(self) -> float:
+        """``E I_total / L`` [N m], the divisor of the moment rows."""
+        return self.core.moment_scale
+
+    @property
+    def build_time_s(self) -> float:
+        """Time [s] the symbolic build took (once per core)."""
+        return self.core.build_time_s
 
     @property
     def n_q(self) -> int:
@@ -201,6 +261,8 @@ class StaticsProblem:
             disk_masses=robot.disk_masses if disk_masses is None else disk_masses,
             locked_lengths=np.zeros(len(self.portions) * robot.n_rods) if locked_lengths is None else locked_lengths,
             youngs_modulus=robot.youngs_modulus if youngs_modulus is None else youngs_modulus,
+            portion_masks=self.portion_masks,
+            clamped=self.clamped,
             residual_offset=np.zeros(self.n_x) if residual_offset is None else residual_offset,
         )
 
@@ -234,6 +296,8 @@ def _parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayou
         ("wrenches", 6 * robot.n_disks),
         ("locked_lengths", n_portions * robot.n_rods),
         ("youngs_modulus", 1),
+        ("portion_masks", n_portions * robot.n_disks),
+        ("clamped", robot.n_disks + 1),
         ("residual_offset", n_x),
     ]
     slices, offset = {}, 0
@@ -268,38 +332,23 @@ def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
     return force - ca.dot(axis, force) * axis
 
 
-@lru_cache(maxsize=64)
-def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[int, ...]) -> StaticsProblem:
-    """Build (once, cached) the equilibrium Functions for ``robot`` with locks ``engaged`` in place.
+def geometry_key(robot: Robot) -> Robot:
+    """The robot without what only enters as parameters (masses, lock positions): the build cache key."""
+    return replace(robot, disk_mass=0.0, lock_disks=(), lock_mass=0.0, disk_masses_override=None)
 
-    Parameters
-    ----------
-    robot : Robot
-    options : ModelOptions
-    engaged : tuple of int
-        Engaged lock disks ``D``; consecutive pairs are the locked portions.
+
+@lru_cache(maxsize=32)
+def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
+    """Build the symbolic equilibrium for ``n_portions`` locked portions (see the module docstring).
+
+    ``robot`` should be a :func:`geometry_key` (masses and lock positions are parameters).
     """
     start = time.perf_counter()
-    engaged = tuple(sorted(set(engaged)))
-    for lock in engaged:
-        if lock not in robot.lock_disks:
-            raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
-    portions = locked_portions(engaged)
     n = robot.n_disks
     n_rods = robot.n_rods
-    if portions and n_rods == 0:
-        raise ModelError("a locked portion needs passive rods")
     locking = options.locking
     paper = locking == "internal_moment_paper"
-    if paper and portions and n_rods != 3:
-        raise ModelError("internal_moment_paper is square only for exactly three rods")
-    if locking == "internal_moment" and portions:
-        angles = np.array(robot.rods.angles)
-        directions = np.column_stack([np.cos(angles), np.sin(angles)])
-        if np.linalg.matrix_rank(directions, tol=1e-9) < 2:
-            raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")
     n_m = 0 if locking == "rod_axial" else (3 if paper else 2)
-    n_portions = len(portions)
     n_x = 3 * n + n_m * n_portions
     layout = _parameter_layout(robot, n_portions, n_x)
     ell_len = robot.subsegment_length
@@ -322,6 +371,8 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
     disk_masses = block("disk_masses")
     wrenches = ca.reshape(block("wrenches"), 6, n)
     locked_lengths = ca.reshape(block("locked_lengths"), max(n_rods, 1), n_portions) if n_portions else None
+    masks = ca.reshape(block("portion_masks"), n, n_portions) if n_portions else None  # masks[j-1, i]
+    clamped = block("clamped")
     youngs = block("youngs_modulus")
     offset = block("residual_offset")
     shear = youngs / (2.0 * (1.0 + robot.poisson_ratio))
@@ -402,38 +453,31 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
                     points[k].append(p_s + ca.mtimes(r_s, c))
             for k in range(n_rods):
                 rod_length[k, j] = sum(ca.norm_2(points[k][m] - points[k][m - 1]) for m in range(1, w + 1))
+    # portion lengths (n_b, 1) each: sum over member subsegments
+    portion_lengths = [ca.mtimes(rod_length, masks[:, i]) for i in range(n_portions)]
 
-    portion_lengths = [
-        ca.sum2(rod_length[:, pq[0] : pq[1]]) for pq in portions
-    ]  # each (n_b, 1): subsegments p+1..q are columns p..q-1
-
-    # ---- rod-axial forces
+    # ---- rod-axial forces: locked rod pieces act like frictionless tendons anchored at engaged locks
     rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))
-    if locking == "rod_axial" and n_portions:
+    if locking == "rod_axial" and n_portions and n_rods:
         rods = robot.rods
         area = rods.area
-        for i, (pa, pb) in enumerate(portions):
-            for k, angle in enumerate(rods.angles):
+        for k, angle in enumerate(rods.angles):
+            g = [hole(j, angle, rods.radius) for j in range(n + 1)]
+            piece_force = [0] * (n + 1)  # piece j (1..n): axial force of rod k between disks j-1 and j
+            for i in range(n_portions):
                 rest = locked_lengths[k, i]
                 f = youngs * area * (portion_lengths[i][k] - rest) / rest
                 rod_force_out[k, i] = f
-                g = [hole(j, angle, rods.radius) for j in range(pa, pb + 1)]
-                for idx, j in enumerate(range(pa, pb + 1)):
-                    if j == 0:
-                        continue  # loads on the fixed base disk do not enter any balance
-                    force = ca.SX.zeros(3)
-                    if j > pa:
-                        force += f * unit(g[idx - 1] - g[idx])
-                    if j < pb:
-                        force += f * unit(g[idx + 1] - g[idx])
-                    if pa < j < pb:
-                        force = _in_plane(force, axis[j])
-                    apply(j, force, g[idx])
+                for j in range(1, n + 1):
+                    piece_force[j] = piece_force[j] + masks[j - 1, i] * f
+            for j in range(1, n + 1):
+                force = piece_force[j] * unit(g[j - 1] - g[j])
+                if j < n:
+                    force = force + piece_force[j + 1] * unit(g[j + 1] - g[j])
+                force = clamped[j] * force + (1 - clamped[j]) * _in_plane(force, axis[j])
+                apply(j, force, g[j])
 
     # ---- moment balance per subsegment
-    locked_sub = np.full(n, -1, dtype=int)
-    for i, (pa, pb) in enumerate(portions):
-        locked_sub[pa:pb] = i
     residual_rows = []
     suffix_force = ca.SX.zeros(3)
     suffix_moment = ca.SX.zeros(3)
@@ -453,70 +497,104 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
                 factor = factor + i_b / (1.0 - robot.rods.radius * (kx * math.cos(angle) + ky * math.sin(angle)))
         m_el = youngs * factor * ca.vertcat(-ky, kx, 0) + shear * j_total * eps * rel_rot[j - 1][:, 2]
         row = m_el - net[j]
-        portion = locked_sub[j - 1]
-        if portion >= 0 and n_m:
-            m_vec = m_int[:, portion] if paper else ca.vertcat(m_int[:, portion], 0)
-            row = row + ca.mtimes(rel_rot[j - 1], m_vec)
+        for i in range(n_portions if n_m else 0):
+            m_vec = m_int[:, i] if paper else ca.vertcat(m_int[:, i], 0)
+            row = row + masks[j - 1, i] * ca.mtimes(rel_rot[j - 1], m_vec)
         residual_rows.append(row / moment_scale)
     if n_m and n_portions:
         rods = robot.rods
+        cos_b = ca.DM([math.cos(a) for a in rods.angles])
+        sin_b = ca.DM([math.sin(a) for a in rods.angles])
         for i in range(n_portions):
             diff = portion_lengths[i] - locked_lengths[:, i]
             if paper:
                 residual_rows.append(diff / total_length)
             else:
-                cos_b = ca.DM([math.cos(a) for a in rods.angles])
-                sin_b = ca.DM([math.sin(a) for a in rods.angles])
                 residual_rows.append(ca.vertcat(ca.dot(diff, cos_b), ca.dot(diff, sin_b)) / total_length)
     r = ca.vertcat(*residual_rows) - offset
 
     # ---- named Functions
-    residual = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
-    jac = ca.jacobian(r, x)
-    residual_jacobian = ca.Function("residual_jacobian", [x, p], [jac, r], ["x", "p"], ["J", "r"])
-    residual_parameter_jacobian = ca.Function(
+    functions = {}
+    functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
+    functions["residual_jacobian"] = ca.Function(
+        "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
+    )
+    functions["residual_parameter_jacobian"] = ca.Function(
         "residual_parameter_jacobian", [x, p], [ca.jacobian(r, p)], ["x", "p"], ["Jp"]
     )
     dp = ca.SX.sym("dp", layout.size)
-    residual_parameter_direction = ca.Function(
+    functions["residual_parameter_direction"] = ca.Function(
         "residual_parameter_direction", [x, p, dp], [ca.jtimes(r, p, dp)], ["x", "p", "dp"], ["dr"]
     )
     frames = ca.horzcat(
         *[ca.vertcat(ca.horzcat(rot[j], pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
     )
-    disk_frames = ca.Function("disk_frames", [x], [frames], ["x"], ["T_base_disk"])
+    functions["disk_frames"] = ca.Function("disk_frames", [x], [frames], ["x"], ["T_base_disk"])
     tip_pose = ca.vertcat(pos[n], ca.vec(rot[n]))
-    tip_pose_jacobian = ca.Function(
+    functions["tip_pose_jacobian"] = ca.Function(
         "tip_pose_jacobian", [x], [tip_pose, ca.jacobian(tip_pose, x)], ["x"], ["pose", "J_pose"]
     )
-    rod_lengths = ca.Function("rod_lengths", [ca.vec(q)], [rod_length], ["q"], ["ell"])
-    tendon_piece_tensions = ca.Function(
+    functions["rod_lengths"] = ca.Function("rod_lengths", [ca.vec(q)], [rod_length], ["q"], ["ell"])
+    functions["tendon_piece_tensions"] = ca.Function(
         "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]
     )
-    rod_forces = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
-    backbone_curves = _backbone_curves(robot, q, rot, pos)
+    functions["rod_forces"] = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
+    functions["backbone_curves"] = _backbone_curves(robot, q, rot, pos)
 
     x_scale = np.concatenate([np.full(3 * n, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
+    return StaticsCore(
+        n_x=n_x,
+        n_portions=n_portions,
+        n_moment_components=n_m,
+        layout=layout,
+        x_scale=x_scale,
+        moment_scale=moment_scale,
+        functions=functions,
+        build_time_s=time.perf_counter() - start,
+    )
+
+
+@lru_cache(maxsize=256)
+def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[int, ...]) -> StaticsProblem:
+    """The equilibrium Functions for ``robot`` with locks ``engaged`` in place (cached, cheap after the first).
+
+    Parameters
+    ----------
+    robot : Robot
+    options : ModelOptions
+    engaged : tuple of int
+        Engaged lock disks ``D``; consecutive pairs are the locked portions.
+    """
+    engaged = tuple(sorted(set(engaged)))
+    for lock in engaged:
+        if lock not in robot.lock_disks:
+            raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
+    portions = locked_portions(engaged)
+    n = robot.n_disks
+    if portions and robot.n_rods == 0:
+        raise ModelError("a locked portion needs passive rods")
+    if options.locking == "internal_moment_paper" and portions and robot.n_rods != 3:
+        raise ModelError("internal_moment_paper is square only for exactly three rods")
+    if options.locking == "internal_moment" and portions:
+        angles = np.array(robot.rods.angles)
+        directions = np.column_stack([np.cos(angles), np.sin(angles)])
+        if np.linalg.matrix_rank(directions, tol=1e-9) < 2:
+            raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")
+    core = build_core(geometry_key(robot), options, len(portions))
+    masks = np.zeros((len(portions), n))
+    locked_sub = np.full(n, -1, dtype=int)
+    for i, (a, b) in enumerate(portions):
+        masks[i, a:b] = 1.0
+        locked_sub[a:b] = i
+    clamped = np.zeros(n + 1)
+    clamped[list(engaged)] = 1.0
     return StaticsProblem(
         robot=robot,
         options=options,
         engaged=engaged,
         portions=portions,
-        n_x=n_x,
-        n_moment_components=n_m,
-        layout=layout,
-        x_scale=x_scale,
-        moment_scale=moment_scale,
-        residual=residual,
-        residual_jacobian=residual_jacobian,
-        residual_parameter_jacobian=residual_parameter_jacobian,
-        residual_parameter_direction=residual_parameter_direction,
-        disk_frames=disk_frames,
-        tip_pose_jacobian=tip_pose_jacobian,
-        rod_lengths=rod_lengths,
-        tendon_piece_tensions=tendon_piece_tensions,
-        rod_forces=rod_forces,
-        backbone_curves=backbone_curves,
-        build_time_s=time.perf_counter() - start,
+        core=core,
+        portion_masks=masks,
+        clamped=clamped,
         locked_subsegments=locked_sub,
     )

@@ -1,0 +1,582 @@
+"""Scenario files: YAML text in file units -> validated SI domain objects (layer 1 of the pipeline).
+
+This is the only module that knows YAML, degrees and file units (SCENARIO.md). It reads a scenario
+file, checks it against a pydantic schema (``extra="forbid"``: unknown keys are errors), applies the
+cross-field rules and converts the result into :class:`~tdcr_nlp.robot.Robot`,
+:class:`~tdcr_nlp.loading.Step` and friends, with angles in radians and masses in kg.
+
+Every problem is reported at once, as one :class:`~tdcr_nlp.errors.ScenarioError` whose ``problems`` are
+lines of the form ``<dotted key path>: expected <what>; found <what was found>``. Cross-field rules are
+checked only where the fields they need are themselves valid, and the domain constructors (which raise on
+bad values) are only called once no problem was found. Nothing is solved here.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+import re
+import types
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Callable, Union, get_args, get_origin
+
+import numpy as np
+import yaml
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic.fields import FieldInfo
+
+from tdcr_nlp.errors import ModelError, ScenarioError
+from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
+from tdcr_nlp.model.problem import LOCKING_FORMULATIONS, ModelOptions
+from tdcr_nlp.robot import RodSet, Robot, Tendon
+from tdcr_nlp.solve.backends import METHODS, SolverOptions
+
+ROOT = "(root)"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario in SI units (what ``tdcr-nlp solve`` runs).
+
+    Attributes
+    ----------
+    name : str
+        From the file, else the file's stem.
+    robot : Robot
+    environment : Environment
+        Gravity [m/s^2] in the base frame (zeros when the file gives none).
+    model : ModelOptions
+    steps : tuple of Step
+        Tensions [N], friction directions ``+1``/``-1`` (or ``None``), point wrenches [N, N m].
+    compliance : bool
+        Whether the tip compliance at the last step is wanted.
+    solver : SolverOptions
+    source : str
+        File path, or ``"<string>"``.
+    """
+
+    name: str
+    robot: Robot
+    environment: Environment
+    model: ModelOptions
+    steps: tuple[Step, ...]
+    compliance: bool
+    solver: SolverOptions
+    source: str
+
+
+# ----------------------------------------------------------------------------------------- formatting
+def _show(value: Any) -> str:
+    """A found value as the file's author would write it."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict):
+        return "a mapping"
+    if isinstance(value, (list, tuple)):
+        if len(value) <= 8 and not any(isinstance(v, (dict, list, tuple)) for v in value):
+            return "[" + ", ".join(_show(v) for v in value) + "]"
+        return f"a list of {len(value)} items"
+    return repr(value)
+
+
+def _path(loc: tuple) -> str:
+    """``('robot', 'tendons', 1, 'end_disk')`` -> ``robot.tendons[1].end_disk``."""
+    text = ""
+    for part in loc:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text or ROOT
+
+
+class _RuleError(ValueError):
+    """A rule violation: what was expected and, optionally, how to describe what was found."""
+
+    def __init__(self, expected: str, found: str | None = None):
+        super().__init__(expected)
+        self.expected = expected
+        self.found = found
+
+
+def _rule(base: Any, expected: str, ok: Callable[[Any], bool], found: Callable[[Any], str] | None = None) -> Any:
+    """``Annotated`` type: ``base``, then ``ok(value)``, else the problem ``expected <expected>``."""
+
+    def check(value: Any) -> Any:
+        if not ok(value):
+            raise _RuleError(expected, None if found is None else found(value))
+        return value
+
+    return Annotated[base, AfterValidator(check), Field(description=expected)]
+
+
+def _one_of(names: tuple[str, ...]) -> str:
+    return "one of " + ", ".join(repr(n) for n in names)
+
+
+def _count(values: list) -> str:
+    return str(len(values))
+
+
+# --------------------------------------------------------------------------------------- file schema
+Length = _rule(float, "a length > 0 m", lambda v: v > 0)
+Diameter = _rule(float, "a diameter > 0 m", lambda v: v > 0)
+Modulus = _rule(float, "a modulus > 0 Pa", lambda v: v > 0)
+Poisson = _rule(float, "a Poisson ratio in (-1, 0.5)", lambda v: -1.0 < v < 0.5)
+MassKg = _rule(float, "a mass >= 0 kg", lambda v: v >= 0)
+MassG = _rule(float, "a mass >= 0 g", lambda v: v >= 0)
+Friction = _rule(float, "a friction coefficient >= 0", lambda v: v >= 0)
+Angle = Annotated[float, Field(description="an angle in degrees")]
+DiskCount = _rule(int, "an integer >= 1", lambda v: v >= 1)
+Tension = _rule(float, "a tension >= 0 N", lambda v: v >= 0)
+Direction = _rule(str, "'pull' or 'release'", lambda v: v in ("pull", "release"))
+Locking = _rule(str, _one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)
+Method = _rule(str, _one_of(METHODS), lambda v: v in METHODS)
+Tolerance = _rule(float, "a tolerance > 0", lambda v: v > 0)
+Iterations = _rule(int, "an integer >= 1", lambda v: v >= 1)
+Vector3 = _rule(list[float], "3 values (x, y, z)", lambda v: len(v) == 3, _count)
+
+
+class _Schema(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True, protected_namespaces=())
+
+
+class BackboneFile(_Schema):
+    diameter_m: Diameter
+    youngs_modulus_Pa: Modulus
+    poisson_ratio: Poisson
+
+
+class RodsFile(_Schema):
+    radius_m: Length
+    angles_deg: _rule(list[Angle], "at least one rod angle", lambda v: len(v) > 0)
+    diameter_m: Diameter
+
+
+class TendonFile(_Schema):
+    angle_deg: Angle
+    radius_m: Length
+    end_disk: int
+
+
+class RobotFile(_Schema):
+    length_m: Length
+    n_disks: DiskCount
+    backbone: BackboneFile
+    rods: RodsFile | None = None
+    tendons: _rule(list[TendonFile], "at least one tendon", lambda v: len(v) > 0)
+    disk_mass_kg: MassKg | None = None
+    disk_mass_g: MassG | None = None
+    lock_disks: list[int] = []
+    lock_mass_kg: MassKg | None = None
+    lock_mass_g: MassG | None = None
+    friction_coefficient: Friction = 0.0
+
+
+class ModelFile(_Schema):
+    locking: Locking | None = None
+    rod_points: Iterations | None = None
+
+
+class SolverFile(_Schema):
+    method: Method | None = None
+    tolerance: Tolerance | None = None
+    max_iterations: Iterations | None = None
+    fallback: list[Method] | None = None
+
+
+class LoadFile(_Schema):
+    disk: int
+    force_N: Vector3 = [0.0, 0.0, 0.0]
+    moment_Nm: Vector3 = [0.0, 0.0, 0.0]
+
+
+class StepFile(_Schema):
+    locked: list[int]
+    tensions_N: list[Tension]
+    friction_direction: list[Direction] | None = None
+    loads: list[LoadFile] = []
+    label: str | None = None
+
+
+class ScenarioFile(_Schema):
+    name: str | None = None
+    robot: RobotFile
+    gravity_m_s2: Vector3 | None = None
+    model: ModelFile | None = None
+    sequence: _rule(list[StepFile], "at least one step", lambda v: len(v) > 0)
+    compliance: bool = False
+    solver: SolverFile | None = None
+
+
+# ------------------------------------------------------------------------------- schema -> problems
+_BY_ERROR = {"int": "an integer", "float": "a number", "bool": "true or false", "string": "a string",
+             "list": "a list", "model": "a mapping", "dict": "a mapping"}
+_BY_TYPE = {int: "an integer", float: "a number", bool: "true or false", str: "a string", list: "a list"}
+
+
+def _unwrap(annotation: Any) -> tuple[Any, str | None]:
+    """Strip ``Optional`` and ``Annotated``; return the bare type and any description found."""
+    description = None
+    while True:
+        origin = get_origin(annotation)
+        if origin is Annotated:
+            base, *metadata = get_args(annotation)
+            for item in metadata:
+                if isinstance(item, FieldInfo) and item.description:
+                    description = item.description
+            annotation = base
+        elif origin in (Union, types.UnionType):
+            members = [a for a in get_args(annotation) if a is not type(None)]
+            if len(members) != 1:
+                return annotation, description
+            annotation = members[0]
+        else:
+            return annotation, description
+
+
+def _schema_at(loc: tuple) -> tuple[Any, str | None]:
+    """The schema type and description at ``loc`` (``None`` when the path leaves the schema)."""
+    annotation: Any = ScenarioFile
+    description = None
+    for part in loc:
+        base, _ = _unwrap(annotation)
+        if isinstance(part, int) and get_origin(base) is list:
+            annotation, description = get_args(base)[0], None
+        elif isinstance(part, str) and isinstance(base, type) and issubclass(base, BaseModel):
+            info = base.model_fields.get(part)
+            if info is None:
+                return None, None
+            annotation, description = info.annotation, info.description
+        else:
+            return None, None
+    base, inner = _unwrap(annotation)
+    return base, description or inner
+
+
+def _schema_problem(error: dict) -> str:
+    """One pydantic error as ``path: expected ...; found ...``."""
+    loc, kind, found = tuple(error["loc"]), error["type"], error.get("input")
+    if kind == "extra_forbidden":
+        parent, _ = _schema_at(loc[:-1])
+        allowed = list(parent.model_fields) if isinstance(parent, type) and issubclass(parent, BaseModel) else []
+        close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+        hint = f"did you mean '{close[0]}'?" if close else "expected one of " + ", ".join(allowed)
+        return f"{_path(loc)}: unknown key; {hint}"
+    if kind == "invalid_key":
+        return f"{_path(loc[:-1])}: expected text keys; found the key {_show(found)}"
+    if kind == "value_error" and isinstance(error.get("ctx", {}).get("error"), _RuleError):
+        rule = error["ctx"]["error"]
+        return f"{_path(loc)}: expected {rule.expected}; found {rule.found or _show(found)}"
+    base, description = _schema_at(loc)
+    if description is None:
+        if isinstance(base, type) and issubclass(base, BaseModel):
+            description = "a mapping"
+        else:
+            description = _BY_TYPE.get(get_origin(base) or base)
+    if kind == "missing":
+        return f"{_path(loc)}: expected {description or 'a value'} (required key); found nothing"
+    if kind == "finite_number":
+        return f"{_path(loc)}: expected a finite number; found {_show(found)}"
+    generic = _BY_ERROR.get(kind.split("_")[0], f"valid input ({error['msg']})")
+    return f"{_path(loc)}: expected {description or generic}; found {_show(found)}"
+
+
+# --------------------------------------------------------------------------------- cross-field rules
+_INVALID = object()
+
+
+class _Raw:
+    """The raw file data, read only where the schema found no problem."""
+
+    def __init__(self, data: dict, bad: list[tuple]):
+        self.data = data
+        self.bad = bad
+
+    def get(self, *loc: str | int, default: Any = None) -> Any:
+        """The value at ``loc``; ``default`` when absent or null; ``_INVALID`` when it (or a part) is bad."""
+        n = len(loc)
+        if any(b[:n] == loc or loc[: len(b)] == b for b in self.bad):
+            return _INVALID
+        value: Any = self.data
+        for part in loc:
+            if isinstance(value, dict) and isinstance(part, str):
+                value = value.get(part)
+            elif isinstance(value, list) and isinstance(part, int) and part < len(value):
+                value = value[part]
+            else:
+                return _INVALID
+            if value is None:
+                return default
+        return value
+
+    def length(self, *loc: str | int, default: int | None = None) -> int | None:
+        """The length of the list at ``loc``, known even when some items are bad (``None`` if unknown)."""
+        if any(loc[: len(b)] == b for b in self.bad):
+            return None
+        value: Any = self.data
+        for part in loc:
+            if isinstance(value, dict) and isinstance(part, str):
+                value = value.get(part)
+            elif isinstance(value, list) and isinstance(part, int) and part < len(value):
+                value = value[part]
+            else:
+                return None
+            if value is None:
+                return default
+        return len(value) if isinstance(value, list) else None
+
+
+def _rule_problems(raw: _Raw) -> list[str]:
+    """Cross-field rules, each checked only where the fields it needs are valid."""
+    problems = []
+    n = raw.get("robot", "n_disks")
+    n = n if isinstance(n, int) else None
+
+    def disk_index(loc: tuple, value: Any, lowest: int) -> None:
+        if not isinstance(value, int):
+            return
+        if n is not None and not lowest <= value <= n:
+            problems.append(f"{_path(loc)}: expected an integer in {lowest}..{n} (robot.n_disks); found {value}")
+        elif n is None and value < lowest:
+            problems.append(f"{_path(loc)}: expected an integer >= {lowest}; found {value}")
+
+    robot = raw.data.get("robot")
+    for quantity in ("disk_mass", "lock_mass"):
+        if isinstance(robot, dict) and None not in (robot.get(f"{quantity}_kg"), robot.get(f"{quantity}_g")):
+            problems.append(
+                f"robot.{quantity}_g: expected only one of {quantity}_kg and {quantity}_g; found both"
+            )
+
+    n_tendons = raw.length("robot", "tendons")
+    for k in range(n_tendons or 0):
+        disk_index(("robot", "tendons", k, "end_disk"), raw.get("robot", "tendons", k, "end_disk"), 1)
+
+    rods = robot.get("rods") if isinstance(robot, dict) else _INVALID
+    has_rods = None if not (rods is None or isinstance(rods, dict)) else rods is not None
+    n_rods = raw.length("robot", "rods", "angles_deg") if has_rods else None
+    lock_disks = raw.get("robot", "lock_disks", default=[])
+    if lock_disks is not _INVALID:
+        for i, lock in enumerate(lock_disks):
+            disk_index(("robot", "lock_disks", i), lock, 0)
+        repeated = sorted({lock for lock in lock_disks if lock_disks.count(lock) > 1})
+        if repeated:
+            problems.append(f"robot.lock_disks: expected distinct disk indices; found {_show(repeated)} repeated")
+        if lock_disks and has_rods is False:
+            problems.append(
+                f"robot.lock_disks: expected [] (robot.rods is omitted: nothing to lock); found {_show(lock_disks)}"
+            )
+
+    locks_a_portion = False
+    for e in range(raw.length("sequence") or 0):
+        locked = raw.get("sequence", e, "locked")
+        if isinstance(locked, list):
+            locks_a_portion = locks_a_portion or len(set(locked)) >= 2
+            if locked and has_rods is False:
+                problems.append(
+                    f"sequence[{e}].locked: expected [] (robot.rods is omitted: nothing to lock); "
+                    f"found {_show(locked)}"
+                )
+            elif isinstance(lock_disks, list) and has_rods:
+                for i, lock in enumerate(locked):
+                    if lock not in lock_disks:
+                        problems.append(
+                            f"sequence[{e}].locked[{i}]: expected one of robot.lock_disks {_show(lock_disks)}; "
+                            f"found {lock}"
+                        )
+        for key, what in (("tensions_N", "values"), ("friction_direction", "directions")):
+            count = raw.length("sequence", e, key)
+            if n_tendons is not None and count is not None and count != n_tendons:
+                problems.append(f"sequence[{e}].{key}: expected {n_tendons} {what} (one per tendon); found {count}")
+        for i in range(raw.length("sequence", e, "loads") or 0):
+            disk_index(("sequence", e, "loads", i, "disk"), raw.get("sequence", e, "loads", i, "disk"), 1)
+
+    locking = raw.get("model", "locking", default=ModelOptions().locking)
+    if locks_a_portion and n_rods is not None:
+        if locking == "internal_moment_paper" and n_rods != 3:
+            problems.append(
+                f"model.locking: expected a formulation for {n_rods} rods "
+                f"('internal_moment_paper' needs exactly 3); found 'internal_moment_paper'"
+            )
+        angles = raw.get("robot", "rods", "angles_deg")
+        angles = np.radians(angles) if isinstance(angles, list) else np.zeros(0)
+        directions = np.column_stack([np.cos(angles), np.sin(angles)])
+        if locking == "internal_moment" and angles.size and np.linalg.matrix_rank(directions, tol=1e-9) < 2:
+            problems.append(
+                "model.locking: expected 'rod_axial' (the rods lie on one line through the backbone, "
+                "which 'internal_moment' cannot lock); found 'internal_moment'"
+            )
+    return problems
+
+
+# -------------------------------------------------------------------------------------- conversion
+def _mass(kg: float | None, grams: float | None) -> float:
+    if kg is not None:
+        return kg
+    return grams / 1000.0 if grams is not None else 0.0
+
+
+def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
+    """Build the SI domain objects from a fully valid file schema."""
+    r = cfg.robot
+    rods = None
+    if r.rods is not None:
+        rods = RodSet(r.rods.radius_m, tuple(math.radians(a) for a in r.rods.angles_deg), r.rods.diameter_m)
+    robot = Robot(
+        length=r.length_m,
+        n_disks=r.n_disks,
+        backbone_diameter=r.backbone.diameter_m,
+        youngs_modulus=r.backbone.youngs_modulus_Pa,
+        poisson_ratio=r.backbone.poisson_ratio,
+        tendons=tuple(Tendon(math.radians(t.angle_deg), t.radius_m, t.end_disk) for t in r.tendons),
+        rods=rods,
+        disk_mass=_mass(r.disk_mass_kg, r.disk_mass_g),
+        lock_disks=tuple(r.lock_disks),
+        lock_mass=_mass(r.lock_mass_kg, r.lock_mass_g),
+        friction_coefficient=r.friction_coefficient,
+    )
+    steps = tuple(
+        Step(
+            locked=tuple(s.locked),
+            tensions=tuple(s.tensions_N),
+            loads=tuple(PointWrench(w.disk, tuple(w.force_N), tuple(w.moment_Nm)) for w in s.loads),
+            friction_direction=(
+                None
+                if s.friction_direction is None
+                else tuple(PULL if d == "pull" else RELEASE for d in s.friction_direction)
+            ),
+            label=s.label or "",
+        )
+        for s in cfg.sequence
+    )
+    model = cfg.model.model_dump(exclude_none=True) if cfg.model else {}
+    solver = cfg.solver.model_dump(exclude_none=True) if cfg.solver else {}
+    if "fallback" in solver:
+        solver["fallback"] = tuple(solver["fallback"])
+    return Scenario(
+        name=cfg.name if cfg.name is not None else default_name,
+        robot=robot,
+        environment=Environment(tuple(cfg.gravity_m_s2) if cfg.gravity_m_s2 else (0.0, 0.0, 0.0)),
+        model=ModelOptions(**model),
+        steps=steps,
+        compliance=cfg.compliance,
+        solver=SolverOptions(**solver),
+        source=source,
+    )
+
+
+# ------------------------------------------------------------------------------------------- YAML
+class _Loader(yaml.SafeLoader):
+    """Safe loader that reads ``1e-3`` as a number (as YAML 1.2 does) and records duplicate keys."""
+
+    def __init__(self, stream: str):
+        super().__init__(stream)
+        self.duplicates: list[str] = []
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen = set()
+        for key_node, _ in node.value:
+            if isinstance(key_node, yaml.ScalarNode):
+                if key_node.value in seen:
+                    mark = key_node.start_mark
+                    self.duplicates.append(
+                        f"line {mark.line + 1}, column {mark.column + 1}: expected each key once per mapping; "
+                        f"found '{key_node.value}' again"
+                    )
+                seen.add(key_node.value)
+        return super().construct_mapping(node, deep=deep)
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def _read_yaml(text: str, source: str) -> tuple[Any, list[str]]:
+    """Parse YAML text; return the data and any duplicate-key problems."""
+    loader = _Loader(text)
+    try:
+        return loader.get_single_data(), loader.duplicates
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ROOT
+        detail = " ".join(part for part in (exc.context, exc.problem) if part)
+        raise ScenarioError(source, [f"{where}: expected valid YAML; found a YAML error ({detail})"]) from None
+    except yaml.YAMLError as exc:
+        raise ScenarioError(source, [f"{ROOT}: expected valid YAML; found a YAML error ({exc})"]) from None
+    finally:
+        loader.dispose()
+
+
+# ------------------------------------------------------------------------------------------ public
+def parse_scenario(data: object, source: str = "<string>", default_name: str = "scenario") -> Scenario:
+    """Validate already-parsed data (e.g. from ``yaml.safe_load``) and convert it to a :class:`Scenario`.
+
+    Parameters
+    ----------
+    data : object
+        The file's root; must be a mapping.
+    source : str
+        Shown in error messages and kept as ``Scenario.source``.
+    default_name : str
+        The name when the data has no ``name`` key.
+
+    Raises
+    ------
+    ScenarioError
+        Listing every problem found, one line each.
+    """
+    return _parse(data, source, default_name, [])
+
+
+def _parse(data: object, source: str, default_name: str, problems: list[str]) -> Scenario:
+    if not isinstance(data, dict):
+        found = "an empty document" if data is None else _show(data)
+        raise ScenarioError(source, problems + [f"{ROOT}: expected a mapping of scenario keys; found {found}"])
+    cfg, bad = None, []
+    try:
+        cfg = ScenarioFile.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        problems = problems + [_schema_problem(e) for e in errors]
+        bad = [tuple(e["loc"]) for e in errors]
+    problems = problems + _rule_problems(_Raw(data, bad))
+    if problems or cfg is None:
+        raise ScenarioError(source, problems)
+    try:
+        return _to_domain(cfg, source, default_name)
+    except (ModelError, ValueError) as exc:  # a rule this module does not mirror yet
+        raise ScenarioError(source, [f"{ROOT}: expected a scenario the library accepts; found: {exc}"]) from None
+
+
+def scenario_from_yaml_text(text: str, source: str = "<string>", default_name: str = "scenario") -> Scenario:
+    """Parse YAML text into a :class:`Scenario` (see :func:`parse_scenario`).
+
+    Raises
+    ------
+    ScenarioError
+        On a YAML syntax error (with line and column) or any invalid key or value.
+    """
+    data, duplicates = _read_yaml(text, source)
+    return _parse(data, source, default_name, duplicates)
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read a scenario file; its name defaults to the file's stem.
+
+    Raises
+    ------
+    ScenarioError
+        When the file cannot be read, or on any problem :func:`scenario_from_yaml_text` reports.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(path), [f"(file): expected UTF-8 text; found {exc.reason}"]) from None
+    except OSError as exc:
+        raise ScenarioError(str(path), [f"(file): expected a readable file; found {exc.strerror or exc}"]) from None
+    return scenario_from_yaml_text(text, source=str(path), default_name=path.stem)
