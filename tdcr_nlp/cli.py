@@ -1,4 +1,4 @@
-"""Command line: ``tdcr-nlp solve SCENARIO --out DIR`` and ``tdcr-nlp validate SCENARIO...`` (layer 5).
+"""Command line: ``tdcr-nlp solve SCENARIO --out DIR``, ``study CONFIG --out DIR``, ``validate FILE...``.
 
 Exit codes (SCENARIO.md): 0 every step converged; 1 a step did not converge (the result file is still
 written, that step marked failed); 2 invalid input (nothing solved or written; every problem printed, one
@@ -101,6 +101,22 @@ def validate_command(args: argparse.Namespace) -> int:
     return status
 
 
+def study_command(args: argparse.Namespace) -> int:
+    """Run a study configuration (CSV, figures, summary.json in ``--out``)."""
+    from tdcr_nlp.study_config import load_study, run_study
+
+    try:
+        study = load_study(args.config)
+    except ScenarioError as error:
+        print(str(error), file=sys.stderr)
+        return EXIT_INVALID
+    summary = run_study(study, args.out, show_progress=not args.quiet)
+    if not args.quiet:
+        print(f"{study.name}: {study.kind}, {summary['elapsed_s']:.1f} s, all converged: {summary['all_converged']}")
+        print(f"wrote {Path(args.out)}")
+    return EXIT_OK if summary["all_converged"] else EXIT_NOT_CONVERGED
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``tdcr-nlp``."""
     parser = argparse.ArgumentParser(prog="tdcr-nlp", description=__doc__.splitlines()[0])
@@ -111,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--no-plots", action="store_true", help="skip the shape figures")
     solve.add_argument("--quiet", action="store_true", help="no summary on stdout")
     solve.set_defaults(handler=solve_command)
+    study = sub.add_parser("study", help="run a study configuration (configs/studies/*.yaml)")
+    study.add_argument("config", help="study YAML file")
+    study.add_argument("--out", required=True, help="output directory")
+    study.add_argument("--quiet", action="store_true", help="no progress or summary")
+    study.set_defaults(handler=study_command)
     validate = sub.add_parser("validate", help="check scenario files without solving")
     validate.add_argument("scenarios", nargs="+")
     validate.set_defaults(handler=validate_command)

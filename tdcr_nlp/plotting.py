@@ -73,3 +73,76 @@ def plot_step(step: StepResult, path: str | Path, title: str = "") -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+PAPER_UNLOCKED_C_CMI = 1.36  # seed section VI-C
+
+
+def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
+    """Two panels (C-shape, S-shape) of CMI against the middle lock disk ``d`` (the seed's Fig. 7)."""
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.0), sharey=False)
+    lockings = sorted({r["locking"] for r in rows})
+    styles = {1: ("C0", "proximal locked (configuration 1)"), 2: ("C3", "distal locked (configuration 2)")}
+    for ax, shape in zip(axes, ("C", "S")):
+        for locking in lockings:
+            line = "-" if locking == "internal_moment" else "--"
+            marker = "o" if locking == "internal_moment" else "s"
+            for configuration, (colour, name) in styles.items():
+                sel = sorted(
+                    (r for r in rows if r["locking"] == locking and r["shape"] == shape and r["configuration"] == configuration),
+                    key=lambda r: r["d"],
+                )
+                if sel:
+                    ax.plot([r["d"] for r in sel], [r["cmi_m_N"] for r in sel], line, marker=marker, ms=3.5,
+                            color=colour, label=f"{name}, {locking}")
+        unlocked = [r["cmi_m_N"] for r in rows if r["configuration"] == 0]
+        if unlocked:
+            ax.axhline(unlocked[0], color="0.3", lw=1.0, ls=":", label=f"unlocked C-shape (ours): {unlocked[0]:.3f}")
+        ax.axhline(PAPER_UNLOCKED_C_CMI, color="0.6", lw=0.8, ls="-.", label="unlocked C-shape (paper): 1.36")
+        ax.set_title(f"({'a' if shape == 'C' else 'b'}) {shape}-shape")
+        ax.set_xlabel("index d of the middle lock disk")
+        ax.set_ylabel("CMI [m/N]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=6.5, loc="upper center")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _ellipsoid(ax, centre_mm: np.ndarray, translational: np.ndarray, force_N: float, colour: str) -> None:
+    u, s, _ = np.linalg.svd(translational)
+    a, b = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
+    sphere = np.stack([np.cos(a) * np.sin(b), np.sin(a) * np.sin(b), np.cos(b)], axis=-1)
+    points = (sphere @ (u @ np.diag(s * force_N * MM)).T) + centre_mm
+    ax.plot_wireframe(points[..., 0], points[..., 1], points[..., 2], color=colour, lw=0.4, alpha=0.6)
+
+
+def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Path:
+    """One 3D panel per ``d``: both sequences' shapes and their tip compliance ellipsoids (``force_N`` load)."""
+    fig = plt.figure(figsize=(4.2 * len(pairs), 4.6))
+    for index, pair in enumerate(pairs, start=1):
+        ax = fig.add_subplot(1, len(pairs), index, projection="3d")
+        drawn = [draw_step(ax, pair.proximal.final, "C0", "proximal locked"), draw_step(ax, pair.distal.final, "C3", "distal locked")]
+        if pair.success:
+            _ellipsoid(ax, pair.proximal.final.tip_position * MM, pair.proximal_compliance.translational, force_N, "C0")
+            _ellipsoid(ax, pair.distal.final.tip_position * MM, pair.distal_compliance.translational, force_N, "C3")
+        _set_equal_3d(ax, np.vstack(drawn))
+        ax.set_title(
+            f"d = {pair.d}: largest disk gap {pair.max_disk_distance_m * MM:.2f} mm\n"
+            f"CMI {pair.proximal_compliance.cmi if pair.success else float('nan'):.3g} vs "
+            f"{pair.distal_compliance.cmi if pair.success else float('nan'):.3g} m/N",
+            fontsize=8,
+        )
+        ax.set_xlabel("x [mm]")
+        ax.set_ylabel("y [mm]")
+        ax.set_zlabel("z [mm]")
+        if index == 1:
+            ax.legend(fontsize=7)
+    fig.suptitle(f"same shape, different stiffness; ellipsoids: tip displacement under {force_N * 1e3:.0f} mN", fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

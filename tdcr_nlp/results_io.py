@@ -107,3 +107,19 @@ def write_json(path: str | os.PathLike, document: dict[str, Any]) -> Path:
         handle.write("\n")
     os.replace(tmp, path)
     return path
+
+
+def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]]) -> Path:
+    """Write tidy rows (one dict per run, same keys) as CSV, atomically."""
+    import csv
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".csv")
+    with os.fdopen(fd, "w", newline="") as handle:
+        if rows:
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0].keys()))
+            writer.writeheader()
+            writer.writerows(rows)
+    os.replace(tmp, path)
+    return path

@@ -236,9 +236,9 @@ def _unwrap(annotation: Any) -> tuple[Any, str | None]:
             return annotation, description
 
 
-def _schema_at(loc: tuple) -> tuple[Any, str | None]:
+def _schema_at(loc: tuple, root: type[BaseModel] = None) -> tuple[Any, str | None]:
     """The schema type and description at ``loc`` (``None`` when the path leaves the schema)."""
-    annotation: Any = ScenarioFile
+    annotation: Any = ScenarioFile if root is None else root
     description = None
     for part in loc:
         base, _ = _unwrap(annotation)
@@ -255,11 +255,11 @@ def _schema_at(loc: tuple) -> tuple[Any, str | None]:
     return base, description or inner
 
 
-def _schema_problem(error: dict) -> str:
-    """One pydantic error as ``path: expected ...; found ...``."""
+def _schema_problem(error: dict, root: type[BaseModel] = None) -> str:
+    """One pydantic error as ``path: expected ...; found ...`` (``root``: the file schema, default scenario)."""
     loc, kind, found = tuple(error["loc"]), error["type"], error.get("input")
     if kind == "extra_forbidden":
-        parent, _ = _schema_at(loc[:-1])
+        parent, _ = _schema_at(loc[:-1], root)
         allowed = list(parent.model_fields) if isinstance(parent, type) and issubclass(parent, BaseModel) else []
         close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
         hint = f"did you mean '{close[0]}'?" if close else "expected one of " + ", ".join(allowed)
@@ -269,7 +269,7 @@ def _schema_problem(error: dict) -> str:
     if kind == "value_error" and isinstance(error.get("ctx", {}).get("error"), _RuleError):
         rule = error["ctx"]["error"]
         return f"{_path(loc)}: expected {rule.expected}; found {rule.found or _show(found)}"
-    base, description = _schema_at(loc)
+    base, description = _schema_at(loc, root)
     if description is None:
         if isinstance(base, type) and issubclass(base, BaseModel):
             description = "a mapping"
@@ -294,11 +294,7 @@ class _Raw:
         self.data = data
         self.bad = bad
 
-    def get(self, *loc: str | int, default: Any = None) -> Any:
-        """The value at ``loc``; ``default`` when absent or null; ``_INVALID`` when it (or a part) is bad."""
-        n = len(loc)
-        if any(b[:n] == loc or loc[: len(b)] == b for b in self.bad):
-            return _INVALID
+    def _walk(self, loc: tuple, default: Any) -> Any:
         value: Any = self.data
         for part in loc:
             if isinstance(value, dict) and isinstance(part, str):
@@ -311,20 +307,17 @@ class _Raw:
                 return default
         return value
 
-    def length(self, *loc: str | int, default: int | None = None) -> int | None:
+    def get(self, *loc: str | int, default: Any = None) -> Any:
+        """The value at ``loc``; ``default`` when absent or null; ``_INVALID`` when it (or a part) is bad."""
+        if any(b[: len(loc)] == loc or loc[: len(b)] == b for b in self.bad):
+            return _INVALID
+        return self._walk(loc, default)
+
+    def length(self, *loc: str | int) -> int | None:
         """The length of the list at ``loc``, known even when some items are bad (``None`` if unknown)."""
         if any(loc[: len(b)] == b for b in self.bad):
             return None
-        value: Any = self.data
-        for part in loc:
-            if isinstance(value, dict) and isinstance(part, str):
-                value = value.get(part)
-            elif isinstance(value, list) and isinstance(part, int) and part < len(value):
-                value = value[part]
-            else:
-                return None
-            if value is None:
-                return default
+        value = self._walk(loc, None)
         return len(value) if isinstance(value, list) else None
 
 
@@ -562,6 +555,39 @@ def scenario_from_yaml_text(text: str, source: str = "<string>", default_name: s
     """
     data, duplicates = _read_yaml(text, source)
     return _parse(data, source, default_name, duplicates)
+
+
+def validate_file_schema(root: type[BaseModel], data: object) -> tuple[BaseModel | None, list[str], list[tuple]]:
+    """Validate parsed YAML against a file schema; return ``(model or None, problems, bad locations)``.
+
+    Shared by the other file kinds (study configurations) so that every file reports problems alike.
+    """
+    try:
+        return root.model_validate(data), [], []
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        return None, [_schema_problem(e, root) for e in errors], [tuple(e["loc"]) for e in errors]
+
+
+def read_yaml_file(path: str | os.PathLike) -> Any:
+    """Read a YAML file with this module's loader (YAML 1.2 numbers, duplicate keys reported).
+
+    Raises
+    ------
+    ScenarioError
+        When the file cannot be read, is not valid YAML or repeats a key.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(path), [f"(file): expected UTF-8 text; found {exc.reason}"]) from None
+    except OSError as exc:
+        raise ScenarioError(str(path), [f"(file): expected a readable file; found {exc.strerror or exc}"]) from None
+    data, duplicates = _read_yaml(text, str(path))
+    if duplicates:
+        raise ScenarioError(str(path), duplicates)
+    return data
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:

@@ -1,0 +1,182 @@
+"""Study configuration files (YAML) and running them to CSV, figures and a summary (layer 5).
+
+A study file names its ``kind``, a ``scenario`` file (relative to the study file) that supplies the robot,
+model settings and solver (its sequence, gravity and friction are not used: the studies are frictionless and
+without gravity, as in seed section VI), and the kind's own keys:
+
+``kind: lock_position_compliance`` (seed Fig. 7)
+    ``d_values`` (default 1..n-1), ``lockings``, ``shapes`` (``C``/``S``), ``configurations`` (1/2),
+    ``tension_N`` (default: the 90-degree tension).
+``kind: same_shape`` (seed VI-B)
+    ``d_values`` (default [4, 8, 12]), ``lockings``, ``tau1_N``, ``tau2_N`` (defaults ``(tau, 0, 0)`` and
+    ``2 (0, tau, tau)``).
+
+Problems are reported like scenario problems: every one, with key path, expectation and what was found.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+from tdcr_nlp.analysis.studies import lock_position_study, same_shape_study
+from tdcr_nlp.errors import ScenarioError
+from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
+from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
+from tdcr_nlp.results_io import write_csv, write_json
+from tdcr_nlp.scenario import Scenario, load_scenario, read_yaml_file, validate_file_schema
+
+STUDY_KINDS = ("lock_position_compliance", "same_shape")
+
+
+def _check(expected: str, ok):
+    def check(value):
+        if not ok(value):
+            raise ValueError(expected)
+        return value
+
+    return AfterValidator(check)
+
+
+Locking = Annotated[Literal[LOCKING_FORMULATIONS], Field(description="one of " + ", ".join(LOCKING_FORMULATIONS))]
+Tension3 = Annotated[
+    list[Annotated[float, Field(ge=0.0)]],
+    _check("3 tensions >= 0 N", lambda v: len(v) == 3),
+    Field(description="3 tensions >= 0 N"),
+]
+
+
+class _StudyFile(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    kind: str
+    name: str | None = None
+    scenario: str = Field(description="a scenario file path (relative to the study file)")
+    d_values: list[Annotated[int, Field(ge=1)]] | None = None
+    lockings: list[Locking] = ["internal_moment", "rod_axial"]
+
+
+class LockPositionStudyFile(_StudyFile):
+    """Schema of ``kind: lock_position_compliance``."""
+
+    kind: Literal["lock_position_compliance"]
+    shapes: list[Literal["C", "S"]] = ["C", "S"]
+    configurations: list[Literal[1, 2]] = [1, 2]
+    tension_N: Annotated[float, Field(gt=0.0)] | None = None
+
+
+class SameShapeStudyFile(_StudyFile):
+    """Schema of ``kind: same_shape``."""
+
+    kind: Literal["same_shape"]
+    tau1_N: Tension3 | None = None
+    tau2_N: Tension3 | None = None
+
+
+SCHEMAS = {"lock_position_compliance": LockPositionStudyFile, "same_shape": SameShapeStudyFile}
+
+
+@dataclass(frozen=True)
+class Study:
+    """A validated study: its settings and the scenario it takes the robot from."""
+
+    name: str
+    kind: str
+    config: BaseModel
+    scenario: Scenario
+    source: str
+
+
+def load_study(path: str | os.PathLike) -> Study:
+    """Read and validate a study file and its scenario.
+
+    Raises
+    ------
+    ScenarioError
+        Every problem of the study file (and of its scenario file), one line each.
+    """
+    path = Path(path)
+    data = read_yaml_file(path)
+    if not isinstance(data, dict):
+        raise ScenarioError(str(path), ["(root): expected a mapping of study keys; found " + repr(data)])
+    kind = data.get("kind")
+    if kind not in SCHEMAS:
+        raise ScenarioError(str(path), [f"kind: expected one of {', '.join(STUDY_KINDS)}; found {kind!r}"])
+    config, problems, _ = validate_file_schema(SCHEMAS[kind], data)
+    scenario = None
+    if config is not None:
+        scenario_path = (path.parent / config.scenario).resolve()
+        try:
+            scenario = load_scenario(scenario_path)
+        except ScenarioError as error:
+            problems += [f"scenario: expected a valid scenario file; found {len(error.problems)} problem(s) in {scenario_path}:"]
+            problems += ["  " + p for p in error.problems]
+        if scenario is not None and config.d_values is not None:
+            n = scenario.robot.n_disks
+            for i, d in enumerate(config.d_values):
+                if not 1 <= d <= n - 1:
+                    problems.append(f"d_values[{i}]: expected a disk index in 1..{n - 1}; found {d}")
+        if scenario is not None and len(scenario.robot.tendons) != 3:
+            problems.append(f"scenario: expected a robot with 3 tendons (the seed's study tensions); found {len(scenario.robot.tendons)}")
+    if problems:
+        raise ScenarioError(str(path), problems)
+    return Study(name=config.name or path.stem, kind=kind, config=config, scenario=scenario, source=str(path))
+
+
+def _progress(index: int, total: int, message: str) -> None:
+    print(f"[{index:3d}/{total}] {message}", file=sys.stderr, flush=True)
+
+
+def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True) -> dict[str, Any]:
+    """Run a study; write ``rows.csv``, the figure and ``summary.json`` into ``out``; return the summary."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg, scenario = study.config, study.scenario
+    progress = _progress if show_progress else None
+    start = time.perf_counter()
+    summary: dict[str, Any] = {"name": study.name, "kind": study.kind, "scenario": scenario.source}
+    if study.kind == "lock_position_compliance":
+        rows = lock_position_study(
+            scenario.robot,
+            d_values=cfg.d_values,
+            lockings=tuple(cfg.lockings),
+            shapes=tuple(cfg.shapes),
+            configurations=tuple(cfg.configurations),
+            tau=cfg.tension_N,
+            model=scenario.model,
+            solver=scenario.solver,
+            progress=progress,
+        )
+        write_csv(out / "rows.csv", rows)
+        plot_lock_position_study(rows, out / "cmi_vs_lock_position.png")
+        summary["unlocked_c_shape_cmi_m_N"] = {r["locking"]: r["cmi_m_N"] for r in rows if r["configuration"] == 0}
+        summary["paper_unlocked_c_shape_cmi"] = 1.36
+        summary["all_converged"] = all(r["success"] for r in rows)
+        summary["runs"] = len(rows)
+    else:
+        rows, pairs_by_locking = [], {}
+        for locking in cfg.lockings:
+            pairs = same_shape_study(
+                scenario.robot,
+                d_values=cfg.d_values or [4, 8, 12],
+                tau1=cfg.tau1_N,
+                tau2=cfg.tau2_N,
+                locking=locking,
+                model=scenario.model,
+                solver=scenario.solver,
+                progress=progress,
+            )
+            pairs_by_locking[locking] = pairs
+            rows += [pair.row(locking) for pair in pairs]
+            plot_same_shape(pairs, out / f"same_shape_{locking}.png")
+        write_csv(out / "rows.csv", rows)
+        summary["all_converged"] = all(r["success"] for r in rows)
+        summary["pairs"] = rows
+    summary["elapsed_s"] = time.perf_counter() - start
+    write_json(out / "summary.json", summary)
+    return summary
