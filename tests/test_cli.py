@@ -1,0 +1,180 @@
+"""CLI tests: exit codes 0/1/2, the result.json contract, every shipped scenario in both formulations."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tdcr_nlp.analysis.sequence import run_sequence
+from tdcr_nlp.cli import main
+from tdcr_nlp.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = sorted((ROOT / "configs").glob("*.yaml"))
+STEP_KEYS = {"success", "locked", "disk_frames", "tip_position_m", "residual_norm", "iterations", "solve_time_s"}
+
+
+def test_configs_are_shipped():
+    names = {p.stem for p in SCENARIOS}
+    for required in ("paper_case1", "paper_case2", "paper_case3", "paper_case1_friction", "paper_case2_friction",
+                     "paper_case3_friction", "paper_case1_tip_weight", "paper_case2_tip_weight",
+                     "unlocked_3d_bend", "two_segment"):
+        assert required in names
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
+def test_every_shipped_scenario_converges_in_both_formulations(path, locking):
+    scenario = load_scenario(path)
+    model = replace(scenario.model, locking=locking)
+    result = run_sequence(scenario.robot, scenario.steps, scenario.environment, model, scenario.solver)
+    assert result.success, [s.message for s in result.steps]
+    assert len(result.steps) == len(scenario.steps)
+    for step in result.steps:
+        assert step.residual_norm < scenario.solver.tolerance
+        assert step.iterations >= 1 and step.solve_time_s > 0.0
+        assert np.all(np.isfinite(step.disk_frames))
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_solve_writes_contract_result(path, tmp_path, capsys):
+    code = main(["solve", str(path), "--out", str(tmp_path), "--no-plots"])
+    assert code == 0
+    doc = json.loads((tmp_path / "result.json").read_text())
+    scenario = load_scenario(path)
+    assert doc["name"] == scenario.name
+    assert len(doc["steps"]) == len(scenario.steps)
+    n = scenario.robot.n_disks
+    for record, step in zip(doc["steps"], scenario.steps):
+        assert STEP_KEYS <= set(record)
+        assert record["success"] is True
+        assert record["locked"] == list(step.locked)
+        frames = np.array(record["disk_frames"])
+        assert frames.shape == (n + 1, 4, 4)
+        np.testing.assert_allclose(frames[0], np.eye(4), atol=0)
+        np.testing.assert_allclose(frames[-1][:3, 3], record["tip_position_m"], atol=0)
+        for frame in frames:  # rigid transforms
+            np.testing.assert_allclose(frame[:3, :3] @ frame[:3, :3].T, np.eye(3), atol=1e-12)
+            np.testing.assert_allclose(frame[3], [0, 0, 0, 1], atol=0)
+        assert record["residual_norm"] < 1e-10
+        assert isinstance(record["iterations"], int) and record["iterations"] >= 1
+        assert record["solve_time_s"] > 0
+    if scenario.compliance:
+        matrix = np.array(doc["compliance"]["matrix"])
+        assert matrix.shape == (6, 6)
+        assert doc["compliance"]["cmi"] > 0
+    else:
+        assert "compliance" not in doc
+    out = capsys.readouterr().out
+    assert out.count("step ") >= len(scenario.steps)  # one summary line per step
+
+
+def test_plots_are_written(tmp_path):
+    assert main(["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path), "--quiet"]) == 0
+    for index in (1, 2):
+        figure = tmp_path / f"shape_step{index}.png"
+        assert figure.stat().st_size > 10_000
+
+
+BAD = """
+name: broken
+robot:
+  length_m: -0.24
+  n_disks: 16
+  backbone: {diameter_m: 0.7e-3, youngs_modulus_Pa: 53.0e9, poisson_ratio: 0.3}
+  rods: {radius_m: 4.25e-3, angles_deg: [60, 180, 300], diameter_m: 0.5e-3}
+  tendons:
+    - {angle_deg: 0,   radius_m: 4.25e-3, end_disk: 16}
+    - {angle_deg: 120, radius_m: 4.25e-3, end_disk: 17}
+    - {angle_deg: 240, radius_m: 4.25e-3, end_disk: 16}
+  disk_mas_kg: 0.2e-3
+  lock_disks: [0, 8, 16]
+sequence:
+  - locked: [0, 5]
+    tensions_N: [2.94, -0.49, 0.49]
+"""
+
+
+def test_invalid_scenario_exits_2_naming_every_problem(tmp_path):
+    scenario = tmp_path / "broken.yaml"
+    scenario.write_text(BAD)
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "tdcr_nlp.cli", "solve", str(scenario), "--out", str(out)],
+        capture_output=True, text=True, cwd=tmp_path,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    for path in ("robot.length_m", "robot.tendons[1].end_disk", "robot.disk_mas_kg", "sequence[0].locked[1]",
+                 "sequence[0].tensions_N[1]"):
+        assert path in proc.stderr, path
+    assert "did you mean 'disk_mass_kg'" in proc.stderr
+    assert not out.exists()  # nothing solved or written
+
+
+NOT_CONVERGING = """
+name: paper_form_3d
+robot:
+  length_m: 0.24
+  n_disks: 16
+  backbone: {diameter_m: 0.7e-3, youngs_modulus_Pa: 53.0e9, poisson_ratio: 0.3}
+  rods: {radius_m: 4.25e-3, angles_deg: [60, 180, 300], diameter_m: 0.5e-3}
+  tendons:
+    - {angle_deg: 0,   radius_m: 4.25e-3, end_disk: 16}
+    - {angle_deg: 120, radius_m: 4.25e-3, end_disk: 16}
+    - {angle_deg: 240, radius_m: 4.25e-3, end_disk: 16}
+  disk_mass_kg: 0.2e-3
+  lock_disks: [0, 8, 16]
+gravity_m_s2: [0.0, 0.0, -9.81]
+model: {locking: internal_moment_paper}
+solver: {method: newton, max_iterations: 15, fallback: []}
+sequence:
+  - locked: [0]
+    tensions_N: [2.94, 0.49, 0.49]
+  - locked: [0, 8]
+    tensions_N: [0.49, 2.45, 0.49]
+  - locked: [0, 8, 16]
+    tensions_N: [0.49, 0.49, 2.45]
+"""
+
+
+def test_step_that_cannot_converge_exits_1_and_writes_the_file(tmp_path):
+    # The paper's literal three-constraint form has no exact solution in a 3D locked step (MODEL.md 5).
+    scenario = tmp_path / "paper_form.yaml"
+    scenario.write_text(NOT_CONVERGING)
+    code = main(["solve", str(scenario), "--out", str(tmp_path / "out"), "--no-plots", "--quiet"])
+    assert code == 1
+    doc = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert doc["success"] is False
+    steps = doc["steps"]
+    assert len(steps) == 3
+    assert steps[0]["success"] is True
+    assert steps[1]["success"] is False and steps[1]["residual_norm"] > 1e-10
+    assert "not converged" in steps[1]["message"] or "continuation stopped" in steps[1]["message"]
+    assert steps[2]["solved"] is False and steps[2]["disk_frames"] is None
+
+
+def test_validate_command(tmp_path, capsys):
+    assert main(["validate", *map(str, SCENARIOS)]) == 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(BAD)
+    assert main(["validate", str(bad)]) == 2
+
+
+def test_study_configs_validate():
+    from tdcr_nlp.study_config import load_study
+
+    for path in sorted((ROOT / "configs" / "studies").glob("*.yaml")):
+        study = load_study(path)
+        assert study.scenario.robot.n_disks == 16
+
+
+def test_console_script_help():
+    proc = subprocess.run([sys.executable, "-m", "tdcr_nlp.cli", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "solve" in proc.stdout and "study" in proc.stdout
