@@ -1,9 +1,10 @@
 """Shared factories for the tdcr_nlp tests (no fixtures here: plain cached functions).
 
-Problem builds take about a second each, so everything expensive is cached for the whole test session:
-``build_statics_problem`` is itself an ``lru_cache`` keyed on (robot, options, engaged), and the robots made
-here are equal frozen dataclasses, so every test module shares the same built problems. Sequences are cached
-by their (hashable) description.
+Symbolic builds take about a second each, so everything expensive is cached for the whole test session:
+``build_statics_problem`` (and the symbolic core under it) is an ``lru_cache`` keyed on (robot, options,
+engaged), and the robots made here are equal frozen dataclasses, so every test module shares the same built
+problems. Solver chains (whose back-ends cache their CasADi solvers per problem) and sequences are cached by
+their (hashable) description.
 """
 
 from __future__ import annotations
@@ -50,17 +51,23 @@ def problem(
     return build_statics_problem(robot() if robot_ is None else robot_, ModelOptions(locking=locking), engaged)
 
 
+@lru_cache(maxsize=None)
+def chain(method: str = "newton", fallback: tuple[str, ...] = (), max_iterations: int = 100) -> SolverChain:
+    """A shared solver chain: back-ends build their CasADi solvers once per problem (IPOPT takes ~1 s)."""
+    return SolverChain(SolverOptions(method=method, fallback=fallback, max_iterations=max_iterations))
+
+
 def solve(
     prob: StaticsProblem,
     p: np.ndarray,
     x0: np.ndarray | None = None,
     method: str = "newton",
     fallback: tuple[str, ...] = (),
-    **options,
+    max_iterations: int = 100,
 ) -> EquilibriumSolution:
-    """One direct solve with a single back-end (no continuation)."""
-    chain = SolverChain(SolverOptions(method=method, fallback=fallback, **options))
-    return chain.solve(prob, np.zeros(prob.n_x) if x0 is None else np.asarray(x0, float), p)
+    """One direct solve (no continuation) from ``x0`` (straight by default)."""
+    x0 = np.zeros(prob.n_x) if x0 is None else np.asarray(x0, float)
+    return chain(method, fallback, max_iterations).solve(prob, x0, p)
 
 
 def straight_portion_lengths(prob: StaticsProblem) -> np.ndarray:

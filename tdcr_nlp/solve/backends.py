@@ -9,6 +9,9 @@ finite and ``max|r| <= tolerance``. CasADi's ``newton`` reports success on a NaN
 * :class:`IpoptSolver` - IPOPT on the square system (CasADi ``rootfinder('nlpsol')``).
 * :class:`LeastSquaresSolver` - Levenberg-Marquardt on ``0.5 |r|^2`` with the exact CasADi Jacobian
   (a trust-region method that also makes progress where the Jacobian is singular).
+* :class:`ChordNewtonSolver` - Newton that keeps its Jacobian (inverse) across iterations and calls and
+  refreshes it only when the residual stops contracting: a warm solve costs a few residual evaluations
+  (through a CasADi FunctionBuffer, no per-call Python overhead).
 * :class:`SolverChain` - the primary method, then each fallback until one succeeds; every attempt is reported.
 
 Back-ends build their CasADi solver objects lazily, once per problem.
@@ -25,7 +28,7 @@ import numpy as np
 from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
 
-METHODS = ("newton", "ipopt", "least_squares")
+METHODS = ("newton", "chord", "ipopt", "least_squares")
 
 
 @dataclass(frozen=True)
@@ -42,12 +45,16 @@ class SolverOptions:
         Per attempt.
     fallback : tuple of str
         Methods tried, in order, when the primary one fails.
+    compiled : bool
+        Evaluate the residual and its Jacobian through generated, compiled C (cached on disk); the CasADi
+        virtual machine is used when no compiler works (see :mod:`tdcr_nlp.solve.compiled`).
     """
 
     method: str = "newton"
     tolerance: float = 1e-10
     max_iterations: int = 100
     fallback: tuple[str, ...] = ("least_squares", "ipopt")
+    compiled: bool = False
 
     def __post_init__(self) -> None:
         for name in (self.method, *self.fallback):
@@ -72,10 +79,20 @@ def residual_norm(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> floa
 class _Backend:
     name = "backend"
 
-    def __init__(self, tolerance: float = 1e-10, max_iterations: int = 100):
+    def __init__(self, tolerance: float = 1e-10, max_iterations: int = 100, compiled: bool = False):
         self.tolerance = tolerance
         self.max_iterations = max_iterations
+        self.compiled = compiled
         self._cache: dict[int, object] = {}
+
+    def functions(self, problem: StaticsProblem) -> tuple[ca.Function, ca.Function]:
+        """``(residual, residual_jacobian)``: compiled ones when asked for and available."""
+        if self.compiled:
+            from tdcr_nlp.solve.compiled import compiled_functions
+
+            pair = compiled_functions(problem)
+            return pair.residual, pair.residual_jacobian
+        return problem.residual, problem.residual_jacobian
 
     def _solver_for(self, problem: StaticsProblem):
         key = id(problem)
@@ -86,18 +103,29 @@ class _Backend:
     def _build(self, problem: StaticsProblem):
         return None
 
-    def _run(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, int, str]:
+    def _run(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> tuple:
+        """``(x, iterations, message)`` or ``(x, iterations, message, residual_at_x)``."""
         raise NotImplementedError
 
     def attempt(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, Attempt]:
-        """One call of this back-end; returns the point reached and its report."""
+        """One call of this back-end; returns the point reached and its report.
+
+        The residual norm is that of the residual evaluated at the returned point (by the back-end's own last
+        evaluation where it has one at exactly that point, otherwise evaluated here).
+        """
         start = time.perf_counter()
+        r_final = None
         try:
-            x, iterations, message = self._run(problem, np.asarray(x0, dtype=float), np.asarray(p, dtype=float))
+            out = self._run(problem, np.asarray(x0, dtype=float), np.asarray(p, dtype=float))
+            x, iterations, message = out[:3]
+            r_final = out[3] if len(out) > 3 else None
         except RuntimeError as error:  # CasADi evaluation errors (NaN with regularity checks and the like)
             x, iterations, message = np.array(x0, dtype=float), 0, f"error: {error}"
+        if r_final is not None and np.all(np.isfinite(x)) and np.all(np.isfinite(r_final)):
+            norm = float(np.max(np.abs(r_final), initial=0.0))
+        else:
+            norm = residual_norm(problem, x, p)
         elapsed = time.perf_counter() - start
-        norm = residual_norm(problem, x, p)
         success = bool(np.isfinite(norm) and norm <= self.tolerance)
         return x, Attempt(self.name, success, iterations, norm, elapsed, message)
 
@@ -108,15 +136,16 @@ class NewtonSolver(_Backend):
     name = "newton"
 
     def _build(self, problem: StaticsProblem):
+        residual, jacobian = self.functions(problem)
         opts = {
             "abstol": self.tolerance * 1e-2,
             "abstolStep": 1e-16,
             "max_iter": self.max_iterations,
             "error_on_fail": False,
             "line_search": True,
-            "jacobian_function": problem.residual_jacobian,
+            "jacobian_function": jacobian,
         }
-        return ca.rootfinder(f"newton_{problem.residual.name()}", "newton", problem.residual, opts)
+        return ca.rootfinder("newton_residual", "newton", residual, opts)
 
     def _run(self, problem, x0, p):
         solver = self._solver_for(problem)
@@ -143,7 +172,7 @@ class IpoptSolver(_Backend):
                 "print_time": False,
             },
         }
-        return ca.rootfinder(f"ipopt_{problem.residual.name()}", "nlpsol", problem.residual, opts)
+        return ca.rootfinder("ipopt_residual", "nlpsol", problem.residual, opts)  # needs the SX graph
 
     def _run(self, problem, x0, p):
         solver = self._solver_for(problem)
@@ -159,8 +188,9 @@ class LeastSquaresSolver(_Backend):
     name = "least_squares"
 
     def _run(self, problem, x0, p):
+        residual_jacobian = self.functions(problem)[1]
         x = np.array(x0, dtype=float)
-        jac, r = problem.residual_jacobian(x, p)
+        jac, r = residual_jacobian(x, p)
         jac, r = jac.full(), r.full().ravel()
         damping, nu = None, 2.0
         cost = 0.5 * r @ r
@@ -179,7 +209,7 @@ class LeastSquaresSolver(_Backend):
                 damping *= 10.0
                 continue
             x_trial = x + step
-            jac_trial, r_trial = problem.residual_jacobian(x_trial, p)
+            jac_trial, r_trial = residual_jacobian(x_trial, p)
             r_trial = r_trial.full().ravel()
             cost_trial = 0.5 * r_trial @ r_trial
             predicted = -(grad @ step + 0.5 * step @ (jtj @ step))
@@ -196,7 +226,118 @@ class LeastSquaresSolver(_Backend):
         return x, self.max_iterations, "max_iterations"
 
 
-BACKENDS = {"newton": NewtonSolver, "ipopt": IpoptSolver, "least_squares": LeastSquaresSolver}
+class _Buffers:
+    """FunctionBuffer views of one Function ``(x, p) -> outputs`` with persistent numpy arrays.
+
+    A buffer holds an output's structural nonzeros only; :meth:`dense` scatters them into a dense matrix.
+    """
+
+    def __init__(self, function: ca.Function, n_x: int, n_p: int):
+        self.x = np.zeros(n_x)
+        self.p = np.zeros(n_p)
+        self.sparsity = [function.sparsity_out(i) for i in range(function.n_out())]
+        self.nonzeros = [np.zeros(sp.nnz()) for sp in self.sparsity]
+        self.buffer, self.trigger = function.buffer()
+        self.buffer.set_arg(0, memoryview(self.x))
+        self.buffer.set_arg(1, memoryview(self.p))
+        for i, values in enumerate(self.nonzeros):
+            self.buffer.set_res(i, memoryview(values))
+        self._triplets = [sp.get_triplet() for sp in self.sparsity]
+
+    def __call__(self, x: np.ndarray) -> list[np.ndarray]:
+        """Evaluate at ``x`` (with the stored ``p``); returns the outputs' nonzeros (views, overwritten)."""
+        self.x[:] = x
+        self.trigger()
+        return self.nonzeros
+
+    def dense(self, index: int) -> np.ndarray:
+        """Output ``index`` of the last evaluation as a dense matrix."""
+        rows, cols = self._triplets[index]
+        out = np.zeros(self.sparsity[index].shape)
+        out[rows, cols] = self.nonzeros[index]
+        return out
+
+
+class ChordNewtonSolver(_Backend):
+    """Newton with a reused Jacobian (chord method with refresh), across iterations and across calls.
+
+    An iteration is one residual evaluation and one matrix-vector product with the stored inverse Jacobian.
+    The Jacobian is re-evaluated when a step fails to halve the residual's max-norm; a step from a fresh
+    Jacobian is damped (halved up to 20 times) until the residual decreases. The stored Jacobian is per
+    problem core and is kept between calls, so consecutive warm solves usually evaluate none.
+    """
+
+    name = "chord"
+
+    def _build(self, problem: StaticsProblem):
+        residual, jacobian = self.functions(problem)
+        return {
+            "residual": _Buffers(residual, problem.n_x, problem.n_p),
+            "jacobian": _Buffers(jacobian, problem.n_x, problem.n_p),
+            "inverse": None,
+        }
+
+    def _refresh(self, state, x) -> bool:
+        state["jacobian"](x)
+        try:
+            inverse = np.linalg.inv(state["jacobian"].dense(0))
+        except np.linalg.LinAlgError:
+            return False
+        if not np.all(np.isfinite(inverse)):
+            return False
+        state["inverse"] = inverse
+        return True
+
+    def _run(self, problem, x0, p):
+        state = self._solver_for(problem)
+        res, jac = state["residual"], state["jacobian"]
+        res.p[:] = p
+        jac.p[:] = p
+        target = 0.1 * self.tolerance
+        x = np.array(x0, dtype=float)
+        r = res(x)[0].copy()
+        fresh = False
+        if state["inverse"] is None:
+            if not self._refresh(state, x):
+                return x, 0, "singular or non-finite Jacobian", r
+            fresh = True
+        jacobians = int(fresh)
+        for iteration in range(1, self.max_iterations + 1):
+            norm = float(np.max(np.abs(r), initial=0.0))
+            if not np.isfinite(norm):
+                return x, iteration - 1, "non-finite residual", r
+            if norm <= target:
+                return x, iteration - 1, f"converged ({jacobians} Jacobians)", r
+            step = -state["inverse"] @ r
+            x_new = x + step
+            r_new = res(x_new)[0].copy()
+            new_norm = float(np.max(np.abs(r_new), initial=0.0))
+            if np.isfinite(new_norm) and new_norm <= 0.5 * norm:
+                x, r, fresh = x_new, r_new, False
+                continue
+            if not fresh:  # stale Jacobian: refresh at x and retry from there
+                if not self._refresh(state, x):
+                    return x, iteration, "singular or non-finite Jacobian", r
+                fresh, jacobians = True, jacobians + 1
+                continue
+            alpha = 1.0
+            for _ in range(20):  # fresh Jacobian, poor step: damp it
+                alpha *= 0.5
+                x_new = x + alpha * step
+                r_new = res(x_new)[0].copy()
+                new_norm = float(np.max(np.abs(r_new), initial=0.0))
+                if np.isfinite(new_norm) and new_norm < norm:
+                    break
+            else:
+                return x, iteration, "line search failed", r
+            x, r = x_new, r_new
+            if not self._refresh(state, x):
+                return x, iteration, "singular or non-finite Jacobian", r
+            jacobians += 1
+        return x, self.max_iterations, "max_iterations", r
+
+
+BACKENDS = {"newton": NewtonSolver, "chord": ChordNewtonSolver, "ipopt": IpoptSolver, "least_squares": LeastSquaresSolver}
 
 
 class SolverChain:
@@ -208,7 +349,9 @@ class SolverChain:
     def __init__(self, options: SolverOptions | None = None):
         self.options = options or SolverOptions()
         names = [self.options.method] + [m for m in self.options.fallback if m != self.options.method]
-        self.backends = [BACKENDS[name](self.options.tolerance, self.options.max_iterations) for name in names]
+        self.backends = [
+            BACKENDS[name](self.options.tolerance, self.options.max_iterations, self.options.compiled) for name in names
+        ]
 
     @property
     def tolerance(self) -> float:
@@ -234,7 +377,7 @@ class SolverChain:
 
 def _solution(x: np.ndarray, best: Attempt, attempts: tuple[Attempt, ...]) -> EquilibriumSolution:
     if best.success:
-        status, message = SolveStatus.CONVERGED, f"converged ({best.method}: {best.message})"
+        status, message = SolveStatus.CONVERGED, f"converged ({best.method})"
     elif not np.isfinite(best.residual_norm):
         status, message = SolveStatus.NUMERICAL_ERROR, "non-finite values at every attempt"
     else:

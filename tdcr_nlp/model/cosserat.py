@@ -1,0 +1,943 @@
+"""A Cosserat-rod reference model of the locked TDCR, solved by multiple shooting or collocation in CasADi.
+
+Source: Rucker & Webster, "Statics and dynamics of continuum robots with general tendon routing and
+external loading", IEEE T-RO 27(6), 2011, section II (the Cosserat rod) with the tendons treated as POINT
+loads at the disks, i.e. the discrete-disk routing of MODEL.md section 3 (Rao et al., Front. Robot. AI
+7:223, 2021), not R&W's continuous routing. The locked rods use MODEL.md section 5's ``rod_axial`` idea.
+This is the high-fidelity reference the PCC model (:mod:`tdcr_nlp.model.problem`) is compared with.
+
+Backbone (inextensible, unshearable, straight at rest, arc length ``s`` in [0, L]), between disks:
+
+    p' = R e3,   R' = R [u]x,   n' = 0,   m' = -p' x n,          (R&W eqs. 1-4, no distributed load)
+
+``p`` [m], ``R`` (material frame, ``R(0) = I``, third column the tangent), the internal force ``n`` [N] and
+moment ``m`` [N m] that the material beyond ``s`` exerts on the material before it, **both in the base
+frame** (R&W's convention). The curvature ``u`` [1/m] is in the **local** frame:
+
+    m_loc = R^T m,   u_z = m_loc,z / (G J_tot),
+    (u_x, u_y) = (m_loc,x, m_loc,y) / (E I(u)),
+    I(u) = I_c + sum_k I_b / (1 - r_b (u_y cos psi_b,k - u_x sin psi_b,k))   (rod_curvature_factor=True)
+    I(u) = I_tot = I_c + n_b I_b                                             (rod_curvature_factor=False)
+
+``J_tot = J_c + n_b J_b``. With ``u = (-ky, kx, eps)`` the factor is MODEL.md section 4's
+``1 / (1 - r_b (kx cos psi + ky sin psi))``: a rod at radius ``r_b`` follows a parallel curve whose curvature
+(per its own arc length) is the backbone's divided by that factor's denominator, so it bends more on the
+inside of the bend. It is included by default so that the Cosserat-vs-PCC comparison compares two
+discretisations of one elastic law; for three rods at 120 degrees it changes the bending stiffness by only
+``(r_b kappa)^2 / 2`` of the rods' share (about 1e-4 at a 90 degree bend of the seed robot). Because the
+factor is a scalar, ``u_b`` is parallel to ``m_b``: ``u_b = s m_b`` with ``E s I(s m_b) = 1``, solved by a fixed
+number of symbolic Newton steps from ``s = 1 / (E I_tot)`` (quadratic convergence from a relative error of
+order ``(r_b kappa)^2``: four steps reach machine precision).
+
+Point loads at disk ``j`` (``s_j = j L / n``), all in the base frame (MODEL.md section 3):
+
+* tendon ``k`` (frictionless only), holes ``h_j = p(s_j) + R(s_j) b_k``, ``a(x) = x / |x|``, tension ``tau``:
+  ``f = tau a(h_{j-1} - h_j) + [j < e_k] tau a(h_{j+1} - h_j)``; pass-through ``F = f - (z_j . f) z_j``,
+  terminating ``F = f``, ``z_j = R(s_j) e3``, applied at ``h_j``;
+* disk weight ``m_j g`` and point wrenches at the disk centre ``p(s_j)``;
+* ``rod_axial`` (MODEL.md section 5): locked rod ``k`` of portion ``(p, q)`` carries
+  ``f = E A_b (ell - ell*) / ell*`` and acts on disks ``p..q`` like a frictionless tendon anchored at both
+  ends (full force on engaged-lock disks, in-plane part on the others). The rod length
+  ``ell = int |P'(s)| ds``, ``P(s) = p(s) + R(s) b_k``, ``|P'| = |e3 + u x b_k|``, is integrated by the same
+  scheme as the rod (RK4 stages or the collocation quadrature), so it has the scheme's order.
+
+With ``F_j``, ``M_j = sum_P (x_P - p(s_j)) x F_P + sum M_P`` the resultant on disk ``j`` about its centre:
+
+    n(s_j+) = n(s_j-) - F_j,   m(s_j+) = m(s_j-) - M_j,     free tip: n(L+) = 0, m(L+) = 0.
+
+Base: ``p(0) = 0``, ``R(0) = I``; ``n(0+)``, ``m(0+)`` (the base reaction) are unknowns.
+
+Discretisation: ``N`` = ``intervals_per_subsegment`` equal intervals between disks (``M = n N`` in all,
+``h = L / M``), node states ``y_k = (p, vec R (column major), n, m)`` (18) after the jump at disk nodes.
+
+* ``rk4``: multiple shooting, one classical RK4 step per interval, ``y_k = J_k(RK4(y_{k-1}))`` (order 4).
+* ``collocation``: Gauss-Legendre collocation of degree ``d`` (stage states are unknowns too; order ``2 d`` at
+  the nodes, so at the disks).
+
+``R`` is integrated as nine numbers; its loss of orthogonality is of the scheme's order, like every other
+error. Unknowns are scaled (``x = y / y_scale``: positions by ``L``, forces by ``F_s = E I_tot / (L r_t)``,
+``r_t`` the largest tendon radius, moments by ``M_s = E I_tot / L``) and every residual row by the same
+scale, so the residual is dimensionless. The system is square (``6 + 18 M (1 + d)``) and solved by CasADi's
+``newton`` rootfinder with the exact sparse SX Jacobian through the package's
+:class:`~tdcr_nlp.solve.backends.SolverChain` (residual re-evaluated at the returned point, success only if
+finite and below tolerance), with load continuation when a direct solve fails.
+
+Output disk frames ``T_base_disk`` (n+1, 4, 4), base first, in the PCC model's convention: ``R(s_j)`` and
+``p(s_j)``, the material frame whose x axis points at holes of angle 0.
+
+Only this module (and :mod:`tdcr_nlp.model.problem`) creates CasADi symbols.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.model.kinematics import skew, unit
+from tdcr_nlp.model.problem import ParameterLayout, geometry_key, locked_portions
+from tdcr_nlp.robot import Robot
+from tdcr_nlp.solve.backends import NewtonSolver, SolverChain, SolverOptions
+
+SCHEMES = ("rk4", "collocation")
+STATE_SIZE = 18  # p (3), vec R (9), n (3), m (3)
+
+FUNCTION_NAMES = (
+    "residual",
+    "residual_jacobian",
+    "disk_frames",
+    "states",
+    "rod_lengths",
+    "rod_forces",
+    "disk_loads",
+)
+
+
+# ----------------------------------------------------------------------------------------- options
+@dataclass(frozen=True)
+class CosseratOptions:
+    """Settings of the Cosserat model and its solve (hashable).
+
+    Attributes
+    ----------
+    intervals_per_subsegment : int
+        ``N``: integration intervals between two disks (>= 1).
+    scheme : str
+        ``rk4`` (multiple shooting) or ``collocation`` (Gauss-Legendre).
+    collocation_degree : int
+        ``d`` for ``collocation`` (order ``2 d``).
+    rod_curvature_factor : bool
+        Include the rods' ``1 / (1 - r_b kappa cos)`` stiffness factor of MODEL.md section 4.
+    constitutive_newton_steps : int
+        Symbolic Newton steps of the curvature inversion when the factor is on.
+    tolerance : float
+        Max-norm of the dimensionless residual for success.
+    max_iterations : int
+        Newton iterations per solve attempt.
+    fallback : tuple of str
+        Fallback methods of the SolverChain (``least_squares`` is dense: avoid it on fine grids).
+    min_load_step : float
+        Smallest continuation increment (fraction of the load change) before giving up.
+    """
+
+    intervals_per_subsegment: int = 4
+    scheme: str = "rk4"
+    collocation_degree: int = 3
+    rod_curvature_factor: bool = True
+    constitutive_newton_steps: int = 4
+    tolerance: float = 1e-10
+    max_iterations: int = 50
+    fallback: tuple[str, ...] = ()
+    min_load_step: float = 1.0 / 1024
+
+    def __post_init__(self) -> None:
+        if self.intervals_per_subsegment < 1:
+            raise ModelError(f"intervals_per_subsegment must be >= 1; got {self.intervals_per_subsegment}")
+        if self.scheme not in SCHEMES:
+            raise ModelError(f"scheme must be one of {SCHEMES}; got {self.scheme!r}")
+        if self.collocation_degree < 1:
+            raise ModelError(f"collocation_degree must be >= 1; got {self.collocation_degree}")
+        if self.constitutive_newton_steps < 1:
+            raise ModelError("constitutive_newton_steps must be >= 1")
+
+    @property
+    def model_key(self) -> tuple:
+        """The settings the symbolic build depends on."""
+        degree = self.collocation_degree if self.scheme == "collocation" else 0
+        steps = self.constitutive_newton_steps if self.rod_curvature_factor else 0
+        return (self.intervals_per_subsegment, self.scheme, degree, self.rod_curvature_factor, steps)
+
+    @property
+    def order(self) -> int:
+        """Convergence order of the disk states in ``h``."""
+        return 4 if self.scheme == "rk4" else 2 * self.collocation_degree
+
+
+@dataclass(frozen=True)
+class LockedRods:
+    """Engaged locks and the locked lengths of the portions they bound (``rod_axial``, MODEL.md section 5).
+
+    Attributes
+    ----------
+    engaged : tuple of int
+        Engaged lock disks (sorted); consecutive pairs are the locked portions.
+    lengths : ndarray, shape (d, n_b)
+        ``ell*`` [m] of every rod of each portion.
+    """
+
+    engaged: tuple[int, ...]
+    lengths: np.ndarray = field(repr=False)
+
+    @property
+    def portions(self) -> tuple[tuple[int, int], ...]:
+        """Consecutive pairs ``(p, q)`` of the engaged locks."""
+        return locked_portions(self.engaged)
+
+
+# ------------------------------------------------------------------------------------ collocation
+def gauss_legendre_collocation(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Legendre collocation on [0, 1].
+
+    Returns
+    -------
+    tau : (d,) collocation points in (0, 1)
+    c : (d+1, d) ``c[j, r] = l_j'(tau_r)``, ``l_j`` the Lagrange basis on ``(0, tau_1..tau_d)``
+    b : (d,) quadrature weights (sum 1)
+    """
+    nodes, weights = np.polynomial.legendre.leggauss(degree)
+    tau = 0.5 * (nodes + 1.0)
+    b = 0.5 * weights
+    points = np.concatenate([[0.0], tau])
+    c = np.zeros((degree + 1, degree))
+    for j in range(degree + 1):
+        basis = np.polynomial.Polynomial([1.0])
+        for i in range(degree + 1):
+            if i != j:
+                basis = basis * np.polynomial.Polynomial([-points[i], 1.0]) / (points[j] - points[i])
+        derivative = basis.deriv()
+        c[j] = derivative(tau)
+    return tau, c, b
+
+
+# ------------------------------------------------------------------------------------ the problem
+@dataclass(frozen=True, eq=False)
+class CosseratCore:
+    """The symbolic Cosserat equilibrium of one robot geometry, model setting and portion count."""
+
+    n_x: int
+    n_portions: int
+    layout: ParameterLayout
+    y_scale: np.ndarray
+    node_s: np.ndarray
+    node_offsets: np.ndarray
+    stage_offsets: np.ndarray
+    stage_tau: np.ndarray
+    functions: dict
+    build_time_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class CosseratProblem:
+    """The Cosserat equilibrium of one robot, model setting and engaged-lock set.
+
+    Unknowns ``x`` (size ``n_x``, dimensionless, ``x = y / y_scale``): the base reaction ``(n(0+), m(0+))``
+    (6), then per interval ``k = 1..M`` the stage states (``d`` x 18, collocation only) and the node state
+    ``y_k`` (18). Parameters ``p``: see ``layout``.
+
+    Named CasADi Functions (``x`` scaled unknowns, ``p`` parameters):
+
+    * ``residual(x, p) -> r`` (n_x,), dimensionless;
+    * ``residual_jacobian(x, p) -> (J, r)`` (sparse);
+    * ``disk_frames(x) -> T_base_disk`` (4, 4 (n+1)), side by side, base first, [m];
+    * ``states(x, p) -> (post, pre)`` (18, M+1) SI node states after and before the disk jumps;
+    * ``rod_lengths(x) -> ell`` (n_b, n) [m] per rod and subsegment (the scheme's quadrature);
+    * ``rod_forces(x, p) -> f`` (n_b, d) [N] axial force of each locked rod (tension positive);
+    * ``disk_loads(x, p) -> (F, M)`` (3, n) [N], [N m]: resultant on disks 1..n about their centres.
+
+    The problem object offers the small interface :class:`~tdcr_nlp.solve.backends.SolverChain` needs
+    (``residual``, ``residual_jacobian``, ``scaled_norm``, ``n_x``).
+    """
+
+    robot: Robot
+    options: CosseratOptions
+    engaged: tuple[int, ...]
+    portions: tuple[tuple[int, int], ...]
+    core: CosseratCore = field(repr=False)
+    portion_masks: np.ndarray = field(repr=False)
+    clamped: np.ndarray = field(repr=False)
+
+    def __getattr__(self, name: str):
+        if name in FUNCTION_NAMES:
+            return self.core.functions[name]
+        raise AttributeError(name)
+
+    @property
+    def n_x(self) -> int:
+        """Number of (scaled) unknowns."""
+        return self.core.n_x
+
+    @property
+    def layout(self) -> ParameterLayout:
+        """Named slices of the parameter vector."""
+        return self.core.layout
+
+    @property
+    def build_time_s(self) -> float:
+        """Symbolic build time [s] (once per core)."""
+        return self.core.build_time_s
+
+    @property
+    def n_intervals(self) -> int:
+        """``M = n N``."""
+        return self.robot.n_disks * self.options.intervals_per_subsegment
+
+    def scaled_norm(self, dx: np.ndarray) -> float:
+        """Max-norm of ``dx`` (the unknowns are already dimensionless)."""
+        return float(np.max(np.abs(dx))) if len(dx) else 0.0
+
+    def parameters(
+        self,
+        tensions: np.ndarray,
+        wrenches: np.ndarray | None = None,
+        gravity: np.ndarray | None = None,
+        locked_lengths: np.ndarray | None = None,
+        disk_masses: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Pack a parameter vector (SI).
+
+        Parameters
+        ----------
+        tensions : (n_tendons,) [N]
+        wrenches : (n, 6) [N, N m], base frame, row ``j-1`` for disk ``j``
+        gravity : (3,) [m/s^2]
+        locked_lengths : (d, n_b) [m]
+        disk_masses : (n,) [kg], default the robot's
+        """
+        robot = self.robot
+        d = len(self.portions)
+        if locked_lengths is None:
+            if d:
+                raise ModelError("a locked layout needs locked_lengths")
+            locked_lengths = np.zeros(0)
+        locked_lengths = np.asarray(locked_lengths, dtype=float)
+        if locked_lengths.size != d * robot.n_rods:
+            raise ModelError(f"locked_lengths needs shape ({d}, {robot.n_rods}); got {locked_lengths.shape}")
+        return self.layout.pack(
+            tensions=np.asarray(tensions, dtype=float),
+            wrenches=np.zeros((robot.n_disks, 6)) if wrenches is None else np.asarray(wrenches, float),
+            gravity=np.zeros(3) if gravity is None else np.asarray(gravity, float),
+            disk_masses=robot.disk_masses if disk_masses is None else np.asarray(disk_masses, float),
+            # stored (n_b, d) column-major, one column per portion
+            locked_lengths=locked_lengths.reshape(d, robot.n_rods).T.ravel(order="F") if d else np.zeros(0),
+            portion_masks=self.portion_masks.T.ravel(order="F") if d else np.zeros(0),
+            clamped=self.clamped,
+        )
+
+    # ------------------------------------------------------------------ states <-> unknowns
+    def x_from_state_function(self, state_at) -> np.ndarray:
+        """Unknowns from a function ``state_at(s, k) -> (18,)`` SI state at arc length ``s`` [m].
+
+        ``k`` is the interval the point belongs to (1..M); node ``k`` uses the state after the disk jump.
+        """
+        core = self.core
+        y_scale = core.y_scale
+        x = np.zeros(self.n_x)
+        h = self.robot.length / self.n_intervals
+        base = np.asarray(state_at(0.0, 0), dtype=float)
+        x[:6] = base[12:] / y_scale[12:]
+        for k in range(1, self.n_intervals + 1):
+            for r, tau in enumerate(core.stage_tau):
+                offset = core.stage_offsets[k - 1, r]
+                x[offset : offset + STATE_SIZE] = np.asarray(state_at((k - 1 + tau) * h, k), float) / y_scale
+            offset = core.node_offsets[k]
+            x[offset : offset + STATE_SIZE] = np.asarray(state_at(k * h, -k), float) / y_scale
+        return x
+
+    def straight_state(self) -> np.ndarray:
+        """Unknowns of the straight, unloaded rod (an exact root at zero load, unlocked)."""
+
+        def state(s, _k):
+            y = np.zeros(STATE_SIZE)
+            y[2] = s
+            y[3:12] = np.eye(3).ravel(order="F")
+            return y
+
+        return self.x_from_state_function(state)
+
+    def resample_from(self, other: "CosseratProblem", x_other: np.ndarray, p_other: np.ndarray) -> np.ndarray:
+        """An initial guess on this problem's grid from a solution on another grid of the same robot.
+
+        Within each interval of ``other`` the SI states are interpolated linearly between the state after
+        the jump at its start and the state before the jump at its end.
+        """
+        post, pre = (a.full() for a in other.states(x_other, p_other))
+        s_nodes = other.core.node_s
+        h_other = s_nodes[1] - s_nodes[0]
+        m_other = len(s_nodes) - 1
+
+        def state_at(s, k):
+            # interval of the other grid: a node of this grid at the end of an interval (k < 0) belongs to
+            # the interval ending there (pre-jump side) unless it is the base
+            if k < 0:
+                i = min(max(int(math.ceil(s / h_other - 1e-9)), 1), m_other)
+            else:
+                i = min(max(int(math.floor(s / h_other + 1e-9)) + 1, 1), m_other)
+            w = (s - s_nodes[i - 1]) / h_other
+            y = (1.0 - w) * post[:, i - 1] + w * pre[:, i]
+            if k < 0 and abs(s - s_nodes[i]) < 1e-12 * self.robot.length:
+                y = post[:, i]  # exactly a node of the other grid: take its post-jump state
+            return y
+
+        return self.x_from_state_function(state_at)
+
+    # ------------------------------------------------------------------ outputs
+    def frames(self, x: np.ndarray) -> np.ndarray:
+        """Disk frames ``T_base_disk`` [m], shape (n+1, 4, 4), base first."""
+        flat = self.disk_frames(x).full()
+        return flat.reshape(4, self.robot.n_disks + 1, 4).transpose(1, 0, 2)
+
+    def rod_lengths_per_subsegment(self, x: np.ndarray) -> np.ndarray:
+        """Rod lengths [m], shape (n, n_b): row ``j-1`` is subsegment ``j``."""
+        return self.rod_lengths(x).full().T[:, : self.robot.n_rods]
+
+    def portion_lengths(self, x: np.ndarray, portions: tuple[tuple[int, int], ...]) -> np.ndarray:
+        """Rod lengths [m] of the given portions, shape (d, n_b)."""
+        sub = self.rod_lengths_per_subsegment(x)
+        return np.array([sub[a:b].sum(axis=0) for a, b in portions]).reshape(len(portions), self.robot.n_rods)
+
+
+def _parameter_layout(robot: Robot, n_portions: int) -> ParameterLayout:
+    sizes = [
+        ("tensions", len(robot.tendons)),
+        ("gravity", 3),
+        ("disk_masses", robot.n_disks),
+        ("wrenches", 6 * robot.n_disks),
+        ("locked_lengths", n_portions * robot.n_rods),
+        ("portion_masks", n_portions * robot.n_disks),
+        ("clamped", robot.n_disks + 1),
+    ]
+    slices, offset = {}, 0
+    for name, size in sizes:
+        slices[name] = slice(offset, offset + size)
+        offset += size
+    return ParameterLayout(slices=slices, size=offset)
+
+
+def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
+    return force - ca.dot(axis, force) * axis
+
+
+def _stiffness_scale(robot: Robot) -> tuple[float, float]:
+    moment_scale = robot.bending_stiffness_total / robot.length
+    force_scale = moment_scale / max(t.radius for t in robot.tendons)
+    return moment_scale, force_scale
+
+
+@lru_cache(maxsize=32)
+def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> CosseratCore:
+    """Build the symbolic Cosserat equilibrium (see the module docstring).
+
+    ``robot`` should be a :func:`~tdcr_nlp.model.problem.geometry_key`; ``model_key`` is
+    :attr:`CosseratOptions.model_key`.
+    """
+    start = time.perf_counter()
+    n_sub, scheme, degree, use_factor, newton_steps = model_key
+    n = robot.n_disks
+    n_rods = robot.n_rods
+    m_total = n * n_sub
+    h = robot.length / m_total
+    layout = _parameter_layout(robot, n_portions)
+    moment_scale, force_scale = _stiffness_scale(robot)
+    y_scale = np.concatenate([np.full(3, robot.length), np.ones(9), np.full(3, force_scale), np.full(3, moment_scale)])
+    y_scale_dm = ca.DM(y_scale)
+
+    youngs = robot.youngs_modulus
+    shear = robot.shear_modulus
+    i_c = robot.backbone_second_moment
+    i_b = robot.rods.second_moment if n_rods else 0.0
+    i_total = i_c + n_rods * i_b
+    j_total = 2.0 * i_total
+    rod_holes = []
+    if n_rods:
+        rod_holes = [(robot.rods.radius * math.cos(a), robot.rods.radius * math.sin(a)) for a in robot.rods.angles]
+
+    # ---- right-hand side y' = f(y) and the rod-length rates, as a named Function
+    y = ca.SX.sym("y", STATE_SIZE)
+    rot = ca.reshape(y[3:12], 3, 3)
+    force, moment = y[12:15], y[15:18]
+    m_loc = ca.mtimes(rot.T, moment)
+    if use_factor and n_rods:
+        # u_b = s m_b with g(s) = E s (I_c + sum_k I_b / (1 - s c_k)) - 1 = 0, c_k = m_y b_x - m_x b_y
+        # (1 - s c_k = 1 - r_b (u_y cos psi_k - u_x sin psi_k)); Newton from s = 1 / (E I_tot)
+        s_inv = 1.0 / (youngs * i_total)
+        for _ in range(newton_steps):
+            value, slope = youngs * s_inv * i_c, youngs * i_c
+            for bx, by in rod_holes:
+                c = m_loc[1] * bx - m_loc[0] * by
+                denominator = 1.0 - s_inv * c
+                value = value + youngs * s_inv * i_b / denominator
+                slope = slope + youngs * i_b / denominator + youngs * s_inv * i_b * c / denominator**2
+            s_inv = s_inv - (value - 1.0) / slope
+        bend_compliance = s_inv
+    else:
+        bend_compliance = 1.0 / (youngs * i_total)
+    u = ca.vertcat(bend_compliance * m_loc[0], bend_compliance * m_loc[1], m_loc[2] / (shear * j_total))
+    tangent = rot[:, 2]
+    dy = ca.vertcat(tangent, ca.vec(ca.mtimes(rot, skew(u))), ca.SX.zeros(3), -ca.cross(tangent, force))
+    rates = []
+    for bx, by in rod_holes:
+        stretch = 1.0 + u[0] * by - u[1] * bx  # (e3 + u x b)_z
+        rates.append(ca.sqrt(stretch**2 + (u[2] * bx) ** 2 + (u[2] * by) ** 2))
+    rates = ca.vertcat(*rates) if rates else ca.SX.zeros(0)
+    rhs = ca.Function("cosserat_rhs", [y], [dy, rates, u], ["y"], ["dy", "rod_rates", "u"])
+
+    # ---- unknowns
+    x_parts, node_offsets, stage_offsets = [], np.zeros(m_total + 1, dtype=int), np.zeros((m_total, degree), dtype=int)
+    base_reaction = ca.SX.sym("base_reaction", 6)
+    x_parts.append(base_reaction)
+    offset = 6
+    stages_sym, nodes_sym = [], [None]
+    for k in range(1, m_total + 1):
+        stage_list = []
+        for r in range(degree):
+            stage = ca.SX.sym(f"z_{k}_{r}", STATE_SIZE)
+            stage_offsets[k - 1, r] = offset
+            offset += STATE_SIZE
+            x_parts.append(stage)
+            stage_list.append(stage)
+        stages_sym.append(stage_list)
+        node = ca.SX.sym(f"y_{k}", STATE_SIZE)
+        node_offsets[k] = offset
+        offset += STATE_SIZE
+        x_parts.append(node)
+        nodes_sym.append(node)
+    x = ca.vertcat(*x_parts)
+    n_x = offset
+    p = ca.SX.sym("p", layout.size)
+
+    def block(name: str) -> ca.SX:
+        return p[layout.slices[name]]
+
+    tensions = block("tensions")
+    gravity = block("gravity")
+    disk_masses = block("disk_masses")
+    wrenches = ca.reshape(block("wrenches"), 6, n)
+    locked_lengths = ca.reshape(block("locked_lengths"), max(n_rods, 1), n_portions) if n_portions else None
+    masks = ca.reshape(block("portion_masks"), n, n_portions) if n_portions else None  # masks[j-1, i]
+    clamped = block("clamped")
+
+    # SI node states (after the jump); the base is fixed
+    base_state = ca.vertcat(ca.DM.zeros(3), ca.vec(ca.DM.eye(3)), base_reaction * y_scale_dm[12:])
+    states = [base_state] + [nodes_sym[k] * y_scale_dm for k in range(1, m_total + 1)]
+    stage_states = [[z * y_scale_dm for z in stages_sym[k - 1]] for k in range(1, m_total + 1)]
+
+    # ---- integration over each interval: prediction of the next node (before a jump), defect rows
+    defects = []  # collocation rows per interval (scaled)
+    predicted = [None]
+    length_increments = []  # (n_b,) per interval
+    if scheme == "rk4":
+        for k in range(1, m_total + 1):
+            y0 = states[k - 1]
+            k1, g1, _ = rhs(y0)
+            k2, g2, _ = rhs(y0 + 0.5 * h * k1)
+            k3, g3, _ = rhs(y0 + 0.5 * h * k2)
+            k4, g4, _ = rhs(y0 + h * k3)
+            predicted.append(y0 + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4))
+            length_increments.append(h / 6.0 * (g1 + 2 * g2 + 2 * g3 + g4))
+            defects.append([])
+    else:
+        _, c_matrix, b_weights = gauss_legendre_collocation(degree)
+        for k in range(1, m_total + 1):
+            points = [states[k - 1]] + stage_states[k - 1]
+            derivatives, rod_rates = [], []
+            for r in range(degree):
+                f_r, g_r, _ = rhs(points[r + 1])
+                derivatives.append(f_r)
+                rod_rates.append(g_r)
+            rows = []
+            for r in range(degree):
+                slope = sum(c_matrix[j, r] * points[j] for j in range(degree + 1))
+                rows.append((slope - h * derivatives[r]) / (h * y_scale_dm))
+            defects.append(rows)
+            predicted.append(states[k - 1] + h * sum(b_weights[r] * derivatives[r] for r in range(degree)))
+            length_increments.append(h * sum(b_weights[r] * rod_rates[r] for r in range(degree)))
+
+    # ---- disk frames (disk j is node j N)
+    disk_pos = [states[j * n_sub][0:3] for j in range(n + 1)]
+    disk_rot = [ca.reshape(states[j * n_sub][3:12], 3, 3) for j in range(n + 1)]
+    disk_axis = [disk_rot[j][:, 2] for j in range(n + 1)]
+
+    def hole(j: int, angle: float, radius: float) -> ca.SX:
+        return disk_pos[j] + ca.mtimes(disk_rot[j], ca.DM([radius * math.cos(angle), radius * math.sin(angle), 0.0]))
+
+    disk_force = [ca.SX.zeros(3) for _ in range(n + 1)]
+    disk_moment = [ca.SX.zeros(3) for _ in range(n + 1)]  # about the disk centre
+
+    def apply(j: int, f: ca.SX, point: ca.SX) -> None:
+        disk_force[j] += f
+        disk_moment[j] += ca.cross(point - disk_pos[j], f)
+
+    # tendons: straight pieces between holes, frictionless
+    for k, tendon in enumerate(robot.tendons):
+        end = tendon.end_disk
+        holes = [hole(j, tendon.angle, tendon.radius) for j in range(end + 1)]
+        for j in range(1, end + 1):
+            f = tensions[k] * unit(holes[j - 1] - holes[j])
+            if j < end:
+                f = _in_plane(f + tensions[k] * unit(holes[j + 1] - holes[j]), disk_axis[j])
+            apply(j, f, holes[j])
+    # gravity and point wrenches at the disk centres
+    for j in range(1, n + 1):
+        disk_force[j] += disk_masses[j - 1] * gravity + wrenches[0:3, j - 1]
+        disk_moment[j] += wrenches[3:6, j - 1]
+
+    # rod lengths per subsegment
+    if n_rods:
+        rod_length = ca.horzcat(
+            *[sum(length_increments[(j - 1) * n_sub + i] for i in range(n_sub)) for j in range(1, n + 1)]
+        )
+    else:
+        rod_length = ca.SX.zeros(1, n)
+    rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))
+    if n_portions and n_rods:
+        area = robot.rods.area
+        for k, angle in enumerate(robot.rods.angles):
+            g = [hole(j, angle, robot.rods.radius) for j in range(n + 1)]
+            piece = [0] * (n + 2)
+            for i in range(n_portions):
+                portion_length = ca.mtimes(rod_length[k, :], masks[:, i])
+                rest = locked_lengths[k, i]
+                f_rod = youngs * area * (portion_length - rest) / rest
+                rod_force_out[k, i] = f_rod
+                for j in range(1, n + 1):
+                    piece[j] = piece[j] + masks[j - 1, i] * f_rod
+            for j in range(1, n + 1):
+                f = piece[j] * unit(g[j - 1] - g[j])
+                if j < n:
+                    f = f + piece[j + 1] * unit(g[j + 1] - g[j])
+                f = clamped[j] * f + (1 - clamped[j]) * _in_plane(f, disk_axis[j])
+                apply(j, f, g[j])
+
+    # ---- residual: defects, continuity with jumps, free tip
+    rows = []
+    pre_states = [states[0]]
+    for k in range(1, m_total + 1):
+        rows.extend(defects[k - 1])
+        target = predicted[k]
+        pre_states.append(target)
+        if k % n_sub == 0:
+            j = k // n_sub
+            target = target - ca.vertcat(ca.SX.zeros(12), disk_force[j], disk_moment[j])
+        rows.append((states[k] - target) / y_scale_dm)
+    rows.append(states[m_total][12:18] / y_scale_dm[12:18])
+    r = ca.vertcat(*rows)
+    if r.shape[0] != n_x:
+        raise ModelError(f"internal: {r.shape[0]} residual rows for {n_x} unknowns")
+
+    functions = {}
+    functions["residual"] = ca.Function("cosserat_residual", [x, p], [r], ["x", "p"], ["r"])
+    functions["residual_jacobian"] = ca.Function(
+        "cosserat_residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
+    )
+    frames = ca.horzcat(
+        *[ca.vertcat(ca.horzcat(disk_rot[j], disk_pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
+    )
+    functions["disk_frames"] = ca.Function("cosserat_disk_frames", [x], [frames], ["x"], ["T_base_disk"])
+    functions["states"] = ca.Function(
+        "cosserat_states", [x, p], [ca.horzcat(*states), ca.horzcat(*pre_states)], ["x", "p"], ["post", "pre"]
+    )
+    functions["rod_lengths"] = ca.Function("cosserat_rod_lengths", [x], [rod_length], ["x"], ["ell"])
+    functions["rod_forces"] = ca.Function("cosserat_rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
+    functions["disk_loads"] = ca.Function(
+        "cosserat_disk_loads",
+        [x, p],
+        [ca.horzcat(*disk_force[1:]), ca.horzcat(*disk_moment[1:])],
+        ["x", "p"],
+        ["F", "M"],
+    )
+    functions["rhs"] = rhs
+    stage_tau = gauss_legendre_collocation(degree)[0] if scheme == "collocation" else np.zeros(0)
+    return CosseratCore(
+        n_x=n_x,
+        n_portions=n_portions,
+        layout=layout,
+        y_scale=y_scale,
+        node_s=np.arange(m_total + 1) * h,
+        node_offsets=node_offsets,
+        stage_offsets=stage_offsets,
+        stage_tau=stage_tau,
+        functions=functions,
+        build_time_s=time.perf_counter() - start,
+    )
+
+
+def _check_robot(robot: Robot) -> None:
+    if robot.friction_coefficient > 0.0:
+        raise ModelError("the Cosserat reference model is frictionless; got friction_coefficient > 0")
+
+
+@lru_cache(maxsize=64)
+def build_cosserat_problem(robot: Robot, options: CosseratOptions, engaged: tuple[int, ...] = ()) -> CosseratProblem:
+    """The Cosserat problem of ``robot`` with locks ``engaged`` (cached; one symbolic build per portion count).
+
+    Only the rods' ``rod_axial`` action is modelled for locked portions.
+    """
+    _check_robot(robot)
+    engaged = tuple(sorted(set(engaged)))
+    for lock in engaged:
+        if lock not in robot.lock_disks:
+            raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
+    portions = locked_portions(engaged)
+    if portions and robot.n_rods == 0:
+        raise ModelError("a locked portion needs passive rods")
+    core = build_cosserat_core(geometry_key(robot), options.model_key, len(portions))
+    n = robot.n_disks
+    masks = np.zeros((len(portions), n))
+    for i, (a, b) in enumerate(portions):
+        masks[i, a:b] = 1.0
+    clamped = np.zeros(n + 1)
+    clamped[list(engaged)] = 1.0
+    return CosseratProblem(
+        robot=robot, options=options, engaged=engaged, portions=portions, core=core, portion_masks=masks, clamped=clamped
+    )
+
+
+# ------------------------------------------------------------------------------------------- solve
+@dataclass(frozen=True)
+class CosseratSolution:
+    """A Cosserat equilibrium solve (SI).
+
+    Attributes
+    ----------
+    success : bool
+        Finite and ``residual_norm <= tolerance``, re-evaluated at ``x``.
+    residual_norm : float
+        Max-norm of the dimensionless residual at ``x``.
+    disk_frames : ndarray, shape (n+1, 4, 4)
+        ``T_base_disk`` [m], base first (the PCC model's convention).
+    iterations : int
+        Newton iterations, summed over attempts and continuation substeps.
+    solve_time_s : float
+        Wall time [s] of the solve (the symbolic build excluded).
+    x : ndarray, shape (n_x,)
+        Scaled unknowns (a warm start for the same problem).
+    message : str
+    method : str
+        ``direct`` or ``continuation``.
+    substeps : int
+        Accepted continuation substeps (0 for a direct solve).
+    rod_lengths : ndarray, shape (n, n_b)
+        Rod lengths [m] per subsegment.
+    rod_forces : ndarray, shape (d, n_b)
+        Axial forces [N] of the locked rods (tension positive).
+    locked : LockedRods or None
+    problem : CosseratProblem
+    parameters : ndarray
+    """
+
+    success: bool
+    residual_norm: float
+    disk_frames: np.ndarray = field(repr=False)
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    x: np.ndarray = field(default=None, repr=False)
+    message: str = ""
+    method: str = ""
+    substeps: int = 0
+    rod_lengths: np.ndarray = field(default=None, repr=False)
+    rod_forces: np.ndarray = field(default=None, repr=False)
+    locked: LockedRods | None = field(default=None, repr=False)
+    problem: CosseratProblem = field(default=None, repr=False)
+    parameters: np.ndarray = field(default=None, repr=False)
+
+    @property
+    def tip_position(self) -> np.ndarray:
+        """Tip (disk n centre) position [m], base frame, shape (3,)."""
+        return self.disk_frames[-1, :3, 3]
+
+    @property
+    def disk_positions(self) -> np.ndarray:
+        """Disk centres [m], shape (n+1, 3), base first."""
+        return self.disk_frames[:, :3, 3]
+
+    def node_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """SI states (18, M+1) along the grid after and before the disk jumps (``p, vec R, n, m``)."""
+        post, pre = self.problem.states(self.x, self.parameters)
+        return post.full(), pre.full()
+
+
+class PlainNewtonSolver(NewtonSolver):
+    """CasADi ``newton`` with full steps (no line search).
+
+    On the shooting/collocation systems the max-norm backtracking of CasADi's ``newton`` stalls far from the
+    solution (measured: a 90 degree bend of the seed robot from the straight state, collocation d = 2, N = 4:
+    no convergence in 100 line-searched iterations, 11 full steps), so full steps are tried first and the
+    line-searched ``newton`` second. Success is judged as for every back-end: residual re-evaluated at the
+    returned point, finite and below tolerance.
+    """
+
+    name = "newton_full_step"
+
+    def _build(self, problem):
+        opts = {
+            "abstol": self.tolerance * 1e-2,
+            "abstolStep": 1e-16,
+            "max_iter": self.max_iterations,
+            "error_on_fail": False,
+            "line_search": False,
+            "jacobian_function": problem.residual_jacobian,
+        }
+        return ca.rootfinder(f"newton_full_{problem.residual.name()}", "newton", problem.residual, opts)
+
+
+@lru_cache(maxsize=16)
+def _chain(tolerance: float, max_iterations: int, fallback: tuple[str, ...]) -> SolverChain:
+    """Full-step Newton, then line-searched Newton, then ``fallback`` (the package's SolverChain)."""
+    chain = SolverChain(SolverOptions(method="newton", tolerance=tolerance, max_iterations=max_iterations, fallback=fallback))
+    chain.backends = [PlainNewtonSolver(tolerance, max_iterations)] + list(chain.backends)
+    return chain
+
+
+def _residual_norm(problem: CosseratProblem, x: np.ndarray, p: np.ndarray) -> float:
+    if not np.all(np.isfinite(x)):
+        return float("inf")
+    r = problem.residual(x, p).full().ravel()
+    return float(np.max(np.abs(r))) if np.all(np.isfinite(r)) else float("inf")
+
+
+def continue_in_load(
+    problem: CosseratProblem,
+    x_start: np.ndarray,
+    p_start: np.ndarray,
+    p_end: np.ndarray,
+    options: CosseratOptions | None = None,
+) -> tuple[np.ndarray, bool, int, int, str]:
+    """Follow the equilibrium from ``(x_start, p_start)`` to ``p_end`` along a straight line in ``p``.
+
+    Adaptive steps with a secant predictor; a step is halved on failure down to ``min_load_step``.
+
+    Returns
+    -------
+    x, success, iterations, substeps, message
+    """
+    options = options or problem.options
+    chain = _chain(options.tolerance, options.max_iterations, options.fallback)
+    dp = np.asarray(p_end, float) - np.asarray(p_start, float)
+    x, x_prev, h_prev = np.asarray(x_start, float), None, None
+    lam, h, iterations, substeps = 0.0, 0.25, 0, 0
+    while lam < 1.0:
+        h = min(h, 1.0 - lam)
+        target = p_start + (lam + h) * dp if lam + h < 1.0 else np.asarray(p_end, float)
+        x_pred = x if x_prev is None else x + (x - x_prev) * (h / h_prev)
+        sol = chain.solve(problem, x_pred, target)
+        iterations += sol.iterations
+        if sol.success:
+            x_prev, x, h_prev = x, sol.x, h
+            lam += h
+            substeps += 1
+            h = min(2.0 * h, 1.0)
+            continue
+        h *= 0.5
+        if h < options.min_load_step:
+            return sol.x, False, iterations, substeps, f"continuation stopped at {lam:.4f}: {sol.message}"
+    return x, True, iterations, substeps, f"continuation in {substeps} substeps"
+
+
+def solve_cosserat(
+    robot: Robot,
+    tensions,
+    wrenches: np.ndarray | None = None,
+    gravity=None,
+    options: CosseratOptions = CosseratOptions(),
+    locked: LockedRods | None = None,
+    x0: np.ndarray | None = None,
+    start: tuple[np.ndarray, np.ndarray] | None = None,
+) -> CosseratSolution:
+    """Solve the Cosserat equilibrium of ``robot`` under the given loads.
+
+    Parameters
+    ----------
+    robot : Robot
+        Frictionless (``friction_coefficient == 0``).
+    tensions : (n_tendons,) [N]
+    wrenches : (n, 6) [N, N m], base frame, at disk centres 1..n (row ``j-1`` for disk ``j``)
+    gravity : (3,) [m/s^2], base frame (default none)
+    options : CosseratOptions
+    locked : LockedRods or None
+        Engaged locks and ``ell*`` (``rod_axial``); ``None`` for an unlocked robot.
+    x0 : (n_x,) or None
+        Warm start (scaled unknowns of the same problem); default ``start``'s state, else straight.
+    start : (x, p) or None
+        A known equilibrium of the same problem to continue from when the direct solve fails
+        (default: the straight rod at zero load, valid for an unlocked robot).
+
+    Returns
+    -------
+    CosseratSolution
+        First a direct Newton solve from ``x0``; if it fails, continuation in load from ``start``
+        (all loads ramped linearly: tensions, wrenches and gravity).
+    """
+    engaged = () if locked is None else locked.engaged
+    problem = build_cosserat_problem(robot, options, engaged)
+    begin = time.perf_counter()
+    p = problem.parameters(
+        tensions=tensions,
+        wrenches=wrenches,
+        gravity=gravity,
+        locked_lengths=None if locked is None else locked.lengths,
+    )
+    if start is None:
+        if problem.portions:
+            raise ModelError("a locked solve needs a start equilibrium (see cosserat_two_step)")
+        zero = np.zeros(len(robot.tendons))
+        start = (problem.straight_state(), problem.parameters(tensions=zero))
+    if x0 is None:
+        x0 = start[0]
+    chain = _chain(options.tolerance, options.max_iterations, options.fallback)
+    sol = chain.solve(problem, np.asarray(x0, float), p)
+    x, success, iterations, substeps = sol.x, sol.success, sol.iterations, 0
+    method, message = "direct", sol.message
+    if not success:
+        x, success, more, substeps, message = continue_in_load(problem, start[0], start[1], p, options)
+        iterations += more
+        method = "continuation"
+    norm = _residual_norm(problem, x, p)
+    success = bool(success and np.isfinite(norm) and norm <= options.tolerance)
+    d = len(problem.portions)
+    forces = problem.rod_forces(x, p).full()[: robot.n_rods, :d].T if d else np.zeros((0, robot.n_rods))
+    return CosseratSolution(
+        success=success,
+        residual_norm=norm,
+        disk_frames=problem.frames(x),
+        iterations=iterations,
+        solve_time_s=time.perf_counter() - begin,
+        x=x,
+        message=message,
+        method=method,
+        substeps=substeps,
+        rod_lengths=problem.rod_lengths_per_subsegment(x),
+        rod_forces=forces,
+        locked=locked,
+        problem=problem,
+        parameters=p,
+    )
+
+
+def cosserat_two_step(
+    robot: Robot,
+    tensions_1,
+    tensions_2,
+    lock: tuple[int, int],
+    wrenches: np.ndarray | None = None,
+    gravity=None,
+    options: CosseratOptions = CosseratOptions(),
+) -> tuple[CosseratSolution, CosseratSolution]:
+    """A minimal locking sequence: step 1 unlocked, step 2 with the rods locked between two disks.
+
+    Step 1 solves the unlocked robot at ``tensions_1`` (from the straight state, continuation if needed).
+    The locked lengths ``ell*`` of portion ``lock = (p, q)`` are the rod lengths of step 1's shape, so step 1's
+    state is an exact equilibrium of the locked system at ``tensions_1``; step 2 is warm-started from it and
+    ramps the tensions to ``tensions_2`` (a direct solve first, continuation if it fails). Wrenches and
+    gravity act in both steps.
+
+    Returns
+    -------
+    (step 1, step 2) : CosseratSolution
+    """
+    first = solve_cosserat(robot, tensions_1, wrenches, gravity, options)
+    if not first.success:
+        return first, replace(first, success=False, message="step 1 failed: " + first.message)
+    engaged = tuple(sorted(lock))
+    if len(engaged) != 2 or engaged[0] == engaged[1]:
+        raise ModelError(f"lock must be two different disks; got {lock}")
+    lengths = first.problem.portion_lengths(first.x, locked_portions(engaged))
+    locked = LockedRods(engaged=engaged, lengths=lengths)
+    problem = build_cosserat_problem(robot, options, engaged)
+    p_start = problem.parameters(tensions_1, wrenches, gravity, lengths)
+    second = solve_cosserat(robot, tensions_2, wrenches, gravity, options, locked, x0=first.x, start=(first.x, p_start))
+    return first, second

@@ -1,0 +1,120 @@
+"""Tests of the solver back-ends and the solver chain (tdcr_nlp.solve.backends)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from helpers import chain, problem, robot
+from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, residual_norm
+from tdcr_nlp.solve.results import SolveStatus
+
+
+def _bend_parameters(prob, factor=1.0):
+    return prob.parameters(tensions=np.array([factor * robot().ninety_degree_tension(), 0.0, 0.0]))
+
+
+@pytest.fixture(scope="module")
+def bend_solutions():
+    prob = problem("internal_moment", ())
+    p = _bend_parameters(prob)
+    solutions = {}
+    for method in METHODS:
+        solutions[method] = chain(method).solve(prob, np.zeros(prob.n_x), p)
+    return prob, p, solutions
+
+
+# ------------------------------------------------------------------------------ 14. every back-end
+@pytest.mark.parametrize("method", METHODS)
+def test_backend_solves_ninety_degree_bend_from_straight(bend_solutions, method):
+    prob, p, solutions = bend_solutions
+    sol = solutions[method]
+    assert sol.success, sol.message
+    assert sol.status == SolveStatus.CONVERGED
+    assert sol.method == method
+    assert len(sol.attempts) == 1
+    assert sol.residual_norm < 1e-10
+    assert sol.residual_norm == residual_norm(prob, sol.x, p)  # re-evaluated at the returned point
+    assert sol.iterations >= 1 and sol.solve_time_s > 0
+    assert np.degrees(np.arccos(prob.frames(sol.x)[-1, 2, 2])) > 80  # really bent
+
+
+def test_backends_agree_on_tip(bend_solutions):
+    prob, _, solutions = bend_solutions
+    tips = {m: prob.frames(s.x)[-1, :3, 3] for m, s in solutions.items()}
+    # |r| < 1e-10 in each, and a stiffness of order 0.1 (dimensionless) turns it into |dk| L < ~1e-9, i.e.
+    # < ~1e-10 m at the tip; they actually agree to ~1e-15 m. 1e-9 m is the stated requirement.
+    for method in METHODS[1:]:
+        np.testing.assert_allclose(tips[method], tips[METHODS[0]], atol=1e-9, rtol=0)
+
+
+# ------------------------------------------------------------------------------ 15. failures are reported
+@pytest.mark.parametrize("method", METHODS)
+def test_iteration_limit_reports_failure(method):
+    prob = problem("internal_moment", ())
+    p = _bend_parameters(prob, factor=3.0)  # ~270 degrees: far from straight
+    limited = SolverChain(SolverOptions(method=method, fallback=(), max_iterations=1))
+    sol = limited.solve(prob, np.zeros(prob.n_x), p)
+    assert sol.success is False
+    assert sol.status != SolveStatus.CONVERGED
+    assert sol.status in (SolveStatus.MAX_ITER, SolveStatus.NOT_CONVERGED)
+    assert sol.residual_norm == residual_norm(prob, sol.x, p)
+    assert sol.residual_norm > limited.tolerance
+    assert "not converged" in sol.message
+    with pytest.raises(Exception):
+        sol.raise_for_status()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_nan_start_is_never_success(method):
+    prob = problem("internal_moment", ())
+    p = _bend_parameters(prob)
+    sol = chain(method).solve(prob, np.full(prob.n_x, np.nan), p)
+    assert sol.success is False
+    assert sol.status == SolveStatus.NUMERICAL_ERROR
+    assert not np.isfinite(sol.residual_norm)
+
+
+def test_nan_start_whole_chain_is_never_success():
+    prob = problem("internal_moment", ())
+    p = _bend_parameters(prob)
+    full = chain("newton", ("least_squares", "ipopt"))
+    sol = full.solve(prob, np.full(prob.n_x, np.nan), p)
+    assert sol.success is False
+    assert [a.method for a in sol.attempts] == ["newton", "least_squares", "ipopt"]
+    assert all(a.success is False for a in sol.attempts)
+    assert sol.status == SolveStatus.NUMERICAL_ERROR
+
+
+def test_nan_parameters_are_never_success():
+    prob = problem("internal_moment", ())
+    p = _bend_parameters(prob)
+    p[prob.layout.slices["tensions"]][0] = np.nan
+    sol = chain("newton", ("least_squares", "ipopt")).solve(prob, np.zeros(prob.n_x), p)
+    assert sol.success is False
+
+
+def test_chain_reports_every_attempt():
+    prob = problem("internal_moment", ())
+    p = _bend_parameters(prob)
+    short = SolverChain(SolverOptions(method="newton", fallback=("least_squares",), max_iterations=2))
+    sol = short.solve(prob, np.zeros(prob.n_x), p, primary_only=True)
+    assert not sol.success and len(sol.attempts) == 1
+    # the full chain reports every attempt, in order
+    sol = short.solve(prob, np.zeros(prob.n_x), p)
+    assert [a.method for a in sol.attempts] == ["newton", "least_squares"]
+    assert sol.iterations == sum(a.iterations for a in sol.attempts)
+
+
+# ------------------------------------------------------------------------------ 16. options
+def test_solver_options_reject_unknown_method():
+    with pytest.raises(ValueError, match="method"):
+        SolverOptions(method="gauss_seidel")
+    with pytest.raises(ValueError, match="method"):
+        SolverOptions(fallback=("newton", "bogus"))
+
+
+@pytest.mark.parametrize("kwargs", [{"tolerance": 0.0}, {"tolerance": -1e-9}, {"max_iterations": 0}])
+def test_solver_options_reject_bad_numbers(kwargs):
+    with pytest.raises(ValueError):
+        SolverOptions(**kwargs)
