@@ -184,6 +184,7 @@ class SolverFile(_Schema):
     tolerance: Tolerance | None = None
     max_iterations: Iterations | None = None
     fallback: list[Method] | None = None
+    compiled: bool | None = None
 
 
 class LoadFile(_Schema):
