@@ -18,6 +18,18 @@ from tdcr_nlp.errors import ScenarioError
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID = 0, 1, 2
 
 
+def _use_build_cache(args: argparse.Namespace) -> None:
+    """Keep built model Functions on disk (``~/.cache/tdcr_nlp/builds``) unless ``--no-cache``."""
+    if getattr(args, "no_cache", False):
+        return
+    import os
+
+    from tdcr_nlp.model.problem import set_build_cache
+
+    root = os.environ.get("TDCR_NLP_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "tdcr_nlp")
+    set_build_cache(Path(root) / "builds")
+
+
 def _summary_line(step) -> str:
     tip = step.tip_position * 1e3
     status = "ok    " if step.success else "FAILED"
@@ -57,6 +69,7 @@ def solve_command(args: argparse.Namespace) -> int:
     from tdcr_nlp.analysis.sequence import SequenceRunner
     from tdcr_nlp.results_io import result_document, write_json
 
+    _use_build_cache(args)
     runner = SequenceRunner(scenario.robot, scenario.model, scenario.solver)
     result = runner.run(scenario.steps, scenario.environment)
     out = Path(args.out)
@@ -110,6 +123,7 @@ def study_command(args: argparse.Namespace) -> int:
     except ScenarioError as error:
         print(str(error), file=sys.stderr)
         return EXIT_INVALID
+    _use_build_cache(args)
     summary = run_study(study, args.out, show_progress=not args.quiet)
     if not args.quiet:
         print(f"{study.name}: {study.kind}, {summary['elapsed_s']:.1f} s, all converged: {summary['all_converged']}")
@@ -126,11 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--out", required=True, help="output directory")
     solve.add_argument("--no-plots", action="store_true", help="skip the shape figures")
     solve.add_argument("--quiet", action="store_true", help="no summary on stdout")
+    solve.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     solve.set_defaults(handler=solve_command)
     study = sub.add_parser("study", help="run a study configuration (configs/studies/*.yaml)")
     study.add_argument("config", help="study YAML file")
     study.add_argument("--out", required=True, help="output directory")
     study.add_argument("--quiet", action="store_true", help="no progress or summary")
+    study.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     study.set_defaults(handler=study_command)
     validate = sub.add_parser("validate", help="check scenario files without solving")
     validate.add_argument("scenarios", nargs="+")
@@ -142,7 +158,11 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``tdcr-nlp`` console script."""
     np.set_printoptions(precision=4)
     args = build_parser().parse_args(argv)
-    return int(args.handler(args))
+    try:
+        return int(args.handler(args))
+    except BrokenPipeError:  # stdout closed early (e.g. piped into head): not an error of the solve
+        sys.stderr.close()
+        return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ def test_every_shipped_scenario_converges_in_both_formulations(path, locking):
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
 def test_solve_writes_contract_result(path, tmp_path, capsys):
-    code = main(["solve", str(path), "--out", str(tmp_path), "--no-plots"])
+    code = main(["solve", str(path), "--out", str(tmp_path), "--no-plots", "--no-cache"])
     assert code == 0
     doc = json.loads((tmp_path / "result.json").read_text())
     scenario = load_scenario(path)
@@ -76,7 +76,7 @@ def test_solve_writes_contract_result(path, tmp_path, capsys):
 
 
 def test_plots_are_written(tmp_path):
-    assert main(["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path), "--quiet"]) == 0
+    assert main(["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path), "--quiet", "--no-cache"]) == 0
     for index in (1, 2):
         figure = tmp_path / f"shape_step{index}.png"
         assert figure.stat().st_size > 10_000
@@ -106,7 +106,7 @@ def test_invalid_scenario_exits_2_naming_every_problem(tmp_path):
     scenario.write_text(BAD)
     out = tmp_path / "out"
     proc = subprocess.run(
-        [sys.executable, "-m", "tdcr_nlp.cli", "solve", str(scenario), "--out", str(out)],
+        [sys.executable, "-m", "tdcr_nlp.cli", "solve", str(scenario), "--out", str(out), "--no-cache"],
         capture_output=True, text=True, cwd=tmp_path,
     )
     assert proc.returncode == 2
@@ -148,7 +148,7 @@ def test_step_that_cannot_converge_exits_1_and_writes_the_file(tmp_path):
     # The paper's literal three-constraint form has no exact solution in a 3D locked step (MODEL.md 5).
     scenario = tmp_path / "paper_form.yaml"
     scenario.write_text(NOT_CONVERGING)
-    code = main(["solve", str(scenario), "--out", str(tmp_path / "out"), "--no-plots", "--quiet"])
+    code = main(["solve", str(scenario), "--out", str(tmp_path / "out"), "--no-plots", "--quiet", "--no-cache"])
     assert code == 1
     doc = json.loads((tmp_path / "out" / "result.json").read_text())
     assert doc["success"] is False

@@ -197,7 +197,7 @@ CASES = [
       "robot.n_disks: expected an integer >= 1 (required key); found nothing"]),
     ("unknown key without a close match",
      [("max_iterations: 100}", "max_iterations: 100, colour: red}")],
-     ["solver.colour: unknown key; expected one of method, tolerance, max_iterations, fallback"]),
+     ["solver.colour: unknown key; expected one of method, tolerance, max_iterations, fallback, compiled"]),
     ("negative length",
      [("length_m: 0.24", "length_m: -0.24")],
      ["robot.length_m: expected a length > 0 m; found -0.24"]),

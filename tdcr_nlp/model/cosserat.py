@@ -129,7 +129,7 @@ class CosseratOptions:
     scheme: str = "rk4"
     collocation_degree: int = 3
     rod_curvature_factor: bool = True
-    constitutive_newton_steps: int = 4
+    constitutive_newton_steps: int = 3
     tolerance: float = 1e-10
     max_iterations: int = 50
     fallback: tuple[str, ...] = ()
@@ -542,7 +542,7 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
             rows = []
             for r in range(degree):
                 slope = sum(c_matrix[j, r] * points[j] for j in range(degree + 1))
-                rows.append((slope - h * derivatives[r]) / (h * y_scale_dm))
+                rows.append((slope - h * derivatives[r]) / y_scale_dm)  # scaled like the continuity rows
             defects.append(rows)
             predicted.append(states[k - 1] + h * sum(b_weights[r] * derivatives[r] for r in range(degree)))
             length_increments.append(h * sum(b_weights[r] * rod_rates[r] for r in range(degree)))
@@ -771,6 +771,7 @@ class PlainNewtonSolver(NewtonSolver):
             "error_on_fail": False,
             "line_search": False,
             "jacobian_function": problem.residual_jacobian,
+            "show_eval_warnings": False,  # diverging full steps may reach NaN; the re-evaluated residual says so
         }
         return ca.rootfinder(f"newton_full_{problem.residual.name()}", "newton", problem.residual, opts)
 

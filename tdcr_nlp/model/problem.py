@@ -49,9 +49,13 @@ Only this package creates CasADi symbols.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import shutil
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from functools import lru_cache
 
 import casadi as ca
@@ -337,12 +341,61 @@ def geometry_key(robot: Robot) -> Robot:
     return replace(robot, disk_mass=0.0, lock_disks=(), lock_mass=0.0, disk_masses_override=None)
 
 
-@lru_cache(maxsize=32)
+_BUILD_CACHE: list = [None]  # directory of serialised cores, or None (off)
+
+
+def set_build_cache(directory: str | os.PathLike | None) -> None:
+    """Keep built Functions on disk in ``directory`` (None: off, the default for the library).
+
+    A cached core loads in a fraction of its build time. The key covers the robot geometry, the model
+    options, the portion count, the CasADi version and a hash of this package's model sources, so a code
+    change never reuses a stale build.
+    """
+    _BUILD_CACHE[0] = None if directory is None else Path(directory)
+    build_core.cache_clear()
+
+
+def _cache_key(robot: Robot, options: ModelOptions, n_portions: int) -> str:
+    here = Path(__file__).resolve().parent
+    sources = b"".join(path.read_bytes() for path in sorted(here.glob("*.py")))
+    text = repr((robot, options, n_portions, ca.__version__)).encode() + sources
+    return hashlib.sha256(text).hexdigest()[:24]
+
+
 def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
-    """Build the symbolic equilibrium for ``n_portions`` locked portions (see the module docstring).
+    """The symbolic equilibrium for ``n_portions`` locked portions, built once (memory and optional disk cache).
 
     ``robot`` should be a :func:`geometry_key` (masses and lock positions are parameters).
     """
+    return _build_core_cached(robot, options, n_portions)
+
+
+@lru_cache(maxsize=32)
+def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
+    directory = _BUILD_CACHE[0]
+    if directory is None:
+        return _build_core(robot, options, n_portions)
+    start = time.perf_counter()
+    folder = Path(directory) / f"core_{_cache_key(robot, options, n_portions)}"
+    if all((folder / f"{name}.casadi").exists() for name in FUNCTION_NAMES):
+        functions = {name: ca.Function.load(str(folder / f"{name}.casadi")) for name in FUNCTION_NAMES}
+        core = _build_core(robot, options, n_portions, functions=functions)
+        return replace(core, build_time_s=time.perf_counter() - start)
+    core = _build_core(robot, options, n_portions)
+    partial = folder.with_name(folder.name + f".{os.getpid()}.tmp")
+    partial.mkdir(parents=True, exist_ok=True)
+    for name, function in core.functions.items():
+        function.save(str(partial / f"{name}.casadi"))
+    os.replace(partial, folder) if not folder.exists() else shutil.rmtree(partial, ignore_errors=True)
+    return core
+
+
+build_core.cache_clear = _build_core_cached.cache_clear  # type: ignore[attr-defined]
+build_core.cache_info = _build_core_cached.cache_info  # type: ignore[attr-defined]
+
+
+def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None) -> StaticsCore:
+    """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled."""
     start = time.perf_counter()
     n = robot.n_disks
     n_rods = robot.n_rods
@@ -354,6 +407,9 @@ def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsC
     ell_len = robot.subsegment_length
     total_length = robot.length
     moment_scale = robot.bending_stiffness_total / total_length
+    x_scale = np.concatenate([np.full(3 * n, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
+    if functions is not None:
+        return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start)
 
     # ---- symbols
     q = ca.SX.sym("q", 3, n)
@@ -541,7 +597,6 @@ def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsC
     functions["rod_forces"] = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
     functions["backbone_curves"] = _backbone_curves(robot, q, rot, pos)
 
-    x_scale = np.concatenate([np.full(3 * n, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
     return StaticsCore(
         n_x=n_x,
         n_portions=n_portions,
