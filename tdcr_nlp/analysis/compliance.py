@@ -71,12 +71,8 @@ def _vee(skew_matrix: np.ndarray) -> np.ndarray:
 def compliance(step: StepResult) -> ComplianceResult:
     """The exact 6x6 tip compliance of a solved step (see the module docstring)."""
     problem, x, p = step.problem, step.x, step.parameters
-    n = problem.robot.n_disks
     jac = problem.residual_jacobian(x, p)[0].full()
-    param_jac = problem.residual_parameter_jacobian(x, p).full()
-    wrench_slice = problem.layout.slices["wrenches"]
-    tip_columns = np.arange(wrench_slice.start + 6 * (n - 1), wrench_slice.start + 6 * n)
-    dr_dw = param_jac[:, tip_columns]
+    dr_dw = problem.residual_tip_wrench_jacobian(x, p).full()
     dx_dw = -np.linalg.solve(jac, dr_dw)
     pose, pose_jac = problem.tip_pose_jacobian(x)
     pose, pose_jac = pose.full().ravel(), pose_jac.full()

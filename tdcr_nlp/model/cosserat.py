@@ -90,6 +90,8 @@ STATE_SIZE = 18  # p (3), vec R (9), n (3), m (3)
 FUNCTION_NAMES = (
     "residual",
     "residual_jacobian",
+    "residual_parameter_direction",
+    "tangent",
     "disk_frames",
     "states",
     "rod_lengths",
@@ -118,11 +120,16 @@ class CosseratOptions:
     tolerance : float
         Max-norm of the dimensionless residual for success.
     max_iterations : int
-        Newton iterations per solve attempt.
+        Newton iterations per attempt of the direct solve.
+    continuation_iterations : int
+        Newton iterations per attempt of a continuation substep.
     fallback : tuple of str
-        Fallback methods of the SolverChain (``least_squares`` is dense: avoid it on fine grids).
+        Fallback methods of the SolverChain after full-step and line-searched Newton
+        (``least_squares`` is dense: avoid it on fine grids).
+    first_load_step : float
+        First continuation increment (fraction of the load change).
     min_load_step : float
-        Smallest continuation increment (fraction of the load change) before giving up.
+        Smallest continuation increment before giving up.
     """
 
     intervals_per_subsegment: int = 4
@@ -131,8 +138,10 @@ class CosseratOptions:
     rod_curvature_factor: bool = True
     constitutive_newton_steps: int = 3
     tolerance: float = 1e-10
-    max_iterations: int = 50
+    max_iterations: int = 30
+    continuation_iterations: int = 12
     fallback: tuple[str, ...] = ()
+    first_load_step: float = 0.25
     min_load_step: float = 1.0 / 1024
 
     def __post_init__(self) -> None:
@@ -210,6 +219,8 @@ class CosseratCore:
     """The symbolic Cosserat equilibrium of one robot geometry, model setting and portion count."""
 
     n_x: int
+    n_states: int
+    force_scale: float
     n_portions: int
     layout: ParameterLayout
     y_scale: np.ndarray
@@ -227,16 +238,21 @@ class CosseratProblem:
 
     Unknowns ``x`` (size ``n_x``, dimensionless, ``x = y / y_scale``): the base reaction ``(n(0+), m(0+))``
     (6), then per interval ``k = 1..M`` the stage states (``d`` x 18, collocation only) and the node state
-    ``y_k`` (18). Parameters ``p``: see ``layout``.
+    ``y_k`` (18): ``n_states`` in all, the same for every lock layout of a grid; then the axial forces of the
+    locked rods (``n_b`` per portion, portion-major, divided by ``F_s``) with the rows
+    ``(f - E A_b (ell - ell*) / ell*) / F_s = 0``. Parameters ``p``: see ``layout``.
 
     Named CasADi Functions (``x`` scaled unknowns, ``p`` parameters):
 
     * ``residual(x, p) -> r`` (n_x,), dimensionless;
     * ``residual_jacobian(x, p) -> (J, r)`` (sparse);
+    * ``residual_parameter_direction(x, p, dp) -> dr``: ``(dr/dp) dp``;
+    * ``tangent(x, p, dp) -> dx``: ``-J^-1 (dr/dp) dp`` (sparse QR), the continuation predictor;
     * ``disk_frames(x) -> T_base_disk`` (4, 4 (n+1)), side by side, base first, [m];
     * ``states(x, p) -> (post, pre)`` (18, M+1) SI node states after and before the disk jumps;
     * ``rod_lengths(x) -> ell`` (n_b, n) [m] per rod and subsegment (the scheme's quadrature);
-    * ``rod_forces(x, p) -> f`` (n_b, d) [N] axial force of each locked rod (tension positive);
+    * ``rod_forces(x, p) -> f`` (n_b, d) [N] axial force ``E A_b (ell - ell*) / ell*`` of each locked rod
+      (tension positive) from the rod lengths of ``x`` (equal to the lifted unknowns at a solution);
     * ``disk_loads(x, p) -> (F, M)`` (3, n) [N], [N m]: resultant on disks 1..n about their centres.
 
     The problem object offers the small interface :class:`~tdcr_nlp.solve.backends.SolverChain` needs
@@ -275,6 +291,29 @@ class CosseratProblem:
     def n_intervals(self) -> int:
         """``M = n N``."""
         return self.robot.n_disks * self.options.intervals_per_subsegment
+
+    @property
+    def n_states(self) -> int:
+        """Number of state unknowns (``n_x`` without the lifted rod forces)."""
+        return self.core.n_states
+
+    def complete(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``x`` for this problem from a state vector of any lock layout on the same grid.
+
+        A vector of size ``n_x`` is returned as is; one of size ``n_states`` (e.g. an unlocked solution) gets
+        the rod forces its rod lengths imply under ``p``'s locked lengths.
+        """
+        x = np.asarray(x, dtype=float).ravel()
+        if x.size == self.n_x:
+            return x
+        if x.size < self.n_states:
+            raise ModelError(f"a start of size {x.size} does not fit this grid ({self.n_states} states)")
+        full = np.concatenate([x[: self.n_states], np.zeros(self.n_x - self.n_states)])
+        d, n_rods = len(self.portions), self.robot.n_rods
+        if d and n_rods:
+            forces = self.rod_forces(full, p).full()[:n_rods, :d]
+            full[self.n_states :] = forces.T.ravel() / self.core.force_scale
+        return full
 
     def scaled_norm(self, dx: np.ndarray) -> float:
         """Max-norm of ``dx`` (the unknowns are already dimensionless)."""
@@ -496,8 +535,13 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
         offset += STATE_SIZE
         x_parts.append(node)
         nodes_sym.append(node)
-    x = ca.vertcat(*x_parts)
-    n_x = offset
+    n_states = offset
+    # lifted axial forces of the locked rods (one per rod and portion, scaled by F_s): they keep the
+    # Jacobian sparse (a rod force depends on every state of its portion, a disk load only on the forces)
+    n_forces = n_rods * n_portions
+    rod_force_sym = ca.SX.sym("rod_force", n_forces)
+    x = ca.vertcat(*x_parts, rod_force_sym)
+    n_x = n_states + n_forces
     p = ca.SX.sym("p", layout.size)
 
     def block(name: str) -> ca.SX:
@@ -583,7 +627,8 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
         )
     else:
         rod_length = ca.SX.zeros(1, n)
-    rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))
+    rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))  # f = E A (ell - ell*) / ell*
+    force_rows = []
     if n_portions and n_rods:
         area = robot.rods.area
         for k, angle in enumerate(robot.rods.angles):
@@ -592,8 +637,9 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
             for i in range(n_portions):
                 portion_length = ca.mtimes(rod_length[k, :], masks[:, i])
                 rest = locked_lengths[k, i]
-                f_rod = youngs * area * (portion_length - rest) / rest
-                rod_force_out[k, i] = f_rod
+                rod_force_out[k, i] = youngs * area * (portion_length - rest) / rest
+                f_rod = rod_force_sym[i * n_rods + k] * force_scale
+                force_rows.append((f_rod - rod_force_out[k, i]) / force_scale)
                 for j in range(1, n + 1):
                     piece[j] = piece[j] + masks[j - 1, i] * f_rod
             for j in range(1, n + 1):
@@ -615,14 +661,28 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
             target = target - ca.vertcat(ca.SX.zeros(12), disk_force[j], disk_moment[j])
         rows.append((states[k] - target) / y_scale_dm)
     rows.append(states[m_total][12:18] / y_scale_dm[12:18])
+    rows.extend(force_rows)
     r = ca.vertcat(*rows)
     if r.shape[0] != n_x:
         raise ModelError(f"internal: {r.shape[0]} residual rows for {n_x} unknowns")
 
     functions = {}
     functions["residual"] = ca.Function("cosserat_residual", [x, p], [r], ["x", "p"], ["r"])
+    jac = ca.jacobian(r, x)
     functions["residual_jacobian"] = ca.Function(
-        "cosserat_residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
+        "cosserat_residual_jacobian", [x, p], [jac, r], ["x", "p"], ["J", "r"]
+    )
+    dp = ca.SX.sym("dp", layout.size)
+    dr = ca.jtimes(r, p, dp)
+    functions["residual_parameter_direction"] = ca.Function(
+        "cosserat_residual_parameter_direction", [x, p, dp], [dr], ["x", "p", "dp"], ["dr"]
+    )
+    # continuation tangent dx/dl = -J^-1 dr/dp dp (sparse QR), an MX Function over the SX ones
+    x_mx, p_mx, dp_mx = ca.MX.sym("x", n_x), ca.MX.sym("p", layout.size), ca.MX.sym("dp", layout.size)
+    jac_mx = functions["residual_jacobian"](x_mx, p_mx)[0]
+    dr_mx = functions["residual_parameter_direction"](x_mx, p_mx, dp_mx)
+    functions["tangent"] = ca.Function(
+        "cosserat_tangent", [x_mx, p_mx, dp_mx], [-ca.solve(jac_mx, dr_mx, "qr")], ["x", "p", "dp"], ["dx"]
     )
     frames = ca.horzcat(
         *[ca.vertcat(ca.horzcat(disk_rot[j], disk_pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
@@ -644,6 +704,8 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     stage_tau = gauss_legendre_collocation(degree)[0] if scheme == "collocation" else np.zeros(0)
     return CosseratCore(
         n_x=n_x,
+        n_states=n_states,
+        force_scale=force_scale,
         n_portions=n_portions,
         layout=layout,
         y_scale=y_scale,
@@ -798,34 +860,40 @@ def continue_in_load(
     p_end: np.ndarray,
     options: CosseratOptions | None = None,
 ) -> tuple[np.ndarray, bool, int, int, str]:
-    """Follow the equilibrium from ``(x_start, p_start)`` to ``p_end`` along a straight line in ``p``.
+    """Follow the equilibrium from ``(x_start, p_start)`` to ``p_end`` along ``p(l) = p_start + l (p_end - p_start)``.
 
-    Adaptive steps with a secant predictor; a step is halved on failure down to ``min_load_step``.
+    Tangent predictor ``x + h dx/dl`` (implicit-function theorem, exact sparse Jacobians) and a Newton
+    corrector; a substep is accepted when the corrector converges and moves less than half the predicted
+    step (it stays on the branch), otherwise it is halved down to ``min_load_step``; accepted steps double.
 
     Returns
     -------
     x, success, iterations, substeps, message
     """
     options = options or problem.options
-    chain = _chain(options.tolerance, options.max_iterations, options.fallback)
-    dp = np.asarray(p_end, float) - np.asarray(p_start, float)
-    x, x_prev, h_prev = np.asarray(x_start, float), None, None
-    lam, h, iterations, substeps = 0.0, 0.25, 0, 0
+    chain = _chain(options.tolerance, options.continuation_iterations, options.fallback)
+    p_start, p_end = np.asarray(p_start, float), np.asarray(p_end, float)
+    dp = p_end - p_start
+    x = problem.complete(x_start, p_start)
+    lam, h, iterations, substeps = 0.0, options.first_load_step, 0, 0
     while lam < 1.0:
         h = min(h, 1.0 - lam)
-        target = p_start + (lam + h) * dp if lam + h < 1.0 else np.asarray(p_end, float)
-        x_pred = x if x_prev is None else x + (x - x_prev) * (h / h_prev)
+        tangent = problem.tangent(x, p_start + lam * dp, dp).full().ravel()
+        if not np.all(np.isfinite(tangent)):
+            tangent = np.zeros_like(x)
+        x_pred = x + h * tangent
+        target = p_start + (lam + h) * dp if lam + h < 1.0 else p_end
         sol = chain.solve(problem, x_pred, target)
         iterations += sol.iterations
-        if sol.success:
-            x_prev, x, h_prev = x, sol.x, h
-            lam += h
+        predicted = problem.scaled_norm(x_pred - x)
+        if sol.success and problem.scaled_norm(sol.x - x_pred) <= 0.5 * predicted + 1e-8:
+            x, lam = sol.x, lam + h
             substeps += 1
             h = min(2.0 * h, 1.0)
             continue
         h *= 0.5
         if h < options.min_load_step:
-            return sol.x, False, iterations, substeps, f"continuation stopped at {lam:.4f}: {sol.message}"
+            return sol.x, False, iterations, substeps, f"continuation stopped at {lam:.4f} of the load: {sol.message}"
     return x, True, iterations, substeps, f"continuation in {substeps} substeps"
 
 
@@ -851,17 +919,18 @@ def solve_cosserat(
     options : CosseratOptions
     locked : LockedRods or None
         Engaged locks and ``ell*`` (``rod_axial``); ``None`` for an unlocked robot.
-    x0 : (n_x,) or None
-        Warm start (scaled unknowns of the same problem); default ``start``'s state, else straight.
+    x0 : ndarray or None
+        Warm start: the ``x`` of a solution on the same grid (any lock layout: the state part is used and
+        the rod forces are filled in); default ``start``'s state, else the straight rod.
     start : (x, p) or None
-        A known equilibrium of the same problem to continue from when the direct solve fails
-        (default: the straight rod at zero load, valid for an unlocked robot).
+        A known equilibrium ``x`` (same grid) of this problem at parameters ``p`` to continue from when the
+        direct solve fails (default: the straight rod at zero load, valid for an unlocked robot).
 
     Returns
     -------
     CosseratSolution
         First a direct Newton solve from ``x0``; if it fails, continuation in load from ``start``
-        (all loads ramped linearly: tensions, wrenches and gravity).
+        (every load ramped linearly: tensions, wrenches, gravity).
     """
     engaged = () if locked is None else locked.engaged
     problem = build_cosserat_problem(robot, options, engaged)
@@ -875,12 +944,11 @@ def solve_cosserat(
     if start is None:
         if problem.portions:
             raise ModelError("a locked solve needs a start equilibrium (see cosserat_two_step)")
-        zero = np.zeros(len(robot.tendons))
-        start = (problem.straight_state(), problem.parameters(tensions=zero))
-    if x0 is None:
-        x0 = start[0]
+        start = (problem.straight_state(), problem.parameters(tensions=np.zeros(len(robot.tendons))))
+    start = (problem.complete(start[0], start[1]), np.asarray(start[1], float))
+    x0 = start[0] if x0 is None else problem.complete(x0, p)
     chain = _chain(options.tolerance, options.max_iterations, options.fallback)
-    sol = chain.solve(problem, np.asarray(x0, float), p)
+    sol = chain.solve(problem, x0, p)
     x, success, iterations, substeps = sol.x, sol.success, sol.iterations, 0
     method, message = "direct", sol.message
     if not success:

@@ -1,11 +1,12 @@
 """Inverse problems on locking sequences as one full-space NLP (the symbolic construction; model layer).
 
 Unknowns (all scaled to order one): the equilibria ``x_{s,e}`` of every step ``e`` of every sequence ``s``
-(``z = x / x_scale``: curvatures times ``L``, internal moments over ``E I_total / L``), and, as chosen at
-build time, each step's actuator tensions ``tau_{s,e} = tau_s z_tau`` (``tau_s`` the 90-degree tension of
-seed VI-C), Young's modulus ``E = E_ref z_E`` and the measurement rotation angles ``(a, b, c)`` [rad],
-``R_meas_base = Rz(c) Ry(b) Rx(a)``. A rest state ``x_{s,0}`` (no tension, gravity acting) is an unknown only
-where step 1 already has a locked portion (its locked lengths are the rest shape's rod lengths).
+(``z = x / x_scale``: curvatures times ``L``, internal moments over ``E I_total / L``) and, as chosen at build
+time, each step's actuator tensions ``tau_{s,e} = tau_s z_tau`` (``tau_s`` the 90-degree tension of seed VI-C),
+Young's modulus ``E = E_ref z_E`` and the measurement rotation angles ``(a, b, c)`` [rad],
+``R_meas_base = Rz(c) Ry(b) Rx(a)`` (measured points ``m = R O``). A rest state ``x_{s,0}`` (no tension,
+gravity acting) is an unknown only where step 1 already has a locked portion (whose locked lengths are the
+rest shape's rod lengths).
 
 Constraints:
 
@@ -15,10 +16,12 @@ Constraints:
   whose two ends were engaged in step ``e-1`` sums the old ``ell*`` it spans, a portion inside an old portion
   splits that ``ell*`` in proportion to ``rod_lengths(q_{s,e-1})``, every other portion takes
   ``rod_lengths(q_{s,e-1})`` summed over its subsegments;
-* per-disk squared distances ``|R^T m_{s,j} - O_{s,j}|^2 / L^2`` of every sequence's final step (bounded above
-  by the caller: ``inf`` for no constraint, ``tol^2 / L^2`` for a shape tolerance).
+* per-disk squared distances ``|R^T m_{s,j} - O_{s,j}|^2 / L^2`` of every sequence's final step and the tip-axis
+  distance ``|z_tip - z*|^2`` of sequence 0 (bounded above by the caller: ``inf`` for no constraint,
+  ``(tol / L)^2`` for a shape tolerance);
+* with ``compliance_form="lifted"``, the sensitivity equations below.
 
-Objective (weights are NLP parameters, so one build serves every phase)::
+Objective (the weights are NLP parameters, so one build serves every phase)::
 
     f = w_shape sum_{s,j} W_{s,j} |R^T m_{s,j} - O_{s,j}|^2 / L^2     (measured/target disk positions m)
       + w_dir |z_tip - z*|^2                                         (tip axis of sequence 0)
@@ -27,34 +30,39 @@ Objective (weights are NLP parameters, so one build serves every phase)::
 
 ``CMI = |det C_t|`` with ``C_t = -(dO_n/dx) (dr/dx)^{-1} (dr/df_tip)`` the translational tip compliance by the
 implicit-function theorem (MODEL.md section 7; the product of the singular values of a 3x3 matrix is the
-absolute value of its determinant). With ``compliance_form="solve"`` the inverse is a symbolic linear solve
-inside the graph; with ``"lifted"`` the sensitivity ``S = dx/df_tip`` (n_x, 3) is an unknown with the linear
-constraints ``(dr/dx) S + dr/df_tip = 0`` (full space again). Both give exact derivatives.
+absolute value of its determinant). ``compliance_form="solve"``: the inverse is a symbolic linear solve in the
+graph; ``"lifted"``: ``S = dx/df_tip`` is an unknown with the linear constraints ``(dr/dx) S + dr/df_tip = 0``.
 
-Only this package creates CasADi symbols; the analysis layer gets the NLP dict, bounds layouts and numeric
-helper Functions from :class:`SequenceNlp`.
+Lock layouts are NLP parameters (the portion masks and clamp flags of each step, as in the forward model), so
+one build serves every sequence with the same *signature*: per step, the number of portions and the rule that
+gives each portion's locked lengths (``new``, ``sum`` of old portions, ``split`` of an old portion).
+
+Only this package creates CasADi symbols; the analysis layer gets the NLP dict, the layouts of its vectors and
+numeric helper Functions from :class:`SequenceNlp`.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem, geometry_key, locked_portions
+from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key, locked_portions
 from tdcr_nlp.robot import Robot
 
 Layout = tuple[int, ...]
 Portion = tuple[int, int]
+Rule = tuple  # ("new",) | ("sum", (old indices...)) | ("split", old index)
 COMPLIANCE_FORMS = ("solve", "lifted")
-CURVATURE_BOUND = 50.0  # |kappa L| bound on the scaled curvatures (kappa < 1/r_b keeps the rod factor finite)
+CURVATURE_BOUND = 50.0  # bound on |kappa L| (keeps kappa < 1/r_b, where the rod factor is finite)
 
 
+# ------------------------------------------------------------------------------------------ vector layouts
 @dataclass(frozen=True)
 class VectorLayout:
     """Named slices of a flat vector (decision variables, NLP parameters or constraints)."""
@@ -64,7 +72,7 @@ class VectorLayout:
 
     def get(self, vector: np.ndarray, key) -> np.ndarray:
         """Block ``key`` of ``vector`` (a copy)."""
-        return np.array(np.asarray(vector).ravel()[self.slices[key]])
+        return np.array(np.asarray(vector, dtype=float).ravel()[self.slices[key]])
 
     def set(self, vector: np.ndarray, key, value) -> None:
         """Write ``value`` into block ``key`` of ``vector`` (in place)."""
@@ -74,9 +82,13 @@ class VectorLayout:
         """Whether ``key`` is a block of this layout."""
         return key in self.slices
 
+    def keys(self, kind: str) -> list:
+        """Tuple keys whose first entry is ``kind``, in vector order."""
+        return [k for k in self.slices if isinstance(k, tuple) and k[0] == kind]
+
 
 class _Builder:
-    """Accumulates named symbolic blocks into one vector and its layout."""
+    """Accumulates named blocks (new MX symbols or given expressions) into one vector and its layout."""
 
     def __init__(self, prefix: str):
         self.prefix = prefix
@@ -86,7 +98,8 @@ class _Builder:
 
     def add(self, key, size: int, expr: ca.MX | None = None) -> ca.MX:
         if expr is None:
-            expr = ca.MX.sym(f"{self.prefix}_{'_'.join(str(k) for k in (key if isinstance(key, tuple) else (key,)))}", size)
+            name = "_".join(str(k) for k in (key if isinstance(key, tuple) else (key,)))
+            expr = ca.MX.sym(f"{self.prefix}_{name}", size)
         self.slices[key] = slice(self.size, self.size + size)
         self.size += size
         self.blocks.append(expr)
@@ -99,8 +112,9 @@ class _Builder:
         return VectorLayout(slices=dict(self.slices), size=self.size)
 
 
+# ------------------------------------------------------------------------------------------ rotations
 def rotation_xyz(angles) -> ca.MX:
-    """``Rz(c) Ry(b) Rx(a)`` for ``angles = (a, b, c)`` [rad] (symbolic or numeric)."""
+    """``Rz(c) Ry(b) Rx(a)`` for ``angles = (a, b, c)`` [rad] (symbolic)."""
     a, b, c = angles[0], angles[1], angles[2]
     rx = ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, ca.cos(a), -ca.sin(a)), ca.horzcat(0, ca.sin(a), ca.cos(a)))
     ry = ca.vertcat(ca.horzcat(ca.cos(b), 0, ca.sin(b)), ca.horzcat(0, 1, 0), ca.horzcat(-ca.sin(b), 0, ca.cos(b)))
@@ -109,7 +123,7 @@ def rotation_xyz(angles) -> ca.MX:
 
 
 def rotation_matrix(angles) -> np.ndarray:
-    """Numeric ``Rz(c) Ry(b) Rx(a)`` (3, 3) for ``angles = (a, b, c)`` [rad]."""
+    """Numeric ``Rz(c) Ry(b) Rx(a)``, shape (3, 3), for ``angles = (a, b, c)`` [rad]."""
     a, b, c = (float(v) for v in angles)
     rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
     ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
@@ -117,35 +131,111 @@ def rotation_matrix(angles) -> np.ndarray:
     return rz @ ry @ rx
 
 
-def symbolic_next_locked_lengths(
-    old_engaged: Layout,
-    old_locked: dict,
-    rod_lengths_sub,
-    new_portions: tuple[Portion, ...],
-) -> dict:
-    """The symbolic twin of :func:`tdcr_nlp.analysis.sequence.next_locked_lengths`.
+def rotation_angles(rotation: np.ndarray) -> np.ndarray:
+    """``(a, b, c)`` [rad] of ``rotation = Rz(c) Ry(b) Rx(a)`` (|b| < pi/2)."""
+    rotation = np.asarray(rotation, dtype=float)
+    b = -math.asin(max(-1.0, min(1.0, rotation[2, 0])))
+    a = math.atan2(rotation[2, 1], rotation[2, 2])
+    c = math.atan2(rotation[1, 0], rotation[0, 0])
+    return np.array([a, b, c])
 
-    ``rod_lengths_sub`` is ``(n_b, n)`` (the ``rod_lengths`` Function's output, column ``j-1`` for subsegment
-    ``j``); ``old_locked`` maps the old portions to ``(n_b, 1)`` expressions. Works on MX, SX and DM.
+
+# ------------------------------------------------------------------------------------------ locked lengths
+def locked_length_rules(old_engaged: Layout, old_portions: tuple[Portion, ...], new_portions: tuple[Portion, ...]) -> tuple[Rule, ...]:
+    """How each new portion gets its locked lengths (the case analysis of ``next_locked_lengths``).
+
+    ``("sum", indices)``: both ends were engaged in step e-1, sum the old portions ``indices``;
+    ``("split", i)``: inside old portion ``i``, split its ``ell*`` in proportion to the rod lengths;
+    ``("new",)``: the rod lengths of step e-1's shape summed over the portion.
     """
-    def span(portion: Portion):
-        return ca.sum2(rod_lengths_sub[:, portion[0] : portion[1]])
-
-    result = {}
-    for portion in new_portions:
-        p, q = portion
+    rules = []
+    for p, q in new_portions:
         if p in old_engaged and q in old_engaged:
-            inside = [ell for (a, b), ell in old_locked.items() if p <= a and b <= q]
-            result[portion] = sum(inside[1:], inside[0]) if inside else span(portion) * 0
+            rules.append(("sum", tuple(i for i, (a, b) in enumerate(old_portions) if p <= a and b <= q)))
             continue
-        parent = next(((a, b) for (a, b) in old_locked if a <= p and q <= b), None)
-        if parent is not None:
-            result[portion] = old_locked[parent] * span(portion) / span(parent)
+        parent = next((i for i, (a, b) in enumerate(old_portions) if a <= p and q <= b), None)
+        rules.append(("split", parent) if parent is not None else ("new",))
+    return tuple(rules)
+
+
+def apply_locked_length_rules(rules: tuple[Rule, ...], old_locked: list, rod_lengths_sub, new_masks: list, old_masks: list) -> list:
+    """Locked lengths ``(n_b, 1)`` of each new portion (MX, SX or DM), from :func:`locked_length_rules`.
+
+    ``rod_lengths_sub`` is the ``(n_b, n)`` output of the ``rod_lengths`` Function at step e-1's curvatures;
+    ``new_masks[i]`` / ``old_masks[k]`` are the ``(n, 1)`` subsegment masks of the new / old portions.
+    """
+    out = []
+    for i, rule in enumerate(rules):
+        span = ca.mtimes(rod_lengths_sub, new_masks[i])
+        if rule[0] == "sum":
+            terms = [old_locked[k] for k in rule[1]]
+            out.append(sum(terms[1:], terms[0]))
+        elif rule[0] == "split":
+            parent_span = ca.mtimes(rod_lengths_sub, old_masks[rule[1]])
+            out.append(old_locked[rule[1]] * span / parent_span)
         else:
-            result[portion] = span(portion)
-    return result
+            out.append(span)
+    return out
 
 
+def sequence_signature(layouts) -> tuple:
+    """The structure of a sequence of lock layouts: ``(needs_rest, ((n_portions, rules), ...))``."""
+    layouts = [tuple(sorted(set(layout))) for layout in layouts]
+    needs_rest = bool(locked_portions(layouts[0]))
+    steps = []
+    old_engaged: Layout = ()
+    old_portions: tuple = ()
+    for layout in layouts:
+        portions = locked_portions(layout)
+        steps.append((len(portions), locked_length_rules(old_engaged, old_portions, portions)))
+        old_engaged, old_portions = layout, portions
+    return (needs_rest, tuple(steps))
+
+
+def layout_masks(layout: Layout, n_disks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Portion masks ``(d, n)`` and clamp flags ``(n+1,)`` of a lock layout (as ``build_statics_problem``)."""
+    portions = locked_portions(layout)
+    masks = np.zeros((len(portions), n_disks))
+    for i, (a, b) in enumerate(portions):
+        masks[i, a:b] = 1.0
+    clamped = np.zeros(n_disks + 1)
+    clamped[list(layout)] = 1.0
+    return masks, clamped
+
+
+# ------------------------------------------------------------------------------------------ tip compliance
+_TIP_CACHE: dict = {}
+
+
+def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
+    """SX Function ``(x, p) -> (C_t, J, J_f, J_tip)`` of a core (cached per core).
+
+    ``J = dr/dx``, ``J_f = dr/df_tip`` (the tip-force entries of the ``wrenches`` block), ``J_tip = dO_n/dx`` and
+    the translational tip compliance ``C_t = -J_tip J^{-1} J_f`` [m/N] (a symbolic linear solve).
+    """
+    if id(core) not in _TIP_CACHE:
+        x = ca.SX.sym("x", core.n_x)
+        p = ca.SX.sym("p", core.layout.size)
+        r = core.functions["residual"](x, p)
+        start = core.layout.slices["wrenches"].start + 6 * (n_disks - 1)
+        force = p[start : start + 3]
+        pose = core.functions["tip_pose_jacobian"](x)[0]
+        j_x, j_f, j_tip = ca.jacobian(r, x), ca.jacobian(r, force), ca.jacobian(pose[0:3], x)
+        c_t = -ca.mtimes(j_tip, ca.solve(j_x, j_f))
+        function = ca.Function("tip_compliance", [x, p], [c_t, j_x, j_f, j_tip], ["x", "p"], ["C_t", "J", "J_f", "J_tip"])
+        _TIP_CACHE[id(core)] = (core, function)
+    return _TIP_CACHE[id(core)][1]
+
+
+def _det3(m) -> ca.MX:
+    return (
+        m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+        - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+        + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
+    )
+
+
+# ------------------------------------------------------------------------------------------ the NLP
 @dataclass(frozen=True)
 class SequenceNlpSpec:
     """What one NLP build covers (hashable: it keys the build cache).
@@ -153,10 +243,10 @@ class SequenceNlpSpec:
     Attributes
     ----------
     robot : Robot
-        A :func:`~tdcr_nlp.model.problem.geometry_key` robot whose ``lock_disks`` hold every lock used.
+        A :func:`~tdcr_nlp.model.problem.geometry_key` robot (masses and lock layouts are parameters).
     model : ModelOptions
-    sequences : tuple of tuple of tuple of int
-        Engaged locks of every step of every sequence.
+    signatures : tuple
+        :func:`sequence_signature` of every sequence.
     free_tensions : bool
         Tensions are unknowns (planning, same shape) or NLP parameters (calibration).
     fit_youngs_modulus, fit_rotation : bool
@@ -171,7 +261,7 @@ class SequenceNlpSpec:
 
     robot: Robot
     model: ModelOptions
-    sequences: tuple[tuple[Layout, ...], ...]
+    signatures: tuple
     free_tensions: bool = True
     fit_youngs_modulus: bool = False
     fit_rotation: bool = False
@@ -180,10 +270,16 @@ class SequenceNlpSpec:
     compliance_form: str = "solve"
 
     def __post_init__(self) -> None:
-        if not self.sequences or any(len(s) == 0 for s in self.sequences):
+        if not self.signatures or any(len(sig[1]) == 0 for sig in self.signatures):
             raise ModelError("every sequence needs at least one step")
         if self.compliance_form not in COMPLIANCE_FORMS:
             raise ModelError(f"compliance_form must be one of {COMPLIANCE_FORMS}; got {self.compliance_form!r}")
+
+
+def nlp_spec(robot: Robot, model: ModelOptions, sequences, **flags) -> SequenceNlpSpec:
+    """The :class:`SequenceNlpSpec` of lock-layout ``sequences`` (one tuple of layouts per sequence)."""
+    signatures = tuple(sequence_signature(sequence) for sequence in sequences)
+    return SequenceNlpSpec(robot=geometry_key(robot), model=model, signatures=signatures, **flags)
 
 
 @dataclass(frozen=True, eq=False)
@@ -195,23 +291,23 @@ class SequenceNlp:
     nlp : dict
         ``{"x", "p", "f", "g"}`` for ``ca.nlpsol``.
     variables, parameters, constraints : VectorLayout
-        Keys: variables ``("x", s, e)``, ``("tau", s, e)``, ``"E"``, ``"angles"``, ``"S"``; parameters
-        ``("tensions", s, e)`` (fixed tensions), ``("wrenches", s, e)``, ``("friction_direction", s, e)``,
-        ``"gravity"``, ``"disk_masses"``, ``"youngs_modulus"`` (E_ref), ``"angles"`` (fixed rotation),
-        ``("targets", s)`` (3 (n+1), disk-major), ``("weights", s)`` (n+1), ``"direction_target"``,
-        ``"w_shape"``, ``"w_direction"``, ``"w_effort"``, ``"w_cmi"``; constraints ``("equilibrium", s, e)``,
-        ``("distance", s)`` (n+1), ``"sensitivity"``.
-    problems : dict
-        ``(s, e) -> StaticsProblem`` (``e = 0`` the rest state where it is an unknown).
+        Variables ``("x", s, e)`` (scaled), ``("tau", s, e)`` (over ``tension_scale``), ``"E"`` (over
+        ``E_ref``), ``"angles"`` [rad], ``"S"``; parameters ``("tensions", s, e)`` [N] (fixed tensions),
+        ``("wrenches", s, e)`` (n, 6 row-major), ``("friction_direction", s, e)``, ``("portion_masks", s, e)``,
+        ``("clamped", s, e)``, ``"gravity"``, ``"disk_masses"``, ``"youngs_modulus"`` (``E_ref`` [Pa]),
+        ``"angles"`` (fixed rotation), ``("targets", s)`` (3 (n+1), disk-major [m]), ``("weights", s)`` (n+1),
+        ``"direction_target"``, ``"w_shape"``, ``"w_direction"``, ``"w_effort"``, ``"w_cmi"``;
+        constraints ``("equilibrium", s, e)``, ``("distance", s)`` (n+1), ``"direction"`` (1), ``"sensitivity"``.
+    cores : dict
+        ``(s, e) -> StaticsCore`` (``e = 0`` the rest state where it is an unknown).
     steps : dict
-        ``s -> tuple of step indices`` present (0 included where the rest state is an unknown).
+        ``s -> tuple of step indices`` present.
     tension_scale : float
         ``tau_s`` [N].
     positions : ca.Function
-        ``(w, p) -> (3, (n+1) S)`` model disk positions [m] of every sequence's final step, base frame.
+        ``(w, p) -> (3, (n+1) S)`` disk positions [m] of every sequence's final step, base frame.
     cmi : ca.Function or None
         ``(w, p) -> CMI`` of sequence 0's final step.
-    build_time_s : float
     """
 
     spec: SequenceNlpSpec
@@ -219,7 +315,7 @@ class SequenceNlp:
     variables: VectorLayout
     parameters: VectorLayout
     constraints: VectorLayout
-    problems: dict
+    cores: dict
     steps: dict
     tension_scale: float
     positions: ca.Function
@@ -231,16 +327,44 @@ class SequenceNlp:
         """Number of decision variables."""
         return self.variables.size
 
+    def x_scale(self, s: int, e: int) -> np.ndarray:
+        """Scale of the unknowns of step ``(s, e)``."""
+        return self.cores[(s, e)].x_scale
+
+    def base_parameters(self, robot: Robot, youngs_modulus: float | None = None) -> np.ndarray:
+        """A parameter vector with the robot's disk masses, ``E_ref`` and all-pull friction directions."""
+        p = np.zeros(self.parameters.size)
+        self.parameters.set(p, "disk_masses", robot.disk_masses)
+        self.parameters.set(p, "youngs_modulus", robot.youngs_modulus if youngs_modulus is None else youngs_modulus)
+        for key in self.parameters.keys("friction_direction"):
+            self.parameters.set(p, key, np.ones(len(robot.tendons)))
+        return p
+
+    def set_layouts(self, p: np.ndarray, sequences) -> None:
+        """Write the portion masks and clamp flags of lock-layout ``sequences`` into ``p`` (in place).
+
+        Raises ``ModelError`` if a sequence's signature differs from the one this NLP was built for.
+        """
+        n = self.spec.robot.n_disks
+        for s, sequence in enumerate(sequences):
+            if sequence_signature(sequence) != self.spec.signatures[s]:
+                raise ModelError(f"sequence {s} {list(sequence)} does not have the signature this NLP was built for")
+            for e, layout in enumerate(sequence, start=1):
+                masks, clamped = layout_masks(tuple(sorted(set(layout))), n)
+                if self.parameters.has(("portion_masks", s, e)):
+                    self.parameters.set(p, ("portion_masks", s, e), masks)
+                self.parameters.set(p, ("clamped", s, e), clamped)
+
     def variable_bounds(self, max_tension: float, youngs_bounds: tuple[float, float] = (0.2, 5.0), angle_bound: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-        """Simple bounds: ``0 <= tau <= max_tension`` [N], ``|kappa L| <= 50``, ``E / E_ref`` in
-        ``youngs_bounds``, ``|angle| <= angle_bound`` [rad]; everything else free."""
+        """``0 <= tau <= max_tension`` [N], ``|kappa L| <= 50``, ``E / E_ref`` in ``youngs_bounds``,
+        ``|angle| <= angle_bound`` [rad]; everything else free."""
         lbx = np.full(self.n_w, -np.inf)
         ubx = np.full(self.n_w, np.inf)
         for key, sl in self.variables.slices.items():
             if isinstance(key, tuple) and key[0] == "tau":
                 lbx[sl], ubx[sl] = 0.0, max_tension / self.tension_scale
             elif isinstance(key, tuple) and key[0] == "x":
-                n_q = self.problems[key[1:]].n_q
+                n_q = 3 * self.spec.robot.n_disks
                 lbx[sl.start : sl.start + n_q] = -CURVATURE_BOUND
                 ubx[sl.start : sl.start + n_q] = CURVATURE_BOUND
             elif key == "E":
@@ -249,93 +373,59 @@ class SequenceNlp:
                 lbx[sl], ubx[sl] = -angle_bound, angle_bound
         return lbx, ubx
 
-    def constraint_bounds(self, distance_tolerance: float | None = None, sequences: tuple[int, ...] = (0,), weights: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Equalities for equilibrium (and sensitivities); per-disk distances ``<= tolerance`` [m] on the disks of
-        ``sequences`` with a positive weight (``weights[s]``, (n+1,)) when a tolerance is given, else free."""
+    def constraint_bounds(
+        self,
+        distance_tolerance: float | None = None,
+        weights: np.ndarray | None = None,
+        direction_tolerance: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Equalities for equilibrium and sensitivities. With ``distance_tolerance`` [m], the disks of sequence 0
+        with a positive entry in ``weights`` (n+1,) (all disks if None) must lie within it of their target;
+        with ``direction_tolerance`` [rad], the tip axis within that angle of its target."""
         lbg = np.zeros(self.constraints.size)
         ubg = np.zeros(self.constraints.size)
         length = self.spec.robot.length
         for key, sl in self.constraints.slices.items():
-            if isinstance(key, tuple) and key[0] == "distance":
-                lbg[sl] = -np.inf
-                ubg[sl] = np.inf
-                if distance_tolerance is not None and key[1] in sequences:
-                    active = np.ones(sl.stop - sl.start, bool) if weights is None else np.asarray(weights[key[1]]) > 0
-                    bound = ubg[sl]
-                    bound[active] = (distance_tolerance / length) ** 2
-                    ubg[sl] = bound
+            if (isinstance(key, tuple) and key[0] == "distance") or key == "direction":
+                lbg[sl], ubg[sl] = -np.inf, np.inf
+        if distance_tolerance is not None:
+            sl = self.constraints.slices[("distance", 0)]
+            active = np.ones(sl.stop - sl.start, bool) if weights is None else np.asarray(weights) > 0
+            bound = np.full(sl.stop - sl.start, np.inf)
+            bound[active] = (distance_tolerance / length) ** 2
+            ubg[sl] = bound
+        if direction_tolerance is not None:
+            ubg[self.constraints.slices["direction"]] = (2.0 * math.sin(direction_tolerance / 2.0)) ** 2
         return lbg, ubg
 
 
-def _assemble(problem: StaticsProblem, base: np.ndarray, overrides: dict) -> ca.MX:
-    """The parameter vector of ``problem``: numeric ``base`` with symbolic blocks ``overrides``."""
+def _assemble(core: StaticsCore, base: np.ndarray, overrides: dict) -> ca.MX:
+    """A step's parameter vector: numeric ``base`` with symbolic blocks ``overrides``."""
     pieces = []
-    for name, sl in sorted(problem.layout.slices.items(), key=lambda item: item[1].start):
+    for name, sl in sorted(core.layout.slices.items(), key=lambda item: item[1].start):
         if sl.stop == sl.start:
             continue
         pieces.append(overrides[name] if name in overrides else ca.MX(ca.DM(base[sl])))
     return ca.vertcat(*pieces)
 
 
-_TIP_CACHE: dict = {}
-
-
-def tip_compliance_function(problem: StaticsProblem) -> ca.Function:
-    """SX Function ``(x, p) -> (C_t, J, J_f, J_tip)`` of a problem's core (cached per core).
-
-    ``J = dr/dx``, ``J_f = dr/df_tip`` (tip force entries of the ``wrenches`` block), ``J_tip = dO_n/dx`` and the
-    translational tip compliance ``C_t = -J_tip J^{-1} J_f`` [m/N] (symbolic linear solve).
-    """
-    core = problem.core
-    if id(core) not in _TIP_CACHE:
-        n = problem.robot.n_disks
-        x = ca.SX.sym("x", core.n_x)
-        p = ca.SX.sym("p", core.layout.size)
-        r = core.functions["residual"](x, p)
-        start = core.layout.slices["wrenches"].start + 6 * (n - 1)
-        force = p[start : start + 3]
-        pose = core.functions["tip_pose_jacobian"](x)[0]
-        j_x, j_f, j_tip = ca.jacobian(r, x), ca.jacobian(r, force), ca.jacobian(pose[0:3], x)
-        c_t = -ca.mtimes(j_tip, ca.solve(j_x, j_f))
-        function = ca.Function(
-            "tip_compliance", [x, p], [c_t, j_x, j_f, j_tip], ["x", "p"], ["C_t", "J", "J_f", "J_tip"]
-        )
-        _TIP_CACHE[id(core)] = (core, function)
-    return _TIP_CACHE[id(core)][1]
-
-
-def _det3(m) -> ca.MX:
-    return (
-        m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
-        - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-        + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
-    )
-
-
-@lru_cache(maxsize=32)
+@lru_cache(maxsize=64)
 def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     """Build the full-space NLP of ``spec`` (cached; see the module docstring)."""
     start = time.perf_counter()
     robot, model = spec.robot, spec.model
-    n, n_t, n_b = robot.n_disks, len(robot.tendons), robot.n_rods
+    n, n_t = robot.n_disks, len(robot.tendons)
     length = robot.length
     tension_scale = robot.ninety_degree_tension()
     w = _Builder("w")
     par = _Builder("p")
     con = _Builder("g")
 
-    # global parameters and unknowns
     gravity_par = par.add("gravity", 3)
     disk_masses = par.add("disk_masses", n)
     youngs_ref = par.add("youngs_modulus", 1)
-    if spec.fit_rotation:
-        angles = w.add("angles", 3)
-    else:
-        angles = par.add("angles", 3)
-    if spec.fit_youngs_modulus:
-        youngs = youngs_ref * w.add("E", 1)
-    else:
-        youngs = youngs_ref
+    angles = w.add("angles", 3) if spec.fit_rotation else par.add("angles", 3)
+    youngs = youngs_ref * w.add("E", 1) if spec.fit_youngs_modulus else youngs_ref
     rotation = rotation_xyz(angles)
     gravity = ca.mtimes(rotation.T, gravity_par) if spec.gravity_in_measurement_frame else gravity_par
     w_shape = par.add("w_shape", 1)
@@ -344,40 +434,35 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     w_cmi = par.add("w_cmi", 1)
     direction_target = par.add("direction_target", 3)
 
-    problems, steps_present = {}, {}
+    cores, steps_present, finals = {}, {}, []
     objective_shape, objective_effort = 0, 0
-    finals = []
-    equilibrium = []
-    for s, sequence in enumerate(spec.sequences):
-        layouts = [tuple(sorted(set(layout))) for layout in sequence]
-        needs_rest = bool(locked_portions(layouts[0]))
-        indices = ([0] if needs_rest else []) + list(range(1, len(layouts) + 1))
+    for s, (needs_rest, signature) in enumerate(spec.signatures):
+        indices = ([0] if needs_rest else []) + list(range(1, len(signature) + 1))
         steps_present[s] = tuple(indices)
-        previous_engaged: Layout = ()
-        previous_locked: dict = {}
-        previous_q = None  # curvatures of the previous step (its rod lengths lock the new portions)
+        old_locked: list = []
+        old_masks: list = []
+        previous = None  # (core, x) of step e-1
         for e in indices:
-            engaged = () if e == 0 else layouts[e - 1]
-            problem = build_statics_problem(robot, model, engaged)
-            problems[(s, e)] = problem
-            z = w.add(("x", s, e), problem.n_x)
-            x = z * ca.DM(problem.x_scale)
+            n_portions, rules = (0, ()) if e == 0 else signature[e - 1]
+            core = build_core(robot, model, n_portions)
+            cores[(s, e)] = core
+            z = w.add(("x", s, e), core.n_x)
+            x = z * ca.DM(core.x_scale)
             if e == 0:
                 tensions = ca.MX.zeros(n_t)
-            elif spec.free_tensions:
-                tensions = tension_scale * w.add(("tau", s, e), n_t)
-                objective_effort = objective_effort + ca.sumsqr(tensions / tension_scale)
+                wrenches, friction = ca.MX.zeros(6 * n), ca.MX.ones(n_t)
+                masks_flat, clamped = ca.MX(0, 1), ca.MX.zeros(n + 1)
             else:
-                tensions = par.add(("tensions", s, e), n_t)
-            wrenches = par.add(("wrenches", s, e), 6 * n) if e > 0 else ca.MX.zeros(6 * n)
-            friction = par.add(("friction_direction", s, e), n_t) if e > 0 else ca.MX.ones(n_t)
-            portions = problem.portions
-            if portions:
-                rod_sub = problems[(s, e - 1)].rod_lengths(previous_q)
-                locked = symbolic_next_locked_lengths(previous_engaged, previous_locked, rod_sub, portions)
-                locked_vector = ca.vertcat(*[locked[pq] for pq in portions])
-            else:
-                locked, locked_vector = {}, ca.MX(0, 1)
+                if spec.free_tensions:
+                    tensions = tension_scale * w.add(("tau", s, e), n_t)
+                    objective_effort = objective_effort + ca.sumsqr(tensions / tension_scale)
+                else:
+                    tensions = par.add(("tensions", s, e), n_t)
+                wrenches = par.add(("wrenches", s, e), 6 * n)
+                friction = par.add(("friction_direction", s, e), n_t)
+                masks_flat = par.add(("portion_masks", s, e), n_portions * n) if n_portions else ca.MX(0, 1)
+                clamped = par.add(("clamped", s, e), n + 1)
+            masks = [masks_flat[i * n : (i + 1) * n] for i in range(n_portions)]
             overrides = {
                 "tensions": tensions,
                 "wrenches": wrenches,
@@ -385,49 +470,50 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
                 "gravity": gravity,
                 "disk_masses": disk_masses,
                 "youngs_modulus": youngs,
+                "clamped": clamped,
             }
-            if portions:
-                overrides["locked_lengths"] = locked_vector
-            p_step = _assemble(problem, problem.parameters(np.zeros(n_t)), overrides)
-            residual = problem.residual(x, p_step)
-            equilibrium.append(con.add(("equilibrium", s, e), problem.n_x, residual))
-            previous_engaged, previous_locked, previous_q = engaged, locked, x[: problem.n_q]
-            last = (problem, x, p_step)
-        finals.append(last)
-        problem, x, _ = last
-        frames = problem.disk_frames(x)
-        positions = frames[0:3, list(range(3, 4 * (n + 1), 4))]  # (3, n+1)
+            locked = []
+            if n_portions:
+                previous_core, previous_x = previous
+                rod_sub = previous_core.functions["rod_lengths"](previous_x[: 3 * n])
+                locked = apply_locked_length_rules(rules, old_locked, rod_sub, masks, old_masks)
+                overrides["locked_lengths"] = ca.vertcat(*locked)
+                overrides["portion_masks"] = masks_flat
+            base = core.layout.pack(friction_coefficient=robot.friction_coefficient)
+            p_step = _assemble(core, base, overrides)
+            con.add(("equilibrium", s, e), core.n_x, core.functions["residual"](x, p_step))
+            old_locked, old_masks, previous = locked, masks, (core, x)
+        finals.append((previous[0], previous[1], p_step))
+        core, x, _ = finals[-1]
+        positions = core.functions["disk_frames"](x)[0:3, list(range(3, 4 * (n + 1), 4))]  # (3, n+1)
         targets = ca.reshape(par.add(("targets", s), 3 * (n + 1)), 3, n + 1)
         weights = par.add(("weights", s), n + 1)
         error = ca.mtimes(rotation.T, targets) - positions
-        squared = ca.sum1(error * error).T / length**2  # (n+1, 1)
+        squared = ca.sum1(error * error).T / length**2
         con.add(("distance", s), n + 1, squared)
         objective_shape = objective_shape + ca.dot(weights, squared)
-    # tip axis of sequence 0
-    problem0, x0, p0 = finals[0]
-    frames0 = problem0.disk_frames(x0)
-    tip_axis = frames0[0:3, 4 * n + 2]
-    objective_direction = ca.sumsqr(tip_axis - direction_target)
 
-    cmi_function = None
-    objective_cmi = 0
+    core0, x0, p0 = finals[0]
+    tip_axis = core0.functions["disk_frames"](x0)[0:3, 4 * n + 2]
+    objective_direction = ca.sumsqr(tip_axis - direction_target)
+    con.add("direction", 1, objective_direction)
+
+    cmi_function, objective_cmi = None, 0
     if spec.compliance:
-        c_t, j_x, j_f, j_tip = tip_compliance_function(problem0)(x0, p0)
+        c_t, j_x, j_f, j_tip = tip_compliance_function(core0, n)(x0, p0)
         if spec.compliance_form == "lifted":
-            s_scaled = w.add("S", problem0.n_x * 3)
-            # dx/df in x units: scale rows by x_scale and columns by L / tau_s (m per N scale)
-            s_unit = length / tension_scale
-            sensitivity = ca.reshape(s_scaled, problem0.n_x, 3) * ca.repmat(ca.DM(problem0.x_scale), 1, 3) * s_unit
-            con.add("sensitivity", problem0.n_x * 3, ca.vec(ca.mtimes(j_x, sensitivity) + j_f))
+            s_scaled = w.add("S", core0.n_x * 3)
+            unit = length / tension_scale  # dx/df in (x_scale * m/N-scale) units
+            sensitivity = ca.reshape(s_scaled, core0.n_x, 3) * ca.repmat(ca.DM(core0.x_scale), 1, 3) * unit
+            con.add("sensitivity", core0.n_x * 3, ca.vec(ca.mtimes(j_x, sensitivity) + j_f))
             c_t = ca.mtimes(j_tip, sensitivity)
         det = _det3(c_t)
-        cmi_expr = ca.sqrt(det * det)
         objective_cmi = 0.5 * ca.log(det * det + 1e-300)
-        cmi_function = ca.Function("cmi", [w.vector(), par.vector()], [cmi_expr], ["w", "p"], ["cmi"])
+        cmi_function = ca.Function("cmi", [w.vector(), par.vector()], [ca.sqrt(det * det)], ["w", "p"], ["cmi"])
 
     f = w_shape * objective_shape + w_direction * objective_direction + w_effort * objective_effort + w_cmi * objective_cmi
     w_vec, p_vec, g_vec = w.vector(), par.vector(), con.vector()
-    final_positions = ca.horzcat(*[fin[0].disk_frames(fin[1])[0:3, list(range(3, 4 * (n + 1), 4))] for fin in finals])
+    final_positions = ca.horzcat(*[c.functions["disk_frames"](xf)[0:3, list(range(3, 4 * (n + 1), 4))] for c, xf, _ in finals])
     positions_function = ca.Function("final_disk_positions", [w_vec, p_vec], [final_positions], ["w", "p"], ["positions"])
     return SequenceNlp(
         spec=spec,
@@ -435,26 +521,10 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
         variables=w.layout(),
         parameters=par.layout(),
         constraints=con.layout(),
-        problems=problems,
+        cores=cores,
         steps=steps_present,
         tension_scale=tension_scale,
         positions=positions_function,
         cmi=cmi_function,
         build_time_s=time.perf_counter() - start,
     )
-
-
-def nlp_spec(
-    robot: Robot,
-    model: ModelOptions,
-    sequences,
-    **flags,
-) -> SequenceNlpSpec:
-    """A :class:`SequenceNlpSpec` whose robot is the geometry key with every used lock disk."""
-    used = sorted({lock for sequence in sequences for layout in sequence for lock in layout})
-    key = geometry_key(robot)
-    from dataclasses import replace
-
-    key = replace(key, lock_disks=tuple(used))
-    seqs = tuple(tuple(tuple(sorted(set(layout))) for layout in sequence) for sequence in sequences)
-    return SequenceNlpSpec(robot=key, model=model, sequences=seqs, **flags)

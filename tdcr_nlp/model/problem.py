@@ -129,6 +129,7 @@ FUNCTION_NAMES = (
     "residual_jacobian",
     "residual_parameter_jacobian",
     "residual_parameter_direction",
+    "residual_tip_wrench_jacobian",
     "disk_frames",
     "tip_pose_jacobian",
     "rod_lengths",
@@ -169,6 +170,7 @@ class StaticsProblem:
     * ``residual_jacobian(x, p) -> (J, r)``;
     * ``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p);
     * ``residual_parameter_direction(x, p, dp) -> dr``;
+    * ``residual_tip_wrench_jacobian(x, p) -> Jw`` (n_x, 6): derivative with respect to the tip wrench;
     * ``disk_frames(x) -> T`` (4, 4 (n+1)), ``T_base_disk`` side by side, base first;
     * ``tip_pose_jacobian(x) -> (pose, J_pose)``: ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian;
     * ``rod_lengths(q) -> ell`` (n_b, n) [m] per rod and subsegment;
@@ -577,6 +579,10 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     )
     functions["residual_parameter_jacobian"] = ca.Function(
         "residual_parameter_jacobian", [x, p], [ca.jacobian(r, p)], ["x", "p"], ["Jp"]
+    )
+    tip_wrench = p[layout.slices["wrenches"]][6 * (n - 1) : 6 * n]
+    functions["residual_tip_wrench_jacobian"] = ca.Function(
+        "residual_tip_wrench_jacobian", [x, p], [ca.jacobian(r, tip_wrench)], ["x", "p"], ["Jw"]
     )
     dp = ca.SX.sym("dp", layout.size)
     functions["residual_parameter_direction"] = ca.Function(
