@@ -14,11 +14,12 @@ Rao et al. 2023 section VI). Derivatives are exact (CasADi), not finite differen
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from tdcr_nlp.analysis.sequence import StepResult
+from tdcr_nlp.model.problem import build_statics_problem
 
 NEAR_SINGULAR_CONDITION = 1e12
 
@@ -68,9 +69,44 @@ def _vee(skew_matrix: np.ndarray) -> np.ndarray:
     return np.array([skew_matrix[2, 1] - skew_matrix[1, 2], skew_matrix[0, 2] - skew_matrix[2, 0], skew_matrix[1, 0] - skew_matrix[0, 1]]) / 2.0
 
 
+def _full_model_state(step: StepResult):
+    """``(problem, x, p)`` of the full 3D model at a step solved with a reduced one (planar, no wrench terms).
+
+    A planar solution has ``ky = eps = 0`` and ``M_int = (0, my)``; the full model's residual vanishes there
+    too (symmetry), and its compliance includes the out-of-plane directions the reduction leaves out.
+    """
+    problem = step.problem
+    options = problem.options
+    if not options.planar and options.wrench_terms:
+        return problem, step.x, step.parameters
+    full = build_statics_problem(problem.robot, replace(options, planar=False, wrench_terms=True), problem.engaged)
+    q, moments = problem.split_x(step.x)
+    if full.n_moment_components == 2 and options.planar:
+        moments = np.column_stack([np.zeros(len(moments)), moments[:, 0]]) if len(moments) else moments
+    x = np.concatenate([q.ravel(), np.asarray(moments).ravel()])
+    p = full.layout.with_block(step.parameters, "residual_offset", np.zeros(full.n_x)) if full.n_p == len(step.parameters) else None
+    if p is None:
+        layout = problem.layout
+        p = full.parameters(
+            tensions=layout.get(step.parameters, "tensions"),
+            wrenches=layout.get(step.parameters, "wrenches").reshape(-1, 6),
+            gravity=layout.get(step.parameters, "gravity"),
+            friction_direction=layout.get(step.parameters, "friction_direction"),
+            locked_lengths=layout.get(step.parameters, "locked_lengths"),
+            youngs_modulus=float(layout.get(step.parameters, "youngs_modulus")[0]),
+            friction_coefficient=float(layout.get(step.parameters, "friction_coefficient")[0]),
+            disk_masses=layout.get(step.parameters, "disk_masses"),
+        )
+    return full, x, p
+
+
 def compliance(step: StepResult) -> ComplianceResult:
-    """The exact 6x6 tip compliance of a solved step (see the module docstring)."""
-    problem, x, p = step.problem, step.x, step.parameters
+    """The exact 6x6 tip compliance of a solved step (see the module docstring).
+
+    Steps solved with a reduced model (planar, or without wrench terms) are differentiated with the full
+    model at the same state.
+    """
+    problem, x, p = _full_model_state(step)
     jac = problem.residual_jacobian(x, p)[0].full()
     dr_dw = problem.residual_tip_wrench_jacobian(x, p).full()
     dx_dw = -np.linalg.solve(jac, dr_dw)

@@ -77,7 +77,7 @@ class StepResult:
     portions : tuple of (int, int)
     success : bool
     message : str
-    curvatures : ndarray, shape (n, 3)
+    curvatures : ndarray, shape (n_arcs, 3)
         ``(kx, ky, eps)`` per subsegment [1/m].
     internal_moments : ndarray, shape (d, m)
         ``M_int`` per locked portion [N m] (empty for ``rod_axial``).
@@ -197,14 +197,14 @@ def next_locked_lengths(
 
 def _carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> np.ndarray:
     """The previous solution in the new layout (kept or split portions keep their internal moment)."""
-    q, moments = old.split_x(x_old)
+    _, moments = old.split_x(x_old)
     new_moments = np.zeros((len(new.portions), new.n_moment_components))
     if new.n_moment_components and old.n_moment_components:
         for i, (p, r) in enumerate(new.portions):
             for k, (a, b) in enumerate(old.portions):
                 if a <= p and r <= b:
                     new_moments[i] = moments[k]
-    return np.concatenate([q.ravel(), new_moments.ravel()])
+    return np.concatenate([np.asarray(x_old[: old.n_q]), new_moments.ravel()])
 
 
 def _tangent(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, dp: np.ndarray) -> np.ndarray:
@@ -286,8 +286,7 @@ def stability(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> Stabilit
     """Stability of the equilibrium ``x`` at parameters ``p`` (see the module docstring)."""
     jac = problem.residual_jacobian(x, p)[0].full()
     n_q = problem.n_q
-    block = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # dq/du
-    dq_du = np.kron(np.eye(problem.robot.n_disks), block)
+    dq_du = problem.rotation_map()
     stiffness = jac[:n_q, :n_q] @ dq_du
     if problem.n_moment_components and problem.portions:
         constraints = jac[n_q:, :n_q] @ dq_du

@@ -238,9 +238,11 @@ class CosseratProblem:
 
     Unknowns ``x`` (size ``n_x``, dimensionless, ``x = y / y_scale``): the base reaction ``(n(0+), m(0+))``
     (6), then per interval ``k = 1..M`` the stage states (``d`` x 18, collocation only) and the node state
-    ``y_k`` (18): ``n_states`` in all, the same for every lock layout of a grid; then the axial forces of the
-    locked rods (``n_b`` per portion, portion-major, divided by ``F_s``) with the rows
-    ``(f - E A_b (ell - ell*) / ell*) / F_s = 0``. Parameters ``p``: see ``layout``.
+    ``y_k`` (18): ``n_states`` in all, the same for every lock layout of a grid. With locked portions
+    they are followed by two lifted blocks that keep the Jacobian sparse: the rod lengths per subsegment
+    (``n n_b``, subsegment-major, divided by ``L``; rows: lifted minus integrated length) and the axial
+    forces of the locked rods (``n_b`` per portion, portion-major, divided by ``F_s``; rows:
+    ``(f - E A_b (ell - ell*) / ell*) / F_s``). Parameters ``p``: see ``layout``.
 
     Named CasADi Functions (``x`` scaled unknowns, ``p`` parameters):
 
@@ -311,8 +313,11 @@ class CosseratProblem:
         full = np.concatenate([x[: self.n_states], np.zeros(self.n_x - self.n_states)])
         d, n_rods = len(self.portions), self.robot.n_rods
         if d and n_rods:
+            n_lengths = n_rods * self.robot.n_disks
+            lengths = self.rod_lengths(full).full()[:n_rods]  # (n_b, n)
+            full[self.n_states : self.n_states + n_lengths] = lengths.T.ravel() / self.robot.length
             forces = self.rod_forces(full, p).full()[:n_rods, :d]
-            full[self.n_states :] = forces.T.ravel() / self.core.force_scale
+            full[self.n_states + n_lengths :] = forces.T.ravel() / self.core.force_scale
         return full
 
     def scaled_norm(self, dx: np.ndarray) -> float:
@@ -536,12 +541,15 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
         x_parts.append(node)
         nodes_sym.append(node)
     n_states = offset
-    # lifted axial forces of the locked rods (one per rod and portion, scaled by F_s): they keep the
-    # Jacobian sparse (a rod force depends on every state of its portion, a disk load only on the forces)
+    # lifted rod lengths per subsegment (scaled by L) and axial forces of the locked rods (scaled by F_s),
+    # only with locked portions: they keep the Jacobian sparse (a portion's length depends on every state of
+    # the portion; without lifting, the disk loads would give dense rows and the sparse QR dense fill-in)
+    n_lengths = n_rods * n if n_portions else 0
     n_forces = n_rods * n_portions
-    rod_force_sym = ca.SX.sym("rod_force", n_forces)
-    x = ca.vertcat(*x_parts, rod_force_sym)
-    n_x = n_states + n_forces
+    rod_length_sym = ca.SX.sym("rod_length", n_lengths)  # subsegment-major: (j - 1) n_b + k
+    rod_force_sym = ca.SX.sym("rod_force", n_forces)  # portion-major: i n_b + k
+    x = ca.vertcat(*x_parts, rod_length_sym, rod_force_sym)
+    n_x = n_states + n_lengths + n_forces
     p = ca.SX.sym("p", layout.size)
 
     def block(name: str) -> ca.SX:
@@ -628,14 +636,16 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     else:
         rod_length = ca.SX.zeros(1, n)
     rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))  # f = E A (ell - ell*) / ell*
-    force_rows = []
+    force_rows, length_rows = [], []
     if n_portions and n_rods:
+        lifted_length = ca.reshape(rod_length_sym, n_rods, n) * robot.length
+        length_rows = [ca.vec(lifted_length - rod_length) / robot.length]
         area = robot.rods.area
         for k, angle in enumerate(robot.rods.angles):
             g = [hole(j, angle, robot.rods.radius) for j in range(n + 1)]
             piece = [0] * (n + 2)
             for i in range(n_portions):
-                portion_length = ca.mtimes(rod_length[k, :], masks[:, i])
+                portion_length = ca.mtimes(lifted_length[k, :], masks[:, i])
                 rest = locked_lengths[k, i]
                 rod_force_out[k, i] = youngs * area * (portion_length - rest) / rest
                 f_rod = rod_force_sym[i * n_rods + k] * force_scale
@@ -661,6 +671,7 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
             target = target - ca.vertcat(ca.SX.zeros(12), disk_force[j], disk_moment[j])
         rows.append((states[k] - target) / y_scale_dm)
     rows.append(states[m_total][12:18] / y_scale_dm[12:18])
+    rows.extend(length_rows)
     rows.extend(force_rows)
     r = ca.vertcat(*rows)
     if r.shape[0] != n_x:
@@ -814,16 +825,17 @@ class CosseratSolution:
 
 
 class PlainNewtonSolver(NewtonSolver):
-    """CasADi ``newton`` with full steps (no line search).
+    """CasADi ``newton`` with full steps (no line search), quiet about NaN trial points.
 
     On the shooting/collocation systems the max-norm backtracking of CasADi's ``newton`` stalls far from the
     solution (measured: a 90 degree bend of the seed robot from the straight state, collocation d = 2, N = 4:
-    no convergence in 100 line-searched iterations, 11 full steps), so full steps are tried first and the
-    line-searched ``newton`` second. Success is judged as for every back-end: residual re-evaluated at the
-    returned point, finite and below tolerance.
+    no convergence in 100 line-searched iterations, 11 full steps), so full steps come first. Success is
+    judged as for every back-end of the package: residual re-evaluated at the returned point, finite and
+    below tolerance (a diverging full step that reaches NaN is a failure, not a silent "success").
     """
 
     name = "newton_full_step"
+    line_search = False
 
     def _build(self, problem):
         opts = {
@@ -831,18 +843,28 @@ class PlainNewtonSolver(NewtonSolver):
             "abstolStep": 1e-16,
             "max_iter": self.max_iterations,
             "error_on_fail": False,
-            "line_search": False,
+            "line_search": self.line_search,
             "jacobian_function": problem.residual_jacobian,
-            "show_eval_warnings": False,  # diverging full steps may reach NaN; the re-evaluated residual says so
+            "show_eval_warnings": False,  # NaN trial points are expected; the re-evaluated residual says so
         }
-        return ca.rootfinder(f"newton_full_{problem.residual.name()}", "newton", problem.residual, opts)
+        return ca.rootfinder(f"{self.name}_{problem.residual.name()}", "newton", problem.residual, opts)
+
+
+class LineSearchNewtonSolver(PlainNewtonSolver):
+    """CasADi ``newton`` with its backtracking line search (the package's NewtonSolver, quiet)."""
+
+    name = "newton_line_search"
+    line_search = True
 
 
 @lru_cache(maxsize=16)
-def _chain(tolerance: float, max_iterations: int, fallback: tuple[str, ...]) -> SolverChain:
-    """Full-step Newton, then line-searched Newton, then ``fallback`` (the package's SolverChain)."""
+def _chain(tolerance: float, max_iterations: int, fallback: tuple[str, ...], line_search: bool) -> SolverChain:
+    """Full-step Newton, then (``line_search``) line-searched Newton, then ``fallback``, as a SolverChain."""
     chain = SolverChain(SolverOptions(method="newton", tolerance=tolerance, max_iterations=max_iterations, fallback=fallback))
-    chain.backends = [PlainNewtonSolver(tolerance, max_iterations)] + list(chain.backends)
+    backends = [PlainNewtonSolver(tolerance, max_iterations)]
+    if line_search:
+        backends.append(LineSearchNewtonSolver(tolerance, max_iterations))
+    chain.backends = backends + [b for b in chain.backends if b.name != "newton"]
     return chain
 
 
@@ -871,7 +893,7 @@ def continue_in_load(
     x, success, iterations, substeps, message
     """
     options = options or problem.options
-    chain = _chain(options.tolerance, options.continuation_iterations, options.fallback)
+    chain = _chain(options.tolerance, options.continuation_iterations, options.fallback, True)
     p_start, p_end = np.asarray(p_start, float), np.asarray(p_end, float)
     dp = p_end - p_start
     x = problem.complete(x_start, p_start)
@@ -947,7 +969,7 @@ def solve_cosserat(
         start = (problem.straight_state(), problem.parameters(tensions=np.zeros(len(robot.tendons))))
     start = (problem.complete(start[0], start[1]), np.asarray(start[1], float))
     x0 = start[0] if x0 is None else problem.complete(x0, p)
-    chain = _chain(options.tolerance, options.max_iterations, options.fallback)
+    chain = _chain(options.tolerance, options.max_iterations, options.fallback, False)
     sol = chain.solve(problem, x0, p)
     x, success, iterations, substeps = sol.x, sol.success, sol.iterations, 0
     method, message = "direct", sol.message

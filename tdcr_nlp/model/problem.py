@@ -80,17 +80,31 @@ class ModelOptions:
         ``w``: chords per subsegment for rod lengths (>= 1).
     friction_smoothing : float
         Smoothing ``d`` [rad] of the hole angle in the capstan rule.
+    arcs_per_subsegment : int
+        Constant-curvature arcs per disk spacing (1: MODEL.md's PCC model; more: a finer variant).
+    planar : bool
+        Planar reduction for scenes symmetric about the base x-z plane (``kx`` unknowns only).
+    gravity_terms, wrench_terms : bool
+        Build the gravity / point-wrench terms (off for scenes without them: a smaller graph).
     """
 
     locking: str = "internal_moment"
     rod_points: int = 10
     friction_smoothing: float = 1e-6
+    arcs_per_subsegment: int = 1
+    planar: bool = False
+    gravity_terms: bool = True
+    wrench_terms: bool = True
 
     def __post_init__(self) -> None:
         if self.locking not in LOCKING_FORMULATIONS:
             raise ModelError(f"locking must be one of {LOCKING_FORMULATIONS}; got {self.locking!r}")
         if self.rod_points < 1:
             raise ModelError(f"rod_points must be >= 1; got {self.rod_points}")
+        if self.arcs_per_subsegment < 1:
+            raise ModelError(f"arcs_per_subsegment must be >= 1; got {self.arcs_per_subsegment}")
+        if self.planar and self.locking == "internal_moment_paper":
+            raise ModelError("the planar reduction is not offered for internal_moment_paper")
 
 
 def locked_portions(engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
@@ -226,8 +240,20 @@ class StaticsProblem:
 
     @property
     def n_q(self) -> int:
-        """Number of curvature unknowns ``3 n``."""
-        return 3 * self.robot.n_disks
+        """Number of curvature unknowns (``3 n`` for MODEL.md's model; ``k`` arcs and planar change it)."""
+        return self.core.n_x - self.core.n_moment_components * self.core.n_portions
+
+    @property
+    def n_arcs(self) -> int:
+        """Constant-curvature arcs of the backbone (``n`` times ``arcs_per_subsegment``)."""
+        return self.robot.n_disks * self.options.arcs_per_subsegment
+
+    def rotation_map(self) -> np.ndarray:
+        """``dq/du`` (n_q, n_q): curvature unknowns per rotation ``u = (-ky, kx, eps)`` (identity if planar)."""
+        if self.options.planar:
+            return np.eye(self.n_q)
+        block = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+        return np.kron(np.eye(self.n_arcs), block)
 
     @property
     def n_p(self) -> int:
@@ -273,8 +299,12 @@ class StaticsProblem:
         )
 
     def split_x(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(q (n, 3) [1/m], internal moments (d, m) [N m])`` from ``x``."""
-        q = np.asarray(x[: self.n_q]).reshape(self.robot.n_disks, 3)
+        """``(q (n_arcs, 3) [1/m], internal moments (d, m) [N m])`` from ``x`` (planar: ``ky = eps = 0``)."""
+        if self.options.planar:
+            q = np.zeros((self.n_arcs, 3))
+            q[:, 0] = np.asarray(x[: self.n_q])
+        else:
+            q = np.asarray(x[: self.n_q]).reshape(self.n_arcs, 3)
         moments = np.asarray(x[self.n_q :]).reshape(len(self.portions), self.n_moment_components)
         return q, moments
 
@@ -316,21 +346,22 @@ def _parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayou
 CURVE_POINTS_PER_SUBSEGMENT = 8
 
 
-def _backbone_curves(robot: Robot, q: ca.SX, rot: list, pos: list) -> ca.Function:
+def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, node_pos: list, arc_len: float) -> ca.Function:
     """Points along the backbone and the rods (the same arc kinematics), for plots."""
-    k = CURVE_POINTS_PER_SUBSEGMENT
+    n_arcs = q.shape[1]
+    per_arc = max(1, CURVE_POINTS_PER_SUBSEGMENT // (n_arcs // robot.n_disks))
     rod_local = []
     if robot.rods is not None:
         rod_local = [ca.DM([robot.rods.radius * math.cos(a), robot.rods.radius * math.sin(a), 0.0]) for a in robot.rods.angles]
-    backbone, rods = [pos[0]], [ca.vertcat(*rod_local) if rod_local else ca.SX.zeros(0)]
-    for j in range(robot.n_disks):
-        for m in range(1, k + 1):
-            r_s, p_s = arc_transform(q[:, j], m * robot.subsegment_length / k)
-            rotation, origin = ca.mtimes(rot[j], r_s), pos[j] + ca.mtimes(rot[j], p_s)
+    backbone, rods = [node_pos[0]], [ca.vertcat(*rod_local) if rod_local else ca.SX.zeros(0)]
+    for a in range(n_arcs):
+        for m in range(1, per_arc + 1):
+            r_s, p_s = arc_transform(q[:, a], m * arc_len / per_arc)
+            rotation, origin = ca.mtimes(node_rot[a], r_s), node_pos[a] + ca.mtimes(node_rot[a], p_s)
             backbone.append(origin)
             rods.append(ca.vertcat(*[origin + ca.mtimes(rotation, c) for c in rod_local]) if rod_local else ca.SX.zeros(0))
     return ca.Function(
-        "backbone_curves", [ca.vec(q)], [ca.horzcat(*backbone), ca.horzcat(*rods)], ["q"], ["backbone", "rods"]
+        "backbone_curves", [q_in], [ca.horzcat(*backbone), ca.horzcat(*rods)], ["q"], ["backbone", "rods"]
     )
 
 
@@ -397,26 +428,39 @@ build_core.cache_info = _build_core_cached.cache_info  # type: ignore[attr-defin
 
 
 def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None) -> StaticsCore:
-    """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled."""
+    """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled.
+
+    Each disk spacing is split into ``k = options.arcs_per_subsegment`` constant-curvature arcs (``k = 1``
+    is MODEL.md's PCC model); arc ``a`` balances the moment about its own proximal end of every load on the
+    disks beyond it. With ``options.planar`` the unknowns are ``kx`` per arc only and the equations are the
+    ``y`` moment components (and the cosine rod-length combination): exact for scenes symmetric about the
+    base x-z plane, where ``ky = eps = 0`` and the other components vanish identically.
+    """
     start = time.perf_counter()
     n = robot.n_disks
+    k_arcs = options.arcs_per_subsegment
+    n_arcs = n * k_arcs
     n_rods = robot.n_rods
     locking = options.locking
     paper = locking == "internal_moment_paper"
-    n_m = 0 if locking == "rod_axial" else (3 if paper else 2)
-    n_x = 3 * n + n_m * n_portions
+    planar = options.planar
+    n_m = 0 if locking == "rod_axial" else (3 if paper else (1 if planar else 2))
+    n_qc = 1 if planar else 3
+    n_q = n_qc * n_arcs
+    n_x = n_q + n_m * n_portions
     layout = _parameter_layout(robot, n_portions, n_x)
-    ell_len = robot.subsegment_length
+    arc_len = robot.subsegment_length / k_arcs
     total_length = robot.length
     moment_scale = robot.bending_stiffness_total / total_length
-    x_scale = np.concatenate([np.full(3 * n, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
+    x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
     if functions is not None:
         return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start)
 
     # ---- symbols
-    q = ca.SX.sym("q", 3, n)
+    q_unknown = ca.SX.sym("q", n_qc, n_arcs)
+    q = ca.vertcat(q_unknown, ca.SX.zeros(2, n_arcs)) if planar else q_unknown
     m_int = ca.SX.sym("m_int", n_m, n_portions)
-    x = ca.vertcat(ca.vec(q), ca.vec(m_int))
+    x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int))
     p = ca.SX.sym("p", layout.size)
 
     def block(name: str) -> ca.SX:
@@ -435,17 +479,19 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     offset = block("residual_offset")
     shear = youngs / (2.0 * (1.0 + robot.poisson_ratio))
 
-    # ---- kinematics
+    # ---- kinematics over arcs; disk j sits at node j k
     rel_rot, rel_pos = [], []
-    for j in range(n):
-        r_j, p_j = arc_transform(q[:, j], ell_len)
-        rel_rot.append(r_j)
-        rel_pos.append(p_j)
-    rot = [ca.SX.eye(3)]
-    pos = [ca.SX.zeros(3)]
-    for j in range(n):
-        rot.append(ca.mtimes(rot[j], rel_rot[j]))
-        pos.append(pos[j] + ca.mtimes(rot[j], rel_pos[j]))
+    for a in range(n_arcs):
+        r_a, p_a = arc_transform(q[:, a], arc_len)
+        rel_rot.append(r_a)
+        rel_pos.append(p_a)
+    node_rot = [ca.SX.eye(3)]
+    node_pos = [ca.SX.zeros(3)]
+    for a in range(n_arcs):
+        node_rot.append(ca.mtimes(node_rot[a], rel_rot[a]))
+        node_pos.append(node_pos[a] + ca.mtimes(node_rot[a], rel_pos[a]))
+    rot = [node_rot[j * k_arcs] for j in range(n + 1)]
+    pos = [node_pos[j * k_arcs] for j in range(n + 1)]
     axis = [rot[j][:, 2] for j in range(n + 1)]
 
     def hole(j: int, angle: float, radius: float) -> ca.SX:
@@ -491,26 +537,31 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
                 force = f
             apply(j, force, holes[j])
 
-    # ---- gravity and point wrenches
+    # ---- gravity and point wrenches (terms built only where the scene has them)
     for j in range(1, n + 1):
-        apply(j, disk_masses[j - 1] * gravity, pos[j])
-        apply(j, wrenches[0:3, j - 1], pos[j])
-        disk_moment[j] += wrenches[3:6, j - 1]
+        if options.gravity_terms:
+            apply(j, disk_masses[j - 1] * gravity, pos[j])
+        if options.wrench_terms:
+            apply(j, wrenches[0:3, j - 1], pos[j])
+            disk_moment[j] += wrenches[3:6, j - 1]
 
-    # ---- rod lengths per subsegment (chord sums over w points)
-    w = options.rod_points
+    # ---- rod lengths per subsegment (chord sums: w chords per subsegment, split evenly over its arcs)
+    chords_per_arc = max(1, math.ceil(options.rod_points / k_arcs))
     rod_length = ca.SX.zeros(max(n_rods, 1), n)
     if n_rods:
         rods = robot.rods
         rod_local = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
         for j in range(n):
-            points = [[c] for c in rod_local]
-            for m in range(1, w + 1):
-                r_s, p_s = arc_transform(q[:, j], m * ell_len / w)
-                for k, c in enumerate(rod_local):
-                    points[k].append(p_s + ca.mtimes(r_s, c))
-            for k in range(n_rods):
-                rod_length[k, j] = sum(ca.norm_2(points[k][m] - points[k][m - 1]) for m in range(1, w + 1))
+            for a in range(j * k_arcs, (j + 1) * k_arcs):
+                points = [[c] for c in rod_local]
+                for m in range(1, chords_per_arc + 1):
+                    r_s, p_s = arc_transform(q[:, a], m * arc_len / chords_per_arc)
+                    for kk, c in enumerate(rod_local):
+                        points[kk].append(p_s + ca.mtimes(r_s, c))
+                for kk in range(n_rods):
+                    rod_length[kk, j] += sum(
+                        ca.norm_2(points[kk][m] - points[kk][m - 1]) for m in range(1, chords_per_arc + 1)
+                    )
     # portion lengths (n_b, 1) each: sum over member subsegments
     portion_lengths = [ca.mtimes(rod_length, masks[:, i]) for i in range(n_portions)]
 
@@ -519,13 +570,13 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     if locking == "rod_axial" and n_portions and n_rods:
         rods = robot.rods
         area = rods.area
-        for k, angle in enumerate(rods.angles):
+        for kk, angle in enumerate(rods.angles):
             g = [hole(j, angle, rods.radius) for j in range(n + 1)]
-            piece_force = [0] * (n + 1)  # piece j (1..n): axial force of rod k between disks j-1 and j
+            piece_force = [0] * (n + 1)  # piece j (1..n): axial force of rod kk between disks j-1 and j
             for i in range(n_portions):
-                rest = locked_lengths[k, i]
-                f = youngs * area * (portion_lengths[i][k] - rest) / rest
-                rod_force_out[k, i] = f
+                rest = locked_lengths[kk, i]
+                f = youngs * area * (portion_lengths[i][kk] - rest) / rest
+                rod_force_out[kk, i] = f
                 for j in range(1, n + 1):
                     piece_force[j] = piece_force[j] + masks[j - 1, i] * f
             for j in range(1, n + 1):
@@ -535,30 +586,36 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
                 force = clamped[j] * force + (1 - clamped[j]) * _in_plane(force, axis[j])
                 apply(j, force, g[j])
 
-    # ---- moment balance per subsegment
-    residual_rows = []
-    suffix_force = ca.SX.zeros(3)
-    suffix_moment = ca.SX.zeros(3)
-    net = [None] * (n + 1)
+    # ---- moment balance per arc: loads on disks beyond the arc's proximal node
+    suffix_force = [ca.SX.zeros(3) for _ in range(n + 2)]
+    suffix_moment = [ca.SX.zeros(3) for _ in range(n + 2)]
     for j in range(n, 0, -1):
-        suffix_force = suffix_force + disk_force[j]
-        suffix_moment = suffix_moment + disk_moment[j]
-        net[j] = ca.mtimes(rot[j - 1].T, suffix_moment - ca.cross(pos[j - 1], suffix_force))
+        suffix_force[j] = suffix_force[j + 1] + disk_force[j]
+        suffix_moment[j] = suffix_moment[j + 1] + disk_moment[j]
     i_c = robot.backbone_second_moment
     i_b = robot.rods.second_moment if n_rods else 0.0
     j_total = 2.0 * i_c + n_rods * 2.0 * i_b
-    for j in range(1, n + 1):
-        kx, ky, eps = q[0, j - 1], q[1, j - 1], q[2, j - 1]
+    residual_rows = []
+    for a in range(1, n_arcs + 1):
+        first_disk = -(-a // k_arcs)  # ceil(a / k): the first disk at or beyond the arc's distal node
+        net = ca.mtimes(node_rot[a - 1].T, suffix_moment[first_disk] - ca.cross(node_pos[a - 1], suffix_force[first_disk]))
+        kx, ky, eps = q[0, a - 1], q[1, a - 1], q[2, a - 1]
         factor = i_c
         if n_rods:
             for angle in robot.rods.angles:
                 factor = factor + i_b / (1.0 - robot.rods.radius * (kx * math.cos(angle) + ky * math.sin(angle)))
-        m_el = youngs * factor * ca.vertcat(-ky, kx, 0) + shear * j_total * eps * rel_rot[j - 1][:, 2]
-        row = m_el - net[j]
+        m_el = youngs * factor * ca.vertcat(-ky, kx, 0) + shear * j_total * eps * rel_rot[a - 1][:, 2]
+        row = m_el - net
+        subsegment = first_disk - 1
         for i in range(n_portions if n_m else 0):
-            m_vec = m_int[:, i] if paper else ca.vertcat(m_int[:, i], 0)
-            row = row + masks[j - 1, i] * ca.mtimes(rel_rot[j - 1], m_vec)
-        residual_rows.append(row / moment_scale)
+            if paper:
+                m_vec = m_int[:, i]
+            elif planar:
+                m_vec = ca.vertcat(0, m_int[0, i], 0)
+            else:
+                m_vec = ca.vertcat(m_int[:, i], 0)
+            row = row + masks[subsegment, i] * ca.mtimes(rel_rot[a - 1], m_vec)
+        residual_rows.append((row[1] if planar else row) / moment_scale)
     if n_m and n_portions:
         rods = robot.rods
         cos_b = ca.DM([math.cos(a) for a in rods.angles])
@@ -567,11 +624,14 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
             diff = portion_lengths[i] - locked_lengths[:, i]
             if paper:
                 residual_rows.append(diff / total_length)
+            elif planar:
+                residual_rows.append(ca.dot(diff, cos_b) / total_length)
             else:
                 residual_rows.append(ca.vertcat(ca.dot(diff, cos_b), ca.dot(diff, sin_b)) / total_length)
     r = ca.vertcat(*residual_rows) - offset
 
     # ---- named Functions
+    q_in = ca.vec(q_unknown)
     functions = {}
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
     functions["residual_jacobian"] = ca.Function(
@@ -596,12 +656,12 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     functions["tip_pose_jacobian"] = ca.Function(
         "tip_pose_jacobian", [x], [tip_pose, ca.jacobian(tip_pose, x)], ["x"], ["pose", "J_pose"]
     )
-    functions["rod_lengths"] = ca.Function("rod_lengths", [ca.vec(q)], [rod_length], ["q"], ["ell"])
+    functions["rod_lengths"] = ca.Function("rod_lengths", [q_in], [rod_length], ["q"], ["ell"])
     functions["tendon_piece_tensions"] = ca.Function(
         "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]
     )
     functions["rod_forces"] = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
-    functions["backbone_curves"] = _backbone_curves(robot, q, rot, pos)
+    functions["backbone_curves"] = _backbone_curves(robot, q_in, q, node_rot, node_pos, arc_len)
 
     return StaticsCore(
         n_x=n_x,
