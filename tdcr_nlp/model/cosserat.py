@@ -23,11 +23,14 @@ frame** (R&W's convention). The curvature ``u`` [1/m] is in the **local** frame:
 ``1 / (1 - r_b (kx cos psi + ky sin psi))``: a rod at radius ``r_b`` follows a parallel curve whose curvature
 (per its own arc length) is the backbone's divided by that factor's denominator, so it bends more on the
 inside of the bend. It is included by default so that the Cosserat-vs-PCC comparison compares two
-discretisations of one elastic law; for three rods at 120 degrees it changes the bending stiffness by only
-``(r_b kappa)^2 / 2`` of the rods' share (about 1e-4 at a 90 degree bend of the seed robot). Because the
-factor is a scalar, ``u_b`` is parallel to ``m_b``: ``u_b = s m_b`` with ``E s I(s m_b) = 1``, solved by a fixed
-number of symbolic Newton steps from ``s = 1 / (E I_tot)`` (quadratic convergence from a relative error of
-order ``(r_b kappa)^2``: four steps reach machine precision).
+discretisations of one elastic law (``rod_curvature_factor=False`` gives ``K = diag(E I_tot, E I_tot, G J_tot)``).
+For three rods at 120 degrees the first-order terms cancel and the bending stiffness changes by
+``(r_b kappa)^2 / 2`` of the rods' share only: on the seed robot the tip moves 0.03 mm (90 degree bend) to
+0.14 mm (150 degrees) when the factor is left out; for a single rod the change is first order (2.9 mm at
+80 degrees). Because the factor is a scalar, ``u_b`` is parallel to ``m_b``: ``u_b = s m_b`` with
+``E s I(s m_b) = 1``, solved by ``constitutive_newton_steps`` (default 3) symbolic Newton steps from
+``s = 1 / (E I_tot)``; measured: two steps already agree with six to 1e-15 m at the tip, for the seed robot
+at 137 degrees and for a one-rod robot.
 
 Point loads at disk ``j`` (``s_j = j L / n``), all in the base frame (MODEL.md section 3):
 
@@ -57,10 +60,22 @@ Discretisation: ``N`` = ``intervals_per_subsegment`` equal intervals between dis
 ``R`` is integrated as nine numbers; its loss of orthogonality is of the scheme's order, like every other
 error. Unknowns are scaled (``x = y / y_scale``: positions by ``L``, forces by ``F_s = E I_tot / (L r_t)``,
 ``r_t`` the largest tendon radius, moments by ``M_s = E I_tot / L``) and every residual row by the same
-scale, so the residual is dimensionless. The system is square (``6 + 18 M (1 + d)``) and solved by CasADi's
-``newton`` rootfinder with the exact sparse SX Jacobian through the package's
+scale, so the residual is dimensionless. With locked portions the rod lengths per subsegment and the rod
+forces are lifted as extra unknowns (otherwise every disk load depends on every state of its portion and
+the sparse QR fills in: 100 ms against 3 ms per factorisation at n = 16, N = 4). The system is square
+(``6 + 18 M (1 + d)`` plus ``n n_b + d_p n_b`` with ``d_p`` locked portions) and solved by CasADi's ``newton``
+rootfinder (full steps) with the exact sparse SX Jacobian through the package's
 :class:`~tdcr_nlp.solve.backends.SolverChain` (residual re-evaluated at the returned point, success only if
-finite and below tolerance), with load continuation when a direct solve fails.
+finite and below tolerance). When the direct solve fails, the loads are ramped from a known equilibrium
+(the straight rod, or the previous step) with a tangent predictor (``-J^-1 dr/dp``) and a Newton corrector
+(full steps, then CasADi's line search).
+
+Against the PCC model (moment balance about the proximal disk with a constant curvature per subsegment)
+the Cosserat tip differs by 5.2 mm (2.2 % of L) on the seed robot's 90 degree one-tendon bend; the Cosserat
+rod bends more (92.6 against 89.9 degrees) because between two holes the straight tendon's moment arm
+grows by about ``kappa l^2 / 8`` while the backbone bulges away from it. The gap is second order in the disk
+spacing (measured 22.9 / 5.2 / 1.3 mm for n = 8 / 16 / 32 disks at the same L): both models describe the
+same discrete-disk robot and agree in the limit.
 
 Output disk frames ``T_base_disk`` (n+1, 4, 4), base first, in the PCC model's convention: ``R(s_j)`` and
 ``p(s_j)``, the material frame whose x axis points at holes of angle 0.
@@ -97,6 +112,7 @@ FUNCTION_NAMES = (
     "rod_lengths",
     "rod_forces",
     "disk_loads",
+    "rhs",
 )
 
 
@@ -255,7 +271,9 @@ class CosseratProblem:
     * ``rod_lengths(x) -> ell`` (n_b, n) [m] per rod and subsegment (the scheme's quadrature);
     * ``rod_forces(x, p) -> f`` (n_b, d) [N] axial force ``E A_b (ell - ell*) / ell*`` of each locked rod
       (tension positive) from the rod lengths of ``x`` (equal to the lifted unknowns at a solution);
-    * ``disk_loads(x, p) -> (F, M)`` (3, n) [N], [N m]: resultant on disks 1..n about their centres.
+    * ``disk_loads(x, p) -> (F, M)`` (3, n) [N], [N m]: resultant on disks 1..n about their centres;
+    * ``rhs(y) -> (dy, rod_rates, u)``: the rod equations for one SI state ``y`` (18,): ``y'``, ``|P_k'|``
+      (n_b,) and the local curvature ``u`` (3,) [1/m].
 
     The problem object offers the small interface :class:`~tdcr_nlp.solve.backends.SolverChain` needs
     (``residual``, ``residual_jacobian``, ``scaled_norm``, ``n_x``).
@@ -296,14 +314,15 @@ class CosseratProblem:
 
     @property
     def n_states(self) -> int:
-        """Number of state unknowns (``n_x`` without the lifted rod forces)."""
+        """Number of state unknowns (``n_x`` without the lifted rod lengths and forces)."""
         return self.core.n_states
 
     def complete(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """``x`` for this problem from a state vector of any lock layout on the same grid.
 
-        A vector of size ``n_x`` is returned as is; one of size ``n_states`` (e.g. an unlocked solution) gets
-        the rod forces its rod lengths imply under ``p``'s locked lengths.
+        A vector of size ``n_x`` is returned as is; otherwise its first ``n_states`` entries (the states, e.g.
+        of an unlocked solution or of another layout) get the lifted rod lengths they integrate to and the
+        rod forces those lengths imply under ``p``'s locked lengths.
         """
         x = np.asarray(x, dtype=float).ravel()
         if x.size == self.n_x:
@@ -364,13 +383,14 @@ class CosseratProblem:
 
     # ------------------------------------------------------------------ states <-> unknowns
     def x_from_state_function(self, state_at) -> np.ndarray:
-        """Unknowns from a function ``state_at(s, k) -> (18,)`` SI state at arc length ``s`` [m].
+        """The state part (size ``n_states``) of ``x`` from a function ``state_at(s, k) -> (18,)`` [SI].
 
-        ``k`` is the interval the point belongs to (1..M); node ``k`` uses the state after the disk jump.
+        ``s`` is the arc length [m]; ``k > 0`` for a collocation point of interval ``k``, ``-k`` for node ``k``
+        (the state after a disk jump there), ``0`` for the base. :meth:`complete` adds the lifted blocks.
         """
         core = self.core
         y_scale = core.y_scale
-        x = np.zeros(self.n_x)
+        x = np.zeros(self.n_states)
         h = self.robot.length / self.n_intervals
         base = np.asarray(state_at(0.0, 0), dtype=float)
         x[:6] = base[12:] / y_scale[12:]
@@ -383,7 +403,7 @@ class CosseratProblem:
         return x
 
     def straight_state(self) -> np.ndarray:
-        """Unknowns of the straight, unloaded rod (an exact root at zero load, unlocked)."""
+        """States (size ``n_states``) of the straight, unloaded rod (a root at zero load when unlocked)."""
 
         def state(s, _k):
             y = np.zeros(STATE_SIZE)
@@ -394,7 +414,7 @@ class CosseratProblem:
         return self.x_from_state_function(state)
 
     def resample_from(self, other: "CosseratProblem", x_other: np.ndarray, p_other: np.ndarray) -> np.ndarray:
-        """An initial guess on this problem's grid from a solution on another grid of the same robot.
+        """An initial guess (states, size ``n_states``) on this grid from a solution on another grid.
 
         Within each interval of ``other`` the SI states are interpolated linearly between the state after
         the jump at its start and the state before the jump at its end.
@@ -498,16 +518,16 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     if use_factor and n_rods:
         # u_b = s m_b with g(s) = E s (I_c + sum_k I_b / (1 - s c_k)) - 1 = 0, c_k = m_y b_x - m_x b_y
         # (1 - s c_k = 1 - r_b (u_y cos psi_k - u_x sin psi_k)); Newton from s = 1 / (E I_tot)
-        s_inv = 1.0 / (youngs * i_total)
+        s_b = 1.0 / (youngs * i_total)
         for _ in range(newton_steps):
-            value, slope = youngs * s_inv * i_c, youngs * i_c
+            value, slope = youngs * s_b * i_c, youngs * i_c
             for bx, by in rod_holes:
                 c = m_loc[1] * bx - m_loc[0] * by
-                denominator = 1.0 - s_inv * c
-                value = value + youngs * s_inv * i_b / denominator
-                slope = slope + youngs * i_b / denominator + youngs * s_inv * i_b * c / denominator**2
-            s_inv = s_inv - (value - 1.0) / slope
-        bend_compliance = s_inv
+                denominator = 1.0 - s_b * c
+                value = value + youngs * s_b * i_b / denominator
+                slope = slope + youngs * i_b / denominator + youngs * s_b * i_b * c / denominator**2
+            s_b = s_b - (value - 1.0) / slope
+        bend_compliance = s_b
     else:
         bend_compliance = 1.0 / (youngs * i_total)
     u = ca.vertcat(bend_compliance * m_loc[0], bend_compliance * m_loc[1], m_loc[2] / (shear * j_total))
@@ -756,7 +776,13 @@ def build_cosserat_problem(robot: Robot, options: CosseratOptions, engaged: tupl
     clamped = np.zeros(n + 1)
     clamped[list(engaged)] = 1.0
     return CosseratProblem(
-        robot=robot, options=options, engaged=engaged, portions=portions, core=core, portion_masks=masks, clamped=clamped
+        robot=robot,
+        options=options,
+        engaged=engaged,
+        portions=portions,
+        core=core,
+        portion_masks=masks,
+        clamped=clamped,
     )
 
 
@@ -839,8 +865,10 @@ class PlainNewtonSolver(NewtonSolver):
 
     def _build(self, problem):
         opts = {
-            "abstol": self.tolerance * 1e-2,
-            "abstolStep": 1e-16,
+            # the rod-force rows carry a round-off floor of ~1e-12 (E A_b / ell* times the rounding of ell),
+            # so stop at a tenth of the tolerance rather than the package's hundredth
+            "abstol": self.tolerance * 1e-1,
+            "abstolStep": 1e-14,  # the unknowns are O(1)
             "max_iter": self.max_iterations,
             "error_on_fail": False,
             "line_search": self.line_search,
@@ -860,7 +888,8 @@ class LineSearchNewtonSolver(PlainNewtonSolver):
 @lru_cache(maxsize=16)
 def _chain(tolerance: float, max_iterations: int, fallback: tuple[str, ...], line_search: bool) -> SolverChain:
     """Full-step Newton, then (``line_search``) line-searched Newton, then ``fallback``, as a SolverChain."""
-    chain = SolverChain(SolverOptions(method="newton", tolerance=tolerance, max_iterations=max_iterations, fallback=fallback))
+    settings = SolverOptions(method="newton", tolerance=tolerance, max_iterations=max_iterations, fallback=fallback)
+    chain = SolverChain(settings)
     backends = [PlainNewtonSolver(tolerance, max_iterations)]
     if line_search:
         backends.append(LineSearchNewtonSolver(tolerance, max_iterations))
@@ -955,6 +984,8 @@ def solve_cosserat(
         (every load ramped linearly: tensions, wrenches, gravity).
     """
     engaged = () if locked is None else locked.engaged
+    if start is None and locked_portions(engaged):
+        raise ModelError("a locked solve needs a start equilibrium (see cosserat_two_step)")
     problem = build_cosserat_problem(robot, options, engaged)
     begin = time.perf_counter()
     p = problem.parameters(
@@ -964,8 +995,6 @@ def solve_cosserat(
         locked_lengths=None if locked is None else locked.lengths,
     )
     if start is None:
-        if problem.portions:
-            raise ModelError("a locked solve needs a start equilibrium (see cosserat_two_step)")
         start = (problem.straight_state(), problem.parameters(tensions=np.zeros(len(robot.tendons))))
     start = (problem.complete(start[0], start[1]), np.asarray(start[1], float))
     x0 = start[0] if x0 is None else problem.complete(x0, p)
