@@ -70,7 +70,16 @@ def solve_command(args: argparse.Namespace) -> int:
     from tdcr_nlp.results_io import result_document, write_json
 
     _use_build_cache(args)
-    runner = SequenceRunner(scenario.robot, scenario.model, scenario.solver)
+    model, choice = scenario.model, None
+    if scenario.model_auto:
+        from tdcr_nlp.analysis.model_selection import choose_model
+
+        choice = choose_model(scenario.robot, scenario.steps, scenario.environment, scenario.model,
+                              scenario.model_tolerance_m)
+        model = choice.options
+        if not args.quiet:
+            print(f"model: auto (tolerance {scenario.model_tolerance_m:.1e} m): " + "; ".join(choice.reasons))
+    runner = SequenceRunner(scenario.robot, model, scenario.solver)
     result = runner.run(scenario.steps, scenario.environment)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -87,7 +96,11 @@ def solve_command(args: argparse.Namespace) -> int:
         compliance = compliance_record(result.final)
         if not args.quiet:
             print(f"compliance: CMI {compliance['cmi']:.4g} m/N")
-    document = result_document(scenario.name, result, [s.locked for s in scenario.steps], _settings(scenario), compliance)
+    settings = _settings(scenario)
+    if choice is not None:
+        settings["model_choice"] = choice.to_dict()
+        settings["rod_points"] = model.rod_points
+    document = result_document(scenario.name, result, [s.locked for s in scenario.steps], settings, compliance)
     write_json(out / "result.json", document)
     if not args.no_plots:
         from tdcr_nlp.plotting import plot_step

@@ -65,6 +65,8 @@ class Scenario:
     compliance: bool
     solver: SolverOptions
     source: str
+    model_auto: bool = False
+    model_tolerance_m: float = 1e-6
 
 
 # ----------------------------------------------------------------------------------------- formatting
@@ -177,6 +179,9 @@ class RobotFile(_Schema):
 class ModelFile(_Schema):
     locking: Locking | None = None
     rod_points: Iterations | None = None
+    arcs_per_subsegment: Iterations | None = None
+    auto: bool | None = None
+    tolerance_m: _rule(float, "a tolerance > 0 m", lambda v: v > 0) | None = None
 
 
 class SolverFile(_Schema):
@@ -205,7 +210,7 @@ class ScenarioFile(_Schema):
     name: str | None = None
     robot: RobotFile
     gravity_m_s2: Vector3 | None = None
-    model: ModelFile | None = None
+    model: ModelFile | None = None  # the string ``auto`` is read as ``{auto: true}``
     sequence: _rule(list[StepFile], "at least one step", lambda v: len(v) > 0)
     compliance: bool = False
     solver: SolverFile | None = None
@@ -445,6 +450,8 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
         for s in cfg.sequence
     )
     model = cfg.model.model_dump(exclude_none=True) if cfg.model else {}
+    model_auto = bool(model.pop("auto", False))
+    model_tolerance = float(model.pop("tolerance_m", 1e-6))
     solver = cfg.solver.model_dump(exclude_none=True) if cfg.solver else {}
     if "fallback" in solver:
         solver["fallback"] = tuple(solver["fallback"])
@@ -453,6 +460,8 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
         robot=robot,
         environment=Environment(tuple(cfg.gravity_m_s2) if cfg.gravity_m_s2 else (0.0, 0.0, 0.0)),
         model=ModelOptions(**model),
+        model_auto=model_auto,
+        model_tolerance_m=model_tolerance,
         steps=steps,
         compliance=cfg.compliance,
         solver=SolverOptions(**solver),
@@ -530,6 +539,8 @@ def _parse(data: object, source: str, default_name: str, problems: list[str]) ->
     if not isinstance(data, dict):
         found = "an empty document" if data is None else _show(data)
         raise ScenarioError(source, problems + [f"{ROOT}: expected a mapping of scenario keys; found {found}"])
+    if data.get("model") == "auto":  # shorthand for {auto: true}
+        data = {**data, "model": {"auto": True}}
     cfg, bad = None, []
     try:
         cfg = ScenarioFile.model_validate(data)

@@ -1,0 +1,126 @@
+"""``model: auto``: the cheapest model that meets a tip tolerance for the scene at hand (layer 4).
+
+Rules, each exact or backed by a measurement:
+
+* **Planar reduction** when every step is symmetric about the base x-z plane: each tensioned tendon at angle
+  ``psi`` has a mirror tendon at ``-psi`` (same radius and end disk) with equal tension and friction direction
+  in every step, the rods' angles are closed under ``psi -> -psi``, gravity and point forces have no ``y``
+  component and point moments only a ``y`` component. Then ``ky = eps = 0`` and the out-of-plane equations
+  vanish identically, so the reduced solution equals the full one (not an approximation).
+* **No gravity terms** when gravity is zero; **no point-wrench terms** when no step has a load.
+* **Rod points** ``w``: the smallest value whose measured disk-position deviation from ``w = 20`` stays
+  within half the tolerance (``ROD_POINTS_TIP_DEVIATION_M``, measured by ``scripts/measure_rod_points.py`` over
+  every shipped locked scenario in both formulations; it falls like ``1/w^2``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from tdcr_nlp.loading import Environment, Step, wrench_array
+from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.robot import Robot
+
+# Largest disk-position deviation [m] from rod_points = 20 over every shipped locked scenario, both
+# formulations: output of scripts/measure_rod_points.py (2026-12-13), recorded in docs/benchmarks.md.
+ROD_POINTS_TIP_DEVIATION_M = {1: 1.49e-4, 2: 3.70e-5, 3: 1.63e-5, 4: 8.98e-6, 6: 3.78e-6, 8: 1.96e-6, 10: 1.12e-6,
+                              15: 2.91e-7, 20: 0.0}
+SAFETY_FACTOR = 2.0
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """The chosen model options and why."""
+
+    options: ModelOptions
+    reasons: tuple[str, ...]
+
+    def to_dict(self) -> dict:
+        """For result files."""
+        o = self.options
+        return {
+            "locking": o.locking,
+            "rod_points": o.rod_points,
+            "planar": o.planar,
+            "gravity_terms": o.gravity_terms,
+            "wrench_terms": o.wrench_terms,
+            "arcs_per_subsegment": o.arcs_per_subsegment,
+            "reasons": list(self.reasons),
+        }
+
+
+def _mirror(angle: float) -> float:
+    return (-angle) % (2.0 * math.pi)
+
+
+def _same_angle(a: float, b: float, tol: float = 1e-9) -> bool:
+    d = (a - b) % (2.0 * math.pi)
+    return d < tol or 2.0 * math.pi - d < tol
+
+
+def planar_symmetry_problems(robot: Robot, steps: tuple[Step, ...], environment: Environment) -> list[str]:
+    """Why the scene is not symmetric about the base x-z plane (empty: it is)."""
+    problems = []
+    if robot.rods is not None:
+        for angle in robot.rods.angles:
+            if not any(_same_angle(_mirror(angle), other) for other in robot.rods.angles):
+                problems.append(f"rod at {math.degrees(angle):.1f} deg has no mirror rod")
+    mirror_of = {}
+    for k, tendon in enumerate(robot.tendons):
+        for m, other in enumerate(robot.tendons):
+            if (_same_angle(_mirror(tendon.angle), other.angle) and other.radius == tendon.radius
+                    and other.end_disk == tendon.end_disk):
+                mirror_of[k] = m
+    if abs(environment.gravity[1]) > 0.0:
+        problems.append("gravity has a y component")
+    for index, step in enumerate(steps, start=1):
+        tensions = np.asarray(step.tensions, dtype=float)
+        directions = None if step.friction_direction is None else np.asarray(step.friction_direction)
+        for k, tension in enumerate(tensions):
+            if tension == 0.0:
+                continue
+            m = mirror_of.get(k)
+            if m is None or tensions[m] != tension or (directions is not None and directions[m] != directions[k]):
+                problems.append(f"step {index}: tendon {k} is not mirrored by an equal tension")
+        wrenches = wrench_array(step.loads, robot.n_disks)
+        if np.any(wrenches[:, 1] != 0.0) or np.any(wrenches[:, 3] != 0.0) or np.any(wrenches[:, 5] != 0.0):
+            problems.append(f"step {index}: a load leaves the x-z plane")
+    return problems
+
+
+def choose_model(
+    robot: Robot,
+    steps: tuple[Step, ...],
+    environment: Environment,
+    base: ModelOptions = ModelOptions(),
+    tolerance_m: float = 1e-6,
+) -> ModelChoice:
+    """The cheapest model options (from ``base``) that meet ``tolerance_m`` at the tip for this scene."""
+    reasons = []
+    asymmetry = planar_symmetry_problems(robot, steps, environment)
+    planar = not asymmetry and base.locking != "internal_moment_paper"
+    if planar:
+        reasons.append("planar reduction: every step is symmetric about the x-z plane (exact)")
+    else:
+        reasons.append("full 3D model: " + (asymmetry[0] if asymmetry else "internal_moment_paper has no planar form"))
+    gravity = any(g != 0.0 for g in environment.gravity)
+    reasons.append("gravity terms built" if gravity else "no gravity terms: gravity is zero")
+    loads = any(step.loads for step in steps)
+    reasons.append("point-wrench terms built" if loads else "no point-wrench terms: no step has a load")
+    locks = any(len(set(step.locked)) >= 2 for step in steps)
+    rod_points = base.rod_points
+    if locks:
+        adequate = [w for w, dev in sorted(ROD_POINTS_TIP_DEVIATION_M.items()) if SAFETY_FACTOR * dev <= tolerance_m]
+        rod_points = adequate[0] if adequate else max(ROD_POINTS_TIP_DEVIATION_M)
+        reasons.append(
+            f"rod_points = {rod_points}: measured tip deviation {ROD_POINTS_TIP_DEVIATION_M[rod_points]:.1e} m "
+            f"(x{SAFETY_FACTOR:g}) within {tolerance_m:.1e} m"
+        )
+    else:
+        rod_points = 1
+        reasons.append("rod_points = 1: no locked portion, rod lengths only enter the bookkeeping")
+    options = replace(base, planar=planar, gravity_terms=gravity, wrench_terms=loads, rod_points=rod_points)
+    return ModelChoice(options=options, reasons=tuple(reasons))
