@@ -146,3 +146,34 @@ def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Pat
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "", floor: float = 1e-9) -> Path:
+    """Log time per step against log max disk-position error, one marker per model and solver, per scene;
+    the Pareto front (over all scenes' medians) drawn. Errors below ``floor`` [m] are drawn at the floor."""
+    from tdcr_nlp.analysis.speed_accuracy import pareto_front
+
+    good = [r for r in rows if r["success"] and np.isfinite(r["max_disk_error_m"])]
+    keys = sorted({(r["model"], r["solver"]) for r in good})
+    fig, ax = plt.subplots(figsize=(9.0, 6.0))
+    markers = "osD^v<>ph*XP"
+    summary = []
+    for index, (model, solver) in enumerate(keys):
+        sel = [r for r in good if r["model"] == model and r["solver"] == solver]
+        t = np.median([r["time_per_step_s"] for r in sel])
+        e = max(np.median([r["max_disk_error_m"] for r in sel]), floor)
+        summary.append((t, e, model, solver))
+        colour = "C3" if model.startswith("Cosserat") else f"C{index % 10}"
+        ax.loglog([t * 1e3], [e * 1e3], markers[index % len(markers)], color=colour, ms=6, label=f"{model} / {solver}")
+    front = pareto_front([(t, e) for t, e, _, _ in summary])
+    ax.loglog([summary[i][0] * 1e3 for i in front], [summary[i][1] * 1e3 for i in front], "k--", lw=1.0, label="Pareto front")
+    ax.set_xlabel("median time per sequence step [ms]")
+    ax.set_ylabel(f"largest disk-position error [mm], median over scenes\n(against {reference})", fontsize=9)
+    ax.set_title("speed against accuracy: median over the study's scenes", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=5.5, ncol=2, loc="upper right")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

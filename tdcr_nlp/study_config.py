@@ -32,7 +32,7 @@ from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
 from tdcr_nlp.results_io import write_csv, write_json
 from tdcr_nlp.scenario import Scenario, load_scenario, read_yaml_file, validate_file_schema
 
-STUDY_KINDS = ("lock_position_compliance", "same_shape")
+STUDY_KINDS = ("lock_position_compliance", "same_shape", "speed_accuracy")
 
 
 def _check(expected: str, ok):
@@ -78,7 +78,34 @@ class SameShapeStudyFile(_StudyFile):
     tau2_N: Tension3 | None = None
 
 
-SCHEMAS = {"lock_position_compliance": LockPositionStudyFile, "same_shape": SameShapeStudyFile}
+class CosseratGridFile(BaseModel):
+    """One Cosserat grid: scheme and resolution."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    scheme: Literal["rk4", "collocation"] = "rk4"
+    intervals_per_subsegment: Annotated[int, Field(ge=1)] = 4
+    collocation_degree: Annotated[int, Field(ge=1, le=6)] = 3
+
+
+class SpeedAccuracyStudyFile(BaseModel):
+    """Schema of ``kind: speed_accuracy`` (scenes are scenario files; their robots must be frictionless)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    kind: Literal["speed_accuracy"]
+    name: str | None = None
+    scenes: list[str] = Field(min_length=1, description="scenario file paths (relative to the study file)")
+    solvers: list[Literal["newton", "chord", "ipopt", "least_squares"]] = ["newton", "chord", "ipopt", "least_squares"]
+    compiled: bool = False
+    cosserat_grids: list[CosseratGridFile] = []
+    reference: CosseratGridFile = CosseratGridFile(scheme="collocation", intervals_per_subsegment=4)
+    repeats: Annotated[int, Field(ge=1)] = 3
+
+
+SCHEMAS = {
+    "lock_position_compliance": LockPositionStudyFile,
+    "same_shape": SameShapeStudyFile,
+    "speed_accuracy": SpeedAccuracyStudyFile,
+}
 
 
 @dataclass(frozen=True)
@@ -88,8 +115,9 @@ class Study:
     name: str
     kind: str
     config: BaseModel
-    scenario: Scenario
+    scenario: Scenario | None
     source: str
+    scenes: tuple[Scenario, ...] = ()
 
 
 def load_study(path: str | os.PathLike) -> Study:
@@ -109,6 +137,22 @@ def load_study(path: str | os.PathLike) -> Study:
         raise ScenarioError(str(path), [f"kind: expected one of {', '.join(STUDY_KINDS)}; found {kind!r}"])
     config, problems, _ = validate_file_schema(SCHEMAS[kind], data)
     scenario = None
+    if config is not None and kind == "speed_accuracy":
+        scenes = []
+        for i, name in enumerate(config.scenes):
+            try:
+                scene = load_scenario((path.parent / name).resolve())
+            except ScenarioError as error:
+                problems += [f"scenes[{i}]: expected a valid scenario file; found {len(error.problems)} problem(s):"]
+                problems += ["  " + p for p in error.problems]
+                continue
+            if scene.robot.friction_coefficient > 0:
+                problems.append(f"scenes[{i}]: expected a frictionless robot (the Cosserat reference has no friction); found {scene.robot.friction_coefficient}")
+            scenes.append(scene)
+        if problems:
+            raise ScenarioError(str(path), problems)
+        return Study(name=config.name or path.stem, kind=kind, config=config, scenario=None, source=str(path),
+                     scenes=tuple(scenes))
     if config is not None:
         scenario_path = (path.parent / config.scenario).resolve()
         try:
@@ -128,6 +172,48 @@ def load_study(path: str | os.PathLike) -> Study:
     return Study(name=config.name or path.stem, kind=kind, config=config, scenario=scenario, source=str(path))
 
 
+def _cosserat_options(grid) -> "CosseratOptions":
+    from tdcr_nlp.model.cosserat import CosseratOptions
+
+    return CosseratOptions(scheme=grid.scheme, intervals_per_subsegment=grid.intervals_per_subsegment,
+                           collocation_degree=grid.collocation_degree)
+
+
+def _grid_label(grid) -> str:
+    if grid.scheme == "rk4":
+        return f"Cosserat RK4 N={grid.intervals_per_subsegment}"
+    return f"Cosserat Gauss{grid.collocation_degree} N={grid.intervals_per_subsegment}"
+
+
+def _run_speed_accuracy(study: Study, out: Path, progress) -> dict[str, Any]:
+    from dataclasses import replace as _replace
+
+    from tdcr_nlp.analysis.speed_accuracy import Scene, default_variants, speed_accuracy_study
+    from tdcr_nlp.plotting import plot_speed_accuracy
+    from tdcr_nlp.solve.backends import SolverOptions
+
+    cfg = study.config
+    rows = []
+    for scenario in study.scenes:
+        locked = any(len(set(step.locked)) >= 2 for step in scenario.steps)
+        variants = default_variants(locked)
+        solvers = [(name, _replace(scenario.solver, method=name)) for name in cfg.solvers]
+        if cfg.compiled:
+            solvers += [(f"{name} compiled", _replace(scenario.solver, method=name, compiled=True))
+                        for name in ("newton", "chord") if name in cfg.solvers]
+        scene = Scene(scenario.name, scenario.robot, scenario.steps, scenario.environment)
+        rows += speed_accuracy_study(
+            [scene], variants, solvers,
+            [(_grid_label(g), _cosserat_options(g)) for g in cfg.cosserat_grids],
+            _cosserat_options(cfg.reference), repeats=cfg.repeats,
+            all_solvers_for=("PCC IM", "PCC RA"), progress=progress,
+        )
+    write_csv(out / "rows.csv", rows)
+    plot_speed_accuracy(rows, out / "speed_vs_accuracy.png", reference=_grid_label(cfg.reference))
+    return {"all_converged": all(r["success"] for r in rows), "runs": len(rows),
+            "reference": _grid_label(cfg.reference)}
+
+
 def _progress(index: int, total: int, message: str) -> None:
     print(f"[{index:3d}/{total}] {message}", file=sys.stderr, flush=True)
 
@@ -139,7 +225,8 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True) 
     cfg, scenario = study.config, study.scenario
     progress = _progress if show_progress else None
     start = time.perf_counter()
-    summary: dict[str, Any] = {"name": study.name, "kind": study.kind, "scenario": scenario.source}
+    summary: dict[str, Any] = {"name": study.name, "kind": study.kind,
+                               "scenario": scenario.source if scenario else [s.source for s in study.scenes]}
     if study.kind == "lock_position_compliance":
         rows = lock_position_study(
             scenario.robot,
@@ -158,6 +245,8 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True) 
         summary["paper_unlocked_c_shape_cmi"] = 1.36
         summary["all_converged"] = all(r["success"] for r in rows)
         summary["runs"] = len(rows)
+    elif study.kind == "speed_accuracy":
+        summary.update(_run_speed_accuracy(study, out, progress))
     else:
         rows, pairs_by_locking = [], {}
         for locking in cfg.lockings:

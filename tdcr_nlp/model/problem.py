@@ -370,8 +370,11 @@ def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
 
 
 def geometry_key(robot: Robot) -> Robot:
-    """The robot without what only enters as parameters (masses, lock positions): the build cache key."""
-    return replace(robot, disk_mass=0.0, lock_disks=(), lock_mass=0.0, disk_masses_override=None)
+    """The robot without what only enters as parameters (masses, lock positions, the friction coefficient's
+    value; only whether there is friction changes the equations): the build cache key."""
+    friction = 1.0 if robot.friction_coefficient > 0.0 else 0.0
+    return replace(robot, disk_mass=0.0, lock_disks=(), lock_mass=0.0, disk_masses_override=None,
+                   friction_coefficient=friction)
 
 
 _BUILD_CACHE: list = [None]  # directory of serialised cores, or None (off)

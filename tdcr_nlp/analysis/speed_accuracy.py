@@ -1,0 +1,191 @@
+"""Speed against accuracy (issue 4): every model variant and solver on a fixed set of scenes, timed and
+compared with the finest Cosserat grid (layer 4).
+
+For each scene (a robot, a sequence, an environment) and each PCC variant (arcs per disk spacing, rod points,
+locking formulation, planar reduction) and solver, the sequence is solved once (warm-up: builds and solver
+construction), then ``repeats`` more times; the row records the median wall time per step, iterations, success,
+and the final step's tip error and largest disk-position error against the reference: the Cosserat rod
+(:mod:`tdcr_nlp.model.cosserat`) on its finest grid, solved through the same locked-length bookkeeping
+(:func:`tdcr_nlp.analysis.sequence.next_locked_lengths`; locked rods as ``rod_axial``). Cosserat grids are rows
+too. ``internal_moment`` rows on locked scenes include the formulations' model difference (MODEL.md section 5).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths
+from tdcr_nlp.loading import Environment, Step, wrench_array
+from tdcr_nlp.model.cosserat import CosseratOptions, LockedRods, build_cosserat_problem, solve_cosserat
+from tdcr_nlp.model.problem import ModelOptions, locked_portions
+from tdcr_nlp.robot import Robot
+from tdcr_nlp.solve.backends import SolverOptions
+
+Progress = Callable[[int, int, str], None]
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A named robot, sequence and environment (frictionless: the Cosserat reference has no friction)."""
+
+    name: str
+    robot: Robot
+    steps: tuple[Step, ...]
+    environment: Environment
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A PCC model variant with a label for tables and charts."""
+
+    label: str
+    options: ModelOptions
+
+
+def cosserat_sequence(scene: Scene, options: CosseratOptions) -> list:
+    """Solve ``scene`` with the Cosserat model, step by step, with MODEL.md's locked-length bookkeeping."""
+    robot = scene.robot
+    gravity = np.asarray(scene.environment.gravity, dtype=float)
+    solutions = []
+    previous, previous_p, engaged_prev, locked_prev = None, None, (), {}
+    for step in scene.steps:
+        engaged = tuple(sorted(set(step.locked)))
+        portions = locked_portions(engaged)
+        wrenches = wrench_array(step.loads, robot.n_disks)
+        if previous is None:
+            solution = solve_cosserat(robot, step.tensions, wrenches, gravity, options) if not portions else None
+            if solution is None:  # locked from the start: rod lengths of the straight rod
+                straight = build_cosserat_problem(robot, options, ())
+                rest_x = straight.straight_state()
+                previous, previous_p = rest_x, straight.parameters(np.zeros(len(robot.tendons)), None, None)
+                rod_sub = straight.rod_lengths_per_subsegment(rest_x)
+                locked = next_locked_lengths((), {}, rod_sub, portions)
+                lengths = np.array([locked[pq] for pq in portions])
+                problem = build_cosserat_problem(robot, options, engaged)
+                p_start = problem.parameters(np.zeros(len(robot.tendons)), None, None, lengths)
+                solution = solve_cosserat(robot, step.tensions, wrenches, gravity, options,
+                                          LockedRods(engaged, lengths), x0=rest_x, start=(rest_x, p_start))
+                locked_prev = locked
+        else:
+            rod_sub = previous.problem.rod_lengths_per_subsegment(previous.x)
+            locked = next_locked_lengths(engaged_prev, locked_prev, rod_sub, portions)
+            lengths = np.array([locked[pq] for pq in portions]) if portions else np.zeros((0, robot.n_rods))
+            problem = build_cosserat_problem(robot, options, engaged)
+            old = scene.steps[len(solutions) - 1]
+            p_start = problem.parameters(old.tensions, wrench_array(old.loads, robot.n_disks), gravity, lengths if portions else None)
+            solution = solve_cosserat(robot, step.tensions, wrenches, gravity, options,
+                                      LockedRods(engaged, lengths) if portions else None,
+                                      x0=previous.x, start=(previous.x, p_start))
+            locked_prev = locked
+        solutions.append(solution)
+        if not solution.success:
+            break
+        previous, engaged_prev = solution, engaged
+    return solutions
+
+
+def _errors(disk_positions: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    gaps = np.linalg.norm(disk_positions - reference, axis=1)
+    return float(gaps[-1]), float(np.max(gaps))
+
+
+def speed_accuracy_study(
+    scenes: list[Scene],
+    variants: list[Variant],
+    solvers: list[tuple[str, SolverOptions]],
+    cosserat_grids: list[tuple[str, CosseratOptions]],
+    reference: CosseratOptions,
+    repeats: int = 3,
+    all_solvers_for: tuple[str, ...] = (),
+    progress: Progress | None = None,
+) -> list[dict]:
+    """One tidy row per (scene, model, solver); see the module docstring.
+
+    ``all_solvers_for`` lists the variant labels run with every solver; the others run with the first solver.
+    """
+    rows = []
+    total = len(scenes) * (1 + len(cosserat_grids) + sum(len(solvers) if v.label in all_solvers_for else 1 for v in variants))
+    done = 0
+
+    def tick(message: str) -> None:
+        nonlocal done
+        done += 1
+        if progress:
+            progress(done, total, message)
+
+    for scene in scenes:
+        start = time.perf_counter()
+        ref = cosserat_sequence(scene, reference)
+        ref_ok = len(ref) == len(scene.steps) and all(s.success for s in ref)
+        ref_positions = ref[-1].disk_positions if ref_ok else None
+        tick(f"{scene.name}: Cosserat reference {'ok' if ref_ok else 'FAILED'} ({time.perf_counter() - start:.1f} s)")
+        base = {"scene": scene.name, "steps": len(scene.steps), "reference_ok": ref_ok}
+        for label, grid in cosserat_grids:
+            cosserat_sequence(scene, grid)  # warm-up (builds)
+            times, solutions = [], None
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                solutions = cosserat_sequence(scene, grid)
+                times.append(time.perf_counter() - t0)
+            ok = len(solutions) == len(scene.steps) and all(s.success for s in solutions)
+            tip, disk = _errors(solutions[-1].disk_positions, ref_positions) if ok and ref_ok else (float("nan"),) * 2
+            rows.append({**base, "model": label, "family": "cosserat", "locking": "rod_axial", "solver": "newton",
+                         "compiled": False, "success": ok, "iterations": sum(s.iterations for s in solutions),
+                         "time_per_step_s": statistics.median(times) / len(scene.steps),
+                         "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": solutions[-1].problem.n_x})
+            tick(f"{scene.name}: {label} tip error {tip:.2e} m")
+        for variant in variants:
+            chosen = solvers if variant.label in all_solvers_for else solvers[:1]
+            for solver_label, solver_options in chosen:
+                runner = SequenceRunner(scene.robot, variant.options, solver_options)
+                result = runner.run(scene.steps, scene.environment)  # warm-up
+                times = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    result = runner.run(scene.steps, scene.environment)
+                    times.append(time.perf_counter() - t0)
+                ok = result.success and len(result.steps) == len(scene.steps)
+                tip, disk = _errors(result.final.disk_positions, ref_positions) if ok and ref_ok else (float("nan"),) * 2
+                rows.append({**base, "model": variant.label, "family": "pcc", "locking": variant.options.locking,
+                             "solver": solver_label, "compiled": solver_options.compiled, "success": ok,
+                             "iterations": sum(s.iterations for s in result.steps),
+                             "time_per_step_s": statistics.median(times) / len(scene.steps),
+                             "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": result.final.problem.n_x})
+                tick(f"{scene.name}: {variant.label} / {solver_label}: tip error {tip:.2e} m, "
+                     f"{rows[-1]['time_per_step_s'] * 1e3:.2f} ms per step")
+    return rows
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points not dominated in (time, error), both minimised, sorted by time."""
+    order = sorted(range(len(points)), key=lambda i: (points[i][0], points[i][1]))
+    front, best = [], float("inf")
+    for i in order:
+        if points[i][1] < best:
+            front.append(i)
+            best = points[i][1]
+    return front
+
+
+def default_variants(locked: bool) -> list[Variant]:
+    """PCC variants: arcs 1/2/4, rod points 2..20 (locked scenes), both formulations, planar where exact."""
+    variants = []
+    for locking in ("internal_moment", "rod_axial"):
+        short = "IM" if locking == "internal_moment" else "RA"
+        variants.append(Variant(f"PCC {short}", ModelOptions(locking=locking)))
+        for arcs in (2, 4):
+            variants.append(Variant(f"PCC x{arcs} arcs {short}", ModelOptions(locking=locking, arcs_per_subsegment=arcs)))
+        if locked:
+            for w in (2, 5, 20):
+                variants.append(Variant(f"PCC w={w} {short}", ModelOptions(locking=locking, rod_points=w)))
+    return variants
+
+
+def with_label(options: ModelOptions, **changes) -> ModelOptions:
+    """``options`` with ``changes`` (a helper for configs)."""
+    return replace(options, **changes)
