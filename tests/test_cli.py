@@ -172,7 +172,8 @@ def test_study_configs_validate():
 
     for path in sorted((ROOT / "configs" / "studies").glob("*.yaml")):
         study = load_study(path)
-        assert study.scenario.robot.n_disks == 16
+        scenarios = study.scenes if study.kind == "speed_accuracy" else (study.scenario,)
+        assert scenarios and all(s.robot.n_disks == 16 for s in scenarios)
 
 
 def test_console_script_help():
