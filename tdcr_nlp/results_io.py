@@ -35,6 +35,7 @@ def _step_record(step: StepResult) -> dict[str, Any]:
         "message": step.message,
         "method": step.method,
         "continuation_substeps": int(step.substeps),
+        "snap_through_at": step.snap_through_at,
         "stable": bool(step.stability.stable),
         "min_stiffness_eigenvalue": float(step.stability.min_real_eigenvalue),
         "tensions_N": step.tensions.tolist(),

@@ -99,6 +99,9 @@ class StepResult:
     solve_time_s : float
     substeps : int
         Accepted continuation substeps (layout fade and loading).
+    snap_through_at : float or None
+        Where continuous loading met a fold (fraction of the step), the step's equilibrium then being the
+        stable one beyond it; None for a step reached continuously.
     stability : Stability
     method : str
     """
@@ -129,6 +132,7 @@ class StepResult:
     method: str
     problem: StaticsProblem = field(repr=False)
     parameters: np.ndarray = field(repr=False)
+    snap_through_at: float | None = None
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -226,6 +230,32 @@ class _PathReport:
     substeps: int = 0
     residual_norm: float = float("nan")
     method: str = ""
+    snap_at: float | None = None
+
+
+def _regular(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, threshold: float = 1e-8) -> bool:
+    jac = problem.residual_jacobian(x, p)[0].full() * problem.x_scale[None, :]
+    singular = np.linalg.svd(jac, compute_uv=False)
+    return bool(singular.size == 0 or singular[-1] > threshold * singular[0])
+
+
+def _snap(problem: StaticsProblem, chain: SolverChain, x: np.ndarray, p_here: np.ndarray, p_next: np.ndarray) -> EquilibriumSolution:
+    """Where the robot goes when loading cannot continue: the chain from ``x``, then from ``x`` moved along
+    the Jacobian's weakest direction (the snap direction at a fold) by growing amounts, both ways."""
+    best = chain.solve(problem, x, p_next)
+    if best.success:
+        return best
+    jac = problem.residual_jacobian(x, p_here)[0].full() * problem.x_scale[None, :]
+    weakest = np.linalg.svd(jac)[2][-1] * problem.x_scale
+    scale = 1.0 / problem.scaled_norm(weakest)
+    for amount in (0.05, 0.2, 0.5, 1.0):
+        for sign in (1.0, -1.0):
+            trial = chain.solve(problem, x + sign * amount * scale * weakest, p_next)
+            if trial.success:
+                return trial
+            if trial.residual_norm < best.residual_norm:
+                best = trial
+    return best
 
 
 def continue_along(
@@ -236,7 +266,16 @@ def continue_along(
     p_end: np.ndarray,
     options: ContinuationOptions = ContinuationOptions(),
 ) -> _PathReport:
-    """Follow the equilibrium from ``(x0, p_start)`` to ``p_end`` along ``p(l) = p_start + l (p_end - p_start)``."""
+    """Follow the equilibrium from ``(x0, p_start)`` to ``p_end`` along ``p(l) = p_start + l (p_end - p_start)``.
+
+    A substep is accepted when the corrector converges within ``corrector_ratio`` of the predicted step
+    (smooth path). At the smallest substeps a corrector move up to 1.5 predicted steps is accepted where the
+    Jacobian is regular (the solution is then locally unique, so it lies on the path): this follows the path
+    through non-smooth points (the capstan angle is cone-shaped at a straight hole). When the path cannot be
+    continued at all (a fold: the Jacobian becomes singular), the whole fallback chain is run from the last
+    point at the load just beyond it; a stable equilibrium it finds is where the robot snaps to (``snap_at``,
+    once per path) and loading continues from there; anything else fails.
+    """
     dp = np.asarray(p_end) - np.asarray(p_start)
     x = np.asarray(x0, dtype=float)
     lam, h = 0.0, 1.0
@@ -253,6 +292,8 @@ def continue_along(
         move = problem.scaled_norm(sol.x - x_pred)
         predicted = problem.scaled_norm(x_pred - x)
         on_branch = move <= options.corrector_ratio * predicted + options.absolute_move
+        if sol.success and not on_branch and h <= 4 * options.min_substep:
+            on_branch = move <= 1.5 * predicted + options.absolute_move and _regular(problem, sol.x, p_next)
         if sol.success and on_branch:
             x, lam, last = sol.x, lam + h, sol
             report.substeps += 1
@@ -261,24 +302,37 @@ def continue_along(
         if h > options.min_substep:
             h *= 0.5
             continue
-        # the primary method cannot continue: last resort, the whole fallback chain on this substep
-        rescue = chain.solve(problem, x_pred, p_next)
+        # the path cannot be continued from here: a fold (snap-through) or a failing method. The robot
+        # snaps at this load: the whole chain looks for a stable equilibrium just beyond it, and loading
+        # then continues from there.
+        rescue = _snap(problem, chain, x, p_here, p_next)
         report.iterations += rescue.iterations
-        if rescue.success and problem.scaled_norm(rescue.x - x_pred) <= options.corrector_ratio * predicted + options.absolute_move:
+        if report.snap_at is None and rescue.success and stability(problem, rescue.x, p_next).stable:
             x, lam, last = rescue.x, lam + h, rescue
+            report.snap_at = lam
             report.substeps += 1
+            h = options.min_substep * 16
             continue
         report.x = rescue.x if rescue.residual_norm < sol.residual_norm else sol.x
         report.success = False
         report.residual_norm = min(rescue.residual_norm, sol.residual_norm)
         report.method = rescue.method
-        report.message = f"continuation stopped at {lam:.4f} of the step: {rescue.message}"
+        jac = problem.residual_jacobian(x, p_here)[0].full() * problem.x_scale[None, :]
+        singular = np.linalg.svd(jac, compute_uv=False)
+        conditioning = singular[-1] / singular[0] if singular.size else 1.0
+        kind = "a fold (Jacobian nearly singular" if conditioning < 1e-3 else "no path (Jacobian regular"
+        reason = "no stable equilibrium found beyond it" if rescue.success else "no equilibrium found beyond it"
+        report.message = (f"continuation stopped at {lam:.4f} of the step: {kind}, smallest/largest singular "
+                          f"value {conditioning:.1e}); {reason} ({rescue.method}: residual {rescue.residual_norm:.1e})")
         return report
     report.x = x
     if last is not None:
         report.message = last.message
         report.residual_norm = last.residual_norm
         report.method = last.method
+    if report.snap_at is not None:
+        report.message = (f"snap-through: continuous loading meets a fold at {report.snap_at:.4f} of the step; "
+                          f"the robot snaps to the stable equilibrium beyond it and loading continues; {report.message}")
     return report
 
 
@@ -371,6 +425,7 @@ class SequenceRunner:
             method=report.method,
             problem=problem,
             parameters=p,
+            snap_through_at=report.snap_at,
         )
 
     def _params(self, problem: StaticsProblem, loads: LoadCase, locked: dict[Portion, np.ndarray]) -> np.ndarray:
@@ -430,9 +485,13 @@ class SequenceRunner:
             report = continue_along(new_problem, self.chain, x_init, faded, p_old, self.continuation)
             iterations, substeps, x = report.iterations, report.substeps, report.x
         if report.success:
+            snap = report.snap_at
             report = continue_along(new_problem, self.chain, x, p_old, p_new, self.continuation)
             report.iterations += iterations
             report.substeps += substeps
+            if snap is not None and report.snap_at is None:
+                report.snap_at = snap
+                report.message = "snap-through while the layout change faded; then " + report.message
         if report.success and report.method == "":
             report.method = "none"
             report.residual_norm = float(np.max(np.abs(new_problem.residual(report.x, p_new).full()), initial=0.0))

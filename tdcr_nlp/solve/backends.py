@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -95,9 +96,12 @@ class _Backend:
         return problem.residual, problem.residual_jacobian
 
     def _solver_for(self, problem: StaticsProblem):
-        key = id(problem)
+        """The back-end's solver object, built once per symbolic core (lock layouts share it: they differ
+        only in parameters)."""
+        owner = getattr(problem, "core", problem)
+        key = id(owner)
         if key not in self._cache:
-            self._cache[key] = (problem, self._build(problem))  # keep the problem alive with its solver
+            self._cache[key] = (owner, self._build(problem))  # keep the core alive with its solver
         return self._cache[key][1]
 
     def _build(self, problem: StaticsProblem):
@@ -340,6 +344,12 @@ class ChordNewtonSolver(_Backend):
 BACKENDS = {"newton": NewtonSolver, "chord": ChordNewtonSolver, "ipopt": IpoptSolver, "least_squares": LeastSquaresSolver}
 
 
+@lru_cache(maxsize=64)
+def shared_backend(name: str, tolerance: float, max_iterations: int, compiled: bool) -> _Backend:
+    """One back-end object per setting, shared by every chain: solver objects are built once per core."""
+    return BACKENDS[name](tolerance, max_iterations, compiled)
+
+
 class SolverChain:
     """The primary back-end, then each fallback in turn until one succeeds.
 
@@ -350,7 +360,8 @@ class SolverChain:
         self.options = options or SolverOptions()
         names = [self.options.method] + [m for m in self.options.fallback if m != self.options.method]
         self.backends = [
-            BACKENDS[name](self.options.tolerance, self.options.max_iterations, self.options.compiled) for name in names
+            shared_backend(name, self.options.tolerance, self.options.max_iterations, self.options.compiled)
+            for name in names
         ]
 
     @property

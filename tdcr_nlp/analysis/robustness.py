@@ -1,0 +1,139 @@
+"""Robustness map (issue 4): a seeded random sweep of scenes, each solved by the default solver chain with
+continuous loading, and each step re-solved directly (warm from the previous step, and cold from straight)
+by every back-end, to show where methods fail and whether direct solves land on the continuation's branch.
+
+Scenes: the seed robot with locks at {0, 4, 8, 12, 16}; 1-4 steps, each engaging a random subset of the lock
+disks (so locks engage and release); tensions up to twice the 90-degree tension on a random non-empty subset
+of tendons; gravity on or off; friction 0-0.3; sometimes a tip load of up to 50 mN in a random direction.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from tdcr_nlp.analysis.sequence import SequenceRunner, _carry_over
+from tdcr_nlp.loading import Environment, PointWrench, Step
+from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.robot import Robot, seed_robot
+from tdcr_nlp.solve.backends import BACKENDS, SolverOptions
+
+Progress = Callable[[int, int, str], None]
+LOCK_DISKS = (0, 4, 8, 12, 16)
+
+
+@dataclass(frozen=True)
+class RandomScene:
+    """One random scene of the sweep."""
+
+    index: int
+    robot: Robot
+    steps: tuple[Step, ...]
+    environment: Environment
+    tension_ratio: float  # largest tension over the 90-degree tension
+
+
+def random_scene(rng: np.random.Generator, index: int, base: Robot | None = None) -> RandomScene:
+    """Draw one scene (see the module docstring)."""
+    base = base or seed_robot(lock_disks=LOCK_DISKS)
+    robot = replace(base, friction_coefficient=float(rng.uniform(0.0, 0.3)) if rng.random() < 0.7 else 0.0)
+    tau = base.ninety_degree_tension()
+    n_tendons = len(base.tendons)
+    steps, largest = [], 0.0
+    for e in range(int(rng.integers(1, 5))):
+        count = int(rng.integers(0, 4))
+        locked = tuple(sorted(rng.choice(base.lock_disks, size=count, replace=False).tolist())) if count else ()
+        active = rng.random(n_tendons) < 0.6
+        if not active.any():
+            active[rng.integers(n_tendons)] = True
+        tensions = np.where(active, rng.uniform(0.0, 2.0 * tau, n_tendons), 0.0)
+        largest = max(largest, float(tensions.max()))
+        loads = ()
+        if rng.random() < 0.3:
+            direction = rng.normal(size=3)
+            force = tuple(float(v) for v in direction / np.linalg.norm(direction) * rng.uniform(0.0, 0.05))
+            loads = (PointWrench(base.n_disks, force=force),)
+        steps.append(Step(locked, tuple(float(t) for t in tensions), loads=loads, label=f"random step {e + 1}"))
+    gravity = (0.0, 0.0, -9.81) if rng.random() < 0.5 else (0.0, 0.0, 0.0)
+    return RandomScene(index, robot, tuple(steps), Environment(gravity), largest / tau)
+
+
+def _bend_angle(frames: np.ndarray) -> float:
+    z = frames[-1][:3, 2]
+    return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
+
+
+def robustness_sweep(
+    n_scenes: int = 1000,
+    seed: int = 2026,
+    methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares"),
+    direct_subset: int = 250,
+    model: ModelOptions = ModelOptions(),
+    progress: Progress | None = None,
+) -> list[dict]:
+    """One row per (scene, step): the default chain's continuation result and, for the first
+    ``direct_subset`` scenes, each method's direct warm and cold solves of the step (success, same branch)."""
+    rng = np.random.default_rng(seed)
+    backends = {name: BACKENDS[name](1e-10, 100) for name in methods}
+    rows = []
+    for index in range(n_scenes):
+        scene = random_scene(rng, index)
+        runner = SequenceRunner(scene.robot, model, SolverOptions())
+        start = time.perf_counter()
+        result = runner.run(scene.steps, scene.environment)
+        elapsed = time.perf_counter() - start
+        previous = result.rest
+        for step_result, step in zip(result.steps, scene.steps):
+            problem, p = step_result.problem, step_result.parameters
+            row = {
+                "scene": index, "step": step_result.index, "steps": len(scene.steps),
+                "locked": " ".join(map(str, step_result.locked)), "tension_ratio": float(max(step.tensions) / scene.robot.ninety_degree_tension()),
+                "friction": scene.robot.friction_coefficient, "gravity": bool(scene.environment.gravity[2] != 0.0),
+                "tip_load": bool(step.loads), "bend_angle_deg": _bend_angle(step_result.disk_frames),
+                "continuation_success": step_result.success, "residual_norm": step_result.residual_norm,
+                "stable": step_result.stability.stable, "method": step_result.method,
+                "substeps": step_result.substeps, "message": step_result.message if not step_result.success else "",
+                "sequence_time_s": elapsed,
+            }
+            if index < direct_subset and previous.success:
+                x_warm = _carry_over(previous.problem, previous.x, problem)
+                for name, backend in backends.items():
+                    for start_name, x0 in (("warm", x_warm), ("cold", np.zeros(problem.n_x))):
+                        x, attempt = backend.attempt(problem, x0, p)
+                        same = attempt.success and step_result.success and problem.scaled_norm(x - step_result.x) < 1e-6
+                        row[f"{name}_{start_name}_success"] = attempt.success
+                        row[f"{name}_{start_name}_same_branch"] = bool(same)
+            rows.append(row)
+            previous = step_result
+            if not step_result.success:
+                break
+        if progress and (index + 1) % 50 == 0:
+            converged = sum(r["continuation_success"] for r in rows) / max(len(rows), 1)
+            progress(index + 1, n_scenes, f"{converged:.1%} of steps converged so far")
+    return rows
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Success shares and the failed scenes with their reasons."""
+    scenes = sorted({r["scene"] for r in rows})
+    failed = {r["scene"]: r["message"] for r in rows if not r["continuation_success"]}
+    shares = {}
+    for key in rows[0]:
+        if key.endswith("_success") and key != "continuation_success":
+            sel = [r for r in rows if key in r]
+            shares[key] = sum(r[key] for r in sel) / len(sel)
+            branch = key.replace("_success", "_same_branch")
+            shares[branch] = sum(r[branch] for r in sel) / len(sel)
+    finite_residuals = [r["residual_norm"] for r in rows if r["continuation_success"]]
+    return {
+        "scenes": len(scenes),
+        "steps": len(rows),
+        "scenes_converged_share": 1.0 - len(failed) / len(scenes),
+        "largest_residual_of_converged_steps": max(finite_residuals) if finite_residuals else None,
+        "unstable_steps": sum(not r["stable"] for r in rows if r["continuation_success"]),
+        "failed_scenes": [{"scene": s, "reason": m} for s, m in failed.items()],
+        "direct_solve_shares": shares,
+    }
