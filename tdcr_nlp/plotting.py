@@ -177,3 +177,40 @@ def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "",
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path) -> Path:
+    """Where each method fails: panels of (largest tension / 90-degree tension, tip bending angle) per step,
+    green = converged on the continuation's branch, orange = converged elsewhere, red = failed."""
+    panels = [("continuation (default chain)", "continuation_success", None)]
+    for method in methods:
+        for start in ("warm", "cold"):
+            panels.append((f"{method}, direct {start}", f"{method}_{start}_success", f"{method}_{start}_same_branch"))
+    columns = 3
+    rows_count = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows_count, columns, figsize=(4.2 * columns, 3.3 * rows_count), squeeze=False)
+    for ax, (title, key, branch) in zip(axes.ravel(), panels):
+        sel = [r for r in rows if key in r]
+        if not sel:
+            ax.set_visible(False)
+            continue
+        x = np.array([r["tension_ratio"] for r in sel])
+        y = np.array([r["bend_angle_deg"] for r in sel])
+        ok = np.array([bool(r[key]) for r in sel])
+        same = np.array([bool(r[branch]) if branch else bool(r[key]) for r in sel])
+        ax.scatter(x[ok & same], y[ok & same], s=5, c="tab:green", label="converged, same branch")
+        ax.scatter(x[ok & ~same], y[ok & ~same], s=9, c="tab:orange", label="converged, other branch")
+        ax.scatter(x[~ok], y[~ok], s=14, c="tab:red", marker="x", label="failed")
+        share = ok.mean() if len(ok) else float("nan")
+        ax.set_title(f"{title}: {share:.1%} converged" + (f", {same.mean():.1%} same branch" if branch else ""), fontsize=8)
+        ax.set_xlabel("largest tension / 90-degree tension", fontsize=8)
+        ax.set_ylabel("tip bending angle [deg]", fontsize=8)
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

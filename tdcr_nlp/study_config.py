@@ -32,7 +32,7 @@ from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
 from tdcr_nlp.results_io import write_csv, write_json
 from tdcr_nlp.scenario import Scenario, load_scenario, read_yaml_file, validate_file_schema
 
-STUDY_KINDS = ("lock_position_compliance", "same_shape", "speed_accuracy")
+STUDY_KINDS = ("lock_position_compliance", "same_shape", "speed_accuracy", "robustness")
 
 
 def _check(expected: str, ok):
@@ -101,7 +101,21 @@ class SpeedAccuracyStudyFile(BaseModel):
     repeats: Annotated[int, Field(ge=1)] = 3
 
 
+class RobustnessStudyFile(BaseModel):
+    """Schema of ``kind: robustness`` (random scenes on the seed robot with locks at 0, 4, 8, 12, 16)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    kind: Literal["robustness"]
+    name: str | None = None
+    scenes: Annotated[int, Field(ge=1)] = 1000
+    seed: int = 2026
+    methods: list[Literal["newton", "chord", "ipopt", "least_squares"]] = ["newton", "chord", "ipopt", "least_squares"]
+    direct_subset: Annotated[int, Field(ge=0)] = 250
+    locking: Locking = "internal_moment"
+
+
 SCHEMAS = {
+    "robustness": RobustnessStudyFile,
     "lock_position_compliance": LockPositionStudyFile,
     "same_shape": SameShapeStudyFile,
     "speed_accuracy": SpeedAccuracyStudyFile,
@@ -137,6 +151,8 @@ def load_study(path: str | os.PathLike) -> Study:
         raise ScenarioError(str(path), [f"kind: expected one of {', '.join(STUDY_KINDS)}; found {kind!r}"])
     config, problems, _ = validate_file_schema(SCHEMAS[kind], data)
     scenario = None
+    if config is not None and kind == "robustness":
+        return Study(name=config.name or path.stem, kind=kind, config=config, scenario=None, source=str(path))
     if config is not None and kind == "speed_accuracy":
         scenes = []
         for i, name in enumerate(config.scenes):
@@ -226,7 +242,7 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True) 
     progress = _progress if show_progress else None
     start = time.perf_counter()
     summary: dict[str, Any] = {"name": study.name, "kind": study.kind,
-                               "scenario": scenario.source if scenario else [s.source for s in study.scenes]}
+                               "scenario": scenario.source if scenario else [s.source for s in study.scenes] or None}
     if study.kind == "lock_position_compliance":
         rows = lock_position_study(
             scenario.robot,
@@ -245,6 +261,18 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True) 
         summary["paper_unlocked_c_shape_cmi"] = 1.36
         summary["all_converged"] = all(r["success"] for r in rows)
         summary["runs"] = len(rows)
+    elif study.kind == "robustness":
+        from tdcr_nlp.analysis.robustness import robustness_sweep, summarise
+        from tdcr_nlp.model.problem import ModelOptions
+        from tdcr_nlp.plotting import plot_robustness
+
+        rows = robustness_sweep(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset,
+                                ModelOptions(locking=cfg.locking), progress)
+        write_csv(out / "rows.csv", rows)
+        plot_robustness(rows, tuple(cfg.methods), out / "robustness_map.png")
+        report = summarise(rows)
+        summary.update(report)
+        summary["all_converged"] = report["scenes_converged_share"] == 1.0
     elif study.kind == "speed_accuracy":
         summary.update(_run_speed_accuracy(study, out, progress))
     else:

@@ -1,0 +1,11 @@
+# Robustness map (issue 4): 1000 seeded random scenes on the seed robot with locks at {0, 4, 8, 12, 16}
+# (1-4 steps engaging and releasing random lock subsets, tensions up to twice the 90-degree tension, gravity
+# on or off, friction 0-0.3, tip loads). Every scene by the default chain with continuous loading; for the
+# first direct_subset scenes every step is also solved directly (warm and cold) by each method.
+kind: robustness
+name: robustness
+scenes: 1000
+seed: 2026
+methods: [newton, chord, ipopt, least_squares]
+direct_subset: 250
+locking: internal_moment
