@@ -33,7 +33,8 @@ import numpy as np
 
 from tdcr_nlp.analysis.sequence import run_sequence
 from tdcr_nlp.loading import Environment, PointWrench, Step
-from tdcr_nlp.model.cosserat import CosseratOptions, build_cosserat_problem, cosserat_two_step, solve_cosserat
+from tdcr_nlp.model.cosserat import CosseratOptions, build_cosserat_problem
+from tdcr_nlp.solve.cosserat import cosserat_two_step, solve_cosserat
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import seed_robot
 

@@ -188,7 +188,7 @@ def load_study(path: str | os.PathLike) -> Study:
     return Study(name=config.name or path.stem, kind=kind, config=config, scenario=scenario, source=str(path))
 
 
-def _cosserat_options(grid) -> "CosseratOptions":
+def _cosserat_options(grid):
     from tdcr_nlp.model.cosserat import CosseratOptions
 
     return CosseratOptions(scheme=grid.scheme, intervals_per_subsegment=grid.intervals_per_subsegment,
@@ -206,7 +206,6 @@ def _run_speed_accuracy(study: Study, out: Path, progress) -> dict[str, Any]:
 
     from tdcr_nlp.analysis.speed_accuracy import Scene, default_variants, speed_accuracy_study
     from tdcr_nlp.plotting import plot_speed_accuracy
-    from tdcr_nlp.solve.backends import SolverOptions
 
     cfg = study.config
     rows = []

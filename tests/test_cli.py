@@ -172,6 +172,9 @@ def test_study_configs_validate():
 
     for path in sorted((ROOT / "configs" / "studies").glob("*.yaml")):
         study = load_study(path)
+        if study.kind == "robustness":
+            assert study.config.scenes >= 1000  # the issue asks for at least 1000 random scenes
+            continue
         scenarios = study.scenes if study.kind == "speed_accuracy" else (study.scenario,)
         assert scenarios and all(s.robot.n_disks == 16 for s in scenarios)
 

@@ -16,14 +16,8 @@ import pytest
 from tdcr_nlp.analysis.sequence import run_sequence
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Step
-from tdcr_nlp.model.cosserat import (
-    CosseratOptions,
-    LockedRods,
-    build_cosserat_problem,
-    cosserat_two_step,
-    gauss_legendre_collocation,
-    solve_cosserat,
-)
+from tdcr_nlp.model.cosserat import CosseratOptions, LockedRods, build_cosserat_problem, gauss_legendre_collocation
+from tdcr_nlp.solve.cosserat import cosserat_two_step, solve_cosserat
 from tdcr_nlp.robot import seed_robot
 
 SEED = seed_robot()

@@ -21,7 +21,8 @@ import numpy as np
 
 from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths
 from tdcr_nlp.loading import Environment, Step, wrench_array
-from tdcr_nlp.model.cosserat import CosseratOptions, LockedRods, build_cosserat_problem, solve_cosserat
+from tdcr_nlp.model.cosserat import CosseratOptions, LockedRods, build_cosserat_problem
+from tdcr_nlp.solve.cosserat import solve_cosserat
 from tdcr_nlp.model.problem import ModelOptions, locked_portions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
@@ -52,7 +53,7 @@ def cosserat_sequence(scene: Scene, options: CosseratOptions) -> list:
     robot = scene.robot
     gravity = np.asarray(scene.environment.gravity, dtype=float)
     solutions = []
-    previous, previous_p, engaged_prev, locked_prev = None, None, (), {}
+    previous, engaged_prev, locked_prev = None, (), {}
     for step in scene.steps:
         engaged = tuple(sorted(set(step.locked)))
         portions = locked_portions(engaged)
@@ -62,7 +63,6 @@ def cosserat_sequence(scene: Scene, options: CosseratOptions) -> list:
             if solution is None:  # locked from the start: rod lengths of the straight rod
                 straight = build_cosserat_problem(robot, options, ())
                 rest_x = straight.straight_state()
-                previous, previous_p = rest_x, straight.parameters(np.zeros(len(robot.tendons)), None, None)
                 rod_sub = straight.rod_lengths_per_subsegment(rest_x)
                 locked = next_locked_lengths((), {}, rod_sub, portions)
                 lengths = np.array([locked[pq] for pq in portions])

@@ -1,0 +1,297 @@
+"""Solving the Cosserat reference model (:mod:`tdcr_nlp.model.cosserat`): Newton through the package's solver
+chain, load continuation when a direct solve fails, and a minimal two-step locking sequence (layer 3).
+
+Full Newton steps first (CasADi's line search stalled on this system: 100 iterations without converging
+against 11 full steps); the residual is re-evaluated at the returned point.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.model.cosserat import CosseratOptions, CosseratProblem, LockedRods, build_cosserat_problem
+from tdcr_nlp.model.problem import locked_portions
+from tdcr_nlp.robot import Robot
+from tdcr_nlp.solve.backends import NewtonSolver, SolverChain, SolverOptions
+
+
+@dataclass(frozen=True)
+class CosseratSolution:
+    """A Cosserat equilibrium solve (SI).
+
+    Attributes
+    ----------
+    success : bool
+        Finite and ``residual_norm <= tolerance``, re-evaluated at ``x``.
+    residual_norm : float
+        Max-norm of the dimensionless residual at ``x``.
+    disk_frames : ndarray, shape (n+1, 4, 4)
+        ``T_base_disk`` [m], base first (the PCC model's convention).
+    iterations : int
+        Newton iterations, summed over attempts and continuation substeps.
+    solve_time_s : float
+        Wall time [s] of the solve (the symbolic build excluded).
+    x : ndarray, shape (n_x,)
+        Scaled unknowns (a warm start for the same problem).
+    message : str
+    method : str
+        ``direct`` or ``continuation``.
+    substeps : int
+        Accepted continuation substeps (0 for a direct solve).
+    rod_lengths : ndarray, shape (n, n_b)
+        Rod lengths [m] per subsegment.
+    rod_forces : ndarray, shape (d, n_b)
+        Axial forces [N] of the locked rods (tension positive).
+    locked : LockedRods or None
+    problem : CosseratProblem
+    parameters : ndarray
+    """
+
+    success: bool
+    residual_norm: float
+    disk_frames: np.ndarray = field(repr=False)
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    x: np.ndarray = field(default=None, repr=False)
+    message: str = ""
+    method: str = ""
+    substeps: int = 0
+    rod_lengths: np.ndarray = field(default=None, repr=False)
+    rod_forces: np.ndarray = field(default=None, repr=False)
+    locked: LockedRods | None = field(default=None, repr=False)
+    problem: CosseratProblem = field(default=None, repr=False)
+    parameters: np.ndarray = field(default=None, repr=False)
+
+    @property
+    def tip_position(self) -> np.ndarray:
+        """Tip (disk n centre) position [m], base frame, shape (3,)."""
+        return self.disk_frames[-1, :3, 3]
+
+    @property
+    def disk_positions(self) -> np.ndarray:
+        """Disk centres [m], shape (n+1, 3), base first."""
+        return self.disk_frames[:, :3, 3]
+
+    def node_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """SI states (18, M+1) along the grid after and before the disk jumps (``p, vec R, n, m``)."""
+        post, pre = self.problem.states(self.x, self.parameters)
+        return post.full(), pre.full()
+
+
+class PlainNewtonSolver(NewtonSolver):
+    """CasADi ``newton`` with full steps (no line search), quiet about NaN trial points.
+
+    On the shooting/collocation systems the max-norm backtracking of CasADi's ``newton`` stalls far from the
+    solution (measured: a 90 degree bend of the seed robot from the straight state, collocation d = 2, N = 4:
+    no convergence in 100 line-searched iterations, 11 full steps), so full steps come first. Success is
+    judged as for every back-end of the package: residual re-evaluated at the returned point, finite and
+    below tolerance (a diverging full step that reaches NaN is a failure, not a silent "success").
+    """
+
+    name = "newton_full_step"
+    line_search = False
+
+    def _build(self, problem):
+        opts = {
+            # the rod-force rows carry a round-off floor of ~1e-12 (E A_b / ell* times the rounding of ell),
+            # so stop at a tenth of the tolerance rather than the package's hundredth
+            "abstol": self.tolerance * 1e-1,
+            "abstolStep": 1e-14,  # the unknowns are O(1)
+            "max_iter": self.max_iterations,
+            "error_on_fail": False,
+            "line_search": self.line_search,
+            "jacobian_function": problem.residual_jacobian,
+            "show_eval_warnings": False,  # NaN trial points are expected; the re-evaluated residual says so
+        }
+        return ca.rootfinder(f"{self.name}_{problem.residual.name()}", "newton", problem.residual, opts)
+
+
+class LineSearchNewtonSolver(PlainNewtonSolver):
+    """CasADi ``newton`` with its backtracking line search (the package's NewtonSolver, quiet)."""
+
+    name = "newton_line_search"
+    line_search = True
+
+
+@lru_cache(maxsize=16)
+def _chain(tolerance: float, max_iterations: int, fallback: tuple[str, ...], line_search: bool) -> SolverChain:
+    """Full-step Newton, then (``line_search``) line-searched Newton, then ``fallback``, as a SolverChain."""
+    settings = SolverOptions(method="newton", tolerance=tolerance, max_iterations=max_iterations, fallback=fallback)
+    chain = SolverChain(settings)
+    backends = [PlainNewtonSolver(tolerance, max_iterations)]
+    if line_search:
+        backends.append(LineSearchNewtonSolver(tolerance, max_iterations))
+    chain.backends = backends + [b for b in chain.backends if b.name != "newton"]
+    return chain
+
+
+def _residual_norm(problem: CosseratProblem, x: np.ndarray, p: np.ndarray) -> float:
+    if not np.all(np.isfinite(x)):
+        return float("inf")
+    r = problem.residual(x, p).full().ravel()
+    return float(np.max(np.abs(r))) if np.all(np.isfinite(r)) else float("inf")
+
+
+def continue_in_load(
+    problem: CosseratProblem,
+    x_start: np.ndarray,
+    p_start: np.ndarray,
+    p_end: np.ndarray,
+    options: CosseratOptions | None = None,
+) -> tuple[np.ndarray, bool, int, int, str]:
+    """Follow the equilibrium from ``(x_start, p_start)`` to ``p_end`` along ``p(l) = p_start + l (p_end - p_start)``.
+
+    Tangent predictor ``x + h dx/dl`` (implicit-function theorem, exact sparse Jacobians) and a Newton
+    corrector; a substep is accepted when the corrector converges and moves less than half the predicted
+    step (it stays on the branch), otherwise it is halved down to ``min_load_step``; accepted steps double.
+
+    Returns
+    -------
+    x, success, iterations, substeps, message
+    """
+    options = options or problem.options
+    chain = _chain(options.tolerance, options.continuation_iterations, options.fallback, True)
+    p_start, p_end = np.asarray(p_start, float), np.asarray(p_end, float)
+    dp = p_end - p_start
+    x = problem.complete(x_start, p_start)
+    lam, h, iterations, substeps = 0.0, options.first_load_step, 0, 0
+    while lam < 1.0:
+        h = min(h, 1.0 - lam)
+        tangent = problem.tangent(x, p_start + lam * dp, dp).full().ravel()
+        if not np.all(np.isfinite(tangent)):
+            tangent = np.zeros_like(x)
+        x_pred = x + h * tangent
+        target = p_start + (lam + h) * dp if lam + h < 1.0 else p_end
+        sol = chain.solve(problem, x_pred, target)
+        iterations += sol.iterations
+        predicted = problem.scaled_norm(x_pred - x)
+        if sol.success and problem.scaled_norm(sol.x - x_pred) <= 0.5 * predicted + 1e-8:
+            x, lam = sol.x, lam + h
+            substeps += 1
+            h = min(2.0 * h, 1.0)
+            continue
+        h *= 0.5
+        if h < options.min_load_step:
+            return sol.x, False, iterations, substeps, f"continuation stopped at {lam:.4f} of the load: {sol.message}"
+    return x, True, iterations, substeps, f"continuation in {substeps} substeps"
+
+
+def solve_cosserat(
+    robot: Robot,
+    tensions,
+    wrenches: np.ndarray | None = None,
+    gravity=None,
+    options: CosseratOptions = CosseratOptions(),
+    locked: LockedRods | None = None,
+    x0: np.ndarray | None = None,
+    start: tuple[np.ndarray, np.ndarray] | None = None,
+) -> CosseratSolution:
+    """Solve the Cosserat equilibrium of ``robot`` under the given loads.
+
+    Parameters
+    ----------
+    robot : Robot
+        Frictionless (``friction_coefficient == 0``).
+    tensions : (n_tendons,) [N]
+    wrenches : (n, 6) [N, N m], base frame, at disk centres 1..n (row ``j-1`` for disk ``j``)
+    gravity : (3,) [m/s^2], base frame (default none)
+    options : CosseratOptions
+    locked : LockedRods or None
+        Engaged locks and ``ell*`` (``rod_axial``); ``None`` for an unlocked robot.
+    x0 : ndarray or None
+        Warm start: the ``x`` of a solution on the same grid (any lock layout: the state part is used and
+        the rod forces are filled in); default ``start``'s state, else the straight rod.
+    start : (x, p) or None
+        A known equilibrium ``x`` (same grid) of this problem at parameters ``p`` to continue from when the
+        direct solve fails (default: the straight rod at zero load, valid for an unlocked robot).
+
+    Returns
+    -------
+    CosseratSolution
+        First a direct Newton solve from ``x0``; if it fails, continuation in load from ``start``
+        (every load ramped linearly: tensions, wrenches, gravity).
+    """
+    engaged = () if locked is None else locked.engaged
+    if start is None and locked_portions(engaged):
+        raise ModelError("a locked solve needs a start equilibrium (see cosserat_two_step)")
+    problem = build_cosserat_problem(robot, options, engaged)
+    begin = time.perf_counter()
+    p = problem.parameters(
+        tensions=tensions,
+        wrenches=wrenches,
+        gravity=gravity,
+        locked_lengths=None if locked is None else locked.lengths,
+    )
+    if start is None:
+        start = (problem.straight_state(), problem.parameters(tensions=np.zeros(len(robot.tendons))))
+    start = (problem.complete(start[0], start[1]), np.asarray(start[1], float))
+    x0 = start[0] if x0 is None else problem.complete(x0, p)
+    chain = _chain(options.tolerance, options.max_iterations, options.fallback, False)
+    sol = chain.solve(problem, x0, p)
+    x, success, iterations, substeps = sol.x, sol.success, sol.iterations, 0
+    method, message = "direct", sol.message
+    if not success:
+        x, success, more, substeps, message = continue_in_load(problem, start[0], start[1], p, options)
+        iterations += more
+        method = "continuation"
+    norm = _residual_norm(problem, x, p)
+    success = bool(success and np.isfinite(norm) and norm <= options.tolerance)
+    d = len(problem.portions)
+    forces = problem.rod_forces(x, p).full()[: robot.n_rods, :d].T if d else np.zeros((0, robot.n_rods))
+    return CosseratSolution(
+        success=success,
+        residual_norm=norm,
+        disk_frames=problem.frames(x),
+        iterations=iterations,
+        solve_time_s=time.perf_counter() - begin,
+        x=x,
+        message=message,
+        method=method,
+        substeps=substeps,
+        rod_lengths=problem.rod_lengths_per_subsegment(x),
+        rod_forces=forces,
+        locked=locked,
+        problem=problem,
+        parameters=p,
+    )
+
+
+def cosserat_two_step(
+    robot: Robot,
+    tensions_1,
+    tensions_2,
+    lock: tuple[int, int],
+    wrenches: np.ndarray | None = None,
+    gravity=None,
+    options: CosseratOptions = CosseratOptions(),
+) -> tuple[CosseratSolution, CosseratSolution]:
+    """A minimal locking sequence: step 1 unlocked, step 2 with the rods locked between two disks.
+
+    Step 1 solves the unlocked robot at ``tensions_1`` (from the straight state, continuation if needed).
+    The locked lengths ``ell*`` of portion ``lock = (p, q)`` are the rod lengths of step 1's shape, so step 1's
+    state is an exact equilibrium of the locked system at ``tensions_1``; step 2 is warm-started from it and
+    ramps the tensions to ``tensions_2`` (a direct solve first, continuation if it fails). Wrenches and
+    gravity act in both steps.
+
+    Returns
+    -------
+    (step 1, step 2) : CosseratSolution
+    """
+    first = solve_cosserat(robot, tensions_1, wrenches, gravity, options)
+    if not first.success:
+        return first, replace(first, success=False, message="step 1 failed: " + first.message)
+    engaged = tuple(sorted(lock))
+    if len(engaged) != 2 or engaged[0] == engaged[1]:
+        raise ModelError(f"lock must be two different disks; got {lock}")
+    lengths = first.problem.portion_lengths(first.x, locked_portions(engaged))
+    locked = LockedRods(engaged=engaged, lengths=lengths)
+    problem = build_cosserat_problem(robot, options, engaged)
+    p_start = problem.parameters(tensions_1, wrenches, gravity, lengths)
+    second = solve_cosserat(robot, tensions_2, wrenches, gravity, options, locked, x0=first.x, start=(first.x, p_start))
+    return first, second
