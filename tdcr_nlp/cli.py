@@ -144,6 +144,21 @@ def study_command(args: argparse.Namespace) -> int:
     return EXIT_OK if summary["all_converged"] else EXIT_NOT_CONVERGED
 
 
+INVERSE_COMMANDS = {
+    "same-shape": "tensions of a lock sequence that reproduce a target shape (seed VI-B as an NLP)",
+    "plan": "choose the lock order and tensions to reach a target, ranked by stiffness",
+    "place-locks": "compliance-optimal lock disks for the seed's C/S recipes (CMI landscape PNG)",
+    "calibrate": "fit Young's modulus and the measurement rotation to measured disk positions",
+}
+
+
+def inverse_command(args: argparse.Namespace) -> int:
+    """Run an inverse-problem file (configs/inverse/*.yaml); exit 0 ok, 1 not solved, 2 bad input."""
+    from tdcr_nlp.inverse_config import inverse_command as run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``tdcr-nlp``."""
     parser = argparse.ArgumentParser(prog="tdcr-nlp", description=__doc__.splitlines()[0])
@@ -161,6 +176,12 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--quiet", action="store_true", help="no progress or summary")
     study.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     study.set_defaults(handler=study_command)
+    for command, text in INVERSE_COMMANDS.items():
+        inverse = sub.add_parser(command, help=text)
+        inverse.add_argument("config", help="inverse-problem YAML file (configs/inverse/*.yaml)")
+        inverse.add_argument("--out", required=True, help="output directory")
+        inverse.add_argument("--quiet", action="store_true", help="no progress or summary")
+        inverse.set_defaults(handler=inverse_command)
     validate = sub.add_parser("validate", help="check scenario files without solving")
     validate.add_argument("scenarios", nargs="+")
     validate.set_defaults(handler=validate_command)

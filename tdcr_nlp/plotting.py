@@ -214,3 +214,46 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_lock_placement(result, path: str | Path) -> Path:
+    """CMI landscape of a lock placement: CMI against d (one lock) or a d1-d2 map (two locks), optimum starred."""
+    import matplotlib.pyplot as plt
+
+    shapes = sorted({c.shape for c in result.candidates})
+    configurations = sorted({c.configuration for c in result.candidates})
+    names = {1: "proximal locked (configuration 1)", 2: "distal locked (configuration 2)"}
+    if result.n_locks == 1:
+        fig, axes = plt.subplots(1, len(shapes), figsize=(5.0 * len(shapes), 4.0), squeeze=False)
+        for ax, shape in zip(axes[0], shapes):
+            for k, configuration in enumerate(configurations):
+                sel = sorted((c for c in result.candidates if c.shape == shape and c.configuration == configuration), key=lambda c: c.disks)
+                ax.semilogy([c.disks[0] for c in sel], [c.cmi for c in sel], "-o", ms=3.5, color=f"C{3 * k}", label=names.get(configuration, str(configuration)))
+                best = result.optima[(shape, configuration)]
+                ax.semilogy([best.disks[0]], [best.cmi], "*", ms=14, color=f"C{3 * k}", markeredgecolor="k")
+            ax.set_title(f"{shape}-shape: {result.objective} CMI (star)")
+            ax.set_xlabel("lock disk d")
+            ax.set_ylabel("CMI [m/N]")
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=7)
+    else:
+        pairs = [(s, c) for s in shapes for c in configurations]
+        fig, axes = plt.subplots(1, len(pairs), figsize=(4.5 * len(pairs), 4.0), squeeze=False)
+        n = max(max(c.disks) for c in result.candidates) + 1
+        for ax, (shape, configuration) in zip(axes[0], pairs):
+            grid = np.full((n, n), np.nan)
+            for c in result.candidates:
+                if c.shape == shape and c.configuration == configuration and len(c.disks) >= 2:
+                    grid[c.disks[1], c.disks[0]] = c.cmi
+            image = ax.imshow(np.log10(grid), origin="lower", cmap="viridis")
+            best = result.optima[(shape, configuration)]
+            ax.plot(best.disks[0], best.disks[1], "r*", ms=14)
+            ax.set_title(f"{shape}-shape, configuration {configuration}")
+            ax.set_xlabel("first lock disk")
+            ax.set_ylabel("second lock disk")
+            fig.colorbar(image, ax=ax, label="log10 CMI [m/N]")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

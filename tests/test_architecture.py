@@ -17,6 +17,7 @@ LAYERS = {
     "analysis": 4,
     "scenario": 5,
     "study_config": 5,
+    "inverse_config": 5,
     "results_io": 5,
     "plotting": 5,
     "cli": 5,

@@ -182,3 +182,28 @@ def test_study_configs_validate():
 def test_console_script_help():
     proc = subprocess.run([sys.executable, "-m", "tdcr_nlp.cli", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "solve" in proc.stdout and "study" in proc.stdout
+
+
+INVERSE_CONFIGS = sorted((ROOT / "configs" / "inverse").glob("*.yaml"))
+
+
+def test_every_inverse_config_validates():
+    from tdcr_nlp.inverse_config import load_inverse
+
+    assert len(INVERSE_CONFIGS) >= 4
+    for path in INVERSE_CONFIGS:
+        load_inverse(path)
+
+
+def test_place_locks_cli(tmp_path):
+    path = ROOT / "configs" / "inverse" / "place_locks.yaml"
+    assert main(["place-locks", str(path), "--out", str(tmp_path), "--quiet"]) == 0
+    doc = json.loads((tmp_path / "result.json").read_text())
+    assert doc["success"] is True
+    assert (tmp_path / "cmi_landscape.png").stat().st_size > 10_000
+
+
+def test_inverse_cli_wrong_kind_is_exit_2(tmp_path):
+    path = ROOT / "configs" / "inverse" / "place_locks.yaml"
+    assert main(["plan", str(path), "--out", str(tmp_path), "--quiet"]) == 2
+    assert not (tmp_path / "result.json").exists()

@@ -15,10 +15,14 @@ disagreement beyond ``InverseOptions.branch_tolerance`` is a failure (``success=
 * :func:`place_locks` - exhaustive search over intermediate lock disks for the seed study's C/S recipes
   (the same runs as :func:`~tdcr_nlp.analysis.studies.lock_position_study`), with a local search for large counts.
 * :func:`calibrate` - Young's modulus and the measurement rotation from measured disk positions of several
-  configurations: one full-space NLP over all training configurations (tensions known), then forward
-  predictions of held-out configurations and seed Table I-style error statistics.
+  configurations, by least squares with exact derivatives: Levenberg-Marquardt with implicit-function
+  sensitivities through every step (default; one small symbolic build per sequence signature), or one
+  full-space IPOPT NLP over all training configurations (its build grows with the number of steps); then
+  forward predictions of held-out configurations and seed Table I-style error statistics.
 
-SI units throughout; angles in radians; positions of disks ``0..n`` in rows.
+SI units throughout; angles in radians; positions of disks ``0..n`` in rows. Lock disks that a sequence uses but
+``robot.lock_disks`` lacks are added (each with ``robot.lock_mass``), the same way in the NLP and in the forward
+runs, so that both see the same disk masses.
 """
 
 from __future__ import annotations
@@ -92,6 +96,7 @@ class InverseOptions:
     compliance_form: str = "solve"
     branch_tolerance: float = 1e-6
     cmi_effort_weight: float = 1e-4
+    expand: bool = True
     verbose: bool = False
 
     def __post_init__(self) -> None:
@@ -108,12 +113,12 @@ _SOLVERS: dict = {}
 
 def _ipopt(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact") -> tuple[ca.Function, float]:
     """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached)."""
-    key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose)
+    key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand)
     if key in _SOLVERS:
         return _SOLVERS[key][1], 0.0
     start = time.perf_counter()
     opts = {
-        "expand": True,
+        "expand": options.expand,
         "print_time": False,
         "ipopt.print_level": 5 if options.verbose else 0,
         "ipopt.sb": "yes",
@@ -157,6 +162,13 @@ class NlpRun:
         }
 
 
+def _build(spec) -> tuple[SequenceNlp, float]:
+    """The (cached) NLP of ``spec`` and the time building it took now (about 0 when cached)."""
+    start = time.perf_counter()
+    nlp = build_sequence_nlp(spec)
+    return nlp, time.perf_counter() - start
+
+
 def _run(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, ubx, lbg, ubg) -> NlpRun:
     start = time.perf_counter()
     w0 = np.clip(np.asarray(w0, dtype=float), lbx, ubx)
@@ -183,12 +195,35 @@ def _run(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, u
     )
 
 
+def _run_with_friction(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg, robot, steps, rounds: int = 4):
+    """Run, and with friction re-run while the found tensions change the pull/release directions.
+
+    The directions are discrete (MODEL.md section 3: the sign of each tension change), so the NLP holds them
+    fixed; this fixed-point loop makes them those of the tensions it returns (as the forward run derives them).
+    """
+    run = _run(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg)
+    if robot.friction_coefficient == 0.0:
+        return run, p
+    used = friction_directions(steps)
+    for _ in range(rounds):
+        found = friction_directions(_replace_tensions(steps, _tensions(nlp, run.w)))
+        if all(np.array_equal(a, b) for a, b in zip(found, used)):
+            break
+        p = np.array(p)
+        for e, direction in enumerate(found, start=1):
+            nlp.parameters.set(p, ("friction_direction", 0, e), direction)
+        used = found
+        run = _run(nlp, solver, 0.0, run.w, p, lbx, ubx, lbg, ubg)
+    return run, p
+
+
 # ====================================================================================== sequences and helpers
 def _layouts(steps: Sequence[Step]) -> tuple[tuple[int, ...], ...]:
     return tuple(tuple(sorted(set(step.locked))) for step in steps)
 
 
 def _with_locks(robot: Robot, layouts: Iterable[tuple[int, ...]]) -> Robot:
+    """The robot with every lock disk the layouts use (a lock added here carries ``robot.lock_mass``)."""
     used = sorted(set(robot.lock_disks) | {d for layout in layouts for d in layout})
     return robot if tuple(used) == tuple(robot.lock_disks) else replace(robot, lock_disks=tuple(used))
 
@@ -273,6 +308,14 @@ def _verify(robot, steps, environment, model, solver) -> SequenceResult:
 
 def _complete(result: SequenceResult, steps: Sequence) -> bool:
     return bool(result.success and len(result.steps) == len(steps))
+
+
+def _check_model(model: ModelOptions, environment: Environment, step_lists: Iterable[Sequence[Step]]) -> None:
+    """Refuse model settings that would silently drop loads of the scene (the NLP would then be wrong)."""
+    if not model.gravity_terms and np.any(np.asarray(environment.gravity, dtype=float) != 0.0):
+        raise ModelError("gravity acts but the model was built without gravity terms (ModelOptions(gravity_terms=True))")
+    if not model.wrench_terms and any(step.loads for steps in step_lists for step in steps):
+        raise ModelError("a step has point loads but the model was built without wrench terms (ModelOptions(wrench_terms=True))")
 
 
 # ====================================================================================== 1. same shape
@@ -388,7 +431,8 @@ def find_same_shape(
     cmi_objective : {None, "min", "max"}
         Phase 2: the lowest / highest final CMI with every weighted disk within ``shape_tolerance`` of the target.
     shape_tolerance : float, optional
-        [m]; required with ``cmi_objective``.
+        [m]; required with ``cmi_objective``. Without it, success does not depend on how close the shape gets
+        (the errors are reported); with it, a verified worst-disk error above it is an infeasibility.
     disk_weights : ndarray, shape (n+1,), optional
         Weights of the squared disk errors (default 1 for every disk).
     """
@@ -404,24 +448,25 @@ def find_same_shape(
     steps = list(initial_steps)
     if not steps:
         raise ModelError("initial_steps needs at least one step")
+    _check_model(model, environment, [steps])
     layouts = _layouts(steps)
+    robot = _with_locks(robot, layouts)
     start = time.perf_counter()
     build = 0.0
 
     warm = _verify(robot, steps, environment, model, solver)
     initial_error = float(np.max(_disk_errors(warm.final.disk_positions, target))) if _complete(warm, steps) else float("nan")
 
-    nlp = build_sequence_nlp(nlp_spec(robot, model, (layouts,)))
-    build += nlp.build_time_s
+    nlp, t_nlp = _build(nlp_spec(robot, model, (layouts,)))
     ipopt, t_build = _ipopt(nlp, options, "exact")
-    build += t_build
+    build += t_nlp + t_build
     p = _shape_parameters(nlp, robot, environment, steps, target, weights)
     nlp.parameters.set(p, "w_effort", options.effort_weight)
     w0 = np.zeros(nlp.n_w)
     _warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
     lbx, ubx = nlp.variable_bounds(options.max_tension)
     lbg, ubg = nlp.constraint_bounds()
-    phase1 = _run(nlp, ipopt, t_build, w0, p, lbx, ubx, lbg, ubg)
+    phase1, p = _run_with_friction(nlp, ipopt, t_build, w0, p, lbx, ubx, lbg, ubg, robot, steps)
     phases = [phase1]
     best, messages = phase1, []
     if not phase1.success:
@@ -430,15 +475,15 @@ def find_same_shape(
     nlp_cmi = float("nan")
     active_nlp = nlp
     if cmi_objective is not None and phase1.success:
-        cnlp = build_sequence_nlp(nlp_spec(robot, model, (layouts,), compliance=True, compliance_form=options.compliance_form))
-        build += cnlp.build_time_s
+        cnlp, c_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True, compliance_form=options.compliance_form))
         c_ipopt, c_build = _ipopt(cnlp, options, options.compliance_hessian)
-        build += c_build
+        build += c_nlp + c_build
         cp = _shape_parameters(cnlp, robot, environment, steps, target, weights)
+        _copy_friction(nlp, p, cnlp, cp)
         cnlp.parameters.set(cp, "w_shape", 0.0)
         cnlp.parameters.set(cp, "w_cmi", 1.0 if cmi_objective == "min" else -1.0)
         cnlp.parameters.set(cp, "w_effort", options.cmi_effort_weight)
-        cw0 = _transfer(nlp, phase1.w, cnlp)
+        cw0 = _transfer(nlp, phase1.w, cnlp, cp)
         fit_error = _weighted_stats(_disk_errors(_positions(nlp, phase1.w, p), target), weights)[0]
         if fit_error > shape_tolerance:
             messages.append(
@@ -474,8 +519,11 @@ def find_same_shape(
         messages.append(
             f"the forward sequence lands {gap * 1e3:.3g} mm away from the NLP solution (another equilibrium branch)"
         )
-    if ok_forward and cmi_objective is not None and not ver_max <= shape_tolerance * (1 + 1e-6) + options.branch_tolerance:
-        messages.append(f"verified shape is {ver_max * 1e3:.4g} mm off, outside the tolerance")
+    if ok_forward and shape_tolerance is not None and not ver_max <= shape_tolerance * (1 + 1e-6) + options.branch_tolerance:
+        messages.append(
+            f"infeasible: the closest shape found is {ver_max * 1e3:.4g} mm off at its worst disk, more than the "
+            f"shape tolerance {shape_tolerance * 1e3:.4g} mm"
+        )
     success = not messages
     return SameShapeResult(
         success=success,
@@ -516,12 +564,22 @@ def _positions(nlp: SequenceNlp, w: np.ndarray, p: np.ndarray, s: int = 0) -> np
     return nlp.positions(w, p).full().T[s * (n + 1) : (s + 1) * (n + 1)]
 
 
-def _transfer(source: SequenceNlp, w: np.ndarray, target: SequenceNlp) -> np.ndarray:
-    """Copy the shared blocks of a solution of ``source`` into a start vector of ``target``."""
+def _copy_friction(source: SequenceNlp, p_source: np.ndarray, target: SequenceNlp, p_target: np.ndarray) -> None:
+    """Carry the (fixed-point) friction directions of one phase into the next."""
+    for key in source.parameters.keys("friction_direction"):
+        if target.parameters.has(key):
+            target.parameters.set(p_target, key, source.parameters.get(p_source, key))
+
+
+def _transfer(source: SequenceNlp, w: np.ndarray, target: SequenceNlp, p_target: np.ndarray) -> np.ndarray:
+    """Copy the shared blocks of a solution of ``source`` into a start vector of ``target`` (lifted sensitivities:
+    their consistent values, so that the CMI term starts finite)."""
     out = np.zeros(target.n_w)
     for key in source.variables.slices:
         if target.variables.has(key):
             target.variables.set(out, key, source.variables.get(w, key))
+    if target.sensitivity_start is not None:
+        target.variables.set(out, "S", target.sensitivity_start(out, p_target).full().ravel())
     return out
 
 
@@ -747,10 +805,12 @@ def plan_actuation(
     """
     if stiffness not in ("max", "min", "none"):
         raise ModelError(f"stiffness must be 'max', 'min' or 'none'; got {stiffness!r}")
+    _check_model(model, environment, [])
     n = robot.n_disks
     start = time.perf_counter()
     build = 0.0
     locks = tuple(robot.lock_disks if lock_disks is None else lock_disks)
+    robot = _with_locks(robot, [locks] + [tuple(o) for o in (orders or [])])
     if orders is None:
         if not locks:
             locks = (0,)
@@ -809,16 +869,16 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
     layouts = _layouts(steps)
     build = 0.0
     warm = _verify(robot, steps, environment, model, solver)
-    nlp = build_sequence_nlp(nlp_spec(robot, model, (layouts,)))
+    nlp, t_nlp = _build(nlp_spec(robot, model, (layouts,)))
     ipopt, t_build = _ipopt(nlp, options, "exact")
-    build += nlp.build_time_s + t_build
+    build += t_nlp + t_build
     p = _plan_parameters(nlp, robot, environment, steps, target_positions, weights, direction)
     nlp.parameters.set(p, "w_effort", options.effort_weight)
     w0 = np.zeros(nlp.n_w)
     _warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
     lbx, ubx = nlp.variable_bounds(options.max_tension)
     lbg, ubg = nlp.constraint_bounds()
-    reach = _run(nlp, ipopt, t_build, w0, p, lbx, ubx, lbg, ubg)
+    reach, p = _run_with_friction(nlp, ipopt, t_build, w0, p, lbx, ubx, lbg, ubg, robot, steps)
     phases = [reach]
     position_tol, direction_tol = target.position_tolerance, target.direction_tolerance
     errors = _disk_errors(_positions(nlp, reach.w, p), target_positions)
@@ -841,10 +901,11 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
             snlp, s_ipopt, s_build = nlp, ipopt, 0.0
             sp = p.copy()
         else:
-            snlp = build_sequence_nlp(nlp_spec(robot, model, (layouts,), compliance=True, compliance_form=options.compliance_form))
+            snlp, s_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True, compliance_form=options.compliance_form))
             s_ipopt, s_build = _ipopt(snlp, options, options.compliance_hessian)
-            build += snlp.build_time_s + s_build
+            build += s_nlp + s_build
             sp = _plan_parameters(snlp, robot, environment, steps, target_positions, weights, direction)
+            _copy_friction(nlp, p, snlp, sp)
             snlp.parameters.set(sp, "w_cmi", 1.0 if stiffness == "max" else -1.0)
         snlp.parameters.set(sp, "w_shape", 0.0)
         snlp.parameters.set(sp, "w_direction", 0.0)
@@ -853,7 +914,7 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
         s_lbg, s_ubg = snlp.constraint_bounds(
             distance_tolerance=position_tol, weights=weights, direction_tolerance=direction_tol if direction is not None else None
         )
-        stiff = _run(snlp, s_ipopt, s_build, _transfer(nlp, reach.w, snlp), sp, s_lbx, s_ubx, s_lbg, s_ubg)
+        stiff = _run(snlp, s_ipopt, s_build, _transfer(nlp, reach.w, snlp, sp), sp, s_lbx, s_ubx, s_lbg, s_ubg)
         phases.append(stiff)
         if stiff.success:
             best_nlp, best_run, best_p = snlp, stiff, sp
@@ -1088,6 +1149,7 @@ def place_locks(
 
 # ====================================================================================== 4. calibration
 MEASUREMENT_COLUMNS = ("config_id", "disk", "x_m", "y_m", "z_m")
+CALIBRATION_METHODS = ("gauss_newton", "ipopt")
 
 
 def measurements_from_records(records: Iterable[Mapping]) -> dict[str, np.ndarray]:
@@ -1140,6 +1202,7 @@ def synthetic_measurements(
     in the measurement frame (the model sees ``R^T g``). Raises ``ModelError`` if a configuration does not converge.
     """
     rng = np.random.default_rng(seed)
+    robot = _with_locks(robot, [layout for steps in configurations.values() for layout in _layouts(steps)])
     n = robot.n_disks
     disks = list(range(1, n + 1)) if disks is None else list(disks)
     rotation = rotation_matrix(angles)
@@ -1269,17 +1332,23 @@ def calibrate(
     report_disks: Sequence[int] | None = None,
     groups: Mapping[str, str] | None = None,
     model: ModelOptions = ModelOptions(),
+    method: str = "gauss_newton",
     solver: SolverOptions | None = None,
     options: InverseOptions = InverseOptions(),
 ) -> CalibrationResult:
     """Fit Young's modulus and the measurement rotation to measured disk positions (least squares, exact derivatives).
 
-    One full-space NLP over the training configurations (all but ``holdout``): unknowns every step's equilibrium,
-    ``E / E_ref`` and the angles; tensions, loads and lock layouts known; objective
-    ``sum |R^T m - O|^2 / L^2`` over the measured disks. Start: ``E_ref`` = the robot's and the rotation that best
-    aligns the nominal model's disks with the measurements (Kabsch). The fitted values are then checked by forward
-    runs (:class:`SequenceRunner`) of every configuration; errors at ``report_disks`` (default ``n/2`` and ``n``)
-    are summarised per ``groups`` label (default one group) on the held-out configurations (all, if none is held out).
+    Objective ``sum |R^T m - O(x)|^2 / L^2`` over the measured disks of the training configurations (all but
+    ``holdout``), subject to the equilibrium of every step (tensions, loads and lock layouts known; the locked
+    lengths follow the previous steps' shapes). Unknowns ``theta = (E / E_ref, a, b, c)`` with
+    ``m = Rz(c) Ry(b) Rx(a) O``. ``method="gauss_newton"`` (default): Levenberg-Marquardt on ``theta`` with
+    the exact reduced Jacobian ``e_theta - e_x g_x^{-1} g_theta`` (implicit-function theorem through the whole
+    sequence), states restored by Newton each iteration; ``method="ipopt"``: the same problem in full space
+    (one NLP, exact Hessian). Start: ``E_ref`` = the robot's and the rotation that best aligns the nominal
+    model's disks with the measurements (Kabsch). The fitted values are then checked by forward runs
+    (:class:`SequenceRunner`) of every configuration; errors at ``report_disks`` (default ``n/2`` and ``n``) are
+    summarised per ``groups`` label (default one group ``all``) on the held-out configurations (on the training
+    ones if none is held out).
 
     Parameters
     ----------
@@ -1289,9 +1358,17 @@ def calibrate(
         ``(disk, x, y, z)`` rows [m] in the measurement frame (:func:`measurements_from_records`).
     holdout : sequence of str
         Configurations kept out of the fit (the statistics are about them).
+    environment : Environment
+        Gravity [m/s^2]: in the base frame, or in the measurement frame with ``gravity_in_measurement_frame``
+        (then the model sees ``R^T g``, so a tilted base also tilts gravity).
+    report_disks : sequence of int, optional
+    groups : mapping config_id -> str, optional
+        Column groups of the statistics (the seed's Table I has one per case).
     """
     n = robot.n_disks
     start = time.perf_counter()
+    if method not in CALIBRATION_METHODS:
+        raise ModelError(f"method must be one of {CALIBRATION_METHODS}; got {method!r}")
     missing = [key for key in configurations if key not in measurements]
     if missing:
         raise ModelError(f"configurations without measurements: {missing}")
@@ -1302,6 +1379,8 @@ def calibrate(
         array = np.asarray(array)
         if array.ndim != 2 or array.shape[1] != 4 or np.any(array[:, 0] < 0) or np.any(array[:, 0] > n):
             raise ModelError(f"measurements[{key!r}] must be rows (disk 0..{n}, x, y, z); got shape {array.shape}")
+    _check_model(model, environment, configurations.values())
+    robot = _with_locks(robot, [layout for steps in configurations.values() for layout in _layouts(steps)])
     train = tuple(key for key in configurations if key not in set(holdout))
     test = tuple(key for key in configurations if key in set(holdout))
     if not train:
@@ -1321,48 +1400,14 @@ def calibrate(
     initial_rotation = _kabsch(np.vstack(model_points), np.vstack(measured_points)) if model_points else np.eye(3)
     initial_angles = rotation_angles(initial_rotation) if fit_rotation else np.zeros(3)
 
-    sequences = tuple(_layouts(configurations[key]) for key in train)
-    nlp = build_sequence_nlp(
-        nlp_spec(
-            robot,
-            model,
-            sequences,
-            free_tensions=False,
-            fit_youngs_modulus=fit_youngs_modulus,
-            fit_rotation=fit_rotation,
-            gravity_in_measurement_frame=gravity_in_measurement_frame,
-        )
-    )
-    ipopt, t_build = _ipopt(nlp, options, "exact")
-    build = nlp.build_time_s + t_build
-    p = nlp.base_parameters(robot)
-    nlp.set_layouts(p, sequences)
-    nlp.parameters.set(p, "gravity", gravity)
-    nlp.parameters.set(p, "w_shape", 1.0)
-    if not fit_rotation:
-        nlp.parameters.set(p, "angles", np.zeros(3))
-    w0 = np.zeros(nlp.n_w)
-    for s, key in enumerate(train):
-        steps = list(configurations[key])
-        _set_steps(nlp, p, s, steps, robot, with_tensions=True)
-        array = np.asarray(measurements[key])
-        targets = np.zeros((n + 1, 3))
-        weights = np.zeros(n + 1)
-        targets[array[:, 0].astype(int)] = array[:, 1:]
-        weights[array[:, 0].astype(int)] = 1.0
-        nlp.parameters.set(p, ("targets", s), targets.ravel())
-        nlp.parameters.set(p, ("weights", s), weights)
-        _warm_start(nlp, w0, s, nominal[key], None)
-    if fit_youngs_modulus:
-        nlp.variables.set(w0, "E", 1.0)
-    if fit_rotation:
-        nlp.variables.set(w0, "angles", initial_angles)
-    lbx, ubx = nlp.variable_bounds(options.max_tension)
-    lbg, ubg = nlp.constraint_bounds()
-    fit = _run(nlp, ipopt, t_build, w0, p, lbx, ubx, lbg, ubg)
+    fit_args = (robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame, fit_youngs_modulus, fit_rotation, initial_angles, model, options)
+    if method == "gauss_newton":
+        fit, youngs_scale, angles = _fit_gauss_newton(*fit_args)
+    else:
+        fit, youngs_scale, angles = _fit_ipopt(*fit_args)
+    build = fit.build_time_s
     messages = [] if fit.success else [f"fit did not converge ({fit.status})"]
-    youngs = robot.youngs_modulus * (float(nlp.variables.get(fit.w, "E")[0]) if fit_youngs_modulus else 1.0)
-    angles = nlp.variables.get(fit.w, "angles") if fit_rotation else np.zeros(3)
+    youngs = robot.youngs_modulus * youngs_scale
     rotation = rotation_matrix(angles)
 
     # forward predictions with the fitted values
@@ -1416,3 +1461,184 @@ def calibrate(
         build_time_s=build,
         solve_time_s=time.perf_counter() - start - build,
     )
+
+
+def _calibration_parameters(nlp, robot, s, steps, measured, gravity, p=None):
+    n = robot.n_disks
+    if p is None:
+        p = nlp.base_parameters(robot)
+        nlp.parameters.set(p, "gravity", gravity)
+        nlp.parameters.set(p, "w_shape", 1.0)
+    _set_steps(nlp, p, s, steps, robot, with_tensions=True)
+    array = np.asarray(measured)
+    targets, weights = np.zeros((n + 1, 3)), np.zeros(n + 1)
+    targets[array[:, 0].astype(int)] = array[:, 1:]
+    weights[array[:, 0].astype(int)] = 1.0
+    nlp.parameters.set(p, ("targets", s), targets.ravel())
+    nlp.parameters.set(p, ("weights", s), weights)
+    return p
+
+
+def _fit_ipopt(robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame, fit_e, fit_r, initial_angles, model, options):
+    """Full space: one NLP over every training configuration, exact Hessian (build time grows with the steps)."""
+    gravity = np.asarray(environment.gravity, dtype=float)
+    sequences = tuple(_layouts(configurations[key]) for key in train)
+    spec = nlp_spec(robot, model, sequences, free_tensions=False, fit_youngs_modulus=fit_e, fit_rotation=fit_r, gravity_in_measurement_frame=gravity_in_measurement_frame)
+    nlp, t_nlp = _build(spec)
+    ipopt, t_build = _ipopt(nlp, options, "exact")
+    p = nlp.base_parameters(robot)
+    nlp.set_layouts(p, sequences)
+    nlp.parameters.set(p, "gravity", gravity)
+    nlp.parameters.set(p, "w_shape", 1.0)
+    w0 = np.zeros(nlp.n_w)
+    for s, key in enumerate(train):
+        _calibration_parameters(nlp, robot, s, list(configurations[key]), measurements[key], gravity, p)
+        _warm_start(nlp, w0, s, nominal[key], None)
+    if fit_e:
+        nlp.variables.set(w0, "E", 1.0)
+    if fit_r:
+        nlp.variables.set(w0, "angles", initial_angles)
+    lbx, ubx = nlp.variable_bounds(options.max_tension)
+    lbg, ubg = nlp.constraint_bounds()
+    fit = _run(nlp, ipopt, t_nlp + t_build, w0, p, lbx, ubx, lbg, ubg)
+    youngs_scale = float(nlp.variables.get(fit.w, "E")[0]) if fit_e else 1.0
+    angles = nlp.variables.get(fit.w, "angles") if fit_r else np.zeros(3)
+    return fit, youngs_scale, angles
+
+
+def _fit_gauss_newton(robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame, fit_e, fit_r, initial_angles, model, options, max_iterations=60):
+    """Levenberg-Marquardt on theta = (E / E_ref, angles) with implicit-function sensitivities.
+
+    Per configuration (one Function per sequence signature): the equilibria of its steps ``g(x, theta) = 0`` are
+    restored by Newton on the stacked steps (warm, so the branch is kept), then ``dx/dtheta = -g_x^{-1} g_theta``
+    and the residual Jacobian ``e_theta + e_x dx/dtheta`` (exact, CasADi). The step ``(J^T J + lambda diag) d = -J^T e``
+    is accepted when the cost decreases; the states follow by the tangent ``x + (dx/dtheta) d`` and a restoration.
+    """
+    start = time.perf_counter()
+    gravity = np.asarray(environment.gravity, dtype=float)
+    build = 0.0
+    states = []  # (nlp, F, p, w, theta_index, x_index, eq_rows)
+    for key in train:
+        steps = list(configurations[key])
+        layouts = _layouts(steps)
+        spec = nlp_spec(robot, model, (layouts,), free_tensions=False, fit_youngs_modulus=fit_e, fit_rotation=fit_r, gravity_in_measurement_frame=gravity_in_measurement_frame)
+        t0 = time.perf_counter()
+        nlp = build_sequence_nlp(spec)
+        function = nlp.gauss_newton_function()
+        build += time.perf_counter() - t0
+        p = _calibration_parameters(nlp, robot, 0, steps, measurements[key], gravity)
+        nlp.set_layouts(p, (layouts,))
+        if not fit_r:
+            nlp.parameters.set(p, "angles", np.zeros(3))
+        w = np.zeros(nlp.n_w)
+        _warm_start(nlp, w, 0, nominal[key], None)
+        theta_index = np.concatenate([np.arange(nlp.n_w)[nlp.variables.slices[k]] for k in ("E", "angles") if nlp.variables.has(k)])
+        x_index = np.setdiff1d(np.arange(nlp.n_w), theta_index)
+        eq_rows = np.concatenate([np.arange(nlp.constraints.size)[nlp.constraints.slices[k]] for k in nlp.constraints.keys("equilibrium")])
+        states.append([nlp, function, p, w, theta_index, x_index, eq_rows])
+    theta = np.concatenate(([np.ones(1)] if fit_e else []) + ([np.asarray(initial_angles, dtype=float)] if fit_r else []))
+
+    def with_theta(state, w, th):
+        w = np.array(w)
+        w[state[4]] = th
+        return w
+
+    def restore(state, w) -> tuple[np.ndarray, bool]:
+        _, function, p, _, _, x_index, eq_rows = state
+        for _ in range(40):
+            g, jac_g, _, _ = function(w, p)
+            g = g.full().ravel()[eq_rows]
+            norm = float(np.max(np.abs(g), initial=0.0))
+            if not np.isfinite(norm):
+                return w, False
+            if norm <= 1e-12:
+                return w, True
+            jac = jac_g.full()[np.ix_(eq_rows, x_index)]
+            try:
+                step = -np.linalg.solve(jac, g)
+            except np.linalg.LinAlgError:
+                return w, False
+            alpha = 1.0
+            for _ in range(30):
+                trial = np.array(w)
+                trial[x_index] += alpha * step
+                g_trial = function(trial, p)[0].full().ravel()[eq_rows]
+                if np.all(np.isfinite(g_trial)) and np.max(np.abs(g_trial)) < (1 - 0.5 * alpha) * norm:
+                    break
+                alpha *= 0.5
+            w = trial
+        g = function(w, p)[0].full().ravel()[eq_rows]
+        return w, bool(np.max(np.abs(g), initial=0.0) <= 1e-10)
+
+    def linearise(th):
+        """Residuals, reduced Jacobian and tangents at theta (states restored in place)."""
+        residuals, jacobians, tangents = [], [], []
+        for state in states:
+            _, function, p, w, theta_index, x_index, eq_rows = state
+            w, ok = restore(state, with_theta(state, w, th))
+            if not ok:
+                return None
+            state[3] = w
+            _, jac_g, e, jac_e = function(w, p)
+            jac_g, jac_e = jac_g.full()[eq_rows], jac_e.full()
+            sensitivity = -np.linalg.solve(jac_g[:, x_index], jac_g[:, theta_index])
+            residuals.append(e.full().ravel())
+            jacobians.append(jac_e[:, theta_index] + jac_e[:, x_index] @ sensitivity)
+            tangents.append(sensitivity)
+        return np.concatenate(residuals), np.vstack(jacobians), tangents
+
+    status, iterations = "max_iterations", 0
+    current = linearise(theta)
+    if current is None:
+        status = "restoration_failed"
+    damping = None
+    while current is not None and iterations < max_iterations:
+        residual, jacobian, tangents = current
+        cost = float(residual @ residual)
+        jtj, grad = jacobian.T @ jacobian, jacobian.T @ residual
+        if damping is None:
+            damping = 1e-3 * float(np.max(np.diag(jtj)))
+        if float(np.max(np.abs(grad))) <= 1e-14 * max(1.0, cost):
+            status = "converged"
+            break
+        accepted = False
+        for _ in range(30):
+            step = -np.linalg.solve(jtj + damping * np.diag(np.maximum(np.diag(jtj), 1e-300)), grad)
+            saved = [np.array(state[3]) for state in states]
+            for state, tangent in zip(states, tangents):
+                state[3] = np.array(state[3])
+                state[3][state[5]] += tangent @ step
+            trial = linearise(theta + step)
+            if trial is not None and float(trial[0] @ trial[0]) <= cost:
+                theta, current, accepted = theta + step, trial, True
+                damping = max(damping / 3.0, 1e-300)
+                break
+            for state, w in zip(states, saved):
+                state[3] = w
+            damping *= 4.0
+        iterations += 1
+        if not accepted:
+            status = "no_descent" if current is not None else "restoration_failed"
+            break
+        new_cost = float(current[0] @ current[0])
+        if float(np.max(np.abs(step))) <= 1e-10 or cost - new_cost <= 1e-14 * cost:
+            status = "converged"
+            break
+    if current is None:
+        current = (np.array([np.nan]), None, None)
+    residual = current[0]
+    fit = NlpRun(
+        w=np.array(theta),
+        objective=float(residual @ residual),
+        constraints=np.zeros(0),
+        lam_x=np.zeros(0),
+        status=status,
+        success=status in ("converged", "no_descent") and bool(np.all(np.isfinite(residual))),
+        iterations=iterations,
+        solve_time_s=time.perf_counter() - start - build,
+        build_time_s=build,
+        max_equality_violation=0.0,
+    )
+    youngs_scale = float(theta[0]) if fit_e else 1.0
+    angles = theta[1 if fit_e else 0 :] if fit_r else np.zeros(3)
+    return fit, youngs_scale, np.asarray(angles, dtype=float)

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 
 import casadi as ca
@@ -227,6 +227,11 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
     return _TIP_CACHE[id(core)][1]
 
 
+def curvature_count(core: StaticsCore) -> int:
+    """Number of curvature unknowns of a core (the rest of ``x`` are internal moments)."""
+    return core.n_x - core.n_moment_components * core.n_portions
+
+
 def _det3(m) -> ca.MX:
     return (
         m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
@@ -236,6 +241,9 @@ def _det3(m) -> ca.MX:
 
 
 # ------------------------------------------------------------------------------------------ the NLP
+_GN_CACHE: dict = {}
+
+
 @dataclass(frozen=True)
 class SequenceNlpSpec:
     """What one NLP build covers (hashable: it keys the build cache).
@@ -272,6 +280,10 @@ class SequenceNlpSpec:
     def __post_init__(self) -> None:
         if not self.signatures or any(len(sig[1]) == 0 for sig in self.signatures):
             raise ModelError("every sequence needs at least one step")
+        if self.compliance and not self.model.wrench_terms:
+            raise ModelError("the CMI needs the tip-wrench terms: ModelOptions(wrench_terms=True)")
+        if self.free_tensions and self.model.planar:
+            raise ModelError("the planar reduction needs tensions symmetric about the x-z plane, which free tensions do not keep")
         if self.compliance_form not in COMPLIANCE_FORMS:
             raise ModelError(f"compliance_form must be one of {COMPLIANCE_FORMS}; got {self.compliance_form!r}")
 
@@ -294,7 +306,8 @@ class SequenceNlp:
         Variables ``("x", s, e)`` (scaled), ``("tau", s, e)`` (over ``tension_scale``), ``"E"`` (over
         ``E_ref``), ``"angles"`` [rad], ``"S"``; parameters ``("tensions", s, e)`` [N] (fixed tensions),
         ``("wrenches", s, e)`` (n, 6 row-major), ``("friction_direction", s, e)``, ``("portion_masks", s, e)``,
-        ``("clamped", s, e)``, ``"gravity"``, ``"disk_masses"``, ``"youngs_modulus"`` (``E_ref`` [Pa]),
+        ``("clamped", s, e)``, ``"gravity"``, ``"disk_masses"``, ``"friction_coefficient"``,
+        ``"youngs_modulus"`` (``E_ref`` [Pa]),
         ``"angles"`` (fixed rotation), ``("targets", s)`` (3 (n+1), disk-major [m]), ``("weights", s)`` (n+1),
         ``"direction_target"``, ``"w_shape"``, ``"w_direction"``, ``"w_effort"``, ``"w_cmi"``;
         constraints ``("equilibrium", s, e)``, ``("distance", s)`` (n+1), ``"direction"`` (1), ``"sensitivity"``.
@@ -308,6 +321,10 @@ class SequenceNlp:
         ``(w, p) -> (3, (n+1) S)`` disk positions [m] of every sequence's final step, base frame.
     cmi : ca.Function or None
         ``(w, p) -> CMI`` of sequence 0's final step.
+    shape_residuals : ca.MX
+        ``vec(sqrt(W_s) (R^T m_s - O_s)) / L`` of every sequence (least-squares residuals).
+    sensitivity_start : ca.Function or None
+        ``(w, p) -> S`` (lifted form): the sensitivity unknowns consistent with ``w``'s equilibria (a start).
     """
 
     spec: SequenceNlpSpec
@@ -321,20 +338,42 @@ class SequenceNlp:
     positions: ca.Function
     cmi: ca.Function | None
     build_time_s: float
+    shape_residuals: ca.MX = None
+    sensitivity_start: ca.Function | None = None
 
     @property
     def n_w(self) -> int:
         """Number of decision variables."""
         return self.variables.size
 
+    def gauss_newton_function(self) -> ca.Function:
+        """``(w, p) -> (g, dg/dw, e, de/dw)``: constraints, least-squares residuals and their exact Jacobians.
+
+        ``e = vec(sqrt(W_s) (R^T m_s - O_s)) / L`` over every sequence (so ``sum e^2`` is the ``w_shape`` term).
+        Expanded to SX once per NLP (cached); for Gauss-Newton with implicit-function sensitivities.
+        """
+        key = id(self)
+        if key not in _GN_CACHE:
+            outer = ca.Function("gn_outer", [self.nlp["x"], self.nlp["p"]], [self.nlp["g"], self.shape_residuals]).expand()
+            w = ca.SX.sym("w", self.n_w)
+            p = ca.SX.sym("p", self.parameters.size)
+            g, e = outer(w, p)
+            function = ca.Function(
+                "gauss_newton", [w, p], [g, ca.jacobian(g, w), e, ca.jacobian(e, w)], ["w", "p"], ["g", "J_g", "e", "J_e"]
+            )
+            _GN_CACHE[key] = (self, function)
+        return _GN_CACHE[key][1]
+
     def x_scale(self, s: int, e: int) -> np.ndarray:
         """Scale of the unknowns of step ``(s, e)``."""
         return self.cores[(s, e)].x_scale
 
     def base_parameters(self, robot: Robot, youngs_modulus: float | None = None) -> np.ndarray:
-        """A parameter vector with the robot's disk masses, ``E_ref`` and all-pull friction directions."""
+        """A parameter vector with the robot's disk masses, friction coefficient, ``E_ref`` and all-pull friction
+        directions (``robot`` is the full description, not the geometry key the NLP was built for)."""
         p = np.zeros(self.parameters.size)
         self.parameters.set(p, "disk_masses", robot.disk_masses)
+        self.parameters.set(p, "friction_coefficient", robot.friction_coefficient)
         self.parameters.set(p, "youngs_modulus", robot.youngs_modulus if youngs_modulus is None else youngs_modulus)
         for key in self.parameters.keys("friction_direction"):
             self.parameters.set(p, key, np.ones(len(robot.tendons)))
@@ -364,7 +403,7 @@ class SequenceNlp:
             if isinstance(key, tuple) and key[0] == "tau":
                 lbx[sl], ubx[sl] = 0.0, max_tension / self.tension_scale
             elif isinstance(key, tuple) and key[0] == "x":
-                n_q = 3 * self.spec.robot.n_disks
+                n_q = curvature_count(self.cores[key[1:]])
                 lbx[sl.start : sl.start + n_q] = -CURVATURE_BOUND
                 ubx[sl.start : sl.start + n_q] = CURVATURE_BOUND
             elif key == "E":
@@ -423,6 +462,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
 
     gravity_par = par.add("gravity", 3)
     disk_masses = par.add("disk_masses", n)
+    friction_coefficient = par.add("friction_coefficient", 1)
     youngs_ref = par.add("youngs_modulus", 1)
     angles = w.add("angles", 3) if spec.fit_rotation else par.add("angles", 3)
     youngs = youngs_ref * w.add("E", 1) if spec.fit_youngs_modulus else youngs_ref
@@ -434,7 +474,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     w_cmi = par.add("w_cmi", 1)
     direction_target = par.add("direction_target", 3)
 
-    cores, steps_present, finals = {}, {}, []
+    cores, steps_present, finals, residual_blocks = {}, {}, [], []
     objective_shape, objective_effort = 0, 0
     for s, (needs_rest, signature) in enumerate(spec.signatures):
         indices = ([0] if needs_rest else []) + list(range(1, len(signature) + 1))
@@ -469,18 +509,18 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
                 "friction_direction": friction,
                 "gravity": gravity,
                 "disk_masses": disk_masses,
+                "friction_coefficient": friction_coefficient,
                 "youngs_modulus": youngs,
                 "clamped": clamped,
             }
             locked = []
             if n_portions:
                 previous_core, previous_x = previous
-                rod_sub = previous_core.functions["rod_lengths"](previous_x[: 3 * n])
+                rod_sub = previous_core.functions["rod_lengths"](previous_x[: curvature_count(previous_core)])
                 locked = apply_locked_length_rules(rules, old_locked, rod_sub, masks, old_masks)
                 overrides["locked_lengths"] = ca.vertcat(*locked)
                 overrides["portion_masks"] = masks_flat
-            base = core.layout.pack(friction_coefficient=robot.friction_coefficient)
-            p_step = _assemble(core, base, overrides)
+            p_step = _assemble(core, core.layout.pack(), overrides)
             con.add(("equilibrium", s, e), core.n_x, core.functions["residual"](x, p_step))
             old_locked, old_masks, previous = locked, masks, (core, x)
         finals.append((previous[0], previous[1], p_step))
@@ -490,6 +530,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
         weights = par.add(("weights", s), n + 1)
         error = ca.mtimes(rotation.T, targets) - positions
         squared = ca.sum1(error * error).T / length**2
+        residual_blocks.append(ca.vec(error * ca.repmat(ca.sqrt(weights).T, 3, 1)) / length)
         con.add(("distance", s), n + 1, squared)
         objective_shape = objective_shape + ca.dot(weights, squared)
 
@@ -498,15 +539,18 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     objective_direction = ca.sumsqr(tip_axis - direction_target)
     con.add("direction", 1, objective_direction)
 
-    cmi_function, objective_cmi = None, 0
+    cmi_function, objective_cmi, sensitivity_start = None, 0, None
     if spec.compliance:
         c_t, j_x, j_f, j_tip = tip_compliance_function(core0, n)(x0, p0)
         if spec.compliance_form == "lifted":
             s_scaled = w.add("S", core0.n_x * 3)
             unit = length / tension_scale  # dx/df in (x_scale * m/N-scale) units
-            sensitivity = ca.reshape(s_scaled, core0.n_x, 3) * ca.repmat(ca.DM(core0.x_scale), 1, 3) * unit
+            column_scale = ca.repmat(ca.DM(core0.x_scale), 1, 3) * unit
+            sensitivity = ca.reshape(s_scaled, core0.n_x, 3) * column_scale
             con.add("sensitivity", core0.n_x * 3, ca.vec(ca.mtimes(j_x, sensitivity) + j_f))
             c_t = ca.mtimes(j_tip, sensitivity)
+            consistent = ca.vec(-ca.solve(j_x, j_f) / column_scale)  # S where the sensitivity equations hold
+            sensitivity_start = (w, par, consistent)
         det = _det3(c_t)
         objective_cmi = 0.5 * ca.log(det * det + 1e-300)
         cmi_function = ca.Function("cmi", [w.vector(), par.vector()], [ca.sqrt(det * det)], ["w", "p"], ["cmi"])
@@ -515,6 +559,9 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     w_vec, p_vec, g_vec = w.vector(), par.vector(), con.vector()
     final_positions = ca.horzcat(*[c.functions["disk_frames"](xf)[0:3, list(range(3, 4 * (n + 1), 4))] for c, xf, _ in finals])
     positions_function = ca.Function("final_disk_positions", [w_vec, p_vec], [final_positions], ["w", "p"], ["positions"])
+    start_function = None
+    if sensitivity_start is not None:
+        start_function = ca.Function("sensitivity_start", [w_vec, p_vec], [sensitivity_start[2]], ["w", "p"], ["S"])
     return SequenceNlp(
         spec=spec,
         nlp={"x": w_vec, "p": p_vec, "f": f, "g": g_vec},
@@ -527,4 +574,6 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
         positions=positions_function,
         cmi=cmi_function,
         build_time_s=time.perf_counter() - start,
+        shape_residuals=ca.vertcat(*residual_blocks),
+        sensitivity_start=start_function,
     )

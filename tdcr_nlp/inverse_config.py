@@ -1,0 +1,405 @@
+"""Inverse-problem configuration files (YAML) and running them to result files (layer 5).
+
+An inverse file names its ``kind``, a ``scenario`` file (relative to the inverse file) that supplies the robot,
+model settings, solver and gravity (its sequence is not used), and the kind's own keys. Tensions of a step are
+``tensions_N`` [N] or ``tensions_tau`` (multiples of the robot's 90-degree tension, seed VI-C).
+
+``kind: same_shape``   (``tdcr-nlp same-shape``)
+    ``sequence`` (the lock layouts sought, their tensions the warm start), ``target_sequence`` (the shape to
+    reproduce, forward-solved) or ``target_csv`` (columns ``disk, x_m, y_m, z_m``), optional ``cmi_objective``
+    (``min``/``max``) with ``shape_tolerance_m``, ``disk_weights``, ``max_tension_N``, ``gravity_m_s2``.
+``kind: plan``         (``tdcr-nlp plan``)
+    ``target`` (``tip_position_m``, ``tip_direction``, ``position_tolerance_m``, ``direction_tolerance_deg``),
+    ``lock_disks``, ``max_steps``, ``orders``, ``stiffness`` (``max``/``min``/``none``), ``effort_weight``.
+``kind: place_locks``  (``tdcr-nlp place-locks``)
+    ``shapes``, ``configurations``, ``n_locks``, ``objective`` (``min``/``max``), ``tension_N``, ``max_exhaustive``.
+``kind: calibrate``    (``tdcr-nlp calibrate``)
+    ``configurations`` (id -> ``{group, sequence}``), ``measurements_csv`` (columns ``config_id, disk, x_m, y_m,
+    z_m``) or ``synthetic`` (``youngs_modulus_Pa``, ``angles_deg``, ``noise_m``, ``seed``), ``holdout``,
+    ``gravity_frame`` (``base``/``measurement``), ``method``, ``report_disks``, ``fit_youngs_modulus``,
+    ``fit_rotation``.
+
+Problems are reported like scenario problems (every one, with key path, expectation and what was found).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from tdcr_nlp.analysis.inverse import (
+    InverseOptions,
+    PlanTarget,
+    calibrate,
+    find_same_shape,
+    measurement_records,
+    measurements_from_records,
+    place_locks,
+    plan_actuation,
+    synthetic_measurements,
+    target_from_sequence,
+)
+from tdcr_nlp.errors import ModelError, ScenarioError
+from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
+from tdcr_nlp.results_io import write_csv, write_json
+from tdcr_nlp.scenario import (
+    Direction,
+    LoadFile,
+    Scenario,
+    Vector3,
+    _one_of,
+    _rule,
+    load_scenario,
+    read_yaml_file,
+    validate_file_schema,
+)
+
+INVERSE_KINDS = ("same_shape", "plan", "place_locks", "calibrate")
+COMMAND_KIND = {"same-shape": "same_shape", "plan": "plan", "place-locks": "place_locks", "calibrate": "calibrate"}
+
+
+NonNegative = _rule(float, "a number >= 0", lambda v: v >= 0)
+Positive = _rule(float, "a number > 0", lambda v: v > 0)
+Count = _rule(int, "an integer >= 1", lambda v: v >= 1)
+
+
+def _choice(*names):
+    return _rule(str, _one_of(names), lambda v: v in names)
+
+
+class _Schema(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True, protected_namespaces=())
+
+
+class InverseStepFile(_Schema):
+    """A step: locks, tensions in N or in multiples of the 90-degree tension, optional loads/directions."""
+
+    locked: list[int]
+    tensions_N: list[NonNegative] | None = None
+    tensions_tau: list[NonNegative] | None = None
+    friction_direction: list[Direction] | None = None
+    loads: list[LoadFile] = []
+    label: str | None = None
+
+
+class _InverseFile(_Schema):
+    kind: str
+    name: str | None = None
+    scenario: str = Field(description="a scenario file path (relative to this file)")
+    gravity_m_s2: Vector3 | None = None
+    max_tension_N: Positive = 10.0
+    verbose: bool = False
+
+
+class SameShapeFile(_InverseFile):
+    kind: _choice("same_shape")
+    sequence: _rule(list[InverseStepFile], "at least one step", lambda v: len(v) > 0)
+    target_sequence: list[InverseStepFile] | None = None
+    target_csv: str | None = None
+    cmi_objective: _choice("min", "max") | None = None
+    shape_tolerance_m: Positive | None = None
+    disk_weights: list[NonNegative] | None = None
+
+
+class TargetFile(_Schema):
+    tip_position_m: Vector3 | None = None
+    tip_direction: Vector3 | None = None
+    position_tolerance_m: Positive = 1e-4
+    direction_tolerance_deg: Positive = 1.0
+
+
+class PlanFile(_InverseFile):
+    kind: _choice("plan")
+    target: TargetFile
+    lock_disks: list[int] | None = None
+    max_steps: _rule(int, "an integer in 1..4 (the candidate orders grow factorially)", lambda v: 1 <= v <= 4) = 2
+    orders: list[list[int]] | None = None
+    stiffness: _choice("max", "min", "none") = "max"
+    effort_weight: NonNegative = 0.01
+
+
+class PlaceLocksFile(_InverseFile):
+    kind: _choice("place_locks")
+    shapes: list[_choice("C", "S")] = ["C", "S"]
+    configurations: list[_rule(int, "1 or 2", lambda v: v in (1, 2))] = [1, 2]
+    n_locks: Count = 1
+    objective: _choice("min", "max") = "min"
+    tension_N: Positive | None = None
+    max_exhaustive: Count = 500
+
+
+class ConfigurationFile(_Schema):
+    group: str | None = None
+    sequence: _rule(list[InverseStepFile], "at least one step", lambda v: len(v) > 0)
+
+
+class SyntheticFile(_Schema):
+    youngs_modulus_Pa: Positive
+    angles_deg: Vector3 = [0.0, 0.0, 0.0]
+    noise_m: NonNegative = 0.0
+    seed: int = 0
+
+
+class CalibrateFile(_InverseFile):
+    kind: _choice("calibrate")
+    configurations: dict[str, ConfigurationFile]
+    measurements_csv: str | None = None
+    synthetic: SyntheticFile | None = None
+    holdout: list[str] = []
+    gravity_frame: _choice("base", "measurement") = "base"
+    method: _choice("gauss_newton", "ipopt") = "gauss_newton"
+    report_disks: list[int] | None = None
+    fit_youngs_modulus: bool = True
+    fit_rotation: bool = True
+
+
+SCHEMAS = {"same_shape": SameShapeFile, "plan": PlanFile, "place_locks": PlaceLocksFile, "calibrate": CalibrateFile}
+
+
+@dataclass(frozen=True)
+class InverseConfig:
+    """A validated inverse file: its settings, the scenario it takes the robot from, and where it lives."""
+
+    name: str
+    kind: str
+    config: BaseModel
+    scenario: Scenario
+    source: str
+
+    @property
+    def folder(self) -> Path:
+        """The inverse file's folder (relative paths start there)."""
+        return Path(self.source).parent
+
+    @property
+    def environment(self) -> Environment:
+        """Gravity: the file's override or the scenario's."""
+        g = self.config.gravity_m_s2
+        return self.scenario.environment if g is None else Environment(tuple(g))
+
+    @property
+    def options(self) -> InverseOptions:
+        """Library options from the file."""
+        return InverseOptions(max_tension=self.config.max_tension_N, verbose=self.config.verbose)
+
+
+def _steps(files: list[InverseStepFile], tau: float) -> list[Step]:
+    steps = []
+    for s in files:
+        tensions = s.tensions_N if s.tensions_N is not None else [tau * t for t in s.tensions_tau]
+        steps.append(
+            Step(
+                locked=tuple(s.locked),
+                tensions=tuple(float(t) for t in tensions),
+                loads=tuple(PointWrench(w.disk, tuple(w.force_N), tuple(w.moment_Nm)) for w in s.loads),
+                friction_direction=None if s.friction_direction is None else tuple(PULL if d == "pull" else RELEASE for d in s.friction_direction),
+                label=s.label or "",
+            )
+        )
+    return steps
+
+
+def _step_problems(files: list[InverseStepFile] | None, where: str, robot) -> list[str]:
+    problems = []
+    for i, s in enumerate(files or []):
+        given = [k for k in ("tensions_N", "tensions_tau") if getattr(s, k) is not None]
+        if len(given) != 1:
+            problems.append(f"{where}[{i}]: expected exactly one of tensions_N, tensions_tau; found {given or 'neither'}")
+        values = s.tensions_N if s.tensions_N is not None else s.tensions_tau
+        if values is not None and len(values) != len(robot.tendons):
+            problems.append(f"{where}[{i}]: expected {len(robot.tendons)} tensions (one per tendon); found {len(values)}")
+        for d in s.locked:
+            if not 0 <= d <= robot.n_disks:
+                problems.append(f"{where}[{i}].locked: expected disks in 0..{robot.n_disks}; found {d}")
+    return problems
+
+
+def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> InverseConfig:
+    """Read and validate an inverse file and its scenario.
+
+    Raises
+    ------
+    ScenarioError
+        Every problem of the file (and of its scenario), one line each.
+    """
+    path = Path(path)
+    data = read_yaml_file(path)
+    if not isinstance(data, dict):
+        raise ScenarioError(str(path), ["(root): expected a mapping of inverse-problem keys; found " + repr(data)])
+    kind = data.get("kind")
+    if kind not in SCHEMAS:
+        raise ScenarioError(str(path), [f"kind: expected one of {', '.join(INVERSE_KINDS)}; found {kind!r}"])
+    if expected_kind is not None and kind != expected_kind:
+        raise ScenarioError(str(path), [f"kind: expected {expected_kind!r} for this command; found {kind!r}"])
+    config, problems, _ = validate_file_schema(SCHEMAS[kind], data)
+    scenario = None
+    if config is not None:
+        scenario_path = (path.parent / config.scenario).resolve()
+        try:
+            scenario = load_scenario(scenario_path)
+        except ScenarioError as error:
+            problems += [f"scenario: expected a valid scenario file; found {len(error.problems)} problem(s) in {scenario_path}:"]
+            problems += ["  " + p for p in error.problems]
+    if config is not None and scenario is not None:
+        robot = scenario.robot
+        if kind == "same_shape":
+            problems += _step_problems(config.sequence, "sequence", robot)
+            problems += _step_problems(config.target_sequence, "target_sequence", robot)
+            if (config.target_sequence is None) == (config.target_csv is None):
+                problems.append("target_sequence: expected exactly one of target_sequence, target_csv")
+            if config.cmi_objective is not None and config.shape_tolerance_m is None:
+                problems.append("shape_tolerance_m: expected a tolerance > 0 m with cmi_objective; found none")
+            if config.disk_weights is not None and len(config.disk_weights) != robot.n_disks + 1:
+                problems.append(f"disk_weights: expected {robot.n_disks + 1} weights (disks 0..n); found {len(config.disk_weights)}")
+        elif kind == "plan":
+            if config.target.tip_position_m is None and config.target.tip_direction is None:
+                problems.append("target: expected tip_position_m and/or tip_direction; found neither")
+            for d in config.lock_disks or []:
+                if not 0 <= d <= robot.n_disks:
+                    problems.append(f"lock_disks: expected disks in 0..{robot.n_disks}; found {d}")
+        elif kind == "place_locks":
+            if not config.n_locks <= robot.n_disks - 1:
+                problems.append(f"n_locks: expected 1..{robot.n_disks - 1}; found {config.n_locks}")
+            if len(robot.tendons) != 3:
+                problems.append(f"scenario: expected a robot with 3 tendons (the seed's study tensions); found {len(robot.tendons)}")
+        elif kind == "calibrate":
+            for key, entry in config.configurations.items():
+                problems += _step_problems(entry.sequence, f"configurations.{key}.sequence", robot)
+            if (config.measurements_csv is None) == (config.synthetic is None):
+                problems.append("measurements_csv: expected exactly one of measurements_csv, synthetic")
+            for key in config.holdout:
+                if key not in config.configurations:
+                    problems.append(f"holdout: expected configuration ids; found {key!r}")
+            if config.holdout and set(config.holdout) >= set(config.configurations):
+                problems.append("holdout: expected at least one configuration left to fit; found all held out")
+    if problems:
+        raise ScenarioError(str(path), problems)
+    return InverseConfig(name=config.name or path.stem, kind=kind, config=config, scenario=scenario, source=str(path))
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bool = True) -> dict[str, Any]:
+    """Run an inverse file; write ``result.json`` (and CSV/PNG files) into ``out``; return the summary.
+
+    The summary has ``success`` (the CLI's exit code 0/1) and a one-line ``summary``.
+
+    Raises
+    ------
+    ScenarioError
+        For input the library rejects (``ModelError``), e.g. a target file with the wrong shape.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg, scenario = config.config, config.scenario
+    robot, model, solver = scenario.robot, scenario.model, scenario.solver
+    tau = robot.ninety_degree_tension()
+    progress = (lambda i, n, m: print(f"[{i:3d}/{n}] {m}", file=sys.stderr, flush=True)) if show_progress else None
+    start = time.perf_counter()
+    document: dict[str, Any] = {"name": config.name, "kind": config.kind, "source": config.source, "scenario": scenario.source}
+    try:
+        if config.kind == "same_shape":
+            if cfg.target_sequence is not None:
+                target = target_from_sequence(robot, _steps(cfg.target_sequence, tau), config.environment, model, solver)
+            else:
+                rows = _read_csv((config.folder / cfg.target_csv).resolve())
+                target = np.zeros((robot.n_disks + 1, 3))
+                for row in rows:
+                    target[int(row["disk"])] = [float(row["x_m"]), float(row["y_m"]), float(row["z_m"])]
+            result = find_same_shape(
+                robot, target, _steps(cfg.sequence, tau), config.environment, cfg.cmi_objective, cfg.shape_tolerance_m,
+                None if cfg.disk_weights is None else np.array(cfg.disk_weights), model, solver, config.options,
+            )
+            document["result"] = result.to_dict()
+            summary = (f"same shape: {'ok' if result.success else 'FAILED'}; worst disk {result.verified_max_disk_error_m * 1e3:.3g} mm "
+                       f"(start {result.initial_max_disk_error_m * 1e3:.3g} mm), CMI {result.cmi:.4g} m/N; {result.message}")
+            success = result.success
+        elif config.kind == "plan":
+            t = cfg.target
+            target = PlanTarget(
+                tip_position=None if t.tip_position_m is None else tuple(t.tip_position_m),
+                tip_direction=None if t.tip_direction is None else tuple(t.tip_direction),
+                position_tolerance=t.position_tolerance_m,
+                direction_tolerance=math.radians(t.direction_tolerance_deg),
+            )
+            result = plan_actuation(
+                robot, target, None if cfg.lock_disks is None else tuple(cfg.lock_disks), cfg.max_steps, cfg.stiffness,
+                cfg.effort_weight, None if cfg.orders is None else [tuple(o) for o in cfg.orders], config.environment,
+                model, solver, config.options, progress,
+            )
+            document["result"] = result.to_dict()
+            write_csv(out / "alternatives.csv", [
+                {"rank": a.rank, "order": " ".join(map(str, a.order)), "feasible": a.feasible, "tip_error_m": a.tip_error_m,
+                 "cmi_m_N": a.cmi, "effort": a.effort, "score": a.score,
+                 "tensions_N": "; ".join(" ".join(f"{v:.6g}" for v in row) for row in a.tensions), "message": a.message}
+                for a in result.alternatives])
+            best = result.best
+            summary = (f"plan: {'ok' if result.success else 'FAILED'}; " + (
+                f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N" if best else result.message))
+            success = result.success
+        elif config.kind == "place_locks":
+            result = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), cfg.n_locks, cfg.objective, cfg.tension_N,
+                                 cfg.max_exhaustive, model, solver, progress)
+            document["result"] = result.to_dict()
+            write_csv(out / "rows.csv", result.rows())
+            from tdcr_nlp.plotting import plot_lock_placement
+
+            plot_lock_placement(result, out / "cmi_landscape.png")
+            summary = "place locks: " + "; ".join(f"{s}-shape configuration {c}: disks {list(b.disks)} CMI {b.cmi:.4g}" for (s, c), b in result.optima.items())
+            success = result.success
+        else:
+            steps = {key: _steps(entry.sequence, tau) for key, entry in cfg.configurations.items()}
+            groups = {key: entry.group or "all" for key, entry in cfg.configurations.items()}
+            measurement_frame = cfg.gravity_frame == "measurement"
+            if cfg.synthetic is not None:
+                syn = cfg.synthetic
+                measurements = synthetic_measurements(
+                    robot, steps, syn.youngs_modulus_Pa, np.radians(syn.angles_deg), syn.noise_m,
+                    environment=config.environment, gravity_in_measurement_frame=measurement_frame, seed=syn.seed,
+                    model=model, solver=solver,
+                )
+                write_csv(out / "measurements.csv", measurement_records(measurements))
+                document["synthetic"] = syn.model_dump()
+            else:
+                measurements = measurements_from_records(_read_csv((config.folder / cfg.measurements_csv).resolve()))
+            result = calibrate(
+                robot, steps, measurements, tuple(cfg.holdout), config.environment, measurement_frame, cfg.fit_youngs_modulus,
+                cfg.fit_rotation, cfg.report_disks, groups, model, cfg.method, solver, config.options,
+            )
+            document["result"] = result.to_dict()
+            (out / "error_table.md").write_text(result.table_markdown() + "\n")
+            summary = (f"calibrate: {'ok' if result.success else 'FAILED'}; E = {result.youngs_modulus / 1e9:.4f} GPa, angles "
+                       f"({', '.join(f'{a:.4f}' for a in np.degrees(result.angles))}) deg, held-out RMS {result.test_rms_m * 1e3:.3g} mm")
+            success = result.success
+    except ModelError as error:
+        raise ScenarioError(config.source, [f"(input): {error}"]) from None
+    document["elapsed_s"] = time.perf_counter() - start
+    document["success"] = bool(success)
+    write_json(out / "result.json", document)
+    return {"success": bool(success), "summary": summary, "elapsed_s": document["elapsed_s"]}
+
+
+def inverse_command(args) -> int:
+    """``tdcr-nlp same-shape|plan|place-locks|calibrate CONFIG --out DIR``: exit 0 ok, 1 not solved, 2 bad input."""
+    try:
+        config = load_inverse(args.config, COMMAND_KIND[args.command])
+        summary = run_inverse(config, args.out, show_progress=not args.quiet)
+    except ScenarioError as error:
+        print(str(error), file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(f"{config.name}: {summary['summary']} ({summary['elapsed_s']:.1f} s)")
+        print(f"wrote {Path(args.out) / 'result.json'}")
+    return 0 if summary["success"] else 1
