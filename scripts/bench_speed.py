@@ -10,7 +10,8 @@ Definitions
 * warm chord: ChordNewtonSolver from the same start, keeping its Jacobian from the previous call (as in a
   sequence or a control loop);
 * scene: the seed robot (MODEL.md section 8) bent by one tendon at the 90-degree tension, gravity -z, and the
-  locked case-1 step 2 for n = 16.
+  locked case-1 step 2 for n = 16. For n > 16 the disk mass is 0.2 g x 16 / n (the same total weight): 128 disks
+  of 0.2 g weigh 0.25 N, more than this backbone's self-weight buckling load (about 7.84 E I / L^3 = 0.15 N).
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions, build_core, build_statics_problem, geometry_key, set_build_cache
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
-from tdcr_nlp.solve.backends import ChordNewtonSolver, NewtonSolver, SolverOptions
+from tdcr_nlp.analysis.sequence import continue_along
+from tdcr_nlp.solve.backends import ChordNewtonSolver, NewtonSolver, SolverChain, SolverOptions
 from tdcr_nlp.solve.batch import BatchSolver
 from tdcr_nlp.solve.compiled import compiled_functions, compiler_status
 
@@ -62,15 +64,19 @@ def solve_times(problem, p, repeats: int, compiled: bool) -> dict:
     newton, chord = NewtonSolver(compiled=compiled), ChordNewtonSolver(compiled=compiled)
     x0 = np.zeros(problem.n_x)
     x_sol, attempt = newton.attempt(problem, x0, p)
-    assert attempt.success, attempt
+    cold_ok = attempt.success
+    if not cold_ok:  # the direct cold solve fails: reach the solution by continuous loading instead
+        report = continue_along(problem, SolverChain(), x0, problem.layout.with_block(p, "tensions", np.zeros(len(problem.robot.tendons))), p)
+        assert report.success, report.message
+        x_sol = report.x
     near = problem.layout.with_block(p, "tensions", 0.99 * problem.layout.get(p, "tensions"))
     x_near, _ = newton.attempt(problem, x_sol, near)
-    cold = median_time(lambda: newton.attempt(problem, x0, p), repeats)
+    cold = median_time(lambda: newton.attempt(problem, x0, p), repeats) if cold_ok else float("nan")
     warm = median_time(lambda: newton.attempt(problem, x_near, p), repeats)
     warm_chord = median_time(lambda: chord.attempt(problem, x_near, p), repeats)
     _, chord_attempt = chord.attempt(problem, x_near, p)
     _, warm_attempt = newton.attempt(problem, x_near, p)
-    return {"cold": cold, "cold_iter": attempt.iterations, "warm": warm, "warm_iter": warm_attempt.iterations,
+    return {"cold": cold, "cold_iter": attempt.iterations if cold_ok else "FAILED", "warm": warm, "warm_iter": warm_attempt.iterations,
             "chord": warm_chord, "chord_iter": chord_attempt.iterations, "chord_ok": chord_attempt.success,
             "x": x_sol}
 
@@ -89,7 +95,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     scaling = []
     for n in args.sizes:
-        robot = seed_robot(n_disks=n, lock_disks=())
+        robot = seed_robot(n_disks=n, lock_disks=(), disk_mass=0.2e-3 * 16 / n)  # same total disk mass
         start = time.perf_counter()
         problem = build_statics_problem(robot, ModelOptions(), ())
         build = time.perf_counter() - start
@@ -106,12 +112,13 @@ def main() -> None:
                   f"{t['cold'] * 1e3:.3f} ({t['cold_iter']}) | {t['warm'] * 1e3:.3f} ({t['warm_iter']}) | "
                   f"{t['chord'] * 1e3:.3f} ({t['chord_iter']}{'' if t['chord_ok'] else ', FAILED'}) |", flush=True)
             if not compiled:
-                scaling.append((n, t["cold"], t["chord"]))
+                scaling.append((n, t["cold"], t["chord"], t["warm"]))
     if len(scaling) >= 2:
         ns = np.log([s[0] for s in scaling])
-        cold_exp = np.polyfit(ns, np.log([s[1] for s in scaling]), 1)[0]
-        warm_exp = np.polyfit(ns, np.log([s[2] for s in scaling]), 1)[0]
-        print(f"\nfitted exponent t ~ n^k (VM): cold Newton k = {cold_exp:.2f}, warm chord k = {warm_exp:.2f}")
+        warm_exp = np.polyfit(ns, np.log([s[3] for s in scaling]), 1)[0]
+        chord_exp = np.polyfit(ns, np.log([s[2] for s in scaling]), 1)[0]
+        print(f"\nfitted exponent t ~ n^k (VM, n = {[s[0] for s in scaling]}): warm Newton k = {warm_exp:.2f}, "
+              f"warm chord k = {chord_exp:.2f}")
 
     # ---- build time: first and cached (disk), seed robot, case-1 cores
     with tempfile.TemporaryDirectory() as cache:

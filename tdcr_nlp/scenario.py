@@ -581,6 +581,16 @@ def validate_file_schema(root: type[BaseModel], data: object) -> tuple[BaseModel
         return None, [_schema_problem(e, root) for e in errors], [tuple(e["loc"]) for e in errors]
 
 
+def _read_text(path: Path) -> str:
+    """A file's UTF-8 text, or a ScenarioError saying why it cannot be read."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(path), [f"(file): expected UTF-8 text; found {exc.reason}"]) from None
+    except OSError as exc:
+        raise ScenarioError(str(path), [f"(file): expected a readable file; found {exc.strerror or exc}"]) from None
+
+
 def read_yaml_file(path: str | os.PathLike) -> Any:
     """Read a YAML file with this module's loader (YAML 1.2 numbers, duplicate keys reported).
 
@@ -590,12 +600,7 @@ def read_yaml_file(path: str | os.PathLike) -> Any:
         When the file cannot be read, is not valid YAML or repeats a key.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(str(path), [f"(file): expected UTF-8 text; found {exc.reason}"]) from None
-    except OSError as exc:
-        raise ScenarioError(str(path), [f"(file): expected a readable file; found {exc.strerror or exc}"]) from None
+    text = _read_text(path)
     data, duplicates = _read_yaml(text, str(path))
     if duplicates:
         raise ScenarioError(str(path), duplicates)
@@ -611,10 +616,5 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         When the file cannot be read, or on any problem :func:`scenario_from_yaml_text` reports.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(str(path), [f"(file): expected UTF-8 text; found {exc.reason}"]) from None
-    except OSError as exc:
-        raise ScenarioError(str(path), [f"(file): expected a readable file; found {exc.strerror or exc}"]) from None
+    text = _read_text(path)
     return scenario_from_yaml_text(text, source=str(path), default_name=path.stem)

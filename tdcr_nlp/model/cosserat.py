@@ -95,7 +95,7 @@ import numpy as np
 
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.kinematics import skew, unit
-from tdcr_nlp.model.problem import ParameterLayout, geometry_key, locked_portions
+from tdcr_nlp.model.problem import LayoutView, ParameterLayout, geometry_key, locked_portions
 from tdcr_nlp.robot import Robot
 
 SCHEMES = ("rk4", "collocation")
@@ -248,7 +248,7 @@ class CosseratCore:
 
 
 @dataclass(frozen=True, eq=False)
-class CosseratProblem:
+class CosseratProblem(LayoutView):
     """The Cosserat equilibrium of one robot, model setting and engaged-lock set.
 
     Unknowns ``x`` (size ``n_x``, dimensionless, ``x = y / y_scale``): the base reaction ``(n(0+), m(0+))``
@@ -285,26 +285,6 @@ class CosseratProblem:
     core: CosseratCore = field(repr=False)
     portion_masks: np.ndarray = field(repr=False)
     clamped: np.ndarray = field(repr=False)
-
-    def __getattr__(self, name: str):
-        if name in FUNCTION_NAMES:
-            return self.core.functions[name]
-        raise AttributeError(name)
-
-    @property
-    def n_x(self) -> int:
-        """Number of (scaled) unknowns."""
-        return self.core.n_x
-
-    @property
-    def layout(self) -> ParameterLayout:
-        """Named slices of the parameter vector."""
-        return self.core.layout
-
-    @property
-    def build_time_s(self) -> float:
-        """Symbolic build time [s] (once per core)."""
-        return self.core.build_time_s
 
     @property
     def n_intervals(self) -> int:

@@ -170,8 +170,34 @@ class StaticsCore:
     build_time_s: float
 
 
+class LayoutView:
+    """What every problem view shares: a symbolic core (``core``, with named ``functions``) plus one lock
+    layout's parameter values. Named Functions of the core are attributes of the view."""
+
+    def __getattr__(self, name: str):
+        core = self.__dict__.get("core")
+        if core is not None and name in core.functions:
+            return core.functions[name]
+        raise AttributeError(name)
+
+    @property
+    def n_x(self) -> int:
+        """Number of unknowns."""
+        return self.core.n_x
+
+    @property
+    def layout(self) -> "ParameterLayout":
+        """Named slices of the parameter vector."""
+        return self.core.layout
+
+    @property
+    def build_time_s(self) -> float:
+        """Time [s] the symbolic build took (once per core)."""
+        return self.core.build_time_s
+
+
 @dataclass(frozen=True, eq=False)
-class StaticsProblem:
+class StaticsProblem(LayoutView):
     """The equilibrium of one robot, model setting and engaged-lock set, as named CasADi Functions.
 
     Unknowns ``x`` (size ``n_x``): ``q_1..q_n`` (3 each, [1/m]) then the internal moments of the locked
@@ -203,25 +229,10 @@ class StaticsProblem:
     clamped: np.ndarray = field(repr=False)
     locked_subsegments: np.ndarray = field(repr=False)
 
-    def __getattr__(self, name: str):
-        if name in FUNCTION_NAMES:
-            return self.core.functions[name]
-        raise AttributeError(name)
-
-    @property
-    def n_x(self) -> int:
-        """Number of unknowns."""
-        return self.core.n_x
-
     @property
     def n_moment_components(self) -> int:
         """Internal-moment components per portion (0 for ``rod_axial``)."""
         return self.core.n_moment_components
-
-    @property
-    def layout(self) -> "ParameterLayout":
-        """Named slices of the parameter vector."""
-        return self.core.layout
 
     @property
     def x_scale(self) -> np.ndarray:
@@ -232,11 +243,6 @@ class StaticsProblem:
     def moment_scale(self) -> float:
         """``E I_total / L`` [N m], the divisor of the moment rows."""
         return self.core.moment_scale
-
-    @property
-    def build_time_s(self) -> float:
-        """Time [s] the symbolic build took (once per core)."""
-        return self.core.build_time_s
 
     @property
     def n_q(self) -> int:
