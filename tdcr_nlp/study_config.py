@@ -211,7 +211,10 @@ def _run_speed_accuracy(study: Study, out: Path, progress) -> dict[str, Any]:
     rows = []
     for scenario in study.scenes:
         locked = any(len(set(step.locked)) >= 2 for step in scenario.steps)
-        variants = default_variants(locked)
+        robot = scenario.robot
+        cc = (not locked and not any(scenario.environment.gravity) and not any(step.loads for step in scenario.steps)
+              and robot.friction_coefficient == 0.0 and all(t.end_disk == robot.n_disks for t in robot.tendons))
+        variants = default_variants(locked, cc)
         solvers = [(name, _replace(scenario.solver, method=name)) for name in cfg.solvers]
         if cfg.compiled:
             solvers += [(f"{name} compiled", _replace(scenario.solver, method=name, compiled=True))

@@ -11,6 +11,7 @@ import pytest
 
 from tdcr_nlp.analysis.model_selection import choose_model, planar_symmetry_problems
 from tdcr_nlp.analysis.sequence import run_sequence
+from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import RodSet, seed_robot
@@ -41,11 +42,11 @@ def test_planar_reduction_is_exact_on_a_planar_scene(locking):
 
 @pytest.mark.parametrize("tolerance", [1e-5, 1e-6])
 def test_auto_picks_planar_and_meets_the_tolerance(tolerance):
-    choice = choose_model(ROBOT, S_SHAPE, Environment(), ModelOptions(), tolerance)
-    assert choice.options.planar and not choice.options.gravity_terms and not choice.options.wrench_terms
+    choice = choose_model(ROBOT, S_SHAPE, Environment((-9.81, 0.0, 0.0)), ModelOptions(), tolerance)
+    assert choice.options.planar and choice.options.gravity_terms and not choice.options.wrench_terms
     assert any("planar" in reason for reason in choice.reasons)
-    full = run_sequence(ROBOT, S_SHAPE, Environment(), ModelOptions(rod_points=20))
-    auto = run_sequence(ROBOT, S_SHAPE, Environment(), choice.options)
+    full = run_sequence(ROBOT, S_SHAPE, Environment((-9.81, 0.0, 0.0)), ModelOptions(rod_points=20))
+    auto = run_sequence(ROBOT, S_SHAPE, Environment((-9.81, 0.0, 0.0)), choice.options)
     assert full.success and auto.success
     assert max_disk_gap(full, auto) <= tolerance
 
@@ -77,3 +78,27 @@ def test_loads_keep_their_terms_and_unlocked_scenes_need_one_rod_point():
     full = run_sequence(ROBOT, loaded, Environment())
     auto = run_sequence(ROBOT, loaded, Environment(), choice.options)
     assert max_disk_gap(full, auto) < 1e-12
+
+
+@pytest.mark.parametrize("tensions", [(2.0, 1.0, 0.3), (0.5, 2.5, 1.9), (3.0, 0.0, 3.0)])
+def test_constant_curvature_is_exact_where_it_applies(tensions):
+    steps = (Step((0,), tensions), Step((), tuple(0.5 * t for t in tensions)))
+    choice = choose_model(ROBOT, steps, Environment(), ModelOptions(), 1e-6)
+    assert choice.options.constant_curvature and "constant curvature" in choice.reasons[0]
+    full = run_sequence(ROBOT, steps, Environment())
+    auto = run_sequence(ROBOT, steps, Environment(), choice.options)
+    assert full.success and auto.success and auto.final.problem.n_x == 3
+    assert max_disk_gap(full, auto) < 1e-12
+    # compliance of a constant-curvature step is taken on the full model at the same state
+    from tdcr_nlp.analysis.compliance import compliance
+
+    np.testing.assert_allclose(compliance(auto.final).matrix, compliance(full.final).matrix, rtol=1e-8, atol=1e-12)
+
+
+def test_constant_curvature_does_not_apply_with_friction_gravity_locks_or_mid_tendons():
+    steps = (Step((0,), (2.0, 1.0, 0.3)),)
+    assert not choose_model(replace(ROBOT, friction_coefficient=0.1), steps, Environment(), ModelOptions()).options.constant_curvature
+    assert not choose_model(ROBOT, steps, Environment((0.0, 0.0, -9.81)), ModelOptions()).options.constant_curvature
+    assert not choose_model(ROBOT, (Step((0, 8), (2.0, 1.0, 0.3)),), Environment(), ModelOptions()).options.constant_curvature
+    with pytest.raises(ModelError):
+        run_sequence(ROBOT, (Step((0, 8), (1.0, 0.0, 0.0)),), Environment(), ModelOptions(constant_curvature=True))

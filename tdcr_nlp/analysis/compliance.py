@@ -70,16 +70,18 @@ def _vee(skew_matrix: np.ndarray) -> np.ndarray:
 
 
 def _full_model_state(step: StepResult):
-    """``(problem, x, p)`` of the full 3D model at a step solved with a reduced one (planar, no wrench terms).
+    """``(problem, x, p)`` of the full 3D model at a step solved with a reduced one (planar, constant curvature,
+    no wrench terms).
 
     A planar solution has ``ky = eps = 0`` and ``M_int = (0, my)``; the full model's residual vanishes there
     too (symmetry), and its compliance includes the out-of-plane directions the reduction leaves out.
     """
     problem = step.problem
     options = problem.options
-    if not options.planar and options.wrench_terms:
+    if not options.planar and options.wrench_terms and not options.constant_curvature:
         return problem, step.x, step.parameters
-    full = build_statics_problem(problem.robot, replace(options, planar=False, wrench_terms=True), problem.engaged)
+    full = build_statics_problem(problem.robot, replace(options, planar=False, wrench_terms=True, constant_curvature=False),
+                                 problem.engaged)
     q, moments = problem.split_x(step.x)
     if full.n_moment_components == 2 and options.planar:
         moments = np.column_stack([np.zeros(len(moments)), moments[:, 0]]) if len(moments) else moments

@@ -7,6 +7,9 @@ Rules, each exact or backed by a measurement:
   in every step, the rods' angles are closed under ``psi -> -psi``, gravity and point forces have no ``y``
   component and point moments only a ``y`` component. Then ``ky = eps = 0`` and the out-of-plane equations
   vanish identically, so the reduced solution equals the full one (not an approximation).
+* **Constant curvature** (3 unknowns) when no step locks a portion, there is no friction, gravity or point load
+  and every tendon ends at the tip: every subsegment then carries the same moment, so the PCC solution is
+  exactly one arc (measured: equal to 4e-15 m; tests/test_model_selection.py).
 * **No gravity terms** when gravity is zero; **no point-wrench terms** when no step has a load.
 * **Rod points** ``w``: the smallest value whose measured disk-position deviation from ``w = 20`` stays
   within half the tolerance (``ROD_POINTS_TIP_DEVIATION_M``, measured by ``scripts/measure_rod_points.py`` over
@@ -48,6 +51,7 @@ class ModelChoice:
             "gravity_terms": o.gravity_terms,
             "wrench_terms": o.wrench_terms,
             "arcs_per_subsegment": o.arcs_per_subsegment,
+            "constant_curvature": o.constant_curvature,
             "reasons": list(self.reasons),
         }
 
@@ -122,5 +126,12 @@ def choose_model(
     else:
         rod_points = 1
         reasons.append("rod_points = 1: no locked portion, rod lengths only enter the bookkeeping")
-    options = replace(base, planar=planar, gravity_terms=gravity, wrench_terms=loads, rod_points=rod_points)
+    constant = (not locks and not gravity and not loads and robot.friction_coefficient == 0.0
+                and all(t.end_disk == robot.n_disks for t in robot.tendons))
+    if constant:
+        planar = False
+        reasons[0] = ("constant curvature: unlocked, frictionless, no gravity or loads, every tendon ending at the "
+                      "tip, so every subsegment carries the same moment (exact)")
+    options = replace(base, planar=planar, gravity_terms=gravity, wrench_terms=loads, rod_points=rod_points,
+                      constant_curvature=constant)
     return ModelChoice(options=options, reasons=tuple(reasons))

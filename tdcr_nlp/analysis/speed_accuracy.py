@@ -172,9 +172,10 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     return front
 
 
-def default_variants(locked: bool) -> list[Variant]:
-    """PCC variants: arcs 1/2/4, rod points 2..20 (locked scenes), both formulations, planar where exact."""
-    variants = []
+def default_variants(locked: bool, constant_curvature_applies: bool = False) -> list[Variant]:
+    """PCC variants: arcs 1/2/4, rod points 2..20 (locked scenes), both formulations; constant curvature
+    where it applies (unlocked, frictionless, no gravity or loads, tendons ending at the tip)."""
+    variants = [Variant("CC", ModelOptions(constant_curvature=True))] if constant_curvature_applies else []
     for locking in ("internal_moment", "rod_axial"):
         short = "IM" if locking == "internal_moment" else "RA"
         variants.append(Variant(f"PCC {short}", ModelOptions(locking=locking)))

@@ -86,6 +86,10 @@ class ModelOptions:
         Planar reduction for scenes symmetric about the base x-z plane (``kx`` unknowns only).
     gravity_terms, wrench_terms : bool
         Build the gravity / point-wrench terms (off for scenes without them: a smaller graph).
+    constant_curvature : bool
+        One curvature ``(kx, ky, eps)`` shared by every subsegment, balanced at the base only (3 unknowns):
+        the constant-curvature model, which applies to an unlocked single-segment robot without gravity or
+        point loads (every tendon ending at the tip).
     """
 
     locking: str = "internal_moment"
@@ -95,6 +99,7 @@ class ModelOptions:
     planar: bool = False
     gravity_terms: bool = True
     wrench_terms: bool = True
+    constant_curvature: bool = False
 
     def __post_init__(self) -> None:
         if self.locking not in LOCKING_FORMULATIONS:
@@ -105,6 +110,8 @@ class ModelOptions:
             raise ModelError(f"arcs_per_subsegment must be >= 1; got {self.arcs_per_subsegment}")
         if self.planar and self.locking == "internal_moment_paper":
             raise ModelError("the planar reduction is not offered for internal_moment_paper")
+        if self.constant_curvature and (self.planar or self.arcs_per_subsegment != 1):
+            raise ModelError("constant_curvature excludes planar and arcs_per_subsegment > 1")
 
 
 def locked_portions(engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
@@ -259,7 +266,7 @@ class StaticsProblem(LayoutView):
         if self.options.planar:
             return np.eye(self.n_q)
         block = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-        return np.kron(np.eye(self.n_arcs), block)
+        return np.kron(np.eye(self.n_q // 3), block)
 
     @property
     def n_p(self) -> int:
@@ -309,6 +316,8 @@ class StaticsProblem(LayoutView):
         if self.options.planar:
             q = np.zeros((self.n_arcs, 3))
             q[:, 0] = np.asarray(x[: self.n_q])
+        elif self.options.constant_curvature:
+            q = np.tile(np.asarray(x[:3]), (self.n_arcs, 1))
         else:
             q = np.asarray(x[: self.n_q]).reshape(self.n_arcs, 3)
         moments = np.asarray(x[self.n_q :]).reshape(len(self.portions), self.n_moment_components)
@@ -454,8 +463,11 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     paper = locking == "internal_moment_paper"
     planar = options.planar
     n_m = 0 if locking == "rod_axial" else (3 if paper else (1 if planar else 2))
+    constant = options.constant_curvature
+    if constant and (n_portions or any(t.end_disk != n for t in robot.tendons)):
+        raise ModelError("constant_curvature applies to an unlocked robot whose tendons all end at the tip")
     n_qc = 1 if planar else 3
-    n_q = n_qc * n_arcs
+    n_q = 3 if constant else n_qc * n_arcs
     n_x = n_q + n_m * n_portions
     layout = _parameter_layout(robot, n_portions, n_x)
     arc_len = robot.subsegment_length / k_arcs
@@ -466,8 +478,12 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
         return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start)
 
     # ---- symbols
-    q_unknown = ca.SX.sym("q", n_qc, n_arcs)
-    q = ca.vertcat(q_unknown, ca.SX.zeros(2, n_arcs)) if planar else q_unknown
+    if constant:
+        q_unknown = ca.SX.sym("q", 3, 1)
+        q = ca.repmat(q_unknown, 1, n_arcs)
+    else:
+        q_unknown = ca.SX.sym("q", n_qc, n_arcs)
+        q = ca.vertcat(q_unknown, ca.SX.zeros(2, n_arcs)) if planar else q_unknown
     m_int = ca.SX.sym("m_int", n_m, n_portions)
     x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int))
     p = ca.SX.sym("p", layout.size)
@@ -624,6 +640,8 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
             else:
                 m_vec = ca.vertcat(m_int[:, i], 0)
             row = row + masks[subsegment, i] * ca.mtimes(rel_rot[a - 1], m_vec)
+        if constant and a > 1:
+            continue  # the constant-curvature model balances the moment at the base only
         residual_rows.append((row[1] if planar else row) / moment_scale)
     if n_m and n_portions:
         rods = robot.rods
