@@ -437,7 +437,10 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
     partial.mkdir(parents=True, exist_ok=True)
     for name, function in core.functions.items():
         function.save(str(partial / f"{name}.casadi"))
-    os.replace(partial, folder) if not folder.exists() else shutil.rmtree(partial, ignore_errors=True)
+    try:
+        os.replace(partial, folder)  # atomic; fails if another process stored the same build first
+    except OSError:
+        shutil.rmtree(partial, ignore_errors=True)
     return core
 
 
