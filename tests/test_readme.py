@@ -1,0 +1,28 @@
+"""The README's library example runs and prints a converged case 1."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_readme_library_example_runs():
+    code = re.search(r"```python\n(.*?)```", README.read_text(), re.S).group(1)
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(code, "README.md", "exec"), {})
+    printed = out.getvalue().split()
+    assert printed[0] == "True"  # final.success
+    assert float(printed[-1]) > 0  # the CMI
+
+
+def test_readme_opens_with_the_two_commands():
+    blocks = re.findall(r"```bash\n(.*?)```", README.read_text(), re.S)
+    assert "pip install ." in blocks[0] and "tdcr-nlp solve configs/" in blocks[0]
+    assert 'pip install ".[test]"' in blocks[1] and "python -m pytest -q" in blocks[1]
+    ci = (README.parent / ".ci" / "run").read_text()
+    assert 'pip install -q ".[test]" && python -m pytest -q' in ci  # CI runs the README's test command
