@@ -58,12 +58,10 @@ from tdcr_nlp.scenario import (
     Vector3,
     _one_of,
     _rule,
-    load_scenario,
-    read_yaml_file,
-    validate_file_schema,
+    read_kinded_file,
+    referenced_scenario,
 )
 
-INVERSE_KINDS = ("same_shape", "plan", "place_locks", "calibrate")
 COMMAND_KIND = {"same-shape": "same_shape", "plan": "plan", "place-locks": "place_locks", "calibrate": "calibrate"}
 
 
@@ -232,23 +230,13 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
         Every problem of the file (and of its scenario), one line each.
     """
     path = Path(path)
-    data = read_yaml_file(path)
-    if not isinstance(data, dict):
-        raise ScenarioError(str(path), ["(root): expected a mapping of inverse-problem keys; found " + repr(data)])
-    kind = data.get("kind")
-    if kind not in SCHEMAS:
-        raise ScenarioError(str(path), [f"kind: expected one of {', '.join(INVERSE_KINDS)}; found {kind!r}"])
+    kind, config, problems = read_kinded_file(path, SCHEMAS, "inverse-problem")
     if expected_kind is not None and kind != expected_kind:
         raise ScenarioError(str(path), [f"kind: expected {expected_kind!r} for this command; found {kind!r}"])
-    config, problems, _ = validate_file_schema(SCHEMAS[kind], data)
     scenario = None
     if config is not None:
-        scenario_path = (path.parent / config.scenario).resolve()
-        try:
-            scenario = load_scenario(scenario_path)
-        except ScenarioError as error:
-            problems += [f"scenario: expected a valid scenario file; found {len(error.problems)} problem(s) in {scenario_path}:"]
-            problems += ["  " + p for p in error.problems]
+        scenario, scenario_problems = referenced_scenario(path.parent, config.scenario, "scenario")
+        problems += scenario_problems
     if config is not None and scenario is not None:
         robot = scenario.robot
         if kind == "same_shape":

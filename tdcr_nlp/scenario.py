@@ -607,6 +607,33 @@ def read_yaml_file(path: str | os.PathLike) -> Any:
     return data
 
 
+def read_kinded_file(path: Path, schemas: dict, what: str) -> tuple[str, BaseModel | None, list[str]]:
+    """Read a YAML file whose ``kind`` key picks its schema (study and inverse-problem files).
+
+    Returns ``(kind, validated model or None, problems)``. A root that is not a mapping, or an unknown kind,
+    raises ScenarioError at once (nothing else can be checked then).
+    """
+    data = read_yaml_file(path)
+    if not isinstance(data, dict):
+        raise ScenarioError(str(path), [f"(root): expected a mapping of {what} keys; found {_show(data)}"])
+    kind = data.get("kind")
+    if kind not in schemas:
+        raise ScenarioError(str(path), [f"kind: expected one of {', '.join(schemas)}; found {kind!r}"])
+    config, problems, _ = validate_file_schema(schemas[kind], data)
+    return kind, config, problems
+
+
+def referenced_scenario(folder: Path, name: str, key: str) -> tuple[Scenario | None, list[str]]:
+    """Load the scenario file ``name`` (relative to ``folder``) that another file names under ``key``;
+    returns ``(scenario or None, problems)`` with the scenario's own problems indented beneath."""
+    path = (folder / name).resolve()
+    try:
+        return load_scenario(path), []
+    except ScenarioError as error:
+        head = f"{key}: expected a valid scenario file; found {len(error.problems)} problem(s) in {path}:"
+        return None, [head] + ["  " + p for p in error.problems]
+
+
 def load_scenario(path: str | os.PathLike) -> Scenario:
     """Read a scenario file; its name defaults to the file's stem.
 

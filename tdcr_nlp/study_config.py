@@ -30,9 +30,7 @@ from tdcr_nlp.errors import ScenarioError
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
 from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
 from tdcr_nlp.results_io import write_csv, write_json
-from tdcr_nlp.scenario import Scenario, load_scenario, read_yaml_file, validate_file_schema
-
-STUDY_KINDS = ("lock_position_compliance", "same_shape", "speed_accuracy", "robustness")
+from tdcr_nlp.scenario import Scenario, read_kinded_file, referenced_scenario
 
 
 def _check(expected: str, ok):
@@ -115,10 +113,10 @@ class RobustnessStudyFile(BaseModel):
 
 
 SCHEMAS = {
-    "robustness": RobustnessStudyFile,
     "lock_position_compliance": LockPositionStudyFile,
     "same_shape": SameShapeStudyFile,
     "speed_accuracy": SpeedAccuracyStudyFile,
+    "robustness": RobustnessStudyFile,
 }
 
 
@@ -143,24 +141,16 @@ def load_study(path: str | os.PathLike) -> Study:
         Every problem of the study file (and of its scenario file), one line each.
     """
     path = Path(path)
-    data = read_yaml_file(path)
-    if not isinstance(data, dict):
-        raise ScenarioError(str(path), ["(root): expected a mapping of study keys; found " + repr(data)])
-    kind = data.get("kind")
-    if kind not in SCHEMAS:
-        raise ScenarioError(str(path), [f"kind: expected one of {', '.join(STUDY_KINDS)}; found {kind!r}"])
-    config, problems, _ = validate_file_schema(SCHEMAS[kind], data)
+    kind, config, problems = read_kinded_file(path, SCHEMAS, "study")
     scenario = None
     if config is not None and kind == "robustness":
         return Study(name=config.name or path.stem, kind=kind, config=config, scenario=None, source=str(path))
     if config is not None and kind == "speed_accuracy":
         scenes = []
         for i, name in enumerate(config.scenes):
-            try:
-                scene = load_scenario((path.parent / name).resolve())
-            except ScenarioError as error:
-                problems += [f"scenes[{i}]: expected a valid scenario file; found {len(error.problems)} problem(s):"]
-                problems += ["  " + p for p in error.problems]
+            scene, scene_problems = referenced_scenario(path.parent, name, f"scenes[{i}]")
+            problems += scene_problems
+            if scene is None:
                 continue
             if scene.robot.friction_coefficient > 0:
                 problems.append(f"scenes[{i}]: expected a frictionless robot (the Cosserat reference has no friction); found {scene.robot.friction_coefficient}")
@@ -170,12 +160,8 @@ def load_study(path: str | os.PathLike) -> Study:
         return Study(name=config.name or path.stem, kind=kind, config=config, scenario=None, source=str(path),
                      scenes=tuple(scenes))
     if config is not None:
-        scenario_path = (path.parent / config.scenario).resolve()
-        try:
-            scenario = load_scenario(scenario_path)
-        except ScenarioError as error:
-            problems += [f"scenario: expected a valid scenario file; found {len(error.problems)} problem(s) in {scenario_path}:"]
-            problems += ["  " + p for p in error.problems]
+        scenario, scenario_problems = referenced_scenario(path.parent, config.scenario, "scenario")
+        problems += scenario_problems
         if scenario is not None and config.d_values is not None:
             n = scenario.robot.n_disks
             for i, d in enumerate(config.d_values):
