@@ -30,7 +30,7 @@ from tdcr_nlp.errors import ScenarioError
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
 from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
 from tdcr_nlp.results_io import write_csv, write_json
-from tdcr_nlp.scenario import Scenario, read_kinded_file, referenced_scenario
+from tdcr_nlp.scenario import Method, Scenario, read_kinded_file, referenced_scenario
 
 
 def _check(expected: str, ok):
@@ -92,7 +92,7 @@ class SpeedAccuracyStudyFile(BaseModel):
     kind: Literal["speed_accuracy"]
     name: str | None = None
     scenes: list[str] = Field(min_length=1, description="scenario file paths (relative to the study file)")
-    solvers: list[Literal["newton", "chord", "ipopt", "least_squares"]] = ["newton", "chord", "ipopt", "least_squares"]
+    solvers: list[Method] = ["newton", "chord", "ipopt", "least_squares"]
     compiled: bool = False
     cosserat_grids: list[CosseratGridFile] = []
     reference: CosseratGridFile = CosseratGridFile(scheme="collocation", intervals_per_subsegment=4)
@@ -107,7 +107,7 @@ class RobustnessStudyFile(BaseModel):
     name: str | None = None
     scenes: Annotated[int, Field(ge=1)] = 1000
     seed: int = 2026
-    methods: list[Literal["newton", "chord", "ipopt", "least_squares"]] = ["newton", "chord", "ipopt", "least_squares"]
+    methods: list[Method] = ["newton", "chord", "ipopt", "least_squares", "pseudo_transient"]
     direct_subset: Annotated[int, Field(ge=0)] = 250
     locking: Locking = "internal_moment"
 

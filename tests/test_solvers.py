@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import chain, problem, robot
+from tdcr_nlp.analysis.sequence import stability
 from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, residual_norm
 from tdcr_nlp.solve.results import SolveStatus
 
@@ -118,3 +119,38 @@ def test_solver_options_reject_unknown_method():
 def test_solver_options_reject_bad_numbers(kwargs):
     with pytest.raises(ValueError):
         SolverOptions(**kwargs)
+
+
+# ------------------------------------------------------------------------------ pseudo-transient continuation
+def test_pseudo_transient_settles_in_the_stable_buckled_state_newton_keeps_the_unstable_root():
+    """5 g disks buckle the upright robot under its own weight: the straight state is a root (Newton stays
+    there) but unstable; the overdamped motion from a slightly bent start settles in the stable buckled one."""
+    heavy = robot(disk_mass=5e-3)
+    prob = problem("internal_moment", (), heavy)
+    p = prob.parameters(tensions=np.zeros(3), gravity=np.array([0.0, 0.0, -9.81]))
+    nudge = np.zeros(prob.n_x)
+    nudge[0] = 1e-3  # kx of the first subsegment [1/m]
+    upright = chain("newton").solve(prob, nudge, p)
+    assert upright.success
+    assert np.max(np.abs(upright.x)) < 1e-8  # back to straight
+    assert not stability(prob, upright.x, p).stable
+    settled = chain("pseudo_transient").solve(prob, nudge, p)
+    assert settled.success, settled.message
+    assert settled.residual_norm == residual_norm(prob, settled.x, p)
+    assert stability(prob, settled.x, p).stable
+    assert prob.frames(settled.x)[-1, 2, 3] < 0.9 * heavy.length  # it has sagged
+
+
+def test_pseudo_transient_reports_failure_when_no_stable_equilibrium_exists():
+    """Release-direction capstan friction: a tendon's tension grows along it as ``tau exp(mu theta(s))``, so
+    the continuous-rod balance ``theta' = (r tau / EI) exp(mu theta)`` has a solution only while
+    ``mu r tau L / EI < 1``, i.e. ``tau < 2 / (pi mu)`` times the 90-degree tension (1.59 at mu = 0.4). At twice
+    it the motion coils without settling, and the back-end says so rather than returning a shape."""
+    rough = robot(friction_coefficient=0.4)
+    prob = problem("internal_moment", (), rough)
+    tau = 2.0 * rough.ninety_degree_tension()
+    p = prob.parameters(tensions=np.array([tau, 0.0, 0.0]), friction_direction=np.array([-1.0, 1.0, 1.0]))
+    result = chain("pseudo_transient").solve(prob, np.zeros(prob.n_x), p)
+    assert not result.success
+    assert result.residual_norm > 1e-6
+    assert result.residual_norm == residual_norm(prob, result.x, p)

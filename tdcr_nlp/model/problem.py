@@ -268,6 +268,32 @@ class StaticsProblem(LayoutView):
         block = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
         return np.kron(np.eye(self.n_q // 3), block)
 
+    def stiffness(self, x: np.ndarray, p: np.ndarray, jacobian: np.ndarray | None = None) -> np.ndarray:
+        """The stiffness ``K = dr/du`` at fixed loads (MODEL.md section 6), ``u = (-ky, kx, eps)`` the rotation
+        conjugate to each subsegment's moment balance; with internal moments, projected onto the null space of
+        the locked-length constraints, ``Z^T K Z`` (so its size is ``n_q`` minus the constraints' rank).
+        Dimensionless; the equilibrium is stable when every eigenvalue has a positive real part. ``jacobian``:
+        the dense residual Jacobian at ``(x, p)`` when the caller has it."""
+        jac = self.residual_jacobian(x, p)[0].full() if jacobian is None else np.asarray(jacobian)
+        n_q = self.n_q
+        dq_du = self.rotation_map()
+        stiffness = jac[:n_q, :n_q] @ dq_du
+        if self.n_moment_components and self.portions:
+            constraints = jac[n_q:, :n_q] @ dq_du
+            _, singular, vt = np.linalg.svd(constraints)
+            rank = int(np.sum(singular > 1e-12 * max(singular.max(initial=0.0), 1e-300)))
+            basis = vt[rank:].T
+            stiffness = basis.T @ stiffness @ basis
+        return stiffness
+
+    def pseudo_time_matrix(self) -> np.ndarray:
+        """``V`` (n_x, n_x) of the overdamped motion ``V dx/dt = -r(x, p)``: each moment row moves its
+        subsegment's rotation ``u`` (``du/dq`` on the curvature columns, so ``dr/du`` is the stiffness whose
+        eigenvalues decide stability); the length-constraint rows and the internal moments are algebraic."""
+        matrix = np.zeros((self.n_x, self.n_x))
+        matrix[: self.n_q, : self.n_q] = np.linalg.inv(self.rotation_map())
+        return matrix
+
     @property
     def n_p(self) -> int:
         """Size of the parameter vector."""

@@ -12,6 +12,8 @@ finite and ``max|r| <= tolerance``. CasADi's ``newton`` reports success on a NaN
 * :class:`ChordNewtonSolver` - Newton that keeps its Jacobian (inverse) across iterations and calls and
   refreshes it only when the residual stops contracting: a warm solve costs a few residual evaluations
   (through a CasADi FunctionBuffer, no per-call Python overhead).
+* :class:`PseudoTransientSolver` - implicit-Euler steps of the overdamped motion with growing time steps
+  (pseudo-transient continuation): it settles in a stable equilibrium, where the robot goes after a fold.
 * :class:`SolverChain` - the primary method, then each fallback until one succeeds; every attempt is reported.
 
 Back-ends build their CasADi solver objects lazily, once per problem.
@@ -29,7 +31,7 @@ import numpy as np
 from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
 
-METHODS = ("newton", "chord", "ipopt", "least_squares")
+METHODS = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient")
 
 
 @dataclass(frozen=True)
@@ -39,7 +41,7 @@ class SolverOptions:
     Attributes
     ----------
     method : str
-        Primary method: ``newton`` (default), ``ipopt`` or ``least_squares``.
+        Primary method: ``newton`` (default), ``chord``, ``ipopt``, ``least_squares`` or ``pseudo_transient``.
     tolerance : float
         Max-norm of the dimensionless residual for success.
     max_iterations : int
@@ -230,6 +232,73 @@ class LeastSquaresSolver(_Backend):
         return x, self.max_iterations, "max_iterations"
 
 
+class PseudoTransientSolver(_Backend):
+    """Pseudo-transient continuation (Kelley and Keyes, SIAM J. Numer. Anal. 35, 1998): implicit-Euler steps of
+    the overdamped motion ``V dx/dt = -r(x, p)``,
+
+        (V / delta_k + J(x_k)) dx_k = -r(x_k),
+
+    with ``V`` the problem's ``pseudo_time_matrix`` (the moment rows drive the subsegment rotations ``u``;
+    constraint rows are algebraic). Small ``delta`` follows the motion, large ``delta`` is Newton. The time step
+    grows by switched evolution relaxation, ``delta_{k+1} = delta_k |r_k| / |r_{k+1}|`` (2-norms), but never
+    shrinks for a growing residual (the motion away from an unstable state raises it), and it is kept below
+    ``1 / (2 a)`` while the stiffness ``K = dr/du`` has an eigenvalue of real part ``-a < 0``: there
+    ``I / delta + K`` stays positive, so the iteration moves away from an unstable equilibrium instead of
+    converging to it, and settles in a stable one (where the robot goes after a fold). A step that moves a
+    curvature by more than ``largest_move / L`` or more than doubles the residual is retried with a quarter of
+    the time step (the algebraic unknowns, internal moments, are not limited: they follow the constraints). It gets five times the iteration budget of the other methods (the motion can be long).
+    """
+
+    name = "pseudo_transient"
+    initial_time_step = 1.0  # the stiffness eigenvalues of the scaled residual are O(0.1-1)
+    largest_time_step = 1e12
+    largest_move = 0.5  # scaled (curvature times L) per step
+
+    def _run(self, problem, x0, p):
+        residual_jacobian = self.functions(problem)[1]
+        pseudo_time = getattr(problem, "pseudo_time_matrix", None)
+        mass = pseudo_time() if pseudo_time else np.eye(problem.n_x)
+        stiffness = getattr(problem, "stiffness", None)
+        scale = getattr(problem, "x_scale", np.ones(problem.n_x))
+        moving = np.any(mass != 0.0, axis=0)  # the unknowns that move in pseudo-time (not the algebraic ones)
+        x = np.array(x0, dtype=float)
+        jac, r = residual_jacobian(x, p)
+        jac, r = jac.full(), r.full().ravel()
+        norm, delta = float(np.linalg.norm(r)), self.initial_time_step
+        start_norm = norm
+        for iteration in range(1, 5 * self.max_iterations + 1):
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+                return x, iteration - 1, "non-finite residual or Jacobian", r
+            if np.max(np.abs(r), initial=0.0) <= self.tolerance * 1e-2:
+                return x, iteration - 1, "converged", r
+            if stiffness is not None:
+                softest = float(np.min(np.linalg.eigvals(stiffness(x, p, jac)).real, initial=np.inf))
+                if softest < 0.0:
+                    delta = min(delta, 0.5 / -softest)
+            for _ in range(40):
+                try:
+                    step = -np.linalg.solve(mass / delta + jac, r)
+                except np.linalg.LinAlgError:
+                    delta *= 0.25
+                    continue
+                if np.max(np.abs(step / scale)[moving], initial=0.0) > self.largest_move:
+                    delta *= 0.25
+                    continue
+                jac_trial, r_trial = residual_jacobian(x + step, p)
+                r_trial = r_trial.full().ravel()
+                trial_norm = float(np.linalg.norm(r_trial))
+                if np.isfinite(trial_norm) and trial_norm <= 2.0 * norm:
+                    break
+                delta *= 0.25
+            else:
+                return x, iteration, "time step collapsed", r
+            delta = min(delta * max(norm / max(trial_norm, 1e-300), 1.0), self.largest_time_step)
+            x, jac, r, norm = x + step, jac_trial.full(), r_trial, trial_norm
+            if norm > 1e6 * max(start_norm, 1e-12):
+                return x, iteration, "diverged (the motion does not settle)", r
+        return x, 5 * self.max_iterations, "max_iterations", r
+
+
 class _Buffers:
     """FunctionBuffer views of one Function ``(x, p) -> outputs`` with persistent numpy arrays.
 
@@ -341,7 +410,13 @@ class ChordNewtonSolver(_Backend):
         return x, self.max_iterations, "max_iterations", r
 
 
-BACKENDS = {"newton": NewtonSolver, "chord": ChordNewtonSolver, "ipopt": IpoptSolver, "least_squares": LeastSquaresSolver}
+BACKENDS = {
+    "newton": NewtonSolver,
+    "chord": ChordNewtonSolver,
+    "ipopt": IpoptSolver,
+    "least_squares": LeastSquaresSolver,
+    "pseudo_transient": PseudoTransientSolver,
+}
 
 
 @lru_cache(maxsize=64)
@@ -384,6 +459,13 @@ class SolverChain:
             if attempt.success:
                 break
         return _solution(best_x, best, tuple(attempts))
+
+    def settle(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> EquilibriumSolution:
+        """The equilibrium the overdamped motion from ``x0`` settles in at ``p`` (:class:`PseudoTransientSolver`
+        with the chain's tolerance): where the robot goes when it snaps from ``x0``."""
+        backend = shared_backend("pseudo_transient", self.options.tolerance, self.options.max_iterations, self.options.compiled)
+        x, attempt = backend.attempt(problem, x0, p)
+        return _solution(x, attempt, (attempt,))
 
 
 def _solution(x: np.ndarray, best: Attempt, attempts: tuple[Attempt, ...]) -> EquilibriumSolution:
