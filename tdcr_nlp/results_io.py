@@ -111,7 +111,8 @@ def write_json(path: str | os.PathLike, document: dict[str, Any]) -> Path:
 
 
 def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]]) -> Path:
-    """Write tidy rows (one dict per run, same keys) as CSV, atomically."""
+    """Write tidy rows (one dict per run) as CSV, atomically; the columns are the union of the rows' keys in
+    first-seen order, and a row without a column leaves it empty."""
     import csv
 
     path = Path(path)
@@ -119,7 +120,8 @@ def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]]) -> Path:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".csv")
     with os.fdopen(fd, "w", newline="") as handle:
         if rows:
-            writer = csv.DictWriter(handle, fieldnames=list(rows[0].keys()))
+            columns = list(dict.fromkeys(key for row in rows for key in row))
+            writer = csv.DictWriter(handle, fieldnames=columns)
             writer.writeheader()
             writer.writerows(rows)
     os.replace(tmp, path)

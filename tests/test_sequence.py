@@ -21,8 +21,9 @@ from helpers import (
     robot,
     sequence,
 )
+from tdcr_nlp.analysis.robustness import total_bend_deg, equilibrium_census
 from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths
-from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions
 
 
@@ -274,3 +275,49 @@ def test_runner_is_deterministic():
     for sa, sb in zip(_all_steps(a), _all_steps(b)):
         np.testing.assert_array_equal(sa.x, sb.x)
         assert sa.iterations == sb.iterations
+
+
+# ------------------------------------------------------------------------------ 10. snap-through
+def test_release_that_folds_snaps_to_the_stable_unlocked_equilibrium():
+    """Robustness scene 791 (frictionless): three locks hold a high-tension shape; releasing them all folds the
+    fade within its first 2 %, and the robot snaps to the stable equilibrium its overdamped motion settles in."""
+    load = (PointWrench(16, force=(-0.01928, 0.00084, -0.01727)),)
+    steps = (
+        Step((), (0.7929, 0.0, 0.0)),
+        Step((0, 8, 16), (0.6973, 2.9029, 2.2961), loads=load),
+        Step((), (0.0, 0.0, 1.1033)),
+    )
+    result = sequence(steps, "internal_moment", GRAVITY)
+    assert result.success, result.final.message
+    released = result.steps[-1]
+    assert "snap-through while the layout change faded" in released.message
+    assert released.snap_through_at is not None and released.snap_through_at < 0.05
+    assert released.residual_norm < 1e-10
+    assert released.stability.stable
+    # it did move: the snap carries the tip far from where the locks held it
+    assert np.linalg.norm(released.tip_position - result.steps[-2].tip_position) > 0.02
+
+
+def test_release_without_equilibrium_at_the_old_loads_settles_under_the_new_ones():
+    """Robustness scene 26 (mu = 0.256): in step 2 tendon 2 drops from 3.18 N to 2.55 N (release direction) while
+    locks hold the shape. Releasing every lock at those loads leaves no equilibrium (the release-direction
+    capstan rule cannot hold 1.5 times the 90-degree tension at this friction), so the fade stops at a fold; the
+    new loads pull tendons 1 and 2, and the robot settles in their stable equilibrium."""
+    rough = robot(friction_coefficient=0.25601)
+    steps = (
+        Step((0, 8, 16), (0.0, 3.1783, 0.0)),
+        Step((4, 12, 16), (0.0, 2.5505, 2.0746)),
+        Step((), (1.9229, 2.6259, 0.0)),
+    )
+    result = sequence(steps, "internal_moment", NO_GRAVITY, rough)
+    assert result.success, result.final.message
+    final = result.final
+    assert "no stable equilibrium beyond it at the old loads" in final.message
+    assert final.snap_through_at is not None
+    assert final.method == "pseudo_transient"
+    assert final.residual_norm < 1e-10
+    assert final.stability.stable
+    # it is the stable equilibrium a multi-start search finds at the new loads
+    census = equilibrium_census(final.problem, final.parameters, bends_deg=(30, 90, 150, 270), directions_deg=(0, 90, 180, 270))
+    assert census.stable >= 1
+    assert min(abs(b - total_bend_deg(final.problem, final.x)) for b in census.stable_bends_deg) < 1e-6

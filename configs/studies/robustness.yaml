@@ -6,6 +6,6 @@ kind: robustness
 name: robustness
 scenes: 1000
 seed: 2026
-methods: [newton, chord, ipopt, least_squares]
+methods: [newton, chord, ipopt, least_squares, pseudo_transient]
 direct_subset: 250
 locking: internal_moment

@@ -15,11 +15,11 @@ from typing import Callable
 
 import numpy as np
 
-from tdcr_nlp.analysis.sequence import SequenceRunner, _carry_over
+from tdcr_nlp.analysis.sequence import SequenceRunner, _carry_over, stability
 from tdcr_nlp.loading import Environment, PointWrench, Step
-from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.model.problem import ModelOptions, StaticsProblem
 from tdcr_nlp.robot import Robot, seed_robot
-from tdcr_nlp.solve.backends import BACKENDS, SolverOptions
+from tdcr_nlp.solve.backends import BACKENDS, SolverChain, SolverOptions
 
 Progress = Callable[[int, int, str], None]
 LOCK_DISKS = (0, 4, 8, 12, 16)
@@ -61,15 +61,75 @@ def random_scene(rng: np.random.Generator, index: int, base: Robot | None = None
     return RandomScene(index, robot, tuple(steps), Environment(gravity), largest / tau)
 
 
+def total_bend_deg(problem: StaticsProblem, x: np.ndarray) -> float:
+    """``sum_j |(kx, ky)_j| L / n`` [deg] over the arcs (the in-plane curvature alone when planar)."""
+    q = np.asarray(x[: problem.n_q])
+    per_arc = np.abs(q) if problem.options.planar else np.linalg.norm(q.reshape(-1, 3)[:, :2], axis=1)
+    return float(np.degrees(np.sum(per_arc) * problem.robot.length / per_arc.size))
+
+
 def _bend_angle(frames: np.ndarray) -> float:
     z = frames[-1][:3, 2]
     return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
 
 
+@dataclass(frozen=True)
+class Census:
+    """Equilibria a multi-start search found at one parameter vector.
+
+    Attributes
+    ----------
+    starts : int
+        Constant-curvature starting shapes tried.
+    equilibria : int
+        Distinct equilibria found (scaled distance above 1e-6).
+    stable : int
+        How many of them are stable.
+    stable_bends_deg : tuple of float
+        Total bending ``sum |k| L/n`` [deg] of each stable one.
+    """
+
+    starts: int
+    equilibria: int
+    stable: int
+    stable_bends_deg: tuple[float, ...]
+
+
+def equilibrium_census(
+    problem: StaticsProblem,
+    p: np.ndarray,
+    bends_deg: tuple[float, ...] = tuple(range(30, 1000, 60)),
+    directions_deg: tuple[float, ...] = tuple(range(0, 360, 30)),
+) -> Census:
+    """Every equilibrium at ``p`` that Newton (30 iterations at most) reaches from constant-curvature shapes
+    (total bend ``bends_deg`` in the directions ``directions_deg``, internal moments zero), and whether each
+    is stable: does the model have a stable equilibrium there at all?"""
+    chain = SolverChain(SolverOptions(fallback=(), max_iterations=30))
+    length = problem.robot.length
+    found: list[np.ndarray] = []
+    stable_bends: list[float] = []
+    starts = 0
+    for bend in np.radians(bends_deg):
+        for direction in np.radians(directions_deg):
+            starts += 1
+            x0 = np.zeros(problem.n_x)
+            if problem.options.planar:  # one in-plane curvature per arc
+                x0[: problem.n_q] = np.cos(direction) * bend / length
+            else:
+                x0[: problem.n_q] = np.tile([np.cos(direction), np.sin(direction), 0.0], problem.n_q // 3) * bend / length
+            solution = chain.solve(problem, x0, p)
+            if not solution.success or any(problem.scaled_norm(solution.x - y) < 1e-6 for y in found):
+                continue
+            found.append(solution.x)
+            if stability(problem, solution.x, p).stable:
+                stable_bends.append(total_bend_deg(problem, solution.x))
+    return Census(starts, len(found), len(stable_bends), tuple(stable_bends))
+
+
 def robustness_sweep(
     n_scenes: int = 1000,
     seed: int = 2026,
-    methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares"),
+    methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient"),
     direct_subset: int = 250,
     model: ModelOptions = ModelOptions(),
     progress: Progress | None = None,
@@ -106,6 +166,9 @@ def robustness_sweep(
                         same = attempt.success and step_result.success and problem.scaled_norm(x - step_result.x) < 1e-6
                         row[f"{name}_{start_name}_success"] = attempt.success
                         row[f"{name}_{start_name}_same_branch"] = bool(same)
+            if not step_result.success:  # does the model have a stable equilibrium there at all?
+                census = equilibrium_census(problem, p)
+                row.update(census_starts=census.starts, census_equilibria=census.equilibria, census_stable=census.stable)
             rows.append(row)
             previous = step_result
             if not step_result.success:
@@ -119,7 +182,9 @@ def robustness_sweep(
 def summarise(rows: list[dict]) -> dict:
     """Success shares and the failed scenes with their reasons."""
     scenes = sorted({r["scene"] for r in rows})
-    failed = {r["scene"]: r["message"] for r in rows if not r["continuation_success"]}
+    failed_rows = [r for r in rows if not r["continuation_success"]]
+    failed = {r["scene"]: r["message"] for r in failed_rows}
+    without_stable = [r["scene"] for r in failed_rows if r.get("census_stable", 1) == 0]
     shares = {}
     for key in rows[0]:
         if key.endswith("_success") and key != "continuation_success":
@@ -134,6 +199,14 @@ def summarise(rows: list[dict]) -> dict:
         "scenes_converged_share": 1.0 - len(failed) / len(scenes),
         "largest_residual_of_converged_steps": max(finite_residuals) if finite_residuals else None,
         "unstable_steps": sum(not r["stable"] for r in rows if r["continuation_success"]),
-        "failed_scenes": [{"scene": s, "reason": m} for s, m in failed.items()],
+        "failed_scenes": [
+            {"scene": r["scene"], "step": r["step"], "reason": r["message"],
+             "census": {k: r[f"census_{k}"] for k in ("starts", "equilibria", "stable") if f"census_{k}" in r}}
+            for r in failed_rows
+        ],
+        "failed_scenes_without_any_stable_equilibrium": without_stable,
+        "converged_share_of_scenes_with_a_stable_equilibrium": (
+            (len(scenes) - len(failed)) / (len(scenes) - len(without_stable)) if len(scenes) > len(without_stable) else None
+        ),
         "direct_solve_shares": shares,
     }

@@ -11,6 +11,12 @@ Before step 1 the robot rests: no tension, no locked portion, gravity growing fr
    fades out continuously: ``r(x, p_old) = s r0``, ``s`` from 1 to 0.
 3. Loads move linearly from the old to the new values (tensions, wrenches, friction directions).
 
+Where the path folds (no equilibrium beyond it nearby) the robot snaps: it goes where its overdamped motion
+``V dx/dt = -r(x, p)`` from the last equilibrium settles (pseudo-transient continuation, Kelley and Keyes
+1998), first under the load just beyond the fold, then under the path's end load; loading continues from a
+stable equilibrium found so. A release fade that folds with no stable equilibrium left at the old loads
+settles under the step's new loads. Where no stable equilibrium is reached the step fails with the reason.
+
 Continuation is adaptive: a tangent predictor ``dx = -J^{-1} (dr/dp) dp`` (implicit-function theorem) and a
 corrector from the solver chain; a substep is accepted when the corrector converges and moves less than
 ``corrector_ratio`` times the predicted step (so the solution stays on the branch reached by continuous
@@ -48,11 +54,16 @@ class ContinuationOptions:
         Largest accepted ratio of the corrector's move to the predicted step.
     min_substep : float
         Smallest load increment (fraction of the step) before the step is reported failed.
+    absolute_move : float
+        Corrector move (scaled norm) always accepted.
+    max_snaps : int
+        Snap-throughs allowed along one path.
     """
 
     corrector_ratio: float = 0.3
     min_substep: float = 1.0 / 4096
     absolute_move: float = 1e-7
+    max_snaps: int = 3
 
 
 @dataclass(frozen=True)
@@ -231,6 +242,8 @@ class _PathReport:
     residual_norm: float = float("nan")
     method: str = ""
     snap_at: float | None = None
+    stopped_at: float | None = None
+    last_x: np.ndarray | None = None  # the last equilibrium on the path (where a failed path stopped)
 
 
 def _regular(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, threshold: float = 1e-8) -> bool:
@@ -239,23 +252,67 @@ def _regular(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, threshold: f
     return bool(singular.size == 0 or singular[-1] > threshold * singular[0])
 
 
-def _snap(problem: StaticsProblem, chain: SolverChain, x: np.ndarray, p_here: np.ndarray, p_next: np.ndarray) -> EquilibriumSolution:
-    """Where the robot goes when loading cannot continue: the chain from ``x``, then from ``x`` moved along
-    the Jacobian's weakest direction (the snap direction at a fold) by growing amounts, both ways."""
-    best = chain.solve(problem, x, p_next)
-    if best.success:
-        return best
+def _snap(
+    problem: StaticsProblem, chain: SolverChain, x: np.ndarray, p_here: np.ndarray, p_next: np.ndarray, p_end: np.ndarray
+) -> tuple[EquilibriumSolution, bool, bool]:
+    """Where the robot goes when loading cannot continue from the equilibrium ``x`` at ``p_here``.
+
+    First the overdamped motion from ``x`` (:meth:`SolverChain.settle`) under the load just beyond the stop,
+    then under the path's end load (the rest of the load change happens while the robot moves); then the chain
+    from ``x`` and from ``x`` moved along the Jacobian's weakest direction (the snap direction at a fold) by
+    growing amounts, both ways. Only a stable equilibrium counts. Returns the solution (else the attempt of
+    smallest residual), whether a stable equilibrium was found, and whether it lies at the path's end.
+    """
+    best = None
+    for target, at_end in ((p_next, False), (p_end, True)):
+        trial = chain.settle(problem, x, target)
+        if trial.success and stability(problem, trial.x, target).stable:
+            return trial, True, at_end
+        best = trial if best is None or trial.residual_norm < best.residual_norm else best
     jac = problem.residual_jacobian(x, p_here)[0].full() * problem.x_scale[None, :]
     weakest = np.linalg.svd(jac)[2][-1] * problem.x_scale
     scale = 1.0 / problem.scaled_norm(weakest)
-    for amount in (0.05, 0.2, 0.5, 1.0):
-        for sign in (1.0, -1.0):
+    for amount in (0.0, 0.05, 0.2, 0.5, 1.0):
+        for sign in (1.0, -1.0) if amount else (1.0,):
             trial = chain.solve(problem, x + sign * amount * scale * weakest, p_next)
-            if trial.success:
-                return trial
-            if trial.residual_norm < best.residual_norm:
+            if trial.success and stability(problem, trial.x, p_next).stable:
+                return trial, True, False
+            if not best.success and trial.residual_norm < best.residual_norm:
                 best = trial
-    return best
+    return best, False, False
+
+
+def _conditioning(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> float:
+    """Smallest over largest singular value of the scaled Jacobian at ``(x, p)``."""
+    jac = problem.residual_jacobian(x, p)[0].full() * problem.x_scale[None, :]
+    singular = np.linalg.svd(jac, compute_uv=False)
+    return float(singular[-1] / singular[0]) if singular.size else 1.0
+
+
+def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.ndarray, x_before, p_before, rescue) -> str:
+    """Why the path stopped at ``lam``: a fold (the Jacobian is, or is fast becoming, singular) or no path with
+    a regular Jacobian; whether the motion beyond it settles; and the capstan amplification it shows."""
+    here = _conditioning(problem, x, p_here)
+    before = _conditioning(problem, x_before, p_before) if x_before is not None else here
+    if here < 1e-3 or here < 0.5 * before:
+        kind = f"a fold (the Jacobian's smallest/largest singular value fell to {here:.1e}, from {before:.1e} one substep before)"
+    else:
+        kind = f"no path with a regular Jacobian (smallest/largest singular value {here:.1e})"
+    if rescue.success:
+        beyond = "the equilibrium found beyond it is unstable"
+    else:
+        beyond = (f"no stable equilibrium beyond it: the overdamped motion from here does not settle, nor does "
+                  f"the solver chain converge near here (best: {rescue.method}, residual {rescue.residual_norm:.1e})")
+    reason = f"continuation stopped at {lam:.4f} of the step: {kind}; {beyond}"
+    tensions = problem.layout.get(p_here, "tensions")
+    if problem.robot.friction_coefficient > 0.0 and np.max(tensions, initial=0.0) > 0.0:
+        pieces = problem.tendon_piece_tensions(x, p_here).full()
+        amplification = float(np.max(pieces) / np.max(tensions))
+        if amplification > 1.0 + 1e-9:
+            reason += (f"; capstan friction in the release direction raises a tendon's piece tension to {amplification:.2f} "
+                       f"times the largest actuator tension (under MODEL.md's release rule a tendon pulls harder "
+                       f"the more the robot bends, and above a friction-dependent tension no equilibrium is left)")
+    return reason
 
 
 def continue_along(
@@ -272,15 +329,16 @@ def continue_along(
     (smooth path). At the smallest substeps a corrector move up to 1.5 predicted steps is accepted where the
     Jacobian is regular (the solution is then locally unique, so it lies on the path): this follows the path
     through non-smooth points (the capstan angle is cone-shaped at a straight hole). When the path cannot be
-    continued at all (a fold: the Jacobian becomes singular), the whole fallback chain is run from the last
-    point at the load just beyond it; a stable equilibrium it finds is where the robot snaps to (``snap_at``,
-    once per path) and loading continues from there; anything else fails.
+    continued at all (a fold: the Jacobian becomes singular), the robot snaps (:func:`_snap`): the stable
+    equilibrium its overdamped motion settles in is where loading continues from (``snap_at`` records the
+    first snap; at most ``options.max_snaps`` per path); when there is none, the path fails with the reason.
     """
     dp = np.asarray(p_end) - np.asarray(p_start)
     x = np.asarray(x0, dtype=float)
     lam, h = 0.0, 1.0
     report = _PathReport(x=x, success=True, message="no load change")
     last: EquilibriumSolution | None = None
+    x_before, lam_before, snaps = None, 0.0, 0
     while lam < 1.0:
         h = min(h, 1.0 - lam)
         p_here = p_start + lam * dp
@@ -295,6 +353,7 @@ def continue_along(
         if sol.success and not on_branch and h <= 4 * options.min_substep:
             on_branch = move <= 1.5 * predicted + options.absolute_move and _regular(problem, sol.x, p_next)
         if sol.success and on_branch:
+            x_before, lam_before = x, lam
             x, lam, last = sol.x, lam + h, sol
             report.substeps += 1
             h = min(2.0 * h, 1.0)
@@ -302,28 +361,24 @@ def continue_along(
         if h > options.min_substep:
             h *= 0.5
             continue
-        # the path cannot be continued from here: a fold (snap-through) or a failing method. The robot
-        # snaps at this load: the whole chain looks for a stable equilibrium just beyond it, and loading
-        # then continues from there.
-        rescue = _snap(problem, chain, x, p_here, p_next)
+        # the path cannot be continued from here: a fold (snap-through) or a failing method
+        rescue, found, at_end = _snap(problem, chain, x, p_here, p_next, np.asarray(p_end))
         report.iterations += rescue.iterations
-        if report.snap_at is None and rescue.success and stability(problem, rescue.x, p_next).stable:
-            x, lam, last = rescue.x, lam + h, rescue
-            report.snap_at = lam
+        if found and snaps < options.max_snaps:
+            report.snap_at = lam if report.snap_at is None else report.snap_at
+            snaps += 1
+            x_before = None
+            x, lam, last = rescue.x, (1.0 if at_end else lam + h), rescue
             report.substeps += 1
             h = options.min_substep * 16
             continue
         report.x = rescue.x if rescue.residual_norm < sol.residual_norm else sol.x
+        report.last_x, report.stopped_at = x, lam
         report.success = False
         report.residual_norm = min(rescue.residual_norm, sol.residual_norm)
         report.method = rescue.method
-        jac = problem.residual_jacobian(x, p_here)[0].full() * problem.x_scale[None, :]
-        singular = np.linalg.svd(jac, compute_uv=False)
-        conditioning = singular[-1] / singular[0] if singular.size else 1.0
-        kind = "a fold (Jacobian nearly singular" if conditioning < 1e-3 else "no path (Jacobian regular"
-        reason = "no stable equilibrium found beyond it" if rescue.success else "no equilibrium found beyond it"
-        report.message = (f"continuation stopped at {lam:.4f} of the step: {kind}, smallest/largest singular "
-                          f"value {conditioning:.1e}); {reason} ({rescue.method}: residual {rescue.residual_norm:.1e})")
+        p_before = p_start + lam_before * dp
+        report.message = _stop_reason(problem, lam, x, p_here, x_before, p_before, rescue)
         return report
     report.x = x
     if last is not None:
@@ -332,22 +387,14 @@ def continue_along(
         report.method = last.method
     if report.snap_at is not None:
         report.message = (f"snap-through: continuous loading meets a fold at {report.snap_at:.4f} of the step; "
-                          f"the robot snaps to the stable equilibrium beyond it and loading continues; {report.message}")
+                          f"the robot snaps to the stable equilibrium its motion settles in "
+                          f"({snaps} snap{'s' if snaps > 1 else ''}) and loading continues; {report.message}")
     return report
 
 
 def stability(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> Stability:
     """Stability of the equilibrium ``x`` at parameters ``p`` (see the module docstring)."""
-    jac = problem.residual_jacobian(x, p)[0].full()
-    n_q = problem.n_q
-    dq_du = problem.rotation_map()
-    stiffness = jac[:n_q, :n_q] @ dq_du
-    if problem.n_moment_components and problem.portions:
-        constraints = jac[n_q:, :n_q] @ dq_du
-        _, singular, vt = np.linalg.svd(constraints)
-        rank = int(np.sum(singular > 1e-12 * max(singular.max(initial=0.0), 1e-300)))
-        basis = vt[rank:].T
-        stiffness = basis.T @ stiffness @ basis
+    stiffness = problem.stiffness(x, p)
     eigenvalues = np.linalg.eigvals(stiffness)
     min_real = float(np.min(eigenvalues.real))
     max_abs = float(np.max(np.abs(eigenvalues)))
@@ -484,7 +531,9 @@ class SequenceRunner:
             faded = new_problem.layout.with_block(p_old, "residual_offset", offset)
             report = continue_along(new_problem, self.chain, x_init, faded, p_old, self.continuation)
             iterations, substeps, x = report.iterations, report.substeps, report.x
-        if report.success:
+            if not report.success and np.any(p_new != p_old):
+                report = self._settle_after_release(new_problem, report, p_new)
+        if report.success and report.stopped_at is None:
             snap = report.snap_at
             report = continue_along(new_problem, self.chain, x, p_old, p_new, self.continuation)
             report.iterations += iterations
@@ -500,6 +549,23 @@ class SequenceRunner:
         lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
         return self._result(
             index, step.label, new_problem, report.x, p_new, new_loads, lengths, report, time.perf_counter() - start
+        )
+
+    def _settle_after_release(self, problem: StaticsProblem, failed: _PathReport, p_new: np.ndarray) -> _PathReport:
+        """The release left no stable equilibrium at the old loads: the robot moves from where the fade stopped
+        while the loads take their new values, and settles where its overdamped motion under the new loads
+        does (when that is a stable equilibrium; otherwise the fade's failure stands)."""
+        settled = self.chain.settle(problem, failed.last_x, p_new)
+        if not (settled.success and stability(problem, settled.x, p_new).stable):
+            failed.iterations += settled.iterations
+            failed.message += "; nor does the motion under the new loads settle"
+            return failed
+        return _PathReport(  # the step is done (``stopped_at`` says the fade stopped)
+            x=settled.x, success=True, stopped_at=failed.stopped_at, iterations=failed.iterations + settled.iterations, substeps=failed.substeps + 1,
+            residual_norm=settled.residual_norm, method=settled.method, snap_at=failed.stopped_at,
+            message=(f"snap-through: the release meets a fold at {failed.stopped_at:.4f} of the layout fade with no "
+                     f"stable equilibrium beyond it at the old loads; the robot settles in the stable equilibrium "
+                     f"of the new loads; {settled.message}"),
         )
 
     def run(self, steps: tuple[Step, ...] | list[Step], environment: Environment = Environment()) -> SequenceResult:
