@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from helpers import chain, problem, robot
+from helpers import case1, chain, problem, robot
 from tdcr_nlp.analysis.sequence import stability
 from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, residual_norm
 from tdcr_nlp.solve.results import SolveStatus
@@ -154,3 +154,13 @@ def test_pseudo_transient_reports_failure_when_no_stable_equilibrium_exists():
     assert not result.success
     assert result.residual_norm > 1e-6
     assert result.residual_norm == residual_norm(prob, result.x, p)
+
+
+def test_pseudo_transient_from_straight_reaches_a_locked_bent_step():
+    """The seed's case 1, step 2 (locks {0, 8} holding the step-1 bend): from the straight shape, far off the
+    locked-length constraints, the start is first moved onto them, then the motion settles where the
+    continuation went."""
+    step = case1("internal_moment").steps[-1]
+    result = chain("pseudo_transient").solve(step.problem, np.zeros(step.problem.n_x), step.parameters)
+    assert result.success, result.message
+    assert step.problem.scaled_norm(result.x - step.x) < 1e-8

@@ -261,9 +261,7 @@ class PseudoTransientSolver(_Backend):
         stiffness = getattr(problem, "stiffness", None)
         scale = getattr(problem, "x_scale", np.ones(problem.n_x))
         moving = np.any(mass != 0.0, axis=0)  # the unknowns that move in pseudo-time (not the algebraic ones)
-        x = np.array(x0, dtype=float)
-        jac, r = residual_jacobian(x, p)
-        jac, r = jac.full(), r.full().ravel()
+        x, jac, r = self._consistent_start(residual_jacobian, np.array(x0, dtype=float), p, mass, moving)
         norm, delta = float(np.linalg.norm(r)), self.initial_time_step
         start_norm = norm
         for iteration in range(1, 5 * self.max_iterations + 1):
@@ -297,6 +295,29 @@ class PseudoTransientSolver(_Backend):
             if norm > 1e6 * max(start_norm, 1e-12):
                 return x, iteration, "diverged (the motion does not settle)", r
         return x, 5 * self.max_iterations, "max_iterations", r
+
+    @staticmethod
+    def _consistent_start(residual_jacobian, x, p, mass, moving):
+        """Move the start onto the algebraic constraints before the motion begins (an index-2 system started
+        off them makes its multipliers grow like ``1 / delta``): minimum-norm Gauss-Newton steps on the
+        constraint rows for the moving unknowns, then the algebraic unknowns by least squares on the
+        dynamic rows. Returns ``(x, J, r)`` at the consistent start."""
+        jac, r = residual_jacobian(x, p)
+        jac, r = jac.full(), r.full().ravel()
+        dynamic_rows = np.any(mass != 0.0, axis=1)
+        if np.all(moving) or not np.all(np.isfinite(r)):
+            return x, jac, r
+        algebraic_rows, algebraic = ~dynamic_rows, ~moving
+        for _ in range(10):
+            constraint = r[algebraic_rows]
+            if np.max(np.abs(constraint), initial=0.0) <= 1e-12:
+                break
+            x[moving] -= np.linalg.pinv(jac[np.ix_(algebraic_rows, moving)]) @ constraint
+            jac, r = residual_jacobian(x, p)
+            jac, r = jac.full(), r.full().ravel()
+        x[algebraic] -= np.linalg.lstsq(jac[np.ix_(dynamic_rows, algebraic)], r[dynamic_rows], rcond=None)[0]
+        jac, r = residual_jacobian(x, p)
+        return x, jac.full(), r.full().ravel()
 
 
 class _Buffers:
