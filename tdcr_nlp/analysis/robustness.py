@@ -5,6 +5,10 @@ by every back-end, to show where methods fail and whether direct solves land on 
 Scenes: the seed robot with locks at {0, 4, 8, 12, 16}; 1-4 steps, each engaging a random subset of the lock
 disks (so locks engage and release); tensions up to twice the 90-degree tension on a random non-empty subset
 of tendons; gravity on or off; friction 0-0.3; sometimes a tip load of up to 50 mN in a random direction.
+
+A failed step is followed by an equilibrium census at its final loads (:func:`equilibrium_census`: Newton from
+many constant-curvature shapes, each root's stability), which tells a model without a stable equilibrium there
+from a method that missed one.
 """
 
 from __future__ import annotations
@@ -108,10 +112,8 @@ def equilibrium_census(
     length = problem.robot.length
     found: list[np.ndarray] = []
     stable_bends: list[float] = []
-    starts = 0
     for bend in np.radians(bends_deg):
         for direction in np.radians(directions_deg):
-            starts += 1
             x0 = np.zeros(problem.n_x)
             if problem.options.planar:  # one in-plane curvature per arc
                 x0[: problem.n_q] = np.cos(direction) * bend / length
@@ -123,7 +125,7 @@ def equilibrium_census(
             found.append(solution.x)
             if stability(problem, solution.x, p).stable:
                 stable_bends.append(total_bend_deg(problem, solution.x))
-    return Census(starts, len(found), len(stable_bends), tuple(stable_bends))
+    return Census(len(bends_deg) * len(directions_deg), len(found), len(stable_bends), tuple(stable_bends))
 
 
 def robustness_sweep(
@@ -182,8 +184,7 @@ def robustness_sweep(
 def summarise(rows: list[dict]) -> dict:
     """Success shares and the failed scenes with their reasons."""
     scenes = sorted({r["scene"] for r in rows})
-    failed_rows = [r for r in rows if not r["continuation_success"]]
-    failed = {r["scene"]: r["message"] for r in failed_rows}
+    failed_rows = [r for r in rows if not r["continuation_success"]]  # one per failed scene (it stops there)
     without_stable = [r["scene"] for r in failed_rows if r.get("census_stable", 1) == 0]
     shares = {}
     for key in rows[0]:
@@ -196,7 +197,7 @@ def summarise(rows: list[dict]) -> dict:
     return {
         "scenes": len(scenes),
         "steps": len(rows),
-        "scenes_converged_share": 1.0 - len(failed) / len(scenes),
+        "scenes_converged_share": 1.0 - len(failed_rows) / len(scenes),
         "largest_residual_of_converged_steps": max(finite_residuals) if finite_residuals else None,
         "unstable_steps": sum(not r["stable"] for r in rows if r["continuation_success"]),
         "failed_scenes": [
@@ -206,7 +207,7 @@ def summarise(rows: list[dict]) -> dict:
         ],
         "failed_scenes_without_any_stable_equilibrium": without_stable,
         "converged_share_of_scenes_with_a_stable_equilibrium": (
-            (len(scenes) - len(failed)) / (len(scenes) - len(without_stable)) if len(scenes) > len(without_stable) else None
+            (len(scenes) - len(failed_rows)) / (len(scenes) - len(without_stable)) if len(scenes) > len(without_stable) else None
         ),
         "direct_solve_shares": shares,
     }

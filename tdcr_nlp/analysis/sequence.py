@@ -246,10 +246,15 @@ class _PathReport:
     last_x: np.ndarray | None = None  # the last equilibrium on the path (where a failed path stopped)
 
 
-def _regular(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, threshold: float = 1e-8) -> bool:
+def _conditioning(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> float:
+    """Smallest over largest singular value of the scaled Jacobian at ``(x, p)``."""
     jac = problem.residual_jacobian(x, p)[0].full() * problem.x_scale[None, :]
     singular = np.linalg.svd(jac, compute_uv=False)
-    return bool(singular.size == 0 or singular[-1] > threshold * singular[0])
+    return float(singular[-1] / singular[0]) if singular.size else 1.0
+
+
+def _regular(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, threshold: float = 1e-8) -> bool:
+    return _conditioning(problem, x, p) > threshold
 
 
 def _snap(
@@ -280,13 +285,6 @@ def _snap(
             if not best.success and trial.residual_norm < best.residual_norm:
                 best = trial
     return best, False, False
-
-
-def _conditioning(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> float:
-    """Smallest over largest singular value of the scaled Jacobian at ``(x, p)``."""
-    jac = problem.residual_jacobian(x, p)[0].full() * problem.x_scale[None, :]
-    singular = np.linalg.svd(jac, compute_uv=False)
-    return float(singular[-1] / singular[0]) if singular.size else 1.0
 
 
 def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.ndarray, x_before, p_before, rescue) -> str:

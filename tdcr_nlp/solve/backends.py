@@ -246,7 +246,9 @@ class PseudoTransientSolver(_Backend):
     ``I / delta + K`` stays positive, so the iteration moves away from an unstable equilibrium instead of
     converging to it, and settles in a stable one (where the robot goes after a fold). A step that moves a
     curvature by more than ``largest_move / L`` or more than doubles the residual is retried with a quarter of
-    the time step (the algebraic unknowns, internal moments, are not limited: they follow the constraints). It gets five times the iteration budget of the other methods (the motion can be long).
+    the time step (the algebraic unknowns, internal moments, are not limited: they follow the constraints). The
+    start is first moved onto the locked-length constraints (:meth:`_consistent_start`). It gets five times the
+    iteration budget of the other methods (the motion can be long).
     """
 
     name = "pseudo_transient"
