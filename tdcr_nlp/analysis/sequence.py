@@ -524,6 +524,7 @@ class SequenceRunner:
         iterations, substeps = 0, 0
         x = x_init
         report = _PathReport(x=x, success=True, message="")
+        settled = False  # the release settled directly under the new loads: the step is done
         if np.max(np.abs(offset), initial=0.0) > 0.1 * self.chain.tolerance:
             # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
             faded = new_problem.layout.with_block(p_old, "residual_offset", offset)
@@ -531,7 +532,8 @@ class SequenceRunner:
             iterations, substeps, x = report.iterations, report.substeps, report.x
             if not report.success and np.any(p_new != p_old):
                 report = self._settle_after_release(new_problem, report, p_new)
-        if report.success and report.stopped_at is None:
+                settled = report.success
+        if report.success and not settled:
             snap = report.snap_at
             report = continue_along(new_problem, self.chain, x, p_old, p_new, self.continuation)
             report.iterations += iterations
@@ -558,8 +560,8 @@ class SequenceRunner:
             failed.iterations += settled.iterations
             failed.message += "; nor does the motion under the new loads settle"
             return failed
-        return _PathReport(  # the step is done (``stopped_at`` says the fade stopped)
-            x=settled.x, success=True, stopped_at=failed.stopped_at, iterations=failed.iterations + settled.iterations, substeps=failed.substeps + 1,
+        return _PathReport(
+            x=settled.x, success=True, iterations=failed.iterations + settled.iterations, substeps=failed.substeps + 1,
             residual_norm=settled.residual_norm, method=settled.method, snap_at=failed.stopped_at,
             message=(f"snap-through: the release meets a fold at {failed.stopped_at:.4f} of the layout fade with no "
                      f"stable equilibrium beyond it at the old loads; the robot settles in the stable equilibrium "
