@@ -169,13 +169,24 @@ def _build(spec) -> tuple[SequenceNlp, float]:
     return nlp, time.perf_counter() - start
 
 
+RESTART_STATUSES = ("Error_In_Step_Computation", "Restoration_Failed", "Search_Direction_Becomes_Too_Small")
+
+
 def _run(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, ubx, lbg, ubg) -> NlpRun:
+    """One IPOPT solve; a line search that aborts (``RESTART_STATUSES``) at a finite point is restarted once
+    from that point, which resets a limited-memory Hessian's history (the point is still judged as returned)."""
     start = time.perf_counter()
     w0 = np.clip(np.asarray(w0, dtype=float), lbx, ubx)
     sol = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-    elapsed = time.perf_counter() - start
     stats = solver.stats()
     status = str(stats.get("return_status", ""))
+    iterations = int(stats.get("iter_count", 0))
+    if status in RESTART_STATUSES and np.all(np.isfinite(sol["x"].full())):
+        sol = solver(x0=np.clip(sol["x"].full().ravel(), lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        status = str(stats.get("return_status", ""))
+        iterations += int(stats.get("iter_count", 0))
+    elapsed = time.perf_counter() - start
     g = sol["g"].full().ravel()
     equality = lbg == ubg
     violation = float(np.max(np.abs(g[equality] - lbg[equality]), initial=0.0))
@@ -188,7 +199,7 @@ def _run(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, u
         lam_x=sol["lam_x"].full().ravel(),
         status=status,
         success=bool(status in SUCCESS_STATUSES and finite and violation <= 1e-7),
-        iterations=int(stats.get("iter_count", 0)),
+        iterations=iterations,
         solve_time_s=elapsed,
         build_time_s=build_time,
         max_equality_violation=violation,

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -39,7 +40,8 @@ from tdcr_nlp.loading import PULL, RELEASE, Environment, LoadCase, Step, wrench_
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_core, build_statics_problem
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverChain, SolverOptions
-from tdcr_nlp.solve.results import EquilibriumSolution
+from tdcr_nlp.solve.engine import Linearization, ProblemEvaluator, chord_correct, evaluator
+from tdcr_nlp.solve.results import EquilibriumSolution, SolveStatus
 
 Portion = tuple[int, int]
 
@@ -68,11 +70,73 @@ class ContinuationOptions:
 
 @dataclass(frozen=True)
 class Stability:
-    """Stability of an equilibrium: ``stable`` and the eigenvalue of smallest real part (dimensionless)."""
+    """Stability of an equilibrium from its stiffness ``K`` (dimensionless; see the module docstring).
+
+    ``stable`` is decided cheaply where a sufficient condition holds: when the symmetric part ``(K + K^T)/2`` is
+    positive definite (a Cholesky factorisation succeeds), every eigenvalue of ``K`` has a positive real part
+    (``Re(lambda) = v* K_s v / |v|^2`` for its eigenvector ``v``). Otherwise the eigenvalues decide: unstable when
+    one has a real part below ``-1e-9`` times the largest magnitude. The eigenvalues themselves are computed
+    only when asked for (``min_real_eigenvalue``, ``max_abs_eigenvalue``).
+
+    Attributes
+    ----------
+    stable : bool
+    decided_by : str
+        ``"symmetric part"`` or ``"eigenvalues"``.
+    stiffness : ndarray, shape (m, m)
+    """
 
     stable: bool
-    min_real_eigenvalue: float
-    max_abs_eigenvalue: float
+    decided_by: str
+    stiffness: np.ndarray = field(repr=False)
+
+    @classmethod
+    def of(cls, stiffness: np.ndarray) -> "Stability":
+        """The stability of an equilibrium with stiffness ``stiffness``."""
+        stiffness = np.asarray(stiffness, dtype=float)
+        if stiffness.size and np.all(np.isfinite(stiffness)):
+            try:
+                np.linalg.cholesky(0.5 * (stiffness + stiffness.T))
+                return cls(stable=True, decided_by="symmetric part", stiffness=stiffness)
+            except np.linalg.LinAlgError:
+                pass
+        eigenvalues = _eigenvalues(stiffness)
+        result = cls(stable=_eigenvalue_verdict(eigenvalues), decided_by="eigenvalues", stiffness=stiffness)
+        result.__dict__["eigenvalues"] = eigenvalues  # the cached_property's value: computed once
+        return result
+
+    @cached_property
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of the stiffness (complex; NaN when it is not finite)."""
+        return _eigenvalues(self.stiffness)
+
+    @property
+    def min_real_eigenvalue(self) -> float:
+        """Smallest real part of the stiffness eigenvalues."""
+        return float(np.min(self.eigenvalues.real, initial=np.inf))
+
+    @property
+    def max_abs_eigenvalue(self) -> float:
+        """Largest eigenvalue magnitude."""
+        return float(np.max(np.abs(self.eigenvalues), initial=0.0))
+
+    def eigenvalue_test(self) -> bool:
+        """The full test on the eigenvalues, whatever decided ``stable``."""
+        return _eigenvalue_verdict(self.eigenvalues)
+
+
+def _eigenvalues(stiffness: np.ndarray) -> np.ndarray:
+    if not np.all(np.isfinite(stiffness)):
+        return np.full(len(stiffness), np.nan, dtype=complex)
+    return np.linalg.eigvals(stiffness) if stiffness.size else np.zeros(0, dtype=complex)
+
+
+def _eigenvalue_verdict(eigenvalues: np.ndarray) -> bool:
+    """Stable: no eigenvalue with a real part below ``-1e-9`` times the largest magnitude (NaN: unstable)."""
+    if np.any(np.isnan(eigenvalues)):
+        return False
+    min_real = float(np.min(eigenvalues.real, initial=np.inf))
+    return bool(min_real > -1e-9 * float(np.max(np.abs(eigenvalues), initial=0.0)))
 
 
 @dataclass(frozen=True)
@@ -98,6 +162,8 @@ class StepResult:
         ``ell*`` [m] per locked portion.
     rod_lengths : ndarray, shape (d, n_b)
         Rod lengths [m] of each locked portion at the solution.
+    subsegment_rod_lengths : ndarray, shape (n, n_b)
+        Rod lengths [m] per subsegment (row ``j-1``: subsegment ``j``) at the solution.
     rod_forces : ndarray, shape (d, n_b)
         Axial rod forces [N] (``rod_axial``; zeros otherwise).
     tendon_tensions : ndarray, shape (n_tendons, n)
@@ -115,6 +181,9 @@ class StepResult:
         stable one beyond it; None for a step reached continuously.
     stability : Stability
     method : str
+    linearization : Linearization or None
+        Residual and Jacobian at ``(x, parameters)`` (the stability test's and compliance's Jacobian; the next
+        step's tangent reuses it).
     """
 
     index: int
@@ -129,6 +198,7 @@ class StepResult:
     disk_frames: np.ndarray = field(repr=False)
     locked_lengths: np.ndarray = field(repr=False)
     rod_lengths: np.ndarray = field(repr=False)
+    subsegment_rod_lengths: np.ndarray = field(repr=False)
     rod_forces: np.ndarray = field(repr=False)
     tendon_tensions: np.ndarray = field(repr=False)
     tensions: np.ndarray = field(repr=False)
@@ -144,6 +214,7 @@ class StepResult:
     problem: StaticsProblem = field(repr=False)
     parameters: np.ndarray = field(repr=False)
     snap_through_at: float | None = None
+    linearization: Linearization | None = field(default=None, repr=False)
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -222,14 +293,13 @@ def _carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> 
     return np.concatenate([np.asarray(x_old[: old.n_q]), new_moments.ravel()])
 
 
-def _tangent(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, dp: np.ndarray) -> np.ndarray:
-    jac, _ = problem.residual_jacobian(x, p)
-    dr = problem.residual_parameter_direction(x, p, dp).full().ravel()
-    try:
-        tangent = -np.linalg.solve(jac.full(), dr)
-    except np.linalg.LinAlgError:
-        return np.zeros_like(x)
-    return tangent if np.all(np.isfinite(tangent)) else np.zeros_like(x)
+def _tangent(evaluator_: ProblemEvaluator, linearization: Linearization, dp: np.ndarray) -> np.ndarray:
+    """``dx/dlambda = -J^{-1} (dr/dp) dp`` at the linearisation's point (zeros where ``J`` is singular)."""
+    dr = evaluator_.direction(linearization.x, linearization.p, dp)
+    tangent = linearization.solve(-dr)
+    if tangent is None or not np.all(np.isfinite(tangent)):
+        return np.zeros_like(linearization.x)
+    return tangent
 
 
 @dataclass
@@ -244,6 +314,7 @@ class _PathReport:
     snap_at: float | None = None
     stopped_at: float | None = None
     last_x: np.ndarray | None = None  # the last equilibrium on the path (where a failed path stopped)
+    linearization: Linearization | None = None  # at the path's last accepted point and load
 
 
 def _conditioning(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> float:
@@ -320,6 +391,7 @@ def continue_along(
     p_start: np.ndarray,
     p_end: np.ndarray,
     options: ContinuationOptions = ContinuationOptions(),
+    linearization: Linearization | None = None,
 ) -> _PathReport:
     """Follow the equilibrium from ``(x0, p_start)`` to ``p_end`` along ``p(l) = p_start + l (p_end - p_start)``.
 
@@ -330,20 +402,27 @@ def continue_along(
     continued at all (a fold: the Jacobian becomes singular), the robot snaps (:func:`_snap`): the stable
     equilibrium its overdamped motion settles in is where loading continues from (``snap_at`` records the
     first snap; at most ``options.max_snaps`` per path); when there is none, the path fails with the reason.
+
+    One Jacobian is evaluated per accepted point (``linearization``: pass the one at ``(x0, p_start)`` when the
+    caller has it). It gives the next tangent and the chord corrector (:func:`_correct`); the report carries
+    the last one, at the path's end point.
     """
+    evaluator_ = evaluator(problem, chain.options.compiled)
     dp = np.asarray(p_end) - np.asarray(p_start)
     x = np.asarray(x0, dtype=float)
     lam, h = 0.0, 1.0
     report = _PathReport(x=x, success=True, message="no load change")
     last: EquilibriumSolution | None = None
     x_before, lam_before, snaps = None, 0.0, 0
+    here = linearization if linearization is not None and linearization.at(x, p_start) else None
     while lam < 1.0:
         h = min(h, 1.0 - lam)
         p_here = p_start + lam * dp
-        tangent = _tangent(problem, x, p_here, dp)
-        x_pred = x + h * tangent
+        if here is None:
+            here = evaluator_.linearize(x, p_here)
+        x_pred = x + h * _tangent(evaluator_, here, dp)
         p_next = p_start + (lam + h) * dp if lam + h < 1.0 else np.asarray(p_end)
-        sol = chain.solve(problem, x_pred, p_next, primary_only=True)
+        sol = _correct(problem, chain, evaluator_, here, x_pred, p_next)
         report.iterations += sol.iterations
         move = problem.scaled_norm(sol.x - x_pred)
         predicted = problem.scaled_norm(x_pred - x)
@@ -353,6 +432,7 @@ def continue_along(
         if sol.success and on_branch:
             x_before, lam_before = x, lam
             x, lam, last = sol.x, lam + h, sol
+            here = None
             report.substeps += 1
             h = min(2.0 * h, 1.0)
             continue
@@ -367,6 +447,7 @@ def continue_along(
             snaps += 1
             x_before = None
             x, lam, last = rescue.x, (1.0 if at_end else lam + h), rescue
+            here = None
             report.substeps += 1
             h = options.min_substep * 16
             continue
@@ -379,6 +460,7 @@ def continue_along(
         report.message = _stop_reason(problem, lam, x, p_here, x_before, p_before, rescue)
         return report
     report.x = x
+    report.linearization = here if here is not None else evaluator_.linearize(x, np.asarray(p_end))
     if last is not None:
         report.message = last.message
         report.residual_norm = last.residual_norm
@@ -390,13 +472,41 @@ def continue_along(
     return report
 
 
-def stability(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> Stability:
-    """Stability of the equilibrium ``x`` at parameters ``p`` (see the module docstring)."""
-    stiffness = problem.stiffness(x, p)
-    eigenvalues = np.linalg.eigvals(stiffness)
-    min_real = float(np.min(eigenvalues.real))
-    max_abs = float(np.max(np.abs(eigenvalues)))
-    return Stability(stable=bool(min_real > -1e-9 * max_abs), min_real_eigenvalue=min_real, max_abs_eigenvalue=max_abs)
+CHORD_PRIMARIES = ("newton", "chord")
+
+
+def _correct(
+    problem: StaticsProblem,
+    chain: SolverChain,
+    evaluator_: ProblemEvaluator,
+    linearization: Linearization,
+    x_pred: np.ndarray,
+    p_next: np.ndarray,
+) -> EquilibriumSolution:
+    """The corrector of one substep: chord iterations with the last accepted point's Jacobian (for the Newton
+    methods), the chain's primary method from ``x_pred`` where they do not converge. Either way the residual
+    is re-evaluated at the returned point and judged against the chain's tolerance."""
+    primary = chain.options.method
+    if primary in CHORD_PRIMARIES:
+        start = time.perf_counter()
+        chord = chord_correct(evaluator_, linearization, x_pred, p_next, chain.tolerance)
+        if chord.success:
+            return EquilibriumSolution(
+                success=True, status=SolveStatus.CONVERGED, message=f"converged ({primary})", x=chord.x,
+                residual_norm=chord.residual_norm, iterations=chord.iterations,
+                solve_time_s=time.perf_counter() - start, method=primary,
+            )
+    return chain.solve(problem, x_pred, p_next, primary_only=True)
+
+
+def stability(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, jacobian: np.ndarray | None = None) -> Stability:
+    """Stability of the equilibrium ``x`` at parameters ``p`` (see :class:`Stability`); ``jacobian``: the residual
+    Jacobian at ``(x, p)`` when the caller has it."""
+    return Stability.of(problem.stiffness(x, p, jacobian))
+
+
+def _max_norm(values: np.ndarray) -> float:
+    return float(np.max(np.abs(values), initial=0.0))
 
 
 def _friction_direction(step: Step, previous_tensions: np.ndarray, previous_direction: np.ndarray, first: bool) -> np.ndarray:
@@ -436,13 +546,22 @@ class SequenceRunner:
             self.build_time_s += problem.build_time_s
         return problem
 
-    def _result(self, index, label, problem, x, p, loads, locked_lengths, report, elapsed) -> StepResult:
+    def _result(self, index, label, problem, x, p, loads, locked_lengths, report, start) -> StepResult:
+        """The step's record: every output from one buffered call, stability and the residual norm from the
+        linearisation at ``(x, p)`` (the path's last one when it ended there)."""
         robot = self.robot
+        evaluator_ = evaluator(problem, self.chain.options.compiled)
+        linearization = report.linearization
+        if linearization is None or not linearization.at(x, p):
+            linearization = evaluator_.linearize(x, p)
+        outputs = evaluator_.outputs(x, p)
         q, moments = problem.split_x(x)
         d = len(problem.portions)
-        rod_sub = problem.rod_lengths_per_subsegment(x) if robot.n_rods else np.zeros((robot.n_disks, 0))
+        rod_sub = outputs["ell"].T if robot.n_rods else np.zeros((robot.n_disks, 0))
         portion_lengths = np.array([_span_length(rod_sub, pq) for pq in problem.portions]).reshape(d, robot.n_rods)
-        rod_forces = problem.rod_forces(x, p).full().T[:d, : robot.n_rods] if d else np.zeros((0, robot.n_rods))
+        rod_forces = outputs["f"].T[:d, : robot.n_rods] if d else np.zeros((0, robot.n_rods))
+        stability_ = stability(problem, x, p, linearization.jacobian)
+        elapsed = time.perf_counter() - start
         return StepResult(
             index=index,
             label=label,
@@ -453,24 +572,26 @@ class SequenceRunner:
             x=x,
             curvatures=q,
             internal_moments=moments,
-            disk_frames=problem.frames(x),
+            disk_frames=outputs["T_base_disk"].reshape(4, robot.n_disks + 1, 4).transpose(1, 0, 2),
             locked_lengths=np.asarray(locked_lengths).reshape(d, robot.n_rods),
             rod_lengths=portion_lengths,
+            subsegment_rod_lengths=rod_sub,
             rod_forces=rod_forces if problem.options.locking == "rod_axial" else np.zeros((d, robot.n_rods)),
-            tendon_tensions=problem.tendon_piece_tensions(x, p).full(),
+            tendon_tensions=outputs["t"],
             tensions=np.array(loads.tensions),
             friction_direction=np.array(loads.friction_direction),
             wrenches=np.array(loads.wrenches),
             gravity=np.array(loads.gravity),
-            residual_norm=float(np.max(np.abs(problem.residual(x, p).full()), initial=0.0)),
+            residual_norm=linearization.residual_norm,
             iterations=report.iterations,
             solve_time_s=elapsed,
             substeps=report.substeps,
-            stability=stability(problem, x, p),
+            stability=stability_,
             method=report.method,
             problem=problem,
             parameters=p,
             snap_through_at=report.snap_at,
+            linearization=linearization,
         )
 
     def _params(self, problem: StaticsProblem, loads: LoadCase, locked: dict[Portion, np.ndarray]) -> np.ndarray:
@@ -494,11 +615,11 @@ class SequenceRunner:
         p1 = self._params(problem, loads, {})
         report = continue_along(problem, self.chain, np.zeros(problem.n_x), p0, p1, self.continuation)
         if report.success and report.substeps == 0:  # nothing to load: check the straight state itself
-            norm = float(np.max(np.abs(problem.residual(report.x, p1).full()), initial=0.0))
+            norm = _max_norm(evaluator(problem, self.chain.options.compiled).residual(report.x, p1))
             report.residual_norm, report.method = norm, "none"
             report.success = norm <= self.chain.tolerance
             report.message = "straight, unloaded" if report.success else "straight state is not an equilibrium"
-        return self._result(0, "rest", problem, report.x, p1, loads, np.zeros(0), report, time.perf_counter() - start)
+        return self._result(0, "rest", problem, report.x, p1, loads, np.zeros(0), report, start)
 
     def step(self, previous: StepResult, step: Step, index: int, environment: Environment, first: bool) -> StepResult:
         """Solve ``step`` by continuous loading from the solved ``previous`` step."""
@@ -507,8 +628,7 @@ class SequenceRunner:
         new_problem = self.problem(step.locked)
         start = time.perf_counter()
         old_locked = {pq: previous.locked_lengths[i] for i, pq in enumerate(previous.portions)}
-        rod_sub = old_problem.rod_lengths_per_subsegment(previous.x) if robot.n_rods else np.zeros((robot.n_disks, 0))
-        locked = next_locked_lengths(previous.locked, old_locked, rod_sub, new_problem.portions)
+        locked = next_locked_lengths(previous.locked, old_locked, previous.subsegment_rod_lengths, new_problem.portions)
         direction = _friction_direction(step, previous.tensions, previous.friction_direction, first)
         old_loads = LoadCase(previous.tensions, previous.wrenches, previous.gravity, previous.friction_direction)
         new_loads = LoadCase(
@@ -520,22 +640,26 @@ class SequenceRunner:
         x_init = _carry_over(old_problem, previous.x, new_problem)
         p_old = self._params(new_problem, old_loads, locked)
         p_new = self._params(new_problem, new_loads, locked)
-        offset = new_problem.residual(x_init, p_old).full().ravel()
+        evaluator_ = evaluator(new_problem, self.chain.options.compiled)
+        offset = evaluator_.residual(x_init, p_old)
         iterations, substeps = 0, 0
         x = x_init
         report = _PathReport(x=x, success=True, message="")
+        # the previous step's Jacobian is this step's first one when neither the layout nor the loads moved
+        reuse = previous.linearization if old_problem.core is new_problem.core else None
         settled = False  # the release settled directly under the new loads: the step is done
-        if np.max(np.abs(offset), initial=0.0) > 0.1 * self.chain.tolerance:
+        if _max_norm(offset) > 0.1 * self.chain.tolerance:
             # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
             faded = new_problem.layout.with_block(p_old, "residual_offset", offset)
             report = continue_along(new_problem, self.chain, x_init, faded, p_old, self.continuation)
             iterations, substeps, x = report.iterations, report.substeps, report.x
+            reuse = report.linearization
             if not report.success and np.any(p_new != p_old):
                 report = self._settle_after_release(new_problem, report, p_new)
                 settled = report.success
         if report.success and not settled:
             snap = report.snap_at
-            report = continue_along(new_problem, self.chain, x, p_old, p_new, self.continuation)
+            report = continue_along(new_problem, self.chain, x, p_old, p_new, self.continuation, reuse)
             report.iterations += iterations
             report.substeps += substeps
             if snap is not None and report.snap_at is None:
@@ -543,13 +667,11 @@ class SequenceRunner:
                 report.message = "snap-through while the layout change faded; then " + report.message
         if report.success and report.method == "":
             report.method = "none"
-            report.residual_norm = float(np.max(np.abs(new_problem.residual(report.x, p_new).full()), initial=0.0))
+            report.residual_norm = _max_norm(evaluator_.residual(report.x, p_new))
             report.success = report.residual_norm <= self.chain.tolerance
             report.message = "unchanged" if report.success else "carried-over state is not an equilibrium"
         lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
-        return self._result(
-            index, step.label, new_problem, report.x, p_new, new_loads, lengths, report, time.perf_counter() - start
-        )
+        return self._result(index, step.label, new_problem, report.x, p_new, new_loads, lengths, report, start)
 
     def _settle_after_release(self, problem: StaticsProblem, failed: _PathReport, p_new: np.ndarray) -> _PathReport:
         """The release left no stable equilibrium at the old loads: the robot moves from where the fade stopped
