@@ -14,12 +14,14 @@ Rao et al. 2023 section VI). Derivatives are exact (CasADi), not finite differen
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
 from tdcr_nlp.analysis.sequence import StepResult
 from tdcr_nlp.model.problem import build_statics_problem
+from tdcr_nlp.solve.engine import evaluator
 
 NEAR_SINGULAR_CONDITION = 1e12
 
@@ -38,16 +40,30 @@ class ComplianceResult:
         Product of ``singular_values`` (the ellipsoid volume measure; m/N as in MODEL.md).
     jacobian_condition : float
         2-norm condition number of the equilibrium Jacobian ``dr/dx`` in scaled unknowns
-        (curvatures times L, internal moments over E I_total / L).
+        (curvatures times L, internal moments over E I_total / L); computed when first asked for.
     near_singular : bool
         ``jacobian_condition > 1e12``: the matrix then means little.
+    scaled_jacobian : ndarray, shape (n_x, n_x)
+        ``dr/dx`` times the unknowns' scales (what the condition number is of).
     """
 
     matrix: np.ndarray
     singular_values: np.ndarray
     cmi: float
-    jacobian_condition: float
-    near_singular: bool
+    scaled_jacobian: np.ndarray = field(repr=False)
+
+    @cached_property
+    def jacobian_condition(self) -> float:
+        """2-norm condition number of ``scaled_jacobian`` (inf when not finite)."""
+        if not np.all(np.isfinite(self.scaled_jacobian)):
+            return float("inf")
+        return float(np.linalg.cond(self.scaled_jacobian))
+
+    @property
+    def near_singular(self) -> bool:
+        """``jacobian_condition > 1e12`` (or not finite)."""
+        condition = self.jacobian_condition
+        return bool(not np.isfinite(condition) or condition > NEAR_SINGULAR_CONDITION)
 
     @property
     def translational(self) -> np.ndarray:
@@ -106,29 +122,32 @@ def compliance(step: StepResult) -> ComplianceResult:
     """The exact 6x6 tip compliance of a solved step (see the module docstring).
 
     Steps solved with a reduced model (planar, or without wrench terms) are differentiated with the full
-    model at the same state.
+    model at the same state. The step's own Jacobian (its ``linearization``, the one the stability test used)
+    is reused where it is the full model's, so the compliance costs one more buffered evaluation.
     """
     problem, x, p = _full_model_state(step)
-    jac = problem.residual_jacobian(x, p)[0].full()
-    dr_dw = problem.residual_tip_wrench_jacobian(x, p).full()
-    dx_dw = -np.linalg.solve(jac, dr_dw)
-    pose, pose_jac = problem.tip_pose_jacobian(x)
-    pose, pose_jac = pose.full().ravel(), pose_jac.full()
-    dpose_dw = pose_jac @ dx_dw
+    linearization = step.linearization
+    if problem is not step.problem or linearization is None or not linearization.at(x, p):
+        linearization = evaluator(problem).linearize(x, p)
+    terms = evaluator(problem).compliance_terms(x, p)
+    if linearization.inverse is not None:
+        dx_dw = -linearization.inverse @ terms["Jw"]
+    else:  # singular: what a dense solve makes of it (NaN or a LinAlgError-free least effort)
+        dx_dw = np.full((problem.n_x, 6), np.nan)
+    pose = terms["pose"].ravel()
+    dpose_dw = terms["J_pose"] @ dx_dw
     rotation = pose[3:].reshape(3, 3, order="F")
     matrix = np.zeros((6, 6))
     matrix[:3] = dpose_dw[:3]
     for column in range(6):
         d_rotation = dpose_dw[3:, column].reshape(3, 3, order="F")
         matrix[3:, column] = _vee(d_rotation @ rotation.T)
-    singular = np.linalg.svd(matrix[:3, :3], compute_uv=False)
-    condition = float(np.linalg.cond(jac * problem.x_scale[None, :]))
+    singular = np.linalg.svd(matrix[:3, :3], compute_uv=False) if np.all(np.isfinite(matrix)) else np.full(3, np.nan)
     return ComplianceResult(
         matrix=matrix,
         singular_values=singular,
         cmi=float(np.prod(singular)),
-        jacobian_condition=condition,
-        near_singular=bool(not np.isfinite(condition) or condition > NEAR_SINGULAR_CONDITION),
+        scaled_jacobian=linearization.jacobian * problem.x_scale[None, :],
     )
 
 

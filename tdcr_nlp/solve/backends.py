@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.model.problem import StaticsProblem
+from tdcr_nlp.solve.engine import FunctionBuffers
 from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
 
 METHODS = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient")
@@ -322,38 +323,6 @@ class PseudoTransientSolver(_Backend):
         return x, jac.full(), r.full().ravel()
 
 
-class _Buffers:
-    """FunctionBuffer views of one Function ``(x, p) -> outputs`` with persistent numpy arrays.
-
-    A buffer holds an output's structural nonzeros only; :meth:`dense` scatters them into a dense matrix.
-    """
-
-    def __init__(self, function: ca.Function, n_x: int, n_p: int):
-        self.x = np.zeros(n_x)
-        self.p = np.zeros(n_p)
-        self.sparsity = [function.sparsity_out(i) for i in range(function.n_out())]
-        self.nonzeros = [np.zeros(sp.nnz()) for sp in self.sparsity]
-        self.buffer, self.trigger = function.buffer()
-        self.buffer.set_arg(0, memoryview(self.x))
-        self.buffer.set_arg(1, memoryview(self.p))
-        for i, values in enumerate(self.nonzeros):
-            self.buffer.set_res(i, memoryview(values))
-        self._triplets = [sp.get_triplet() for sp in self.sparsity]
-
-    def __call__(self, x: np.ndarray) -> list[np.ndarray]:
-        """Evaluate at ``x`` (with the stored ``p``); returns the outputs' nonzeros (views, overwritten)."""
-        self.x[:] = x
-        self.trigger()
-        return self.nonzeros
-
-    def dense(self, index: int) -> np.ndarray:
-        """Output ``index`` of the last evaluation as a dense matrix."""
-        rows, cols = self._triplets[index]
-        out = np.zeros(self.sparsity[index].shape)
-        out[rows, cols] = self.nonzeros[index]
-        return out
-
-
 class ChordNewtonSolver(_Backend):
     """Newton with a reused Jacobian (chord method with refresh), across iterations and across calls.
 
@@ -367,11 +336,7 @@ class ChordNewtonSolver(_Backend):
 
     def _build(self, problem: StaticsProblem):
         residual, jacobian = self.functions(problem)
-        return {
-            "residual": _Buffers(residual, problem.n_x, problem.n_p),
-            "jacobian": _Buffers(jacobian, problem.n_x, problem.n_p),
-            "inverse": None,
-        }
+        return {"residual": FunctionBuffers(residual), "jacobian": FunctionBuffers(jacobian), "inverse": None}
 
     def _refresh(self, state, x) -> bool:
         state["jacobian"](x)
@@ -387,8 +352,8 @@ class ChordNewtonSolver(_Backend):
     def _run(self, problem, x0, p):
         state = self._solver_for(problem)
         res, jac = state["residual"], state["jacobian"]
-        res.p[:] = p
-        jac.p[:] = p
+        res.inputs[1][:] = p
+        jac.inputs[1][:] = p
         target = 0.1 * self.tolerance
         x = np.array(x0, dtype=float)
         r = res(x)[0].copy()

@@ -25,7 +25,12 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from tdcr_nlp.model.outputs import STEP_OUTPUT_NAMES, step_outputs_function
+from tdcr_nlp.model.outputs import (
+    COMPLIANCE_TERM_NAMES,
+    STEP_OUTPUT_NAMES,
+    compliance_terms_function,
+    step_outputs_function,
+)
 
 
 class FunctionBuffers:
@@ -123,6 +128,8 @@ class ProblemEvaluator:
         self._jacobian = FunctionBuffers(residual_jacobian)
         self._direction = FunctionBuffers(functions["residual_parameter_direction"])
         self._outputs = FunctionBuffers(step_outputs_function(core))
+        self._core = core
+        self._compliance_terms: FunctionBuffers | None = None
 
     def residual(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """``r(x, p)`` (n_x,), a copy."""
@@ -153,6 +160,13 @@ class ProblemEvaluator:
         """``T_base_disk`` (4, 4 (n+1)), ``ell`` (n_b, n), ``t`` (n_tendons, n), ``f`` (n_b, d) at ``(x, p)``."""
         self._outputs(x, p)
         return {name: self._outputs.dense_column_major(i) for i, name in enumerate(STEP_OUTPUT_NAMES)}
+
+    def compliance_terms(self, x: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
+        """``Jw`` (n_x, 6), ``pose`` (12, 1) and ``J_pose`` (12, n_x) at ``(x, p)`` (built on first use)."""
+        if self._compliance_terms is None:
+            self._compliance_terms = FunctionBuffers(compliance_terms_function(self._core))
+        self._compliance_terms(x, p)
+        return {name: self._compliance_terms.dense(i) for i, name in enumerate(COMPLIANCE_TERM_NAMES)}
 
 
 _EVALUATORS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()

@@ -1,0 +1,151 @@
+"""Tests of the runner's hot path (tdcr_nlp.solve.engine and its use in tdcr_nlp.analysis.sequence): buffered
+evaluation equals the Functions, the reused Jacobian never accepts what the Newton test would reject, one
+Jacobian per warm step, and the cheap stability test agrees with the eigenvalues wherever it decides."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from helpers import GRAVITY, TAU1, TAU2, case1, case3, problem, robot
+from tdcr_nlp.analysis import sequence as sequence_module
+from tdcr_nlp.analysis.robustness import random_scene
+from tdcr_nlp.analysis.sequence import SequenceRunner, Stability, run_sequence
+from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.solve.engine import FunctionBuffers, ProblemEvaluator, chord_correct, evaluator
+
+
+def _bent_locked_state(locking="rod_axial"):
+    prob = problem(locking, (0, 8), robot(friction_coefficient=0.2))
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.normal(0.0, 3.0, prob.n_q), rng.normal(0.0, 1e-3, prob.n_x - prob.n_q)])
+    p = prob.parameters(tensions=np.array([1.5, 0.4, 2.0]), gravity=np.array(GRAVITY),
+                        locked_lengths=np.full(len(prob.portions) * 3, 0.12), friction_direction=np.array([1.0, -1.0, 1.0]))
+    return prob, x, p
+
+
+@pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
+def test_buffered_evaluation_equals_the_functions(locking):
+    prob, x, p = _bent_locked_state(locking)
+    ev = evaluator(prob)
+    np.testing.assert_array_equal(ev.residual(x, p), prob.residual(x, p).full().ravel())
+    lin = ev.linearize(x, p)
+    np.testing.assert_array_equal(lin.jacobian, prob.residual_jacobian(x, p)[0].full())
+    np.testing.assert_array_equal(lin.residual, prob.residual_jacobian(x, p)[1].full().ravel())
+    np.testing.assert_allclose(lin.inverse @ lin.jacobian, np.eye(prob.n_x), atol=1e-8)
+    outputs = ev.outputs(x, p)
+    np.testing.assert_array_equal(outputs["T_base_disk"], prob.disk_frames(x).full())
+    np.testing.assert_array_equal(outputs["t"], prob.tendon_piece_tensions(x, p).full())
+    np.testing.assert_array_equal(outputs["ell"], prob.rod_lengths(x[: prob.n_q]).full())
+    np.testing.assert_array_equal(outputs["f"], prob.rod_forces(x, p).full())
+    dp = np.random.default_rng(4).normal(size=prob.n_p)
+    np.testing.assert_array_equal(ev.direction(x, p, dp), prob.residual_parameter_direction(x, p, dp).full().ravel())
+    terms = ev.compliance_terms(x, p)
+    np.testing.assert_array_equal(terms["Jw"], prob.residual_tip_wrench_jacobian(x, p).full())
+    pose, pose_jacobian = prob.tip_pose_jacobian(x)
+    np.testing.assert_array_equal(terms["pose"].ravel(), pose.full().ravel())
+    np.testing.assert_array_equal(terms["J_pose"], pose_jacobian.full())
+
+
+def test_function_buffers_keep_inputs_left_out():
+    prob, x, p = _bent_locked_state()
+    buffers = FunctionBuffers(prob.residual)
+    first = buffers(x, p)[0].copy()
+    again = buffers(x)[0]  # p kept from the last call
+    np.testing.assert_array_equal(first, again)
+
+
+@pytest.mark.parametrize("distance", [0.0, 0.05, 0.5, 3.0])
+def test_chord_success_means_the_residual_at_the_returned_point_meets_the_tolerance(distance):
+    """A stale Jacobian (from a point ``distance`` away) may fail, but it never reports success at a point
+    whose residual, re-evaluated independently, is above the tolerance."""
+    prob = problem("internal_moment", (0, 8))
+    result = case1("internal_moment")
+    step = result.steps[1]
+    x_star, p = step.x, step.parameters
+    rng = np.random.default_rng(int(distance * 100))
+    ev = evaluator(prob)
+    stale = ev.linearize(x_star + distance * rng.normal(size=prob.n_x) * prob.x_scale, p)
+    tolerance = 1e-10
+    for trial in range(5):
+        start = x_star + 0.3 * rng.normal(size=prob.n_x) * prob.x_scale
+        chord = chord_correct(ev, stale, start, p, tolerance)
+        independent = float(np.max(np.abs(prob.residual(chord.x, p).full())))
+        assert chord.residual_norm == independent
+        if chord.success:
+            assert independent <= tolerance
+        else:
+            assert chord.iterations >= 1 or stale.inverse is None
+
+
+def test_chord_reports_failure_for_a_singular_jacobian():
+    prob, x, p = _bent_locked_state()
+    ev = evaluator(prob)
+    lin = ev.linearize(x, p)
+    singular = type(lin)(x=lin.x, p=lin.p, residual=lin.residual, jacobian=lin.jacobian, inverse=None)
+    assert not chord_correct(ev, singular, x, p, 1e-10).success
+
+
+@pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
+def test_every_reported_residual_is_the_residual_at_the_returned_point(locking):
+    for result in (case1(locking), case3(locking)):
+        for step in (result.rest,) + result.steps:
+            independent = float(np.max(np.abs(step.problem.residual(step.x, step.parameters).full())))
+            assert step.residual_norm == independent
+            assert step.success and independent <= 1e-10
+
+
+def test_a_warm_small_change_step_evaluates_one_jacobian(monkeypatch):
+    environment = Environment(GRAVITY)
+    runner = SequenceRunner(robot(), ModelOptions(locking="rod_axial"))
+    previous = runner.run([Step((0,), TAU1), Step((0, 8), TAU2)], environment).final
+    counted = []
+    original = ProblemEvaluator.linearize
+
+    def counting(self, x, p):
+        counted.append(1)
+        return original(self, x, p)
+
+    monkeypatch.setattr(ProblemEvaluator, "linearize", counting)
+    nudged = Step((0, 8), tuple(np.array(TAU2) * 1.002))
+    step = runner.step(previous, nudged, 3, environment, first=False)
+    assert step.success and step.substeps == 1
+    assert len(counted) == 1  # the new point's; the previous step's Jacobian gave the tangent and the corrector
+    # and the result equals a full Newton corrector's (the chord is only a faster way to the same root)
+    monkeypatch.setattr(ProblemEvaluator, "linearize", original)
+    monkeypatch.setattr(sequence_module, "CHORD_PRIMARIES", ())
+    newton = runner.step(previous, nudged, 3, environment, first=False)
+    np.testing.assert_allclose(step.disk_frames, newton.disk_frames, atol=1e-11)
+
+
+def test_the_symmetric_part_test_never_contradicts_the_eigenvalues():
+    """Over seeded random scenes of the robustness sweep (locks, friction, point loads, gravity) and the
+    paper's cases: wherever the cheap test decides, the full eigenvalue test agrees; both are also checked on
+    an unstable rest state."""
+    rng = np.random.default_rng(20261215)
+    decided = 0
+    checked = 0
+    for index in range(12):
+        scene = random_scene(rng, index)
+        result = run_sequence(scene.robot, scene.steps, scene.environment)
+        for step in (result.rest,) + result.steps:
+            if not step.success:
+                continue
+            checked += 1
+            assert step.stability.stable == step.stability.eigenvalue_test()
+            decided += step.stability.decided_by == "symmetric part"
+    assert checked >= 20 and decided >= checked // 2
+    heavy = run_sequence(robot(disk_mass=8e-3), [], Environment(GRAVITY)).rest
+    assert not heavy.stability.stable and heavy.stability.decided_by == "eigenvalues"
+    assert not heavy.stability.eigenvalue_test()
+
+
+def test_stability_falls_back_to_the_eigenvalues_for_a_non_normal_stable_stiffness():
+    stiffness = np.array([[1.0, 10.0], [0.0, 1.0]])  # eigenvalues 1, 1; symmetric part indefinite
+    stability = Stability.of(stiffness)
+    assert stability.stable and stability.decided_by == "eigenvalues"
+    assert stability.min_real_eigenvalue == pytest.approx(1.0)
+    unstable = Stability.of(np.array([[1.0, 0.0], [0.0, -0.5]]))
+    assert not unstable.stable and unstable.min_real_eigenvalue == pytest.approx(-0.5)
+    assert not Stability.of(np.full((2, 2), np.nan)).stable
