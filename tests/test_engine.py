@@ -134,7 +134,7 @@ def test_the_symmetric_part_test_never_contradicts_the_eigenvalues():
                 continue
             checked += 1
             assert step.stability.stable == step.stability.eigenvalue_test()
-            decided += step.stability.decided_by == "symmetric part"
+            decided += step.stability.decided_by != "eigenvalues"
     assert checked >= 20 and decided >= checked // 2
     heavy = run_sequence(robot(disk_mass=8e-3), [], Environment(GRAVITY)).rest
     assert not heavy.stability.stable and heavy.stability.decided_by == "eigenvalues"
@@ -142,10 +142,20 @@ def test_the_symmetric_part_test_never_contradicts_the_eigenvalues():
 
 
 def test_stability_falls_back_to_the_eigenvalues_for_a_non_normal_stable_stiffness():
-    stiffness = np.array([[1.0, 10.0], [0.0, 1.0]])  # eigenvalues 1, 1; symmetric part indefinite
+    stiffness = np.array([[1.0, 10.0], [0.1, 1.0]])  # eigenvalues 0, 2; symmetric part indefinite
+    stiffness[0, 0] = 1.5  # eigenvalues 1.25 +- 1.03: stable, symmetric part still indefinite
     stability = Stability.of(stiffness)
     assert stability.stable and stability.decided_by == "eigenvalues"
-    assert stability.min_real_eigenvalue == pytest.approx(1.0)
+    assert stability.min_real_eigenvalue == pytest.approx(np.linalg.eigvals(stiffness).real.min())
+    # its Lyapunov matrix decides a nearby stiffness without eigenvalues, and is a valid one
+    lyapunov = stability.lyapunov
+    assert np.all(np.linalg.eigvalsh(lyapunov) > 0)
+    assert np.all(np.linalg.eigvalsh(stiffness.T @ lyapunov + lyapunov @ stiffness) > 0)
+    nearby = Stability.of(stiffness * 1.01 + 0.001, lyapunov)
+    assert nearby.stable and nearby.decided_by == "Lyapunov matrix" and nearby.eigenvalue_test()
+    # a Lyapunov matrix never makes an unstable stiffness look stable
+    flipped = Stability.of(stiffness - 3.0 * np.eye(2), lyapunov)
+    assert not flipped.stable and flipped.decided_by == "eigenvalues"
     unstable = Stability.of(np.array([[1.0, 0.0], [0.0, -0.5]]))
     assert not unstable.stable and unstable.min_real_eigenvalue == pytest.approx(-0.5)
     assert not Stability.of(np.full((2, 2), np.nan)).stable

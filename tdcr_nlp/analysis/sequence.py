@@ -72,36 +72,49 @@ class ContinuationOptions:
 class Stability:
     """Stability of an equilibrium from its stiffness ``K`` (dimensionless; see the module docstring).
 
-    ``stable`` is decided cheaply where a sufficient condition holds: when the symmetric part ``(K + K^T)/2`` is
-    positive definite (a Cholesky factorisation succeeds), every eigenvalue of ``K`` has a positive real part
-    (``Re(lambda) = v* K_s v / |v|^2`` for its eigenvector ``v``). Otherwise the eigenvalues decide: unstable when
-    one has a real part below ``-1e-9`` times the largest magnitude. The eigenvalues themselves are computed
-    only when asked for (``min_real_eigenvalue``, ``max_abs_eigenvalue``).
+    ``stable`` is decided by the cheapest test that suffices, all of them exact sufficient conditions:
+
+    1. ``"symmetric part"``: ``(K + K^T)/2`` is positive definite (a Cholesky factorisation succeeds); then
+       every eigenvalue has a positive real part, ``Re(lambda) = v* K_s v / |v|^2``.
+    2. ``"Lyapunov matrix"``: with the Lyapunov matrix ``P > 0`` of an earlier stable state of the same size,
+       ``K^T P + P K`` is positive definite (Lyapunov's theorem); along a loading path ``K`` changes little, so
+       one ``P`` serves many steps.
+    3. ``"eigenvalues"``: unstable when an eigenvalue has a real part below ``-1e-9`` times the largest
+       magnitude. A stable ``K = V diag(lambda) V^-1`` then gives the ``P = (V V^H)^-1`` that test 2 reuses.
+
+    The eigenvalues are computed only when test 3 runs or they are asked for (``min_real_eigenvalue``,
+    ``max_abs_eigenvalue``).
 
     Attributes
     ----------
     stable : bool
     decided_by : str
-        ``"symmetric part"`` or ``"eigenvalues"``.
     stiffness : ndarray, shape (m, m)
+    lyapunov : ndarray or None, shape (m, m)
+        ``P`` for later states (None when none is known).
     """
 
     stable: bool
     decided_by: str
     stiffness: np.ndarray = field(repr=False)
+    lyapunov: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
-    def of(cls, stiffness: np.ndarray) -> "Stability":
-        """The stability of an equilibrium with stiffness ``stiffness``."""
+    def of(cls, stiffness: np.ndarray, lyapunov: np.ndarray | None = None) -> "Stability":
+        """The stability of an equilibrium with stiffness ``stiffness``; ``lyapunov``: ``P`` of an earlier state."""
         stiffness = np.asarray(stiffness, dtype=float)
-        if stiffness.size and np.all(np.isfinite(stiffness)):
-            try:
-                np.linalg.cholesky(0.5 * (stiffness + stiffness.T))
-                return cls(stable=True, decided_by="symmetric part", stiffness=stiffness)
-            except np.linalg.LinAlgError:
-                pass
-        eigenvalues = _eigenvalues(stiffness)
-        result = cls(stable=_eigenvalue_verdict(eigenvalues), decided_by="eigenvalues", stiffness=stiffness)
+        finite = stiffness.size and np.all(np.isfinite(stiffness))
+        if lyapunov is not None and lyapunov.shape != stiffness.shape:
+            lyapunov = None
+        if finite and _positive_definite(stiffness + stiffness.T):
+            return cls(stable=True, decided_by="symmetric part", stiffness=stiffness, lyapunov=lyapunov)
+        if finite and lyapunov is not None and _positive_definite(stiffness.T @ lyapunov + lyapunov @ stiffness):
+            return cls(stable=True, decided_by="Lyapunov matrix", stiffness=stiffness, lyapunov=lyapunov)
+        eigenvalues, vectors = _eigen(stiffness)
+        stable = _eigenvalue_verdict(eigenvalues)
+        if stable and vectors is not None:
+            lyapunov = _lyapunov_matrix(vectors)
+        result = cls(stable=stable, decided_by="eigenvalues", stiffness=stiffness, lyapunov=lyapunov)
         result.__dict__["eigenvalues"] = eigenvalues  # the cached_property's value: computed once
         return result
 
@@ -123,6 +136,33 @@ class Stability:
     def eigenvalue_test(self) -> bool:
         """The full test on the eigenvalues, whatever decided ``stable``."""
         return _eigenvalue_verdict(self.eigenvalues)
+
+
+def _positive_definite(symmetric: np.ndarray) -> bool:
+    try:
+        np.linalg.cholesky(symmetric)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _eigen(stiffness: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    if not stiffness.size:
+        return np.zeros(0, dtype=complex), None
+    if not np.all(np.isfinite(stiffness)):
+        return np.full(len(stiffness), np.nan, dtype=complex), None
+    return np.linalg.eig(stiffness)
+
+
+def _lyapunov_matrix(vectors: np.ndarray) -> np.ndarray | None:
+    """``P = (V V^H)^-1`` (real for a real matrix's eigenvectors), or None where ``V`` is (nearly) singular."""
+    gram = (vectors @ vectors.conj().T).real
+    try:
+        lyapunov = np.linalg.inv(gram)
+    except np.linalg.LinAlgError:
+        return None
+    lyapunov = 0.5 * (lyapunov + lyapunov.T)
+    return lyapunov if np.all(np.isfinite(lyapunov)) and _positive_definite(lyapunov) else None
 
 
 def _eigenvalues(stiffness: np.ndarray) -> np.ndarray:
@@ -499,10 +539,13 @@ def _correct(
     return chain.solve(problem, x_pred, p_next, primary_only=True)
 
 
-def stability(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, jacobian: np.ndarray | None = None) -> Stability:
+def stability(
+    problem: StaticsProblem, x: np.ndarray, p: np.ndarray, jacobian: np.ndarray | None = None,
+    lyapunov: np.ndarray | None = None,
+) -> Stability:
     """Stability of the equilibrium ``x`` at parameters ``p`` (see :class:`Stability`); ``jacobian``: the residual
-    Jacobian at ``(x, p)`` when the caller has it."""
-    return Stability.of(problem.stiffness(x, p, jacobian))
+    Jacobian at ``(x, p)`` when the caller has it; ``lyapunov``: an earlier state's Lyapunov matrix."""
+    return Stability.of(problem.stiffness(x, p, jacobian), lyapunov)
 
 
 def _max_norm(values: np.ndarray) -> float:
@@ -546,7 +589,7 @@ class SequenceRunner:
             self.build_time_s += problem.build_time_s
         return problem
 
-    def _result(self, index, label, problem, x, p, loads, locked_lengths, report, start) -> StepResult:
+    def _result(self, index, label, problem, x, p, loads, locked_lengths, report, start, lyapunov=None) -> StepResult:
         """The step's record: every output from one buffered call, stability and the residual norm from the
         linearisation at ``(x, p)`` (the path's last one when it ended there)."""
         robot = self.robot
@@ -560,7 +603,7 @@ class SequenceRunner:
         rod_sub = outputs["ell"].T if robot.n_rods else np.zeros((robot.n_disks, 0))
         portion_lengths = np.array([_span_length(rod_sub, pq) for pq in problem.portions]).reshape(d, robot.n_rods)
         rod_forces = outputs["f"].T[:d, : robot.n_rods] if d else np.zeros((0, robot.n_rods))
-        stability_ = stability(problem, x, p, linearization.jacobian)
+        stability_ = stability(problem, x, p, linearization.jacobian, lyapunov)
         elapsed = time.perf_counter() - start
         return StepResult(
             index=index,
@@ -671,7 +714,8 @@ class SequenceRunner:
             report.success = report.residual_norm <= self.chain.tolerance
             report.message = "unchanged" if report.success else "carried-over state is not an equilibrium"
         lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
-        return self._result(index, step.label, new_problem, report.x, p_new, new_loads, lengths, report, start)
+        return self._result(index, step.label, new_problem, report.x, p_new, new_loads, lengths, report, start,
+                            previous.stability.lyapunov)
 
     def _settle_after_release(self, problem: StaticsProblem, failed: _PathReport, p_new: np.ndarray) -> _PathReport:
         """The release left no stable equilibrium at the old loads: the robot moves from where the fade stopped
