@@ -159,3 +159,33 @@ def test_stability_falls_back_to_the_eigenvalues_for_a_non_normal_stable_stiffne
     unstable = Stability.of(np.array([[1.0, 0.0], [0.0, -0.5]]))
     assert not unstable.stable and unstable.min_real_eigenvalue == pytest.approx(-0.5)
     assert not Stability.of(np.full((2, 2), np.nan)).stable
+
+
+def test_rod_euler_load_and_a_locked_rod_compressed_past_it():
+    """The Euler load of one rod over one disk spacing, pinned at both disks, is pi^2 E I_b / l^2; pulling two
+    tendons after locking compresses the rod between them past it on a robot with a long disk spacing."""
+    from dataclasses import replace
+
+    from tdcr_nlp.analysis.sequence import rod_euler_load
+    from tdcr_nlp.robot import seed_robot
+
+    coarse = seed_robot(n_disks=8, lock_disks=(0, 4, 8))
+    spacing = coarse.length / 8
+    second_moment = np.pi * coarse.rods.diameter**4 / 64
+    assert rod_euler_load(coarse, coarse.youngs_modulus) == pytest.approx(np.pi**2 * coarse.youngs_modulus * second_moment / spacing**2)
+    model = ModelOptions(locking="rod_axial")
+    gentle = run_sequence(coarse, [Step((0, 4), (0.0, 0.3, 0.3)), Step((0, 4), (0.0, 0.6, 0.6))], Environment(), model)
+    hard = run_sequence(coarse, [Step((0, 4), (0.0, 0.3, 0.3)), Step((0, 4), (0.0, 4.0, 4.0))], Environment(), model)
+    assert gentle.success and hard.success
+    assert not gentle.final.rod_buckling
+    step = hard.final
+    assert step.rod_buckling
+    # the rod at 180 degrees lies between the pulled tendons (120 and 240 degrees): it is the compressed one
+    compressed = int(np.argmax(step.rod_compression_ratio[0]))
+    assert np.isclose(coarse.rods.angles[compressed], np.pi)
+    assert step.rod_compression_ratio[0, compressed] == pytest.approx(-step.rod_forces[0, compressed] / step.rod_euler_load)
+    # internal-moment locking has no rod forces to compare
+    moment = run_sequence(coarse, [Step((0, 4), (0.0, 0.3, 0.3)), Step((0, 4), (0.0, 4.0, 4.0))], Environment())
+    assert not moment.final.rod_buckling and np.all(moment.final.rod_compression_ratio == 0.0)
+    rodless = replace(coarse, rods=None, lock_disks=())
+    assert rodless.n_rods == 0 and rod_euler_load(rodless, 1e9) == 0.0

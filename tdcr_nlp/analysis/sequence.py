@@ -30,6 +30,7 @@ space of the locked-length constraints, ``Z^T K Z``. Unstable when an eigenvalue
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -205,7 +206,13 @@ class StepResult:
     subsegment_rod_lengths : ndarray, shape (n, n_b)
         Rod lengths [m] per subsegment (row ``j-1``: subsegment ``j``) at the solution.
     rod_forces : ndarray, shape (d, n_b)
-        Axial rod forces [N] (``rod_axial``; zeros otherwise).
+        Axial rod forces [N] (``rod_axial``; zeros otherwise), tension positive.
+    rod_euler_load : float
+        Euler buckling load [N] of one rod over one disk spacing ``l``, pinned at both disks (the holes hold the
+        rod laterally but let it turn): ``pi^2 E I_b / l^2`` (0 without rods).
+    rod_compression_ratio : ndarray, shape (d, n_b)
+        Each locked rod's compression over ``rod_euler_load`` (``rod_axial``; 0 in tension or without rod
+        forces). Above 1 the rod is past its buckling load (``rod_buckling``).
     tendon_tensions : ndarray, shape (n_tendons, n)
         Piece tensions [N] (friction makes them differ from the actuator tensions).
     tensions : ndarray, shape (n_tendons,)
@@ -240,6 +247,8 @@ class StepResult:
     rod_lengths: np.ndarray = field(repr=False)
     subsegment_rod_lengths: np.ndarray = field(repr=False)
     rod_forces: np.ndarray = field(repr=False)
+    rod_euler_load: float
+    rod_compression_ratio: np.ndarray = field(repr=False)
     tendon_tensions: np.ndarray = field(repr=False)
     tensions: np.ndarray = field(repr=False)
     friction_direction: np.ndarray = field(repr=False)
@@ -255,6 +264,11 @@ class StepResult:
     parameters: np.ndarray = field(repr=False)
     snap_through_at: float | None = None
     linearization: Linearization | None = field(default=None, repr=False)
+
+    @property
+    def rod_buckling(self) -> bool:
+        """A locked rod carries more compression than its Euler load over one disk spacing."""
+        return bool(np.any(self.rod_compression_ratio > 1.0))
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -287,6 +301,13 @@ class SequenceResult:
 
 
 # ------------------------------------------------------------------------------------------ helpers
+def rod_euler_load(robot: Robot, youngs_modulus: float) -> float:
+    """Euler load [N] of one passive rod over one disk spacing, pinned at both disks: ``pi^2 E I_b / l^2``."""
+    if robot.rods is None or robot.n_rods == 0:
+        return 0.0
+    return math.pi**2 * youngs_modulus * robot.rods.second_moment / robot.subsegment_length**2
+
+
 def _span_length(rod_lengths_sub: np.ndarray, portion: Portion) -> np.ndarray:
     return rod_lengths_sub[portion[0] : portion[1]].sum(axis=0)
 
@@ -604,6 +625,10 @@ class SequenceRunner:
         portion_lengths = np.array([_span_length(rod_sub, pq) for pq in problem.portions]).reshape(d, robot.n_rods)
         rod_forces = outputs["f"].T[:d, : robot.n_rods] if d else np.zeros((0, robot.n_rods))
         stability_ = stability(problem, x, p, linearization.jacobian, lyapunov)
+        if problem.options.locking != "rod_axial":
+            rod_forces = np.zeros((d, robot.n_rods))
+        euler = rod_euler_load(robot, float(problem.layout.get(p, "youngs_modulus")[0]))
+        compression = np.maximum(-rod_forces, 0.0) / euler if euler > 0.0 else np.zeros_like(rod_forces)
         elapsed = time.perf_counter() - start
         return StepResult(
             index=index,
@@ -619,7 +644,9 @@ class SequenceRunner:
             locked_lengths=np.asarray(locked_lengths).reshape(d, robot.n_rods),
             rod_lengths=portion_lengths,
             subsegment_rod_lengths=rod_sub,
-            rod_forces=rod_forces if problem.options.locking == "rod_axial" else np.zeros((d, robot.n_rods)),
+            rod_forces=rod_forces,
+            rod_euler_load=euler,
+            rod_compression_ratio=compression,
             tendon_tensions=outputs["t"],
             tensions=np.array(loads.tensions),
             friction_direction=np.array(loads.friction_direction),
