@@ -102,13 +102,16 @@ def solve_command(args: argparse.Namespace) -> int:
         settings["rod_points"] = model.rod_points
     document = result_document(scenario.name, result, [s.locked for s in scenario.steps], settings, compliance)
     write_json(out / "result.json", document)
+    from tdcr_nlp.report import write_result_html
+
+    write_result_html(out / "result.html", scenario.name, [result.rest, *result.steps], compliance)
     if not args.no_plots:
         from tdcr_nlp.plotting import plot_step
 
         for step in result.steps:
             plot_step(step, out / f"shape_step{step.index}.png", title=scenario.name)
     if not args.quiet:
-        print(f"wrote {out / 'result.json'}")
+        print(f"wrote {out / 'result.json'} and {out / 'result.html'}")
     return EXIT_OK if complete else EXIT_NOT_CONVERGED
 
 

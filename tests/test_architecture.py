@@ -20,6 +20,8 @@ LAYERS = {
     "inverse_config": 5,
     "results_io": 5,
     "plotting": 5,
+    "report": 5,
+    "explorer": 5,
     "cli": 5,
 }
 

@@ -1,0 +1,199 @@
+"""Interactive HTML report of a solved sequence (layer 5): ``result.html`` beside ``result.json``.
+
+One self-contained page (plotly, its JavaScript embedded, so it works offline): a 3D scene of the robot that
+the user can turn and zoom, with equal axis scales, and a slider with one frame per solved step (the rest
+state first). Each frame draws backbone, disks (engaged locks in red), rods (rods in a locked portion thick
+and red), tendons, the lock mechanisms (filled when engaged) and, where the tip compliance was computed, the
+ellipsoid of tip displacements under a small force in every direction; a table beside it lists the step's
+tensions, piece tensions, internal moments or rod forces, stability and solver figures.
+
+The geometry is :func:`tdcr_nlp.plotting.step_geometry` (the same data as the PNG figures); nothing is re-solved.
+The sequence runner does not keep the intermediate states of its continuous loading path, so the frames are
+the end points of the steps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import plotly.graph_objects as go
+from plotly.subplots import make_subplots
+
+from tdcr_nlp.analysis.sequence import StepResult
+from tdcr_nlp.plotting import ellipsoid_points, step_geometry
+
+ELLIPSOID_FORCE_N = 0.01
+TRACE_NAMES = (
+    "backbone", "rods", "locked rods", "disks", "locked disks", "tendons",
+    "lock mechanisms (free)", "lock mechanisms (engaged)", "tip", "compliance ellipsoid",
+)
+
+
+def _polylines(curves) -> np.ndarray:
+    """Curves (each (k, 3)) joined into one (sum k + count, 3) array with NaN rows between them."""
+    pieces = []
+    for curve in curves:
+        pieces.extend([np.asarray(curve, dtype=float), np.full((1, 3), np.nan)])
+    return np.vstack(pieces) if pieces else np.zeros((0, 3))
+
+
+def _line(points: np.ndarray, name: str, colour: str, width: float, dash: str = "solid", hover: str = "skip") -> go.Scatter3d:
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    return go.Scatter3d(
+        x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="lines", name=name,
+        line=dict(color=colour, width=width, dash=dash), hoverinfo=hover, connectgaps=False,
+    )
+
+
+def _markers(points: np.ndarray, name: str, colour: str, symbol: str, size: float, text: list[str]) -> go.Scatter3d:
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    return go.Scatter3d(
+        x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="markers", name=name, text=text,
+        marker=dict(color=colour, symbol=symbol, size=size, line=dict(color="black", width=1)),
+        hovertemplate="%{text}<br>(%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>",
+    )
+
+
+def _rod_pieces(rods: np.ndarray, locked: np.ndarray, want_locked: bool) -> list[np.ndarray]:
+    """Runs of consecutive curve pieces whose locked flag equals ``want_locked``, for every rod."""
+    runs = []
+    for rod in rods:
+        start = None
+        for i, flag in enumerate(list(locked) + [not want_locked]):
+            if flag == want_locked and start is None:
+                start = i
+            elif flag != want_locked and start is not None:
+                runs.append(rod[start : i + 1])
+                start = None
+    return runs
+
+
+def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) -> list[go.Scatter3d]:
+    """The 3D traces of one step, always ``len(TRACE_NAMES)`` of them in that order (mm)."""
+    geometry = step_geometry(step)
+    locked = set(geometry.locked_disks)
+    free_rings = [ring for j, ring in enumerate(geometry.disk_rings) if j not in locked]
+    locked_rings = [ring for j, ring in enumerate(geometry.disk_rings) if j in locked]
+    centres = step.disk_positions * 1e3
+    free_locks = [d for d in geometry.lock_disks if d not in locked]
+    engaged = [d for d in geometry.lock_disks if d in locked]
+    ellipsoid = np.zeros((0, 3))
+    if compliance_matrix is not None:
+        grid = ellipsoid_points(geometry.tip, np.asarray(compliance_matrix)[:3, :3], ELLIPSOID_FORCE_N)
+        ellipsoid = _polylines(list(grid) + list(grid.transpose(1, 0, 2)))
+    backbone = go.Scatter3d(
+        x=geometry.backbone[:, 0], y=geometry.backbone[:, 1], z=geometry.backbone[:, 2], mode="lines",
+        name="backbone", line=dict(color="#1f77b4", width=6),
+        hovertemplate="backbone (%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>",
+    )
+    return [
+        backbone,
+        _line(_polylines(_rod_pieces(geometry.rods, geometry.rod_locked, False)), "rods", "seagreen", 2),
+        _line(_polylines(_rod_pieces(geometry.rods, geometry.rod_locked, True)), "locked rods", "crimson", 5),
+        _line(_polylines(free_rings), "disks", "#777777", 2),
+        _line(_polylines(locked_rings), "locked disks", "crimson", 5),
+        _line(_polylines(geometry.tendon_holes), "tendons", "#222222", 2, dash="dash"),
+        _markers(centres[free_locks], "lock mechanisms (free)", "white", "circle-open", 6, [f"lock disk {d}: free" for d in free_locks]),
+        _markers(centres[engaged], "lock mechanisms (engaged)", "crimson", "diamond", 6, [f"lock disk {d}: engaged" for d in engaged]),
+        _markers(geometry.tip[None, :], "tip", "gold", "circle", 5, ["tip"]),
+        _line(ellipsoid, f"compliance ellipsoid ({ELLIPSOID_FORCE_N * 1e3:.0f} mN)", "darkorange", 1.5),
+    ]
+
+
+def _numbers(values, digits: int = 4) -> str:
+    return ", ".join(f"{v:.{digits}g}" for v in np.ravel(values)) if np.size(values) else "-"
+
+
+def step_table_rows(step: StepResult, cmi: float | None = None) -> list[tuple[str, str]]:
+    """(quantity, value) rows describing one step for the report table (units in the names)."""
+    tip = step.tip_position * 1e3
+    status = "converged" if step.success else f"NOT CONVERGED: {step.message}"
+    rows = [
+        ("step", f"{step.index} {step.label}".strip()),
+        ("engaged locks", str(list(step.locked)) if step.locked else "none"),
+        ("status", status),
+        ("tip [mm]", f"({tip[0]:.2f}, {tip[1]:.2f}, {tip[2]:.2f})"),
+        ("stability", f"{'stable' if step.stability.stable else 'UNSTABLE'} (min. eigenvalue {step.stability.min_real_eigenvalue:.3g})"),
+        ("tensions [N]", _numbers(step.tensions)),
+    ]
+    pieces = np.asarray(step.tendon_tensions)
+    if pieces.size and np.ptp(pieces, axis=1).max() > 1e-12 * max(1.0, np.abs(pieces).max()):
+        for k, row in enumerate(pieces):
+            rows.append((f"tendon {k + 1} piece tensions [N], base to tip", _numbers(row, 3)))
+    else:
+        rows.append(("piece tensions", "equal to the actuator tensions (no friction)"))
+    for i, portion in enumerate(step.portions):
+        if step.internal_moments.size:
+            rows.append((f"internal moment, portion {portion} [N mm]", _numbers(step.internal_moments[i] * 1e3)))
+        if np.abs(step.rod_forces).max(initial=0.0) > 0:
+            rows.append((f"rod forces, portion {portion} [N]", _numbers(step.rod_forces[i])))
+    if cmi is not None:
+        rows.append(("tip compliance CMI [m/N]", f"{cmi:.4g} (ellipsoid: tip displacement under {ELLIPSOID_FORCE_N * 1e3:.0f} mN)"))
+    rows += [
+        ("solver", f"{step.method}, {step.iterations} iterations, residual {step.residual_norm:.1e}"),
+        ("solve time", f"{step.solve_time_s * 1e3:.1f} ms, {step.substeps} continuation substeps"),
+    ]
+    if step.snap_through_at is not None:
+        rows.append(("snap-through", f"at {step.snap_through_at:.3f} of the step"))
+    return rows
+
+
+def _table(rows: list[tuple[str, str]]) -> go.Table:
+    return go.Table(
+        columnwidth=[0.38, 0.62],
+        header=dict(values=["quantity", "value"], align="left", fill_color="#dde4ee"),
+        cells=dict(values=[[r[0] for r in rows], [r[1] for r in rows]], align="left", height=22),
+    )
+
+
+def _cube(points: np.ndarray) -> dict:
+    """Scene axes with one common scale: equal ranges about the points' centre, shown as a cube."""
+    points = points[np.all(np.isfinite(points), axis=1)]
+    low, high = points.min(axis=0), points.max(axis=0)
+    centre, half = 0.5 * (low + high), 0.5 * np.max(high - low) + 5.0
+    axes = {f"{a}axis": dict(range=[c - half, c + half], title=f"{a} [mm]", autorange=False)
+            for a, c in zip("xyz", centre)}
+    return dict(aspectmode="cube", **axes)
+
+
+def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None = None) -> go.Figure:
+    """The report figure: 3D scene plus table, one animation frame and slider position per step.
+
+    ``compliance`` is a ``compliance_record`` (its ``matrix`` [m/N, rad/N...] and ``step`` index): the
+    ellipsoid and CMI are shown on that step.
+    """
+    frames, extents = [], []
+    for step in steps:
+        matrix = cmi = None
+        if compliance is not None and int(compliance["step"]) == step.index:
+            matrix, cmi = np.asarray(compliance["matrix"]), float(compliance["cmi"])
+        traces = scene_traces(step, matrix)
+        extents.append(step_geometry(step).points)
+        frames.append(go.Frame(name=str(step.index), data=traces + [_table(step_table_rows(step, cmi))]))
+    figure = make_subplots(rows=1, cols=2, column_widths=[0.62, 0.38], specs=[[{"type": "scene"}, {"type": "table"}]])
+    for trace in frames[-1].data[:-1]:  # the page opens on the last step
+        figure.add_trace(trace, row=1, col=1)
+    figure.add_trace(frames[-1].data[-1], row=1, col=2)
+    figure.frames = frames
+    animate = dict(mode="immediate", frame=dict(duration=0, redraw=True), transition=dict(duration=0))
+    slider = dict(
+        active=len(steps) - 1, currentvalue=dict(prefix="step: "), pad=dict(t=20), x=0.08, len=0.92,
+        steps=[dict(label=str(s.index) if s.index else "rest", method="animate", args=[[str(s.index)], animate]) for s in steps],
+    )
+    play = dict(type="buttons", showactive=False, x=0.0, y=0.0, xanchor="left", yanchor="top", pad=dict(t=45),
+                buttons=[dict(label="play", method="animate",
+                              args=[None, dict(mode="immediate", frame=dict(duration=900, redraw=True), fromcurrent=True)])])
+    figure.update_layout(
+        title=title, height=720, sliders=[slider], updatemenus=[play], scene=_cube(np.vstack(extents)),
+        legend=dict(x=0.0, y=1.0), margin=dict(l=10, r=10, t=50, b=10),
+        meta=dict(n_disks=int(steps[0].problem.robot.n_disks), steps=[int(s.index) for s in steps]),
+    )
+    return figure
+
+
+def write_result_html(path: str | Path, title: str, steps: list[StepResult], compliance: dict | None = None) -> Path:
+    """Write the self-contained report page (plotly's JavaScript embedded: works offline)."""
+    path = Path(path)
+    sequence_figure(steps, title, compliance).write_html(path, include_plotlyjs=True, full_html=True, auto_play=False)
+    return path

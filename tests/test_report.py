@@ -1,0 +1,86 @@
+"""The HTML report (tdcr_nlp.report): geometry drawn from the solved steps, frames per step, self-contained page."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from helpers import case1
+from tdcr_nlp.analysis.compliance import compliance_record
+from tdcr_nlp.cli import main
+from tdcr_nlp.plotting import step_geometry
+from tdcr_nlp.report import TRACE_NAMES, scene_traces, sequence_figure, step_table_rows
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rings(trace) -> int:
+    """Number of NaN-separated polylines in a line trace."""
+    x = np.array(trace.x, dtype=float)
+    return int(np.sum(np.isfinite(x[:-1]) & ~np.isfinite(x[1:])) + (np.isfinite(x[-1]) if x.size else 0))
+
+
+def test_scene_draws_every_disk_and_marks_the_locked_ones():
+    result = case1("internal_moment")
+    step = result.steps[1]  # locks {0, 8}
+    traces = {t.name: t for t in scene_traces(step)}
+    n = step.problem.robot.n_disks
+    assert _rings(traces["disks"]) + _rings(traces["locked disks"]) == n + 1
+    assert _rings(traces["locked disks"]) == 2
+    engaged = traces["lock mechanisms (engaged)"]
+    np.testing.assert_allclose(np.column_stack([engaged.x, engaged.y, engaged.z]), step.disk_positions[[0, 8]] * 1e3)
+    np.testing.assert_allclose([traces["tip"].x[0], traces["tip"].y[0], traces["tip"].z[0]], step.tip_position * 1e3)
+    assert len(traces["compliance ellipsoid (10 mN)"].x) == 0  # not computed here
+
+
+def test_locked_rods_are_exactly_the_locked_portion():
+    step = case1("internal_moment").steps[1]  # portion (0, 8) locked, (8, 16) free
+    geometry = step_geometry(step)
+    per_arc = (len(geometry.backbone) - 1) // 16
+    assert geometry.rod_locked[: 8 * per_arc].all() and not geometry.rod_locked[8 * per_arc :].any()
+    # backbone curve ends at the solved disks: the model's kinematics and the frames agree
+    np.testing.assert_allclose(geometry.backbone[::per_arc], step.disk_positions * 1e3, atol=1e-9)
+
+
+def test_figure_has_a_frame_and_slider_position_per_step_and_equal_axes():
+    result = case1("internal_moment")
+    steps = [result.rest, *result.steps]
+    record = compliance_record(result.final)
+    figure = sequence_figure(steps, "case 1", record)
+    assert [f.name for f in figure.frames] == ["0", "1", "2"]
+    assert [list(s.args[0]) for s in figure.layout.sliders[0].steps] == [["0"], ["1"], ["2"]]
+    for frame in figure.frames:
+        assert [t.name for t in frame.data[: len(TRACE_NAMES)]][:9] == list(TRACE_NAMES[:9])
+    last = {t.name: t for t in figure.frames[-1].data}
+    ellipsoid = np.column_stack([last["compliance ellipsoid (10 mN)"].x, last["compliance ellipsoid (10 mN)"].y,
+                                 last["compliance ellipsoid (10 mN)"].z]).astype(float)
+    ellipsoid = ellipsoid[np.all(np.isfinite(ellipsoid), axis=1)]
+    radius = np.linalg.norm(ellipsoid - result.final.tip_position * 1e3, axis=1).max()
+    largest = np.linalg.svd(np.array(record["matrix"])[:3, :3], compute_uv=False)[0]
+    np.testing.assert_allclose(radius, largest * 0.01 * 1e3, rtol=2e-2)  # 10 mN along the softest direction
+    scene = figure.layout.scene
+    spans = [r[1] - r[0] for r in (scene.xaxis.range, scene.yaxis.range, scene.zaxis.range)]
+    assert scene.aspectmode == "cube" and np.ptp(spans) < 1e-9
+
+
+def test_table_lists_tensions_moments_stability_and_cmi():
+    result = case1("internal_moment")
+    rows = dict(step_table_rows(result.final, cmi=0.0923))
+    assert rows["tensions [N]"] == "0.49, 2.45, 0.49"
+    assert "stable" in rows["stability"]
+    assert any(key.startswith("internal moment, portion (0, 8)") for key in rows)
+    assert rows["tip compliance CMI [m/N]"].startswith("0.0923")
+    rod_axial = dict(step_table_rows(case1("rod_axial").final))
+    assert any(key.startswith("rod forces, portion (0, 8)") for key in rod_axial)
+
+
+def test_solve_writes_a_self_contained_result_html(tmp_path):
+    assert main(["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path), "--quiet", "--no-plots", "--no-cache"]) == 0
+    page = (tmp_path / "result.html").read_text()
+    assert not re.search(r"<script[^>]+src=", page)  # plotly.js embedded: works offline
+    assert "Plotly.newPlot" in page and "paper_case1" in page
+    doc = json.loads((tmp_path / "result.json").read_text())
+    assert f"{doc['compliance']['cmi']:.4g}" in page
