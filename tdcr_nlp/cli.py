@@ -162,6 +162,30 @@ def inverse_command(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def explore_command(args: argparse.Namespace) -> int:
+    """Serve the explorer page for a scenario on 127.0.0.1 until Ctrl-C (exit 130)."""
+    from tdcr_nlp.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as error:
+        print(str(error), file=sys.stderr)
+        return EXIT_INVALID
+    from tdcr_nlp.explorer import ExplorerSession, build_app, make_server
+
+    _use_build_cache(args)
+    session = ExplorerSession(scenario)
+    server = make_server(build_app(session), args.port)
+    print(f"explorer of {scenario.name}: http://{server.host}:{server.port}/ (Ctrl-C to stop)", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        server.server_close()
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``tdcr-nlp``."""
     parser = argparse.ArgumentParser(prog="tdcr-nlp", description=__doc__.splitlines()[0])
@@ -185,6 +209,11 @@ def build_parser() -> argparse.ArgumentParser:
         inverse.add_argument("--out", required=True, help="output directory")
         inverse.add_argument("--quiet", action="store_true", help="no progress or summary")
         inverse.set_defaults(handler=inverse_command)
+    explore = sub.add_parser("explore", help="a local page to move tendons and locks live (127.0.0.1 only)")
+    explore.add_argument("scenario", help="scenario YAML file (the explorer starts where its sequence ends)")
+    explore.add_argument("--port", type=int, default=8050, help="port on 127.0.0.1 (0: any free port)")
+    explore.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
+    explore.set_defaults(handler=explore_command)
     validate = sub.add_parser("validate", help="check scenario files without solving")
     validate.add_argument("scenarios", nargs="+")
     validate.set_defaults(handler=validate_command)

@@ -1,0 +1,81 @@
+"""The explorer's session (no browser): moves are sequence steps, bad input keeps the state, the export
+reproduces the moves through ``tdcr-nlp solve``."""
+
+from __future__ import annotations
+
+import json
+import math
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tdcr_nlp.analysis.sequence import run_sequence
+from tdcr_nlp.cli import main
+from tdcr_nlp.explorer import ExplorerSession, parse_tension, readouts
+from tdcr_nlp.loading import Step
+from tdcr_nlp.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE1 = ROOT / "configs" / "paper_case1.yaml"
+
+
+@lru_cache(maxsize=None)
+def _scenario():
+    return load_scenario(CASE1)
+
+
+def test_session_starts_where_the_scenario_ends():
+    session = ExplorerSession(_scenario())
+    direct = run_sequence(_scenario().robot, _scenario().steps, _scenario().environment, _scenario().model)
+    np.testing.assert_allclose(session.current.tip_position, direct.final.tip_position, atol=1e-12)
+    assert session.tensions == (0.49, 2.45, 0.49) and session.locked == (0, 8)
+    assert session.cmi == pytest.approx(0.09234, rel=1e-3)
+
+
+def test_a_move_is_a_sequence_step_and_the_export_reproduces_it(tmp_path):
+    scenario = _scenario()
+    session = ExplorerSession(scenario)
+    assert session.move((0.49, 2.9, 0.8), (0, 8)).accepted
+    assert session.move((0.49, 2.9, 0.8), (0, 8, 16)).accepted  # engage the tip lock
+    assert session.move((1.5, 0.49, 0.49), (0, 16)).accepted  # release disk 8, pull tendon 1
+    assert session.moves == 3 and session.current.locked == (0, 16)
+    steps = list(scenario.steps) + [Step((0, 8), (0.49, 2.9, 0.8)), Step((0, 8, 16), (0.49, 2.9, 0.8)),
+                                    Step((0, 16), (1.5, 0.49, 0.49))]
+    direct = run_sequence(scenario.robot, steps, scenario.environment, scenario.model, scenario.solver)
+    assert direct.success
+    np.testing.assert_allclose(session.current.tip_position, direct.final.tip_position, atol=1e-9, rtol=0)
+    exported = tmp_path / "explored.yaml"
+    exported.write_text(session.export_yaml())
+    assert len(load_scenario(exported).steps) == 5
+    assert main(["solve", str(exported), "--out", str(tmp_path / "out"), "--quiet", "--no-plots", "--no-cache"]) == 0
+    document = json.loads((tmp_path / "out" / "result.json").read_text())
+    np.testing.assert_allclose(document["steps"][-1]["tip_position_m"], session.current.tip_position, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("text", ["abc", "-0.5", "nan", "inf", ""])
+def test_bad_tension_text_is_refused_with_a_message(text):
+    value, problem = parse_tension(text, "tendon 2")
+    assert value is None and problem.startswith("tendon 2: expected") and repr(text) in problem
+
+
+def test_bad_move_keeps_the_last_good_state():
+    session = ExplorerSession(_scenario())
+    before = session.current
+    for tensions in [(0.49, math.nan, 0.49), (0.49, -1.0, 0.49), (0.49, 2.45)]:
+        outcome = session.move(tensions, (0, 8))
+        assert not outcome.accepted and "state kept" in outcome.message
+    outcome = session.move((0.49, 2.45, 0.49), (0, 5))  # disk 5 has no lock mechanism
+    assert not outcome.accepted and "locks: expected disks among [0, 8, 16]; found [5]" in outcome.message
+    assert session.current is before and session.moves == 0
+    texts = readouts(session, outcome, 0.01)
+    assert [float(v) for v in texts["tip-readout"].split()] == before.tip_position.tolist()
+
+
+def test_explore_refuses_an_invalid_scenario_with_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(CASE1.read_text().replace("n_disks: 16", "n_disks: -3").replace("locked: [0, 8]", "locked: [0, 9]"))
+    assert main(["explore", str(bad), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "robot.n_disks: expected an integer >= 1; found -3" in err
