@@ -81,7 +81,7 @@ class ExplorerSession:
         self.start_message = "" if result.success else (
             f"the scenario's step {len(self.history)} did not converge ({result.steps[-1].message}); "
             f"exploring from step {len(self.history) - 1}")
-        self.cmi = self._cmi(self.current)
+        self.compliance = self._compliance(self.current)
 
     @property
     def current(self) -> StepResult:
@@ -98,12 +98,17 @@ class ExplorerSession:
         """Currently engaged locks."""
         return tuple(int(d) for d in self.current.locked)
 
-    def _cmi(self, step: StepResult) -> float | None:
+    @property
+    def cmi(self) -> float | None:
+        """Tip compliance CMI [m/N] of the current state (None where the Jacobian is singular)."""
+        return None if self.compliance is None else float(self.compliance.cmi)
+
+    def _compliance(self, step: StepResult):
         try:
-            value = compliance(step).cmi
+            result = compliance(step)
         except np.linalg.LinAlgError:  # a singular Jacobian: no compliance to show
             return None
-        return float(value) if np.isfinite(value) else None
+        return result if np.isfinite(result.cmi) else None
 
     def move(self, tensions: tuple[float, ...], locked: tuple[int, ...]) -> MoveOutcome:
         """Solve one more step with ``tensions`` [N] and engaged ``locked`` disks from the current state."""
@@ -130,7 +135,7 @@ class ExplorerSession:
             self.history.append(result)
             self.steps.append(step)
             self.moves += 1
-            self.cmi = self._cmi(result)
+            self.compliance = self._compliance(result)
             return MoveOutcome(True, "", result.solve_time_s)
 
     def export_yaml(self) -> str:
@@ -159,22 +164,19 @@ def _tension_limit(scenario: Scenario) -> float:
 
 
 def scene_figure(session: ExplorerSession) -> dict:
-    """The 3D scene of the current state (plotly figure as a dict; the camera is kept between redraws)."""
-    import plotly.graph_objects as go
-
+    """The 3D scene of the current state (a plotly figure dict; the camera is kept between redraws)."""
     from tdcr_nlp.report import scene_traces
 
-    step = session.current
-    matrix = None
-    if session.cmi is not None:
-        matrix = compliance(step).matrix
     half = session.scenario.robot.length * 1e3 + 10.0
-    axes = {f"{a}axis": dict(range=[-half, half], title=f"{a} [mm]", autorange=False) for a in "xyz"}
-    figure = go.Figure(scene_traces(step, matrix))
-    figure.update_layout(scene=dict(aspectmode="cube", **axes), uirevision="keep", height=620,
-                         margin=dict(l=0, r=0, t=10, b=0), legend=dict(x=0.0, y=1.0),
-                         meta=dict(n_disks=int(session.scenario.robot.n_disks)))
-    return figure.to_dict()
+    axes = {f"{a}axis": dict(range=[-half, half], title=dict(text=f"{a} [mm]"), autorange=False) for a in "xyz"}
+    camera = dict(eye=dict(x=0.9, y=0.9, z=0.55))
+    matrix = session.compliance.matrix if session.compliance is not None else None
+    return dict(
+        data=scene_traces(session.current, matrix),
+        layout=dict(scene=dict(aspectmode="cube", camera=camera, **axes), uirevision="keep", height=620,
+                    margin=dict(l=0, r=0, t=10, b=0), legend=dict(orientation="h", x=0.0, y=0.0),
+                    meta=dict(n_disks=int(session.scenario.robot.n_disks))),
+    )
 
 
 def readouts(session: ExplorerSession, outcome: MoveOutcome | None, response_s: float) -> dict[str, str]:
@@ -182,10 +184,11 @@ def readouts(session: ExplorerSession, outcome: MoveOutcome | None, response_s: 
     step = session.current
     tip = step.tip_position
     solve_ms = (outcome.solve_time_s if outcome else step.solve_time_s) * 1e3
+    solved = "no step solved" if outcome is not None and not outcome.accepted and not outcome.solve_time_s else f"solve {solve_ms:.1f} ms"
     return {
         "tip-readout": " ".join(repr(float(v)) for v in tip),
         "tip-mm": f"tip ({tip[0] * 1e3:.2f}, {tip[1] * 1e3:.2f}, {tip[2] * 1e3:.2f}) mm",
-        "solve-time": f"solve {solve_ms:.1f} ms, response {response_s * 1e3:.1f} ms (solve + figure)",
+        "solve-time": f"{solved}, response {response_s * 1e3:.1f} ms (solve + figure)",
         "stability": ("stable" if step.stability.stable else "UNSTABLE") + f" (min. eigenvalue {step.stability.min_real_eigenvalue:.3g})",
         "cmi": f"CMI {session.cmi:.4g} m/N" if session.cmi is not None else "CMI: not available",
         "step-count": f"step {step.index} ({session.moves} moves), locked {list(step.locked)}",
@@ -204,7 +207,7 @@ def build_app(session: ExplorerSession):
     def tendon_row(k: int):
         return html.Div([
             html.Label(f"tendon {k + 1} [N]", style={"width": "7em", "display": "inline-block"}),
-            dcc.Input(id={"role": "tension-input", "index": k}, type="text", debounce=True, size="8",
+            dcc.Input(id={"role": "tension-input", "index": k}, type="text", debounce=True, size="8", className="tension-input",
                       value=f"{session.tensions[k]:.12g}"),
             html.Div(dcc.Slider(id={"role": "tension-slider", "index": k}, min=0.0, max=limit, step=0.01,
                                 value=session.tensions[k], marks=None, allow_direct_input=False,

@@ -38,21 +38,17 @@ def _polylines(curves) -> np.ndarray:
     return np.vstack(pieces) if pieces else np.zeros((0, 3))
 
 
-def _line(points: np.ndarray, name: str, colour: str, width: float, dash: str = "solid", hover: str = "skip") -> go.Scatter3d:
+def _line(points: np.ndarray, name: str, colour: str, width: float, dash: str = "solid") -> dict:
     points = np.asarray(points, dtype=float).reshape(-1, 3)
-    return go.Scatter3d(
-        x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="lines", name=name,
-        line=dict(color=colour, width=width, dash=dash), hoverinfo=hover, connectgaps=False,
-    )
+    return dict(type="scatter3d", x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="lines", name=name,
+                line=dict(color=colour, width=width, dash=dash), hoverinfo="skip", connectgaps=False)
 
 
-def _markers(points: np.ndarray, name: str, colour: str, symbol: str, size: float, text: list[str]) -> go.Scatter3d:
+def _markers(points: np.ndarray, name: str, colour: str, symbol: str, size: float, text: list[str]) -> dict:
     points = np.asarray(points, dtype=float).reshape(-1, 3)
-    return go.Scatter3d(
-        x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="markers", name=name, text=text,
-        marker=dict(color=colour, symbol=symbol, size=size, line=dict(color="black", width=1)),
-        hovertemplate="%{text}<br>(%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>",
-    )
+    return dict(type="scatter3d", x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="markers", name=name,
+                text=text, marker=dict(color=colour, symbol=symbol, size=size, line=dict(color="black", width=1)),
+                hovertemplate="%{text}<br>(%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>")
 
 
 def _rod_pieces(rods: np.ndarray, locked: np.ndarray, want_locked: bool) -> list[np.ndarray]:
@@ -69,8 +65,9 @@ def _rod_pieces(rods: np.ndarray, locked: np.ndarray, want_locked: bool) -> list
     return runs
 
 
-def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) -> list[go.Scatter3d]:
-    """The 3D traces of one step, always ``len(TRACE_NAMES)`` of them in that order (mm)."""
+def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) -> list[dict]:
+    """The 3D traces (plotly ``scatter3d`` dicts, mm) of one step, always ``len(TRACE_NAMES)`` of them in that
+    order. Plain dicts: the explorer sends them as they are, without plotly's (slow) validation."""
     geometry = step_geometry(step)
     locked = set(geometry.locked_disks)
     free_rings = [ring for j, ring in enumerate(geometry.disk_rings) if j not in locked]
@@ -82,11 +79,9 @@ def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) 
     if compliance_matrix is not None:
         grid = ellipsoid_points(geometry.tip, np.asarray(compliance_matrix)[:3, :3], ELLIPSOID_FORCE_N)
         ellipsoid = _polylines(list(grid) + list(grid.transpose(1, 0, 2)))
-    backbone = go.Scatter3d(
-        x=geometry.backbone[:, 0], y=geometry.backbone[:, 1], z=geometry.backbone[:, 2], mode="lines",
-        name="backbone", line=dict(color="#1f77b4", width=6),
-        hovertemplate="backbone (%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>",
-    )
+    backbone = _line(geometry.backbone, "backbone", "#1f77b4", 6)
+    backbone.pop("hoverinfo")
+    backbone["hovertemplate"] = "backbone (%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>"
     return [
         backbone,
         _line(_polylines(_rod_pieces(geometry.rods, geometry.rod_locked, False)), "rods", "seagreen", 2),

@@ -19,21 +19,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _rings(trace) -> int:
     """Number of NaN-separated polylines in a line trace."""
-    x = np.array(trace.x, dtype=float)
+    x = np.array(trace["x"], dtype=float)
     return int(np.sum(np.isfinite(x[:-1]) & ~np.isfinite(x[1:])) + (np.isfinite(x[-1]) if x.size else 0))
 
 
 def test_scene_draws_every_disk_and_marks_the_locked_ones():
     result = case1("internal_moment")
     step = result.steps[1]  # locks {0, 8}
-    traces = {t.name: t for t in scene_traces(step)}
+    traces = {t["name"]: t for t in scene_traces(step)}
     n = step.problem.robot.n_disks
     assert _rings(traces["disks"]) + _rings(traces["locked disks"]) == n + 1
     assert _rings(traces["locked disks"]) == 2
     engaged = traces["lock mechanisms (engaged)"]
-    np.testing.assert_allclose(np.column_stack([engaged.x, engaged.y, engaged.z]), step.disk_positions[[0, 8]] * 1e3)
-    np.testing.assert_allclose([traces["tip"].x[0], traces["tip"].y[0], traces["tip"].z[0]], step.tip_position * 1e3)
-    assert len(traces["compliance ellipsoid (10 mN)"].x) == 0  # not computed here
+    np.testing.assert_allclose(np.column_stack([engaged["x"], engaged["y"], engaged["z"]]), step.disk_positions[[0, 8]] * 1e3)
+    np.testing.assert_allclose([traces["tip"][a][0] for a in "xyz"], step.tip_position * 1e3)
+    assert len(traces["compliance ellipsoid (10 mN)"]["x"]) == 0  # not computed here
 
 
 def test_locked_rods_are_exactly_the_locked_portion():

@@ -1,0 +1,177 @@
+"""The report page and the explorer in a real browser: headless Chromium (Debian's ``chromium`` and
+``chromium-driver``, installed by ``.ci/run`` through ``scripts/install_browser.sh``) driven by selenium.
+
+One browser session for the module. Every test saves screenshots under pytest's temporary directory (their
+paths are printed; run with ``-s`` to see them): they are for a person to look at, not compared.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMEDRIVER = shutil.which("chromedriver")
+if not (CHROMIUM and CHROMEDRIVER):
+    pytest.skip("Chromium or chromedriver not installed (scripts/install_browser.sh installs them; .ci/run runs it)",
+                allow_module_level=True)
+
+from selenium import webdriver  # noqa: E402
+from selenium.webdriver.chrome.service import Service  # noqa: E402
+from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
+from selenium.webdriver.common.by import By  # noqa: E402
+from selenium.webdriver.common.keys import Keys  # noqa: E402
+from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
+
+from tdcr_nlp.analysis.sequence import run_sequence  # noqa: E402
+from tdcr_nlp.cli import main  # noqa: E402
+from tdcr_nlp.explorer import ExplorerSession, build_app, make_server  # noqa: E402
+from tdcr_nlp.loading import Step  # noqa: E402
+from tdcr_nlp.scenario import load_scenario, scenario_from_yaml_text  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE1 = ROOT / "configs" / "paper_case1.yaml"
+WAIT_S = 60
+
+
+@pytest.fixture(scope="module")
+def browser():
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                     "--window-size=1400,900", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
+        options.add_argument(argument)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    yield driver
+    driver.quit()
+
+
+@pytest.fixture(scope="module")
+def screenshots(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("screenshots")
+    print(f"\nscreenshots in {folder}")
+    return folder
+
+
+def _wait(driver, condition, what: str):
+    return WebDriverWait(driver, WAIT_S, poll_frequency=0.05).until(lambda d: condition(d), message=what)
+
+
+# ------------------------------------------------------------------------------------------- report
+SCENE_STATE = """
+const gd = document.querySelector('.js-plotly-plot');
+const rings = name => { const x = Array.from(gd._fullData.find(t => t.name === name).x); let c = 0;
+  for (let i = 0; i < x.length; i++) { if (Number.isFinite(x[i]) && (i + 1 === x.length || !Number.isFinite(x[i + 1]))) c++; }
+  return c; };
+return {active: gd._fullLayout.sliders[0].active, steps: gd.layout.sliders[0].steps.length,
+        disks: rings('disks') + rings('locked disks'), locked: rings('locked disks'),
+        table_step: gd.data[gd.data.length - 1].cells.values[1][0]};
+"""
+
+
+def test_report_page_shows_every_disk_and_its_slider_reaches_every_step(browser, screenshots, tmp_path):
+    assert main(["solve", str(CASE1), "--out", str(tmp_path), "--quiet", "--no-plots"]) == 0
+    scenario = load_scenario(CASE1)
+    browser.get((tmp_path / "result.html").as_uri())
+    _wait(browser, lambda d: d.execute_script("return !!document.querySelector('.js-plotly-plot .main-svg')"), "plot drawn")
+    state = browser.execute_script(SCENE_STATE)
+    assert state["steps"] == len(scenario.steps) + 1
+    assert state["disks"] == scenario.robot.n_disks + 1  # every disk of the robot, base included
+    rail = browser.find_element(By.CSS_SELECTOR, ".slider-container .slider-rail-touch-rect")
+    width = rail.size["width"]
+    expected_locked = [0] + [len(step.locked) for step in scenario.steps]
+    for index in range(state["steps"]):  # click the rail where each step sits, as a user does
+        fraction = index / (state["steps"] - 1)
+        x = int((fraction - 0.5) * (width - 30))
+        ActionChains(browser).move_to_element_with_offset(rail, x, 0).click().perform()
+        _wait(browser, lambda d: d.execute_script(SCENE_STATE)["active"] == index, f"slider at step {index}")
+        state = _wait(browser, lambda d: (s := d.execute_script(SCENE_STATE))["table_step"].startswith(str(index)) and s,
+                      f"frame of step {index} drawn")
+        assert state["disks"] == scenario.robot.n_disks + 1
+        assert state["locked"] == expected_locked[index]
+        browser.save_screenshot(str(screenshots / f"report_step{index}.png"))
+
+
+# ----------------------------------------------------------------------------------------- explorer
+@pytest.fixture(scope="module")
+def explorer():
+    session = ExplorerSession(load_scenario(CASE1))
+    server = make_server(build_app(session), 0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield session, f"http://{server.host}:{server.port}/"
+    server.shutdown()
+    thread.join(timeout=10)
+    server.server_close()
+
+
+def _text(driver, element_id: str) -> str:
+    return driver.find_element(By.ID, element_id).text
+
+
+def _tip(driver) -> np.ndarray:
+    return np.array([float(v) for v in _text(driver, "tip-readout").split()])
+
+
+def test_explorer_slider_lock_bad_input_and_export(browser, screenshots, explorer):
+    session, url = explorer
+    scenario = session.scenario
+    browser.get(url)
+    _wait(browser, lambda d: d.find_elements(By.ID, "tip-readout") and _text(d, "tip-readout"), "page loaded")
+    start = _tip(browser)
+    np.testing.assert_allclose(start, session.current.tip_position, atol=0)
+
+    # move tendon 2's slider one notch (keyboard on the slider handle)
+    handle = browser.find_elements(By.CSS_SELECTOR, "[role=slider]")[1]
+    handle.send_keys(Keys.ARROW_RIGHT)
+    _wait(browser, lambda d: "1 moves" in _text(d, "step-count"), "slider move solved")
+    sent = session.steps[-1].tensions
+    assert sent[1] == pytest.approx(2.46, abs=1e-12) and sent[0] == 0.49 and sent[2] == 0.49
+    direct = run_sequence(scenario.robot, [*scenario.steps, Step((0, 8), sent)], scenario.environment,
+                          scenario.model, scenario.solver)
+    moved = _tip(browser)
+    assert np.linalg.norm(moved - start) > 1e-5  # the readout changed ...
+    np.testing.assert_allclose(moved, direct.final.tip_position, atol=1e-9, rtol=0)  # ... to run_sequence's tip
+    assert "stable" in _text(browser, "stability") and _text(browser, "cmi").startswith("CMI 0.0")
+    assert "solve " in _text(browser, "solve-time")
+    browser.save_screenshot(str(screenshots / "explorer_slider.png"))
+
+    # bad input: a message in the page, the state kept, the server still answering
+    for bad in ("abc", "-1", "nan"):
+        box = browser.find_elements(By.CSS_SELECTOR, ".tension-input input, input.tension-input")[0]
+        box.send_keys(Keys.CONTROL, "a")  # select the text and type over it, as a user does
+        box.send_keys(bad, Keys.ENTER)
+        _wait(browser, lambda d: repr(bad) in _text(d, "message"), f"message for {bad!r}")
+        assert "expected" in _text(browser, "message") and "state kept" in _text(browser, "message")
+        np.testing.assert_allclose(_tip(browser), moved, atol=0)
+    browser.save_screenshot(str(screenshots / "explorer_bad_input.png"))
+    assert session.moves == 1
+
+    # engage the tip lock
+    browser.find_element(By.XPATH, "//label[contains(., 'disk 16')]//input").click()
+    _wait(browser, lambda d: "locked [0, 8, 16]" in _text(d, "step-count"), "lock engaged")
+    assert session.current.locked == (0, 8, 16) and _text(browser, "message") == ""
+
+    # then pull tendon 1 by typing a value
+    box = browser.find_elements(By.CSS_SELECTOR, ".tension-input input, input.tension-input")[0]
+    box.send_keys(Keys.CONTROL, "a")
+    box.send_keys("1.25", Keys.ENTER)
+    _wait(browser, lambda d: "3 moves" in _text(d, "step-count"), "typed tension solved")
+    final = _tip(browser)
+    browser.save_screenshot(str(screenshots / "explorer.png"))
+
+    # export: the YAML reproduces the page's tip
+    browser.find_element(By.ID, "export").click()
+    text = _wait(browser, lambda d: _text(d, "export-yaml"), "exported YAML")
+    exported = scenario_from_yaml_text(text, source="exported")
+    assert [s.locked for s in exported.steps][-3:] == [(0, 8), (0, 8, 16), (0, 8, 16)]
+    assert yaml.safe_load(text)["sequence"][-1]["tensions_N"] == [1.25, sent[1], 0.49]
+    replay = run_sequence(exported.robot, exported.steps, exported.environment, exported.model, exported.solver)
+    np.testing.assert_allclose(replay.final.tip_position, final, atol=1e-9, rtol=0)
+    browser.save_screenshot(str(screenshots / "explorer_export.png"))
