@@ -264,8 +264,11 @@ def build_app(session: ExplorerSession):
             outcome = session.move(tuple(tensions), tuple(locks or ()))
         figure = scene_figure(session) if outcome.accepted else no_update
         texts = readouts(session, outcome, time.perf_counter() - start)
-        return (figure, list(session.tensions), [f"{t:.12g}" for t in session.tensions], list(session.locked),
-                outcome.message, *[texts[name] for name in readout_ids])
+        # send only what differs from the page (fewer components for the browser to re-render)
+        sliders = [t if t != v else no_update for t, v in zip(session.tensions, slider_values)]
+        boxes = [f"{t:.12g}" if parse_tension(v, "")[0] != t else no_update for t, v in zip(session.tensions, input_values)]
+        checks = list(session.locked) if sorted(locks or ()) != list(session.locked) else no_update
+        return (figure, sliders, boxes, checks, outcome.message, *[texts[name] for name in readout_ids])
 
     @app.callback(Output("export-yaml", "children"), Output("download", "data"), Input("export", "n_clicks"),
                   prevent_initial_call=True)
