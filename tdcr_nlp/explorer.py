@@ -169,7 +169,7 @@ def scene_figure(session: ExplorerSession) -> dict:
 
     half = session.scenario.robot.length * 1e3 + 10.0
     axes = {f"{a}axis": dict(range=[-half, half], title=dict(text=f"{a} [mm]"), autorange=False) for a in "xyz"}
-    camera = dict(eye=dict(x=0.9, y=0.9, z=0.55))
+    camera = dict(eye=dict(x=1.2, y=1.2, z=0.75))
     matrix = session.compliance.matrix if session.compliance is not None else None
     return dict(
         data=scene_traces(session.current, matrix),
@@ -228,7 +228,8 @@ def build_app(session: ExplorerSession):
                               value=list(session.locked), inline=True),
                 html.Div(session.start_message, id="message", style={"color": "crimson", "margin": "0.8em 0"}),
                 html.H4("state"),
-                *[html.Div(id=name, children=text) for name, text in readouts(session, None, 0.0).items()],
+                html.Div([html.Span("tip [m]: "), html.Span(id="tip-readout", children=readouts(session, None, 0.0)["tip-readout"])]),
+                *[html.Div(id=name, children=text) for name, text in readouts(session, None, 0.0).items() if name != "tip-readout"],
                 html.Button("export scenario", id="export", style={"marginTop": "1em"}),
                 dcc.Download(id="download"),
                 html.Pre(id="export-yaml", style={"maxHeight": "14em", "overflow": "auto", "fontSize": "11px"}),

@@ -89,7 +89,7 @@ def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) 
         _line(_polylines(free_rings), "disks", "#777777", 2),
         _line(_polylines(locked_rings), "locked disks", "crimson", 5),
         _line(_polylines(geometry.tendon_holes), "tendons", "#222222", 2, dash="dash"),
-        _markers(centres[free_locks], "lock mechanisms (free)", "white", "circle-open", 6, [f"lock disk {d}: free" for d in free_locks]),
+        _markers(centres[free_locks], "lock mechanisms (free)", "black", "circle-open", 8, [f"lock disk {d}: free" for d in free_locks]),
         _markers(centres[engaged], "lock mechanisms (engaged)", "crimson", "diamond", 6, [f"lock disk {d}: engaged" for d in engaged]),
         _markers(geometry.tip[None, :], "tip", "gold", "circle", 5, ["tip"]),
         _line(ellipsoid, f"compliance ellipsoid ({ELLIPSOID_FORCE_N * 1e3:.0f} mN)", "darkorange", 1.5),

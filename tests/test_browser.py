@@ -1,8 +1,8 @@
 """The report page and the explorer in a real browser: headless Chromium (Debian's ``chromium`` and
 ``chromium-driver``, installed by ``.ci/run`` through ``scripts/install_browser.sh``) driven by selenium.
 
-One browser session for the module. Every test saves screenshots under pytest's temporary directory (their
-paths are printed; run with ``-s`` to see them): they are for a person to look at, not compared.
+One browser session for the module. Every test saves screenshots in ``out/browser-screenshots/`` (git-ignored;
+the folder is printed with ``-s``): they are for a person to look at, not compared.
 """
 
 from __future__ import annotations
@@ -53,8 +53,9 @@ def browser():
 
 
 @pytest.fixture(scope="module")
-def screenshots(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("screenshots")
+def screenshots():
+    folder = ROOT / "out" / "browser-screenshots"  # out/ is git-ignored; each run overwrites the files
+    folder.mkdir(parents=True, exist_ok=True)
     print(f"\nscreenshots in {folder}")
     return folder
 
