@@ -133,7 +133,8 @@ PAPER_UNLOCKED_C_CMI = 1.36  # seed section VI-C
 
 
 def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
-    """Two panels (C-shape, S-shape) of CMI against the middle lock disk ``d`` (the seed's Fig. 7)."""
+    """Two panels (C-shape, S-shape) of CMI against the middle lock disk ``d`` (the seed's Fig. 7); its
+    interactive twin goes to ``path`` with the suffix ``.html``."""
     fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.0), sharey=False)
     lockings = sorted({r["locking"] for r in rows})
     styles = {1: ("C0", "proximal locked (configuration 1)"), 2: ("C3", "distal locked (configuration 2)")}
@@ -162,6 +163,9 @@ def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
     path = Path(path)
     fig.savefig(path, dpi=120)
     plt.close(fig)
+    from tdcr_nlp.study_report import lock_position_html
+
+    lock_position_html(rows, path.with_suffix(".html"), PAPER_UNLOCKED_C_CMI)  # interactive twin, hover values
     return path
 
 
@@ -210,7 +214,8 @@ def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Pat
 
 def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "", floor: float = 1e-9) -> Path:
     """Log time per step against log max disk-position error, one marker per model and solver, per scene;
-    the Pareto front (over all scenes' medians) drawn. Errors below ``floor`` [m] are drawn at the floor."""
+    the Pareto front (over all scenes' medians) drawn. Errors below ``floor`` [m] are drawn at the floor.
+    The interactive twin (every scene's point too) goes to ``path`` with the suffix ``.html``."""
     from tdcr_nlp.analysis.speed_accuracy import pareto_front
 
     good = [r for r in rows if r["success"] and np.isfinite(r["max_disk_error_m"])]
@@ -236,12 +241,16 @@ def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "",
     path = Path(path)
     fig.savefig(path, dpi=120)
     plt.close(fig)
+    from tdcr_nlp.study_report import speed_accuracy_html
+
+    speed_accuracy_html(rows, path.with_suffix(".html"), reference, floor, front, summary)  # interactive twin
     return path
 
 
 def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path) -> Path:
     """Where each method fails: panels of (largest tension / 90-degree tension, tip bending angle) per step,
-    green = converged on the continuation's branch, orange = converged elsewhere, red = failed."""
+    green = converged on the continuation's branch, orange = converged elsewhere, red = failed. The interactive
+    twin goes to ``path`` with the suffix ``.html``."""
     panels = [("continuation (default chain)", "continuation_success", None)]
     for method in methods:
         for start in ("warm", "cold"):
@@ -273,6 +282,10 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    from tdcr_nlp.study_report import robustness_html
+
+    drawn = [panel for panel in panels if any(panel[1] in r for r in rows)]
+    robustness_html(rows, drawn, path.with_suffix(".html"))  # interactive twin, hover values
     return path
 
 

@@ -21,6 +21,7 @@ LAYERS = {
     "results_io": 5,
     "plotting": 5,
     "report": 5,
+    "study_report": 5,
     "explorer": 5,
     "cli": 5,
 }

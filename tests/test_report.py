@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from helpers import case1
 from tdcr_nlp.analysis.compliance import compliance_record
@@ -84,3 +85,44 @@ def test_solve_writes_a_self_contained_result_html(tmp_path):
     assert "Plotly.newPlot" in page and "paper_case1" in page
     doc = json.loads((tmp_path / "result.json").read_text())
     assert f"{doc['compliance']['cmi']:.4g}" in page
+
+
+# ------------------------------------------------------------------------- study figures' interactive twins
+def _fig7_rows() -> list[dict]:
+    rows = [{"locking": "internal_moment", "shape": "C", "configuration": 0, "d": 0, "cmi_m_N": 1.3569, "success": True}]
+    for shape in ("C", "S"):
+        for configuration in (1, 2):
+            rows += [{"locking": "internal_moment", "shape": shape, "configuration": configuration, "d": d,
+                      "cmi_m_N": 0.1 * d + configuration, "success": True} for d in range(1, 16)]
+    return rows
+
+
+def test_study_pngs_get_interactive_twins_with_the_same_values(tmp_path):
+    from tdcr_nlp.plotting import plot_lock_position_study, plot_robustness, plot_speed_accuracy
+    from tdcr_nlp.study_report import lock_position_figure, robustness_figure
+
+    rows = _fig7_rows()
+    plot_lock_position_study(rows, tmp_path / "fig7.png")
+    page = (tmp_path / "fig7.html").read_text()
+    assert not re.search(r"<script[^>]+src=", page) and "Plotly.newPlot" in page
+    figure = lock_position_figure(rows, 1.36)
+    curves = [t for t in figure.data if t.name == "distal locked (configuration 2), internal_moment"]
+    assert len(curves) == 2  # C and S panels
+    assert list(curves[0].x) == list(range(1, 16)) and curves[0].y[4] == pytest.approx(0.5 + 2)
+    assert "CMI %{y:.4g} m/N" in curves[0].hovertemplate
+
+    speed = [{"model": m, "solver": "newton", "success": True, "scene": f"s{k}", "time_per_step_s": t * (1 + k),
+              "max_disk_error_m": e} for m, t, e in (("PCC", 1e-3, 5e-3), ("Cosserat fine", 1e-1, 1e-12)) for k in range(3)]
+    plot_speed_accuracy(speed, tmp_path / "speed.png", reference="reference")
+    assert "median over scenes" in (tmp_path / "speed.html").read_text()
+
+    robust = [{"scene": k, "step": 1, "tension_ratio": 0.5 * k, "bend_angle_deg": 30.0 * k, "friction": 0.1,
+               "message": "" if k % 3 else "fold", "continuation_success": bool(k % 3),
+               "newton_warm_success": True, "newton_warm_same_branch": k % 2 == 0} for k in range(9)]
+    plot_robustness(robust, ("newton",), tmp_path / "robust.png")
+    assert (tmp_path / "robust.html").stat().st_size > 1e6
+    figure = robustness_figure(robust, [("continuation", "continuation_success", None),
+                                        ("newton, direct warm", "newton_warm_success", "newton_warm_same_branch")])
+    failed = [t for t in figure.data if t.name == "failed"]
+    assert [len(t.x) for t in failed] == [3, 0]
+    assert [c[3] for c in failed[0].customdata] == ["fold"] * 3
