@@ -178,12 +178,12 @@ def explore_command(args: argparse.Namespace) -> int:
     server = make_server(build_app(session), args.port)
     print(f"explorer of {scenario.name}: http://{server.host}:{server.port}/ (Ctrl-C to stop)", flush=True)
     try:
-        server.serve_forever()
+        server.serve_forever()  # werkzeug's server returns from here on Ctrl-C (it catches KeyboardInterrupt)
     except KeyboardInterrupt:
-        return 130
+        pass
     finally:
         server.server_close()
-    return EXIT_OK
+    return 130
 
 
 def build_parser() -> argparse.ArgumentParser:

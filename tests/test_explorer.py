@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from functools import lru_cache
 from pathlib import Path
 
@@ -79,3 +80,27 @@ def test_explore_refuses_an_invalid_scenario_with_exit_2(tmp_path, capsys):
     assert main(["explore", str(bad), "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert "robot.n_disks: expected an integer >= 1; found -3" in err
+
+
+def test_explore_command_serves_on_localhost_prints_its_url_and_stops_on_ctrl_c():
+    import os
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", "explore", str(CASE1), "--port", "0", "--no-cache"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = process.stdout.readline()
+        match = re.search(r"http://(127\.0\.0\.1):(\d+)/", line)
+        assert match, line + process.stderr.read() if process.poll() is not None else line
+        with urllib.request.urlopen(match.group(0), timeout=30) as response:
+            assert response.status == 200 and "explore paper_case1" in response.read().decode()
+    finally:
+        process.send_signal(signal.SIGINT)
+        code = process.wait(timeout=30)
+        process.stdout.close()
+        process.stderr.close()
+    assert code == 130
