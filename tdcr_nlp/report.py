@@ -51,18 +51,22 @@ def _markers(points: np.ndarray, name: str, colour: str, symbol: str, size: floa
                 hovertemplate="%{text}<br>(%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>")
 
 
-def _rod_pieces(rods: np.ndarray, locked: np.ndarray, want_locked: bool) -> list[np.ndarray]:
-    """Runs of consecutive curve pieces whose locked flag equals ``want_locked``, for every rod."""
-    runs = []
+def _rod_pieces(rods: np.ndarray, locked: np.ndarray, want_locked: bool) -> np.ndarray:
+    """The rods' points on curve pieces whose locked flag equals ``want_locked``, NaN elsewhere and between
+    runs: shape (p, 3), ready for one line trace."""
+    wanted = np.asarray(locked, dtype=bool) == want_locked
+    if not wanted.any() or not len(rods):
+        return np.zeros((0, 3))
+    on_run = np.zeros(len(wanted) + 1, dtype=bool)
+    on_run[:-1] |= wanted
+    on_run[1:] |= wanted
+    cuts = np.flatnonzero(~wanted) + 1  # break the line inside every piece that is not wanted
+    lines = []
     for rod in rods:
-        start = None
-        for i, flag in enumerate(list(locked) + [not want_locked]):
-            if flag == want_locked and start is None:
-                start = i
-            elif flag != want_locked and start is not None:
-                runs.append(rod[start : i + 1])
-                start = None
-    return runs
+        points = np.where(on_run[:, None], rod, np.nan)
+        lines.append(np.insert(points, cuts, np.nan, axis=0))
+        lines.append(np.full((1, 3), np.nan))
+    return np.vstack(lines)
 
 
 def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) -> list[dict]:
@@ -84,8 +88,8 @@ def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) 
     backbone["hovertemplate"] = "backbone (%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>"
     return [
         backbone,
-        _line(_polylines(_rod_pieces(geometry.rods, geometry.rod_locked, False)), "rods", "seagreen", 2),
-        _line(_polylines(_rod_pieces(geometry.rods, geometry.rod_locked, True)), "locked rods", "crimson", 5),
+        _line(_rod_pieces(geometry.rods, geometry.rod_locked, False), "rods", "seagreen", 2),
+        _line(_rod_pieces(geometry.rods, geometry.rod_locked, True), "locked rods", "crimson", 5),
         _line(_polylines(free_rings), "disks", "#777777", 2),
         _line(_polylines(locked_rings), "locked disks", "crimson", 5),
         _line(_polylines(geometry.tendon_holes), "tendons", "#222222", 2, dash="dash"),

@@ -126,3 +126,31 @@ def test_study_pngs_get_interactive_twins_with_the_same_values(tmp_path):
     failed = [t for t in figure.data if t.name == "failed"]
     assert [len(t.x) for t in failed] == [3, 0]
     assert [c[3] for c in failed[0].customdata] == ["fold"] * 3
+
+
+def test_friction_scenario_table_lists_piece_tensions(tmp_path):
+    from tdcr_nlp.analysis.sequence import SequenceRunner
+    from tdcr_nlp.scenario import load_scenario
+
+    scenario = load_scenario(ROOT / "configs" / "paper_case1_friction.yaml")
+    result = SequenceRunner(scenario.robot, scenario.model, scenario.solver).run(scenario.steps, scenario.environment)
+    rows = dict(step_table_rows(result.final))
+    pieces = result.final.tendon_tensions
+    assert np.ptp(pieces[0]) > 1e-3  # friction: the pieces differ along the tendon
+    values = [float(v) for v in rows["tendon 1 piece tensions [N], base to tip"].split(", ")]
+    np.testing.assert_allclose(values, pieces[0], rtol=5e-3)
+    assert "piece tensions" not in rows
+
+
+def test_rod_pieces_split_at_the_lock_boundary():
+    from tdcr_nlp.report import _rod_pieces
+
+    rod = np.arange(15, dtype=float).reshape(1, 5, 3)  # 5 points, 4 pieces
+    locked = np.array([True, False, False, True])
+    drawn = _rod_pieces(rod, locked, True)
+    runs = [chunk for chunk in np.split(drawn, np.flatnonzero(np.isnan(drawn[:, 0]))) if np.isfinite(chunk).any()]
+    runs = [chunk[np.isfinite(chunk[:, 0])] for chunk in runs]
+    assert [run[:, 0].tolist() for run in runs] == [[0.0, 3.0], [9.0, 12.0]]
+    free = _rod_pieces(rod, locked, False)
+    free = free[np.isfinite(free[:, 0])]
+    assert free[:, 0].tolist() == [3.0, 6.0, 9.0]
