@@ -104,3 +104,30 @@ def test_explore_command_serves_on_localhost_prints_its_url_and_stops_on_ctrl_c(
         process.stdout.close()
         process.stderr.close()
     assert code == 130
+
+
+def test_a_step_that_does_not_converge_is_refused_and_the_state_kept():
+    import dataclasses
+
+    session = ExplorerSession(_scenario())
+    before = session.current
+
+    def failing_step(previous, step, index, environment, first):
+        return dataclasses.replace(previous, index=index, success=False, message="no equilibrium (forced)")
+
+    session.runner.step = failing_step
+    outcome = session.move((0.49, 3.5, 0.49), (0, 8))
+    assert not outcome.accepted and "did not converge, state kept: no equilibrium (forced)" in outcome.message
+    assert session.current is before and session.moves == 0 and len(session.steps) == 2
+
+
+def test_export_keeps_the_point_loads_of_the_scenario(tmp_path):
+    scenario = load_scenario(ROOT / "configs" / "bend_tip_load.yaml")
+    session = ExplorerSession(scenario)
+    assert session.move((1.9, 0.0, 0.0), (0,)).accepted
+    exported = tmp_path / "explored.yaml"
+    exported.write_text(session.export_yaml())
+    replay = load_scenario(exported)
+    assert replay.steps[-1].loads == scenario.steps[-1].loads and replay.steps[-1].tensions == (1.9, 0.0, 0.0)
+    result = run_sequence(replay.robot, replay.steps, replay.environment, replay.model, replay.solver)
+    np.testing.assert_allclose(result.final.tip_position, session.current.tip_position, atol=1e-9, rtol=0)
