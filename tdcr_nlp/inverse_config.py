@@ -311,6 +311,11 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 None if cfg.disk_weights is None else np.array(cfg.disk_weights), model, solver, config.options,
             )
             document["result"] = result.to_dict()
+            if result.verification is not None:  # the found sequence, interactive (tdcr_nlp.report)
+                from tdcr_nlp.report import write_result_html
+
+                verified = result.verification
+                write_result_html(out / "result.html", config.name, [verified.rest, *verified.steps])
             summary = (f"same shape: {'ok' if result.success else 'FAILED'}; worst disk {result.verified_max_disk_error_m * 1e3:.3g} mm "
                        f"(start {result.initial_max_disk_error_m * 1e3:.3g} mm), CMI {result.cmi:.4g} m/N; {result.message}")
             success = result.success

@@ -154,3 +154,14 @@ def test_rod_pieces_split_at_the_lock_boundary():
     free = _rod_pieces(rod, locked, False)
     free = free[np.isfinite(free[:, 0])]
     assert free[:, 0].tolist() == [3.0, 6.0, 9.0]
+
+
+@pytest.mark.slow
+def test_same_shape_writes_the_found_sequence_as_result_html(tmp_path):
+    assert main(["same-shape", str(ROOT / "configs" / "inverse" / "same_shape_vi_b.yaml"), "--out", str(tmp_path), "--quiet"]) == 0
+    page = (tmp_path / "result.html").read_text()
+    assert "Plotly.newPlot" in page and not re.search(r"<script[^>]+src=", page)
+    found = json.loads((tmp_path / "result.json").read_text())["result"]
+    assert len(found["tensions_N"]) == 2 and found["cmi_m_N"] > 0
+    assert f"({found['disk_positions_m'][-1][0] * 1e3:.2f}, " in page  # the verified tip in the last step's table
+
