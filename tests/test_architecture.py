@@ -20,6 +20,9 @@ LAYERS = {
     "inverse_config": 5,
     "results_io": 5,
     "plotting": 5,
+    "report": 5,
+    "study_report": 5,
+    "explorer": 5,
     "cli": 5,
 }
 
