@@ -18,16 +18,17 @@ from tdcr_nlp.errors import ScenarioError
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID = 0, 1, 2
 
 
-def _use_build_cache(args: argparse.Namespace) -> None:
-    """Keep built model Functions on disk (``~/.cache/tdcr_nlp/builds``) unless ``--no-cache``."""
+def _use_build_cache(args: argparse.Namespace) -> Path | None:
+    """Keep built model Functions on disk (``~/.cache/tdcr_nlp/builds``) unless ``--no-cache``; the directory."""
     if getattr(args, "no_cache", False):
-        return
+        return None
     import os
 
     from tdcr_nlp.model.problem import set_build_cache
 
     root = os.environ.get("TDCR_NLP_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "tdcr_nlp")
     set_build_cache(Path(root) / "builds")
+    return Path(root) / "builds"
 
 
 def _summary_line(step) -> str:
@@ -130,21 +131,83 @@ def validate_command(args: argparse.Namespace) -> int:
     return status
 
 
+EXIT_INTERRUPTED = 130
+
+
+def _execution_problems(args: argparse.Namespace) -> list[str]:
+    """Problems of ``--workers`` / ``--scheduler`` (an unreachable scheduler is one)."""
+    problems = []
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 1:
+        problems.append(f"--workers: expected a number of worker processes >= 1; found {workers}")
+    scheduler = getattr(args, "scheduler", None)
+    if scheduler:
+        try:
+            from tdcr_nlp.analysis.executor import connect
+
+            connect(scheduler).close()
+        except ImportError:
+            problems.append(f"--scheduler: expected the 'distributed' package (pip install \".[cluster]\"); found it not installed")
+        except OSError as error:
+            problems.append(f"--scheduler: expected a reachable Dask scheduler address; found {scheduler!r} ({error})")
+    return problems
+
+
+def _execution(args: argparse.Namespace, cache: Path | None):
+    from tdcr_nlp.analysis.executor import ExecutorOptions
+
+    return ExecutorOptions(workers=args.workers, scheduler=args.scheduler, build_cache=None if cache is None else str(cache))
+
+
+def _interrupted(error, args: argparse.Namespace) -> int:
+    command = " ".join(["tdcr-nlp", args.command, args.config, "--out", args.out]
+                       + ([f"--scheduler {args.scheduler}"] if args.scheduler else [])
+                       + ([f"--workers {args.workers}"] if args.workers else []) + ["--resume"])
+    print(f"interrupted: {error.finished} of {error.total} pieces finished, kept in {error.out / 'checkpoint.sqlite'} "
+          f"(their rows in {error.out / 'rows.csv'}); resume with: {command}", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
 def study_command(args: argparse.Namespace) -> int:
     """Run a study configuration (CSV, figures, summary.json in ``--out``)."""
-    from tdcr_nlp.study_config import load_study, run_study
+    from tdcr_nlp.checkpoint import Interrupted, fingerprint, resume_problems
+    from tdcr_nlp.study_config import load_study, run_study, study_pieces
 
+    problems, study = [], None
     try:
         study = load_study(args.config)
     except ScenarioError as error:
-        print(str(error), file=sys.stderr)
+        problems += error.problems
+    problems += _execution_problems(args)
+    if study is not None and args.resume:
+        plan = study_pieces(study)
+        if plan is None:
+            problems.append(f"--resume: expected a study of independent pieces (robustness, lock_position_compliance); found kind {study.kind!r}")
+        else:
+            problems += resume_problems(args.out, fingerprint(study.kind, plan[1]))
+    if problems:
+        print(str(ScenarioError(args.config, problems)), file=sys.stderr)
         return EXIT_INVALID
-    _use_build_cache(args)
-    summary = run_study(study, args.out, show_progress=not args.quiet)
+    cache = _use_build_cache(args)
+    try:
+        summary = run_study(study, args.out, show_progress=not args.quiet, execution=_execution(args, cache),
+                            resume=args.resume)
+    except Interrupted as error:
+        return _interrupted(error, args)
     if not args.quiet:
         print(f"{study.name}: {study.kind}, {summary['elapsed_s']:.1f} s, all converged: {summary['all_converged']}")
         print(f"wrote {Path(args.out)}")
     return EXIT_OK if summary["all_converged"] else EXIT_NOT_CONVERGED
+
+
+def _add_execution_flags(parser: argparse.ArgumentParser, resume: bool = True) -> None:
+    parser.add_argument("--workers", type=int, default=None,
+                        help="local worker processes for independent pieces (default: the cores available)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run the pieces on a Dask distributed cluster (tcp://host:port; pip install \".[cluster]\")")
+    if resume:
+        parser.add_argument("--resume", action="store_true",
+                            help="finish an interrupted run from the checkpoint in --out")
 
 
 INVERSE_COMMANDS = {
@@ -202,6 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--out", required=True, help="output directory")
     study.add_argument("--quiet", action="store_true", help="no progress or summary")
     study.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
+    _add_execution_flags(study)
     study.set_defaults(handler=study_command)
     for command, text in INVERSE_COMMANDS.items():
         inverse = sub.add_parser(command, help=text)

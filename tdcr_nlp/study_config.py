@@ -21,11 +21,12 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Callable, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-from tdcr_nlp.analysis.studies import lock_position_study, same_shape_study
+from tdcr_nlp.analysis.executor import ExecutorOptions
+from tdcr_nlp.analysis.studies import same_shape_study
 from tdcr_nlp.errors import ScenarioError
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
 from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
@@ -222,8 +223,40 @@ def _progress(index: int, total: int, message: str) -> None:
     print(f"[{index:3d}/{total}] {message}", file=sys.stderr, flush=True)
 
 
-def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True) -> dict[str, Any]:
-    """Run a study; write ``rows.csv``, the figure and ``summary.json`` into ``out``; return the summary."""
+def study_pieces(study: Study) -> tuple[Callable, list, str] | None:
+    """``(function, pieces, unit)`` of a study whose runs are independent pieces for the executor
+    (robustness scenes, Fig. 7 runs); None for the kinds that run in this process."""
+    cfg, scenario = study.config, study.scenario
+    if study.kind == "robustness":
+        from tdcr_nlp.analysis.robustness import solve_scene, sweep_tasks
+        from tdcr_nlp.model.problem import ModelOptions
+
+        tasks = sweep_tasks(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset, ModelOptions(locking=cfg.locking))
+        return solve_scene, tasks, "scene"
+    if study.kind == "lock_position_compliance":
+        from tdcr_nlp.analysis.studies import lock_position_tasks, solve_lock_position
+
+        tasks = lock_position_tasks(scenario.robot, d_values=cfg.d_values, lockings=tuple(cfg.lockings),
+                                    shapes=tuple(cfg.shapes), configurations=tuple(cfg.configurations),
+                                    tau=cfg.tension_N, model=scenario.model, solver=scenario.solver)
+        return solve_lock_position, tasks, "run"
+    return None
+
+
+def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True,
+              execution: ExecutorOptions | None = None, resume: bool = False) -> dict[str, Any]:
+    """Run a study; write ``rows.csv``, the figure and ``summary.json`` into ``out``; return the summary.
+
+    Studies of independent pieces run through the executor (``execution``: local workers or a Dask
+    cluster) with a checkpoint in ``out`` (``resume``: finish an interrupted run); their per-piece times go to
+    ``timings.csv`` and the whole run's to ``timings.json``, so ``rows.csv`` and ``summary.json`` do not depend
+    on where or in how many sittings the study ran.
+
+    Raises
+    ------
+    tdcr_nlp.checkpoint.Interrupted
+        Ctrl-C; the finished pieces are kept (see :mod:`tdcr_nlp.checkpoint`).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg, scenario = study.config, study.scenario
@@ -231,32 +264,27 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True) 
     start = time.perf_counter()
     summary: dict[str, Any] = {"name": study.name, "kind": study.kind,
                                "scenario": scenario.source if scenario else [s.source for s in study.scenes] or None}
+    timings: dict[str, Any] = {}
+    plan = study_pieces(study)
+    if plan is not None:
+        from tdcr_nlp.checkpoint import run_resumable, write_rows
+
+        execution = execution or ExecutorOptions(workers=1)
+        function, pieces, unit = plan
+        outputs = run_resumable(study.kind, function, pieces, out, execution, resume, unit, show_progress)
+        write_rows(out, outputs)
+        rows = [row for output in outputs for row in output.rows]
+        timings["where"] = execution.where
     if study.kind == "lock_position_compliance":
-        rows = lock_position_study(
-            scenario.robot,
-            d_values=cfg.d_values,
-            lockings=tuple(cfg.lockings),
-            shapes=tuple(cfg.shapes),
-            configurations=tuple(cfg.configurations),
-            tau=cfg.tension_N,
-            model=scenario.model,
-            solver=scenario.solver,
-            progress=progress,
-        )
-        write_csv(out / "rows.csv", rows)
         plot_lock_position_study(rows, out / "cmi_vs_lock_position.png")
         summary["unlocked_c_shape_cmi_m_N"] = {r["locking"]: r["cmi_m_N"] for r in rows if r["configuration"] == 0}
         summary["paper_unlocked_c_shape_cmi"] = 1.36
         summary["all_converged"] = all(r["success"] for r in rows)
         summary["runs"] = len(rows)
     elif study.kind == "robustness":
-        from tdcr_nlp.analysis.robustness import robustness_sweep, summarise
-        from tdcr_nlp.model.problem import ModelOptions
+        from tdcr_nlp.analysis.robustness import summarise
         from tdcr_nlp.plotting import plot_robustness
 
-        rows = robustness_sweep(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset,
-                                ModelOptions(locking=cfg.locking), progress)
-        write_csv(out / "rows.csv", rows)
         plot_robustness(rows, tuple(cfg.methods), out / "robustness_map.png")
         report = summarise(rows)
         summary.update(report)
@@ -282,6 +310,7 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True) 
         write_csv(out / "rows.csv", rows)
         summary["all_converged"] = all(r["success"] for r in rows)
         summary["pairs"] = rows
-    summary["elapsed_s"] = time.perf_counter() - start
+    timings["elapsed_s"] = time.perf_counter() - start
     write_json(out / "summary.json", summary)
-    return summary
+    write_json(out / "timings.json", timings)
+    return {**summary, **timings}

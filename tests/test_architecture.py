@@ -24,6 +24,8 @@ LAYERS = {
     "study_report": 5,
     "explorer": 5,
     "cli": 5,
+    "checkpoint": 5,
+    "progress": 5,
 }
 
 

@@ -19,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from tdcr_nlp.analysis.executor import PieceOutput
 from tdcr_nlp.analysis.sequence import SequenceRunner, _carry_over, stability
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem
@@ -128,6 +129,78 @@ def equilibrium_census(
     return Census(len(bends_deg) * len(directions_deg), len(found), len(stable_bends), tuple(stable_bends))
 
 
+@dataclass(frozen=True)
+class SceneTask:
+    """One piece of the sweep: a scene, the methods of its direct solves (none beyond ``direct_subset``)."""
+
+    scene: RandomScene
+    methods: tuple[str, ...]
+    model: ModelOptions
+
+
+def sweep_tasks(
+    n_scenes: int = 1000,
+    seed: int = 2026,
+    methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient"),
+    direct_subset: int = 250,
+    model: ModelOptions = ModelOptions(),
+) -> list[SceneTask]:
+    """The sweep's pieces, one per scene, drawn in order from one seeded generator (so they do not depend on
+    where or in which order they are solved)."""
+    rng = np.random.default_rng(seed)
+    base = seed_robot(lock_disks=LOCK_DISKS)
+    return [SceneTask(random_scene(rng, index, base), tuple(methods) if index < direct_subset else (), model)
+            for index in range(n_scenes)]
+
+
+def solve_scene(task: SceneTask) -> PieceOutput:
+    """One scene: the default chain's continuation result per step and, when ``task.methods`` is not empty,
+    each method's direct warm and cold solve of every step; a failed step gets an equilibrium census.
+
+    Every call starts from fresh solver state (a new back-end per method), so a row does not depend on the
+    scenes solved before it in the same process.
+    """
+    scene = task.scene
+    index = scene.index
+    backends = {name: BACKENDS[name](1e-10, 100) for name in task.methods}
+    runner = SequenceRunner(scene.robot, task.model, SolverOptions())
+    start = time.perf_counter()
+    result = runner.run(scene.steps, scene.environment)
+    elapsed = time.perf_counter() - start
+    previous = result.rest
+    rows = []
+    for step_result, step in zip(result.steps, scene.steps):
+        problem, p = step_result.problem, step_result.parameters
+        row = {
+            "scene": index, "step": step_result.index, "steps": len(scene.steps),
+            "locked": " ".join(map(str, step_result.locked)), "tension_ratio": float(max(step.tensions) / scene.robot.ninety_degree_tension()),
+            "friction": scene.robot.friction_coefficient, "gravity": bool(scene.environment.gravity[2] != 0.0),
+            "tip_load": bool(step.loads), "bend_angle_deg": _bend_angle(step_result.disk_frames),
+            "continuation_success": step_result.success, "residual_norm": step_result.residual_norm,
+            "stable": step_result.stability.stable, "method": step_result.method,
+            "substeps": step_result.substeps, "message": step_result.message if not step_result.success else "",
+        }
+        if backends and previous.success:
+            x_warm = _carry_over(previous.problem, previous.x, problem)
+            for name, backend in backends.items():
+                for start_name, x0 in (("warm", x_warm), ("cold", np.zeros(problem.n_x))):
+                    x, attempt = backend.attempt(problem, x0, p)
+                    same = attempt.success and step_result.success and problem.scaled_norm(x - step_result.x) < 1e-6
+                    row[f"{name}_{start_name}_success"] = attempt.success
+                    row[f"{name}_{start_name}_same_branch"] = bool(same)
+        if not step_result.success:  # does the model have a stable equilibrium there at all?
+            census = equilibrium_census(problem, p)
+            row.update(census_starts=census.starts, census_equilibria=census.equilibria, census_stable=census.stable)
+        rows.append(row)
+        previous = step_result
+        if not step_result.success:
+            break
+    ok = all(r["continuation_success"] for r in rows)
+    return PieceOutput(tuple(rows), {"scene": index, "sequence_time_s": elapsed,
+                                     "piece_time_s": time.perf_counter() - start},
+                       f"scene {index}: {'ok' if ok else 'FAILED'}")
+
+
 def robustness_sweep(
     n_scenes: int = 1000,
     seed: int = 2026,
@@ -136,45 +209,12 @@ def robustness_sweep(
     model: ModelOptions = ModelOptions(),
     progress: Progress | None = None,
 ) -> list[dict]:
-    """One row per (scene, step): the default chain's continuation result and, for the first
-    ``direct_subset`` scenes, each method's direct warm and cold solves of the step (success, same branch)."""
-    rng = np.random.default_rng(seed)
-    backends = {name: BACKENDS[name](1e-10, 100) for name in methods}
+    """One row per (scene, step), in this process: :func:`solve_scene` of every :func:`sweep_tasks` piece.
+    (The CLI runs the same pieces through :mod:`tdcr_nlp.analysis.executor`.)"""
     rows = []
-    for index in range(n_scenes):
-        scene = random_scene(rng, index)
-        runner = SequenceRunner(scene.robot, model, SolverOptions())
-        start = time.perf_counter()
-        result = runner.run(scene.steps, scene.environment)
-        elapsed = time.perf_counter() - start
-        previous = result.rest
-        for step_result, step in zip(result.steps, scene.steps):
-            problem, p = step_result.problem, step_result.parameters
-            row = {
-                "scene": index, "step": step_result.index, "steps": len(scene.steps),
-                "locked": " ".join(map(str, step_result.locked)), "tension_ratio": float(max(step.tensions) / scene.robot.ninety_degree_tension()),
-                "friction": scene.robot.friction_coefficient, "gravity": bool(scene.environment.gravity[2] != 0.0),
-                "tip_load": bool(step.loads), "bend_angle_deg": _bend_angle(step_result.disk_frames),
-                "continuation_success": step_result.success, "residual_norm": step_result.residual_norm,
-                "stable": step_result.stability.stable, "method": step_result.method,
-                "substeps": step_result.substeps, "message": step_result.message if not step_result.success else "",
-                "sequence_time_s": elapsed,
-            }
-            if index < direct_subset and previous.success:
-                x_warm = _carry_over(previous.problem, previous.x, problem)
-                for name, backend in backends.items():
-                    for start_name, x0 in (("warm", x_warm), ("cold", np.zeros(problem.n_x))):
-                        x, attempt = backend.attempt(problem, x0, p)
-                        same = attempt.success and step_result.success and problem.scaled_norm(x - step_result.x) < 1e-6
-                        row[f"{name}_{start_name}_success"] = attempt.success
-                        row[f"{name}_{start_name}_same_branch"] = bool(same)
-            if not step_result.success:  # does the model have a stable equilibrium there at all?
-                census = equilibrium_census(problem, p)
-                row.update(census_starts=census.starts, census_equilibria=census.equilibria, census_stable=census.stable)
-            rows.append(row)
-            previous = step_result
-            if not step_result.success:
-                break
+    for task in sweep_tasks(n_scenes, seed, methods, direct_subset, model):
+        rows += solve_scene(task).rows
+        index = task.scene.index
         if progress and (index + 1) % 50 == 0:
             converged = sum(r["continuation_success"] for r in rows) / max(len(rows), 1)
             progress(index + 1, n_scenes, f"{converged:.1%} of steps converged so far")

@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from tdcr_nlp.analysis.compliance import ComplianceResult, compliance
+from tdcr_nlp.analysis.executor import PieceOutput
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions
@@ -54,7 +55,7 @@ def configuration_steps(configuration: int, d: int, n: int, tau1: tuple, tau2: t
     raise ValueError(f"configuration must be 1 or 2; got {configuration}")
 
 
-def _row(locking: str, configuration: int, shape: str, d: int, result: SequenceResult, comp: ComplianceResult | None, elapsed: float) -> dict:
+def _row(locking: str, configuration: int, shape: str, d: int, result: SequenceResult, comp: ComplianceResult | None) -> dict:
     final = result.final
     tip = final.tip_position
     return {
@@ -74,8 +75,62 @@ def _row(locking: str, configuration: int, shape: str, d: int, result: SequenceR
         "tip_z_m": tip[2],
         "stable": bool(final.stability.stable),
         "residual_norm": final.residual_norm,
-        "solve_time_s": elapsed,
     }
+
+
+@dataclass(frozen=True)
+class LockPositionTask:
+    """One run of the Fig. 7 study (a piece for :mod:`tdcr_nlp.analysis.executor`).
+
+    ``configuration = 0`` with ``d = -1`` is the unlocked C-shape of ``locking``.
+    """
+
+    robot: Robot
+    locking: str
+    configuration: int
+    shape: str
+    d: int
+    tau: float
+    model: ModelOptions
+    solver: SolverOptions | None
+
+
+def lock_position_tasks(
+    robot: Robot,
+    d_values: list[int] | None = None,
+    lockings: tuple[str, ...] = ("internal_moment", "rod_axial"),
+    shapes: tuple[str, ...] = ("C", "S"),
+    configurations: tuple[int, ...] = (1, 2),
+    tau: float | None = None,
+    model: ModelOptions = ModelOptions(),
+    solver: SolverOptions | None = None,
+) -> list[LockPositionTask]:
+    """The study's runs in row order: the unlocked C-shapes, then every (locking, shape, configuration, d)."""
+    n = robot.n_disks
+    d_values = list(range(1, n)) if d_values is None else list(d_values)
+    tau = robot.ninety_degree_tension() if tau is None else tau
+    jobs = [(lk, 0, "C", -1) for lk in lockings]
+    jobs += [(lk, c, s, d) for lk in lockings for s in shapes for c in configurations for d in d_values]
+    return [LockPositionTask(robot, lk, c, s, d, tau, model, solver) for lk, c, s, d in jobs]
+
+
+def solve_lock_position(task: LockPositionTask) -> PieceOutput:
+    """One run of :func:`lock_position_study`: its row, and its time apart."""
+    robot, n, tau = task.robot, task.robot.n_disks, task.tau
+    lock_disks = (0, n) if task.d < 0 else (0, task.d, n)
+    runner = SequenceRunner(_study_robot(robot, lock_disks), replace(task.model, locking=task.locking), task.solver)
+    start = time.perf_counter()
+    if task.configuration == 0:
+        steps = [Step((0,), (tau, 0.0, 0.0), label="bend")]
+    else:
+        tau1, tau2 = shape_tensions(task.shape, task.configuration, tau, len(robot.tendons))
+        steps = configuration_steps(task.configuration, task.d, n, tau1, tau2)
+    result = runner.run(steps, Environment())
+    comp = compliance(result.final) if result.success and len(result.steps) == len(steps) else None
+    row = _row(task.locking, task.configuration, task.shape, task.d, result, comp)
+    message = f"{task.locking} configuration {task.configuration} {task.shape}-shape d={task.d}: CMI {row['cmi_m_N']:.4g}"
+    return PieceOutput((row,), {"locking": task.locking, "configuration": task.configuration, "shape": task.shape,
+                                "d": task.d, "solve_time_s": time.perf_counter() - start}, message)
 
 
 def lock_position_study(
@@ -89,36 +144,18 @@ def lock_position_study(
     solver: SolverOptions | None = None,
     progress: Progress | None = None,
 ) -> list[dict]:
-    """CMI against the middle lock position ``d`` (seed Fig. 7); one row per run, plus unlocked C-shapes.
+    """CMI against the middle lock position ``d`` (seed Fig. 7); one row per run, plus unlocked C-shapes,
+    in this process (the CLI runs the same :func:`lock_position_tasks` through the executor).
 
     Rows have ``configuration = 0`` and ``d = -1`` for the unlocked C-shape of each locking formulation.
     """
-    n = robot.n_disks
-    d_values = list(range(1, n)) if d_values is None else list(d_values)
-    tau = robot.ninety_degree_tension() if tau is None else tau
-    environment = Environment()
-    jobs = [(lk, 0, "C", -1) for lk in lockings]
-    jobs += [(lk, c, s, d) for lk in lockings for s in shapes for c in configurations for d in d_values]
-    runners: dict[tuple, SequenceRunner] = {}
+    tasks = lock_position_tasks(robot, d_values, lockings, shapes, configurations, tau, model, solver)
     rows = []
-    for index, (locking, configuration, shape, d) in enumerate(jobs, start=1):
-        lock_disks = (0, n) if d < 0 else (0, d, n)
-        key = (locking, lock_disks)
-        if key not in runners:
-            runners[key] = SequenceRunner(_study_robot(robot, lock_disks), replace(model, locking=locking), solver)
-        runner = runners[key]
-        start = time.perf_counter()
-        if configuration == 0:
-            steps = [Step((0,), (tau, 0.0, 0.0), label="bend")]
-        else:
-            tau1, tau2 = shape_tensions(shape, configuration, tau, len(robot.tendons))
-            steps = configuration_steps(configuration, d, n, tau1, tau2)
-        result = runner.run(steps, environment)
-        comp = compliance(result.final) if result.success and len(result.steps) == len(steps) else None
-        rows.append(_row(locking, configuration, shape, d, result, comp, time.perf_counter() - start))
+    for index, task in enumerate(tasks, start=1):
+        output = solve_lock_position(task)
+        rows += output.rows
         if progress:
-            cmi = rows[-1]["cmi_m_N"]
-            progress(index, len(jobs), f"{locking} configuration {configuration} {shape}-shape d={d}: CMI {cmi:.4g}")
+            progress(index, len(tasks), output.message)
     return rows
 
 

@@ -1,0 +1,136 @@
+"""Resumable runs of independent pieces (layer 5): an SQLite checkpoint, one transaction per finished piece.
+
+:func:`run_resumable` runs a study's pieces through :func:`tdcr_nlp.analysis.executor.execute` and stores
+every finished piece's output in ``OUT/checkpoint.sqlite`` (table ``pieces``: piece index, pickled
+:class:`~tdcr_nlp.analysis.executor.PieceOutput`) in its own committed transaction, so a ``kill -9`` at any
+moment loses at most the pieces still running. ``resume=True`` checks that the checkpoint belongs to the same
+work (a fingerprint of the pieces themselves, stored in table ``meta``) and runs only the missing pieces. The
+outputs are assembled in piece order from the checkpoint, so an interrupted-and-resumed run writes the same
+bytes as an uninterrupted one, whatever ran where.
+
+Ctrl-C stops between pieces (:class:`~tdcr_nlp.analysis.executor.StopFlag`); :class:`Interrupted` is raised
+after the finished pieces' rows were written to ``rows.csv`` (and their timings to ``timings.csv``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import sqlite3
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from tdcr_nlp import __version__
+from tdcr_nlp.analysis.executor import ExecutorOptions, PieceOutput, StopFlag, execute
+from tdcr_nlp.progress import Progress
+from tdcr_nlp.results_io import write_csv
+
+CHECKPOINT_FILE = "checkpoint.sqlite"
+
+
+class Interrupted(Exception):
+    """A run stopped by Ctrl-C; ``finished`` of ``total`` pieces are kept in the checkpoint in ``out``."""
+
+    def __init__(self, finished: int, total: int, out: Path):
+        self.finished, self.total, self.out = finished, total, out
+        super().__init__(f"interrupted: {finished} of {total} pieces finished")
+
+
+def fingerprint(kind: str, pieces: Sequence[Any]) -> str:
+    """A hash of the work itself: the kind, every piece (its full settings) and the package version."""
+    digest = hashlib.sha256(f"{kind}\n{__version__}\n".encode())
+    for piece in pieces:
+        digest.update(pickle.dumps(piece, protocol=4))
+    return digest.hexdigest()
+
+
+def resume_problems(out: str | os.PathLike, print_: str) -> list[str]:
+    """Why ``OUT/checkpoint.sqlite`` cannot resume the work with fingerprint ``print_`` (empty: it can)."""
+    path = Path(out) / CHECKPOINT_FILE
+    if not path.exists():
+        return [f"--resume: expected a checkpoint {path} of an earlier run; found none"]
+    try:
+        with sqlite3.connect(path) as connection:
+            found = connection.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
+    except sqlite3.Error as error:
+        return [f"--resume: expected an SQLite checkpoint at {path}; found an unreadable file ({error})"]
+    if found is None or found[0] != print_:
+        return [f"--resume: expected a checkpoint of this configuration in {path}; found one of another "
+                "configuration (different pieces or settings)"]
+    return []
+
+
+class Checkpoint:
+    """The SQLite store of one run's finished pieces (see the module docstring)."""
+
+    def __init__(self, out: Path, print_: str, total: int, resume: bool):
+        self.path = out / CHECKPOINT_FILE
+        if not resume and self.path.exists():
+            self.path.unlink()
+        self.connection = sqlite3.connect(self.path)
+        with self.connection:
+            self.connection.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+            self.connection.execute("CREATE TABLE IF NOT EXISTS pieces (piece INTEGER PRIMARY KEY, output BLOB)")
+            self.connection.execute("INSERT OR REPLACE INTO meta VALUES ('fingerprint', ?)", (print_,))
+            self.connection.execute("INSERT OR REPLACE INTO meta VALUES ('total', ?)", (str(total),))
+
+    def finished(self) -> dict[int, PieceOutput]:
+        """Every stored piece output by index."""
+        return {index: pickle.loads(blob) for index, blob in self.connection.execute("SELECT piece, output FROM pieces")}
+
+    def store(self, index: int, output: PieceOutput) -> None:
+        """Keep one finished piece (its own committed transaction)."""
+        with self.connection:
+            self.connection.execute("INSERT OR REPLACE INTO pieces VALUES (?, ?)", (index, pickle.dumps(output, protocol=4)))
+
+    def close(self) -> None:
+        """Close the store."""
+        self.connection.close()
+
+
+def run_resumable(
+    kind: str,
+    function: Callable[[Any], PieceOutput],
+    pieces: Sequence[Any],
+    out: str | os.PathLike,
+    execution: ExecutorOptions,
+    resume: bool = False,
+    unit: str = "piece",
+    show_progress: bool = True,
+) -> list[PieceOutput]:
+    """Every piece's output in piece order, run through the executor with an SQLite checkpoint in ``out``.
+
+    Raises
+    ------
+    Interrupted
+        Ctrl-C: the finished pieces are in the checkpoint and their rows in ``out/rows.csv``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = Checkpoint(out, fingerprint(kind, pieces), len(pieces), resume)
+    try:
+        outputs = checkpoint.finished()
+        progress = Progress(len(pieces), len(outputs), unit, kind, enabled=show_progress)
+
+        def done(index: int, output: PieceOutput) -> None:
+            checkpoint.store(index, output)
+            outputs[index] = output
+            progress.update(output.message)
+
+        with StopFlag() as stop:
+            complete = execute(function, pieces, execution, skip=set(outputs), on_done=done, stop=stop)
+        progress.close()
+        ordered = [outputs[i] for i in sorted(outputs)]
+        if not complete:
+            write_rows(out, ordered)
+            raise Interrupted(len(ordered), len(pieces), out)
+        return ordered
+    finally:
+        checkpoint.close()
+
+
+def write_rows(out: Path, outputs: Sequence[PieceOutput]) -> None:
+    """``rows.csv`` (the pieces' rows in order) and ``timings.csv`` (one line per piece)."""
+    write_csv(out / "rows.csv", [row for output in outputs for row in output.rows])
+    write_csv(out / "timings.csv", [output.timings for output in outputs])

@@ -1,0 +1,158 @@
+"""The study executor (tdcr_nlp.analysis.executor) and resumable runs (tdcr_nlp.checkpoint): results do not
+depend on where they ran (this process, local workers, a Dask cluster), a killed study resumes to the same
+bytes, Ctrl-C stops with exit 130 keeping what finished, and bad execution options are input errors."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tdcr_nlp.analysis.executor import ExecutorOptions, PieceOutput, execute
+from tdcr_nlp.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL_STUDY = """kind: robustness
+name: small_robustness
+scenes: {scenes}
+seed: 7
+methods: [newton, chord]
+direct_subset: 2
+"""
+OUTPUTS = ("rows.csv", "summary.json")
+
+
+def _square(x: int) -> PieceOutput:
+    return PieceOutput(({"x": x, "square": x * x},), {"x": x})
+
+
+def _study(folder: Path, scenes: int = 4) -> Path:
+    path = folder / f"robustness_{scenes}.yaml"
+    path.write_text(SMALL_STUDY.format(scenes=scenes))
+    return path
+
+
+def _env() -> dict:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    return env
+
+
+def _cli(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", *args], env=_env(), text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _finished_pieces(out: Path) -> int:
+    try:
+        with sqlite3.connect(out / "checkpoint.sqlite", timeout=1.0) as connection:
+            return connection.execute("SELECT COUNT(*) FROM pieces").fetchone()[0]
+    except sqlite3.Error:
+        return 0
+
+
+def _wait_for_pieces(proc: subprocess.Popen, out: Path, count: int, limit_s: float = 120.0) -> None:
+    deadline = time.monotonic() + limit_s
+    while _finished_pieces(out) < count:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the study did not finish a piece in time"
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The small study, uninterrupted, in this process (--workers 1)."""
+    folder = tmp_path_factory.mktemp("reference")
+    config = _study(folder)
+    assert main(["study", str(config), "--out", str(folder / "out"), "--workers", "1", "--quiet"]) == 0
+    return config, folder / "out"
+
+
+def test_local_workers_return_every_piece_once():
+    seen = {}
+    assert execute(_square, list(range(7)), ExecutorOptions(workers=2), skip={3}, on_done=seen.__setitem__)
+    assert sorted(seen) == [0, 1, 2, 4, 5, 6]
+    assert all(seen[i].rows[0]["square"] == i * i for i in seen)
+
+
+def test_two_workers_write_the_same_bytes_as_one(reference, tmp_path):
+    config, expected = reference
+    assert main(["study", str(config), "--out", str(tmp_path), "--workers", "2", "--quiet"]) == 0
+    for name in OUTPUTS:
+        assert (tmp_path / name).read_bytes() == (expected / name).read_bytes(), name
+    assert (tmp_path / "timings.csv").exists()
+
+
+def test_a_dask_cluster_writes_the_same_bytes_as_one_process(reference, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    config, expected = reference
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None, env={"PYTHONPATH": _env()["PYTHONPATH"],
+                                                               "OPENBLAS_NUM_THREADS": "1"}) as cluster:
+        status = main(["study", str(config), "--out", str(tmp_path), "--scheduler", cluster.scheduler_address, "--quiet"])
+    assert status == 0
+    for name in OUTPUTS:
+        assert (tmp_path / name).read_bytes() == (expected / name).read_bytes(), name
+
+
+def test_sigkill_then_resume_gives_the_uninterrupted_outputs(reference, tmp_path):
+    config, expected = reference
+    proc = _cli("study", str(config), "--out", str(tmp_path), "--workers", "1", "--quiet")
+    _wait_for_pieces(proc, tmp_path, 1)
+    proc.kill()  # SIGKILL
+    proc.communicate()
+    finished = _finished_pieces(tmp_path)
+    assert 1 <= finished < 4  # killed part-way
+    assert main(["study", str(config), "--out", str(tmp_path), "--workers", "1", "--resume", "--quiet"]) == 0
+    for name in OUTPUTS:
+        assert (tmp_path / name).read_bytes() == (expected / name).read_bytes(), name
+
+
+def test_ctrl_c_stops_with_exit_130_keeping_the_finished_rows(reference, tmp_path):
+    config, expected = reference
+    proc = _cli("study", str(config), "--out", str(tmp_path), "--workers", "2")
+    _wait_for_pieces(proc, tmp_path, 1)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert "interrupted:" in stderr and "--resume" in stderr and "checkpoint.sqlite" in stderr
+    finished = _finished_pieces(tmp_path)
+    assert f"{finished} of 4 pieces finished" in stderr
+    partial = (tmp_path / "rows.csv").read_text().splitlines()
+    scenes = {line.split(",")[0] for line in partial[1:]}
+    assert len(scenes) == finished
+    assert not (tmp_path / "summary.json").exists()
+    # and the rows kept are rows of the uninterrupted run
+    expected_lines = set((expected / "rows.csv").read_text().splitlines())
+    assert set(partial) <= expected_lines
+
+
+def test_bad_execution_options_are_input_errors_with_nothing_written(reference, tmp_path, capsys):
+    config, _ = reference
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(SMALL_STUDY.format(scenes=0))
+    out = tmp_path / "out"
+    status = main(["study", str(bad), "--out", str(out), "--workers", "0", "--scheduler", "tcp://127.0.0.1:9"])
+    assert status == 2
+    err = capsys.readouterr().err
+    assert "3 problems" in err
+    assert "scenes:" in err and "--workers:" in err and "--scheduler:" in err
+    assert not out.exists()
+
+
+def test_a_checkpoint_of_another_config_is_an_input_error(reference, tmp_path, capsys):
+    config, expected = reference
+    other = _study(tmp_path, scenes=3)
+    before = {p.name: p.read_bytes() for p in expected.iterdir()}
+    assert main(["study", str(other), "--out", str(expected), "--resume", "--quiet"]) == 2
+    assert "--resume: expected a checkpoint of this configuration" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in expected.iterdir()} == before  # nothing written
+    assert main(["study", str(other), "--out", str(tmp_path / "none"), "--resume", "--quiet"]) == 2
+    assert "found none" in capsys.readouterr().err
