@@ -222,6 +222,17 @@ def inverse_command(args: argparse.Namespace) -> int:
     """Run an inverse-problem file (configs/inverse/*.yaml); exit 0 ok, 1 not solved, 2 bad input."""
     from tdcr_nlp.inverse_config import inverse_command as run
 
+    problems = _execution_problems(args)
+    if problems:  # list the file's problems too
+        from tdcr_nlp.inverse_config import COMMAND_KIND, load_inverse
+
+        try:
+            load_inverse(args.config, COMMAND_KIND[args.command])
+        except ScenarioError as error:
+            problems = error.problems + problems
+        print(str(ScenarioError(args.config, problems)), file=sys.stderr)
+        return EXIT_INVALID
+    args.execution = _execution(args, _use_build_cache(args))
     return run(args)
 
 
@@ -272,6 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
         inverse.add_argument("config", help="inverse-problem YAML file (configs/inverse/*.yaml)")
         inverse.add_argument("--out", required=True, help="output directory")
         inverse.add_argument("--quiet", action="store_true", help="no progress or summary")
+        inverse.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
+        _add_execution_flags(inverse, resume=False)
         inverse.set_defaults(handler=inverse_command)
     explore = sub.add_parser("explore", help="a local page to move tendons and locks live (127.0.0.1 only)")
     explore.add_argument("scenario", help="scenario YAML file (the explorer starts where its sequence ends)")

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from tdcr_nlp.analysis.executor import ExecutorOptions
 from tdcr_nlp.analysis.inverse import (
     InverseOptions,
     PlanTarget,
@@ -125,8 +126,24 @@ class PlanFile(_InverseFile):
     effort_weight: NonNegative = 0.01
 
 
+class PlacementTaskFile(_Schema):
+    """A task of the user's for ``place-locks``: a target tip position/pose or the final shape of a sequence."""
+
+    target: TargetFile | None = None
+    target_sequence: list[InverseStepFile] | None = None
+    candidate_disks: list[int]
+    fixed_locks: list[int] = [0]
+    lock_order: _choice("proximal_first", "distal_first", "every") = "proximal_first"
+    measure: _choice("cmi", "compliance_along") = "cmi"
+    direction: Vector3 | None = None
+    tensions: _choice("stiffest", "least_effort") = "stiffest"
+    effort_weight: NonNegative = 0.01
+    shape_tolerance_m: Positive = 1e-4
+
+
 class PlaceLocksFile(_InverseFile):
     kind: _choice("place_locks")
+    task: PlacementTaskFile | None = None
     shapes: list[_choice("C", "S")] = ["C", "S"]
     configurations: list[_rule(int, "1 or 2", lambda v: v in (1, 2))] = [1, 2]
     n_locks: Count = 1
@@ -221,6 +238,39 @@ def _step_problems(files: list[InverseStepFile] | None, where: str, robot) -> li
     return problems
 
 
+def _task_problems(config: PlaceLocksFile, robot) -> list[str]:
+    """Every problem of a ``place-locks`` task (key paths under ``task``)."""
+    from tdcr_nlp.analysis.inverse.placement import MAX_TASK_LAYOUTS, task_orders
+
+    task, n, problems = config.task, robot.n_disks, []
+    if not 1 <= config.n_locks <= 3:
+        problems.append(f"n_locks: expected 1, 2 or 3 locks to place for a task; found {config.n_locks}")
+    if (task.target is None) == (task.target_sequence is None):
+        problems.append("task.target: expected exactly one of task.target, task.target_sequence")
+    if task.target is not None and task.target.tip_position_m is None and task.target.tip_direction is None:
+        problems.append("task.target: expected tip_position_m and/or tip_direction; found neither")
+    problems += _step_problems(task.target_sequence, "task.target_sequence", robot)
+    for where, disks in (("task.fixed_locks", task.fixed_locks), ("task.candidate_disks", task.candidate_disks)):
+        for i, d in enumerate(disks):
+            if not 0 <= d <= n:
+                problems.append(f"{where}[{i}]: expected a disk in 0..{n}; found {d}")
+            elif d in disks[:i]:
+                problems.append(f"{where}[{i}]: expected distinct disks; found {d} again")
+    for i, d in enumerate(task.candidate_disks):
+        if d in task.fixed_locks:
+            problems.append(f"task.candidate_disks[{i}]: expected a disk that is not a fixed lock; found {d}")
+    free = len(set(task.candidate_disks) - set(task.fixed_locks))
+    if 1 <= config.n_locks <= 3 and free < config.n_locks:
+        problems.append(f"task.candidate_disks: expected at least {config.n_locks} free candidate disks for n_locks; found {free}")
+    elif 1 <= config.n_locks <= 3:
+        count = len(task_orders(task.candidate_disks, config.n_locks, task.fixed_locks, task.lock_order))
+        if count > MAX_TASK_LAYOUTS:
+            problems.append(f"task.candidate_disks: expected at most {MAX_TASK_LAYOUTS} layouts to plan; found {count}")
+    if task.measure == "compliance_along" and (task.direction is None or not any(task.direction)):
+        problems.append("task.direction: expected a non-zero direction for measure compliance_along; found none")
+    return problems
+
+
 def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> InverseConfig:
     """Read and validate an inverse file and its scenario.
 
@@ -254,6 +304,8 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
             for d in config.lock_disks or []:
                 if not 0 <= d <= robot.n_disks:
                     problems.append(f"lock_disks: expected disks in 0..{robot.n_disks}; found {d}")
+        elif kind == "place_locks" and config.task is not None:
+            problems += _task_problems(config, robot)
         elif kind == "place_locks":
             if not config.n_locks <= robot.n_disks - 1:
                 problems.append(f"n_locks: expected 1..{robot.n_disks - 1}; found {config.n_locks}")
@@ -279,8 +331,12 @@ def _read_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
-def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bool = True) -> dict[str, Any]:
+def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bool = True,
+                execution: ExecutorOptions | None = None) -> dict[str, Any]:
     """Run an inverse file; write ``result.json`` (and CSV/PNG files) into ``out``; return the summary.
+
+    Independent pieces (lock orders of a plan, placements) run through the executor (``execution``; default
+    this process).
 
     The summary has ``success`` (the CLI's exit code 0/1) and a one-line ``summary``.
 
@@ -330,7 +386,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             result = plan_actuation(
                 robot, target, None if cfg.lock_disks is None else tuple(cfg.lock_disks), cfg.max_steps, cfg.stiffness,
                 cfg.effort_weight, None if cfg.orders is None else [tuple(o) for o in cfg.orders], config.environment,
-                model, solver, config.options, progress,
+                model, solver, config.options, progress, execution,
             )
             document["result"] = result.to_dict()
             write_csv(out / "alternatives.csv", [
@@ -342,9 +398,13 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             summary = (f"plan: {'ok' if result.success else 'FAILED'}; " + (
                 f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N" if best else result.message))
             success = result.success
+        elif config.kind == "place_locks" and cfg.task is not None:
+            result, summary = _run_task_placement(config, out, progress, execution)
+            document["result"] = result.to_dict()
+            success = result.success
         elif config.kind == "place_locks":
             result = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), cfg.n_locks, cfg.objective, cfg.tension_N,
-                                 cfg.max_exhaustive, model, solver, progress)
+                                 cfg.max_exhaustive, model, solver, progress, execution)
             document["result"] = result.to_dict()
             write_csv(out / "rows.csv", result.rows())
             from tdcr_nlp.plotting import plot_lock_placement
@@ -384,11 +444,44 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
     return {"success": bool(success), "summary": summary, "elapsed_s": document["elapsed_s"]}
 
 
+def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
+    """``place-locks`` with a ``task``: ranked layouts (rows.csv), landscape and best shapes (PNG)."""
+    from tdcr_nlp.analysis.inverse.placement import place_locks_for_task
+    from tdcr_nlp.plotting import plot_layout_shapes, plot_task_landscape
+
+    cfg, scenario = config.config, config.scenario
+    task, robot = cfg.task, scenario.robot
+    if task.target is not None:
+        t = task.target
+        target = PlanTarget(tip_position=None if t.tip_position_m is None else tuple(t.tip_position_m),
+                            tip_direction=None if t.tip_direction is None else tuple(t.tip_direction),
+                            position_tolerance=t.position_tolerance_m,
+                            direction_tolerance=math.radians(t.direction_tolerance_deg))
+    else:
+        shape = target_from_sequence(robot, _steps(task.target_sequence, robot.ninety_degree_tension()),
+                                     config.environment, scenario.model, scenario.solver)
+        target = PlanTarget(disk_positions=shape, position_tolerance=task.shape_tolerance_m)
+    result = place_locks_for_task(
+        robot, target, tuple(task.candidate_disks), cfg.n_locks, tuple(task.fixed_locks), task.lock_order,
+        task.measure, None if task.direction is None else tuple(task.direction), cfg.objective, task.tensions,
+        task.effort_weight, config.environment, scenario.model, scenario.solver, config.options, progress, execution,
+    )
+    write_csv(out / "layouts.csv", result.rows())
+    plot_task_landscape(result, out / "landscape.png")
+    plot_layout_shapes(result, out / "best_layouts.png")
+    feasible = sum(c.feasible for c in result.layouts)
+    best = result.best
+    summary = (f"place locks for the task: {feasible} of {len(result.layouts)} layouts feasible; " +
+               (f"best {list(best.order)}, {task.measure} {best.measure:.4g} m/N" if best else
+                "none feasible: " + (result.layouts[0].reason if result.layouts else "no layout")))
+    return result, summary
+
+
 def inverse_command(args) -> int:
     """``tdcr-nlp same-shape|plan|place-locks|calibrate CONFIG --out DIR``: exit 0 ok, 1 not solved, 2 bad input."""
     try:
         config = load_inverse(args.config, COMMAND_KIND[args.command])
-        summary = run_inverse(config, args.out, show_progress=not args.quiet)
+        summary = run_inverse(config, args.out, show_progress=not args.quiet, execution=getattr(args, "execution", None))
     except ScenarioError as error:
         print(str(error), file=sys.stderr)
         return 2

@@ -330,3 +330,70 @@ def plot_lock_placement(result, path: str | Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_task_landscape(result, path: str | Path) -> Path:
+    """A task placement's landscape: the ranking measure of every feasible layout (a d1-d2 map for two placed
+    locks with one order per layout, otherwise by layout), infeasible layouts marked on the axis, best starred."""
+    feasible = [c for c in result.layouts if c.feasible]
+    two = result.n_locks == 2 and len({c.placed for c in result.layouts}) == len(result.layouts)
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    if two and feasible:
+        n = max(max(c.placed) for c in result.layouts) + 1
+        grid = np.full((n, n), np.nan)
+        for c in feasible:
+            grid[c.placed[1], c.placed[0]] = c.measure
+        image = ax.imshow(np.log10(grid), origin="lower", cmap="viridis")
+        fig.colorbar(image, ax=ax, label=f"log10 {result.measure} [m/N]")
+        for c in result.layouts:
+            if not c.feasible:
+                ax.plot(c.placed[0], c.placed[1], "x", color="0.5", ms=4)
+        best = result.best
+        ax.plot(best.placed[0], best.placed[1], "*", ms=14, color="w", markeredgecolor="k")
+        ax.set_xlabel("first placed lock disk")
+        ax.set_ylabel("second placed lock disk")
+    else:
+        labels = [" ".join(map(str, c.order)) for c in result.layouts]
+        x = np.arange(len(result.layouts))
+        values = [c.measure if c.feasible else np.nan for c in result.layouts]
+        ax.semilogy(x, values, "o", ms=4, label="feasible")
+        low = min((v for v in values if v == v), default=1.0)
+        infeasible = [i for i, c in enumerate(result.layouts) if not c.feasible]
+        ax.semilogy(infeasible, [low] * len(infeasible), "x", color="0.5", label="infeasible")
+        if feasible:
+            ax.semilogy([0], [result.layouts[0].measure], "*", ms=14, color="C1", markeredgecolor="k", label="best")
+        if len(labels) <= 40:
+            ax.set_xticks(x, labels, rotation=90, fontsize=6)
+        ax.set_xlabel("layout (lock order), ranked")
+        ax.set_ylabel(f"{result.measure} [m/N]")
+        ax.legend(fontsize=7)
+    ax.set_title(f"{len(feasible)} of {len(result.layouts)} layouts feasible, {result.objective} {result.measure}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_layout_shapes(result, path: str | Path, count: int = 3) -> Path:
+    """The verified final shapes of the best ``count`` feasible layouts of a task placement (3D, mm)."""
+    fig = plt.figure(figsize=(6.0, 5.5))
+    ax = fig.add_subplot(projection="3d")
+    shown = [c for c in result.layouts if c.feasible and c.disk_positions is not None][:count]
+    points = [np.zeros((1, 3))]
+    for k, c in enumerate(shown):
+        xyz = c.disk_positions * 1e3
+        points.append(xyz)
+        ax.plot(xyz[:, 0], xyz[:, 1], xyz[:, 2], "-o", ms=2.5, color=f"C{k}",
+                label=f"#{c.rank} locks {list(c.order)}: {c.measure:.3g} m/N")
+        ax.plot(*xyz[list(c.order)].T, "s", ms=6, color=f"C{k}", markeredgecolor="k")
+    _set_equal_3d(ax, np.vstack(points))
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_zlabel("z [mm]")
+    ax.set_title("best layouts (squares: lock disks)" if shown else "no feasible layout")
+    if shown:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

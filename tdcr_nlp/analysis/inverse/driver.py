@@ -1,0 +1,336 @@
+"""The NLP driver shared by every inverse problem (layer 4): IPOPT settings and solver cache, one run of an
+NLP with its status, the friction fixed point, and the bookkeeping between lock sequences and the
+full-space NLP of :mod:`tdcr_nlp.model.inverse_nlp` (parameters, warm starts, transfers between phases).
+
+Same-shape (:mod:`.same_shape`) and planning (:mod:`.planning`) both run two phases through it: a
+least-squares phase on positions (exact Hessian), then a compliance phase with the first phase's error as a
+constraint, started from the first phase's solution (:func:`_transfer`, :func:`_copy_friction`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Iterable, Sequence
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.loading import PULL, RELEASE, Environment, Step, wrench_array
+from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp
+from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.robot import Robot
+from tdcr_nlp.solve.backends import SolverOptions
+
+
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+# ====================================================================================== options, NLP running
+@dataclass(frozen=True)
+class InverseOptions:
+    """Settings of the inverse solvers.
+
+    Attributes
+    ----------
+    max_tension : float
+        Upper bound of every actuator tension [N] (lower bound 0).
+    effort_weight : float
+        Weight of ``sum (tau / tau_s)^2`` in the shape-fitting phase (a tie-breaker for the common-mode tension,
+        which barely changes the shape).
+    tolerance : float
+        IPOPT ``tol`` (and ``constr_viol_tol``); the constraints are dimensionless residuals.
+    max_iterations : int
+        IPOPT ``max_iter`` per phase.
+    compliance_hessian : str
+        ``limited-memory`` (default) or ``exact`` for the CMI phase (exact needs third derivatives of the
+        residual: minutes to build at n = 16, see scripts/bench_inverse.py).
+    compliance_form : str
+        ``solve`` or ``lifted`` (see :mod:`tdcr_nlp.model.inverse_nlp`).
+    branch_tolerance : float
+        Largest disk-position disagreement [m] between the NLP solution and its forward verification.
+    cmi_effort_weight : float
+        Weight of ``sum (tau / tau_s)^2`` next to ``log CMI`` in :func:`find_same_shape`'s phase 2 (keeps
+        tensions that do not affect the CMI, such as an unlocked step's common mode, from drifting).
+    verbose : bool
+        IPOPT output on (print_level 5).
+    """
+
+    max_tension: float = 10.0
+    effort_weight: float = 1e-10
+    tolerance: float = 1e-10
+    max_iterations: int = 500
+    compliance_hessian: str = "limited-memory"
+    compliance_form: str = "solve"
+    branch_tolerance: float = 1e-6
+    cmi_effort_weight: float = 1e-4
+    expand: bool = True
+    verbose: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.max_tension > 0:
+            raise ValueError(f"max_tension must be > 0 N; got {self.max_tension}")
+        if self.compliance_hessian not in ("limited-memory", "exact"):
+            raise ValueError(f"compliance_hessian must be 'limited-memory' or 'exact'; got {self.compliance_hessian!r}")
+        if self.effort_weight < 0:
+            raise ValueError(f"effort_weight must be >= 0; got {self.effort_weight}")
+
+
+_SOLVERS: dict = {}
+
+
+def _ipopt(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact") -> tuple[ca.Function, float]:
+    """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached)."""
+    key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand)
+    if key in _SOLVERS:
+        return _SOLVERS[key][1], 0.0
+    start = time.perf_counter()
+    opts = {
+        "expand": options.expand,
+        "print_time": False,
+        "ipopt.print_level": 5 if options.verbose else 0,
+        "ipopt.sb": "yes",
+        "ipopt.tol": options.tolerance,
+        "ipopt.constr_viol_tol": options.tolerance,
+        "ipopt.acceptable_tol": 1e-7,
+        "ipopt.acceptable_constr_viol_tol": 1e-8,
+        "ipopt.max_iter": options.max_iterations,
+        "ipopt.hessian_approximation": hessian,
+    }
+    solver = ca.nlpsol(f"inverse_{len(_SOLVERS)}", "ipopt", nlp.nlp, opts)
+    _SOLVERS[key] = (nlp, solver)
+    return solver, time.perf_counter() - start
+
+
+@dataclass(frozen=True)
+class NlpRun:
+    """One IPOPT run: where it ended and how (internal, but part of the results' phase records)."""
+
+    w: np.ndarray = field(repr=False)
+    objective: float
+    constraints: np.ndarray = field(repr=False)
+    lam_x: np.ndarray = field(repr=False)
+    status: str
+    success: bool
+    iterations: int
+    solve_time_s: float
+    build_time_s: float
+    max_equality_violation: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary."""
+        return {
+            "status": self.status,
+            "success": self.success,
+            "iterations": self.iterations,
+            "objective": self.objective,
+            "solve_time_s": self.solve_time_s,
+            "build_time_s": self.build_time_s,
+            "max_equality_violation": self.max_equality_violation,
+        }
+
+
+def _build(spec) -> tuple[SequenceNlp, float]:
+    """The (cached) NLP of ``spec`` and the time building it took now (about 0 when cached)."""
+    start = time.perf_counter()
+    nlp = build_sequence_nlp(spec)
+    return nlp, time.perf_counter() - start
+
+
+RESTART_STATUSES = ("Error_In_Step_Computation", "Restoration_Failed", "Search_Direction_Becomes_Too_Small")
+
+
+def _run(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, ubx, lbg, ubg) -> NlpRun:
+    """One IPOPT solve; a line search that aborts (``RESTART_STATUSES``) at a finite point is restarted once
+    from that point, which resets a limited-memory Hessian's history (the point is still judged as returned)."""
+    start = time.perf_counter()
+    w0 = np.clip(np.asarray(w0, dtype=float), lbx, ubx)
+    sol = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    stats = solver.stats()
+    status = str(stats.get("return_status", ""))
+    iterations = int(stats.get("iter_count", 0))
+    if status in RESTART_STATUSES and np.all(np.isfinite(sol["x"].full())):
+        sol = solver(x0=np.clip(sol["x"].full().ravel(), lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        status = str(stats.get("return_status", ""))
+        iterations += int(stats.get("iter_count", 0))
+    elapsed = time.perf_counter() - start
+    g = sol["g"].full().ravel()
+    equality = lbg == ubg
+    violation = float(np.max(np.abs(g[equality] - lbg[equality]), initial=0.0))
+    w = sol["x"].full().ravel()
+    finite = bool(np.all(np.isfinite(w)) and np.all(np.isfinite(g)))
+    return NlpRun(
+        w=w,
+        objective=float(sol["f"]),
+        constraints=g,
+        lam_x=sol["lam_x"].full().ravel(),
+        status=status,
+        success=bool(status in SUCCESS_STATUSES and finite and violation <= 1e-7),
+        iterations=iterations,
+        solve_time_s=elapsed,
+        build_time_s=build_time,
+        max_equality_violation=violation,
+    )
+
+
+def _run_with_friction(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg, robot, steps, rounds: int = 4):
+    """Run, and with friction re-run while the found tensions change the pull/release directions.
+
+    The directions are discrete (MODEL.md section 3: the sign of each tension change), so the NLP holds them
+    fixed; this fixed-point loop makes them those of the tensions it returns (as the forward run derives them).
+    """
+    run = _run(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg)
+    if robot.friction_coefficient == 0.0:
+        return run, p
+    used = friction_directions(steps)
+    for _ in range(rounds):
+        found = friction_directions(_replace_tensions(steps, _tensions(nlp, run.w)))
+        if all(np.array_equal(a, b) for a, b in zip(found, used)):
+            break
+        p = np.array(p)
+        for e, direction in enumerate(found, start=1):
+            nlp.parameters.set(p, ("friction_direction", 0, e), direction)
+        used = found
+        run = _run(nlp, solver, 0.0, run.w, p, lbx, ubx, lbg, ubg)
+    return run, p
+
+
+# ====================================================================================== sequences and helpers
+def _layouts(steps: Sequence[Step]) -> tuple[tuple[int, ...], ...]:
+    return tuple(tuple(sorted(set(step.locked))) for step in steps)
+
+
+def _with_locks(robot: Robot, layouts: Iterable[tuple[int, ...]]) -> Robot:
+    """The robot with every lock disk the layouts use (a lock added here carries ``robot.lock_mass``)."""
+    used = sorted(set(robot.lock_disks) | {d for layout in layouts for d in layout})
+    return robot if tuple(used) == tuple(robot.lock_disks) else replace(robot, lock_disks=tuple(used))
+
+
+def friction_directions(steps: Sequence[Step]) -> list[np.ndarray]:
+    """Friction direction of every step as the sequence runner derives it (MODEL.md section 3)."""
+    out, previous_t, previous_d = [], None, None
+    for index, step in enumerate(steps):
+        tensions = np.asarray(step.tensions, dtype=float)
+        if step.friction_direction is not None:
+            direction = np.asarray(step.friction_direction, dtype=float)
+        elif index == 0:
+            direction = np.full(len(tensions), PULL)
+        else:
+            direction = np.array(previous_d, dtype=float)
+            direction[tensions > previous_t] = PULL
+            direction[tensions < previous_t] = RELEASE
+        out.append(direction)
+        previous_t, previous_d = tensions, direction
+    return out
+
+
+def _set_steps(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], robot: Robot, with_tensions: bool) -> None:
+    for e, (step, direction) in enumerate(zip(steps, friction_directions(steps)), start=1):
+        nlp.parameters.set(p, ("wrenches", s, e), wrench_array(step.loads, robot.n_disks))
+        nlp.parameters.set(p, ("friction_direction", s, e), direction)
+        if with_tensions:
+            nlp.parameters.set(p, ("tensions", s, e), np.asarray(step.tensions, dtype=float))
+
+
+def _warm_start(nlp: SequenceNlp, w: np.ndarray, s: int, result: SequenceResult | None, tensions: Sequence | None) -> None:
+    """Scaled unknowns of sequence ``s`` from a forward result (straight where a step is missing)."""
+    solved = {} if result is None else {step.index: step for step in (result.rest, *result.steps)}
+    for e in nlp.steps[s]:
+        if e in solved and solved[e].x.shape[0] == nlp.cores[(s, e)].n_x:
+            nlp.variables.set(w, ("x", s, e), solved[e].x / nlp.x_scale(s, e))
+        if e > 0 and tensions is not None and nlp.variables.has(("tau", s, e)):
+            nlp.variables.set(w, ("tau", s, e), np.asarray(tensions[e - 1], dtype=float) / nlp.tension_scale)
+
+
+def _tensions(nlp: SequenceNlp, w: np.ndarray, s: int = 0) -> np.ndarray:
+    return np.array([nlp.variables.get(w, ("tau", s, e)) * nlp.tension_scale for e in nlp.steps[s] if e > 0])
+
+
+def _replace_tensions(steps: Sequence[Step], tensions: np.ndarray) -> list[Step]:
+    return [replace(step, tensions=tuple(float(t) for t in row)) for step, row in zip(steps, tensions)]
+
+
+def _disk_errors(positions: np.ndarray, target: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.asarray(positions) - np.asarray(target), axis=1)
+
+
+def _as_disk_array(values, n_disks: int, name: str) -> np.ndarray:
+    array = np.asarray(values, dtype=float)
+    if array.shape == (n_disks, 3):
+        array = np.vstack([np.zeros(3), array])
+    if array.shape != (n_disks + 1, 3):
+        raise ModelError(f"{name} must have shape ({n_disks + 1}, 3) (disks 0..n) or ({n_disks}, 3); got {array.shape}")
+    return array
+
+
+def target_from_sequence(
+    robot: Robot,
+    steps: Sequence[Step],
+    environment: Environment = Environment(),
+    model: ModelOptions = ModelOptions(),
+    solver: SolverOptions | None = None,
+) -> np.ndarray:
+    """Disk positions [m], shape (n+1, 3), of the final step of a forward-solved sequence (a shape target).
+
+    Raises ``ModelError`` if the sequence does not converge.
+    """
+    result = SequenceRunner(_with_locks(robot, _layouts(steps)), model, solver).run(list(steps), environment)
+    if not (result.success and len(result.steps) == len(steps)):
+        raise ModelError(f"the target sequence did not converge: {result.final.message}")
+    return result.final.disk_positions
+
+
+def _verify(robot, steps, environment, model, solver) -> SequenceResult:
+    return SequenceRunner(_with_locks(robot, _layouts(steps)), model, solver).run(list(steps), environment)
+
+
+def _complete(result: SequenceResult, steps: Sequence) -> bool:
+    return bool(result.success and len(result.steps) == len(steps))
+
+
+def _check_model(model: ModelOptions, environment: Environment, step_lists: Iterable[Sequence[Step]]) -> None:
+    """Refuse model settings that would silently drop loads of the scene (the NLP would then be wrong)."""
+    if not model.gravity_terms and np.any(np.asarray(environment.gravity, dtype=float) != 0.0):
+        raise ModelError("gravity acts but the model was built without gravity terms (ModelOptions(gravity_terms=True))")
+    if not model.wrench_terms and any(step.loads for steps in step_lists for step in steps):
+        raise ModelError("a step has point loads but the model was built without wrench terms (ModelOptions(wrench_terms=True))")
+
+
+def _shape_parameters(nlp, robot, environment, steps, target, weights) -> np.ndarray:
+    p = nlp.base_parameters(robot)
+    nlp.set_layouts(p, (_layouts(steps),))
+    _set_steps(nlp, p, 0, steps, robot, with_tensions=False)
+    nlp.parameters.set(p, "gravity", np.asarray(environment.gravity, dtype=float))
+    nlp.parameters.set(p, ("targets", 0), np.asarray(target).ravel())
+    nlp.parameters.set(p, ("weights", 0), weights)
+    nlp.parameters.set(p, "w_shape", 1.0)
+    return p
+
+
+def _positions(nlp: SequenceNlp, w: np.ndarray, p: np.ndarray, s: int = 0) -> np.ndarray:
+    n = nlp.spec.robot.n_disks
+    return nlp.positions(w, p).full().T[s * (n + 1) : (s + 1) * (n + 1)]
+
+
+def _copy_friction(source: SequenceNlp, p_source: np.ndarray, target: SequenceNlp, p_target: np.ndarray) -> None:
+    """Carry the (fixed-point) friction directions of one phase into the next."""
+    for key in source.parameters.keys("friction_direction"):
+        if target.parameters.has(key):
+            target.parameters.set(p_target, key, source.parameters.get(p_source, key))
+
+
+def _transfer(source: SequenceNlp, w: np.ndarray, target: SequenceNlp, p_target: np.ndarray) -> np.ndarray:
+    """Copy the shared blocks of a solution of ``source`` into a start vector of ``target`` (lifted sensitivities:
+    their consistent values, so that the CMI term starts finite)."""
+    out = np.zeros(target.n_w)
+    for key in source.variables.slices:
+        if target.variables.has(key):
+            target.variables.set(out, key, source.variables.get(w, key))
+    if target.sensitivity_start is not None:
+        target.variables.set(out, "S", target.sensitivity_start(out, p_target).full().ravel())
+    return out
+
+

@@ -1,0 +1,253 @@
+"""Same shape, other stiffness (seed VI-B as an NLP; layer 4): :func:`find_same_shape`."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from tdcr_nlp.analysis.compliance import compliance
+from tdcr_nlp.analysis.sequence import SequenceResult
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.model.inverse_nlp import nlp_spec
+from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.robot import Robot
+from tdcr_nlp.solve.backends import SolverOptions
+from tdcr_nlp.analysis.inverse.driver import InverseOptions, _as_disk_array, _build, _check_model, _complete, _copy_friction, _disk_errors, _ipopt, _layouts, _positions, _replace_tensions, _run, _run_with_friction, _shape_parameters, _tensions, _transfer, _verify, _warm_start, _with_locks
+
+
+
+
+# ====================================================================================== 1. same shape
+@dataclass(frozen=True)
+class SameShapeResult:
+    """Tensions of a lock sequence that reproduce a target shape, verified by the forward sequence.
+
+    Attributes
+    ----------
+    success : bool
+        Both NLP phases converged, the forward verification converged and agrees with the NLP, and (phase 2)
+        the verified shape lies within ``shape_tolerance``.
+    message : str
+    layouts : tuple of tuple of int
+        Engaged locks of each step.
+    tensions : ndarray, shape (T, n_tendons)
+        Found actuator tensions [N].
+    initial_max_disk_error_m : float
+        Largest disk distance to the target of the warm start (the initial tensions, forward-solved).
+    nlp_max_disk_error_m, nlp_rms_disk_error_m : float
+        Of the NLP solution (over disks with a positive weight).
+    verified_max_disk_error_m, verified_rms_disk_error_m : float
+        Of the forward re-run with the found tensions.
+    branch_gap_m : float
+        Largest distance between NLP and forward disk positions.
+    cmi : float
+        Final CMI of the verified sequence (``compliance()``); nan when it did not converge.
+    nlp_cmi : float
+        CMI at the phase-2 optimum (nan without phase 2).
+    cmi_objective : str or None
+        ``min``, ``max`` or None.
+    disk_positions : ndarray, shape (n+1, 3)
+        Verified final disk positions [m].
+    phases : tuple of NlpRun
+    verification : SequenceResult
+    """
+
+    success: bool
+    message: str
+    layouts: tuple
+    tensions: np.ndarray
+    initial_max_disk_error_m: float
+    nlp_max_disk_error_m: float
+    nlp_rms_disk_error_m: float
+    verified_max_disk_error_m: float
+    verified_rms_disk_error_m: float
+    branch_gap_m: float
+    cmi: float
+    nlp_cmi: float
+    cmi_objective: str | None
+    shape_tolerance: float | None
+    disk_positions: np.ndarray = field(repr=False)
+    phases: tuple = field(repr=False)
+    verification: SequenceResult | None = field(repr=False)
+    build_time_s: float = 0.0
+    solve_time_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        """JSON-ready record (SI units in the key names)."""
+        return {
+            "success": self.success,
+            "message": self.message,
+            "layouts": [list(layout) for layout in self.layouts],
+            "tensions_N": self.tensions.tolist(),
+            "initial_max_disk_error_m": self.initial_max_disk_error_m,
+            "nlp_max_disk_error_m": self.nlp_max_disk_error_m,
+            "nlp_rms_disk_error_m": self.nlp_rms_disk_error_m,
+            "verified_max_disk_error_m": self.verified_max_disk_error_m,
+            "verified_rms_disk_error_m": self.verified_rms_disk_error_m,
+            "branch_gap_m": self.branch_gap_m,
+            "cmi_m_N": self.cmi,
+            "nlp_cmi_m_N": self.nlp_cmi,
+            "cmi_objective": self.cmi_objective,
+            "shape_tolerance_m": self.shape_tolerance,
+            "disk_positions_m": self.disk_positions.tolist(),
+            "phases": [phase.to_dict() for phase in self.phases],
+            "build_time_s": self.build_time_s,
+            "solve_time_s": self.solve_time_s,
+        }
+
+
+def _weighted_stats(errors: np.ndarray, weights: np.ndarray) -> tuple[float, float]:
+    active = weights > 0
+    if not np.any(active):
+        return 0.0, 0.0
+    return float(np.max(errors[active])), float(np.sqrt(np.mean(errors[active] ** 2)))
+
+
+def find_same_shape(
+    robot: Robot,
+    target_positions: np.ndarray,
+    initial_steps: Sequence[Step],
+    environment: Environment = Environment(),
+    cmi_objective: str | None = None,
+    shape_tolerance: float | None = None,
+    disk_weights: np.ndarray | None = None,
+    model: ModelOptions = ModelOptions(),
+    solver: SolverOptions | None = None,
+    options: InverseOptions = InverseOptions(),
+) -> SameShapeResult:
+    """Tensions of the lock sequence ``initial_steps`` that reproduce ``target_positions`` (seed VI-B as an NLP).
+
+    Parameters
+    ----------
+    robot : Robot
+    target_positions : ndarray, shape (n+1, 3) or (n, 3)
+        Target disk centres [m], base frame (e.g. :func:`target_from_sequence`).
+    initial_steps : sequence of Step
+        The sequence whose tensions are sought: its lock layouts and loads are kept, its tensions are the warm
+        start (forward-solved first).
+    environment : Environment
+        Gravity [m/s^2] (base frame).
+    cmi_objective : {None, "min", "max"}
+        Phase 2: the lowest / highest final CMI with every weighted disk within ``shape_tolerance`` of the target.
+    shape_tolerance : float, optional
+        [m]; required with ``cmi_objective``. Without it, success does not depend on how close the shape gets
+        (the errors are reported); with it, a verified worst-disk error above it is an infeasibility.
+    disk_weights : ndarray, shape (n+1,), optional
+        Weights of the squared disk errors (default 1 for every disk).
+    """
+    n = robot.n_disks
+    target = _as_disk_array(target_positions, n, "target_positions")
+    weights = np.ones(n + 1) if disk_weights is None else np.asarray(disk_weights, dtype=float)
+    if weights.shape != (n + 1,) or np.any(weights < 0):
+        raise ModelError(f"disk_weights must be {n + 1} values >= 0")
+    if cmi_objective not in (None, "min", "max"):
+        raise ModelError(f"cmi_objective must be None, 'min' or 'max'; got {cmi_objective!r}")
+    if cmi_objective is not None and not (shape_tolerance is not None and shape_tolerance > 0):
+        raise ModelError("cmi_objective needs a shape_tolerance > 0 [m]")
+    steps = list(initial_steps)
+    if not steps:
+        raise ModelError("initial_steps needs at least one step")
+    _check_model(model, environment, [steps])
+    layouts = _layouts(steps)
+    robot = _with_locks(robot, layouts)
+    start = time.perf_counter()
+    build = 0.0
+
+    warm = _verify(robot, steps, environment, model, solver)
+    initial_error = float(np.max(_disk_errors(warm.final.disk_positions, target))) if _complete(warm, steps) else float("nan")
+
+    nlp, t_nlp = _build(nlp_spec(robot, model, (layouts,)))
+    ipopt, t_build = _ipopt(nlp, options, "exact")
+    build += t_nlp + t_build
+    p = _shape_parameters(nlp, robot, environment, steps, target, weights)
+    nlp.parameters.set(p, "w_effort", options.effort_weight)
+    w0 = np.zeros(nlp.n_w)
+    _warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
+    lbx, ubx = nlp.variable_bounds(options.max_tension)
+    lbg, ubg = nlp.constraint_bounds()
+    phase1, p = _run_with_friction(nlp, ipopt, t_build, w0, p, lbx, ubx, lbg, ubg, robot, steps)
+    phases = [phase1]
+    best, messages = phase1, []
+    if not phase1.success:
+        messages.append(f"shape fit did not converge ({phase1.status})")
+
+    nlp_cmi = float("nan")
+    active_nlp = nlp
+    if cmi_objective is not None and phase1.success:
+        cnlp, c_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True, compliance_form=options.compliance_form))
+        c_ipopt, c_build = _ipopt(cnlp, options, options.compliance_hessian)
+        build += c_nlp + c_build
+        cp = _shape_parameters(cnlp, robot, environment, steps, target, weights)
+        _copy_friction(nlp, p, cnlp, cp)
+        cnlp.parameters.set(cp, "w_shape", 0.0)
+        cnlp.parameters.set(cp, "w_cmi", 1.0 if cmi_objective == "min" else -1.0)
+        cnlp.parameters.set(cp, "w_effort", options.cmi_effort_weight)
+        cw0 = _transfer(nlp, phase1.w, cnlp, cp)
+        fit_error = _weighted_stats(_disk_errors(_positions(nlp, phase1.w, p), target), weights)[0]
+        if fit_error > shape_tolerance:
+            messages.append(
+                f"infeasible: the closest shape found is {fit_error * 1e3:.4g} mm off at its worst disk, more than the "
+                f"shape tolerance {shape_tolerance * 1e3:.4g} mm"
+            )
+        else:
+            c_lbx, c_ubx = cnlp.variable_bounds(options.max_tension)
+            c_lbg, c_ubg = cnlp.constraint_bounds(distance_tolerance=shape_tolerance, weights=weights)
+            phase2 = _run(cnlp, c_ipopt, c_build, cw0, cp, c_lbx, c_ubx, c_lbg, c_ubg)
+            phases.append(phase2)
+            if phase2.success:
+                best, active_nlp, p = phase2, cnlp, cp
+                nlp_cmi = float(cnlp.cmi(phase2.w, cp))
+            else:
+                messages.append(f"CMI phase did not converge ({phase2.status}); the shape-fit tensions are reported")
+
+    tensions = _tensions(active_nlp, best.w)
+    nlp_positions = _positions(active_nlp, best.w, p)
+    nlp_max, nlp_rms = _weighted_stats(_disk_errors(nlp_positions, target), weights)
+    verification = _verify(robot, _replace_tensions(steps, tensions), environment, model, solver)
+    ok_forward = _complete(verification, steps)
+    if ok_forward:
+        verified = verification.final.disk_positions
+        ver_max, ver_rms = _weighted_stats(_disk_errors(verified, target), weights)
+        gap = float(np.max(_disk_errors(verified, nlp_positions)))
+        cmi = compliance(verification.final).cmi
+    else:
+        verified = np.full((n + 1, 3), np.nan)
+        ver_max = ver_rms = gap = cmi = float("nan")
+        messages.append(f"forward verification failed: {verification.final.message}")
+    if ok_forward and not gap <= options.branch_tolerance:
+        messages.append(
+            f"the forward sequence lands {gap * 1e3:.3g} mm away from the NLP solution (another equilibrium branch)"
+        )
+    if ok_forward and shape_tolerance is not None and not ver_max <= shape_tolerance * (1 + 1e-6) + options.branch_tolerance:
+        messages.append(
+            f"infeasible: the closest shape found is {ver_max * 1e3:.4g} mm off at its worst disk, more than the "
+            f"shape tolerance {shape_tolerance * 1e3:.4g} mm"
+        )
+    success = not messages
+    return SameShapeResult(
+        success=success,
+        message="ok" if success else "; ".join(messages),
+        layouts=layouts,
+        tensions=tensions,
+        initial_max_disk_error_m=initial_error,
+        nlp_max_disk_error_m=nlp_max,
+        nlp_rms_disk_error_m=nlp_rms,
+        verified_max_disk_error_m=ver_max,
+        verified_rms_disk_error_m=ver_rms,
+        branch_gap_m=gap,
+        cmi=cmi,
+        nlp_cmi=nlp_cmi,
+        cmi_objective=cmi_objective,
+        shape_tolerance=shape_tolerance,
+        disk_positions=verified,
+        phases=tuple(phases),
+        verification=verification,
+        build_time_s=build,
+        solve_time_s=time.perf_counter() - start - build,
+    )
+
+
