@@ -233,7 +233,11 @@ def inverse_command(args: argparse.Namespace) -> int:
         print(str(ScenarioError(args.config, problems)), file=sys.stderr)
         return EXIT_INVALID
     args.execution = _execution(args, _use_build_cache(args))
-    return run(args)
+    try:
+        return run(args)
+    except KeyboardInterrupt:  # the workers are stopped by the executor; results are written only at the end
+        print(f"interrupted: {args.command} stopped before writing its results; run it again to finish", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def explore_command(args: argparse.Namespace) -> int:

@@ -156,3 +156,25 @@ task:
                      "task.direction: expected a non-zero direction", "--workers: expected"):
         assert expected in err, expected
     assert not out.exists()
+
+
+def test_a_layout_whose_stiffness_phase_stalls_stays_feasible_with_its_reach_tensions():
+    from tdcr_nlp.analysis.inverse import InverseOptions, PlanAlternative
+    from tdcr_nlp.analysis.inverse.placement import _layout_feasibility
+    from tdcr_nlp.analysis.inverse.planning import PlanTask
+
+    target = PlanTarget(tip_position=(0.05, 0.0, 0.2), position_tolerance=1e-4)
+    plan = PlanTask(small_robot(), (0, 3), target, "max", 0.01, None, None, None, InverseOptions(), np.zeros(3))
+
+    def alternative(message: str, tip_error: float) -> PlanAlternative:
+        return PlanAlternative(0, (0, 3), ((0,), (0, 3)), np.zeros((2, 3)), False, tip_error, 0.0, float("nan"),
+                               0.05, 0.0, 0.0, message)
+
+    stalled = "stiffness phase did not converge (Maximum_Iterations_Exceeded); reach-phase tensions kept"
+    feasible, reason = _layout_feasibility(alternative(stalled, 5e-5), plan)
+    assert feasible and "reach phase" in reason
+    assert _layout_feasibility(alternative(stalled, 3e-4), plan)[0] is False  # the reach tensions miss the target
+    assert _layout_feasibility(alternative("reach phase did not converge (Infeasible_Problem_Detected)", 5e-5), plan) == (
+        False, "reach phase did not converge (Infeasible_Problem_Detected)")
+    feasible, reason = _layout_feasibility(alternative("ok", 3e-4), plan)
+    assert not feasible and "exceeds the tolerance" in reason

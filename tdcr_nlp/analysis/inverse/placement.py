@@ -358,18 +358,42 @@ class TaskLayoutTask:
     direction: tuple | None
 
 
+STIFFNESS_NOTE = "stiffness phase did not converge"
+
+
+def _layout_feasibility(alternative, plan: PlanTask) -> tuple[bool, str]:
+    """``(feasible, reason)`` of a planned layout: the verified errors within the target's tolerances. A
+    stiffness phase that did not converge leaves the reach phase's (verified) tensions: still feasible, the
+    reason says so (its measure is that of the reach-phase tensions)."""
+    if alternative.feasible:
+        return True, "ok"
+    parts = alternative.message.split("; ")
+    only_stiffness = parts != ["ok"] and all(p.startswith(STIFFNESS_NOTE) or p == "reach-phase tensions kept" for p in parts)
+    target, slack = plan.target, plan.options.branch_tolerance
+    errors = [e for e in (alternative.tip_error_m, alternative.shape_error_m) if not math.isnan(e)]
+    within = (all(e <= target.position_tolerance * (1 + 1e-6) + slack for e in errors)
+              and alternative.direction_error_rad <= target.direction_tolerance * (1 + 1e-6))
+    if only_stiffness and within and not math.isnan(alternative.cmi):
+        return True, "feasible with the reach phase's tensions: " + alternative.message
+    if parts == ["ok"]:  # every phase converged, the verified error is too large
+        return False, (f"verified position error {max(errors):.3g} m exceeds the tolerance {target.position_tolerance:.3g} m"
+                       if errors else "verified tip direction outside the tolerance")
+    return False, alternative.message
+
+
 def plan_layout(task: TaskLayoutTask) -> LayoutCandidate:
     """Plan the tensions of one layout (the plan NLP, :func:`~.planning.plan_order`), verify them by a forward
     run and evaluate the ranking measure there."""
     alternative, _ = plan_order(task.plan)
     plan = task.plan
+    feasible, reason = _layout_feasibility(alternative, plan)
     positions, measure, cmi = None, float("nan"), alternative.cmi
     steps = [Step(layout, tuple(t)) for layout, t in zip(alternative.layouts, alternative.tensions)]
     verification = _verify(plan.robot, steps, plan.environment, plan.model, plan.solver)
     if _complete(verification, steps):
         final = verification.final
         positions = final.disk_positions
-        if alternative.feasible:
+        if feasible:
             result = compliance(final)
             if task.measure == "cmi":
                 measure = result.cmi
@@ -377,13 +401,8 @@ def plan_layout(task: TaskLayoutTask) -> LayoutCandidate:
                 u = np.asarray(task.direction, dtype=float)
                 u = u / np.linalg.norm(u)
                 measure = float(u @ result.translational @ u)
-    reason = "ok" if alternative.feasible else alternative.message
-    if not alternative.feasible and reason == "ok":  # every phase converged, the verified error is too large
-        errors = [e for e in (alternative.tip_error_m, alternative.shape_error_m) if not math.isnan(e)]
-        reason = (f"verified position error {max(errors):.3g} m exceeds the tolerance {plan.target.position_tolerance:.3g} m"
-                  if errors else "verified tip direction outside the tolerance")
     return LayoutCandidate(0, alternative.order, tuple(sorted(plan.order)),
-                           alternative.feasible, reason, measure, cmi,
+                           feasible, reason, measure, cmi,
                            alternative.tip_error_m, alternative.shape_error_m, alternative.direction_error_rad,
                            alternative.tensions, positions)
 
