@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -129,6 +130,15 @@ def equilibrium_census(
     return Census(len(bends_deg) * len(directions_deg), len(found), len(stable_bends), tuple(stable_bends))
 
 
+STATEFUL_METHODS = ("chord",)  # back-ends that carry state from one call to the next
+
+
+@lru_cache(maxsize=None)
+def _direct_backend(name: str):
+    """One stateless back-end per method and process for the direct solves."""
+    return BACKENDS[name](1e-10, 100)
+
+
 @dataclass(frozen=True)
 class SceneTask:
     """One piece of the sweep: a scene, the methods of its direct solves (none beyond ``direct_subset``)."""
@@ -157,12 +167,14 @@ def solve_scene(task: SceneTask) -> PieceOutput:
     """One scene: the default chain's continuation result per step and, when ``task.methods`` is not empty,
     each method's direct warm and cold solve of every step; a failed step gets an equilibrium census.
 
-    Every call starts from fresh solver state (a new back-end per method), so a row does not depend on the
-    scenes solved before it in the same process.
+    No solver state passes from one scene to the next, so a row does not depend on the scenes solved before
+    it in the same process: the chord back-end (which keeps its Jacobian between calls) is made per scene, the
+    stateless ones are built once per process (:func:`_direct_backend`; their solver objects are costly).
     """
     scene = task.scene
     index = scene.index
-    backends = {name: BACKENDS[name](1e-10, 100) for name in task.methods}
+    backends = {name: BACKENDS[name](1e-10, 100) if name in STATEFUL_METHODS else _direct_backend(name)
+                for name in task.methods}
     runner = SequenceRunner(scene.robot, task.model, SolverOptions())
     start = time.perf_counter()
     result = runner.run(scene.steps, scene.environment)
