@@ -12,7 +12,11 @@ model settings, solver and gravity (its sequence is not used), and the kind's ow
     ``target`` (``tip_position_m``, ``tip_direction``, ``position_tolerance_m``, ``direction_tolerance_deg``),
     ``lock_disks``, ``max_steps``, ``orders``, ``stiffness`` (``max``/``min``/``none``), ``effort_weight``.
 ``kind: place_locks``  (``tdcr-nlp place-locks``)
-    ``shapes``, ``configurations``, ``n_locks``, ``objective`` (``min``/``max``), ``tension_N``, ``max_exhaustive``.
+    ``shapes``, ``configurations``, ``n_locks``, ``objective`` (``min``/``max``), ``tension_N``, ``max_exhaustive``;
+    or a ``task`` of the user's: ``target`` (as for ``plan``) or ``target_sequence`` (its final disk positions,
+    within ``shape_tolerance_m``), ``candidate_disks``, ``fixed_locks`` (default ``[0]``, engaged first),
+    ``lock_order`` (``proximal_first``/``distal_first``/``every``), ``measure`` (``cmi``/``compliance_along``
+    with ``direction``), ``tensions`` (``stiffest``/``least_effort``), ``effort_weight``; ``n_locks`` 1-3.
 ``kind: calibrate``    (``tdcr-nlp calibrate``)
     ``configurations`` (id -> ``{group, sequence}``), ``measurements_csv`` (columns ``config_id, disk, x_m, y_m,
     z_m``) or ``synthetic`` (``youngs_modulus_Pa``, ``angles_deg``, ``noise_m``, ``seed``), ``holdout``,
