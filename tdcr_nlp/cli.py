@@ -182,7 +182,7 @@ def study_command(args: argparse.Namespace) -> int:
     if study is not None and args.resume:
         plan = study_pieces(study)
         if plan is None:
-            problems.append(f"--resume: expected a study of independent pieces (robustness, lock_position_compliance); found kind {study.kind!r}")
+            problems.append(f"--resume: expected a study of independent pieces (robustness, lock_position_compliance, speed_accuracy); found kind {study.kind!r}")
         else:
             problems += resume_problems(args.out, fingerprint(study.kind, plan[1]))
     if problems:

@@ -188,14 +188,13 @@ def _grid_label(grid) -> str:
     return f"Cosserat Gauss{grid.collocation_degree} N={grid.intervals_per_subsegment}"
 
 
-def _run_speed_accuracy(study: Study, out: Path, progress) -> dict[str, Any]:
+def _speed_accuracy_tasks(study: Study) -> list:
     from dataclasses import replace as _replace
 
-    from tdcr_nlp.analysis.speed_accuracy import Scene, default_variants, speed_accuracy_study
-    from tdcr_nlp.plotting import plot_speed_accuracy
+    from tdcr_nlp.analysis.speed_accuracy import Scene, SpeedAccuracyTask, default_variants
 
     cfg = study.config
-    rows = []
+    tasks = []
     for scenario in study.scenes:
         locked = any(len(set(step.locked)) >= 2 for step in scenario.steps)
         robot = scenario.robot
@@ -207,13 +206,17 @@ def _run_speed_accuracy(study: Study, out: Path, progress) -> dict[str, Any]:
             solvers += [(f"{name} compiled", _replace(scenario.solver, method=name, compiled=True))
                         for name in ("newton", "chord") if name in cfg.solvers]
         scene = Scene(scenario.name, scenario.robot, scenario.steps, scenario.environment)
-        rows += speed_accuracy_study(
-            [scene], variants, solvers,
-            [(_grid_label(g), _cosserat_options(g)) for g in cfg.cosserat_grids],
-            _cosserat_options(cfg.reference), repeats=cfg.repeats,
-            all_solvers_for=("PCC IM", "PCC RA"), progress=progress,
-        )
-    write_csv(out / "rows.csv", rows)
+        tasks.append(SpeedAccuracyTask(
+            scene, tuple(variants), tuple(solvers),
+            tuple((_grid_label(g), _cosserat_options(g)) for g in cfg.cosserat_grids),
+            _cosserat_options(cfg.reference), cfg.repeats, ("PCC IM", "PCC RA")))
+    return tasks
+
+
+def _finish_speed_accuracy(study: Study, rows: list[dict], out: Path) -> dict[str, Any]:
+    from tdcr_nlp.plotting import plot_speed_accuracy
+
+    cfg = study.config
     plot_speed_accuracy(rows, out / "speed_vs_accuracy.png", reference=_grid_label(cfg.reference))
     return {"all_converged": all(r["success"] for r in rows), "runs": len(rows),
             "reference": _grid_label(cfg.reference)}
@@ -225,7 +228,7 @@ def _progress(index: int, total: int, message: str) -> None:
 
 def study_pieces(study: Study) -> tuple[Callable, list, str] | None:
     """``(function, pieces, unit)`` of a study whose runs are independent pieces for the executor
-    (robustness scenes, Fig. 7 runs); None for the kinds that run in this process."""
+    (robustness scenes, Fig. 7 runs, speed-accuracy scenes); None for the kinds that run in this process."""
     cfg, scenario = study.config, study.scenario
     if study.kind == "robustness":
         from tdcr_nlp.analysis.robustness import solve_scene, sweep_tasks
@@ -240,6 +243,10 @@ def study_pieces(study: Study) -> tuple[Callable, list, str] | None:
                                     shapes=tuple(cfg.shapes), configurations=tuple(cfg.configurations),
                                     tau=cfg.tension_N, model=scenario.model, solver=scenario.solver)
         return solve_lock_position, tasks, "run"
+    if study.kind == "speed_accuracy":
+        from tdcr_nlp.analysis.speed_accuracy import speed_accuracy_piece
+
+        return speed_accuracy_piece, _speed_accuracy_tasks(study), "scene"
     return None
 
 
@@ -290,7 +297,7 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True,
         summary.update(report)
         summary["all_converged"] = report["scenes_converged_share"] == 1.0
     elif study.kind == "speed_accuracy":
-        summary.update(_run_speed_accuracy(study, out, progress))
+        summary.update(_finish_speed_accuracy(study, rows, out))
     else:
         rows, pairs_by_locking = [], {}
         for locking in cfg.lockings:

@@ -156,3 +156,24 @@ def test_a_checkpoint_of_another_config_is_an_input_error(reference, tmp_path, c
     assert {p.name: p.read_bytes() for p in expected.iterdir()} == before  # nothing written
     assert main(["study", str(other), "--out", str(tmp_path / "none"), "--resume", "--quiet"]) == 2
     assert "found none" in capsys.readouterr().err
+
+
+def test_speed_accuracy_scenes_run_as_pieces_with_only_their_times_depending_on_where(tmp_path):
+    import csv
+
+    config = tmp_path / "speed.yaml"
+    config.write_text(f"""kind: speed_accuracy
+scenes: [{ROOT / 'configs/bend_90.yaml'}, {ROOT / 'configs/unlocked_3d_bend.yaml'}]
+solvers: [newton]
+reference: {{scheme: rk4, intervals_per_subsegment: 1}}
+repeats: 1
+""")
+    tables = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"out{workers}"
+        assert main(["study", str(config), "--out", str(out), "--workers", workers, "--quiet"]) == 0
+        with (out / "rows.csv").open() as handle:
+            tables.append([{k: v for k, v in row.items() if k != "time_per_step_s"} for row in csv.DictReader(handle)])
+        assert (out / "speed_vs_accuracy.png").exists() and (out / "timings.csv").exists()
+    assert tables[0] == tables[1] and len(tables[0]) > 10
+    assert {row["scene"] for row in tables[0]} == {"bend_90", "unlocked_3d_bend"}

@@ -19,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from tdcr_nlp.analysis.executor import PieceOutput
 from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths
 from tdcr_nlp.loading import Environment, Step, wrench_array
 from tdcr_nlp.model.cosserat import CosseratOptions, LockedRods, build_cosserat_problem
@@ -159,6 +160,33 @@ def speed_accuracy_study(
                 tick(f"{scene.name}: {variant.label} / {solver_label}: tip error {tip:.2e} m, "
                      f"{rows[-1]['time_per_step_s'] * 1e3:.2f} ms per step")
     return rows
+
+
+TIMING_COLUMNS = ("time_per_step_s",)  # what depends on the machine (and on what else runs there)
+
+
+@dataclass(frozen=True)
+class SpeedAccuracyTask:
+    """One scene of the study with everything it is run with (a piece for the executor)."""
+
+    scene: Scene
+    variants: tuple
+    solvers: tuple
+    cosserat_grids: tuple
+    reference: CosseratOptions
+    repeats: int
+    all_solvers_for: tuple
+
+
+def speed_accuracy_piece(task: SpeedAccuracyTask) -> PieceOutput:
+    """:func:`speed_accuracy_study` of one scene. The rows keep their timings (they are the study's data);
+    the timing file gets the scene's wall time."""
+    start = time.perf_counter()
+    rows = speed_accuracy_study([task.scene], list(task.variants), list(task.solvers), list(task.cosserat_grids),
+                                task.reference, task.repeats, task.all_solvers_for)
+    ok = sum(r["success"] for r in rows)
+    return PieceOutput(tuple(rows), {"scene": task.scene.name, "piece_time_s": time.perf_counter() - start},
+                       f"{task.scene.name}: {ok} of {len(rows)} runs converged")
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
