@@ -1,33 +1,88 @@
-"""Command line: ``tdcr-nlp solve SCENARIO --out DIR``, ``study CONFIG --out DIR``, ``validate FILE...``.
+"""Command line of tdcr_nlp: solve, study, same-shape, plan, place-locks, calibrate, validate, cache.
 
-Exit codes (SCENARIO.md): 0 every step converged; 1 a step did not converge (the result file is still
-written, that step marked failed); 2 invalid input (nothing solved or written; every problem printed, one
-per line, with key path, expectation and what was found).
+Exit codes (every command):
+  0    success
+  1    a step or problem did not converge; the results are written, the failure marked in them
+  2    invalid input or an unusable output path: every problem printed, nothing solved or written
+  3    internal error: one line (run again with --debug for the traceback); results written if any exist
+  130  interrupted (Ctrl-C): one line saying where it stopped; what had finished is kept
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
+import signal
 import sys
+import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from tdcr_nlp.errors import ScenarioError
+from tdcr_nlp.cache import CacheWarning
+from tdcr_nlp.errors import OutputError, ScenarioError, count_interrupt
 
-EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID = 0, 1, 2
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+class _Session:
+    """What the running command has done, for the one line printed when it is interrupted or crashes.
+
+    ``where`` says what it is doing; ``salvage`` (set once results exist) writes whatever is in hand and
+    returns where it went.
+    """
+
+    def __init__(self) -> None:
+        self.where = "starting"
+        self.kept = ""
+        self.salvage = None
+
+
+SESSION = _Session()
 
 
 def _use_build_cache(args: argparse.Namespace) -> None:
-    """Keep built model Functions on disk (``~/.cache/tdcr_nlp/builds``) unless ``--no-cache``."""
-    if getattr(args, "no_cache", False):
-        return
-    import os
-
+    """Keep built model Functions on disk (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``) unless ``--no-cache``."""
+    from tdcr_nlp.cache import default_root, set_disabled, usable_root
     from tdcr_nlp.model.problem import set_build_cache
 
-    root = os.environ.get("TDCR_NLP_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "tdcr_nlp")
-    set_build_cache(Path(root) / "builds")
+    if getattr(args, "no_cache", False):
+        set_disabled(True)
+        set_build_cache(None)
+        return
+    root = usable_root(default_root())
+    set_disabled(root is None)
+    set_build_cache(root)
+
+
+def _write_or_rescue(path: Path, document: dict) -> tuple[Path, bool]:
+    """Write ``document`` to ``path``; when that fails, to a file in the temporary folder (named on stderr).
+
+    Returns ``(where it went, whether that is path)``.
+    """
+    from tdcr_nlp.results_io import write_json
+
+    try:
+        return write_json(path, document), True
+    except OSError as error:
+        fallback = Path(tempfile.gettempdir()) / f"tdcr_nlp_{path.parent.name or 'result'}_{os.getpid()}_{path.name}"
+        print(f"error: cannot write {path} ({error.strerror or error}); the results are kept in {fallback}",
+              file=sys.stderr)
+        try:
+            return write_json(fallback, document), False
+        except OSError:
+            print(json.dumps(document), flush=True)
+            return Path("<stdout>"), False
+
+
+def _remove_stale_figures(out: Path, keep: set[str]) -> None:
+    """Remove ``shape_step*.png`` left in ``out`` by an earlier run with more steps."""
+    for figure in out.glob("shape_step*.png"):
+        if figure.name not in keep:
+            figure.unlink(missing_ok=True)
 
 
 def _summary_line(step) -> str:
@@ -57,32 +112,71 @@ def _settings(scenario) -> dict:
 
 def solve_command(args: argparse.Namespace) -> int:
     """Validate, solve and write ``result.json`` (and figures) for one scenario."""
+    from tdcr_nlp.results_io import check_output_dir
     from tdcr_nlp.scenario import load_scenario
 
+    SESSION.where = f"reading {args.scenario}"
     try:
         scenario = load_scenario(args.scenario)
-    except ScenarioError as error:
+        out = check_output_dir(args.out, ("result.json", "result.html"))
+    except (ScenarioError, OutputError) as error:
         print(str(error), file=sys.stderr)
         return EXIT_INVALID
 
     from tdcr_nlp.analysis.compliance import compliance_record
-    from tdcr_nlp.analysis.sequence import SequenceRunner
-    from tdcr_nlp.results_io import result_document, write_json
+    from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
+    from tdcr_nlp.results_io import result_document
 
     _use_build_cache(args)
     model, choice = scenario.model, None
     if scenario.model_auto:
         from tdcr_nlp.analysis.model_selection import choose_model
 
+        SESSION.where = "choosing the model"
         choice = choose_model(scenario.robot, scenario.steps, scenario.environment, scenario.model,
                               scenario.model_tolerance_m)
         model = choice.options
         if not args.quiet:
             print(f"model: auto (tolerance {scenario.model_tolerance_m:.1e} m): " + "; ".join(choice.reasons))
+    if scenario.robot.n_disks > 32 and not args.quiet:
+        print(f"building the model for {scenario.robot.n_disks} disks (the first build of a large robot takes a while)",
+              file=sys.stderr, flush=True)
+    settings = _settings(scenario)
+    if choice is not None:
+        settings["model_choice"] = choice.to_dict()
+        settings["rod_points"] = model.rod_points
+    requested = [s.locked for s in scenario.steps]
     runner = SequenceRunner(scenario.robot, model, scenario.solver)
-    result = runner.run(scenario.steps, scenario.environment)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    solved: list = []
+    rest = None
+
+    def document_so_far(message: str) -> dict:
+        partial = SequenceResult(rest=rest, steps=tuple(solved), build_time_s=runner.build_time_s)
+        document = result_document(scenario.name, partial, requested, settings, None)
+        for record in document["steps"][len(solved):]:
+            record["message"] = message
+        return document
+
+    def salvage(message: str) -> str:
+        if rest is None:
+            return ""
+        where, _ = _write_or_rescue(out / "result.json", document_so_far(message))
+        count = len(solved)
+        return f"{count} finished step{'s' if count != 1 else ''} kept in {where}"
+
+    SESSION.where = "building the model and solving the rest state"
+    rest = runner.rest_state(scenario.environment)
+    SESSION.salvage = salvage
+    previous = rest
+    if rest.success:
+        for index, step in enumerate(scenario.steps, start=1):
+            SESSION.where = f"solving step {index} of {len(scenario.steps)}"
+            result = runner.step(previous, step, index, scenario.environment, first=index == 1)
+            solved.append(result)
+            if not result.success:
+                break
+            previous = result
+    result = SequenceResult(rest=rest, steps=tuple(solved), build_time_s=runner.build_time_s)
     if not args.quiet:
         print(f"{scenario.name}: {len(scenario.steps)} steps, {scenario.model.locking}, build {result.build_time_s:.2f} s")
         print("rest   " + _summary_line(result.rest)[7:])
@@ -93,22 +187,28 @@ def solve_command(args: argparse.Namespace) -> int:
     complete = result.success and len(result.steps) == len(scenario.steps)
     compliance = None
     if scenario.compliance and complete:
+        SESSION.where = "computing the compliance"
         compliance = compliance_record(result.final)
         if not args.quiet:
             print(f"compliance: CMI {compliance['cmi']:.4g} m/N")
-    settings = _settings(scenario)
-    if choice is not None:
-        settings["model_choice"] = choice.to_dict()
-        settings["rod_points"] = model.rod_points
-    document = result_document(scenario.name, result, [s.locked for s in scenario.steps], settings, compliance)
-    write_json(out / "result.json", document)
+    document = result_document(scenario.name, result, requested, settings, compliance)
+    SESSION.where = f"writing {out / 'result.json'}"
+    SESSION.salvage = None
+    written, in_place = _write_or_rescue(out / "result.json", document)
+    SESSION.kept = f"results kept in {written}"
+    if not in_place:
+        return EXIT_INVALID
     from tdcr_nlp.report import write_result_html
 
+    SESSION.where = f"writing {out / 'result.html'}"
     write_result_html(out / "result.html", scenario.name, [result.rest, *result.steps], compliance)
+    figures = {f"shape_step{step.index}.png" for step in result.steps} if not args.no_plots else set()
+    _remove_stale_figures(out, figures)
     if not args.no_plots:
         from tdcr_nlp.plotting import plot_step
 
         for step in result.steps:
+            SESSION.where = f"drawing the figure of step {step.index}"
             plot_step(step, out / f"shape_step{step.index}.png", title=scenario.name)
     if not args.quiet:
         print(f"wrote {out / 'result.json'} and {out / 'result.html'}")
@@ -116,34 +216,45 @@ def solve_command(args: argparse.Namespace) -> int:
 
 
 def validate_command(args: argparse.Namespace) -> int:
-    """Validate scenario files only; exit 2 if any is invalid."""
+    """Validate scenario files only; exit 2 if any is invalid (every file is checked)."""
     from tdcr_nlp.scenario import load_scenario
 
     status = EXIT_OK
     for path in args.scenarios:
+        SESSION.where = f"checking {path}"
         try:
             scenario = load_scenario(path)
             print(f"{path}: ok ({scenario.name}, {len(scenario.steps)} steps)")
         except ScenarioError as error:
             print(str(error), file=sys.stderr)
-            status = EXIT_INVALID
+            status = max(status, EXIT_INVALID)
+        except (KeyboardInterrupt, MemoryError):
+            raise
+        except Exception as error:  # noqa: BLE001 - report it and go on with the next file
+            print(_internal_line(error, f"checking {path}"), file=sys.stderr)
+            status = EXIT_INTERNAL
     return status
 
 
 def study_command(args: argparse.Namespace) -> int:
     """Run a study configuration (CSV, figures, summary.json in ``--out``)."""
+    from tdcr_nlp.results_io import check_output_dir
     from tdcr_nlp.study_config import load_study, run_study
 
+    SESSION.where = f"reading {args.config}"
     try:
         study = load_study(args.config)
-    except ScenarioError as error:
+        out = check_output_dir(args.out, ("rows.csv", "summary.json"))
+    except (ScenarioError, OutputError) as error:
         print(str(error), file=sys.stderr)
         return EXIT_INVALID
     _use_build_cache(args)
-    summary = run_study(study, args.out, show_progress=not args.quiet)
+    SESSION.where = f"running the study {study.name}"
+    SESSION.kept = f"whatever the study had written is in {out}"
+    summary = run_study(study, out, show_progress=not args.quiet)
     if not args.quiet:
         print(f"{study.name}: {study.kind}, {summary['elapsed_s']:.1f} s, all converged: {summary['all_converged']}")
-        print(f"wrote {Path(args.out)}")
+        print(f"wrote {out}")
     return EXIT_OK if summary["all_converged"] else EXIT_NOT_CONVERGED
 
 
@@ -159,6 +270,7 @@ def inverse_command(args: argparse.Namespace) -> int:
     """Run an inverse-problem file (configs/inverse/*.yaml); exit 0 ok, 1 not solved, 2 bad input."""
     from tdcr_nlp.inverse_config import inverse_command as run
 
+    SESSION.where = f"running {args.command} {args.config}"
     return run(args)
 
 
@@ -166,6 +278,7 @@ def explore_command(args: argparse.Namespace) -> int:
     """Serve the explorer page for a scenario on 127.0.0.1 until Ctrl-C (exit 130)."""
     from tdcr_nlp.scenario import load_scenario
 
+    SESSION.where = f"reading {args.scenario}"
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as error:
@@ -176,6 +289,7 @@ def explore_command(args: argparse.Namespace) -> int:
     _use_build_cache(args)
     session = ExplorerSession(scenario)
     server = make_server(build_app(session), args.port)
+    SESSION.where = f"serving the explorer of {scenario.name}"
     print(f"explorer of {scenario.name}: http://{server.host}:{server.port}/ (Ctrl-C to stop)", flush=True)
     try:
         server.serve_forever()  # werkzeug's server returns from here on Ctrl-C (it catches KeyboardInterrupt)
@@ -186,50 +300,153 @@ def explore_command(args: argparse.Namespace) -> int:
     return 130
 
 
+def cache_command(args: argparse.Namespace) -> int:
+    """``cache info`` (where, how many entries, size against the cap) or ``cache clear``."""
+    from tdcr_nlp.cache import DiskCache, default_root
+
+    cache = DiskCache(default_root())
+    if args.action == "clear":
+        freed = cache.clear()
+        print(f"cleared {cache.root}: {freed / 1e6:.1f} MB freed")
+        return EXIT_OK
+    info = cache.info()
+    print(f"cache: {info['root']}{'' if info['exists'] else ' (does not exist yet)'}")
+    print(f"entries: {info['entries']}, {info['size_bytes'] / 1e6:.1f} MB of {info['cap_bytes'] / 1e6:.0f} MB "
+          "(cap: TDCR_NLP_CACHE_MAX_MB; least recently used entries are evicted)")
+    for name, space in sorted(info["namespaces"].items()):
+        print(f"  {name}: {space['entries']} entries, {space['size_bytes'] / 1e6:.1f} MB")
+    if info["other_bytes"] > 0:
+        print(f"other files: {info['other_bytes'] / 1e6:.1f} MB (older cache layouts; 'tdcr-nlp cache clear' removes them)")
+    return EXIT_OK
+
+
+EPILOG = "exit codes: " + "; ".join(line.strip() for line in __doc__.split("Exit codes (every command):")[1].strip().splitlines())
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``tdcr-nlp``."""
-    parser = argparse.ArgumentParser(prog="tdcr-nlp", description=__doc__.splitlines()[0])
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show the Python traceback of an internal error")
+    parser = argparse.ArgumentParser(prog="tdcr-nlp", description=__doc__.splitlines()[0], epilog=EPILOG,
+                                     parents=[common])
     sub = parser.add_subparsers(dest="command", required=True)
-    solve = sub.add_parser("solve", help="solve a scenario's sequence and write DIR/result.json")
+    solve = sub.add_parser("solve", help="solve a scenario's sequence and write DIR/result.json", parents=[common],
+                           epilog=EPILOG)
     solve.add_argument("scenario", help="scenario YAML file")
     solve.add_argument("--out", required=True, help="output directory")
     solve.add_argument("--no-plots", action="store_true", help="skip the shape figures")
     solve.add_argument("--quiet", action="store_true", help="no summary on stdout")
     solve.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     solve.set_defaults(handler=solve_command)
-    study = sub.add_parser("study", help="run a study configuration (configs/studies/*.yaml)")
+    study = sub.add_parser("study", help="run a study configuration (configs/studies/*.yaml)", parents=[common],
+                           epilog=EPILOG)
     study.add_argument("config", help="study YAML file")
     study.add_argument("--out", required=True, help="output directory")
     study.add_argument("--quiet", action="store_true", help="no progress or summary")
     study.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     study.set_defaults(handler=study_command)
     for command, text in INVERSE_COMMANDS.items():
-        inverse = sub.add_parser(command, help=text)
+        inverse = sub.add_parser(command, help=text, parents=[common], epilog=EPILOG)
         inverse.add_argument("config", help="inverse-problem YAML file (configs/inverse/*.yaml)")
         inverse.add_argument("--out", required=True, help="output directory")
         inverse.add_argument("--quiet", action="store_true", help="no progress or summary")
         inverse.set_defaults(handler=inverse_command)
-    explore = sub.add_parser("explore", help="a local page to move tendons and locks live (127.0.0.1 only)")
+    explore = sub.add_parser("explore", help="a local page to move tendons and locks live (127.0.0.1 only)",
+                             parents=[common], epilog=EPILOG)
     explore.add_argument("scenario", help="scenario YAML file (the explorer starts where its sequence ends)")
     explore.add_argument("--port", type=int, default=8050, help="port on 127.0.0.1 (0: any free port)")
     explore.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     explore.set_defaults(handler=explore_command)
-    validate = sub.add_parser("validate", help="check scenario files without solving")
+    validate = sub.add_parser("validate", help="check scenario files without solving", parents=[common],
+                              epilog=EPILOG)
     validate.add_argument("scenarios", nargs="+")
     validate.set_defaults(handler=validate_command)
+    cache = sub.add_parser("cache", help="the on-disk build cache: 'info' (size, entries) or 'clear'",
+                           parents=[common], epilog=EPILOG)
+    cache.add_argument("action", choices=("info", "clear"))
+    cache.set_defaults(handler=cache_command)
     return parser
 
 
+def _internal_line(error: BaseException, where: str) -> str:
+    text = " ".join(str(error).split())
+    if len(text) > 200:
+        text = text[:200] + "..."
+    return (f"internal error while {where}: {type(error).__name__}" + (f": {text}" if text else "")
+            + " (run again with --debug for the traceback)")
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def _stopped(kind: str) -> str:
+    """What was kept when the command stopped: the salvage of the results in hand, or what it had written."""
+    kept = SESSION.kept
+    if SESSION.salvage is not None:
+        try:
+            kept = SESSION.salvage(f"not solved: {kind}") or kept
+        except (OSError, ValueError, TypeError):
+            pass
+    return kept or "nothing was written"
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``tdcr-nlp`` console script."""
+    """Entry point of the ``tdcr-nlp`` console script; returns the exit code (see the module docstring)."""
+    global SESSION
+    SESSION = _Session()
     np.set_printoptions(precision=4)
     args = build_parser().parse_args(argv)
+    debug = bool(getattr(args, "debug", False))
+    with warnings.catch_warnings():
+        warnings.simplefilter("default", CacheWarning)  # shown as one line each, never raised
+        warnings.showwarning = _show_warning
+        with _counted_interrupts():
+            return _run(args, debug)
+
+
+@contextlib.contextmanager
+def _counted_interrupts():
+    """SIGINT counted (so solvers can re-raise one CasADi absorbed) while the command runs."""
+    previous = signal.getsignal(signal.SIGINT)
+    installed = False
+    if previous is signal.default_int_handler:
+        try:
+            signal.signal(signal.SIGINT, count_interrupt)
+            installed = True
+        except ValueError:  # not the main thread: leave the handler alone
+            pass
+    try:
+        yield
+    finally:
+        if installed:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _run(args: argparse.Namespace, debug: bool) -> int:
+    """The command, with the exit-code contract applied to whatever it raises."""
     try:
         return int(args.handler(args))
+    except KeyboardInterrupt:
+        kept = _stopped("interrupted")
+        print(f"interrupted while {SESSION.where}; {kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # stdout closed early (e.g. piped into head): not an error of the solve
         sys.stderr.close()
         return EXIT_OK
+    except (ScenarioError, OutputError) as error:
+        print(str(error), file=sys.stderr)
+        return EXIT_INVALID
+    except Exception as error:  # noqa: BLE001 - the contract: one line, exit 3, traceback only with --debug
+        if debug:
+            import traceback
 
+            traceback.print_exc()
+        where = SESSION.where
+        kept = _stopped("internal error")
+        print(_internal_line(error, where) + f"; {kept}", file=sys.stderr)
+        return EXIT_INTERNAL
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -24,3 +24,30 @@ class ScenarioError(TdcrError):
 
 class ConvergenceError(TdcrError):
     """Raised by ``raise_for_status`` on a result that did not converge."""
+
+
+class OutputError(TdcrError):
+    """An output path that cannot be used (the CLI's exit 2: checked before anything is solved)."""
+
+
+# Interrupts. CasADi turns a Ctrl-C inside a rootfinder into a RuntimeError mentioning KeyboardInterrupt, and
+# IPOPT into a failed return status, so a caught interrupt can look like a failed solve. The command line installs
+# :func:`count_interrupt` as the SIGINT handler; solvers compare :func:`interrupt_count` before and after a call
+# and re-raise the interrupt that CasADi absorbed.
+_INTERRUPTS = [0]
+
+
+def interrupt_count() -> int:
+    """How many SIGINTs :func:`count_interrupt` has seen in this process."""
+    return _INTERRUPTS[0]
+
+
+def count_interrupt(signum=None, frame=None) -> None:
+    """SIGINT handler: count the interrupt, then raise KeyboardInterrupt as Python's default handler does."""
+    _INTERRUPTS[0] += 1
+    raise KeyboardInterrupt
+
+
+def is_interrupt(error: BaseException) -> bool:
+    """Whether a CasADi RuntimeError is a Ctrl-C that CasADi caught and re-raised as an error."""
+    return isinstance(error, KeyboardInterrupt) or "KeyboardInterrupt" in str(error)

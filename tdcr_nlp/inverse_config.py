@@ -48,9 +48,9 @@ from tdcr_nlp.analysis.inverse import (
     synthetic_measurements,
     target_from_sequence,
 )
-from tdcr_nlp.errors import ModelError, ScenarioError
+from tdcr_nlp.errors import ModelError, OutputError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
-from tdcr_nlp.results_io import write_csv, write_json
+from tdcr_nlp.results_io import check_output_dir, write_csv, write_json
 from tdcr_nlp.scenario import (
     Direction,
     LoadFile,
@@ -290,7 +290,6 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
         For input the library rejects (``ModelError``), e.g. a target file with the wrong shape.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     cfg, scenario = config.config, config.scenario
     robot, model, solver = scenario.robot, scenario.model, scenario.solver
     tau = robot.ninety_degree_tension()
@@ -363,7 +362,6 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                     environment=config.environment, gravity_in_measurement_frame=measurement_frame, seed=syn.seed,
                     model=model, solver=solver,
                 )
-                write_csv(out / "measurements.csv", measurement_records(measurements))
                 document["synthetic"] = syn.model_dump()
             else:
                 measurements = measurements_from_records(_read_csv((config.folder / cfg.measurements_csv).resolve()))
@@ -372,6 +370,9 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 cfg.fit_rotation, cfg.report_disks, groups, model, cfg.method, solver, config.options,
             )
             document["result"] = result.to_dict()
+            if cfg.synthetic is not None:
+                write_csv(out / "measurements.csv", measurement_records(measurements))
+            out.mkdir(parents=True, exist_ok=True)
             (out / "error_table.md").write_text(result.table_markdown() + "\n")
             summary = (f"calibrate: {'ok' if result.success else 'FAILED'}; E = {result.youngs_modulus / 1e9:.4f} GPa, angles "
                        f"({', '.join(f'{a:.4f}' for a in np.degrees(result.angles))}) deg, held-out RMS {result.test_rms_m * 1e3:.3g} mm")
@@ -388,8 +389,9 @@ def inverse_command(args) -> int:
     """``tdcr-nlp same-shape|plan|place-locks|calibrate CONFIG --out DIR``: exit 0 ok, 1 not solved, 2 bad input."""
     try:
         config = load_inverse(args.config, COMMAND_KIND[args.command])
-        summary = run_inverse(config, args.out, show_progress=not args.quiet)
-    except ScenarioError as error:
+        out = check_output_dir(args.out, ("result.json",))
+        summary = run_inverse(config, out, show_progress=not args.quiet)
+    except (ScenarioError, OutputError) as error:
         print(str(error), file=sys.stderr)
         return 2
     if not args.quiet:

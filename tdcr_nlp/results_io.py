@@ -19,6 +19,7 @@ import numpy as np
 
 from tdcr_nlp import __version__
 from tdcr_nlp.analysis.sequence import SequenceResult, StepResult
+from tdcr_nlp.errors import OutputError
 
 
 def _step_record(step: StepResult) -> dict[str, Any]:
@@ -98,16 +99,38 @@ def result_document(
     return document
 
 
-def write_json(path: str | os.PathLike, document: dict[str, Any]) -> Path:
-    """Write ``document`` to ``path`` atomically (temporary file, then rename)."""
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_atomically(path: str | os.PathLike, suffix: str, fill) -> Path:
+    """Write ``path`` through a temporary file in its folder and a rename: a reader sees the old file or the
+    new one, never half of one; the temporary file is removed when anything fails. The file gets the usual
+    permissions (``0666`` less the umask, like the figures), not ``mkstemp``'s ``0600``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
-    with os.fdopen(fd, "w") as handle:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=suffix)
+    try:
+        with os.fdopen(fd, "w", newline="") as handle:
+            fill(handle)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_json(path: str | os.PathLike, document: dict[str, Any]) -> Path:
+    """Write ``document`` to ``path`` atomically (temporary file, then rename)."""
+
+    def fill(handle) -> None:
         json.dump(document, handle, indent=1, allow_nan=True)
         handle.write("\n")
-    os.replace(tmp, path)
-    return path
+
+    return _write_atomically(path, ".json", fill)
 
 
 def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]]) -> Path:
@@ -115,14 +138,39 @@ def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]]) -> Path:
     first-seen order, and a row without a column leaves it empty."""
     import csv
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".csv")
-    with os.fdopen(fd, "w", newline="") as handle:
+    def fill(handle) -> None:
         if rows:
             columns = list(dict.fromkeys(key for row in rows for key in row))
             writer = csv.DictWriter(handle, fieldnames=columns)
             writer.writeheader()
             writer.writerows(rows)
-    os.replace(tmp, path)
-    return path
+
+    return _write_atomically(path, ".csv", fill)
+
+
+def check_output_dir(out: str | os.PathLike, files: tuple[str, ...] = ()) -> Path:
+    """``out`` as a Path when results can be written there, else OutputError saying why (nothing is created).
+
+    ``files``: names the command will write inside ``out`` (each must not be a folder).
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {out}: expected a folder (or a path to create); found an existing file")
+    if out.is_dir():
+        for name in files:
+            if (out / name).is_dir():
+                raise OutputError(f"--out {out}: cannot write {out / name}: it is a folder")
+        probe_in = out
+    else:
+        probe_in = out.parent
+        while not probe_in.exists() and probe_in != probe_in.parent:
+            probe_in = probe_in.parent
+        if not probe_in.is_dir():
+            raise OutputError(f"--out {out}: cannot create it: {probe_in} is a file, not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(dir=probe_in, prefix=".tdcr_nlp_probe_")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as error:
+        raise OutputError(f"--out {out}: cannot write in {probe_in} ({error.strerror or error})") from None
+    return out

@@ -61,6 +61,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from tdcr_nlp.cache import cache_at, load_functions, store_functions
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.kinematics import arc_transform, smooth_angle, unit
 from tdcr_nlp.robot import Robot
@@ -453,20 +454,13 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
     if directory is None:
         return _build_core(robot, options, n_portions)
     start = time.perf_counter()
-    folder = Path(directory) / f"core_{_cache_key(robot, options, n_portions)}"
-    if all((folder / f"{name}.casadi").exists() for name in FUNCTION_NAMES):
-        functions = {name: ca.Function.load(str(folder / f"{name}.casadi")) for name in FUNCTION_NAMES}
+    cache, key = cache_at(directory), f"core_{_cache_key(robot, options, n_portions)}"
+    functions = load_functions(cache, "functions", key, FUNCTION_NAMES, ca.Function.load)
+    if functions is not None:
         core = _build_core(robot, options, n_portions, functions=functions)
         return replace(core, build_time_s=time.perf_counter() - start)
     core = _build_core(robot, options, n_portions)
-    partial = folder.with_name(folder.name + f".{os.getpid()}.tmp")
-    partial.mkdir(parents=True, exist_ok=True)
-    for name, function in core.functions.items():
-        function.save(str(partial / f"{name}.casadi"))
-    try:
-        os.replace(partial, folder)  # atomic; fails if another process stored the same build first
-    except OSError:
-        shutil.rmtree(partial, ignore_errors=True)
+    store_functions(cache, "functions", key, core.functions)
     return core
 
 

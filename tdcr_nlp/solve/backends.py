@@ -28,6 +28,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from tdcr_nlp.errors import interrupt_count, is_interrupt
 from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.solve.engine import FunctionBuffers
 from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
@@ -122,12 +123,17 @@ class _Backend:
         """
         start = time.perf_counter()
         r_final = None
+        interrupts = interrupt_count()
         try:
             out = self._run(problem, np.asarray(x0, dtype=float), np.asarray(p, dtype=float))
             x, iterations, message = out[:3]
             r_final = out[3] if len(out) > 3 else None
         except RuntimeError as error:  # CasADi evaluation errors (NaN with regularity checks and the like)
+            if is_interrupt(error) or interrupt_count() != interrupts:  # a Ctrl-C CasADi turned into an error
+                raise KeyboardInterrupt from None
             x, iterations, message = np.array(x0, dtype=float), 0, f"error: {error}"
+        if interrupt_count() != interrupts:  # IPOPT reports a Ctrl-C as a failed solve
+            raise KeyboardInterrupt
         if r_final is not None and np.all(np.isfinite(x)) and np.all(np.isfinite(r_final)):
             norm = float(np.max(np.abs(r_final), initial=0.0))
         else:

@@ -2,8 +2,11 @@
 
 ``compiled_functions(problem)`` returns ``residual`` and ``residual_jacobian`` loaded from a shared library
 (``ca.external``) built from the problem's own CasADi Functions, so the maths stays written once. Libraries are
-cached by the SHA-256 of the generated C source plus compiler and flags, in ``$TDCR_NLP_CACHE`` or
-``~/.cache/tdcr_nlp``: a second run with the same model layout does not recompile. Without a working C compiler
+cached by the SHA-256 of the generated C source plus compiler and flags, as verified ``compiled/`` entries of
+:mod:`tdcr_nlp.cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second run with the same model layout does
+not recompile, and a damaged library is rebuilt (its checksum is checked before it is loaded, so a truncated
+file never reaches ``dlopen``). Without a usable cache (``--no-cache``, read-only) the library is compiled into
+a temporary folder. Without a working C compiler
 the uncompiled CasADi virtual machine is used; :func:`compiler_status` reports which.
 
 Compile flags are ``-O1`` (casadi-practice section 2: ``-O2``/``-O3`` take 4-5x longer for little gain here).
@@ -22,9 +25,16 @@ from pathlib import Path
 
 import casadi as ca
 
+from tdcr_nlp.cache import default_root, shared_cache
+
 FLAGS = ("-O1", "-fPIC", "-shared")
+LIBRARY = "library.so"
 _LOCK = threading.Lock()
 _LOADED: dict[tuple[int, str], "CompiledFunctions"] = {}
+
+
+class _CompilerFailed(Exception):
+    """The C compiler returned an error (the VM is used instead)."""
 
 
 @dataclass(frozen=True)
@@ -41,9 +51,8 @@ class CompiledFunctions:
 
 
 def cache_dir() -> Path:
-    """Where compiled libraries are kept."""
-    root = os.environ.get("TDCR_NLP_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "tdcr_nlp")
-    return Path(root)
+    """Where compiled libraries are kept (``compiled/`` entries of :func:`tdcr_nlp.cache.default_root`)."""
+    return default_root()
 
 
 def find_compiler() -> str | None:
@@ -84,25 +93,49 @@ def compiled_functions(problem) -> CompiledFunctions:
             generator.add(problem.residual)
             generator.add(problem.residual_jacobian)
             generator.generate(tmp + os.sep)
-            source = Path(tmp, "tdcr_nlp_core.c").read_bytes()
+            source_path = Path(tmp, "tdcr_nlp_core.c")
+            source = source_path.read_bytes()
             digest = hashlib.sha256(source + compiler.encode() + " ".join(FLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
-            library = cache_dir() / f"tdcr_nlp_{digest}.so"
-            from_cache = library.exists()
-            note = f"loaded {library}" if from_cache else f"compiled {library}"
-            if not from_cache:
-                library.parent.mkdir(parents=True, exist_ok=True)
-                partial = library.with_suffix(f".{os.getpid()}.tmp")
-                proc = subprocess.run([compiler, *FLAGS, "-o", str(partial), str(Path(tmp, "tdcr_nlp_core.c")), "-lm"],
+            cache = shared_cache()
+            folder = None if cache is None else cache.lookup("compiled", digest, (LIBRARY,))
+            from_cache = folder is not None
+            failure: list[str] = []
+
+            def compile_into(target: Path) -> None:
+                proc = subprocess.run([compiler, *FLAGS, "-o", str(target / LIBRARY), str(source_path), "-lm"],
                                       capture_output=True, text=True)
                 if proc.returncode != 0:
-                    result = CompiledFunctions(problem.residual, problem.residual_jacobian, False, None, False,
-                                               time.perf_counter() - start,
-                                               f"compiler failed ({proc.stderr.strip()[:200]}): CasADi virtual machine")
-                    _LOADED[key] = result
-                    return result
-                os.replace(partial, library)
-        residual = ca.external("residual", str(library))
-        jacobian = ca.external("residual_jacobian", str(library))
+                    failure.append(proc.stderr.strip()[:200])
+                    raise _CompilerFailed(failure[0])
+
+            try:
+                if folder is None and cache is not None:
+                    folder = cache.store("compiled", digest, compile_into)
+                if folder is None:  # no usable cache: compile next to the source, load, let the file go
+                    compile_into(Path(tmp))
+                    folder = Path(tmp)
+            except _CompilerFailed:
+                folder = None
+            if folder is None:
+                result = CompiledFunctions(problem.residual, problem.residual_jacobian, False, None, False,
+                                           time.perf_counter() - start,
+                                           f"compiler failed ({failure[0] if failure else 'no library'}): CasADi virtual machine")
+                _LOADED[key] = result
+                return result
+            library = folder / LIBRARY
+            note = f"loaded {library}" if from_cache else f"compiled {library}"
+            try:
+                residual = ca.external("residual", str(library))
+                jacobian = ca.external("residual_jacobian", str(library))
+            except RuntimeError as error:
+                if "KeyboardInterrupt" in str(error):
+                    raise KeyboardInterrupt from None
+                if cache is not None and from_cache:
+                    cache.discard("compiled", digest, "does not load")
+                result = CompiledFunctions(problem.residual, problem.residual_jacobian, False, None, False,
+                                           time.perf_counter() - start, "compiled library does not load: CasADi virtual machine")
+                _LOADED[key] = result
+                return result
         result = CompiledFunctions(residual, jacobian, True, str(library), from_cache, time.perf_counter() - start, note)
         _LOADED[key] = result
         return result

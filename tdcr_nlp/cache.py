@@ -1,0 +1,347 @@
+"""The on-disk build cache: verified, atomic, bounded entries (layer 0, knows no model).
+
+An entry is a folder ``ROOT/<namespace>/<key>/`` holding files (serialised CasADi Functions, compiled
+libraries) and ``MANIFEST.json``, written last, with each file's size and SHA-256. An entry is used only when
+its manifest is present and every file matches it; a damaged, truncated or half-written entry is removed and
+rebuilt, with one warning line (:class:`CacheWarning`). Entries are written into ``<key>.<pid>.tmp`` and renamed
+into place, so a reader never sees half an entry; a ``*.tmp`` folder whose process is gone (``kill -9`` while
+saving) is removed by the next store.
+
+The cache is bounded: after every store the least recently used entries (the manifest's modification time,
+refreshed on each use) are evicted until the total size is at most :func:`max_bytes` (``TDCR_NLP_CACHE_MAX_MB``,
+default 2000 MB). An unusable cache (read-only, a file where the folder should be) means running without one,
+with one warning line.
+
+``ROOT`` is ``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+MANIFEST = "MANIFEST.json"
+DEFAULT_MAX_MB = 2000.0
+_WARNED: set[str] = set()
+
+
+class CacheWarning(UserWarning):
+    """A cache entry was damaged (and is rebuilt) or the cache cannot be used (running without it)."""
+
+
+def _warn_once(text: str) -> None:
+    if text not in _WARNED:
+        _WARNED.add(text)
+        warnings.warn(text, CacheWarning, stacklevel=3)
+
+
+def default_root() -> Path:
+    """``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``."""
+    root = os.environ.get("TDCR_NLP_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "tdcr_nlp")
+    return Path(root)
+
+
+def max_bytes() -> int:
+    """The size cap [bytes]: ``$TDCR_NLP_CACHE_MAX_MB`` megabytes (default 2000)."""
+    text = os.environ.get("TDCR_NLP_CACHE_MAX_MB", "")
+    try:
+        megabytes = float(text) if text else DEFAULT_MAX_MB
+    except ValueError:
+        _warn_once(f"TDCR_NLP_CACHE_MAX_MB={text!r} is not a number; using {DEFAULT_MAX_MB:g} MB")
+        megabytes = DEFAULT_MAX_MB
+    return int(max(megabytes, 0.0) * 1e6)
+
+
+def _digest(path: Path) -> str:
+    sha = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            sha.update(block)
+    return sha.hexdigest()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def _folder_size(folder: Path) -> int:
+    total = 0
+    for path in folder.rglob("*"):
+        try:
+            if path.is_file() and not path.is_symlink():
+                total += path.stat().st_size
+        except OSError:
+            pass
+    return total
+
+
+@dataclass(frozen=True)
+class EntryInfo:
+    """One entry: ``namespace/key``, its size [bytes] and last use [s since the epoch]."""
+
+    name: str
+    size: int
+    last_used: float
+
+
+class DiskCache:
+    """Verified, atomic, size-capped entries under ``root`` (see the module docstring).
+
+    Parameters
+    ----------
+    root : folder of the cache (created on first store)
+    cap_bytes : size cap; ``None`` reads :func:`max_bytes`
+    """
+
+    def __init__(self, root: str | os.PathLike, cap_bytes: int | None = None):
+        self.root = Path(root)
+        self.cap_bytes = max_bytes() if cap_bytes is None else int(cap_bytes)
+        self.usable = True
+
+    # ------------------------------------------------------------------------------- entries
+    def _entry(self, namespace: str, key: str) -> Path:
+        return self.root / namespace / key
+
+    def _verify(self, folder: Path, names: tuple[str, ...]) -> str | None:
+        """None when the entry is complete and intact, else why not."""
+        try:
+            manifest = json.loads((folder / MANIFEST).read_text())
+            files = manifest["files"]
+        except FileNotFoundError:
+            return "no manifest (a half-written entry)"
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            return f"unreadable manifest ({error})"
+        for name in names:
+            if name not in files:
+                return f"{name} missing from the manifest"
+        for name, record in files.items():
+            path = folder / name
+            try:
+                size = path.stat().st_size
+            except OSError:
+                return f"{name} missing"
+            if size != record.get("size"):
+                return f"{name} has {size} bytes, the manifest says {record.get('size')}"
+            if _digest(path) != record.get("sha256"):
+                return f"{name} does not match its checksum"
+        return None
+
+    def lookup(self, namespace: str, key: str, names: tuple[str, ...]) -> Path | None:
+        """The folder of a complete, intact entry holding ``names`` (its use recorded), or None.
+
+        A damaged entry is removed, with a warning, so that the caller rebuilds it.
+        """
+        folder = self._entry(namespace, key)
+        if not self.usable or not folder.is_dir():
+            return None
+        problem = self._verify(folder, names)
+        if problem is not None:
+            self.discard(namespace, key, problem)
+            return None
+        try:
+            os.utime(folder / MANIFEST)
+        except OSError:
+            pass
+        return folder
+
+    def discard(self, namespace: str, key: str, reason: str) -> None:
+        """Remove a damaged entry with one warning line (it is rebuilt by whoever asked for it)."""
+        folder = self._entry(namespace, key)
+        _warn_once(f"cache entry {folder} is damaged ({reason}); rebuilding it")
+        shutil.rmtree(folder, ignore_errors=True)
+
+    def store(self, namespace: str, key: str, write: Callable[[Path], None]) -> Path | None:
+        """Create an entry: ``write(folder)`` fills a temporary folder, then the manifest is written last and
+        the folder renamed into place. Returns the entry's folder, or None when the cache is unusable (one
+        warning) or the writer failed with an OSError."""
+        if not self.usable:
+            return None
+        folder = self._entry(namespace, key)
+        partial = folder.with_name(f"{key}.{os.getpid()}.tmp")
+        try:
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            self.remove_stale_partials()
+            shutil.rmtree(partial, ignore_errors=True)
+            partial.mkdir()
+            write(partial)
+            files = {
+                path.name: {"size": path.stat().st_size, "sha256": _digest(path)}
+                for path in sorted(partial.iterdir())
+                if path.is_file()
+            }
+            (partial / MANIFEST).write_text(json.dumps({"files": files, "created": time.time()}))
+        except OSError as error:
+            shutil.rmtree(partial, ignore_errors=True)
+            self._unusable(error)
+            return None
+        except RuntimeError as error:  # CasADi reports a failed save (disk full, ...) as RuntimeError
+            shutil.rmtree(partial, ignore_errors=True)
+            if "KeyboardInterrupt" in str(error):
+                raise KeyboardInterrupt from None
+            self._unusable(OSError(str(error).strip().splitlines()[-1][:200]))
+            return None
+        except BaseException:
+            shutil.rmtree(partial, ignore_errors=True)
+            raise
+        try:
+            os.replace(partial, folder)
+        except OSError:  # another process stored the same entry first: use theirs
+            shutil.rmtree(partial, ignore_errors=True)
+        self.evict()
+        return folder if folder.is_dir() else None
+
+    def _unusable(self, error: OSError) -> None:
+        self.usable = False
+        reason = f"{error.strerror}: {error.filename}" if error.strerror and error.filename else str(error)
+        _warn_once(f"build cache {self.root} is not usable ({reason}); running without it")
+
+    def remove_stale_partials(self) -> int:
+        """Remove ``*.<pid>.tmp`` files and folders whose process no longer runs; returns how many."""
+        removed = 0
+        for partial in [*self.root.glob("*.tmp"), *self.root.glob("*/*.tmp")]:
+            parts = partial.name.split(".")
+            pid = int(parts[-2]) if len(parts) >= 3 and parts[-2].isdigit() else None
+            if pid is not None and (pid == os.getpid() or _pid_alive(pid)):
+                continue
+            if partial.is_dir() and not partial.is_symlink():
+                shutil.rmtree(partial, ignore_errors=True)
+            else:
+                partial.unlink(missing_ok=True)
+            removed += 1
+        return removed
+
+    # ------------------------------------------------------------------------------ whole cache
+    def entries(self) -> list[EntryInfo]:
+        """Every complete entry (manifest present), least recently used first."""
+        found = []
+        if not self.root.is_dir():
+            return found
+        for manifest in self.root.glob(f"*/*/{MANIFEST}"):
+            folder = manifest.parent
+            if folder.name.endswith(".tmp"):
+                continue
+            try:
+                used = manifest.stat().st_mtime
+            except OSError:
+                continue
+            found.append(EntryInfo(f"{folder.parent.name}/{folder.name}", _folder_size(folder), used))
+        return sorted(found, key=lambda e: (e.last_used, e.name))
+
+    def evict(self) -> list[str]:
+        """Remove least recently used entries until the total is within the cap; returns their names."""
+        entries = self.entries()
+        total = sum(e.size for e in entries)
+        removed = []
+        for entry in entries:
+            if total <= self.cap_bytes:
+                break
+            shutil.rmtree(self.root / entry.name, ignore_errors=True)
+            total -= entry.size
+            removed.append(entry.name)
+        return removed
+
+    def info(self) -> dict:
+        """``root``, ``entries``, ``size_bytes``, ``cap_bytes``, ``other_bytes`` (files that are no entry:
+        partial or legacy ones), and per namespace the entry count and size."""
+        entries = self.entries()
+        namespaces: dict[str, dict] = {}
+        for entry in entries:
+            space = namespaces.setdefault(entry.name.split("/")[0], {"entries": 0, "size_bytes": 0})
+            space["entries"] += 1
+            space["size_bytes"] += entry.size
+        size = sum(e.size for e in entries)
+        everything = _folder_size(self.root) if self.root.is_dir() else 0
+        return {"root": str(self.root), "exists": self.root.is_dir(), "entries": len(entries), "size_bytes": size,
+                "cap_bytes": self.cap_bytes, "other_bytes": everything - size, "namespaces": namespaces}
+
+    def clear(self) -> int:
+        """Remove every entry and partial file; returns the bytes freed. The root folder itself is kept."""
+        if not self.root.is_dir():
+            return 0
+        freed = _folder_size(self.root)
+        for child in self.root.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child, ignore_errors=True)
+            else:
+                child.unlink(missing_ok=True)
+        return freed - (_folder_size(self.root) if self.root.is_dir() else 0)
+
+
+def usable_root(root: str | os.PathLike) -> Path | None:
+    """``root`` when a cache can be kept there (created if needed, writable), else None with one warning."""
+    root = Path(root)
+    if root.exists() and not root.is_dir():
+        DiskCache(root, 0)._unusable(OSError(f"{root} is a file, not a folder"))
+        return None
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / f".probe.{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        DiskCache(root, 0)._unusable(error)
+        return None
+    return root
+
+
+def load_functions(cache: DiskCache, namespace: str, key: str, names: tuple[str, ...], load: Callable[[str], object]):
+    """``{name: load(path)}`` from an intact entry, or None (missing or damaged: rebuild and :func:`store_functions`).
+
+    ``load`` is e.g. ``casadi.Function.load``; an entry that passes its checksum but still fails to load
+    (RuntimeError) is discarded with a warning.
+    """
+    folder = cache.lookup(namespace, key, tuple(f"{name}.casadi" for name in names))
+    if folder is None:
+        return None
+    try:
+        return {name: load(str(folder / f"{name}.casadi")) for name in names}
+    except RuntimeError as error:
+        if "KeyboardInterrupt" in str(error):
+            raise KeyboardInterrupt from None
+        cache.discard(namespace, key, f"does not load: {str(error).strip().splitlines()[-1][:200]}")
+        return None
+
+
+def store_functions(cache: DiskCache, namespace: str, key: str, functions: dict) -> Path | None:
+    """Store named objects with a ``save(path)`` method (CasADi Functions) as ``<name>.casadi``."""
+
+    def write(folder: Path) -> None:
+        for name, function in functions.items():
+            function.save(str(folder / f"{name}.casadi"))
+
+    return cache.store(namespace, key, write)
+
+
+_CACHES: dict[Path, DiskCache] = {}
+_DISABLED: list[bool] = [False]
+
+
+def cache_at(root: str | os.PathLike) -> DiskCache:
+    """The process's :class:`DiskCache` of ``root`` (one per folder, so an unusable one warns once)."""
+    root = Path(root)
+    if root not in _CACHES:
+        _CACHES[root] = DiskCache(root)
+    return _CACHES[root]
+
+
+def set_disabled(disabled: bool) -> None:
+    """Turn the shared cache off (``--no-cache``): :func:`shared_cache` returns None."""
+    _DISABLED[0] = bool(disabled)
+
+
+def shared_cache() -> DiskCache | None:
+    """The cache in :func:`default_root` (compiled libraries), or None when turned off."""
+    return None if _DISABLED[0] else cache_at(default_root())
