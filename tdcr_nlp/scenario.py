@@ -121,23 +121,52 @@ def _count(values: list) -> str:
     return str(len(values))
 
 
+def _count_or_values(values: list) -> str:
+    return _show(values) if len(values) == 3 else str(len(values))
+
+
 # --------------------------------------------------------------------------------------- file schema
-Length = _rule(float, "a length > 0 m", lambda v: v > 0)
-Diameter = _rule(float, "a diameter > 0 m", lambda v: v > 0)
-Modulus = _rule(float, "a modulus > 0 Pa", lambda v: v > 0)
+# Bounds where the program cannot work (stated in the messages). Lengths below a micrometre make section moduli
+# (d^4) underflow against E; the dense symbolic model's build grows as n^2 (about 20 s at n = 128), so
+# n_disks stops at MAX_DISKS; rod points beyond MAX_ROD_POINTS only add build time (the rod length converges
+# at about 10). Forces, moments, moduli and masses are bounded far beyond any TDCR so that the scaled residual
+# stays in double precision.
+MAX_DISKS = 64
+MAX_ROD_POINTS = 100
+MAX_ARCS = 8
+MAX_LENGTH_M, MIN_LENGTH_M = 1.0e3, 1.0e-6
+MAX_MODULUS_PA, MIN_MODULUS_PA = 1.0e13, 1.0e3
+MAX_FORCE_N = 1.0e6
+MAX_MASS_KG = 1.0e3
+MAX_GRAVITY = 1.0e3
+
+
+def _between(low: float, high: float, lower_open: bool = False):
+    return (lambda v: low < v <= high) if lower_open else (lambda v: low <= v <= high)
+
+
+Length = _rule(float, f"a length in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", _between(MIN_LENGTH_M, MAX_LENGTH_M))
+Diameter = _rule(float, f"a diameter in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", _between(MIN_LENGTH_M, MAX_LENGTH_M))
+Modulus = _rule(float, f"a modulus in [{MIN_MODULUS_PA:g}, {MAX_MODULUS_PA:g}] Pa", _between(MIN_MODULUS_PA, MAX_MODULUS_PA))
 Poisson = _rule(float, "a Poisson ratio in (-1, 0.5)", lambda v: -1.0 < v < 0.5)
-MassKg = _rule(float, "a mass >= 0 kg", lambda v: v >= 0)
-MassG = _rule(float, "a mass >= 0 g", lambda v: v >= 0)
-Friction = _rule(float, "a friction coefficient >= 0", lambda v: v >= 0)
-Angle = Annotated[float, Field(description="an angle in degrees")]
-DiskCount = _rule(int, "an integer >= 1", lambda v: v >= 1)
-Tension = _rule(float, "a tension >= 0 N", lambda v: v >= 0)
+MassKg = _rule(float, f"a mass in [0, {MAX_MASS_KG:g}] kg", _between(0.0, MAX_MASS_KG))
+MassG = _rule(float, f"a mass in [0, {MAX_MASS_KG * 1e3:g}] g", _between(0.0, MAX_MASS_KG * 1e3))
+Friction = _rule(float, "a friction coefficient in [0, 10]", _between(0.0, 10.0))
+Angle = _rule(float, "an angle in [-3600, 3600] degrees", _between(-3600.0, 3600.0))
+DiskCount = _rule(int, f"an integer in 1..{MAX_DISKS} (the largest robot the model is built for)", _between(1, MAX_DISKS))
+Tension = _rule(float, f"a tension in [0, {MAX_FORCE_N:g}] N", _between(0.0, MAX_FORCE_N))
 Direction = _rule(str, "'pull' or 'release'", lambda v: v in ("pull", "release"))
 Locking = _rule(str, _one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)
 Method = _rule(str, _one_of(METHODS), lambda v: v in METHODS)
-Tolerance = _rule(float, "a tolerance > 0", lambda v: v > 0)
-Iterations = _rule(int, "an integer >= 1", lambda v: v >= 1)
+Tolerance = _rule(float, "a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision rounding)", _between(1e-14, 1.0))
+Iterations = _rule(int, "an integer in 1..100000", _between(1, 100000))
+RodPoints = _rule(int, f"an integer in 1..{MAX_ROD_POINTS}", _between(1, MAX_ROD_POINTS))
+Arcs = _rule(int, f"an integer in 1..{MAX_ARCS}", _between(1, MAX_ARCS))
 Vector3 = _rule(list[float], "3 values (x, y, z)", lambda v: len(v) == 3, _count)
+Force3 = _rule(list[float], f"3 values (x, y, z), each within +-{MAX_FORCE_N:g}",
+               lambda v: len(v) == 3 and all(abs(c) <= MAX_FORCE_N for c in v), _count_or_values)
+Gravity3 = _rule(list[float], f"3 values (x, y, z), each within +-{MAX_GRAVITY:g} m/s^2",
+                 lambda v: len(v) == 3 and all(abs(c) <= MAX_GRAVITY for c in v), _count_or_values)
 
 
 class _Schema(BaseModel):
@@ -178,10 +207,10 @@ class RobotFile(_Schema):
 
 class ModelFile(_Schema):
     locking: Locking | None = None
-    rod_points: Iterations | None = None
-    arcs_per_subsegment: Iterations | None = None
+    rod_points: RodPoints | None = None
+    arcs_per_subsegment: Arcs | None = None
     auto: bool | None = None
-    tolerance_m: _rule(float, "a tolerance > 0 m", lambda v: v > 0) | None = None
+    tolerance_m: _rule(float, "a tolerance in [1e-12, 1] m", _between(1e-12, 1.0)) | None = None
 
 
 class SolverFile(_Schema):
@@ -194,8 +223,8 @@ class SolverFile(_Schema):
 
 class LoadFile(_Schema):
     disk: int
-    force_N: Vector3 = [0.0, 0.0, 0.0]
-    moment_Nm: Vector3 = [0.0, 0.0, 0.0]
+    force_N: Force3 = [0.0, 0.0, 0.0]
+    moment_Nm: Force3 = [0.0, 0.0, 0.0]
 
 
 class StepFile(_Schema):
@@ -209,7 +238,7 @@ class StepFile(_Schema):
 class ScenarioFile(_Schema):
     name: str | None = None
     robot: RobotFile
-    gravity_m_s2: Vector3 | None = None
+    gravity_m_s2: Gravity3 | None = None
     model: ModelFile | None = None  # the string ``auto`` is read as ``{auto: true}``
     sequence: _rule(list[StepFile], "at least one step", lambda v: len(v) > 0)
     compliance: bool = False
@@ -372,6 +401,9 @@ def _rule_problems(raw: _Raw) -> list[str]:
         locked = raw.get("sequence", e, "locked")
         if isinstance(locked, list):
             locks_a_portion = locks_a_portion or len(set(locked)) >= 2
+            repeated = sorted({lock for lock in locked if locked.count(lock) > 1})
+            if repeated:
+                problems.append(f"sequence[{e}].locked: expected distinct disk indices; found {_show(repeated)} repeated")
             if locked and has_rods is False:
                 problems.append(
                     f"sequence[{e}].locked: expected [] (robot.rods is omitted: nothing to lock); "
@@ -498,20 +530,53 @@ _Loader.add_implicit_resolver(
 )
 
 
+MAX_NESTING = 50  # deeper YAML is no scenario; PyYAML's recursive composer would exhaust the stack
+
+
+def _nesting_problem(text: str) -> str | None:
+    """A problem when the text nests more than MAX_NESTING levels (found by scanning tokens, not recursion)."""
+    depth = 0
+    try:
+        for token in yaml.scan(text, Loader=yaml.SafeLoader):
+            if isinstance(token, (yaml.FlowSequenceStartToken, yaml.FlowMappingStartToken,
+                                  yaml.BlockSequenceStartToken, yaml.BlockMappingStartToken)):
+                depth += 1
+                if depth > MAX_NESTING:
+                    mark = token.start_mark
+                    return (f"line {mark.line + 1}, column {mark.column + 1}: expected at most {MAX_NESTING} "
+                            f"levels of nesting; found more")
+            elif isinstance(token, (yaml.FlowSequenceEndToken, yaml.FlowMappingEndToken, yaml.BlockEndToken)):
+                depth -= 1
+    except yaml.YAMLError:
+        return None  # the parser below reports it with its line and column
+    return None
+
+
 def _read_yaml(text: str, source: str) -> tuple[Any, list[str]]:
     """Parse YAML text; return the data and any duplicate-key problems."""
-    loader = _Loader(text)
+    loader = None
     try:
+        deep = _nesting_problem(text)
+        if deep is not None:
+            raise ScenarioError(source, [deep])
+        loader = _Loader(text)  # reads the stream's first characters: a NUL byte fails here already
         return loader.get_single_data(), loader.duplicates
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ROOT
         detail = " ".join(part for part in (exc.context, exc.problem) if part)
         raise ScenarioError(source, [f"{where}: expected valid YAML; found a YAML error ({detail})"]) from None
+    except yaml.reader.ReaderError as exc:
+        code = ord(exc.character) if isinstance(exc.character, str) else int(exc.character)
+        raise ScenarioError(source, [f"character {exc.position}: expected printable text; found the control "
+                                     f"character #x{code:04x}"]) from None
     except yaml.YAMLError as exc:
         raise ScenarioError(source, [f"{ROOT}: expected valid YAML; found a YAML error ({exc})"]) from None
+    except RecursionError:
+        raise ScenarioError(source, [f"{ROOT}: expected at most {MAX_NESTING} levels of nesting; found more"]) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 # ------------------------------------------------------------------------------------------ public
