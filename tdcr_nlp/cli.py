@@ -189,6 +189,10 @@ def solve_command(args: argparse.Namespace) -> int:
     if scenario.compliance and complete:
         SESSION.where = "computing the compliance"
         compliance = compliance_record(result.final)
+        if not result.final.stability.stable:
+            compliance["warning"] = ("the equilibrium is unstable: this compliance describes no state the robot "
+                                     "can stay in")
+            print(f"warning: {compliance['warning']}", file=sys.stderr)
         if not args.quiet:
             print(f"compliance: CMI {compliance['cmi']:.4g} m/N")
     document = result_document(scenario.name, result, requested, settings, compliance)

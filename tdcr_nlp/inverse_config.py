@@ -82,8 +82,8 @@ class InverseStepFile(_Schema):
     """A step: locks, tensions in N or in multiples of the 90-degree tension, optional loads/directions."""
 
     locked: list[int]
-    tensions_N: list[NonNegative] | None = None
-    tensions_tau: list[NonNegative] | None = None
+    tensions_N: list[_rule(float, "a tension in [0, 1e+06] N", lambda v: 0 <= v <= 1e6)] | None = None
+    tensions_tau: list[_rule(float, "a multiple of the 90-degree tension in [0, 1000]", lambda v: 0 <= v <= 1e3)] | None = None
     friction_direction: list[Direction] | None = None
     loads: list[LoadFile] = []
     label: str | None = None
@@ -206,7 +206,7 @@ def _steps(files: list[InverseStepFile], tau: float) -> list[Step]:
     return steps
 
 
-def _step_problems(files: list[InverseStepFile] | None, where: str, robot) -> list[str]:
+def _step_problems(files: list[InverseStepFile] | None, where: str, robot, lock_disks_only: bool = True) -> list[str]:
     problems = []
     for i, s in enumerate(files or []):
         given = [k for k in ("tensions_N", "tensions_tau") if getattr(s, k) is not None]
@@ -218,6 +218,15 @@ def _step_problems(files: list[InverseStepFile] | None, where: str, robot) -> li
         for d in s.locked:
             if not 0 <= d <= robot.n_disks:
                 problems.append(f"{where}[{i}].locked: expected disks in 0..{robot.n_disks}; found {d}")
+            elif lock_disks_only and d not in robot.lock_disks:
+                problems.append(f"{where}[{i}].locked: expected one of the scenario's robot.lock_disks "
+                                f"{list(robot.lock_disks)}; found {d}")
+        repeated = sorted({d for d in s.locked if s.locked.count(d) > 1})
+        if repeated:
+            problems.append(f"{where}[{i}].locked: expected distinct disk indices; found {repeated} repeated")
+        for k, load in enumerate(s.loads):
+            if not 1 <= load.disk <= robot.n_disks:
+                problems.append(f"{where}[{i}].loads[{k}].disk: expected a disk in 1..{robot.n_disks}; found {load.disk}")
     return problems
 
 
@@ -246,6 +255,8 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
                 problems.append("target_sequence: expected exactly one of target_sequence, target_csv")
             if config.cmi_objective is not None and config.shape_tolerance_m is None:
                 problems.append("shape_tolerance_m: expected a tolerance > 0 m with cmi_objective; found none")
+            if config.target_csv is not None:
+                problems += csv_problems((path.parent / config.target_csv).resolve(), "target_csv", robot.n_disks)
             if config.disk_weights is not None and len(config.disk_weights) != robot.n_disks + 1:
                 problems.append(f"disk_weights: expected {robot.n_disks + 1} weights (disks 0..n); found {len(config.disk_weights)}")
         elif kind == "plan":
@@ -254,6 +265,16 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
             for d in config.lock_disks or []:
                 if not 0 <= d <= robot.n_disks:
                     problems.append(f"lock_disks: expected disks in 0..{robot.n_disks}; found {d}")
+                elif d not in robot.lock_disks:
+                    problems.append(f"lock_disks: expected disks with a lock (the scenario's robot.lock_disks "
+                                    f"{list(robot.lock_disks)}); found {d}")
+            for i, order in enumerate(config.orders or []):
+                for d in order:
+                    if d not in (config.lock_disks if config.lock_disks is not None else robot.lock_disks):
+                        problems.append(f"orders[{i}]: expected disks of lock_disks; found {d}")
+            direction = config.target.tip_direction
+            if direction is not None and math.sqrt(sum(v * v for v in direction)) < 1e-12:
+                problems.append(f"target.tip_direction: expected a direction (a nonzero vector); found {list(direction)}")
         elif kind == "place_locks":
             if not config.n_locks <= robot.n_disks - 1:
                 problems.append(f"n_locks: expected 1..{robot.n_disks - 1}; found {config.n_locks}")
@@ -261,12 +282,18 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
                 problems.append(f"scenario: expected a robot with 3 tendons (the seed's study tensions); found {len(robot.tendons)}")
         elif kind == "calibrate":
             for key, entry in config.configurations.items():
-                problems += _step_problems(entry.sequence, f"configurations.{key}.sequence", robot)
+                problems += _step_problems(entry.sequence, f"configurations.{key}.sequence", robot, lock_disks_only=False)
             if (config.measurements_csv is None) == (config.synthetic is None):
                 problems.append("measurements_csv: expected exactly one of measurements_csv, synthetic")
             for key in config.holdout:
                 if key not in config.configurations:
                     problems.append(f"holdout: expected configuration ids; found {key!r}")
+            if config.measurements_csv is not None:
+                problems += csv_problems((path.parent / config.measurements_csv).resolve(), "measurements_csv",
+                                         robot.n_disks, set(config.configurations))
+            for i, d in enumerate(config.report_disks or []):
+                if not 1 <= d <= robot.n_disks:
+                    problems.append(f"report_disks[{i}]: expected a disk in 1..{robot.n_disks}; found {d}")
             if config.holdout and set(config.holdout) >= set(config.configurations):
                 problems.append("holdout: expected at least one configuration left to fit; found all held out")
     if problems:
@@ -277,6 +304,77 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
 def _read_csv(path: Path) -> list[dict]:
     with path.open(newline="") as handle:
         return list(csv.DictReader(handle))
+
+
+MAX_CSV_ROWS = 100_000
+
+
+def csv_problems(path: Path, key: str, n_disks: int, config_ids: set[str] | None = None) -> list[str]:
+    """Every problem of a disk-position CSV (``key``: the file's key in the inverse file), one line each, as
+    ``key (file), row R, column C: expected ...; found ...`` (row 1 is the header).
+
+    Columns ``disk, x_m, y_m, z_m`` (and ``config_id`` when ``config_ids`` is given): disks are integers
+    0..n_disks, each at most once per configuration; coordinates finite numbers within 1000 m. A same-shape
+    target (no ``config_ids``) needs every disk 0..n once.
+    """
+    where = f"{key} ({path})"
+    try:
+        with path.open(newline="", encoding="utf-8") as handle:
+            reader = csv.DictReader(handle)
+            header = reader.fieldnames or []
+            rows = []
+            for row in reader:
+                rows.append(row)
+                if len(rows) > MAX_CSV_ROWS:
+                    return [f"{where}: expected at most {MAX_CSV_ROWS} rows; found more"]
+    except FileNotFoundError:
+        return [f"{key}: expected an existing CSV file; found no file {path}"]
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        return [f"{key}: expected a readable UTF-8 CSV file {path}; found {error}"]
+    columns = (("config_id",) if config_ids is not None else ()) + ("disk", "x_m", "y_m", "z_m")
+    missing = [c for c in columns if c not in header]
+    if missing:
+        return [f"{where}, row 1: expected the columns {', '.join(columns)}; found {', '.join(header) or 'no header'}"
+                f" (missing {', '.join(missing)})"]
+    problems: list[str] = []
+    seen: dict[str, set[int]] = {}
+    for number, row in enumerate(rows, start=2):
+        config = row.get("config_id") if config_ids is not None else ""
+        if config_ids is not None and config not in config_ids:
+            problems.append(f"{where}, row {number}, column config_id: expected one of the configurations "
+                            f"{', '.join(sorted(config_ids))}; found {config!r}")
+        text = (row.get("disk") or "").strip()
+        try:
+            disk = int(text)
+        except ValueError:
+            disk = None
+            problems.append(f"{where}, row {number}, column disk: expected an integer in 0..{n_disks}; found {text!r}")
+        if disk is not None:
+            if not 0 <= disk <= n_disks:
+                problems.append(f"{where}, row {number}, column disk: expected an integer in 0..{n_disks}; found {disk}")
+            elif disk in seen.setdefault(config, set()):
+                problems.append(f"{where}, row {number}, column disk: expected each disk once"
+                                f"{' per configuration' if config_ids is not None else ''}; found disk {disk} again")
+            else:
+                seen[config].add(disk)
+        for column in ("x_m", "y_m", "z_m"):
+            text = (row.get(column) or "").strip()
+            try:
+                value = float(text)
+                ok = math.isfinite(value) and abs(value) <= 1e3
+            except ValueError:
+                ok = False
+            if not ok:
+                problems.append(f"{where}, row {number}, column {column}: expected a finite number within +-1000 m; "
+                                f"found {text!r}")
+    if config_ids is None:
+        absent = sorted(set(range(n_disks + 1)) - seen.get("", set()))
+        if absent and not problems:
+            shown = ", ".join(map(str, absent[:10])) + (", ..." if len(absent) > 10 else "")
+            problems.append(f"{where}: expected a row for every disk 0..{n_disks}; found none for disk(s) {shown}")
+    elif not rows:
+        problems.append(f"{where}: expected measurement rows; found none")
+    return problems
 
 
 def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bool = True) -> dict[str, Any]:

@@ -22,6 +22,46 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 
 
+def is_integer(value) -> bool:
+    """An int (numpy ints included), not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def is_number(value) -> bool:
+    """A real number (int or float, numpy included), not a bool."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def as_tuple(owner, name: str) -> None:
+    """Store a list or array field of a frozen dataclass as a tuple (so the dataclass stays hashable)."""
+    value = getattr(owner, name)
+    if isinstance(value, np.ndarray):
+        object.__setattr__(owner, name, tuple(value.tolist()))
+    elif isinstance(value, list):
+        object.__setattr__(owner, name, tuple(value))
+
+
+def check_number(problems: list[str], field: str, value, low: float | None = None, low_open: bool = False,
+                 high: float | None = None, unit: str = "") -> None:
+    """Append ``field must be ...; got ...`` to ``problems`` unless ``value`` is a finite number in range."""
+    unit = f" [{unit}]" if unit else ""
+    if not is_number(value) or not math.isfinite(value):
+        problems.append(f"{field} must be a finite number{unit}; got {value!r}")
+    elif low is not None and (value <= low if low_open else value < low):
+        problems.append(f"{field} must be {'>' if low_open else '>='} {low:g}{unit}; got {value!r}")
+    elif high is not None and value > high:
+        problems.append(f"{field} must be <= {high:g}{unit}; got {value!r}")
+
+
+def check_vector(problems: list[str], field: str, value, size: int, unit: str = "") -> None:
+    """Append a problem unless ``value`` is a sequence of ``size`` finite numbers."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != size:
+        problems.append(f"{field} must be {size} finite numbers{' [' + unit + ']' if unit else ''}; got {value!r}")
+        return
+    for i, v in enumerate(value):
+        check_number(problems, f"{field}[{i}]", v, unit=unit)
+
+
 def second_moment_of_area(diameter: float) -> float:
     """Second moment of area ``pi d^4 / 64`` [m^4] of a solid round section of diameter [m]."""
     return math.pi * diameter**4 / 64.0
@@ -45,6 +85,15 @@ class Tendon:
     radius: float
     end_disk: int
 
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        check_number(problems, "Tendon.angle", self.angle, unit="rad")
+        check_number(problems, "Tendon.radius", self.radius, 0.0, True, unit="m")
+        if not is_integer(self.end_disk) or self.end_disk < 1:
+            problems.append(f"Tendon.end_disk must be an integer >= 1; got {self.end_disk!r}")
+        if problems:
+            raise ModelError("invalid tendon: " + "; ".join(problems))
+
 
 @dataclass(frozen=True)
 class RodSet:
@@ -63,6 +112,19 @@ class RodSet:
     radius: float
     angles: tuple[float, ...]
     diameter: float
+
+    def __post_init__(self) -> None:
+        as_tuple(self, "angles")
+        problems: list[str] = []
+        check_number(problems, "RodSet.radius", self.radius, 0.0, True, unit="m")
+        check_number(problems, "RodSet.diameter", self.diameter, 0.0, True, unit="m")
+        if not isinstance(self.angles, tuple) or not self.angles:
+            problems.append(f"RodSet.angles must be a non-empty tuple of angles [rad]; got {self.angles!r}")
+        else:
+            for i, angle in enumerate(self.angles):
+                check_number(problems, f"RodSet.angles[{i}]", angle, unit="rad")
+        if problems:
+            raise ModelError("invalid rod set: " + "; ".join(problems))
 
     @property
     def count(self) -> int:
@@ -123,17 +185,31 @@ class Robot:
     disk_masses_override: tuple[float, ...] | None = field(default=None)
 
     def __post_init__(self) -> None:
-        problems = []
-        if not self.length > 0:
-            problems.append(f"length must be > 0 m; got {self.length}")
-        if self.n_disks < 1:
-            problems.append(f"n_disks must be >= 1; got {self.n_disks}")
-        if not self.backbone_diameter > 0:
-            problems.append(f"backbone_diameter must be > 0 m; got {self.backbone_diameter}")
-        if not self.youngs_modulus > 0:
-            problems.append(f"youngs_modulus must be > 0 Pa; got {self.youngs_modulus}")
-        if not -1.0 < self.poisson_ratio < 0.5:
+        for name in ("tendons", "lock_disks", "disk_masses_override"):
+            as_tuple(self, name)
+        problems: list[str] = []
+        check_number(problems, "length", self.length, 0.0, True, unit="m")
+        if not is_integer(self.n_disks) or self.n_disks < 1:
+            problems.append(f"n_disks must be an integer >= 1; got {self.n_disks!r}")
+        check_number(problems, "backbone_diameter", self.backbone_diameter, 0.0, True, unit="m")
+        check_number(problems, "youngs_modulus", self.youngs_modulus, 0.0, True, unit="Pa")
+        check_number(problems, "poisson_ratio", self.poisson_ratio)
+        if is_number(self.poisson_ratio) and not -1.0 < self.poisson_ratio < 0.5:
             problems.append(f"poisson_ratio must lie in (-1, 0.5); got {self.poisson_ratio}")
+        if not isinstance(self.tendons, tuple) or not all(isinstance(t, Tendon) for t in self.tendons):
+            problems.append(f"tendons must be a tuple of Tendon; got {type(self.tendons).__name__}")
+        if self.rods is not None and not isinstance(self.rods, RodSet):
+            problems.append(f"rods must be a RodSet or None; got {type(self.rods).__name__}")
+        if not isinstance(self.lock_disks, tuple) or not all(is_integer(d) for d in self.lock_disks):
+            problems.append(f"lock_disks must be a tuple of disk indices; got {self.lock_disks!r}")
+        check_number(problems, "disk_mass", self.disk_mass, 0.0, unit="kg")
+        check_number(problems, "lock_mass", self.lock_mass, 0.0, unit="kg")
+        check_number(problems, "friction_coefficient", self.friction_coefficient, 0.0)
+        if self.disk_masses_override is not None:
+            for i, mass in enumerate(self.disk_masses_override):
+                check_number(problems, f"disk_masses_override[{i}]", mass, 0.0, unit="kg")
+        if problems:  # the rules below need the types to be right
+            raise ModelError("invalid robot: " + "; ".join(problems))
         if not self.tendons:
             problems.append("at least one tendon is needed")
         for k, tendon in enumerate(self.tendons):
@@ -148,10 +224,6 @@ class Robot:
             problems.append(f"lock_disks has duplicates: {list(self.lock_disks)}")
         if self.lock_disks and self.rods is None:
             problems.append("lock_disks given but the robot has no passive rods to lock")
-        if self.disk_mass < 0 or self.lock_mass < 0:
-            problems.append("masses must be >= 0 kg")
-        if self.friction_coefficient < 0:
-            problems.append(f"friction_coefficient must be >= 0; got {self.friction_coefficient}")
         if self.disk_masses_override is not None and len(self.disk_masses_override) != self.n_disks:
             problems.append("disk_masses_override needs one mass per disk 1..n")
         if problems:

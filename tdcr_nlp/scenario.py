@@ -312,6 +312,14 @@ def _schema_problem(error: dict, root: type[BaseModel] = None) -> str:
             description = _BY_TYPE.get(get_origin(base) or base)
     if kind == "missing":
         return f"{_path(loc)}: expected {description or 'a value'} (required key); found nothing"
+    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+    if kind in bounds:
+        limit = next(iter(error.get("ctx", {}).values()), "?")
+        what = description if description and not description.startswith(("a number", "an integer")) else None
+        base_text = "an integer" if base is int else "a number"
+        return f"{_path(loc)}: expected {what + ', ' if what else ''}{base_text} {bounds[kind]} {limit}; found {_show(found)}"
+    if kind in ("too_short", "too_long"):
+        return f"{_path(loc)}: expected {description or 'a list'} ({error['msg'].lower()}); found {_show(found)}"
     if kind == "finite_number":
         return f"{_path(loc)}: expected a finite number; found {_show(found)}"
     generic = _BY_ERROR.get(kind.split("_")[0], f"valid input ({error['msg']})")

@@ -30,7 +30,7 @@ from tdcr_nlp.errors import ScenarioError
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
 from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
 from tdcr_nlp.results_io import write_csv, write_json
-from tdcr_nlp.scenario import Method, Scenario, read_kinded_file, referenced_scenario
+from tdcr_nlp.scenario import Method, Scenario, read_kinded_file, read_yaml_file, referenced_scenario
 
 
 def _check(expected: str, ok):
@@ -44,18 +44,18 @@ def _check(expected: str, ok):
 
 Locking = Annotated[Literal[LOCKING_FORMULATIONS], Field(description="one of " + ", ".join(LOCKING_FORMULATIONS))]
 Tension3 = Annotated[
-    list[Annotated[float, Field(ge=0.0)]],
+    list[Annotated[float, Field(ge=0.0, le=1e6)]],
     _check("3 tensions >= 0 N", lambda v: len(v) == 3),
     Field(description="3 tensions >= 0 N"),
 ]
 
 
 class _StudyFile(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
     kind: str
     name: str | None = None
     scenario: str = Field(description="a scenario file path (relative to the study file)")
-    d_values: list[Annotated[int, Field(ge=1)]] | None = None
+    d_values: list[Annotated[int, Field(ge=1, le=1000)]] | None = None
     lockings: list[Locking] = ["internal_moment", "rod_axial"]
 
 
@@ -65,7 +65,7 @@ class LockPositionStudyFile(_StudyFile):
     kind: Literal["lock_position_compliance"]
     shapes: list[Literal["C", "S"]] = ["C", "S"]
     configurations: list[Literal[1, 2]] = [1, 2]
-    tension_N: Annotated[float, Field(gt=0.0)] | None = None
+    tension_N: Annotated[float, Field(gt=0.0, le=1e6)] | None = None
 
 
 class SameShapeStudyFile(_StudyFile):
@@ -79,16 +79,16 @@ class SameShapeStudyFile(_StudyFile):
 class CosseratGridFile(BaseModel):
     """One Cosserat grid: scheme and resolution."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
     scheme: Literal["rk4", "collocation"] = "rk4"
-    intervals_per_subsegment: Annotated[int, Field(ge=1)] = 4
+    intervals_per_subsegment: Annotated[int, Field(ge=1, le=64)] = 4
     collocation_degree: Annotated[int, Field(ge=1, le=6)] = 3
 
 
 class SpeedAccuracyStudyFile(BaseModel):
     """Schema of ``kind: speed_accuracy`` (scenes are scenario files; their robots must be frictionless)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
     kind: Literal["speed_accuracy"]
     name: str | None = None
     scenes: list[str] = Field(min_length=1, description="scenario file paths (relative to the study file)")
@@ -96,19 +96,19 @@ class SpeedAccuracyStudyFile(BaseModel):
     compiled: bool = False
     cosserat_grids: list[CosseratGridFile] = []
     reference: CosseratGridFile = CosseratGridFile(scheme="collocation", intervals_per_subsegment=4)
-    repeats: Annotated[int, Field(ge=1)] = 3
+    repeats: Annotated[int, Field(ge=1, le=1000)] = 3
 
 
 class RobustnessStudyFile(BaseModel):
     """Schema of ``kind: robustness`` (random scenes on the seed robot with locks at 0, 4, 8, 12, 16)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
     kind: Literal["robustness"]
     name: str | None = None
-    scenes: Annotated[int, Field(ge=1)] = 1000
+    scenes: Annotated[int, Field(ge=1, le=100000)] = 1000
     seed: int = 2026
     methods: list[Method] = ["newton", "chord", "ipopt", "least_squares", "pseudo_transient"]
-    direct_subset: Annotated[int, Field(ge=0)] = 250
+    direct_subset: Annotated[int, Field(ge=0, le=100000)] = 250
     locking: Locking = "internal_moment"
 
 
@@ -130,6 +130,12 @@ class Study:
     scenario: Scenario | None
     source: str
     scenes: tuple[Scenario, ...] = ()
+
+
+def _d_value_problems(valid: list[int], n: int, given: list) -> list[str]:
+    """``d_values`` entries outside 1..n-1 (``valid``: the entries the schema accepted, ``given``: all)."""
+    return [f"d_values[{i}]: expected a disk index in 1..{n - 1} (robot.n_disks - 1); found {d}"
+            for i, d in enumerate(given) if d in valid and not 1 <= d <= n - 1]
 
 
 def load_study(path: str | os.PathLike) -> Study:
@@ -159,14 +165,21 @@ def load_study(path: str | os.PathLike) -> Study:
             raise ScenarioError(str(path), problems)
         return Study(name=config.name or path.stem, kind=kind, config=config, scenario=None, source=str(path),
                      scenes=tuple(scenes))
+    if config is None and kind in ("lock_position_compliance", "same_shape"):
+        # the schema found problems: still check what the cross-field rules can, from the raw file
+        raw = read_yaml_file(path)
+        name, d_values = raw.get("scenario"), raw.get("d_values")
+        if isinstance(name, str):
+            scenario, scenario_problems = referenced_scenario(path.parent, name, "scenario")
+            problems += scenario_problems
+            if scenario is not None and isinstance(d_values, list):
+                problems += _d_value_problems([d for d in d_values if isinstance(d, int) and not isinstance(d, bool)
+                                               and d >= 1], scenario.robot.n_disks, d_values)
     if config is not None:
         scenario, scenario_problems = referenced_scenario(path.parent, config.scenario, "scenario")
         problems += scenario_problems
         if scenario is not None and config.d_values is not None:
-            n = scenario.robot.n_disks
-            for i, d in enumerate(config.d_values):
-                if not 1 <= d <= n - 1:
-                    problems.append(f"d_values[{i}]: expected a disk index in 1..{n - 1}; found {d}")
+            problems += _d_value_problems(config.d_values, scenario.robot.n_disks, config.d_values)
         if scenario is not None and len(scenario.robot.tendons) != 3:
             problems.append(f"scenario: expected a robot with 3 tendons (the seed's study tensions); found {len(scenario.robot.tendons)}")
     if problems:

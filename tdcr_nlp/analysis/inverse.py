@@ -280,7 +280,9 @@ def _tensions(nlp: SequenceNlp, w: np.ndarray, s: int = 0) -> np.ndarray:
 
 
 def _replace_tensions(steps: Sequence[Step], tensions: np.ndarray) -> list[Step]:
-    return [replace(step, tensions=tuple(float(t) for t in row)) for step, row in zip(steps, tensions)]
+    # IPOPT meets the bound tau >= 0 only to its bound relaxation (about 1e-10 N below zero); a Step rejects a
+    # negative tension, so that rounding is clipped
+    return [replace(step, tensions=tuple(max(float(t), 0.0) for t in row)) for step, row in zip(steps, tensions)]
 
 
 def _disk_errors(positions: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -694,6 +694,7 @@ class SequenceRunner:
     def step(self, previous: StepResult, step: Step, index: int, environment: Environment, first: bool) -> StepResult:
         """Solve ``step`` by continuous loading from the solved ``previous`` step."""
         robot = self.robot
+        step.check_for(robot.n_disks, len(robot.tendons))
         old_problem = previous.problem
         new_problem = self.problem(step.locked)
         start = time.perf_counter()

@@ -1,0 +1,619 @@
+"""Fault corpus (issue 15): hostile but fair input, damaged caches, unusable outputs, interrupts, crashes.
+
+Every case runs the command line and checks the exit code of the contract (0 ok, 1 not converged, 2 invalid
+input or output path, 3 internal error, 130 interrupted), that no traceback is printed, that the message names
+the problem, and what is on disk afterwards. Most cases call ``tdcr_nlp.cli.main`` in-process (fast); a few run
+``python -m tdcr_nlp.cli`` as a subprocess, where tracebacks, signals and exit codes are real.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from tdcr_nlp import cache as disk_cache
+from tdcr_nlp import errors
+from tdcr_nlp.cli import main
+from tdcr_nlp.errors import ModelError, TdcrError
+from tdcr_nlp.loading import Environment, PointWrench, Step
+from tdcr_nlp.robot import RodSet, Robot, Tendon, seed_robot
+
+ROOT = Path(__file__).resolve().parents[1]
+TRACEBACK = "Traceback (most recent call last)"
+
+TINY = {
+    "name": "tiny",
+    "robot": {
+        "length_m": 0.1,
+        "n_disks": 4,
+        "backbone": {"diameter_m": 0.7e-3, "youngs_modulus_Pa": 53.0e9, "poisson_ratio": 0.3},
+        "rods": {"radius_m": 4.25e-3, "angles_deg": [60, 180, 300], "diameter_m": 0.5e-3},
+        "tendons": [{"angle_deg": a, "radius_m": 4.25e-3, "end_disk": 4} for a in (0, 120, 240)],
+        "lock_disks": [0, 2, 4],
+    },
+    "model": {"rod_points": 2},
+    "sequence": [
+        {"locked": [0], "tensions_N": [0.5, 0.0, 0.0]},
+        {"locked": [0, 2], "tensions_N": [0.1, 0.4, 0.0]},
+    ],
+}
+
+
+def edited(change) -> dict:
+    data = json.loads(json.dumps(TINY))
+    change(data)
+    return data
+
+
+def write_yaml(path: Path, data) -> Path:
+    path.write_text(yaml.safe_dump(data) if not isinstance(data, str) else data)
+    return path
+
+
+def run_cli(args: list[str]) -> tuple[int, str, str]:
+    """``tdcr_nlp.cli.main(args)`` in-process; returns ``(exit code, stdout, stderr)``."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(args)
+    return code, out.getvalue(), err.getvalue()
+
+
+def run_subprocess(args: list[str], env: dict | None = None, **kwargs) -> subprocess.CompletedProcess:
+    """``python -m tdcr_nlp.cli ARGS`` importing this checkout."""
+    environment = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", **(env or {})}
+    return subprocess.run([sys.executable, "-m", "tdcr_nlp.cli", *args], cwd=ROOT, env=environment,
+                          capture_output=True, text=True, timeout=300, **kwargs)
+
+
+@pytest.fixture(autouse=True)
+def own_cache(tmp_path, monkeypatch):
+    """Every case gets its own cache folder (and a fresh in-memory build cache)."""
+    from tdcr_nlp.model.problem import set_build_cache
+
+    monkeypatch.setenv("TDCR_NLP_CACHE", str(tmp_path / "cache"))
+    disk_cache._CACHES.clear()
+    disk_cache._WARNED.clear()
+    forget_builds()
+    yield
+    set_build_cache(None)
+    disk_cache.set_disabled(False)
+    forget_builds()
+
+
+def forget_builds() -> None:
+    """Drop the in-memory build caches, so that the next run goes to the disk cache."""
+    from tdcr_nlp.model.problem import build_core, build_statics_problem
+
+    build_core.cache_clear()
+    build_statics_problem.cache_clear()
+
+
+# ------------------------------------------------------------------------------------ the corpus table
+def _scenario(change):
+    def setup(tmp: Path) -> list[str]:
+        return ["solve", str(write_yaml(tmp / "s.yaml", edited(change))), "--out", str(tmp / "out"), "--no-plots",
+                "--no-cache"]
+
+    return setup
+
+
+def _text(text: str | bytes, command: tuple[str, ...] = ("validate",)):
+    def setup(tmp: Path) -> list[str]:
+        path = tmp / "s.yaml"
+        path.write_bytes(text if isinstance(text, bytes) else text.encode())
+        return [*command, str(path)]
+
+    return setup
+
+
+def _set(*keys_and_value):
+    *keys, value = keys_and_value
+
+    def change(data):
+        target = data
+        for key in keys[:-1]:
+            target = target[key]
+        target[keys[-1]] = value
+
+    return change
+
+
+def _out_is_file(tmp: Path) -> list[str]:
+    (tmp / "taken").write_text("mine")
+    return ["solve", str(write_yaml(tmp / "s.yaml", TINY)), "--out", str(tmp / "taken"), "--no-cache"]
+
+
+def _out_under_file(tmp: Path) -> list[str]:
+    (tmp / "taken").write_text("mine")
+    return ["solve", str(write_yaml(tmp / "s.yaml", TINY)), "--out", str(tmp / "taken" / "sub"), "--no-cache"]
+
+
+def _result_is_folder(tmp: Path) -> list[str]:
+    (tmp / "out" / "result.json").mkdir(parents=True)
+    return ["solve", str(write_yaml(tmp / "s.yaml", TINY)), "--out", str(tmp / "out"), "--no-cache"]
+
+
+def _study(change):
+    def setup(tmp: Path) -> list[str]:
+        write_yaml(tmp / "s.yaml", TINY)
+        data = {"kind": "lock_position_compliance", "scenario": "s.yaml", "d_values": [1, 2]}
+        change(data)
+        return ["study", str(write_yaml(tmp / "study.yaml", data)), "--out", str(tmp / "out"), "--no-cache"]
+
+    return setup
+
+
+def _inverse(command: str, data: dict, csv_text: str | None = None):
+    def setup(tmp: Path) -> list[str]:
+        write_yaml(tmp / "s.yaml", TINY)
+        if csv_text is not None:
+            (tmp / "data.csv").write_text(csv_text)
+        return [command, str(write_yaml(tmp / "inverse.yaml", {"scenario": "s.yaml", **data})), "--out",
+                str(tmp / "out")]
+
+    return setup
+
+
+CALIBRATE = {"kind": "calibrate", "configurations": {"a": {"sequence": [{"locked": [0], "tensions_N": [0.5, 0, 0]}]},
+                                                     "b": {"sequence": [{"locked": [0], "tensions_N": [0, 0.5, 0]}]}},
+             "holdout": ["b"]}
+CSV_HEADER = "config_id,disk,x_m,y_m,z_m\n"
+GOOD_ROWS = "".join(f"a,{d},0.0,0.0,{0.025 * d}\n" for d in range(5))
+TARGET_ROWS = "disk,x_m,y_m,z_m\n" + "".join(f"{d},0.0,0.0,{0.025 * d}\n" for d in range(5))
+SAME_SHAPE = {"kind": "same_shape", "sequence": [{"locked": [4], "tensions_N": [0.5, 0, 0]}], "target_csv": "data.csv"}
+PLAN = {"kind": "plan", "target": {"tip_position_m": [0.01, 0.0, 0.09]}}
+
+# (id, setup(tmp) -> argv, exit code, words the message must contain, files that must not exist afterwards)
+CORPUS = [
+    # 3. output paths: checked before solving, nothing solved or written
+    ("out-is-a-file", _out_is_file, 2, ["expected a folder", "existing file"], []),
+    ("out-under-a-file", _out_under_file, 2, ["is a file"], []),
+    ("result-json-is-a-folder", _result_is_folder, 2, ["result.json", "folder"], []),
+    # 4. bounds where the program cannot work, with the bound in the message
+    ("n-disks-100", _scenario(_set("robot", "n_disks", 100)), 2, ["robot.n_disks", "1..64", "100"], ["out"]),
+    ("n-disks-1000", _scenario(_set("robot", "n_disks", 1000)), 2, ["robot.n_disks", "1..64"], ["out"]),
+    ("n-disks-1e29", _scenario(_set("robot", "n_disks", 10**29)), 2, ["robot.n_disks", "1..64"], ["out"]),
+    ("rod-points-100000", _scenario(_set("model", "rod_points", 100000)), 2, ["model.rod_points", "1..100"], ["out"]),
+    ("tension-1e308", _scenario(lambda d: d["sequence"][0].update(tensions_N=[1e308, 0.0, 0.0])), 2,
+     ["sequence[0].tensions_N[0]", "1e+06"], ["out"]),
+    ("length-1e308", _scenario(_set("robot", "length_m", 1e308)), 2, ["robot.length_m", "1000"], ["out"]),
+    ("length-1e-308", _scenario(_set("robot", "length_m", 1e-308)), 2, ["robot.length_m", "1e-06"], ["out"]),
+    ("modulus-1e308", _scenario(lambda d: d["robot"]["backbone"].update(youngs_modulus_Pa=1e308)), 2,
+     ["youngs_modulus_Pa", "1e+13"], ["out"]),
+    ("tolerance-1e-300", _scenario(_set("solver", {"tolerance": 1e-300})), 2,
+     ["solver.tolerance", "1e-14", "double-precision"], ["out"]),
+    ("study-tension-inf", _study(_set("tension_N", float("inf"))), 2, ["tension_N", "finite"], ["out"]),
+    ("study-d-out-of-range-and-schema", _study(lambda d: d.update(d_values=[0, 9], tension_N=-1.0)), 2,
+     ["d_values[0]", ">= 1", "d_values[1]", "1..3", "tension_N"], ["out"]),
+    # 5. YAML reader
+    ("nul-byte", _text(b"name: a\x00b\n"), 2, ["control character", "#x0000"], []),
+    ("nesting-500-flow", _text("a: " + "[" * 500 + "]" * 500 + "\n"), 2, ["nesting", "50"], []),
+    ("nesting-500-block", _text("".join("  " * i + f"k{i}:\n" for i in range(500)) + "  " * 500 + "v\n"), 2,
+     ["nesting", "50"], []),
+    # 6. CSV files of inverse configs: file, row, column
+    ("calibrate-missing-csv", _inverse("calibrate", {**CALIBRATE, "measurements_csv": "none.csv"}), 2,
+     ["measurements_csv", "no file"], ["out"]),
+    ("calibrate-nan-cell", _inverse("calibrate", {**CALIBRATE, "measurements_csv": "data.csv"},
+                                    CSV_HEADER + GOOD_ROWS.replace("a,3,0.0", "a,3,nan")), 2,
+     ["row 5", "column x_m", "'nan'"], ["out"]),
+    ("calibrate-inf-cell", _inverse("calibrate", {**CALIBRATE, "measurements_csv": "data.csv"},
+                                    CSV_HEADER + GOOD_ROWS.replace("a,2,0.0", "a,2,inf")), 2,
+     ["row 4", "column x_m", "'inf'"], ["out"]),
+    ("calibrate-unknown-config", _inverse("calibrate", {**CALIBRATE, "measurements_csv": "data.csv"},
+                                          CSV_HEADER + GOOD_ROWS.replace("a,1,", "zz,1,")), 2,
+     ["row 3", "column config_id", "'zz'"], ["out"]),
+    ("same-shape-missing-column", _inverse("same-shape", SAME_SHAPE, TARGET_ROWS.replace("z_m", "zz")), 2,
+     ["target_csv", "row 1", "missing z_m"], ["out"]),
+    ("same-shape-disk-99", _inverse("same-shape", SAME_SHAPE, TARGET_ROWS + "99,0,0,0\n"), 2,
+     ["row 7", "column disk", "0..4", "99"], ["out"]),
+    ("same-shape-disk-minus-1", _inverse("same-shape", SAME_SHAPE, TARGET_ROWS.replace("\n4,", "\n-1,")), 2,
+     ["column disk", "-1"], ["out"]),
+    ("same-shape-missing-disk", _inverse("same-shape", SAME_SHAPE, "".join(line for line in TARGET_ROWS.splitlines(True) if not line.startswith("3,"))), 2,
+     ["every disk", "disk(s) 3"], ["out"]),
+    # 8. smaller
+    ("locked-repeated", _scenario(lambda d: d["sequence"][1].update(locked=[0, 2, 2])), 2,
+     ["sequence[1].locked", "distinct", "[2] repeated"], ["out"]),
+    ("plan-lock-without-mechanism", _inverse("plan", {**PLAN, "lock_disks": [0, 3]}), 2,
+     ["lock_disks", "found 3"], ["out"]),
+    ("plan-zero-direction", _inverse("plan", {"kind": "plan", "target": {"tip_direction": [0.0, 0.0, 0.0]}}), 2,
+     ["target.tip_direction", "nonzero"], ["out"]),
+    ("same-shape-lock-without-mechanism",
+     _inverse("same-shape", {**SAME_SHAPE, "sequence": [{"locked": [3], "tensions_N": [0.5, 0, 0]}]}, TARGET_ROWS), 2,
+     ["sequence[0].locked", "lock_disks", "found 3"], ["out"]),
+    ("calibrate-report-disks", _inverse("calibrate", {**CALIBRATE, "measurements_csv": "data.csv",
+                                                      "report_disks": [99, -3]}, CSV_HEADER + GOOD_ROWS), 2,
+     ["report_disks[0]", "report_disks[1]", "1..4"], ["out", "out/measurements.csv"]),
+    # the rest of the contract
+    ("missing-file", lambda tmp: ["solve", str(tmp / "nope.yaml"), "--out", str(tmp / "out")], 2,
+     ["expected a readable file"], ["out"]),
+    ("bad-subcommand-argument", lambda tmp: ["cache", "drop"], 2, [], []),
+]
+
+
+@pytest.mark.parametrize("setup, code, words, absent", [c[1:] for c in CORPUS], ids=[c[0] for c in CORPUS])
+def test_fault_corpus(tmp_path, setup, code, words, absent):
+    args = setup(tmp_path)
+    try:
+        got, out, err = run_cli(args)
+    except SystemExit as exit_:  # argparse usage errors exit 2 by themselves
+        got, out, err = exit_.code, "", ""
+    text = out + err
+    assert got == code, text
+    assert TRACEBACK not in text
+    for word in words:
+        assert word in text, (word, text)
+    for name in absent:
+        assert not (tmp_path / name).exists(), name
+    assert not list(tmp_path.rglob(".tmp_*")), "a temporary file was left behind"
+
+
+def test_output_checks_leave_what_was_there(tmp_path):
+    args = _out_is_file(tmp_path)
+    assert run_cli(args)[0] == 2
+    assert (tmp_path / "taken").read_text() == "mine"
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root may write into read-only folders")
+def test_read_only_out_is_exit_2_before_solving(tmp_path):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(stat.S_IRUSR | stat.S_IXUSR)
+    try:
+        code, out, err = run_cli(["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(folder), "--no-cache"])
+    finally:
+        folder.chmod(stat.S_IRWXU)
+    assert code == 2 and "cannot write" in err and "rest" not in out
+
+
+# ------------------------------------------------------------------------ solves: absurd but finite, outputs
+def test_absurd_but_allowed_values_solve_or_fail_cleanly(tmp_path):
+    """Tensions at the bound (1e6 N) and a micrometre robot: a result (exit 0 or 1), never a traceback."""
+    for i, change in enumerate([lambda d: d["sequence"][0].update(tensions_N=[1e6, 1e6, 0.0]),
+                                _set("robot", "length_m", 1e-6)]):
+        out = tmp_path / f"out{i}"
+        code, stdout, stderr = run_cli(["solve", str(write_yaml(tmp_path / f"s{i}.yaml", edited(change))), "--out",
+                                        str(out), "--no-plots", "--no-cache"])
+        assert code in (0, 1) and TRACEBACK not in stdout + stderr
+        document = json.loads((out / "result.json").read_text())
+        assert document["success"] == (code == 0)
+
+
+def test_write_failure_after_the_solve_keeps_the_results(tmp_path, monkeypatch):
+    import tdcr_nlp.results_io as results_io
+
+    real = results_io.write_json
+
+    def failing(path, document):
+        if Path(path).parent == tmp_path / "out":
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path, document)
+
+    monkeypatch.setattr(results_io, "write_json", failing)
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path / "fallback"))
+    (tmp_path / "fallback").mkdir()
+    code, out, err = run_cli(["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(tmp_path / "out"),
+                              "--no-plots", "--no-cache"])
+    assert code == 2 and TRACEBACK not in err
+    assert f"cannot write {tmp_path / 'out' / 'result.json'}" in err
+    kept = list((tmp_path / "fallback").glob("tdcr_nlp_*result.json"))
+    assert len(kept) == 1 and str(kept[0]) in err
+    assert len(json.loads(kept[0].read_text())["steps"]) == 2
+
+
+def test_rerun_into_one_out_removes_stale_figures_and_files_are_0644_like(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("shape_step1.png", "shape_step2.png", "shape_step3.png"):
+        (out / name).write_bytes(b"old")
+    code, _, _ = run_cli(["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(out), "--no-plots",
+                          "--no-cache"])
+    assert code == 0
+    assert not list(out.glob("shape_step*.png"))  # none of this run's: the old ones would contradict result.json
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE((out / "result.json").stat().st_mode) == 0o666 & ~umask
+
+
+def test_internal_error_is_exit_3_with_one_line_and_debug_shows_the_traceback(tmp_path, monkeypatch):
+    import tdcr_nlp.analysis.sequence as sequence
+
+    def broken(self, *args, **kwargs):
+        raise ValueError("something inside broke")
+
+    monkeypatch.setattr(sequence.SequenceRunner, "step", broken)
+    args = ["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(tmp_path / "out"), "--no-plots",
+            "--no-cache"]
+    code, out, err = run_cli(args)
+    assert code == 3 and TRACEBACK not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "ValueError: something inside broke" in lines[0] and "--debug" in lines[0]
+    kept = json.loads((tmp_path / "out" / "result.json").read_text())  # the rest state was solved: kept
+    assert kept["rest_state"]["success"] and kept["steps"][0]["solved"] is False
+    assert "internal error" in kept["steps"][0]["message"]
+    code, out, err = run_cli(args + ["--debug"])
+    assert code == 3 and TRACEBACK in err
+
+
+def test_validate_checks_every_file_after_a_bad_one(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_bytes(b"\x00")
+    good = write_yaml(tmp_path / "good.yaml", TINY)
+    code, out, err = run_cli(["validate", str(bad), str(good)])
+    assert code == 2 and f"{good}: ok" in out and str(bad) in err
+
+
+def test_validate_reports_a_crash_and_goes_on(tmp_path, monkeypatch):
+    import tdcr_nlp.scenario as scenario
+
+    real = scenario.load_scenario
+
+    def load(path):
+        if Path(path).name == "a.yaml":
+            raise RecursionError("maximum recursion depth exceeded")
+        return real(path)
+
+    monkeypatch.setattr(scenario, "load_scenario", load)
+    first, second = write_yaml(tmp_path / "a.yaml", TINY), write_yaml(tmp_path / "b.yaml", TINY)
+    code, out, err = run_cli(["validate", str(first), str(second)])
+    assert code == 3 and f"{second}: ok" in out and "RecursionError" in err and TRACEBACK not in err
+
+
+# ---------------------------------------------------------------------------------------- interrupts
+def test_interrupt_in_a_step_exits_130_and_keeps_the_finished_steps(tmp_path, monkeypatch):
+    """CasADi reports a Ctrl-C inside its rootfinder as a RuntimeError: the solver must not treat it as a
+    failed attempt (and try the fallback chain), the CLI must keep what finished."""
+    from tdcr_nlp.solve import backends
+
+    real = backends.NewtonSolver._run
+    calls = {"n": 0}
+
+    def run(self, problem, x0, p):
+        if problem.portions:  # the second step (locks 0 and 2): a locked portion
+            raise RuntimeError("Error in Function::call for 'rf' [Newton] at .../function.cpp:514:\nKeyboardInterrupt")
+        calls["n"] += 1
+        return real(self, problem, x0, p)
+
+    monkeypatch.setattr(backends.NewtonSolver, "_run", run)
+    code, out, err = run_cli(["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(tmp_path / "out"),
+                              "--no-plots", "--no-cache"])
+    assert code == 130 and TRACEBACK not in err
+    assert err.strip().splitlines() == [err.strip()]  # one line
+    assert "interrupted while solving step 2 of 2" in err and "1 finished step kept" in err
+    document = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert document["steps"][0]["success"] and document["steps"][1]["solved"] is False
+    assert document["steps"][1]["message"] == "not solved: interrupted"
+
+
+def test_interrupt_that_ipopt_absorbs_is_raised_again(monkeypatch):
+    """IPOPT turns a Ctrl-C into a failed return status; the counted SIGINT says it was an interrupt."""
+    from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
+    from tdcr_nlp.solve.backends import IpoptSolver
+
+    problem = build_statics_problem(seed_robot(n_disks=2, lock_disks=(0,)), ModelOptions(rod_points=1), ())
+    solver = IpoptSolver()
+
+    def absorbed(self, problem, x0, p):
+        errors._INTERRUPTS[0] += 1  # what count_interrupt records when SIGINT arrives inside IPOPT
+        return x0, 3, "NonIpopt_Exception_Thrown"
+
+    monkeypatch.setattr(IpoptSolver, "_run", absorbed)
+    p = problem.parameters(tensions=np.zeros(3))
+    with pytest.raises(KeyboardInterrupt):
+        solver.attempt(problem, np.zeros(problem.n_x), p)
+
+
+def test_sigint_stops_a_real_run_with_one_line_and_exit_130(tmp_path):
+    """A real SIGINT while the model is being built (seed robot, no cache): exit 130, one line, no traceback."""
+    scenario = ROOT / "configs" / "paper_case1.yaml"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", "solve", str(scenario), "--out",
+                                str(tmp_path / "out"), "--no-cache", "--no-plots"], cwd=ROOT, env=env,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)  # imports done, building (the build takes a few seconds)
+    process.send_signal(signal.SIGINT)
+    out, err = process.communicate(timeout=120)
+    if process.returncode == 0:
+        pytest.skip("the run finished before the signal arrived")
+    assert process.returncode == 130, err
+    assert TRACEBACK not in err and len(err.strip().splitlines()) == 1 and err.startswith("interrupted while")
+
+
+# ------------------------------------------------------------------------------------- damaged caches
+def _first_run(tmp_path, extra=()) -> tuple[int, str]:
+    args = ["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(tmp_path / "out"), "--no-plots", *extra]
+    code, out, err = run_cli(args)
+    return code, err
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "no-manifest"])
+def test_damaged_function_entry_is_rebuilt_with_one_warning(tmp_path, damage):
+    assert _first_run(tmp_path)[0] == 0
+    entries = sorted((tmp_path / "cache" / "functions").iterdir())
+    assert entries and all((e / "MANIFEST.json").exists() for e in entries)
+    target = entries[0] / "residual.casadi"
+    if damage == "truncated":
+        target.write_bytes(target.read_bytes()[:100])
+    elif damage == "garbage":
+        target.write_bytes(b"\x7fELF not a function" * 100)
+    elif damage == "empty":
+        target.write_bytes(b"")
+    else:
+        (entries[0] / "MANIFEST.json").unlink()
+    forget_builds()
+    code, err = _first_run(tmp_path)
+    assert code == 0 and TRACEBACK not in err
+    warnings_ = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert len(warnings_) == 1 and "damaged" in warnings_[0] and "rebuilding" in warnings_[0]
+    forget_builds()
+    disk_cache._WARNED.clear()
+    code, err = _first_run(tmp_path)
+    assert code == 0 and "warning" not in err  # healed
+
+
+def test_cache_path_that_is_a_file_means_running_without_it(tmp_path, monkeypatch):
+    (tmp_path / "blocker").write_text("")
+    monkeypatch.setenv("TDCR_NLP_CACHE", str(tmp_path / "blocker"))
+    code, err = _first_run(tmp_path)
+    assert code == 0 and TRACEBACK not in err
+    assert [line for line in err.splitlines() if line.startswith("warning:")] == [
+        f"warning: build cache {tmp_path / 'blocker'} is not usable ({tmp_path / 'blocker'} is a file, not a folder); "
+        "running without it"]
+
+
+def test_unwritable_cache_folder_means_running_without_it(tmp_path, monkeypatch):
+    """A cache under a file cannot be created: one warning, the solve goes on."""
+    (tmp_path / "blocker").write_text("")
+    monkeypatch.setenv("TDCR_NLP_CACHE", str(tmp_path / "blocker" / "cache"))
+    code, err = _first_run(tmp_path)
+    assert code == 0 and err.count("warning:") == 1 and "not usable" in err
+
+
+def test_disk_cache_verifies_rebuilds_and_cleans(tmp_path):
+    cache = disk_cache.DiskCache(tmp_path / "c", cap_bytes=10_000)
+    folder = cache.store("compiled", "abc", lambda f: (f / "library.so").write_bytes(b"x" * 1000))
+    assert folder is not None and cache.lookup("compiled", "abc", ("library.so",)) == folder
+    # a truncated library (the SIGBUS case) or a garbage one never reaches dlopen
+    for damage in (b"x" * 10, b"y" * 1000):
+        (folder / "library.so").write_bytes(damage)
+        with pytest.warns(disk_cache.CacheWarning, match="damaged"):
+            disk_cache._WARNED.clear()
+            assert cache.lookup("compiled", "abc", ("library.so",)) is None
+        assert not folder.exists()
+        folder = cache.store("compiled", "abc", lambda f: (f / "library.so").write_bytes(b"x" * 1000))
+    # kill -9 while saving leaves "<key>.<pid>.tmp": removed by the next store when that process is gone
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / "c" / "functions" / f"core_1.{dead.pid}.tmp"
+    stale.mkdir(parents=True)
+    (stale / "residual.casadi").write_bytes(b"half")
+    mine = tmp_path / "c" / "functions" / f"core_2.{os.getpid()}.tmp"
+    mine.mkdir()
+    cache.store("functions", "core_3", lambda f: (f / "a.casadi").write_bytes(b"a"))
+    assert not stale.exists() and mine.exists()
+
+
+def test_disk_cache_is_bounded_least_recently_used_first(tmp_path):
+    cache = disk_cache.DiskCache(tmp_path / "c", cap_bytes=3500)
+    for i, key in enumerate(("a", "b", "c")):
+        cache.store("functions", key, lambda f: (f / "x.casadi").write_bytes(b"0" * 1000))
+        os.utime(tmp_path / "c" / "functions" / key / "MANIFEST.json", (1000 + i, 1000 + i))
+    assert cache.lookup("functions", "a", ("x.casadi",)) is not None  # a is now the most recent
+    cache.store("functions", "d", lambda f: (f / "x.casadi").write_bytes(b"0" * 1000))
+    names = [e.name for e in cache.entries()]
+    assert "functions/b" not in names and {"functions/a", "functions/c", "functions/d"} <= set(names)
+    assert cache.info()["size_bytes"] <= 3500
+
+
+def test_cache_info_and_clear_commands(tmp_path):
+    assert _first_run(tmp_path)[0] == 0
+    code, out, _ = run_cli(["cache", "info"])
+    assert code == 0 and str(tmp_path / "cache") in out and "functions:" in out
+    entries = int(out.split("entries: ")[1].split(",")[0])
+    assert entries >= 1
+    code, out, _ = run_cli(["cache", "clear"])
+    assert code == 0 and "MB freed" in out
+    assert not list((tmp_path / "cache").iterdir())
+    code, out, _ = run_cli(["cache", "info"])
+    assert "entries: 0" in out
+
+
+# ---------------------------------------------------------------------------------- the library's checks
+ROBOT = seed_robot(n_disks=4, lock_disks=(0, 2, 4))
+API_CASES = [
+    ("wrench-disk-0", lambda: PointWrench(disk=0), "PointWrench.disk"),
+    ("wrench-disk-minus-1", lambda: PointWrench(disk=-1), "PointWrench.disk"),
+    ("wrench-force-nan", lambda: PointWrench(1, force=(float("nan"), 0, 0)), "PointWrench.force[0]"),
+    ("negative-tension", lambda: Step((0,), (-1.0, 0.0, 0.0)), "Step.tensions[0]"),
+    ("one-friction-direction", lambda: Step((0,), (1.0, 0.0, 0.0), friction_direction=(1.0,)),
+     "Step.friction_direction"),
+    ("repeated-lock", lambda: Step((0, 2, 2), (1.0, 0.0, 0.0)), "Step.locked"),
+    ("rod-radius-0", lambda: RodSet(0.0, (0.0,), 0.5e-3), "RodSet.radius"),
+    ("modulus-inf", lambda: Robot(0.1, 4, 1e-3, float("inf"), 0.3, (Tendon(0.0, 4e-3, 4),)), "youngs_modulus"),
+    ("mass-nan", lambda: seed_robot(disk_mass=float("nan")), "disk_mass"),
+    ("n-disks-string", lambda: seed_robot(n_disks="16"), "end_disk"),
+    ("robot-n-disks-string", lambda: Robot(0.1, "4", 1e-3, 5e10, 0.3, (Tendon(0.0, 4e-3, 1),)), "n_disks"),
+    ("gravity-2-values", lambda: Environment((0.0, -9.81)), "Environment.gravity"),
+    ("tendon-radius-nan", lambda: Tendon(0.0, float("nan"), 4), "Tendon.radius"),
+]
+
+
+@pytest.mark.parametrize("make, field", [c[1:] for c in API_CASES], ids=[c[0] for c in API_CASES])
+def test_domain_dataclasses_raise_the_package_error_naming_the_field(make, field):
+    with pytest.raises(ModelError) as info:
+        make()
+    assert isinstance(info.value, TdcrError) and field in str(info.value)
+
+
+def test_run_sequence_with_a_wrong_tension_count_names_it():
+    from tdcr_nlp.analysis.sequence import run_sequence
+
+    with pytest.raises(ModelError, match="one tension per tendon"):
+        run_sequence(ROBOT, [Step((0,), (1.0, 0.0))])
+
+
+def test_dataclasses_stay_hashable_and_accept_lists():
+    step = Step([0, 2], [1.0, 0.0, 0.0], loads=[PointWrench(4, force=[0.0, 0.0, -0.01])])
+    assert step == Step((0, 2), (1.0, 0.0, 0.0), loads=(PointWrench(4, force=(0.0, 0.0, -0.01)),))
+    assert hash(step) == hash(Step((0, 2), (1.0, 0.0, 0.0), loads=(PointWrench(4, force=(0.0, 0.0, -0.01)),)))
+    assert hash(ROBOT) == hash(seed_robot(n_disks=4, lock_disks=[0, 2, 4]))
+
+
+# --------------------------------------------------------------------------- subprocess: real tracebacks
+def test_no_traceback_reaches_the_terminal_in_a_real_process(tmp_path):
+    """A few corpus cases as real processes (exit codes and stderr exactly as a user sees them)."""
+    bad = tmp_path / "deep.yaml"
+    bad.write_text("a: " + "[" * 500 + "]" * 500 + "\n")
+    result = run_subprocess(["validate", str(bad), str(write_yaml(tmp_path / "good.yaml", TINY))])
+    assert result.returncode == 2 and TRACEBACK not in result.stderr and "good.yaml: ok" in result.stdout
+    (tmp_path / "taken").write_text("")
+    result = run_subprocess(["solve", str(tmp_path / "good.yaml"), "--out", str(tmp_path / "taken")])
+    assert result.returncode == 2 and TRACEBACK not in result.stderr and "existing file" in result.stderr
+    result = run_subprocess(["--help"])
+    assert result.returncode == 0 and "130" in result.stdout and "--debug" in result.stdout
+
+
+def test_shipped_scenario_result_is_byte_identical_across_runs_timings_aside(tmp_path):
+    """Two runs of a shipped scenario write the same result.json except the timing keys."""
+    timing = {"solve_time_s", "build_time_s"}
+
+    def strip(value):
+        if isinstance(value, dict):
+            return {k: strip(v) for k, v in value.items() if k not in timing}
+        if isinstance(value, list):
+            return [strip(v) for v in value]
+        return value
+
+    texts = []
+    for run in range(2):
+        out = tmp_path / f"out{run}"
+        code, _, _ = run_cli(["solve", str(ROOT / "configs" / "bend_90.yaml"), "--out", str(out), "--no-plots"])
+        assert code == 0
+        texts.append((out / "result.json").read_text())
+    documents = [json.loads(t) for t in texts]
+    assert json.dumps(strip(documents[0]), sort_keys=True) == json.dumps(strip(documents[1]), sort_keys=True)
+    differing = set()
+
+    def walk(a, b, key=None):
+        if isinstance(a, dict):
+            for k in a:
+                walk(a[k], b[k], k)
+        elif isinstance(a, list):
+            for x, y in zip(a, b):
+                walk(x, y, key)
+        elif a != b:
+            differing.add(key)
+
+    walk(*documents)
+    assert differing <= timing
