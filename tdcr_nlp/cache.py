@@ -28,6 +28,8 @@ from pathlib import Path
 from typing import Callable
 
 MANIFEST = "MANIFEST.json"
+NAMESPACES = ("functions", "compiled")  # serialised CasADi Functions, compiled libraries
+LEGACY_FOLDERS = ("builds",)  # the layout before verified entries (removed by ``clear``)
 DEFAULT_MAX_MB = 2000.0
 _WARNED: set[str] = set()
 
@@ -113,6 +115,8 @@ class DiskCache:
 
     # ------------------------------------------------------------------------------- entries
     def _entry(self, namespace: str, key: str) -> Path:
+        if namespace not in NAMESPACES:
+            raise ValueError(f"unknown cache namespace {namespace!r}; expected one of {NAMESPACES}")
         return self.root / namespace / key
 
     def _verify(self, folder: Path, names: tuple[str, ...]) -> str | None:
@@ -211,7 +215,8 @@ class DiskCache:
     def remove_stale_partials(self) -> int:
         """Remove ``*.<pid>.tmp`` files and folders whose process no longer runs; returns how many."""
         removed = 0
-        for partial in [*self.root.glob("*.tmp"), *self.root.glob("*/*.tmp")]:
+        folders = [self.root / space for space in NAMESPACES + LEGACY_FOLDERS]
+        for partial in [*self.root.glob("tdcr_nlp_*.tmp"), *(p for folder in folders for p in folder.glob("*.tmp"))]:
             parts = partial.name.split(".")
             pid = int(parts[-2]) if len(parts) >= 3 and parts[-2].isdigit() else None
             if pid is not None and (pid == os.getpid() or _pid_alive(pid)):
@@ -229,7 +234,7 @@ class DiskCache:
         found = []
         if not self.root.is_dir():
             return found
-        for manifest in self.root.glob(f"*/*/{MANIFEST}"):
+        for manifest in [m for space in NAMESPACES for m in self.root.glob(f"{space}/*/{MANIFEST}")]:
             folder = manifest.parent
             if folder.name.endswith(".tmp"):
                 continue
@@ -263,21 +268,29 @@ class DiskCache:
             space["entries"] += 1
             space["size_bytes"] += entry.size
         size = sum(e.size for e in entries)
-        everything = _folder_size(self.root) if self.root.is_dir() else 0
+        everything = sum(_folder_size(p) if p.is_dir() else p.stat().st_size for p in self._own_paths())
         return {"root": str(self.root), "exists": self.root.is_dir(), "entries": len(entries), "size_bytes": size,
                 "cap_bytes": self.cap_bytes, "other_bytes": everything - size, "namespaces": namespaces}
 
-    def clear(self) -> int:
-        """Remove every entry and partial file; returns the bytes freed. The root folder itself is kept."""
+    def _own_paths(self) -> list[Path]:
+        """What belongs to the cache in ``root``: the namespaces in use and the older layouts' files (the root
+        may be a folder shared with other things, so nothing else is ever touched)."""
         if not self.root.is_dir():
-            return 0
-        freed = _folder_size(self.root)
-        for child in self.root.iterdir():
-            if child.is_dir() and not child.is_symlink():
-                shutil.rmtree(child, ignore_errors=True)
+            return []
+        names = [self.root / name for name in NAMESPACES + LEGACY_FOLDERS]
+        return [p for p in names if p.is_dir()] + sorted(self.root.glob("tdcr_nlp_*.so")) + sorted(self.root.glob("tdcr_nlp_*.tmp"))
+
+    def clear(self) -> int:
+        """Remove every entry, partial file and older-layout file; returns the bytes freed."""
+        freed = 0
+        for path in self._own_paths():
+            if path.is_dir() and not path.is_symlink():
+                freed += _folder_size(path)
+                shutil.rmtree(path, ignore_errors=True)
             else:
-                child.unlink(missing_ok=True)
-        return freed - (_folder_size(self.root) if self.root.is_dir() else 0)
+                freed += path.stat().st_size if path.exists() else 0
+                path.unlink(missing_ok=True)
+        return freed
 
 
 def usable_root(root: str | os.PathLike) -> Path | None:

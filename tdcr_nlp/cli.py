@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr_nlp.cache import CacheWarning
-from tdcr_nlp.errors import OutputError, ScenarioError, count_interrupt
+from tdcr_nlp.errors import OutputError, ScenarioError, count_interrupt, interrupt_count
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -430,8 +430,12 @@ def _counted_interrupts():
 
 def _run(args: argparse.Namespace, debug: bool) -> int:
     """The command, with the exit-code contract applied to whatever it raises."""
+    interrupts = interrupt_count()
     try:
-        return int(args.handler(args))
+        code = int(args.handler(args))
+        if interrupt_count() != interrupts:  # a Ctrl-C some CasADi solver absorbed (IPOPT returns a status)
+            raise KeyboardInterrupt
+        return code
     except KeyboardInterrupt:
         kept = _stopped("interrupted")
         print(f"interrupted while {SESSION.where}; {kept}", file=sys.stderr)

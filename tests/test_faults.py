@@ -522,9 +522,11 @@ def test_cache_info_and_clear_commands(tmp_path):
     assert code == 0 and str(tmp_path / "cache") in out and "functions:" in out
     entries = int(out.split("entries: ")[1].split(",")[0])
     assert entries >= 1
+    (tmp_path / "cache" / "notes.txt").write_text("not the cache's")  # a shared folder: only its own files go
+    (tmp_path / "cache" / "builds").mkdir()
     code, out, _ = run_cli(["cache", "clear"])
     assert code == 0 and "MB freed" in out
-    assert not list((tmp_path / "cache").iterdir())
+    assert [p.name for p in (tmp_path / "cache").iterdir()] == ["notes.txt"]
     code, out, _ = run_cli(["cache", "info"])
     assert "entries: 0" in out
 
@@ -617,3 +619,34 @@ def test_shipped_scenario_result_is_byte_identical_across_runs_timings_aside(tmp
 
     walk(*documents)
     assert differing <= timing
+
+
+def test_damaged_compiled_library_is_rebuilt_never_loaded(tmp_path):
+    """A truncated library used to crash the process with SIGBUS in dlopen, a garbage one to fail the step; the
+    checksum is checked first, so both are rebuilt (one warning each) and the compiled residual is right."""
+    from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
+    from tdcr_nlp.solve import compiled
+
+    if compiled.find_compiler() is None:
+        pytest.skip("no C compiler")
+    problem = build_statics_problem(seed_robot(n_disks=2, lock_disks=(0,)),
+                                    ModelOptions(rod_points=1, gravity_terms=False, wrench_terms=False), ())
+    x, p = np.full(problem.n_x, 0.1), problem.parameters(tensions=np.array([0.3, 0.0, 0.1]))
+    expected = problem.residual(x, p).full()
+    compiled._LOADED.clear()
+    first = compiled.compiled_functions(problem)
+    assert first.compiled and not first.from_cache
+    library = Path(first.library)
+    for damage in (library.read_bytes()[:4096], b"\x7fELF" + b"\x00" * 60000):
+        bad = library.with_name("bad.so")  # a new file renamed over the old one: the library this process has
+        bad.write_bytes(damage)            # mapped stays intact (truncating it in place would SIGBUS this test)
+        os.replace(bad, library)
+        compiled._LOADED.clear()
+        disk_cache._WARNED.clear()
+        with pytest.warns(disk_cache.CacheWarning, match="damaged"):
+            again = compiled.compiled_functions(problem)
+        assert again.compiled and not again.from_cache and again.library == str(library)
+        assert np.allclose(again.residual(x, p).full(), expected, rtol=1e-12, atol=1e-14)
+    compiled._LOADED.clear()
+    assert compiled.compiled_functions(problem).from_cache
+    compiled._LOADED.clear()
