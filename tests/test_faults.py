@@ -650,3 +650,28 @@ def test_damaged_compiled_library_is_rebuilt_never_loaded(tmp_path):
     compiled._LOADED.clear()
     assert compiled.compiled_functions(problem).from_cache
     compiled._LOADED.clear()
+
+
+def test_kill_9_while_an_entry_is_saved_leaves_nothing_that_breaks_the_next_run(tmp_path):
+    """SIGKILL while the build cache writes its entry: the half-written ``.tmp`` folder is never read, the next
+    run rebuilds and stores the entry and removes the dead process's folder."""
+    env = {"TDCR_NLP_CACHE": str(tmp_path / "cache")}
+    args = ["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path / "out"), "--no-plots",
+            "--quiet"]
+    environment = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", **env}
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", *args], cwd=ROOT, env=environment,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    functions = tmp_path / "cache" / "functions"
+    partial = []
+    while process.poll() is None and not partial:
+        partial = list(functions.glob("*.tmp")) if functions.is_dir() else []
+        time.sleep(0.002)
+    if not partial:
+        pytest.skip("the entry was saved before the poll saw it")
+    process.kill()
+    process.wait()
+    assert partial[0].exists()
+    result = run_subprocess(args, env=env)
+    assert result.returncode == 0 and TRACEBACK not in result.stderr and "warning" not in result.stderr
+    assert not list(functions.glob("*.tmp"))
+    assert all((entry / "MANIFEST.json").exists() for entry in functions.iterdir())
