@@ -372,20 +372,16 @@ def test_validate_reports_a_crash_and_goes_on(tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------------------------------- interrupts
 def test_interrupt_in_a_step_exits_130_and_keeps_the_finished_steps(tmp_path, monkeypatch):
-    """CasADi reports a Ctrl-C inside its rootfinder as a RuntimeError: the solver must not treat it as a
-    failed attempt (and try the fallback chain), the CLI must keep what finished."""
-    from tdcr_nlp.solve import backends
+    import tdcr_nlp.analysis.sequence as sequence
 
-    real = backends.NewtonSolver._run
-    calls = {"n": 0}
+    real = sequence.SequenceRunner.step
 
-    def run(self, problem, x0, p):
-        if problem.portions:  # the second step (locks 0 and 2): a locked portion
-            raise RuntimeError("Error in Function::call for 'rf' [Newton] at .../function.cpp:514:\nKeyboardInterrupt")
-        calls["n"] += 1
-        return real(self, problem, x0, p)
+    def step(self, previous, step_, index, *args, **kwargs):
+        if index == 2:
+            raise KeyboardInterrupt
+        return real(self, previous, step_, index, *args, **kwargs)
 
-    monkeypatch.setattr(backends.NewtonSolver, "_run", run)
+    monkeypatch.setattr(sequence.SequenceRunner, "step", step)
     code, out, err = run_cli(["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(tmp_path / "out"),
                               "--no-plots", "--no-cache"])
     assert code == 130 and TRACEBACK not in err
@@ -394,6 +390,22 @@ def test_interrupt_in_a_step_exits_130_and_keeps_the_finished_steps(tmp_path, mo
     document = json.loads((tmp_path / "out" / "result.json").read_text())
     assert document["steps"][0]["success"] and document["steps"][1]["solved"] is False
     assert document["steps"][1]["message"] == "not solved: interrupted"
+
+
+def test_interrupt_that_casadi_turns_into_an_error_is_raised_again(monkeypatch):
+    """CasADi reports a Ctrl-C inside its rootfinder as a RuntimeError: not a failed attempt (which would go on
+    to the fallback chain), an interrupt."""
+    from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
+    from tdcr_nlp.solve.backends import NewtonSolver
+
+    problem = build_statics_problem(seed_robot(n_disks=2, lock_disks=(0,)), ModelOptions(rod_points=1), ())
+
+    def interrupted(self, problem, x0, p):
+        raise RuntimeError("Error in Function::call for 'rf' [Newton] at .../function.cpp:514:\nKeyboardInterrupt")
+
+    monkeypatch.setattr(NewtonSolver, "_run", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        NewtonSolver().attempt(problem, np.zeros(problem.n_x), problem.parameters(tensions=np.zeros(3)))
 
 
 def test_interrupt_that_ipopt_absorbs_is_raised_again(monkeypatch):
