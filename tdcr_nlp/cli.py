@@ -324,7 +324,7 @@ def cache_command(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-EPILOG = "exit codes: " + "; ".join(line.strip() for line in __doc__.split("Exit codes (every command):")[1].strip().splitlines())
+EPILOG = "exit codes:\n" + __doc__.split("Exit codes (every command):\n")[1].rstrip()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -333,10 +333,10 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show the Python traceback of an internal error")
     parser = argparse.ArgumentParser(prog="tdcr-nlp", description=__doc__.splitlines()[0], epilog=EPILOG,
-                                     parents=[common])
+                                     parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     solve = sub.add_parser("solve", help="solve a scenario's sequence and write DIR/result.json", parents=[common],
-                           epilog=EPILOG)
+                           epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     solve.add_argument("scenario", help="scenario YAML file")
     solve.add_argument("--out", required=True, help="output directory")
     solve.add_argument("--no-plots", action="store_true", help="skip the shape figures")
@@ -344,14 +344,15 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     solve.set_defaults(handler=solve_command)
     study = sub.add_parser("study", help="run a study configuration (configs/studies/*.yaml)", parents=[common],
-                           epilog=EPILOG)
+                           epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     study.add_argument("config", help="study YAML file")
     study.add_argument("--out", required=True, help="output directory")
     study.add_argument("--quiet", action="store_true", help="no progress or summary")
     study.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     study.set_defaults(handler=study_command)
     for command, text in INVERSE_COMMANDS.items():
-        inverse = sub.add_parser(command, help=text, parents=[common], epilog=EPILOG)
+        inverse = sub.add_parser(command, help=text, parents=[common], epilog=EPILOG,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
         inverse.add_argument("config", help="inverse-problem YAML file (configs/inverse/*.yaml)")
         inverse.add_argument("--out", required=True, help="output directory")
         inverse.add_argument("--quiet", action="store_true", help="no progress or summary")
@@ -363,11 +364,11 @@ def build_parser() -> argparse.ArgumentParser:
     explore.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     explore.set_defaults(handler=explore_command)
     validate = sub.add_parser("validate", help="check scenario files without solving", parents=[common],
-                              epilog=EPILOG)
+                              epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     validate.add_argument("scenarios", nargs="+")
     validate.set_defaults(handler=validate_command)
     cache = sub.add_parser("cache", help="the on-disk build cache: 'info' (size, entries) or 'clear'",
-                           parents=[common], epilog=EPILOG)
+                           parents=[common], epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     cache.add_argument("action", choices=("info", "clear"))
     cache.set_defaults(handler=cache_command)
     return parser

@@ -132,7 +132,7 @@ class PlaceLocksFile(_InverseFile):
     n_locks: Count = 1
     objective: _choice("min", "max") = "min"
     tension_N: Positive | None = None
-    max_exhaustive: Count = 500
+    max_exhaustive: _rule(int, "an integer in 1..100000 (layouts solved exhaustively)", lambda v: 1 <= v <= 100_000) = 500
 
 
 class ConfigurationFile(_Schema):

@@ -687,3 +687,22 @@ def test_kill_9_while_an_entry_is_saved_leaves_nothing_that_breaks_the_next_run(
     assert result.returncode == 0 and TRACEBACK not in result.stderr and "warning" not in result.stderr
     assert not list(functions.glob("*.tmp"))
     assert all((entry / "MANIFEST.json").exists() for entry in functions.iterdir())
+
+
+def test_compliance_of_an_unstable_equilibrium_is_flagged(tmp_path, monkeypatch):
+    import dataclasses
+
+    import tdcr_nlp.analysis.sequence as sequence
+
+    real = sequence.SequenceRunner.step
+
+    def unstable(self, *args, **kwargs):
+        result = real(self, *args, **kwargs)
+        return dataclasses.replace(result, stability=dataclasses.replace(result.stability, stable=False))
+
+    monkeypatch.setattr(sequence.SequenceRunner, "step", unstable)
+    data = edited(_set("compliance", True))
+    code, out, err = run_cli(["solve", str(write_yaml(tmp_path / "s.yaml", data)), "--out", str(tmp_path / "out"),
+                              "--no-plots", "--no-cache"])
+    assert code == 0 and "warning: the equilibrium is unstable" in err
+    assert "unstable" in json.loads((tmp_path / "out" / "result.json").read_text())["compliance"]["warning"]
