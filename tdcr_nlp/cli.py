@@ -447,15 +447,38 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
     except (ScenarioError, OutputError) as error:
         print(str(error), file=sys.stderr)
         return EXIT_INVALID
+    except OSError as error:
+        if not _in_output(error, args):
+            return _internal(error, debug)
+        print(f"error: cannot write {error.filename} ({error.strerror or error}); {_stopped('output error')}",
+              file=sys.stderr)
+        return EXIT_INVALID
     except Exception as error:  # noqa: BLE001 - the contract: one line, exit 3, traceback only with --debug
-        if debug:
-            import traceback
+        return _internal(error, debug)
 
-            traceback.print_exc()
-        where = SESSION.where
-        kept = _stopped("internal error")
-        print(_internal_line(error, where) + f"; {kept}", file=sys.stderr)
-        return EXIT_INTERNAL
+
+def _in_output(error: OSError, args: argparse.Namespace) -> bool:
+    """Whether an OSError is about a file inside the command's ``--out`` folder (an unusable output path)."""
+    out = getattr(args, "out", None)
+    if out is None or not error.filename:
+        return False
+    try:
+        Path(error.filename).resolve().relative_to(Path(out).resolve())
+    except ValueError:
+        return False
+    return True
+
+
+def _internal(error: Exception, debug: bool) -> int:
+    """Exit 3: one line (the traceback too with ``--debug``), after keeping whatever results are in hand."""
+    if debug:
+        import traceback
+
+        traceback.print_exc()
+    where = SESSION.where
+    kept = _stopped("internal error")
+    print(_internal_line(error, where) + f"; {kept}", file=sys.stderr)
+    return EXIT_INTERNAL
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -706,3 +706,16 @@ def test_compliance_of_an_unstable_equilibrium_is_flagged(tmp_path, monkeypatch)
                               "--no-plots", "--no-cache"])
     assert code == 0 and "warning: the equilibrium is unstable" in err
     assert "unstable" in json.loads((tmp_path / "out" / "result.json").read_text())["compliance"]["warning"]
+
+
+def test_a_study_output_that_fails_to_write_is_exit_2_naming_the_file(tmp_path, monkeypatch):
+    import tdcr_nlp.study_config as study_config
+
+    def refuse(path, rows):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(study_config, "write_csv", refuse)
+    args = _study(lambda d: d.update(d_values=[1], shapes=["C"], configurations=[1], lockings=["rod_axial"]))(tmp_path)
+    code, out, err = run_cli(args + ["--quiet"])
+    assert code == 2 and TRACEBACK not in err
+    assert f"cannot write {tmp_path / 'out' / 'rows.csv'} (Permission denied)" in err
