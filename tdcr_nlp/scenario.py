@@ -1,7 +1,8 @@
 """Scenario files: YAML text in file units -> validated SI domain objects (layer 1 of the pipeline).
 
-This is the only module that knows YAML, degrees and file units (SCENARIO.md). It reads a scenario
-file, checks it against a pydantic schema (``extra="forbid"``: unknown keys are errors), applies the
+This module and :mod:`tdcr_nlp.yaml_reader` (the YAML text itself) are the only ones that know scenario YAML,
+degrees and file units (SCENARIO.md). It reads a scenario file, checks it against a pydantic schema
+(``extra="forbid"``: unknown keys are errors), applies the
 cross-field rules and converts the result into :class:`~tdcr_nlp.robot.Robot`,
 :class:`~tdcr_nlp.loading.Step` and friends, with angles in radians and masses in kg.
 
@@ -16,14 +17,12 @@ from __future__ import annotations
 import difflib
 import math
 import os
-import re
 import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Callable, Union, get_args, get_origin
 
 import numpy as np
-import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 from pydantic.fields import FieldInfo
 
@@ -32,9 +31,7 @@ from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS, ModelOptions
 from tdcr_nlp.robot import RodSet, Robot, Tendon
 from tdcr_nlp.solve.backends import METHODS, SolverOptions
-
-ROOT = "(root)"
-
+from tdcr_nlp.yaml_reader import ROOT, read_text, read_yaml, read_yaml_file
 
 @dataclass(frozen=True)
 class Scenario:
@@ -509,84 +506,6 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
     )
 
 
-# ------------------------------------------------------------------------------------------- YAML
-class _Loader(yaml.SafeLoader):
-    """Safe loader that reads ``1e-3`` as a number (as YAML 1.2 does) and records duplicate keys."""
-
-    def __init__(self, stream: str):
-        super().__init__(stream)
-        self.duplicates: list[str] = []
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
-        seen = set()
-        for key_node, _ in node.value:
-            if isinstance(key_node, yaml.ScalarNode):
-                if key_node.value in seen:
-                    mark = key_node.start_mark
-                    self.duplicates.append(
-                        f"line {mark.line + 1}, column {mark.column + 1}: expected each key once per mapping; "
-                        f"found '{key_node.value}' again"
-                    )
-                seen.add(key_node.value)
-        return super().construct_mapping(node, deep=deep)
-
-
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
-MAX_NESTING = 50  # deeper YAML is no scenario; PyYAML's recursive composer would exhaust the stack
-
-
-def _nesting_problem(text: str) -> str | None:
-    """A problem when the text nests more than MAX_NESTING levels (found by scanning tokens, not recursion)."""
-    depth = 0
-    try:
-        for token in yaml.scan(text, Loader=yaml.SafeLoader):
-            if isinstance(token, (yaml.FlowSequenceStartToken, yaml.FlowMappingStartToken,
-                                  yaml.BlockSequenceStartToken, yaml.BlockMappingStartToken)):
-                depth += 1
-                if depth > MAX_NESTING:
-                    mark = token.start_mark
-                    return (f"line {mark.line + 1}, column {mark.column + 1}: expected at most {MAX_NESTING} "
-                            f"levels of nesting; found more")
-            elif isinstance(token, (yaml.FlowSequenceEndToken, yaml.FlowMappingEndToken, yaml.BlockEndToken)):
-                depth -= 1
-    except yaml.YAMLError:
-        return None  # the parser below reports it with its line and column
-    return None
-
-
-def _read_yaml(text: str, source: str) -> tuple[Any, list[str]]:
-    """Parse YAML text; return the data and any duplicate-key problems."""
-    loader = None
-    try:
-        deep = _nesting_problem(text)
-        if deep is not None:
-            raise ScenarioError(source, [deep])
-        loader = _Loader(text)  # reads the stream's first characters: a NUL byte fails here already
-        return loader.get_single_data(), loader.duplicates
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ROOT
-        detail = " ".join(part for part in (exc.context, exc.problem) if part)
-        raise ScenarioError(source, [f"{where}: expected valid YAML; found a YAML error ({detail})"]) from None
-    except yaml.reader.ReaderError as exc:
-        code = ord(exc.character) if isinstance(exc.character, str) else int(exc.character)
-        raise ScenarioError(source, [f"character {exc.position}: expected printable text; found the control "
-                                     f"character #x{code:04x}"]) from None
-    except yaml.YAMLError as exc:
-        raise ScenarioError(source, [f"{ROOT}: expected valid YAML; found a YAML error ({exc})"]) from None
-    except RecursionError:
-        raise ScenarioError(source, [f"{ROOT}: expected at most {MAX_NESTING} levels of nesting; found more"]) from None
-    finally:
-        if loader is not None:
-            loader.dispose()
-
-
 # ------------------------------------------------------------------------------------------ public
 def parse_scenario(data: object, source: str = "<string>", default_name: str = "scenario") -> Scenario:
     """Validate already-parsed data (e.g. from ``yaml.safe_load``) and convert it to a :class:`Scenario`.
@@ -638,7 +557,7 @@ def scenario_from_yaml_text(text: str, source: str = "<string>", default_name: s
     ScenarioError
         On a YAML syntax error (with line and column) or any invalid key or value.
     """
-    data, duplicates = _read_yaml(text, source)
+    data, duplicates = read_yaml(text, source)
     return _parse(data, source, default_name, duplicates)
 
 
@@ -652,32 +571,6 @@ def validate_file_schema(root: type[BaseModel], data: object) -> tuple[BaseModel
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
         return None, [_schema_problem(e, root) for e in errors], [tuple(e["loc"]) for e in errors]
-
-
-def _read_text(path: Path) -> str:
-    """A file's UTF-8 text, or a ScenarioError saying why it cannot be read."""
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(str(path), [f"(file): expected UTF-8 text; found {exc.reason}"]) from None
-    except OSError as exc:
-        raise ScenarioError(str(path), [f"(file): expected a readable file; found {exc.strerror or exc}"]) from None
-
-
-def read_yaml_file(path: str | os.PathLike) -> Any:
-    """Read a YAML file with this module's loader (YAML 1.2 numbers, duplicate keys reported).
-
-    Raises
-    ------
-    ScenarioError
-        When the file cannot be read, is not valid YAML or repeats a key.
-    """
-    path = Path(path)
-    text = _read_text(path)
-    data, duplicates = _read_yaml(text, str(path))
-    if duplicates:
-        raise ScenarioError(str(path), duplicates)
-    return data
 
 
 def read_kinded_file(path: Path, schemas: dict, what: str) -> tuple[str, BaseModel | None, list[str]]:
@@ -716,5 +609,5 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         When the file cannot be read, or on any problem :func:`scenario_from_yaml_text` reports.
     """
     path = Path(path)
-    text = _read_text(path)
+    text = read_text(path)
     return scenario_from_yaml_text(text, source=str(path), default_name=path.stem)
