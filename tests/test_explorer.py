@@ -79,7 +79,7 @@ def test_explore_refuses_an_invalid_scenario_with_exit_2(tmp_path, capsys):
     bad.write_text(CASE1.read_text().replace("n_disks: 16", "n_disks: -3").replace("locked: [0, 8]", "locked: [0, 9]"))
     assert main(["explore", str(bad), "--port", "0"]) == 2
     err = capsys.readouterr().err
-    assert "robot.n_disks: expected an integer >= 1; found -3" in err
+    assert "robot.n_disks: expected an integer in 1..64 (the largest robot the model is built for); found -3" in err
 
 
 def test_explore_command_serves_on_localhost_prints_its_url_and_stops_on_ctrl_c():
