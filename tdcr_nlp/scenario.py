@@ -1,7 +1,8 @@
 """Scenario files: YAML text in file units -> validated SI domain objects (layer 1 of the pipeline).
 
-This is the only module that knows YAML, degrees and file units (SCENARIO.md). It reads a scenario
-file, checks it against a pydantic schema (``extra="forbid"``: unknown keys are errors), applies the
+This module and :mod:`tdcr_nlp.yaml_reader` (the YAML text itself) are the only ones that know scenario YAML,
+degrees and file units (SCENARIO.md). It reads a scenario file, checks it against a pydantic schema
+(``extra="forbid"``: unknown keys are errors), applies the
 cross-field rules and converts the result into :class:`~tdcr_nlp.robot.Robot`,
 :class:`~tdcr_nlp.loading.Step` and friends, with angles in radians and masses in kg.
 
@@ -16,14 +17,12 @@ from __future__ import annotations
 import difflib
 import math
 import os
-import re
 import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Callable, Union, get_args, get_origin
 
 import numpy as np
-import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 from pydantic.fields import FieldInfo
 
@@ -32,9 +31,7 @@ from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS, ModelOptions
 from tdcr_nlp.robot import RodSet, Robot, Tendon
 from tdcr_nlp.solve.backends import METHODS, SolverOptions
-
-ROOT = "(root)"
-
+from tdcr_nlp.yaml_reader import ROOT, read_text, read_yaml, read_yaml_file
 
 @dataclass(frozen=True)
 class Scenario:
@@ -121,23 +118,52 @@ def _count(values: list) -> str:
     return str(len(values))
 
 
+def _count_or_values(values: list) -> str:
+    return _show(values) if len(values) == 3 else str(len(values))
+
+
 # --------------------------------------------------------------------------------------- file schema
-Length = _rule(float, "a length > 0 m", lambda v: v > 0)
-Diameter = _rule(float, "a diameter > 0 m", lambda v: v > 0)
-Modulus = _rule(float, "a modulus > 0 Pa", lambda v: v > 0)
+# Bounds where the program cannot work (stated in the messages). Lengths below a micrometre make section moduli
+# (d^4) underflow against E; the dense symbolic model's build grows as n^2 (about 20 s at n = 128), so
+# n_disks stops at MAX_DISKS; rod points beyond MAX_ROD_POINTS only add build time (the rod length converges
+# at about 10). Forces, moments, moduli and masses are bounded far beyond any TDCR so that the scaled residual
+# stays in double precision.
+MAX_DISKS = 64
+MAX_ROD_POINTS = 100
+MAX_ARCS = 8
+MAX_LENGTH_M, MIN_LENGTH_M = 1.0e3, 1.0e-6
+MAX_MODULUS_PA, MIN_MODULUS_PA = 1.0e13, 1.0e3
+MAX_FORCE_N = 1.0e6
+MAX_MASS_KG = 1.0e3
+MAX_GRAVITY = 1.0e3
+
+
+def _between(low: float, high: float, lower_open: bool = False):
+    return (lambda v: low < v <= high) if lower_open else (lambda v: low <= v <= high)
+
+
+Length = _rule(float, f"a length in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", _between(MIN_LENGTH_M, MAX_LENGTH_M))
+Diameter = _rule(float, f"a diameter in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", _between(MIN_LENGTH_M, MAX_LENGTH_M))
+Modulus = _rule(float, f"a modulus in [{MIN_MODULUS_PA:g}, {MAX_MODULUS_PA:g}] Pa", _between(MIN_MODULUS_PA, MAX_MODULUS_PA))
 Poisson = _rule(float, "a Poisson ratio in (-1, 0.5)", lambda v: -1.0 < v < 0.5)
-MassKg = _rule(float, "a mass >= 0 kg", lambda v: v >= 0)
-MassG = _rule(float, "a mass >= 0 g", lambda v: v >= 0)
-Friction = _rule(float, "a friction coefficient >= 0", lambda v: v >= 0)
-Angle = Annotated[float, Field(description="an angle in degrees")]
-DiskCount = _rule(int, "an integer >= 1", lambda v: v >= 1)
-Tension = _rule(float, "a tension >= 0 N", lambda v: v >= 0)
+MassKg = _rule(float, f"a mass in [0, {MAX_MASS_KG:g}] kg", _between(0.0, MAX_MASS_KG))
+MassG = _rule(float, f"a mass in [0, {MAX_MASS_KG * 1e3:g}] g", _between(0.0, MAX_MASS_KG * 1e3))
+Friction = _rule(float, "a friction coefficient in [0, 10]", _between(0.0, 10.0))
+Angle = _rule(float, "an angle in [-3600, 3600] degrees", _between(-3600.0, 3600.0))
+DiskCount = _rule(int, f"an integer in 1..{MAX_DISKS} (the largest robot the model is built for)", _between(1, MAX_DISKS))
+Tension = _rule(float, f"a tension in [0, {MAX_FORCE_N:g}] N", _between(0.0, MAX_FORCE_N))
 Direction = _rule(str, "'pull' or 'release'", lambda v: v in ("pull", "release"))
 Locking = _rule(str, _one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)
 Method = _rule(str, _one_of(METHODS), lambda v: v in METHODS)
-Tolerance = _rule(float, "a tolerance > 0", lambda v: v > 0)
-Iterations = _rule(int, "an integer >= 1", lambda v: v >= 1)
+Tolerance = _rule(float, "a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision rounding)", _between(1e-14, 1.0))
+Iterations = _rule(int, "an integer in 1..100000", _between(1, 100000))
+RodPoints = _rule(int, f"an integer in 1..{MAX_ROD_POINTS}", _between(1, MAX_ROD_POINTS))
+Arcs = _rule(int, f"an integer in 1..{MAX_ARCS}", _between(1, MAX_ARCS))
 Vector3 = _rule(list[float], "3 values (x, y, z)", lambda v: len(v) == 3, _count)
+Force3 = _rule(list[float], f"3 values (x, y, z), each within +-{MAX_FORCE_N:g}",
+               lambda v: len(v) == 3 and all(abs(c) <= MAX_FORCE_N for c in v), _count_or_values)
+Gravity3 = _rule(list[float], f"3 values (x, y, z), each within +-{MAX_GRAVITY:g} m/s^2",
+                 lambda v: len(v) == 3 and all(abs(c) <= MAX_GRAVITY for c in v), _count_or_values)
 
 
 class _Schema(BaseModel):
@@ -178,10 +204,10 @@ class RobotFile(_Schema):
 
 class ModelFile(_Schema):
     locking: Locking | None = None
-    rod_points: Iterations | None = None
-    arcs_per_subsegment: Iterations | None = None
+    rod_points: RodPoints | None = None
+    arcs_per_subsegment: Arcs | None = None
     auto: bool | None = None
-    tolerance_m: _rule(float, "a tolerance > 0 m", lambda v: v > 0) | None = None
+    tolerance_m: _rule(float, "a tolerance in [1e-12, 1] m", _between(1e-12, 1.0)) | None = None
 
 
 class SolverFile(_Schema):
@@ -194,8 +220,8 @@ class SolverFile(_Schema):
 
 class LoadFile(_Schema):
     disk: int
-    force_N: Vector3 = [0.0, 0.0, 0.0]
-    moment_Nm: Vector3 = [0.0, 0.0, 0.0]
+    force_N: Force3 = [0.0, 0.0, 0.0]
+    moment_Nm: Force3 = [0.0, 0.0, 0.0]
 
 
 class StepFile(_Schema):
@@ -209,7 +235,7 @@ class StepFile(_Schema):
 class ScenarioFile(_Schema):
     name: str | None = None
     robot: RobotFile
-    gravity_m_s2: Vector3 | None = None
+    gravity_m_s2: Gravity3 | None = None
     model: ModelFile | None = None  # the string ``auto`` is read as ``{auto: true}``
     sequence: _rule(list[StepFile], "at least one step", lambda v: len(v) > 0)
     compliance: bool = False
@@ -283,6 +309,14 @@ def _schema_problem(error: dict, root: type[BaseModel] = None) -> str:
             description = _BY_TYPE.get(get_origin(base) or base)
     if kind == "missing":
         return f"{_path(loc)}: expected {description or 'a value'} (required key); found nothing"
+    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+    if kind in bounds:
+        limit = next(iter(error.get("ctx", {}).values()), "?")
+        what = description if description and not description.startswith(("a number", "an integer")) else None
+        base_text = "an integer" if base is int else "a number"
+        return f"{_path(loc)}: expected {what + ', ' if what else ''}{base_text} {bounds[kind]} {limit}; found {_show(found)}"
+    if kind in ("too_short", "too_long"):
+        return f"{_path(loc)}: expected {description or 'a list'} ({error['msg'].lower()}); found {_show(found)}"
     if kind == "finite_number":
         return f"{_path(loc)}: expected a finite number; found {_show(found)}"
     generic = _BY_ERROR.get(kind.split("_")[0], f"valid input ({error['msg']})")
@@ -372,6 +406,9 @@ def _rule_problems(raw: _Raw) -> list[str]:
         locked = raw.get("sequence", e, "locked")
         if isinstance(locked, list):
             locks_a_portion = locks_a_portion or len(set(locked)) >= 2
+            repeated = sorted({lock for lock in locked if locked.count(lock) > 1})
+            if repeated:
+                problems.append(f"sequence[{e}].locked: expected distinct disk indices; found {_show(repeated)} repeated")
             if locked and has_rods is False:
                 problems.append(
                     f"sequence[{e}].locked: expected [] (robot.rods is omitted: nothing to lock); "
@@ -469,51 +506,6 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
     )
 
 
-# ------------------------------------------------------------------------------------------- YAML
-class _Loader(yaml.SafeLoader):
-    """Safe loader that reads ``1e-3`` as a number (as YAML 1.2 does) and records duplicate keys."""
-
-    def __init__(self, stream: str):
-        super().__init__(stream)
-        self.duplicates: list[str] = []
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
-        seen = set()
-        for key_node, _ in node.value:
-            if isinstance(key_node, yaml.ScalarNode):
-                if key_node.value in seen:
-                    mark = key_node.start_mark
-                    self.duplicates.append(
-                        f"line {mark.line + 1}, column {mark.column + 1}: expected each key once per mapping; "
-                        f"found '{key_node.value}' again"
-                    )
-                seen.add(key_node.value)
-        return super().construct_mapping(node, deep=deep)
-
-
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
-def _read_yaml(text: str, source: str) -> tuple[Any, list[str]]:
-    """Parse YAML text; return the data and any duplicate-key problems."""
-    loader = _Loader(text)
-    try:
-        return loader.get_single_data(), loader.duplicates
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ROOT
-        detail = " ".join(part for part in (exc.context, exc.problem) if part)
-        raise ScenarioError(source, [f"{where}: expected valid YAML; found a YAML error ({detail})"]) from None
-    except yaml.YAMLError as exc:
-        raise ScenarioError(source, [f"{ROOT}: expected valid YAML; found a YAML error ({exc})"]) from None
-    finally:
-        loader.dispose()
-
-
 # ------------------------------------------------------------------------------------------ public
 def parse_scenario(data: object, source: str = "<string>", default_name: str = "scenario") -> Scenario:
     """Validate already-parsed data (e.g. from ``yaml.safe_load``) and convert it to a :class:`Scenario`.
@@ -565,7 +557,7 @@ def scenario_from_yaml_text(text: str, source: str = "<string>", default_name: s
     ScenarioError
         On a YAML syntax error (with line and column) or any invalid key or value.
     """
-    data, duplicates = _read_yaml(text, source)
+    data, duplicates = read_yaml(text, source)
     return _parse(data, source, default_name, duplicates)
 
 
@@ -579,32 +571,6 @@ def validate_file_schema(root: type[BaseModel], data: object) -> tuple[BaseModel
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
         return None, [_schema_problem(e, root) for e in errors], [tuple(e["loc"]) for e in errors]
-
-
-def _read_text(path: Path) -> str:
-    """A file's UTF-8 text, or a ScenarioError saying why it cannot be read."""
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(str(path), [f"(file): expected UTF-8 text; found {exc.reason}"]) from None
-    except OSError as exc:
-        raise ScenarioError(str(path), [f"(file): expected a readable file; found {exc.strerror or exc}"]) from None
-
-
-def read_yaml_file(path: str | os.PathLike) -> Any:
-    """Read a YAML file with this module's loader (YAML 1.2 numbers, duplicate keys reported).
-
-    Raises
-    ------
-    ScenarioError
-        When the file cannot be read, is not valid YAML or repeats a key.
-    """
-    path = Path(path)
-    text = _read_text(path)
-    data, duplicates = _read_yaml(text, str(path))
-    if duplicates:
-        raise ScenarioError(str(path), duplicates)
-    return data
 
 
 def read_kinded_file(path: Path, schemas: dict, what: str) -> tuple[str, BaseModel | None, list[str]]:
@@ -643,5 +609,5 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         When the file cannot be read, or on any problem :func:`scenario_from_yaml_text` reports.
     """
     path = Path(path)
-    text = _read_text(path)
+    text = read_text(path)
     return scenario_from_yaml_text(text, source=str(path), default_name=path.stem)

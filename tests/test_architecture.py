@@ -10,12 +10,14 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "tdcr_nlp"
 LAYERS = {
     "errors": 0,
+    "cache": 0,
     "robot": 1,
     "loading": 1,
     "model": 2,
     "solve": 3,
     "analysis": 4,
     "scenario": 5,
+    "yaml_reader": 5,
     "study_config": 5,
     "inverse_config": 5,
     "results_io": 5,

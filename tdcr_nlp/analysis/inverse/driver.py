@@ -246,11 +246,16 @@ def _warm_start(nlp: SequenceNlp, w: np.ndarray, s: int, result: SequenceResult 
 
 
 def _tensions(nlp: SequenceNlp, w: np.ndarray, s: int = 0) -> np.ndarray:
-    return np.array([nlp.variables.get(w, ("tau", s, e)) * nlp.tension_scale for e in nlp.steps[s] if e > 0])
+    """The tensions [N] of sequence ``s`` at ``w``, (steps, tendons); IPOPT meets the bound tau >= 0 only to its
+    bound relaxation (about 1e-10 N below zero), which is clipped (a Step rejects a negative tension)."""
+    tau = [nlp.variables.get(w, ("tau", s, e)) * nlp.tension_scale for e in nlp.steps[s] if e > 0]
+    return np.maximum(np.array(tau), 0.0)
 
 
 def _replace_tensions(steps: Sequence[Step], tensions: np.ndarray) -> list[Step]:
-    return [replace(step, tensions=tuple(float(t) for t in row)) for step, row in zip(steps, tensions)]
+    # IPOPT meets the bound tau >= 0 only to its bound relaxation (about 1e-10 N below zero); a Step rejects a
+    # negative tension, so that rounding is clipped
+    return [replace(step, tensions=tuple(max(float(t), 0.0) for t in row)) for step, row in zip(steps, tensions)]
 
 
 def _disk_errors(positions: np.ndarray, target: np.ndarray) -> np.ndarray:
