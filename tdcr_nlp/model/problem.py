@@ -422,6 +422,11 @@ def geometry_key(robot: Robot) -> Robot:
 _BUILD_CACHE: list = [None]  # directory of serialised cores, or None (off)
 
 
+def build_cache_directory() -> Path | None:
+    """Where built Functions are kept on disk (None: not kept; see :func:`set_build_cache`)."""
+    return _BUILD_CACHE[0]
+
+
 def set_build_cache(directory: str | os.PathLike | None) -> None:
     """Keep built Functions on disk in ``directory`` (None: off, the default for the library).
 

@@ -50,21 +50,25 @@ class SolverOptions:
         Per attempt.
     fallback : tuple of str
         Methods tried, in order, when the primary one fails.
-    compiled : bool
-        Evaluate the residual and its Jacobian through generated, compiled C (cached on disk); the CasADi
-        virtual machine is used when no compiler works (see :mod:`tdcr_nlp.solve.compiled`).
+    compiled : bool or "auto"
+        Evaluate the runner's Functions (residual, Jacobian, outputs) through generated, compiled C (cached on
+        disk); the CasADi virtual machine is used when no compiler works. ``"auto"``: compiled
+        where a C compiler exists and built models are kept on disk (the command line's default), the VM
+        otherwise (see :func:`tdcr_nlp.solve.compiled.resolve_compiled`).
     """
 
     method: str = "newton"
     tolerance: float = 1e-10
     max_iterations: int = 100
     fallback: tuple[str, ...] = ("least_squares", "ipopt")
-    compiled: bool = False
+    compiled: bool | str = False
 
     def __post_init__(self) -> None:
         for name in (self.method, *self.fallback):
             if name not in METHODS:
                 raise ValueError(f"solver method must be one of {METHODS}; got {name!r}")
+        if self.compiled not in (True, False, "auto"):
+            raise ValueError(f"compiled must be true, false or 'auto'; got {self.compiled!r}")
         if not self.tolerance > 0:
             raise ValueError(f"tolerance must be > 0; got {self.tolerance}")
         if self.max_iterations < 1:
@@ -92,9 +96,9 @@ class _Backend:
 
     def functions(self, problem: StaticsProblem) -> tuple[ca.Function, ca.Function]:
         """``(residual, residual_jacobian)``: compiled ones when asked for and available."""
-        if self.compiled:
-            from tdcr_nlp.solve.compiled import compiled_functions
+        from tdcr_nlp.solve.compiled import compiled_functions, resolve_compiled
 
+        if resolve_compiled(self.compiled):
             pair = compiled_functions(problem)
             return pair.residual, pair.residual_jacobian
         return problem.residual, problem.residual_jacobian

@@ -1,7 +1,11 @@
-"""Compiled residual and Jacobian: CasADi C code generation, the system compiler, an on-disk cache.
+"""Compiled hot-path Functions: CasADi C code generation, the system compiler, an on-disk cache.
 
-``compiled_functions(problem)`` returns ``residual`` and ``residual_jacobian`` loaded from a shared library
-(``ca.external``) built from the problem's own CasADi Functions, so the maths stays written once. Libraries are
+``compiled_functions(problem)`` returns every Function the sequence runner calls (``COMPILED_NAMES``: the
+residual, its Jacobian, its parameter-direction derivative, the step outputs and the compliance terms) loaded
+from one shared library per symbolic core (``ca.external``), built from the problem's own CasADi Functions,
+so the maths stays written once. :func:`resolve_compiled` decides what ``solver.compiled: auto`` means: compiled
+where a C compiler exists and built models are kept on disk (the command line's default), the CasADi virtual
+machine otherwise. Libraries are
 cached by the SHA-256 of the generated C source plus compiler and flags, as verified ``compiled/`` entries of
 :mod:`tdcr_nlp.cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second run with the same model layout does
 not recompile, and a damaged library is rebuilt (its checksum is checked before it is loaded, so a truncated
@@ -20,7 +24,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
@@ -37,9 +41,12 @@ class _CompilerFailed(Exception):
     """The C compiler returned an error (the VM is used instead)."""
 
 
+COMPILED_NAMES = ("residual", "residual_jacobian", "residual_parameter_direction", "step_outputs", "compliance_terms")
+
+
 @dataclass(frozen=True)
 class CompiledFunctions:
-    """The compiled pair and how it was obtained."""
+    """The compiled Functions (``functions``, by ``COMPILED_NAMES``) and how they were obtained."""
 
     residual: ca.Function
     residual_jacobian: ca.Function
@@ -48,6 +55,34 @@ class CompiledFunctions:
     from_cache: bool
     build_time_s: float
     note: str
+    functions: dict = field(default_factory=dict, repr=False)
+
+
+def hot_path_functions(problem) -> dict:
+    """The problem's own (VM) Functions by ``COMPILED_NAMES``."""
+    from tdcr_nlp.model.outputs import compliance_terms_function, step_outputs_function
+
+    core = problem.core
+    return {"residual": problem.residual, "residual_jacobian": problem.residual_jacobian,
+            "residual_parameter_direction": problem.residual_parameter_direction,
+            "step_outputs": step_outputs_function(core), "compliance_terms": compliance_terms_function(core)}
+
+
+def _virtual_machine(problem, build_time: float, note: str) -> "CompiledFunctions":
+    functions = hot_path_functions(problem)
+    return CompiledFunctions(functions["residual"], functions["residual_jacobian"], False, None, False, build_time,
+                             note, functions)
+
+
+def resolve_compiled(requested: bool | str) -> bool:
+    """``solver.compiled`` as a decision: True/False as given; ``"auto"``: compiled when a C compiler exists and
+    built models are kept on disk (:func:`tdcr_nlp.model.problem.build_cache_directory`), since a compiled
+    library is worth its compile time only when it is kept."""
+    if requested != "auto":
+        return bool(requested)
+    from tdcr_nlp.model.problem import build_cache_directory
+
+    return build_cache_directory() is not None and find_compiler() is not None
 
 
 def cache_dir() -> Path:
@@ -70,28 +105,28 @@ def compiler_status() -> str:
 
 
 def compiled_functions(problem) -> CompiledFunctions:
-    """Compiled ``residual`` and ``residual_jacobian`` of ``problem`` (cached in memory and on disk).
+    """The compiled hot-path Functions of ``problem`` (cached in memory and on disk).
 
     Falls back to the problem's own (uncompiled) Functions when no compiler works; ``compiled`` and
     ``note`` say which happened.
     """
     import time
 
-    key = (id(problem.core), "residual+jacobian")
+    key = (id(problem.core), "hot path")
     with _LOCK:
         if key in _LOADED:
             return _LOADED[key]
         start = time.perf_counter()
         compiler = find_compiler()
         if compiler is None:
-            result = CompiledFunctions(problem.residual, problem.residual_jacobian, False, None, False, 0.0,
-                                       "no C compiler found: CasADi virtual machine")
+            result = _virtual_machine(problem, 0.0, "no C compiler found: CasADi virtual machine")
             _LOADED[key] = result
             return result
+        hot_path = hot_path_functions(problem)
         with tempfile.TemporaryDirectory() as tmp:
             generator = ca.CodeGenerator("tdcr_nlp_core.c", {"with_header": False})
-            generator.add(problem.residual)
-            generator.add(problem.residual_jacobian)
+            for name in COMPILED_NAMES:
+                generator.add(hot_path[name])
             generator.generate(tmp + os.sep)
             source_path = Path(tmp, "tdcr_nlp_core.c")
             source = source_path.read_bytes()
@@ -117,25 +152,24 @@ def compiled_functions(problem) -> CompiledFunctions:
             except _CompilerFailed:
                 folder = None
             if folder is None:
-                result = CompiledFunctions(problem.residual, problem.residual_jacobian, False, None, False,
-                                           time.perf_counter() - start,
-                                           f"compiler failed ({failure[0] if failure else 'no library'}): CasADi virtual machine")
+                result = _virtual_machine(problem, time.perf_counter() - start,
+                                          f"compiler failed ({failure[0] if failure else 'no library'}): CasADi virtual machine")
                 _LOADED[key] = result
                 return result
             library = folder / LIBRARY
             note = f"loaded {library}" if from_cache else f"compiled {library}"
             try:
-                residual = ca.external("residual", str(library))
-                jacobian = ca.external("residual_jacobian", str(library))
+                functions = {name: ca.external(hot_path[name].name(), str(library)) for name in COMPILED_NAMES}
             except RuntimeError as error:
                 if "KeyboardInterrupt" in str(error):
                     raise KeyboardInterrupt from None
                 if cache is not None and from_cache:
                     cache.discard("compiled", digest, "does not load")
-                result = CompiledFunctions(problem.residual, problem.residual_jacobian, False, None, False,
-                                           time.perf_counter() - start, "compiled library does not load: CasADi virtual machine")
+                result = _virtual_machine(problem, time.perf_counter() - start,
+                                          "compiled library does not load: CasADi virtual machine")
                 _LOADED[key] = result
                 return result
-        result = CompiledFunctions(residual, jacobian, True, str(library), from_cache, time.perf_counter() - start, note)
+        result = CompiledFunctions(functions["residual"], functions["residual_jacobian"], True, str(library), from_cache,
+                                   time.perf_counter() - start, note, functions)
         _LOADED[key] = result
         return result

@@ -25,12 +25,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from tdcr_nlp.model.outputs import (
-    COMPLIANCE_TERM_NAMES,
-    STEP_OUTPUT_NAMES,
-    compliance_terms_function,
-    step_outputs_function,
-)
+from tdcr_nlp.model.outputs import COMPLIANCE_TERM_NAMES, STEP_OUTPUT_NAMES
 
 
 class FunctionBuffers:
@@ -118,18 +113,18 @@ class Linearization:
 class ProblemEvaluator:
     """Buffered evaluation of one symbolic core's Functions (see the module docstring).
 
-    The lock layout enters through ``p``, so one evaluator serves every layout of a core.
+    ``functions``: the hot-path Functions by name (``residual``, ``residual_jacobian``,
+    ``residual_parameter_direction``, ``step_outputs``, ``compliance_terms``), compiled or not. The lock layout
+    enters through ``p``, so one evaluator serves every layout of a core.
     """
 
-    def __init__(self, core, residual: ca.Function, residual_jacobian: ca.Function, compiled: bool):
-        functions = core.functions
+    def __init__(self, functions: dict, compiled: bool):
         self.compiled = compiled
-        self._residual = FunctionBuffers(residual)
-        self._jacobian = FunctionBuffers(residual_jacobian)
+        self._residual = FunctionBuffers(functions["residual"])
+        self._jacobian = FunctionBuffers(functions["residual_jacobian"])
         self._direction = FunctionBuffers(functions["residual_parameter_direction"])
-        self._outputs = FunctionBuffers(step_outputs_function(core))
-        self._core = core
-        self._compliance_terms: FunctionBuffers | None = None
+        self._outputs = FunctionBuffers(functions["step_outputs"])
+        self._compliance_terms = FunctionBuffers(functions["compliance_terms"])
 
     def residual(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """``r(x, p)`` (n_x,), a copy."""
@@ -162,9 +157,7 @@ class ProblemEvaluator:
         return {name: self._outputs.dense_column_major(i) for i, name in enumerate(STEP_OUTPUT_NAMES)}
 
     def compliance_terms(self, x: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
-        """``Jw`` (n_x, 6), ``pose`` (12, 1) and ``J_pose`` (12, n_x) at ``(x, p)`` (built on first use)."""
-        if self._compliance_terms is None:
-            self._compliance_terms = FunctionBuffers(compliance_terms_function(self._core))
+        """``Jw`` (n_x, 6), ``pose`` (12, 1) and ``J_pose`` (12, n_x) at ``(x, p)``."""
         self._compliance_terms(x, p)
         return {name: self._compliance_terms.dense(i) for i, name in enumerate(COMPLIANCE_TERM_NAMES)}
 
@@ -172,20 +165,22 @@ class ProblemEvaluator:
 _EVALUATORS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def evaluator(problem, compiled: bool = False) -> ProblemEvaluator:
-    """The (shared) evaluator of ``problem``'s core; ``compiled``: residual and Jacobian through generated C
-    where a compiler works (:func:`tdcr_nlp.solve.compiled.compiled_functions`), the VM otherwise."""
-    core = problem.core
-    per_core = _EVALUATORS.setdefault(core, {})
-    if compiled not in per_core:
-        residual, jacobian, really = problem.residual, problem.residual_jacobian, False
-        if compiled:
-            from tdcr_nlp.solve.compiled import compiled_functions
+def evaluator(problem, compiled: bool | str = False) -> ProblemEvaluator:
+    """The (shared) evaluator of ``problem``'s core; ``compiled`` (``True``, ``False`` or ``"auto"``, see
+    :func:`tdcr_nlp.solve.compiled.resolve_compiled`): the Functions through generated C where a compiler works
+    (:func:`tdcr_nlp.solve.compiled.compiled_functions`), the VM otherwise (``evaluator(...).compiled`` says
+    which ran)."""
+    from tdcr_nlp.solve.compiled import compiled_functions, hot_path_functions, resolve_compiled
 
-            pair = compiled_functions(problem)
-            residual, jacobian, really = pair.residual, pair.residual_jacobian, pair.compiled
-        per_core[compiled] = ProblemEvaluator(core, residual, jacobian, really)
-    return per_core[compiled]
+    wanted = resolve_compiled(compiled)
+    per_core = _EVALUATORS.setdefault(problem.core, {})
+    if wanted not in per_core:
+        if wanted:
+            built = compiled_functions(problem)
+            per_core[wanted] = ProblemEvaluator(built.functions, built.compiled)
+        else:
+            per_core[wanted] = ProblemEvaluator(hot_path_functions(problem), False)
+    return per_core[wanted]
 
 
 @dataclass(frozen=True)
