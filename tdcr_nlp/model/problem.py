@@ -62,7 +62,8 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.kinematics import arc_transform, smooth_angle, unit
+from tdcr_nlp.model.kinematics import arc_transform
+from tdcr_nlp.model.loads import ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames
 from tdcr_nlp.robot import Robot
 
 LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
@@ -406,10 +407,6 @@ def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, node_p
     )
 
 
-def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
-    return force - ca.dot(axis, force) * axis
-
-
 def geometry_key(robot: Robot) -> Robot:
     """The robot without what only enters as parameters (masses, lock positions, the friction coefficient's
     value; only whether there is friction changes the equations): the build cache key."""
@@ -534,70 +531,13 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     shear = youngs / (2.0 * (1.0 + robot.poisson_ratio))
 
     # ---- kinematics over arcs; disk j sits at node j k
-    rel_rot, rel_pos = [], []
-    for a in range(n_arcs):
-        r_a, p_a = arc_transform(q[:, a], arc_len)
-        rel_rot.append(r_a)
-        rel_pos.append(p_a)
-    node_rot = [ca.SX.eye(3)]
-    node_pos = [ca.SX.zeros(3)]
-    for a in range(n_arcs):
-        node_rot.append(ca.mtimes(node_rot[a], rel_rot[a]))
-        node_pos.append(node_pos[a] + ca.mtimes(node_rot[a], rel_pos[a]))
+    node, relative = node_frames(ca.SX.eye(3), ca.SX.zeros(3), [q[:, a] for a in range(n_arcs)], arc_len)
+    node_rot = [frame[0] for frame in node]
+    node_pos = [frame[1] for frame in node]
+    rel_rot = [frame[0] for frame in relative]
     rot = [node_rot[j * k_arcs] for j in range(n + 1)]
     pos = [node_pos[j * k_arcs] for j in range(n + 1)]
-    axis = [rot[j][:, 2] for j in range(n + 1)]
-
-    def hole(j: int, angle: float, radius: float) -> ca.SX:
-        local = ca.DM([radius * math.cos(angle), radius * math.sin(angle), 0.0])
-        return pos[j] + ca.mtimes(rot[j], local)
-
-    # per-disk resultant force and moment about the base origin (base frame), disks 1..n
-    disk_force = [ca.SX.zeros(3) for _ in range(n + 1)]
-    disk_moment = [ca.SX.zeros(3) for _ in range(n + 1)]
-
-    def apply(j: int, force: ca.SX, point: ca.SX) -> None:
-        disk_force[j] += force
-        disk_moment[j] += ca.cross(point, force)
-
-    # ---- tendons
-    use_friction = robot.friction_coefficient > 0.0
-    piece_tensions = ca.SX.zeros(len(robot.tendons), n)
-    for k, tendon in enumerate(robot.tendons):
-        end = tendon.end_disk
-        holes = [hole(j, tendon.angle, tendon.radius) for j in range(end + 1)]
-        chords = [unit(holes[j] - holes[j - 1]) for j in range(1, end + 1)]  # chords[j-1]: piece j, upwards
-        t = [None] * (end + 2)
-        if use_friction:
-            sign_mu = friction_direction[k] * mu
-            incoming = ca.DM([0.0, 0.0, 1.0])
-            t_in = tensions[k]
-            for j in range(0, end):  # holes the tendon passes: 0..end-1
-                outgoing = chords[j]
-                beta = smooth_angle(incoming, outgoing, options.friction_smoothing)
-                t[j + 1] = t_in * ca.exp(-sign_mu * beta)
-                t_in = t[j + 1]
-                incoming = outgoing
-        else:
-            for j in range(1, end + 1):
-                t[j] = tensions[k]
-        for j in range(1, end + 1):
-            piece_tensions[k, j - 1] = t[j]
-            f = -t[j] * chords[j - 1]  # towards the hole below
-            if j < end:
-                f = f + t[j + 1] * chords[j]
-                force = _in_plane(f, axis[j]) - (t[j] - t[j + 1]) * axis[j]
-            else:
-                force = f
-            apply(j, force, holes[j])
-
-    # ---- gravity and point wrenches (terms built only where the scene has them)
-    for j in range(1, n + 1):
-        if options.gravity_terms:
-            apply(j, disk_masses[j - 1] * gravity, pos[j])
-        if options.wrench_terms:
-            apply(j, wrenches[0:3, j - 1], pos[j])
-            disk_moment[j] += wrenches[3:6, j - 1]
+    geometry = Geometry({j: (rot[j], pos[j]) for j in range(n + 1)})
 
     # ---- rod lengths per subsegment (chord sums: w chords per subsegment, split evenly over its arcs)
     chords_per_arc = max(1, math.ceil(options.rod_points / k_arcs))
@@ -620,47 +560,58 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     portion_lengths = [ca.mtimes(rod_length, masks[:, i]) for i in range(n_portions)]
 
     # ---- rod-axial forces: locked rod pieces act like frictionless tendons anchored at engaged locks
+    rod_axial = locking == "rod_axial" and n_portions > 0 and n_rods > 0
     rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))
-    if locking == "rod_axial" and n_portions and n_rods:
-        rods = robot.rods
-        area = rods.area
-        for kk, angle in enumerate(rods.angles):
-            g = [hole(j, angle, rods.radius) for j in range(n + 1)]
-            piece_force = [0] * (n + 1)  # piece j (1..n): axial force of rod kk between disks j-1 and j
+    rod_pieces = [None] * (n + 2)  # rod_pieces[j] (n_b,): axial force of each rod in piece j
+    if rod_axial:
+        area = robot.rods.area
+        for i in range(n_portions):
+            rest = locked_lengths[:, i]
+            rod_force_out[:, i] = youngs * area * (portion_lengths[i] - rest) / rest
+        for j in range(1, n + 1):
+            piece = ca.SX.zeros(n_rods)
             for i in range(n_portions):
-                rest = locked_lengths[kk, i]
-                f = youngs * area * (portion_lengths[i][kk] - rest) / rest
-                rod_force_out[kk, i] = f
-                for j in range(1, n + 1):
-                    piece_force[j] = piece_force[j] + masks[j - 1, i] * f
-            for j in range(1, n + 1):
-                force = piece_force[j] * unit(g[j - 1] - g[j])
-                if j < n:
-                    force = force + piece_force[j + 1] * unit(g[j + 1] - g[j])
-                force = clamped[j] * force + (1 - clamped[j]) * _in_plane(force, axis[j])
-                apply(j, force, g[j])
+                piece = piece + masks[j - 1, i] * rod_force_out[:n_rods, i]
+            rod_pieces[j] = piece
+
+    # ---- loads per disk (tendons with capstan friction, gravity, point wrenches, rod-axial members)
+    use_friction = robot.friction_coefficient > 0.0
+    base_spec = LoadSpec(robot, friction=friction_direction * mu if use_friction else None,
+                         smoothing=options.friction_smoothing)
+    disk_specs = [None] * (n + 1)
+    for j in range(1, n + 1):
+        disk_specs[j] = replace(
+            base_spec,
+            gravity_force=disk_masses[j - 1] * gravity if options.gravity_terms else None,
+            wrench=wrenches[:, j - 1] if options.wrench_terms else None,
+            rod_pieces=(rod_pieces[j], rod_pieces[j + 1] if j < n else None) if rod_axial else None,
+            clamped=clamped[j] if rod_axial else None,
+        )
+    piece_tensions = ca.SX.zeros(len(robot.tendons), n)
+    t_piece, _ = base_tensions(base_spec, geometry, tensions)
+    disk_tensions, all_loads = [None] * (n + 1), [None] * (n + 1)
+    for j in range(1, n + 1):
+        disk_tensions[j] = list(t_piece)
+        loads = disk_loads(disk_specs[j], geometry, j, t_piece)
+        all_loads[j] = loads
+        for k, tendon in enumerate(robot.tendons):
+            if j <= tendon.end_disk:
+                piece_tensions[k, j - 1] = t_piece[k]
+        t_piece = [loads.next_tensions.get(k, t_piece[k]) for k in range(len(robot.tendons))]
 
     # ---- moment balance per arc: loads on disks beyond the arc's proximal node
     suffix_force = [ca.SX.zeros(3) for _ in range(n + 2)]
     suffix_moment = [ca.SX.zeros(3) for _ in range(n + 2)]
     for j in range(n, 0, -1):
-        suffix_force[j] = suffix_force[j + 1] + disk_force[j]
-        suffix_moment[j] = suffix_moment[j + 1] + disk_moment[j]
-    i_c = robot.backbone_second_moment
-    i_b = robot.rods.second_moment if n_rods else 0.0
-    j_total = 2.0 * i_c + n_rods * 2.0 * i_b
+        suffix_force[j] = suffix_force[j + 1] + all_loads[j].total[:3]
+        suffix_moment[j] = suffix_moment[j + 1] + all_loads[j].total[3:]
+    balance = ArcBalance.of(robot, youngs, shear)
+    moment_terms = []
     residual_rows = []
     for a in range(1, n_arcs + 1):
         first_disk = -(-a // k_arcs)  # ceil(a / k): the first disk at or beyond the arc's distal node
-        net = ca.mtimes(node_rot[a - 1].T, suffix_moment[first_disk] - ca.cross(node_pos[a - 1], suffix_force[first_disk]))
-        kx, ky, eps = q[0, a - 1], q[1, a - 1], q[2, a - 1]
-        factor = i_c
-        if n_rods:
-            for angle in robot.rods.angles:
-                factor = factor + i_b / (1.0 - robot.rods.radius * (kx * math.cos(angle) + ky * math.sin(angle)))
-        m_el = youngs * factor * ca.vertcat(-ky, kx, 0) + shear * j_total * eps * rel_rot[a - 1][:, 2]
-        row = m_el - net
         subsegment = first_disk - 1
+        terms = []
         for i in range(n_portions if n_m else 0):
             if paper:
                 m_vec = m_int[:, i]
@@ -668,10 +619,14 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
                 m_vec = ca.vertcat(0, m_int[0, i], 0)
             else:
                 m_vec = ca.vertcat(m_int[:, i], 0)
-            row = row + masks[subsegment, i] * ca.mtimes(rel_rot[a - 1], m_vec)
+            terms.append((masks[subsegment, i], m_vec))
+        moment_terms.append(terms)
+        row = balance.row(node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
+                          suffix_force[first_disk], suffix_moment[first_disk], terms)
         if constant and a > 1:
             continue  # the constant-curvature model balances the moment at the base only
         residual_rows.append((row[1] if planar else row) / moment_scale)
+    n_moment_rows = sum(row.numel() for row in residual_rows)
     if n_m and n_portions:
         rods = robot.rods
         cos_b = ca.DM([math.cos(a) for a in rods.angles])

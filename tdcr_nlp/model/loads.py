@@ -1,0 +1,219 @@
+"""The loads on one disk of the PCC model (MODEL.md sections 3-5), written once for the residual and its Jacobian.
+
+Disk ``j`` carries, in the base frame, with moments about the base origin:
+
+* tendon ``k`` (``j <= e_k``): ``f = -t_j a(h_j - h_{j-1}) + [j < e_k] t_{j+1} a(h_{j+1} - h_j)`` at the hole
+  ``h_j``; pass-through disks keep the in-plane part and the friction difference along the axis,
+  ``F = f - (z_j . f) z_j - (t_j - t_{j+1}) z_j``; capstan friction ``t_{j+1} = t_j exp(-s mu beta_j)``
+  with ``beta_j`` the smoothed angle between the pieces at hole ``j``;
+* gravity ``m_j g`` and the point wrench at ``O_j`` (base-fixed directions);
+* ``rod_axial`` locked-rod piece forces, like frictionless tendons anchored at the engaged locks (full
+  force at a clamped disk, in-plane part elsewhere).
+
+:class:`Geometry` supplies holes and chords from the disk frames; the residual passes the global frames,
+the structured Jacobian (:mod:`tdcr_nlp.model.jacobian`) passes frames built from a few local arcs.
+The tendon and rod loads depend only on the frames of disks ``j-1, j, j+1`` (body-attached: a rigid motion
+of the three frames moves them rigidly); tendon ``k``'s load is linear and homogeneous in its tensions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+
+from tdcr_nlp.model.kinematics import arc_transform, smooth_angle, unit
+from tdcr_nlp.robot import Robot
+
+BASE_AXIS = ca.DM([0.0, 0.0, 1.0])
+
+
+def in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
+    """The part of ``force`` normal to the unit ``axis``."""
+    return force - ca.dot(axis, force) * axis
+
+
+class Geometry:
+    """Holes and chords of disks whose frames ``frames[i] = (R_i, O_i)`` (base frame) are known (memoised)."""
+
+    def __init__(self, frames: dict):
+        self.frames = frames
+        self._holes: dict = {}
+        self._chords: dict = {}
+
+    def origin(self, i: int) -> ca.SX:
+        """``O_i`` [m]."""
+        return self.frames[i][1]
+
+    def axis(self, i: int) -> ca.SX:
+        """``z_i``, the disk normal."""
+        return self.frames[i][0][:, 2]
+
+    def hole(self, i: int, angle: float, radius: float) -> ca.SX:
+        """``O_i + R_i (r cos angle, r sin angle, 0)`` [m]."""
+        key = (i, angle, radius)
+        if key not in self._holes:
+            rotation, origin = self.frames[i]
+            local = ca.DM([radius * math.cos(angle), radius * math.sin(angle), 0.0])
+            self._holes[key] = origin + ca.mtimes(rotation, local)
+        return self._holes[key]
+
+    def chord(self, i: int, angle: float, radius: float) -> ca.SX:
+        """Unit chord of piece ``i`` upwards, ``a(h_i - h_{i-1})``."""
+        key = (i, angle, radius)
+        if key not in self._chords:
+            self._chords[key] = unit(self.hole(i, angle, radius) - self.hole(i - 1, angle, radius))
+        return self._chords[key]
+
+
+def node_frames(rotation: ca.SX, origin: ca.SX, arcs: list, arc_length: float) -> tuple[list, list]:
+    """Frames ``(R, O)`` after each of ``arcs`` (curvature 3-vectors) starting from ``(rotation, origin)``
+    (``len(arcs) + 1`` frames, the start first) and the arcs' relative transforms ``(R_a, p_a)``."""
+    frames, relative = [(rotation, origin)], []
+    for q in arcs:
+        r_a, p_a = arc_transform(q, arc_length)
+        r_prev, o_prev = frames[-1]
+        frames.append((ca.mtimes(r_prev, r_a), o_prev + ca.mtimes(r_prev, p_a)))
+        relative.append((r_a, p_a))
+    return frames, relative
+
+
+@dataclass(frozen=True)
+class ArcBalance:
+    """The moment balance of one arc (MODEL.md section 4), unscaled [N m]:
+
+    ``M_el(q_a) + sum_i mask_i R_a M_int,i - R_{a-1}^T (M - O_{a-1} x F)``, ``(F, M)`` the loads beyond the arc
+    (base frame, about the base origin)."""
+
+    robot: Robot
+    youngs: object
+    shear: object
+
+    @classmethod
+    def of(cls, robot: Robot, youngs, shear) -> "ArcBalance":
+        return cls(robot, youngs, shear)
+
+    def row(self, rotation_prev, origin_prev, q_arc, rel_rotation, force, moment, moment_terms) -> ca.SX:
+        """The (3,) balance; ``moment_terms``: ``(mask, M_int)`` pairs acting on this arc."""
+        robot = self.robot
+        net = ca.mtimes(rotation_prev.T, moment - ca.cross(origin_prev, force))
+        kx, ky, eps = q_arc[0], q_arc[1], q_arc[2]
+        i_b = robot.rods.second_moment if robot.n_rods else 0.0
+        j_total = 2.0 * robot.backbone_second_moment + robot.n_rods * 2.0 * i_b
+        factor = robot.backbone_second_moment
+        if robot.n_rods:
+            for angle in robot.rods.angles:
+                factor = factor + i_b / (1.0 - robot.rods.radius * (kx * math.cos(angle) + ky * math.sin(angle)))
+        m_el = self.youngs * factor * ca.vertcat(-ky, kx, 0) + self.shear * j_total * eps * rel_rotation[:, 2]
+        row = m_el - net
+        for mask, m_vec in moment_terms:
+            row = row + mask * ca.mtimes(rel_rotation, m_vec)
+        return row
+
+
+@dataclass
+class LoadSpec:
+    """What the loads on disk ``j`` need besides the geometry (SX parameters or fresh symbols).
+
+    ``friction`` (n_tendons,) ``s_k mu`` or None without friction; ``gravity_force`` / ``wrench`` (3,) / (6,)
+    or None when the terms are not built; ``rod_pieces`` ``(pf_j, pf_{j+1})`` (n_b,) each and ``clamped``
+    for ``rod_axial`` with locked portions, else None.
+    """
+
+    robot: Robot
+    friction: ca.SX | None = None
+    gravity_force: ca.SX | None = None
+    wrench: ca.SX | None = None
+    rod_pieces: tuple | None = None
+    clamped: ca.SX | None = None
+    smoothing: float = 1e-6
+
+
+@dataclass
+class DiskLoads:
+    """Loads on one disk: wrenches ``(force, moment)`` (6,) base frame about the base origin."""
+
+    tendon: dict = field(default_factory=dict)  # k -> wrench of tendon k
+    rods: ca.SX | None = None  # rod-axial wrench
+    base_force: ca.SX | None = None  # gravity + point force at O_j (base-fixed direction)
+    total: ca.SX | None = None
+    next_tensions: dict = field(default_factory=dict)  # k -> t_{j+1} (tendons passing disk j)
+    log_factors: dict = field(default_factory=dict)  # k -> -s mu beta_j (friction, tendons passing disk j)
+
+
+def base_tensions(spec: LoadSpec, geometry: Geometry, tensions) -> tuple[list, list]:
+    """Piece-1 tensions: the applied ones after the base hole's capstan friction (entering along ``z_0``),
+    and the log factors ``-s mu beta_0`` (None without friction)."""
+    out, logs = [], []
+    for k, tendon in enumerate(spec.robot.tendons):
+        if spec.friction is None:
+            out.append(tensions[k])
+            logs.append(None)
+            continue
+        beta = smooth_angle(BASE_AXIS, geometry.chord(1, tendon.angle, tendon.radius), spec.smoothing)
+        out.append(tensions[k] * ca.exp(-spec.friction[k] * beta))
+        logs.append(-spec.friction[k] * beta)
+    return out, logs
+
+
+def disk_loads(spec: LoadSpec, geometry: Geometry, j: int, tensions: list) -> DiskLoads:
+    """The loads on disk ``j`` (1..n) given the piece-``j`` tensions ``tensions[k]`` (tendons with ``j <= e_k``)."""
+    robot = spec.robot
+    n = robot.n_disks
+    loads = DiskLoads()
+    force_sum, moment_sum = ca.SX.zeros(3), ca.SX.zeros(3)
+
+    def add(force: ca.SX, point: ca.SX) -> ca.SX:
+        return ca.vertcat(force, ca.cross(point, force))
+
+    axis = geometry.axis(j)
+    for k, tendon in enumerate(robot.tendons):
+        end = tendon.end_disk
+        if j > end:
+            continue
+        angle, radius = tendon.angle, tendon.radius
+        t_j = tensions[k]
+        f = -t_j * geometry.chord(j, angle, radius)
+        if j < end:
+            outgoing = geometry.chord(j + 1, angle, radius)
+            if spec.friction is not None:
+                beta = smooth_angle(geometry.chord(j, angle, radius), outgoing, spec.smoothing)
+                t_next = t_j * ca.exp(-spec.friction[k] * beta)
+                loads.log_factors[k] = -spec.friction[k] * beta
+            else:
+                t_next = t_j
+            loads.next_tensions[k] = t_next
+            f = f + t_next * outgoing
+            force = in_plane(f, axis) - (t_j - t_next) * axis
+        else:
+            force = f
+        wrench = add(force, geometry.hole(j, angle, radius))
+        loads.tendon[k] = wrench
+        force_sum, moment_sum = force_sum + wrench[:3], moment_sum + wrench[3:]
+    base_force = None
+    if spec.gravity_force is not None:
+        base_force = spec.gravity_force
+        w = add(spec.gravity_force, geometry.origin(j))
+        force_sum, moment_sum = force_sum + w[:3], moment_sum + w[3:]
+    if spec.wrench is not None:
+        base_force = spec.wrench[0:3] if base_force is None else base_force + spec.wrench[0:3]
+        w = add(spec.wrench[0:3], geometry.origin(j))
+        force_sum, moment_sum = force_sum + w[:3], moment_sum + w[3:] + spec.wrench[3:6]
+    loads.base_force = base_force
+    if spec.rod_pieces is not None:
+        rods = robot.rods
+        piece, piece_next = spec.rod_pieces
+        rod_sum = ca.SX.zeros(6)
+        for kk, angle in enumerate(rods.angles):
+            force = piece[kk] * unit(geometry.hole(j - 1, angle, rods.radius) - geometry.hole(j, angle, rods.radius))
+            if j < n:
+                force = force + piece_next[kk] * unit(
+                    geometry.hole(j + 1, angle, rods.radius) - geometry.hole(j, angle, rods.radius))
+            force = spec.clamped * force + (1 - spec.clamped) * in_plane(force, axis)
+            w = add(force, geometry.hole(j, angle, rods.radius))
+            rod_sum = rod_sum + w
+            force_sum, moment_sum = force_sum + w[:3], moment_sum + w[3:]
+        loads.rods = rod_sum
+    loads.total = ca.vertcat(force_sum, moment_sum)
+    return loads
