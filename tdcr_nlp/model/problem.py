@@ -62,6 +62,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
+from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions
 from tdcr_nlp.model.kinematics import arc_transform
 from tdcr_nlp.model.loads import ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames
 from tdcr_nlp.robot import Robot
@@ -215,8 +216,9 @@ class StaticsProblem(LayoutView):
     Functions (all named, inputs ``x``/``p``):
 
     * ``residual(x, p) -> r`` (n_x,), dimensionless;
-    * ``residual_jacobian(x, p) -> (J, r)``;
-    * ``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p);
+    * ``residual_jacobian(x, p) -> (J, r)``, J dense (n_x, n_x): an MX Function calling the SX Function
+      ``residual_jacobian_factors`` (linear symbolic size; :mod:`tdcr_nlp.model.jacobian`);
+    * ``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p), mapped directional derivatives (tests, offline);
     * ``residual_parameter_direction(x, p, dp) -> dr``;
     * ``residual_tip_wrench_jacobian(x, p) -> Jw`` (n_x, 6): derivative with respect to the tip wrench;
     * ``disk_frames(x) -> T`` (4, 4 (n+1)), ``T_base_disk`` side by side, base first;
@@ -388,6 +390,15 @@ def _parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayou
 CURVE_POINTS_PER_SUBSEGMENT = 8
 
 
+def _parameter_jacobian(direction: ca.Function) -> ca.Function:
+    """``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p): the directional derivative mapped over the unit
+    directions (linear symbolic size; ``n_p`` forward sweeps per call, for tests and offline use)."""
+    n_x, n_p = direction.size1_in(0), direction.size1_in(1)
+    x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", n_p)
+    columns = direction.map(n_p)(ca.repmat(x, 1, n_p), ca.repmat(p, 1, n_p), ca.DM.eye(n_p))
+    return ca.Function("residual_parameter_jacobian", [x, p], [columns], ["x", "p"], ["Jp"])
+
+
 def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, node_pos: list, arc_len: float) -> ca.Function:
     """Points along the backbone and the rods (the same arc kinematics), for plots."""
     n_arcs = q.shape[1]
@@ -471,7 +482,8 @@ build_core.cache_clear = _build_core_cached.cache_clear  # type: ignore[attr-def
 build_core.cache_info = _build_core_cached.cache_info  # type: ignore[attr-defined]
 
 
-def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None) -> StaticsCore:
+def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None,
+                dense_reference: bool = False) -> StaticsCore:
     """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled.
 
     Each disk spacing is split into ``k = options.arcs_per_subsegment`` constant-curvature arcs (``k = 1``
@@ -645,12 +657,21 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     q_in = ca.vec(q_unknown)
     functions = {}
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
-    functions["residual_jacobian"] = ca.Function(
-        "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
-    )
-    functions["residual_parameter_jacobian"] = ca.Function(
-        "residual_parameter_jacobian", [x, p], [ca.jacobian(r, p)], ["x", "p"], ["Jp"]
-    )
+    if constant or dense_reference:  # constant curvature: 3 rows and 3 unknowns, the dense AD is small
+        functions["residual_jacobian"] = ca.Function(
+            "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
+        )
+    else:
+        setup = JacobianSetup(
+            robot=robot, options=options, arc_length=arc_len, q=q, x=x, p=p, q_unknown=q_unknown, m_int=m_int,
+            node_rot=node_rot, node_pos=node_pos, base_spec=base_spec, disk_specs=disk_specs,
+            disk_tensions=disk_tensions, all_loads=all_loads, moment_terms=moment_terms, youngs=youngs,
+            moment_scale=moment_scale,
+            suffix=[ca.vertcat(suffix_force[m], suffix_moment[m]) for m in range(n + 2)],
+            r=r, n_moment_rows=n_moment_rows, rod_force=rod_force_out[:n_rods, :] if rod_axial else None,
+            masks=masks,
+        )
+        _, functions["residual_jacobian"] = jacobian_functions(setup)  # the factors are its sub-Function
     tip_wrench = p[layout.slices["wrenches"]][6 * (n - 1) : 6 * n]
     functions["residual_tip_wrench_jacobian"] = ca.Function(
         "residual_tip_wrench_jacobian", [x, p], [ca.jacobian(r, tip_wrench)], ["x", "p"], ["Jw"]
@@ -659,6 +680,7 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     functions["residual_parameter_direction"] = ca.Function(
         "residual_parameter_direction", [x, p, dp], [ca.jtimes(r, p, dp)], ["x", "p", "dp"], ["dr"]
     )
+    functions["residual_parameter_jacobian"] = _parameter_jacobian(functions["residual_parameter_direction"])
     frames = ca.horzcat(
         *[ca.vertcat(ca.horzcat(rot[j], pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
     )
@@ -684,6 +706,13 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
         functions=functions,
         build_time_s=time.perf_counter() - start,
     )
+
+
+def dense_reference_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
+    """The core with ``residual_jacobian`` as the plain dense ``ca.jacobian(r, x)`` (not cached): kept only so
+    that tests can show the structured Jacobian (:mod:`tdcr_nlp.model.jacobian`) equals it, and for
+    ``scripts/bench_jacobian.py``."""
+    return _build_core(robot, options, n_portions, dense_reference=True)
 
 
 @lru_cache(maxsize=256)

@@ -1,0 +1,376 @@
+"""The exact residual Jacobian of the PCC model in structured (semiseparable) form: linear symbolic size.
+
+The dense ``ca.jacobian(r, x)`` of the PCC residual grows as ``n^2`` (every moment row depends on every
+curvature). Its structure, for column ``b`` (arc ``b``, subsegment ``s(b)``) and moment row ``a`` (arc ``a``,
+first disk beyond it ``d(a)``):
+
+* perturbing ``q_b`` moves every frame beyond arc ``b`` by one rigid motion, the base-frame twist ``xi_b``
+  (6 x 3); with friction it also scales the tensions of every piece beyond subsegment ``s(b)`` by one factor
+  per tendon, ``lambda_b = d(log t)/dq_b`` (from the two capstan angles next to the subsegment);
+* the loads on disk ``j`` depend only on the frames of disks ``j-1, j, j+1`` and its piece tensions
+  (:mod:`tdcr_nlp.model.loads`): tendon and rod loads are body-attached (a rigid motion acts on their sum by
+  the coadjoint map) and each tendon's load is homogeneous in its tensions (scaling them scales the load);
+  gravity and point loads keep their base-frame directions;
+* so ``J[a, b] = U_a V_b`` when ``s(b) < d(a)`` (rank ``6 + n_tendons``), ``J[a, b] = RW_a Z_b`` when
+  ``s(b) > d(a)`` (rank 6: only the wrench beyond the arc changes), and a dense ``k x k``-arc block when
+  ``s(b) = d(a)``.
+
+Every factor is built from small local pieces differentiated by CasADi (one disk window, one arc balance,
+one arc twist) plus suffix sums, so the SX Function ``residual_jacobian_factors`` has ``O(n)`` instructions.
+``residual_jacobian`` is an MX Function that calls it and forms ``J = D + M_l * (U V) + M_u * (RW Z)``
+(``M_l``, ``M_u`` block-triangular 0/1 masks), plus, for ``rod_axial``, the rank-``n_b d`` term of the rod
+forces, ``(dr/df) (df/dq)``; internal-moment columns and locked-length rows come from direct SX AD (they
+are few). The ``n^2`` work is in two dense products of thin matrices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import casadi as ca
+
+from tdcr_nlp.model.kinematics import arc_transform, skew
+from tdcr_nlp.model.loads import ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames
+
+
+@dataclass
+class JacobianSetup:
+    """What the PCC builder hands over: its symbols, the actual SX of frames, tensions and loads."""
+
+    robot: object
+    options: object
+    arc_length: float
+    q: ca.SX  # (3, n_arcs) curvatures (planar: ky = eps = 0)
+    x: ca.SX
+    p: ca.SX
+    q_unknown: ca.SX
+    m_int: ca.SX
+    node_rot: list
+    node_pos: list
+    base_spec: LoadSpec
+    disk_specs: list  # [j] for j = 1..n
+    disk_tensions: list  # [j] piece-j tensions per tendon
+    all_loads: list  # [j] DiskLoads
+    moment_terms: list  # per arc: (mask, M_int) pairs
+    youngs: ca.SX
+    moment_scale: float
+    suffix: list  # [m] (6,) wrench of every load on disks >= m (the residual's suffix sums)
+    r: ca.SX
+    n_moment_rows: int
+    rod_force: ca.SX | None  # (n_b, d) for rod_axial with portions
+    masks: ca.SX | None  # (n, d)
+
+
+def _vee_columns(d_rotation: ca.SX, rotation: ca.SX) -> ca.SX:
+    """Columns ``vee(dR_i R^T)`` of a rotation's derivative (9 x m, column-major vec) -> (3, m)."""
+    cols = []
+    for i in range(d_rotation.shape[1]):
+        s = ca.mtimes(ca.reshape(d_rotation[:, i], 3, 3), rotation.T)
+        cols.append(ca.vertcat(s[2, 1], s[0, 2], s[1, 0]))
+    return ca.horzcat(*cols)
+
+
+class _LocalPieces:
+    """Small SX Functions differentiated once per structure and called per disk / arc."""
+
+    def __init__(self, setup: JacobianSetup):
+        self.setup = setup
+        self.robot = setup.robot
+        self.k = setup.options.arcs_per_subsegment
+        self.n_t = len(self.robot.tendons)
+        self.friction = setup.base_spec.friction is not None
+        self.rod_axial = setup.rod_force is not None
+        self._windows: dict = {}
+        self._twist = None
+        self._balance: dict = {}
+
+    def window(self, j: int) -> ca.Function:
+        """Disk ``j``'s body-attached loads (tendons, rod-axial members) differentiated by its local arcs
+        (subsegments ``j`` and ``j+1``), in the frame of disk ``j-1`` (wrench about ``O_{j-1}``):
+        ``(q_loc, t_j, [s mu], [pf_j, pf_{j+1}, clamped]) -> (dw/dq_loc (6, 3m), [dlog/dq_loc (n_t, 3m)],
+        [dw/dpf (6, 2 n_b)])``; ``log = -s mu beta_j`` the capstan factor at hole ``j`` (frame invariant)."""
+        robot, setup, k = self.robot, self.setup, self.k
+        n = robot.n_disks
+        tip = j == n
+        signature = (tip, tuple((j <= t.end_disk, j < t.end_disk) for t in robot.tendons))
+        if signature in self._windows:
+            return self._windows[signature]
+        m = k if tip else 2 * k
+        q_loc = ca.SX.sym("q_loc", 3, m)
+        t_in = ca.SX.sym("t", self.n_t)
+        inputs = [q_loc, t_in]
+        spec = LoadSpec(robot, smoothing=setup.base_spec.smoothing)
+        if self.friction:
+            spec.friction = ca.SX.sym("s_mu", self.n_t)
+            inputs.append(spec.friction)
+        pieces = None
+        if self.rod_axial:
+            n_b = robot.n_rods
+            pieces = ca.SX.sym("pf", n_b), ca.SX.sym("pf_next", n_b)
+            spec.rod_pieces = (pieces[0], None if tip else pieces[1])
+            spec.clamped = ca.SX.sym("clamped")
+            inputs += [pieces[0], pieces[1], spec.clamped]
+        frames, _ = node_frames(ca.SX.eye(3), ca.SX(3, 1), [q_loc[:, i] for i in range(m)], setup.arc_length)
+        geometry = Geometry({j - 1: frames[0], j: frames[k]} | ({} if tip else {j + 1: frames[2 * k]}))
+        loads = disk_loads(spec, geometry, j, [t_in[i] for i in range(self.n_t)])
+        q_vec = ca.vec(q_loc)
+        outputs = [ca.jacobian(loads.total, q_vec)]
+        if self.friction:
+            logs = ca.vertcat(*[loads.log_factors.get(i, ca.SX(0)) for i in range(self.n_t)])
+            outputs.append(ca.jacobian(logs, q_vec))
+        if self.rod_axial:
+            outputs.append(ca.jacobian(loads.total, ca.vertcat(*pieces)))
+        function = ca.Function(f"disk_window_{len(self._windows)}", inputs, outputs)
+        self._windows[signature] = function
+        return function
+
+    def base_window(self) -> ca.Function:
+        """``(q of subsegment 1 (3, k), s mu) -> d(-s mu beta_0)/dq (n_t, 3k)``: the base hole's capstan angle."""
+        robot, k = self.robot, self.k
+        q_loc = ca.SX.sym("q_loc", 3, k)
+        friction = ca.SX.sym("s_mu", self.n_t)
+        frames, _ = node_frames(ca.SX.eye(3), ca.SX.zeros(3), [q_loc[:, i] for i in range(k)], self.setup.arc_length)
+        geometry = Geometry({0: frames[0], 1: frames[k]})
+        spec = LoadSpec(robot, friction=friction, smoothing=self.setup.base_spec.smoothing)
+        _, logs = base_tensions(spec, geometry, [ca.SX(1.0)] * self.n_t)
+        return ca.Function("base_window", [q_loc, friction], [ca.jacobian(ca.vertcat(*logs), ca.vec(q_loc))])
+
+    def twist(self) -> ca.Function:
+        """``q -> (omega, dp)``: an arc's ``vee(dR R^T)`` and ``dp`` per curvature component (3 x 3 each)."""
+        if self._twist is None:
+            q = ca.SX.sym("q", 3)
+            r_a, p_a = arc_transform(q, self.setup.arc_length)
+            omega = _vee_columns(ca.jacobian(ca.vec(r_a), q), r_a)
+            self._twist = ca.Function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
+        return self._twist
+
+    def balance(self, n_terms: int, m_size: int) -> ca.Function:
+        """``(R_prev, O_prev, q_a, F, M, youngs, masks, M_int) -> (d/d rigid motion, d/d(F, M), d/dq_a)`` of the
+        arc balance (3 x 6, 3 x 6, 3 x 3, unscaled)."""
+        key = (n_terms, m_size)
+        if key in self._balance:
+            return self._balance[key]
+        robot = self.robot
+        r_prev, o_prev = ca.SX.sym("R_prev", 3, 3), ca.SX.sym("O_prev", 3)
+        q_a, force, moment = ca.SX.sym("q", 3), ca.SX.sym("F", 3), ca.SX.sym("M", 3)
+        youngs = ca.SX.sym("E")
+        masks, m_vecs = ca.SX.sym("mask", n_terms), ca.SX.sym("M_int", 3, n_terms)
+        motion = ca.SX.sym("xi", 6)
+        rotated = r_prev + ca.mtimes(skew(motion[:3]), r_prev)
+        moved = o_prev + ca.cross(motion[:3], o_prev) + motion[3:]
+        rel_rotation, _ = arc_transform(q_a, self.setup.arc_length)
+        balance = ArcBalance.of(robot, youngs, youngs / (2.0 * (1.0 + robot.poisson_ratio)))
+        terms = [(masks[i], m_vecs[:, i]) for i in range(n_terms)]
+        row = balance.row(rotated, moved, q_a, rel_rotation, force, moment, terms)
+        derivative = ca.Function("d", [r_prev, o_prev, q_a, force, moment, youngs, masks, m_vecs, motion],
+                                 [ca.jacobian(row, motion), ca.jacobian(row, ca.vertcat(force, moment)),
+                                  ca.jacobian(row, q_a)])
+        ins = [r_prev, o_prev, q_a, force, moment, youngs, masks, m_vecs]
+        out = derivative(*ins, ca.DM.zeros(6))
+        function = ca.Function(f"arc_balance_derivative_{len(self._balance)}", ins, list(out))
+        self._balance[key] = function
+        return function
+
+
+def _to_base(frame: tuple, local: ca.SX) -> ca.SX:
+    """Wrench columns ``(f, m about O)`` in the frame ``(R, O)`` -> base frame about the base origin."""
+    rotation, origin = frame
+    force = ca.mtimes(rotation, local[:3, :])
+    moment = ca.mtimes(rotation, local[3:, :]) + ca.horzcat(*[ca.cross(origin, force[:, c]) for c in range(force.shape[1])])
+    return ca.vertcat(force, moment)
+
+
+def _coadjoint(wrench: ca.SX) -> ca.SX:
+    """d(wrench)/d(rigid motion (dphi, du)) of a body-attached wrench ``(F, M about the base origin)``: 6 x 6."""
+    f, m = skew(wrench[:3]), skew(wrench[3:])
+    return ca.vertcat(ca.horzcat(-f, ca.SX.zeros(3, 3)), ca.horzcat(-m, -f))
+
+
+def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
+    """``(residual_jacobian_factors, residual_jacobian)`` (see the module docstring)."""
+    robot, options = setup.robot, setup.options
+    n, k = robot.n_disks, options.arcs_per_subsegment
+    n_arcs = n * k
+    n_t = len(robot.tendons)
+    planar = options.planar
+    rows = [1] if planar else [0, 1, 2]
+    cols = [0] if planar else [0, 1, 2]
+    pieces = _LocalPieces(setup)
+    friction, rod_axial = pieces.friction, pieces.rod_axial
+    r_dim = 6 + (n_t if friction else 0)
+    n_b = robot.n_rods
+    n_f = n_b * setup.rod_force.shape[1] if rod_axial else 0
+
+    # ---- per arc b: the base-frame twist xi_b (6 x 3) of everything beyond the arc
+    twist = pieces.twist()
+    twists = []
+    for b in range(1, n_arcs + 1):
+        omega, dp = twist(setup.q[:, b - 1])
+        rot_prev = setup.node_rot[b - 1]
+        phi = ca.mtimes(rot_prev, omega)
+        origin = setup.node_pos[b]
+        translation = ca.mtimes(rot_prev, dp) - ca.horzcat(*[ca.cross(phi[:, c], origin) for c in range(3)])
+        twists.append(ca.vertcat(phi, translation))
+
+    # ---- disk windows: local derivatives of each disk's loads, mapped to the base frame
+    dw_own, dw_next, dlog_own, dlog_next, dw_dpf = [None] * (n + 1), [None] * (n + 1), {}, {}, [None] * (n + 1)
+    for j in range(1, n + 1):
+        spec = setup.disk_specs[j]
+        arcs = list(range((j - 1) * k, min(j + 1, n) * k))
+        args = [setup.q[:, arcs], ca.vertcat(*setup.disk_tensions[j])]
+        if friction:
+            args.append(spec.friction)
+        if rod_axial:
+            args += [spec.rod_pieces[0], spec.rod_pieces[1] if j < n else ca.SX.zeros(n_b), spec.clamped]
+        out = pieces.window(j).call(args)
+        frame = (setup.node_rot[(j - 1) * k], setup.node_pos[(j - 1) * k])
+        local = _to_base(frame, out[0])
+        own = local[:, : 3 * k]
+        loads = setup.all_loads[j]
+        if loads.base_force is not None:  # gravity and point forces at O_j: only the own arcs move O_j
+            origin = setup.node_pos[j * k]
+            moved = []
+            for c in range(k):
+                xi = twists[(j - 1) * k + c]
+                d_origin = ca.horzcat(*[ca.cross(xi[:3, i], origin) for i in range(3)]) + xi[3:, :]
+                moved.append(ca.vertcat(ca.SX.zeros(3, 3), -ca.mtimes(skew(loads.base_force), d_origin)))
+            own = own + ca.horzcat(*moved)
+        dw_own[j], dw_next[j] = own, local[:, 3 * k :]
+        if friction:
+            dlog_own[j], dlog_next[j] = out[1][:, : 3 * k], out[1][:, 3 * k :]
+        if rod_axial:
+            dw_dpf[j] = _to_base(frame, out[-1])
+    if friction:
+        dlog_next[0] = pieces.base_window()(setup.q[:, list(range(k))], setup.base_spec.friction)
+
+    # ---- suffix sums of the rigid-motion / tension-scaling / rod-force derivatives of the loads
+    zero6 = ca.SX.zeros(6)
+    body_suffix, tendon_suffix = [zero6] * (n + 2), [[zero6] * n_t for _ in range(n + 2)]
+    fixed_force, fixed_moment = [ca.SX.zeros(3)] * (n + 2), [ca.SX.zeros(3, 3)] * (n + 2)
+    rod_suffix = [ca.SX.zeros(6, n_f)] * (n + 2)
+    tendon_wrench = [None] * (n + 1)
+    for j in range(n, 0, -1):
+        loads = setup.all_loads[j]
+        body = zero6
+        tendon_wrench[j] = [loads.tendon.get(i, zero6) for i in range(n_t)]
+        for wrench in tendon_wrench[j]:
+            body = body + wrench
+        if loads.rods is not None:
+            body = body + loads.rods
+        body_suffix[j] = body_suffix[j + 1] + body
+        tendon_suffix[j] = [tendon_suffix[j + 1][i] + tendon_wrench[j][i] for i in range(n_t)]
+        if loads.base_force is not None:
+            fixed_force[j] = fixed_force[j + 1] + loads.base_force
+            fixed_moment[j] = fixed_moment[j + 1] + ca.mtimes(skew(loads.base_force), skew(setup.node_pos[j * k]))
+        else:
+            fixed_force[j], fixed_moment[j] = fixed_force[j + 1], fixed_moment[j + 1]
+        if rod_axial:
+            blocks = []
+            for i in range(setup.rod_force.shape[1]):
+                block = dw_dpf[j][:, :n_b] * setup.masks[j - 1, i]
+                if j < n:
+                    block = block + dw_dpf[j][:, n_b:] * setup.masks[j, i]
+                blocks.append(block)
+            rod_suffix[j] = rod_suffix[j + 1] + ca.horzcat(*blocks)
+
+    def psi_suffix(m: int) -> ca.SX:
+        """d(loads on disks >= m)/d(rigid motion, tension scaling): 6 x r_dim."""
+        rigid = _coadjoint(body_suffix[m]) + ca.vertcat(
+            ca.SX.zeros(3, 6), ca.horzcat(fixed_moment[m], -skew(fixed_force[m])))
+        if not friction:
+            return rigid
+        return ca.horzcat(rigid, *tendon_suffix[m])
+
+    psi = [None] + [psi_suffix(m) for m in range(1, n + 1)] + [ca.SX.zeros(6, r_dim)]
+
+    # ---- per column arc b: twist, tension scaling, and the upper factor Z_b
+    v_cols, z_cols, z_diag = [], [], []
+    for b in range(1, n_arcs + 1):
+        s, i = (b - 1) // k + 1, (b - 1) % k
+        v_b = twists[b - 1]
+        own = near = slice(3 * i, 3 * i + 3)  # arc b's columns in window s (own arcs) and window s - 1 (next arcs)
+        if friction:
+            lam_half = dlog_next[s - 1][:, near]
+            lam_full = lam_half + dlog_own[s][:, own]
+            v_b = ca.vertcat(v_b, lam_full)
+        z_b = dw_own[s][:, own] + ca.mtimes(psi[s + 1], v_b)
+        if friction:
+            z_b = z_b + ca.mtimes(ca.horzcat(*tendon_wrench[s]), lam_half)
+        previous = dw_next[s - 1][:, near] if s > 1 else ca.SX.zeros(6, 3)
+        z_diag.append(z_b)  # Z_b without the previous disk's term: the same-subsegment rows
+        z_cols.append(z_b + previous)
+        v_cols.append(v_b)
+
+    # ---- per row arc a: the balance derivatives and the lower factor U_a
+    u_rows, rw_rows, drigid, dq = [], [], [], []
+    scale = 1.0 / setup.moment_scale
+    for a in range(1, n_arcs + 1):
+        d = (a - 1) // k + 1
+        terms = setup.moment_terms[a - 1]
+        m_vecs = ca.horzcat(*[t[1] for t in terms]) if terms else ca.SX(3, 0)
+        masks = ca.vertcat(*[t[0] for t in terms]) if terms else ca.SX(0, 1)
+        d_rigid, d_wrench, d_q = pieces.balance(len(terms), 3)(
+            setup.node_rot[a - 1], setup.node_pos[a - 1], setup.q[:, a - 1], setup.suffix[d][:3],
+            setup.suffix[d][3:], setup.youngs, masks, m_vecs)
+        d_rigid, d_wrench, d_q = d_rigid[rows, :] * scale, d_wrench[rows, :] * scale, d_q[rows, :] * scale
+        u_a = ca.mtimes(d_wrench, psi[d])
+        u_a = u_a + ca.horzcat(d_rigid, ca.SX.zeros(len(rows), r_dim - 6))
+        u_rows.append(u_a)
+        rw_rows.append(d_wrench)
+        drigid.append(d_rigid)
+        dq.append(d_q[:, cols])
+
+    # ---- the same-subsegment blocks
+    diagonal = []
+    for s in range(1, n + 1):
+        block_rows = []
+        for a in range((s - 1) * k + 1, s * k + 1):
+            block_cols = []
+            for b in range((s - 1) * k + 1, s * k + 1):
+                entry = ca.mtimes(rw_rows[a - 1], z_diag[b - 1])
+                if b < a:
+                    entry = entry + ca.mtimes(drigid[a - 1], v_cols[b - 1][:6, :])
+                entry = entry[:, cols]
+                if a == b:
+                    entry = entry + dq[a - 1]
+                block_cols.append(entry)
+            block_rows.append(ca.horzcat(*block_cols))
+        diagonal.append(ca.vertcat(*block_rows))
+    u = ca.vertcat(*u_rows)
+    v = ca.horzcat(*[col[:, cols] for col in v_cols])
+    rw = ca.vertcat(*rw_rows)
+    z = ca.horzcat(*[col[:, cols] for col in z_cols])
+    outputs = [setup.r, ca.diagcat(*diagonal), u, v, rw, z]
+    names = ["r", "D", "U", "V", "RW", "Z"]
+    if rod_axial:
+        rod_rows = ca.vertcat(*[ca.mtimes(rw_rows[a - 1], rod_suffix[(a - 1) // k + 1]) for a in range(1, n_arcs + 1)])
+        outputs += [rod_rows, ca.jacobian(ca.vec(setup.rod_force), ca.vec(setup.q_unknown))]
+        names += ["RF", "Fq"]
+    n_moment = setup.n_moment_rows
+    n_q = setup.q_unknown.numel()
+    n_x = setup.x.numel()
+    n_mi = n_x - n_q
+    if n_mi:
+        outputs += [ca.jacobian(setup.r[:n_moment], ca.vec(setup.m_int)),
+                    ca.jacobian(setup.r[n_moment:], setup.x)]
+        names += ["Jm", "Jlen"]
+    factors = ca.Function("residual_jacobian_factors", [setup.x, setup.p], outputs, ["x", "p"], names)
+
+    # ---- the MX assembly: J = D + M_l (U V) + M_u (RW Z) [+ RF Fq]
+    x_mx, p_mx = ca.MX.sym("x", n_x), ca.MX.sym("p", setup.p.numel())
+    out = dict(zip(names, factors(x_mx, p_mx)))
+    row_block = ca.DM([(a // len(rows)) // k for a in range(n_moment)])
+    col_block = ca.DM([(b // len(cols)) // k for b in range(n_q)]).T
+    row_index = ca.repmat(ca.MX(row_block), 1, n_q)
+    col_index = ca.repmat(ca.MX(col_block), n_moment, 1)
+    j_qq = (ca.densify(out["D"]) + (col_index < row_index) * ca.mtimes(out["U"], out["V"])
+            + (col_index > row_index) * ca.mtimes(out["RW"], out["Z"]))
+    if rod_axial:
+        j_qq = j_qq + ca.mtimes(out["RF"], out["Fq"])
+    if n_mi:
+        jac = ca.vertcat(ca.horzcat(j_qq, out["Jm"]), ca.densify(out["Jlen"]))
+    else:
+        jac = j_qq
+    jacobian = ca.Function("residual_jacobian", [x_mx, p_mx], [jac, out["r"]], ["x", "p"], ["J", "r"])
+    return factors, jacobian
+
