@@ -28,22 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tdcr_nlp.model.problem import (FUNCTION_NAMES, ModelOptions, _build_core, dense_reference_core,  # noqa: E402
                                     geometry_key)
+from tdcr_nlp.model.jacobian import total_instructions  # noqa: E402
 from tdcr_nlp.robot import seed_robot  # noqa: E402
-
-
-def total_instructions(function: ca.Function) -> int:
-    """Instructions of ``function`` plus each distinct sub-Function it calls (recursively)."""
-    seen: dict[str, int] = {}
-
-    def walk(f: ca.Function) -> None:
-        if f.name() in seen:
-            return
-        seen[f.name()] = f.n_instructions()
-        for sub in f.find_functions():
-            walk(sub)
-
-    walk(function)
-    return sum(seen.values())
 
 
 def median_time(function: ca.Function, args: list, repeats: int) -> float:

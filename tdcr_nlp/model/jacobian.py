@@ -374,3 +374,18 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
     jacobian = ca.Function("residual_jacobian", [x_mx, p_mx], [jac, out["r"]], ["x", "p"], ["J", "r"])
     return factors, jacobian
 
+
+
+def total_instructions(function: ca.Function) -> int:
+    """Instructions of ``function`` plus those of every distinct sub-Function it calls (each counted once)."""
+    seen: dict[str, int] = {}
+
+    def walk(f: ca.Function) -> None:
+        if f.name() in seen:
+            return
+        seen[f.name()] = f.n_instructions()
+        for sub in f.find_functions():
+            walk(sub)
+
+    walk(function)
+    return sum(seen.values())

@@ -1,0 +1,144 @@
+"""The structured residual Jacobian (tdcr_nlp.model.jacobian): the same matrix as the dense AD Jacobian for
+every option combination, equal to central differences, and of linear symbolic and serialised size in n."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tdcr_nlp.model.jacobian import total_instructions
+from tdcr_nlp.model.problem import FUNCTION_NAMES, ModelOptions, build_core, dense_reference_core, geometry_key
+from tdcr_nlp.robot import Tendon, seed_robot
+
+LOCKS = (0, 2, 4, 6)
+
+
+def small_robot(friction: float) -> object:
+    """Six disks, three tendons to the tip and one ending at disk 3 (two segments), three rods."""
+    rob = seed_robot(n_disks=6, lock_disks=LOCKS, friction_coefficient=friction)
+    return replace(rob, tendons=tuple(rob.tendons) + (Tendon(0.5, 3.0e-3, 3),))
+
+
+def bent_state(core, robot, locks: tuple, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A random bent state (curvatures up to 4 /m, internal moments ~0.05 N m) with friction, gravity, point
+    wrenches and the lock layout of ``locks`` (consecutive pairs are the portions)."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-4.0, 4.0, core.n_x)
+    n_mi = core.n_moment_components * core.n_portions
+    if n_mi:
+        x[core.n_x - n_mi:] = rng.uniform(-0.05, 0.05, n_mi)
+    layout, n = core.layout, robot.n_disks
+    p = np.zeros(layout.size)
+    p[layout.slices["tensions"]] = rng.uniform(0.5, 3.0, len(robot.tendons))
+    p[layout.slices["friction_direction"]] = rng.choice([-1.0, 1.0], len(robot.tendons))
+    p[layout.slices["friction_coefficient"]] = robot.friction_coefficient
+    p[layout.slices["gravity"]] = [1.0, -2.0, -9.81]
+    p[layout.slices["disk_masses"]] = rng.uniform(0.5e-3, 2e-3, n)
+    p[layout.slices["wrenches"]] = 0.05 * rng.standard_normal(6 * n)
+    p[layout.slices["youngs_modulus"]] = robot.youngs_modulus
+    portions = list(zip(locks[:-1], locks[1:]))[: core.n_portions]
+    masks = np.zeros((core.n_portions, n))
+    clamped = np.zeros(n + 1)
+    for i, (a, b) in enumerate(portions):
+        masks[i, a:b] = 1.0
+        clamped[[a, b]] = 1.0
+    p[layout.slices["portion_masks"]] = masks.ravel()
+    p[layout.slices["clamped"]] = clamped
+    p[layout.slices["locked_lengths"]] = rng.uniform(0.02, 0.05, core.n_portions * robot.n_rods)
+    return x, p
+
+
+CASES = [  # (locking, planar, arcs per subsegment, gravity/wrench terms, portions, friction)
+    ("internal_moment", False, 1, True, 0, 0.2),
+    ("internal_moment", False, 1, True, 3, 0.2),
+    ("internal_moment", False, 2, True, 2, 0.2),
+    ("internal_moment", True, 1, True, 2, 0.2),
+    ("internal_moment", True, 2, False, 1, 0.0),
+    ("rod_axial", False, 1, True, 3, 0.2),
+    ("rod_axial", False, 2, True, 2, 0.2),
+    ("rod_axial", True, 1, True, 3, 0.2),
+    ("rod_axial", False, 1, False, 2, 0.0),
+    ("internal_moment_paper", False, 1, True, 1, 0.2),
+    ("internal_moment_paper", False, 2, True, 3, 0.0),
+]
+
+
+@pytest.mark.parametrize("locking,planar,arcs,terms,portions,friction", CASES)
+def test_structured_jacobian_equals_the_dense_one(locking, planar, arcs, terms, portions, friction):
+    rob = small_robot(friction)
+    options = ModelOptions(locking=locking, planar=planar, arcs_per_subsegment=arcs, gravity_terms=terms,
+                           wrench_terms=terms, rod_points=3)
+    core = build_core(geometry_key(rob), options, portions)
+    dense = dense_reference_core(geometry_key(rob), options, portions)
+    assert core.functions["residual_jacobian"].name() == "residual_jacobian"
+    for seed in (1, 2):
+        x, p = bent_state(core, rob, LOCKS, seed)
+        jac, r = (v.full() for v in core.functions["residual_jacobian"](x, p))
+        jac_dense, r_dense = (v.full() for v in dense.functions["residual_jacobian"](x, p))
+        assert jac.shape == (core.n_x, core.n_x)
+        np.testing.assert_array_equal(r, r_dense)
+        scale = np.max(np.abs(jac_dense))
+        assert scale > 0.1  # the scaled Jacobian is O(1)
+        np.testing.assert_allclose(jac, jac_dense, rtol=0, atol=1e-12 * scale)
+
+
+def test_constant_curvature_keeps_its_small_dense_jacobian():
+    rob = seed_robot(n_disks=6, lock_disks=LOCKS, friction_coefficient=0.0)
+    core = build_core(geometry_key(rob), ModelOptions(constant_curvature=True), 0)
+    x, p = bent_state(core, rob, LOCKS, 3)
+    h = 1e-6
+    fd = np.column_stack([(core.functions["residual"](x + h * e, p).full() - core.functions["residual"](x - h * e, p).full()).ravel() / (2 * h)
+                          for e in np.eye(3)])
+    jac = core.functions["residual_jacobian"](x, p)[0].full()
+    np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-6 * np.max(np.abs(jac)))
+
+
+@pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
+def test_jacobian_matches_central_differences_at_a_locked_bent_state(locking):
+    """Friction 0.3 (pull and release), gravity and point wrenches, locks (0, 4, 8) on an 8-disk robot."""
+    rob = seed_robot(n_disks=8, lock_disks=(0, 4, 8), friction_coefficient=0.3)
+    core = build_core(geometry_key(rob), ModelOptions(locking=locking), 2)
+    x, p = bent_state(core, rob, (0, 4, 8), seed=7)
+    residual = core.functions["residual"]
+    jac = core.functions["residual_jacobian"](x, p)[0].full()
+    columns = []
+    for i in range(core.n_x):
+        h = 1e-6 * (1.0 if i < 3 * rob.n_disks else 0.05)  # curvatures [1/m] ~ 1, moments [N m] ~ 0.05
+        e = np.zeros(core.n_x)
+        e[i] = h
+        columns.append((residual(x + e, p).full() - residual(x - e, p).full()).ravel() / (2 * h))
+    fd = np.column_stack(columns)
+    # truncation ~h^2 |r'''| and rounding ~1e-16 |r| / h: 1e-6 of the largest entry is ample, and far below
+    # any structural error (a missing term is of the size of the entries themselves)
+    scale = np.max(np.abs(jac))
+    np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-6 * scale)
+
+
+def _sizes(n_values: tuple) -> tuple[list, list]:
+    instructions, sizes = [], []
+    for n in n_values:
+        rob = seed_robot(n_disks=n, lock_disks=(0, n // 2, n), friction_coefficient=0.1)
+        core = build_core(geometry_key(rob), ModelOptions(), 2)
+        instructions.append(total_instructions(core.functions["residual_jacobian"]))
+        sizes.append(sum(len(core.functions[name].serialize()) for name in FUNCTION_NAMES))
+    return instructions, sizes
+
+
+def _assert_linear(values: list) -> None:
+    ratios = [b / a for a, b in zip(values[:-1], values[1:])]
+    assert all(ratio <= 2.3 for ratio in ratios), (values, ratios)
+
+
+def test_instructions_and_cache_entry_grow_linearly_small_n():
+    instructions, sizes = _sizes((4, 8, 16))
+    _assert_linear(instructions)
+    _assert_linear(sizes)
+
+
+@pytest.mark.slow
+def test_instructions_and_cache_entry_grow_linearly_up_to_128_disks():
+    instructions, sizes = _sizes((16, 32, 64, 128))
+    _assert_linear(instructions)
+    _assert_linear(sizes)
