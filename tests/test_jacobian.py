@@ -78,6 +78,7 @@ def test_structured_jacobian_equals_the_dense_one(locking, planar, arcs, terms, 
         jac, r = (v.full() for v in core.functions["residual_jacobian"](x, p))
         jac_dense, r_dense = (v.full() for v in dense.functions["residual_jacobian"](x, p))
         assert jac.shape == (core.n_x, core.n_x)
+        assert core.functions["residual_jacobian"].sparsity_out(0).is_dense()
         np.testing.assert_array_equal(r, r_dense)
         scale = np.max(np.abs(jac_dense))
         assert scale > 0.1  # the scaled Jacobian is O(1)

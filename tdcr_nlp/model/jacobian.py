@@ -30,7 +30,8 @@ from dataclasses import dataclass, replace
 import casadi as ca
 
 from tdcr_nlp.model.kinematics import arc_transform, skew
-from tdcr_nlp.model.loads import ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames
+from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
+                                  subsegment_rod_lengths)
 
 
 @dataclass
@@ -59,6 +60,10 @@ class JacobianSetup:
     n_moment_rows: int
     rod_force: ca.SX | None  # (n_b, d) for rod_axial with portions
     masks: ca.SX | None  # (n, d)
+    rod_chords: int  # chords per arc of the rod lengths
+    portion_lengths: list  # [i] (n_b,) rod lengths of portion i
+    length_rows: object  # lengths -> the locked-length rows (list of SX)
+    rod_forces_of: object  # lengths -> rod forces (n_b, d), rod_axial only
 
 
 def _vee_columns(d_rotation: ca.SX, rotation: ca.SX) -> ca.SX:
@@ -135,6 +140,13 @@ class _LocalPieces:
         _, logs = base_tensions(spec, geometry, [ca.SX(1.0)] * self.n_t)
         return ca.Function("base_window", [q_loc, friction], [ca.jacobian(ca.vertcat(*logs), ca.vec(q_loc))])
 
+    def rod_lengths(self) -> ca.Function:
+        """``q of one subsegment (3, k) -> d(rod lengths)/dq (n_b, 3k)``."""
+        q_loc = ca.SX.sym("q_loc", 3, self.k)
+        lengths = subsegment_rod_lengths(self.robot, [q_loc[:, i] for i in range(self.k)], self.setup.arc_length,
+                                         self.setup.rod_chords)
+        return ca.Function("rod_length_jacobian", [q_loc], [ca.jacobian(lengths, ca.vec(q_loc))])
+
     def twist(self) -> ca.Function:
         """``q -> (omega, dp)``: an arc's ``vee(dR R^T)`` and ``dp`` per curvature component (3 x 3 each)."""
         if self._twist is None:
@@ -170,6 +182,20 @@ class _LocalPieces:
         function = ca.Function(f"arc_balance_derivative_{len(self._balance)}", ins, list(out))
         self._balance[key] = function
         return function
+
+
+def _portion_length_jacobian(setup: JacobianSetup, pieces: _LocalPieces, cols: list) -> ca.SX:
+    """d(portion rod lengths)/dq (n_b d, n_q): ``mask_{s,i} d ell_s / dq_b`` for arc ``b`` in subsegment ``s``."""
+    robot, k = setup.robot, setup.options.arcs_per_subsegment
+    n_b, d = robot.n_rods, len(setup.portion_lengths)
+    local = pieces.rod_lengths()
+    columns = []
+    for s in range(1, robot.n_disks + 1):
+        derivative = local(setup.q[:, list(range((s - 1) * k, s * k))])  # (n_b, 3k)
+        for i in range(k):
+            block = derivative[:, 3 * i: 3 * i + 3][:, cols]
+            columns.append(ca.vertcat(*[block * setup.masks[s - 1, p] for p in range(d)]))
+    return ca.horzcat(*columns)
 
 
 def _to_base(frame: tuple, local: ca.SX) -> ca.SX:
@@ -342,17 +368,27 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
     z = ca.horzcat(*[col[:, cols] for col in z_cols])
     outputs = [setup.r, ca.diagcat(*diagonal), u, v, rw, z]
     names = ["r", "D", "U", "V", "RW", "Z"]
-    if rod_axial:
-        rod_rows = ca.vertcat(*[ca.mtimes(rw_rows[a - 1], rod_suffix[(a - 1) // k + 1]) for a in range(1, n_arcs + 1)])
-        outputs += [rod_rows, ca.jacobian(ca.vec(setup.rod_force), ca.vec(setup.q_unknown))]
-        names += ["RF", "Fq"]
     n_moment = setup.n_moment_rows
     n_q = setup.q_unknown.numel()
     n_x = setup.x.numel()
     n_mi = n_x - n_q
+    if rod_axial or n_mi:
+        length_q = _portion_length_jacobian(setup, pieces, cols)  # (n_b d, n_q)
+        lengths = ca.SX.sym("L", n_b, len(setup.portion_lengths))
+        split = [lengths[:, i] for i in range(lengths.shape[1])]
+        actual = ca.vertcat(*setup.portion_lengths)
+
+        def by_lengths(expression: ca.SX) -> ca.SX:
+            derivative = ca.jacobian(expression, ca.vec(lengths))
+            return ca.mtimes(ca.substitute(derivative, ca.vec(lengths), actual), length_q)
+
+    if rod_axial:
+        rod_rows = ca.vertcat(*[ca.mtimes(rw_rows[a - 1], rod_suffix[(a - 1) // k + 1]) for a in range(1, n_arcs + 1)])
+        outputs += [rod_rows, by_lengths(ca.vec(setup.rod_forces_of(split)))]
+        names += ["RF", "Fq"]
     if n_mi:
         outputs += [ca.jacobian(setup.r[:n_moment], ca.vec(setup.m_int)),
-                    ca.jacobian(setup.r[n_moment:], setup.x)]
+                    by_lengths(ca.vertcat(*setup.length_rows(split)))]
         names += ["Jm", "Jlen"]
     factors = ca.Function("residual_jacobian_factors", [setup.x, setup.p], outputs, ["x", "p"], names)
 
@@ -368,7 +404,7 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
     if rod_axial:
         j_qq = j_qq + ca.mtimes(out["RF"], out["Fq"])
     if n_mi:
-        jac = ca.vertcat(ca.horzcat(j_qq, out["Jm"]), ca.densify(out["Jlen"]))
+        jac = ca.vertcat(ca.horzcat(j_qq, out["Jm"]), ca.horzcat(ca.densify(out["Jlen"]), ca.MX.zeros(n_x - n_moment, n_mi)))
     else:
         jac = j_qq
     jacobian = ca.Function("residual_jacobian", [x_mx, p_mx], [jac, out["r"]], ["x", "p"], ["J", "r"])

@@ -79,6 +79,24 @@ def node_frames(rotation: ca.SX, origin: ca.SX, arcs: list, arc_length: float) -
     return frames, relative
 
 
+def subsegment_rod_lengths(robot: Robot, arcs: list, arc_length: float, chords_per_arc: int) -> ca.SX:
+    """Rod lengths (n_b,) [m] of one subsegment made of ``arcs`` (curvature 3-vectors): the sum of
+    ``chords_per_arc`` equal-``s`` chords per arc of each rod's curve ``P(s) = p(s) + R(s) c_k``."""
+    rods = robot.rods
+    rod_local = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
+    lengths = [0] * len(rod_local)
+    for q in arcs:
+        points = [[c] for c in rod_local]
+        for m in range(1, chords_per_arc + 1):
+            r_s, p_s = arc_transform(q, m * arc_length / chords_per_arc)
+            for kk, c in enumerate(rod_local):
+                points[kk].append(p_s + ca.mtimes(r_s, c))
+        for kk in range(len(rod_local)):
+            lengths[kk] = lengths[kk] + sum(
+                ca.norm_2(points[kk][m] - points[kk][m - 1]) for m in range(1, chords_per_arc + 1))
+    return ca.vertcat(*lengths)
+
+
 @dataclass(frozen=True)
 class ArcBalance:
     """The moment balance of one arc (MODEL.md section 4), unscaled [N m]:

@@ -64,7 +64,8 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions
 from tdcr_nlp.model.kinematics import arc_transform
-from tdcr_nlp.model.loads import ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames
+from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
+                                  subsegment_rod_lengths)
 from tdcr_nlp.robot import Robot
 
 LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
@@ -555,19 +556,9 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     chords_per_arc = max(1, math.ceil(options.rod_points / k_arcs))
     rod_length = ca.SX.zeros(max(n_rods, 1), n)
     if n_rods:
-        rods = robot.rods
-        rod_local = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
         for j in range(n):
-            for a in range(j * k_arcs, (j + 1) * k_arcs):
-                points = [[c] for c in rod_local]
-                for m in range(1, chords_per_arc + 1):
-                    r_s, p_s = arc_transform(q[:, a], m * arc_len / chords_per_arc)
-                    for kk, c in enumerate(rod_local):
-                        points[kk].append(p_s + ca.mtimes(r_s, c))
-                for kk in range(n_rods):
-                    rod_length[kk, j] += sum(
-                        ca.norm_2(points[kk][m] - points[kk][m - 1]) for m in range(1, chords_per_arc + 1)
-                    )
+            arcs = [q[:, a] for a in range(j * k_arcs, (j + 1) * k_arcs)]
+            rod_length[:n_rods, j] = subsegment_rod_lengths(robot, arcs, arc_len, chords_per_arc)
     # portion lengths (n_b, 1) each: sum over member subsegments
     portion_lengths = [ca.mtimes(rod_length, masks[:, i]) for i in range(n_portions)]
 
@@ -577,9 +568,13 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     rod_pieces = [None] * (n + 2)  # rod_pieces[j] (n_b,): axial force of each rod in piece j
     if rod_axial:
         area = robot.rods.area
-        for i in range(n_portions):
-            rest = locked_lengths[:, i]
-            rod_force_out[:, i] = youngs * area * (portion_lengths[i] - rest) / rest
+
+        def rod_forces_of(lengths: list) -> ca.SX:
+            """Axial forces (n_b, d) [N] of the locked rods at portion lengths ``lengths[i]`` (n_b,)."""
+            return ca.horzcat(*[youngs * area * (lengths[i] - locked_lengths[:, i]) / locked_lengths[:, i]
+                                for i in range(n_portions)])
+
+        rod_force_out[:n_rods, :n_portions] = rod_forces_of(portion_lengths)
         for j in range(1, n + 1):
             piece = ca.SX.zeros(n_rods)
             for i in range(n_portions):
@@ -639,18 +634,23 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
             continue  # the constant-curvature model balances the moment at the base only
         residual_rows.append((row[1] if planar else row) / moment_scale)
     n_moment_rows = sum(row.numel() for row in residual_rows)
-    if n_m and n_portions:
-        rods = robot.rods
-        cos_b = ca.DM([math.cos(a) for a in rods.angles])
-        sin_b = ca.DM([math.sin(a) for a in rods.angles])
-        for i in range(n_portions):
-            diff = portion_lengths[i] - locked_lengths[:, i]
-            if paper:
-                residual_rows.append(diff / total_length)
-            elif planar:
-                residual_rows.append(ca.dot(diff, cos_b) / total_length)
-            else:
-                residual_rows.append(ca.vertcat(ca.dot(diff, cos_b), ca.dot(diff, sin_b)) / total_length)
+    def length_rows(lengths: list) -> list:
+        """The locked-length constraint rows of the portion rod lengths ``lengths[i]`` (n_b,)."""
+        rows = []
+        if n_m and n_portions:
+            cos_b = ca.DM([math.cos(a) for a in robot.rods.angles])
+            sin_b = ca.DM([math.sin(a) for a in robot.rods.angles])
+            for i in range(n_portions):
+                diff = lengths[i] - locked_lengths[:, i]
+                if paper:
+                    rows.append(diff / total_length)
+                elif planar:
+                    rows.append(ca.dot(diff, cos_b) / total_length)
+                else:
+                    rows.append(ca.vertcat(ca.dot(diff, cos_b), ca.dot(diff, sin_b)) / total_length)
+        return rows
+
+    residual_rows += length_rows(portion_lengths)
     r = ca.vertcat(*residual_rows) - offset
 
     # ---- named Functions
@@ -669,7 +669,8 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
             moment_scale=moment_scale,
             suffix=[ca.vertcat(suffix_force[m], suffix_moment[m]) for m in range(n + 2)],
             r=r, n_moment_rows=n_moment_rows, rod_force=rod_force_out[:n_rods, :] if rod_axial else None,
-            masks=masks,
+            masks=masks, rod_chords=chords_per_arc, portion_lengths=portion_lengths, length_rows=length_rows,
+            rod_forces_of=rod_forces_of if rod_axial else None,
         )
         _, functions["residual_jacobian"] = jacobian_functions(setup)  # the factors are its sub-Function
     tip_wrench = p[layout.slices["wrenches"]][6 * (n - 1) : 6 * n]
