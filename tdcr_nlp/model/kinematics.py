@@ -16,6 +16,8 @@ Frame convention: ``T_base_disk[j] = T_base_disk[j-1] @ [[R_j, p_j], [0, 1]]``, 
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import casadi as ca
 
 _TAYLOR_SWITCH = 1e-2  # theta^2 below which the series is used (truncation < 1e-15)
@@ -50,6 +52,15 @@ def rot_z(angle: ca.SX) -> ca.SX:
     return ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
 
 
+@lru_cache(maxsize=512)
+def _arc_function(s: float) -> ca.Function:
+    """:func:`arc_transform` at arc length ``s`` as a Function (calling it on SX inlines the same operations,
+    much faster than building them again in Python)."""
+    q = ca.SX.sym("q", 3)
+    rotation, position = _arc_expressions(q, s)
+    return ca.Function("arc_transform", [q], [rotation, position], ["q"], ["R", "p"])
+
+
 def arc_transform(q: ca.SX, s: float) -> tuple[ca.SX, ca.SX]:
     """Rotation and position of the point at arc length ``s`` [m] of a PCC arc with state ``q``.
 
@@ -67,6 +78,11 @@ def arc_transform(q: ca.SX, s: float) -> tuple[ca.SX, ca.SX]:
     p : SX, shape (3,)
         Position [m] in the proximal frame.
     """
+    rotation, position = _arc_function(float(s)).call([q])
+    return rotation, position
+
+
+def _arc_expressions(q: ca.SX, s: float) -> tuple[ca.SX, ca.SX]:
     kx, ky, eps = q[0], q[1], q[2]
     theta_squared = s * s * (kx * kx + ky * ky)
     f1, f2 = sinc_terms(theta_squared)

@@ -396,7 +396,7 @@ def _parameter_jacobian(direction: ca.Function) -> ca.Function:
     directions (linear symbolic size; ``n_p`` forward sweeps per call, for tests and offline use)."""
     n_x, n_p = direction.size1_in(0), direction.size1_in(1)
     x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", n_p)
-    columns = direction.map(n_p)(ca.repmat(x, 1, n_p), ca.repmat(p, 1, n_p), ca.DM.eye(n_p))
+    columns = direction.map("parameter_directions", "serial", n_p, [0, 1], [])(x, p, ca.DM.eye(n_p))
     return ca.Function("residual_parameter_jacobian", [x, p], [columns], ["x", "p"], ["Jp"])
 
 
