@@ -1,8 +1,8 @@
 """The structured residual Jacobian against the dense ``ca.jacobian(r, x)``, n = 16 .. 128 (issue 10, item 1).
 
 Prints, per disk count and Jacobian form: first build time, instruction counts (the Function and every
-sub-Function it calls, each counted once), serialised size of every cached Function (the cache entry) and its
-load time, and the median evaluation time of ``residual`` and ``residual_jacobian`` in the CasADi VM and compiled
+sub-Function it calls, each counted once), the on-disk size of every cached Function (the cache entry; in
+brackets zlib-compressed) and its load time, and the median evaluation time of ``residual`` and ``residual_jacobian`` in the CasADi VM and compiled
 (``ca.CodeGenerator`` + gcc -O1, as tdcr_nlp.solve.compiled). Robot: the seed geometry with n disks, locks
 (0, n/2, n) engaged (two portions, internal_moment), friction 0.1 and gravity: the largest graph the runner uses.
 
@@ -19,6 +19,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import casadi as ca
@@ -93,7 +94,7 @@ def main() -> None:
     args = parser.parse_args()
     print(f"# bench_jacobian: {platform.node()} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, casadi {ca.__version__}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
-    print("| n | n_x | Jacobian | first build s | instructions J (r) | cache entry MB | load s | "
+    print("| n | n_x | Jacobian | first build s | instructions J (r) | cache entry MB (zlib) | load s | "
           "VM r / J us | compiled r / J us (compile s) |")
     print("|---|---|---|---|---|---|---|---|---|")
     options = ModelOptions()
@@ -108,10 +109,12 @@ def main() -> None:
             core = _build_core(key, options, 2) if form == "structured" else dense_reference_core(key, options, 2)
             build = time.perf_counter() - start
             jac, res = core.functions["residual_jacobian"], core.functions["residual"]
-            size = sum(len(core.functions[name].serialize()) for name in FUNCTION_NAMES)
+            size = packed = 0
             with tempfile.TemporaryDirectory() as folder:
                 for name in FUNCTION_NAMES:
                     core.functions[name].save(os.path.join(folder, name + ".casadi"))
+                    data = Path(folder, name + ".casadi").read_bytes()
+                    size, packed = size + len(data), packed + len(zlib.compress(data, 6))
                 start = time.perf_counter()
                 for name in FUNCTION_NAMES:
                     ca.Function.load(os.path.join(folder, name + ".casadi"))
@@ -130,7 +133,7 @@ def main() -> None:
                         assert diff <= 1e-9 * np.max(np.abs(jac(x, p)[0].full())), diff
             rows[(n, form)] = jac(x, p)[0].full()
             print(f"| {n} | {core.n_x} | {form} | {build:.2f} | {total_instructions(jac)} ({res.n_instructions()}) | "
-                  f"{size / 1e6:.2f} | {load:.3f} | {vm[0]:.0f} / {vm[1]:.0f} | {comp} |", flush=True)
+                  f"{size / 1e6:.1f} ({packed / 1e6:.1f}) | {load:.3f} | {vm[0]:.0f} / {vm[1]:.0f} | {comp} |", flush=True)
         if (n, "dense") in rows:
             a, b = rows[(n, "structured")], rows[(n, "dense")]
             print(f"|   | | max rel. difference structured vs dense | {np.max(np.abs(a - b)) / np.max(np.abs(b)):.1e} | | | | | |")
