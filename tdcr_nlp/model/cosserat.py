@@ -95,7 +95,9 @@ import numpy as np
 
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.kinematics import skew, unit
-from tdcr_nlp.model.problem import LayoutView, ParameterLayout, geometry_key, locked_portions
+from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks, locked_portions, model_parameters,
+                                   parameter_layout)
+from tdcr_nlp.model.problem import LayoutView, geometry_key
 from tdcr_nlp.robot import Robot
 
 SCHEMES = ("rk4", "collocation")
@@ -435,20 +437,11 @@ class CosseratProblem(LayoutView):
 
 
 def _parameter_layout(robot: Robot, n_portions: int) -> ParameterLayout:
-    sizes = [
-        ("tensions", len(robot.tendons)),
-        ("gravity", 3),
-        ("disk_masses", robot.n_disks),
-        ("wrenches", 6 * robot.n_disks),
-        ("locked_lengths", n_portions * robot.n_rods),
-        ("portion_masks", n_portions * robot.n_disks),
-        ("clamped", robot.n_disks + 1),
-    ]
-    slices, offset = {}, 0
-    for name, size in sizes:
-        slices[name] = slice(offset, offset + size)
-        offset += size
-    return ParameterLayout(slices=slices, size=offset)
+    n = robot.n_disks
+    return parameter_layout([
+        ("tensions", len(robot.tendons)), ("gravity", 3), ("disk_masses", n), ("wrenches", 6 * n),
+        ("locked_lengths", n_portions * robot.n_rods), ("portion_masks", n_portions * n), ("clamped", n + 1),
+    ])
 
 
 def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
@@ -551,16 +544,9 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     n_x = n_states + n_lengths + n_forces
     p = ca.SX.sym("p", layout.size)
 
-    def block(name: str) -> ca.SX:
-        return p[layout.slices[name]]
-
-    tensions = block("tensions")
-    gravity = block("gravity")
-    disk_masses = block("disk_masses")
-    wrenches = ca.reshape(block("wrenches"), 6, n)
-    locked_lengths = ca.reshape(block("locked_lengths"), max(n_rods, 1), n_portions) if n_portions else None
-    masks = ca.reshape(block("portion_masks"), n, n_portions) if n_portions else None  # masks[j-1, i]
-    clamped = block("clamped")
+    params = model_parameters(p, layout, robot, n_portions)
+    tensions, gravity, disk_masses, wrenches = params.tensions, params.gravity, params.disk_masses, params.wrenches
+    locked_lengths, masks, clamped = params.locked_lengths, params.masks, params.clamped  # masks[j-1, i]
 
     # SI node states (after the jump); the base is fixed
     base_state = ca.vertcat(ca.DM.zeros(3), ca.vec(ca.DM.eye(3)), base_reaction * y_scale_dm[12:])
@@ -741,19 +727,9 @@ def build_cosserat_problem(robot: Robot, options: CosseratOptions, engaged: tupl
     """
     _check_robot(robot)
     engaged = tuple(sorted(set(engaged)))
-    for lock in engaged:
-        if lock not in robot.lock_disks:
-            raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
-    portions = locked_portions(engaged)
-    if portions and robot.n_rods == 0:
-        raise ModelError("a locked portion needs passive rods")
+    portions = check_engaged(robot, engaged)
     core = build_cosserat_core(geometry_key(robot), options.model_key, len(portions))
-    n = robot.n_disks
-    masks = np.zeros((len(portions), n))
-    for i, (a, b) in enumerate(portions):
-        masks[i, a:b] = 1.0
-    clamped = np.zeros(n + 1)
-    clamped[list(engaged)] = 1.0
+    masks, clamped = layout_masks(engaged, robot.n_disks)
     return CosseratProblem(
         robot=robot,
         options=options,

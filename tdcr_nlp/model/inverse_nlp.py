@@ -52,7 +52,8 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key, locked_portions
+from tdcr_nlp.model.layout import layout_masks, locked_portions  # noqa: F401 (layout_masks: part of this API)
+from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key
 from tdcr_nlp.robot import Robot
 
 Layout = tuple[int, ...]
@@ -190,17 +191,6 @@ def sequence_signature(layouts) -> tuple:
         steps.append((len(portions), locked_length_rules(old_engaged, old_portions, portions)))
         old_engaged, old_portions = layout, portions
     return (needs_rest, tuple(steps))
-
-
-def layout_masks(layout: Layout, n_disks: int) -> tuple[np.ndarray, np.ndarray]:
-    """Portion masks ``(d, n)`` and clamp flags ``(n+1,)`` of a lock layout (as ``build_statics_problem``)."""
-    portions = locked_portions(layout)
-    masks = np.zeros((len(portions), n_disks))
-    for i, (a, b) in enumerate(portions):
-        masks[i, a:b] = 1.0
-    clamped = np.zeros(n_disks + 1)
-    clamped[list(layout)] = 1.0
-    return masks, clamped
 
 
 # ------------------------------------------------------------------------------------------ tip compliance

@@ -25,7 +25,7 @@ are few). The ``n^2`` work is in two dense products of thin matrices.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import casadi as ca
 
@@ -95,8 +95,7 @@ class _LocalPieces:
         ``(q_loc, t_j, [s mu], [pf_j, pf_{j+1}, clamped]) -> (dw/dq_loc (6, 3m), [dlog/dq_loc (n_t, 3m)],
         [dw/dpf (6, 2 n_b)])``; ``log = -s mu beta_j`` the capstan factor at hole ``j`` (frame invariant)."""
         robot, setup, k = self.robot, self.setup, self.k
-        n = robot.n_disks
-        tip = j == n
+        tip = j == robot.n_disks
         signature = (tip, tuple((j <= t.end_disk, j < t.end_disk) for t in robot.tendons))
         if signature in self._windows:
             return self._windows[signature]

@@ -64,6 +64,8 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions
 from tdcr_nlp.model.kinematics import arc_transform
+from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks, locked_portions,  # noqa: F401
+                                   model_parameters, parameter_layout)
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
 from tdcr_nlp.robot import Robot
@@ -115,37 +117,6 @@ class ModelOptions:
             raise ModelError("the planar reduction is not offered for internal_moment_paper")
         if self.constant_curvature and (self.planar or self.arcs_per_subsegment != 1):
             raise ModelError("constant_curvature excludes planar and arcs_per_subsegment > 1")
-
-
-def locked_portions(engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
-    """Consecutive pairs ``(p, q)`` of the sorted engaged locks (subsegments ``p+1..q`` locked)."""
-    locks = sorted(set(engaged))
-    return tuple((locks[i], locks[i + 1]) for i in range(len(locks) - 1))
-
-
-@dataclass(frozen=True)
-class ParameterLayout:
-    """Named slices of the parameter vector ``p`` (the only place that knows the offsets)."""
-
-    slices: dict[str, slice]
-    size: int
-
-    def pack(self, **blocks: np.ndarray) -> np.ndarray:
-        """Assemble ``p`` from named blocks; missing blocks are zero."""
-        p = np.zeros(self.size)
-        for name, value in blocks.items():
-            p[self.slices[name]] = np.ravel(value)
-        return p
-
-    def get(self, p: np.ndarray, name: str) -> np.ndarray:
-        """The block ``name`` of ``p`` (a copy)."""
-        return np.array(p[self.slices[name]])
-
-    def with_block(self, p: np.ndarray, name: str, value: np.ndarray) -> np.ndarray:
-        """A copy of ``p`` with block ``name`` replaced."""
-        out = np.array(p, dtype=float)
-        out[self.slices[name]] = np.ravel(value)
-        return out
 
 
 FUNCTION_NAMES = (
@@ -368,24 +339,12 @@ class StaticsProblem(LayoutView):
 
 
 def _parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayout:
-    sizes = [
-        ("tensions", len(robot.tendons)),
-        ("friction_direction", len(robot.tendons)),
-        ("friction_coefficient", 1),
-        ("gravity", 3),
-        ("disk_masses", robot.n_disks),
-        ("wrenches", 6 * robot.n_disks),
-        ("locked_lengths", n_portions * robot.n_rods),
-        ("youngs_modulus", 1),
-        ("portion_masks", n_portions * robot.n_disks),
-        ("clamped", robot.n_disks + 1),
-        ("residual_offset", n_x),
-    ]
-    slices, offset = {}, 0
-    for name, size in sizes:
-        slices[name] = slice(offset, offset + size)
-        offset += size
-    return ParameterLayout(slices=slices, size=offset)
+    n_t, n = len(robot.tendons), robot.n_disks
+    return parameter_layout([
+        ("tensions", n_t), ("friction_direction", n_t), ("friction_coefficient", 1), ("gravity", 3),
+        ("disk_masses", n), ("wrenches", 6 * n), ("locked_lengths", n_portions * robot.n_rods),
+        ("youngs_modulus", 1), ("portion_masks", n_portions * n), ("clamped", n + 1), ("residual_offset", n_x),
+    ])
 
 
 CURVE_POINTS_PER_SUBSEGMENT = 8
@@ -527,20 +486,11 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int))
     p = ca.SX.sym("p", layout.size)
 
-    def block(name: str) -> ca.SX:
-        return p[layout.slices[name]]
-
-    tensions = block("tensions")
-    friction_direction = block("friction_direction")
-    mu = block("friction_coefficient")
-    gravity = block("gravity")
-    disk_masses = block("disk_masses")
-    wrenches = ca.reshape(block("wrenches"), 6, n)
-    locked_lengths = ca.reshape(block("locked_lengths"), max(n_rods, 1), n_portions) if n_portions else None
-    masks = ca.reshape(block("portion_masks"), n, n_portions) if n_portions else None  # masks[j-1, i]
-    clamped = block("clamped")
-    youngs = block("youngs_modulus")
-    offset = block("residual_offset")
+    params = model_parameters(p, layout, robot, n_portions)
+    tensions, gravity, disk_masses, wrenches = params.tensions, params.gravity, params.disk_masses, params.wrenches
+    friction_direction, mu = params.friction_direction, params.friction_coefficient
+    locked_lengths, masks, clamped = params.locked_lengths, params.masks, params.clamped  # masks[j-1, i]
+    youngs, offset = params.youngs_modulus, params.residual_offset
     shear = youngs / (2.0 * (1.0 + robot.poisson_ratio))
 
     # ---- kinematics over arcs; disk j sits at node j k
@@ -728,13 +678,8 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
         Engaged lock disks ``D``; consecutive pairs are the locked portions.
     """
     engaged = tuple(sorted(set(engaged)))
-    for lock in engaged:
-        if lock not in robot.lock_disks:
-            raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
-    portions = locked_portions(engaged)
+    portions = check_engaged(robot, engaged)
     n = robot.n_disks
-    if portions and robot.n_rods == 0:
-        raise ModelError("a locked portion needs passive rods")
     if options.locking == "internal_moment_paper" and portions and robot.n_rods != 3:
         raise ModelError("internal_moment_paper is square only for exactly three rods")
     if options.locking == "internal_moment" and portions:
@@ -743,13 +688,10 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
         if np.linalg.matrix_rank(directions, tol=1e-9) < 2:
             raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")
     core = build_core(geometry_key(robot), options, len(portions))
-    masks = np.zeros((len(portions), n))
+    masks, clamped = layout_masks(engaged, n)
     locked_sub = np.full(n, -1, dtype=int)
     for i, (a, b) in enumerate(portions):
-        masks[i, a:b] = 1.0
         locked_sub[a:b] = i
-    clamped = np.zeros(n + 1)
-    clamped[list(engaged)] = 1.0
     return StaticsProblem(
         robot=robot,
         options=options,

@@ -1,0 +1,119 @@
+"""Lock layouts and parameter vectors, shared by the PCC model, the Cosserat reference and the inverse NLPs.
+
+A lock layout (the engaged lock disks) gives the locked portions (consecutive pairs), the portion masks and
+the clamp flags that enter every model as parameters; :class:`ParameterLayout` names the slices of a model's
+parameter vector and :func:`model_parameters` unpacks the blocks a model's equations use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.robot import Robot
+
+
+def locked_portions(engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
+    """Consecutive pairs ``(p, q)`` of the sorted engaged locks (subsegments ``p+1..q`` locked)."""
+    locks = sorted(set(engaged))
+    return tuple((locks[i], locks[i + 1]) for i in range(len(locks) - 1))
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """Named slices of the parameter vector ``p`` (the only place that knows the offsets)."""
+
+    slices: dict[str, slice]
+    size: int
+
+    def pack(self, **blocks: np.ndarray) -> np.ndarray:
+        """Assemble ``p`` from named blocks; missing blocks are zero."""
+        p = np.zeros(self.size)
+        for name, value in blocks.items():
+            p[self.slices[name]] = np.ravel(value)
+        return p
+
+    def get(self, p: np.ndarray, name: str) -> np.ndarray:
+        """The block ``name`` of ``p`` (a copy)."""
+        return np.array(p[self.slices[name]])
+
+    def with_block(self, p: np.ndarray, name: str, value: np.ndarray) -> np.ndarray:
+        """A copy of ``p`` with block ``name`` replaced."""
+        out = np.array(p, dtype=float)
+        out[self.slices[name]] = np.ravel(value)
+        return out
+
+
+def parameter_layout(sizes: list[tuple[str, int]]) -> ParameterLayout:
+    """Consecutive named blocks of the given sizes."""
+    slices, offset = {}, 0
+    for name, size in sizes:
+        slices[name] = slice(offset, offset + size)
+        offset += size
+    return ParameterLayout(slices=slices, size=offset)
+
+
+def layout_masks(engaged: tuple[int, ...], n_disks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Portion masks ``(d, n)`` (``masks[i, j-1] = 1`` when subsegment ``j`` is in portion ``i``) and clamp flags
+    ``(n+1,)`` (1 at every engaged lock disk) of a lock layout."""
+    portions = locked_portions(engaged)
+    masks = np.zeros((len(portions), n_disks))
+    for i, (a, b) in enumerate(portions):
+        masks[i, a:b] = 1.0
+    clamped = np.zeros(n_disks + 1)
+    clamped[list(engaged)] = 1.0
+    return masks, clamped
+
+
+def check_engaged(robot: Robot, engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
+    """The locked portions of ``engaged`` after checking every lock is one of the robot's and that a locked
+    portion has rods to lock (ModelError otherwise)."""
+    for lock in engaged:
+        if lock not in robot.lock_disks:
+            raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
+    portions = locked_portions(engaged)
+    if portions and robot.n_rods == 0:
+        raise ModelError("a locked portion needs passive rods")
+    return portions
+
+
+@dataclass(frozen=True)
+class ModelParameters:
+    """The SX blocks of a parameter vector ``p`` (those its layout has; others None)."""
+
+    tensions: ca.SX
+    gravity: ca.SX
+    disk_masses: ca.SX
+    wrenches: ca.SX  # (6, n), column j-1 for disk j
+    locked_lengths: ca.SX | None  # (n_b, d)
+    masks: ca.SX | None  # (n, d): masks[j-1, i]
+    clamped: ca.SX
+    friction_direction: ca.SX | None = None
+    friction_coefficient: ca.SX | None = None
+    youngs_modulus: ca.SX | None = None
+    residual_offset: ca.SX | None = None
+
+
+def model_parameters(p: ca.SX, layout: ParameterLayout, robot: Robot, n_portions: int) -> ModelParameters:
+    """Unpack the named blocks of ``p`` (reshaped: wrenches (6, n), locked lengths (n_b, d), masks (n, d))."""
+
+    def block(name: str) -> ca.SX | None:
+        return p[layout.slices[name]] if name in layout.slices else None
+
+    n = robot.n_disks
+    return ModelParameters(
+        tensions=block("tensions"),
+        gravity=block("gravity"),
+        disk_masses=block("disk_masses"),
+        wrenches=ca.reshape(block("wrenches"), 6, n),
+        locked_lengths=ca.reshape(block("locked_lengths"), max(robot.n_rods, 1), n_portions) if n_portions else None,
+        masks=ca.reshape(block("portion_masks"), n, n_portions) if n_portions else None,
+        clamped=block("clamped"),
+        friction_direction=block("friction_direction"),
+        friction_coefficient=block("friction_coefficient"),
+        youngs_modulus=block("youngs_modulus"),
+        residual_offset=block("residual_offset"),
+    )
