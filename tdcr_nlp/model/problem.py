@@ -119,10 +119,11 @@ class ModelOptions:
             raise ModelError("constant_curvature excludes planar and arcs_per_subsegment > 1")
 
 
+# the Functions a build keeps on disk; ``residual_parameter_jacobian`` is derived from
+# ``residual_parameter_direction`` on load (its serialised form grows as n^2)
 FUNCTION_NAMES = (
     "residual",
     "residual_jacobian",
-    "residual_parameter_jacobian",
     "residual_parameter_direction",
     "residual_tip_wrench_jacobian",
     "disk_frames",
@@ -429,8 +430,8 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
     core = _build_core(robot, options, n_portions)
     partial = folder.with_name(folder.name + f".{os.getpid()}.tmp")
     partial.mkdir(parents=True, exist_ok=True)
-    for name, function in core.functions.items():
-        function.save(str(partial / f"{name}.casadi"))
+    for name in FUNCTION_NAMES:
+        core.functions[name].save(str(partial / f"{name}.casadi"))
     try:
         os.replace(partial, folder)  # atomic; fails if another process stored the same build first
     except OSError:
@@ -473,6 +474,8 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     moment_scale = robot.bending_stiffness_total / total_length
     x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
     if functions is not None:
+        functions = dict(functions)
+        functions.setdefault("residual_parameter_jacobian", _parameter_jacobian(functions["residual_parameter_direction"]))
         return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start)
 
     # ---- symbols
