@@ -31,6 +31,7 @@ from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.model.jacobian import total_instructions  # the MX Jacobian and its SX factors
 from tdcr_nlp.model.problem import ModelOptions, build_core, build_statics_problem, geometry_key, set_build_cache
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
 from tdcr_nlp.analysis.sequence import continue_along
@@ -108,7 +109,7 @@ def main() -> None:
                 build_c = time.perf_counter() - start
             t = solve_times(problem, p, repeats, compiled)
             label = f"compiled ({'cached' if compiled and info.from_cache else 'compile'} {build_c:.1f} s)" if compiled else "VM"
-            print(f"| {n} | {problem.n_x} | {build:.2f} | {problem.residual_jacobian.n_instructions()} | {label} | "
+            print(f"| {n} | {problem.n_x} | {build:.2f} | {total_instructions(problem.residual_jacobian)} | {label} | "
                   f"{t['cold'] * 1e3:.3f} ({t['cold_iter']}) | {t['warm'] * 1e3:.3f} ({t['warm_iter']}) | "
                   f"{t['chord'] * 1e3:.3f} ({t['chord_iter']}{'' if t['chord_ok'] else ', FAILED'}) |", flush=True)
             if not compiled:
