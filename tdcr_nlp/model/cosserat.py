@@ -97,6 +97,7 @@ from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.kinematics import skew, unit
 from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks, locked_portions, model_parameters,
                                    parameter_layout)
+from tdcr_nlp.model.loads import in_plane
 from tdcr_nlp.model.problem import LayoutView, geometry_key
 from tdcr_nlp.robot import Robot
 
@@ -444,10 +445,6 @@ def _parameter_layout(robot: Robot, n_portions: int) -> ParameterLayout:
     ])
 
 
-def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
-    return force - ca.dot(axis, force) * axis
-
-
 def _stiffness_scale(robot: Robot) -> tuple[float, float]:
     moment_scale = robot.bending_stiffness_total / robot.length
     force_scale = moment_scale / max(t.radius for t in robot.tendons)
@@ -606,7 +603,7 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
         for j in range(1, end + 1):
             f = tensions[k] * unit(holes[j - 1] - holes[j])
             if j < end:
-                f = _in_plane(f + tensions[k] * unit(holes[j + 1] - holes[j]), disk_axis[j])
+                f = in_plane(f + tensions[k] * unit(holes[j + 1] - holes[j]), disk_axis[j])
             apply(j, f, holes[j])
     # gravity and point wrenches at the disk centres
     for j in range(1, n + 1):
@@ -641,7 +638,7 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
                 f = piece[j] * unit(g[j - 1] - g[j])
                 if j < n:
                     f = f + piece[j + 1] * unit(g[j + 1] - g[j])
-                f = clamped[j] * f + (1 - clamped[j]) * _in_plane(f, disk_axis[j])
+                f = clamped[j] * f + (1 - clamped[j]) * in_plane(f, disk_axis[j])
                 apply(j, f, g[j])
 
     # ---- residual: defects, continuity with jumps, free tip
