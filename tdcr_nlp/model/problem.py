@@ -63,7 +63,12 @@ import numpy as np
 
 from tdcr_nlp.cache import cache_at, load_functions, store_functions
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.kinematics import arc_transform, smooth_angle, unit
+from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions
+from tdcr_nlp.model.kinematics import arc_transform
+from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks, locked_portions,  # noqa: F401
+                                   model_parameters, parameter_layout)
+from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
+                                  subsegment_rod_lengths)
 from tdcr_nlp.robot import Robot
 
 LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
@@ -115,41 +120,11 @@ class ModelOptions:
             raise ModelError("constant_curvature excludes planar and arcs_per_subsegment > 1")
 
 
-def locked_portions(engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
-    """Consecutive pairs ``(p, q)`` of the sorted engaged locks (subsegments ``p+1..q`` locked)."""
-    locks = sorted(set(engaged))
-    return tuple((locks[i], locks[i + 1]) for i in range(len(locks) - 1))
-
-
-@dataclass(frozen=True)
-class ParameterLayout:
-    """Named slices of the parameter vector ``p`` (the only place that knows the offsets)."""
-
-    slices: dict[str, slice]
-    size: int
-
-    def pack(self, **blocks: np.ndarray) -> np.ndarray:
-        """Assemble ``p`` from named blocks; missing blocks are zero."""
-        p = np.zeros(self.size)
-        for name, value in blocks.items():
-            p[self.slices[name]] = np.ravel(value)
-        return p
-
-    def get(self, p: np.ndarray, name: str) -> np.ndarray:
-        """The block ``name`` of ``p`` (a copy)."""
-        return np.array(p[self.slices[name]])
-
-    def with_block(self, p: np.ndarray, name: str, value: np.ndarray) -> np.ndarray:
-        """A copy of ``p`` with block ``name`` replaced."""
-        out = np.array(p, dtype=float)
-        out[self.slices[name]] = np.ravel(value)
-        return out
-
-
+# the Functions a build keeps on disk; ``residual_parameter_jacobian`` is derived from
+# ``residual_parameter_direction`` on load (its serialised form grows as n^2)
 FUNCTION_NAMES = (
     "residual",
     "residual_jacobian",
-    "residual_parameter_jacobian",
     "residual_parameter_direction",
     "residual_tip_wrench_jacobian",
     "disk_frames",
@@ -215,8 +190,9 @@ class StaticsProblem(LayoutView):
     Functions (all named, inputs ``x``/``p``):
 
     * ``residual(x, p) -> r`` (n_x,), dimensionless;
-    * ``residual_jacobian(x, p) -> (J, r)``;
-    * ``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p);
+    * ``residual_jacobian(x, p) -> (J, r)``, J dense (n_x, n_x): an MX Function calling the SX Function
+      ``residual_jacobian_factors`` (linear symbolic size; :mod:`tdcr_nlp.model.jacobian`);
+    * ``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p), mapped directional derivatives (tests, offline);
     * ``residual_parameter_direction(x, p, dp) -> dr``;
     * ``residual_tip_wrench_jacobian(x, p) -> Jw`` (n_x, 6): derivative with respect to the tip wrench;
     * ``disk_frames(x) -> T`` (4, 4 (n+1)), ``T_base_disk`` side by side, base first;
@@ -365,27 +341,24 @@ class StaticsProblem(LayoutView):
 
 
 def _parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayout:
-    sizes = [
-        ("tensions", len(robot.tendons)),
-        ("friction_direction", len(robot.tendons)),
-        ("friction_coefficient", 1),
-        ("gravity", 3),
-        ("disk_masses", robot.n_disks),
-        ("wrenches", 6 * robot.n_disks),
-        ("locked_lengths", n_portions * robot.n_rods),
-        ("youngs_modulus", 1),
-        ("portion_masks", n_portions * robot.n_disks),
-        ("clamped", robot.n_disks + 1),
-        ("residual_offset", n_x),
-    ]
-    slices, offset = {}, 0
-    for name, size in sizes:
-        slices[name] = slice(offset, offset + size)
-        offset += size
-    return ParameterLayout(slices=slices, size=offset)
+    n_t, n = len(robot.tendons), robot.n_disks
+    return parameter_layout([
+        ("tensions", n_t), ("friction_direction", n_t), ("friction_coefficient", 1), ("gravity", 3),
+        ("disk_masses", n), ("wrenches", 6 * n), ("locked_lengths", n_portions * robot.n_rods),
+        ("youngs_modulus", 1), ("portion_masks", n_portions * n), ("clamped", n + 1), ("residual_offset", n_x),
+    ])
 
 
 CURVE_POINTS_PER_SUBSEGMENT = 8
+
+
+def _parameter_jacobian(direction: ca.Function) -> ca.Function:
+    """``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p): the directional derivative mapped over the unit
+    directions (linear symbolic size; ``n_p`` forward sweeps per call, for tests and offline use)."""
+    n_x, n_p = direction.size1_in(0), direction.size1_in(1)
+    x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", n_p)
+    columns = direction.map("parameter_directions", "serial", n_p, [0, 1], [])(x, p, ca.DM.eye(n_p))
+    return ca.Function("residual_parameter_jacobian", [x, p], [columns], ["x", "p"], ["Jp"])
 
 
 def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, node_pos: list, arc_len: float) -> ca.Function:
@@ -405,10 +378,6 @@ def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, node_p
     return ca.Function(
         "backbone_curves", [q_in], [ca.horzcat(*backbone), ca.horzcat(*rods)], ["q"], ["backbone", "rods"]
     )
-
-
-def _in_plane(force: ca.SX, axis: ca.SX) -> ca.SX:
-    return force - ca.dot(axis, force) * axis
 
 
 def geometry_key(robot: Robot) -> Robot:
@@ -465,7 +434,7 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
         core = _build_core(robot, options, n_portions, functions=functions)
         return replace(core, build_time_s=time.perf_counter() - start)
     core = _build_core(robot, options, n_portions)
-    store_functions(cache, "functions", key, core.functions)
+    store_functions(cache, "functions", key, {name: core.functions[name] for name in FUNCTION_NAMES})
     return core
 
 
@@ -473,7 +442,8 @@ build_core.cache_clear = _build_core_cached.cache_clear  # type: ignore[attr-def
 build_core.cache_info = _build_core_cached.cache_info  # type: ignore[attr-defined]
 
 
-def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None) -> StaticsCore:
+def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None,
+                dense_reference: bool = False) -> StaticsCore:
     """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled.
 
     Each disk spacing is split into ``k = options.arcs_per_subsegment`` constant-curvature arcs (``k = 1``
@@ -503,6 +473,8 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     moment_scale = robot.bending_stiffness_total / total_length
     x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
     if functions is not None:
+        functions = dict(functions)
+        functions.setdefault("residual_parameter_jacobian", _parameter_jacobian(functions["residual_parameter_direction"]))
         return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start)
 
     # ---- symbols
@@ -516,150 +488,89 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int))
     p = ca.SX.sym("p", layout.size)
 
-    def block(name: str) -> ca.SX:
-        return p[layout.slices[name]]
-
-    tensions = block("tensions")
-    friction_direction = block("friction_direction")
-    mu = block("friction_coefficient")
-    gravity = block("gravity")
-    disk_masses = block("disk_masses")
-    wrenches = ca.reshape(block("wrenches"), 6, n)
-    locked_lengths = ca.reshape(block("locked_lengths"), max(n_rods, 1), n_portions) if n_portions else None
-    masks = ca.reshape(block("portion_masks"), n, n_portions) if n_portions else None  # masks[j-1, i]
-    clamped = block("clamped")
-    youngs = block("youngs_modulus")
-    offset = block("residual_offset")
+    params = model_parameters(p, layout, robot, n_portions)
+    tensions, gravity, disk_masses, wrenches = params.tensions, params.gravity, params.disk_masses, params.wrenches
+    friction_direction, mu = params.friction_direction, params.friction_coefficient
+    locked_lengths, masks, clamped = params.locked_lengths, params.masks, params.clamped  # masks[j-1, i]
+    youngs, offset = params.youngs_modulus, params.residual_offset
     shear = youngs / (2.0 * (1.0 + robot.poisson_ratio))
 
     # ---- kinematics over arcs; disk j sits at node j k
-    rel_rot, rel_pos = [], []
-    for a in range(n_arcs):
-        r_a, p_a = arc_transform(q[:, a], arc_len)
-        rel_rot.append(r_a)
-        rel_pos.append(p_a)
-    node_rot = [ca.SX.eye(3)]
-    node_pos = [ca.SX.zeros(3)]
-    for a in range(n_arcs):
-        node_rot.append(ca.mtimes(node_rot[a], rel_rot[a]))
-        node_pos.append(node_pos[a] + ca.mtimes(node_rot[a], rel_pos[a]))
+    node, relative = node_frames(ca.SX.eye(3), ca.SX.zeros(3), [q[:, a] for a in range(n_arcs)], arc_len)
+    node_rot = [frame[0] for frame in node]
+    node_pos = [frame[1] for frame in node]
+    rel_rot = [frame[0] for frame in relative]
     rot = [node_rot[j * k_arcs] for j in range(n + 1)]
     pos = [node_pos[j * k_arcs] for j in range(n + 1)]
-    axis = [rot[j][:, 2] for j in range(n + 1)]
-
-    def hole(j: int, angle: float, radius: float) -> ca.SX:
-        local = ca.DM([radius * math.cos(angle), radius * math.sin(angle), 0.0])
-        return pos[j] + ca.mtimes(rot[j], local)
-
-    # per-disk resultant force and moment about the base origin (base frame), disks 1..n
-    disk_force = [ca.SX.zeros(3) for _ in range(n + 1)]
-    disk_moment = [ca.SX.zeros(3) for _ in range(n + 1)]
-
-    def apply(j: int, force: ca.SX, point: ca.SX) -> None:
-        disk_force[j] += force
-        disk_moment[j] += ca.cross(point, force)
-
-    # ---- tendons
-    use_friction = robot.friction_coefficient > 0.0
-    piece_tensions = ca.SX.zeros(len(robot.tendons), n)
-    for k, tendon in enumerate(robot.tendons):
-        end = tendon.end_disk
-        holes = [hole(j, tendon.angle, tendon.radius) for j in range(end + 1)]
-        chords = [unit(holes[j] - holes[j - 1]) for j in range(1, end + 1)]  # chords[j-1]: piece j, upwards
-        t = [None] * (end + 2)
-        if use_friction:
-            sign_mu = friction_direction[k] * mu
-            incoming = ca.DM([0.0, 0.0, 1.0])
-            t_in = tensions[k]
-            for j in range(0, end):  # holes the tendon passes: 0..end-1
-                outgoing = chords[j]
-                beta = smooth_angle(incoming, outgoing, options.friction_smoothing)
-                t[j + 1] = t_in * ca.exp(-sign_mu * beta)
-                t_in = t[j + 1]
-                incoming = outgoing
-        else:
-            for j in range(1, end + 1):
-                t[j] = tensions[k]
-        for j in range(1, end + 1):
-            piece_tensions[k, j - 1] = t[j]
-            f = -t[j] * chords[j - 1]  # towards the hole below
-            if j < end:
-                f = f + t[j + 1] * chords[j]
-                force = _in_plane(f, axis[j]) - (t[j] - t[j + 1]) * axis[j]
-            else:
-                force = f
-            apply(j, force, holes[j])
-
-    # ---- gravity and point wrenches (terms built only where the scene has them)
-    for j in range(1, n + 1):
-        if options.gravity_terms:
-            apply(j, disk_masses[j - 1] * gravity, pos[j])
-        if options.wrench_terms:
-            apply(j, wrenches[0:3, j - 1], pos[j])
-            disk_moment[j] += wrenches[3:6, j - 1]
+    geometry = Geometry({j: (rot[j], pos[j]) for j in range(n + 1)})
 
     # ---- rod lengths per subsegment (chord sums: w chords per subsegment, split evenly over its arcs)
     chords_per_arc = max(1, math.ceil(options.rod_points / k_arcs))
     rod_length = ca.SX.zeros(max(n_rods, 1), n)
     if n_rods:
-        rods = robot.rods
-        rod_local = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
         for j in range(n):
-            for a in range(j * k_arcs, (j + 1) * k_arcs):
-                points = [[c] for c in rod_local]
-                for m in range(1, chords_per_arc + 1):
-                    r_s, p_s = arc_transform(q[:, a], m * arc_len / chords_per_arc)
-                    for kk, c in enumerate(rod_local):
-                        points[kk].append(p_s + ca.mtimes(r_s, c))
-                for kk in range(n_rods):
-                    rod_length[kk, j] += sum(
-                        ca.norm_2(points[kk][m] - points[kk][m - 1]) for m in range(1, chords_per_arc + 1)
-                    )
+            arcs = [q[:, a] for a in range(j * k_arcs, (j + 1) * k_arcs)]
+            rod_length[:n_rods, j] = subsegment_rod_lengths(robot, arcs, arc_len, chords_per_arc)
     # portion lengths (n_b, 1) each: sum over member subsegments
     portion_lengths = [ca.mtimes(rod_length, masks[:, i]) for i in range(n_portions)]
 
     # ---- rod-axial forces: locked rod pieces act like frictionless tendons anchored at engaged locks
+    rod_axial = locking == "rod_axial" and n_portions > 0 and n_rods > 0
     rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))
-    if locking == "rod_axial" and n_portions and n_rods:
-        rods = robot.rods
-        area = rods.area
-        for kk, angle in enumerate(rods.angles):
-            g = [hole(j, angle, rods.radius) for j in range(n + 1)]
-            piece_force = [0] * (n + 1)  # piece j (1..n): axial force of rod kk between disks j-1 and j
+    rod_pieces = [None] * (n + 2)  # rod_pieces[j] (n_b,): axial force of each rod in piece j
+    if rod_axial:
+        area = robot.rods.area
+
+        def rod_forces_of(lengths: list) -> ca.SX:
+            """Axial forces (n_b, d) [N] of the locked rods at portion lengths ``lengths[i]`` (n_b,)."""
+            return ca.horzcat(*[youngs * area * (lengths[i] - locked_lengths[:, i]) / locked_lengths[:, i]
+                                for i in range(n_portions)])
+
+        rod_force_out[:n_rods, :n_portions] = rod_forces_of(portion_lengths)
+        for j in range(1, n + 1):
+            piece = ca.SX.zeros(n_rods)
             for i in range(n_portions):
-                rest = locked_lengths[kk, i]
-                f = youngs * area * (portion_lengths[i][kk] - rest) / rest
-                rod_force_out[kk, i] = f
-                for j in range(1, n + 1):
-                    piece_force[j] = piece_force[j] + masks[j - 1, i] * f
-            for j in range(1, n + 1):
-                force = piece_force[j] * unit(g[j - 1] - g[j])
-                if j < n:
-                    force = force + piece_force[j + 1] * unit(g[j + 1] - g[j])
-                force = clamped[j] * force + (1 - clamped[j]) * _in_plane(force, axis[j])
-                apply(j, force, g[j])
+                piece = piece + masks[j - 1, i] * rod_force_out[:n_rods, i]
+            rod_pieces[j] = piece
+
+    # ---- loads per disk (tendons with capstan friction, gravity, point wrenches, rod-axial members)
+    use_friction = robot.friction_coefficient > 0.0
+    base_spec = LoadSpec(robot, friction=friction_direction * mu if use_friction else None,
+                         smoothing=options.friction_smoothing)
+    disk_specs = [None] * (n + 1)
+    for j in range(1, n + 1):
+        disk_specs[j] = replace(
+            base_spec,
+            gravity_force=disk_masses[j - 1] * gravity if options.gravity_terms else None,
+            wrench=wrenches[:, j - 1] if options.wrench_terms else None,
+            rod_pieces=(rod_pieces[j], rod_pieces[j + 1] if j < n else None) if rod_axial else None,
+            clamped=clamped[j] if rod_axial else None,
+        )
+    piece_tensions = ca.SX.zeros(len(robot.tendons), n)
+    t_piece, _ = base_tensions(base_spec, geometry, tensions)
+    disk_tensions, all_loads = [None] * (n + 1), [None] * (n + 1)
+    for j in range(1, n + 1):
+        disk_tensions[j] = list(t_piece)
+        loads = disk_loads(disk_specs[j], geometry, j, t_piece)
+        all_loads[j] = loads
+        for k, tendon in enumerate(robot.tendons):
+            if j <= tendon.end_disk:
+                piece_tensions[k, j - 1] = t_piece[k]
+        t_piece = [loads.next_tensions.get(k, t_piece[k]) for k in range(len(robot.tendons))]
 
     # ---- moment balance per arc: loads on disks beyond the arc's proximal node
     suffix_force = [ca.SX.zeros(3) for _ in range(n + 2)]
     suffix_moment = [ca.SX.zeros(3) for _ in range(n + 2)]
     for j in range(n, 0, -1):
-        suffix_force[j] = suffix_force[j + 1] + disk_force[j]
-        suffix_moment[j] = suffix_moment[j + 1] + disk_moment[j]
-    i_c = robot.backbone_second_moment
-    i_b = robot.rods.second_moment if n_rods else 0.0
-    j_total = 2.0 * i_c + n_rods * 2.0 * i_b
+        suffix_force[j] = suffix_force[j + 1] + all_loads[j].total[:3]
+        suffix_moment[j] = suffix_moment[j + 1] + all_loads[j].total[3:]
+    balance = ArcBalance.of(robot, youngs, shear)
+    moment_terms = []
     residual_rows = []
     for a in range(1, n_arcs + 1):
         first_disk = -(-a // k_arcs)  # ceil(a / k): the first disk at or beyond the arc's distal node
-        net = ca.mtimes(node_rot[a - 1].T, suffix_moment[first_disk] - ca.cross(node_pos[a - 1], suffix_force[first_disk]))
-        kx, ky, eps = q[0, a - 1], q[1, a - 1], q[2, a - 1]
-        factor = i_c
-        if n_rods:
-            for angle in robot.rods.angles:
-                factor = factor + i_b / (1.0 - robot.rods.radius * (kx * math.cos(angle) + ky * math.sin(angle)))
-        m_el = youngs * factor * ca.vertcat(-ky, kx, 0) + shear * j_total * eps * rel_rot[a - 1][:, 2]
-        row = m_el - net
         subsegment = first_disk - 1
+        terms = []
         for i in range(n_portions if n_m else 0):
             if paper:
                 m_vec = m_int[:, i]
@@ -667,34 +578,53 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
                 m_vec = ca.vertcat(0, m_int[0, i], 0)
             else:
                 m_vec = ca.vertcat(m_int[:, i], 0)
-            row = row + masks[subsegment, i] * ca.mtimes(rel_rot[a - 1], m_vec)
+            terms.append((masks[subsegment, i], m_vec))
+        moment_terms.append(terms)
+        row = balance.row(node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
+                          suffix_force[first_disk], suffix_moment[first_disk], terms)
         if constant and a > 1:
             continue  # the constant-curvature model balances the moment at the base only
         residual_rows.append((row[1] if planar else row) / moment_scale)
-    if n_m and n_portions:
-        rods = robot.rods
-        cos_b = ca.DM([math.cos(a) for a in rods.angles])
-        sin_b = ca.DM([math.sin(a) for a in rods.angles])
-        for i in range(n_portions):
-            diff = portion_lengths[i] - locked_lengths[:, i]
-            if paper:
-                residual_rows.append(diff / total_length)
-            elif planar:
-                residual_rows.append(ca.dot(diff, cos_b) / total_length)
-            else:
-                residual_rows.append(ca.vertcat(ca.dot(diff, cos_b), ca.dot(diff, sin_b)) / total_length)
+    n_moment_rows = sum(row.numel() for row in residual_rows)
+    def length_rows(lengths: list) -> list:
+        """The locked-length constraint rows of the portion rod lengths ``lengths[i]`` (n_b,)."""
+        rows = []
+        if n_m and n_portions:
+            cos_b = ca.DM([math.cos(a) for a in robot.rods.angles])
+            sin_b = ca.DM([math.sin(a) for a in robot.rods.angles])
+            for i in range(n_portions):
+                diff = lengths[i] - locked_lengths[:, i]
+                if paper:
+                    rows.append(diff / total_length)
+                elif planar:
+                    rows.append(ca.dot(diff, cos_b) / total_length)
+                else:
+                    rows.append(ca.vertcat(ca.dot(diff, cos_b), ca.dot(diff, sin_b)) / total_length)
+        return rows
+
+    residual_rows += length_rows(portion_lengths)
     r = ca.vertcat(*residual_rows) - offset
 
     # ---- named Functions
     q_in = ca.vec(q_unknown)
     functions = {}
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
-    functions["residual_jacobian"] = ca.Function(
-        "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
-    )
-    functions["residual_parameter_jacobian"] = ca.Function(
-        "residual_parameter_jacobian", [x, p], [ca.jacobian(r, p)], ["x", "p"], ["Jp"]
-    )
+    if constant or dense_reference:  # constant curvature: 3 rows and 3 unknowns, the dense AD is small
+        functions["residual_jacobian"] = ca.Function(
+            "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
+        )
+    else:
+        setup = JacobianSetup(
+            robot=robot, options=options, arc_length=arc_len, q=q, x=x, p=p, q_unknown=q_unknown, m_int=m_int,
+            node_rot=node_rot, node_pos=node_pos, base_spec=base_spec, disk_specs=disk_specs,
+            disk_tensions=disk_tensions, all_loads=all_loads, moment_terms=moment_terms, youngs=youngs,
+            moment_scale=moment_scale,
+            suffix=[ca.vertcat(suffix_force[m], suffix_moment[m]) for m in range(n + 2)],
+            r=r, n_moment_rows=n_moment_rows, rod_force=rod_force_out[:n_rods, :] if rod_axial else None,
+            masks=masks, rod_chords=chords_per_arc, portion_lengths=portion_lengths, length_rows=length_rows,
+            rod_forces_of=rod_forces_of if rod_axial else None,
+        )
+        _, functions["residual_jacobian"] = jacobian_functions(setup)  # the factors are its sub-Function
     tip_wrench = p[layout.slices["wrenches"]][6 * (n - 1) : 6 * n]
     functions["residual_tip_wrench_jacobian"] = ca.Function(
         "residual_tip_wrench_jacobian", [x, p], [ca.jacobian(r, tip_wrench)], ["x", "p"], ["Jw"]
@@ -703,6 +633,7 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     functions["residual_parameter_direction"] = ca.Function(
         "residual_parameter_direction", [x, p, dp], [ca.jtimes(r, p, dp)], ["x", "p", "dp"], ["dr"]
     )
+    functions["residual_parameter_jacobian"] = _parameter_jacobian(functions["residual_parameter_direction"])
     frames = ca.horzcat(
         *[ca.vertcat(ca.horzcat(rot[j], pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
     )
@@ -730,6 +661,13 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     )
 
 
+def dense_reference_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
+    """The core with ``residual_jacobian`` as the plain dense ``ca.jacobian(r, x)`` (not cached): kept only so
+    that tests can show the structured Jacobian (:mod:`tdcr_nlp.model.jacobian`) equals it, and for
+    ``scripts/bench_jacobian.py``."""
+    return _build_core(robot, options, n_portions, dense_reference=True)
+
+
 @lru_cache(maxsize=256)
 def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[int, ...]) -> StaticsProblem:
     """The equilibrium Functions for ``robot`` with locks ``engaged`` in place (cached, cheap after the first).
@@ -742,13 +680,8 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
         Engaged lock disks ``D``; consecutive pairs are the locked portions.
     """
     engaged = tuple(sorted(set(engaged)))
-    for lock in engaged:
-        if lock not in robot.lock_disks:
-            raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
-    portions = locked_portions(engaged)
+    portions = check_engaged(robot, engaged)
     n = robot.n_disks
-    if portions and robot.n_rods == 0:
-        raise ModelError("a locked portion needs passive rods")
     if options.locking == "internal_moment_paper" and portions and robot.n_rods != 3:
         raise ModelError("internal_moment_paper is square only for exactly three rods")
     if options.locking == "internal_moment" and portions:
@@ -757,13 +690,10 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
         if np.linalg.matrix_rank(directions, tol=1e-9) < 2:
             raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")
     core = build_core(geometry_key(robot), options, len(portions))
-    masks = np.zeros((len(portions), n))
+    masks, clamped = layout_masks(engaged, n)
     locked_sub = np.full(n, -1, dtype=int)
     for i, (a, b) in enumerate(portions):
-        masks[i, a:b] = 1.0
         locked_sub[a:b] = i
-    clamped = np.zeros(n + 1)
-    clamped[list(engaged)] = 1.0
     return StaticsProblem(
         robot=robot,
         options=options,
