@@ -563,5 +563,15 @@ def _internal(error: Exception, debug: bool) -> int:
     print(_internal_line(error, where) + f"; {kept}", file=sys.stderr)
     return EXIT_INTERNAL
 
+def console_main() -> int:
+    """The ``tdcr-nlp`` console script: :func:`main`, then a Ctrl-C during interpreter shutdown is ignored (the
+    command has finished and written everything; without this it would kill the process by the signal instead
+    of returning the command's exit code)."""
+    code = main()
+    with contextlib.suppress(ValueError):  # not the main thread
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())
