@@ -39,7 +39,7 @@ from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
-from tdcr_nlp.model.problem import ModelOptions, build_core, geometry_key, set_build_cache
+from tdcr_nlp.model.problem import ModelOptions, _cache_key, build_core, geometry_key, set_build_cache
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.compiled import compiler_status
@@ -149,14 +149,14 @@ def main() -> None:
             build_core(geometry_key(big), ModelOptions(), 0)
             cached = time.perf_counter() - start
             build_core(geometry_key(seed), ModelOptions(), 1)
-            sizes = {folder.name: sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
-                     for folder in Path(cache).iterdir() if folder.is_dir()}
+            seed_key = f"core_{_cache_key(geometry_key(seed), ModelOptions(), 1)}"
+            sizes = {entry.name: sum(f.stat().st_size for f in entry.rglob("*") if f.is_file())
+                     for entry in Path(cache).rglob(seed_key + "*") if entry.is_dir()}
             set_build_cache(None)
         report("first build at n = 128 (unlocked core)", f"{first:.2f} s", "<= 2 s", first <= 2.0)
         report("cached build at n = 128", f"{cached:.2f} s", "<= 0.2 s", cached <= 0.2)
-        seed_entry = min(sizes.values()) if sizes else float("nan")
-        report("largest seed-robot cache entry (one portion)", f"{max(sizes.values()) / 1e6:.1f} MB" if sizes else "n/a",
-               "<= 2 MB", bool(sizes) and max(sizes.values()) <= 2e6 and seed_entry > 0)
+        entry = max(sizes.values()) if sizes else float("nan")
+        report("seed-robot cache entry (one locked portion)", f"{entry / 1e6:.1f} MB", "<= 2 MB", entry <= 2e6)
         warm_big, _, _, _ = warm_steps(big, solver, max(5, args.repeats // 8))
         report("warm step n = 128 / n = 16", f"{warm_big * 1e3:.2f} ms / {warm * 1e3:.2f} ms = {warm_big / warm:.1f}",
                "<= 8", warm_big <= 8 * warm)

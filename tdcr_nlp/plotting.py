@@ -12,7 +12,7 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no GUI state, a faster import)
 import numpy as np  # noqa: E402
 
 from tdcr_nlp.analysis.sequence import StepResult  # noqa: E402
@@ -108,7 +108,7 @@ def draw_step(ax, step: StepResult, colour: str = "C0", label: str | None = None
 
 def plot_step(step: StepResult, path: str | Path, title: str = "") -> Path:
     """Write a 3D figure (PNG) of one solved step: backbone, disks (locks in red), rods, tendons."""
-    fig = plt.figure(figsize=(6.0, 6.0))
+    fig = Figure(figsize=(6.0, 6.0))
     ax = fig.add_subplot(111, projection="3d")
     points = draw_step(ax, step)
     _set_equal_3d(ax, points)
@@ -125,7 +125,6 @@ def plot_step(step: StepResult, path: str | Path, title: str = "") -> Path:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -135,7 +134,8 @@ PAPER_UNLOCKED_C_CMI = 1.36  # seed section VI-C
 def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
     """Two panels (C-shape, S-shape) of CMI against the middle lock disk ``d`` (the seed's Fig. 7); its
     interactive twin goes to ``path`` with the suffix ``.html``."""
-    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.0), sharey=False)
+    fig = Figure(figsize=(10.0, 4.0))
+    axes = fig.subplots(1, 2, sharey=False)
     lockings = sorted({r["locking"] for r in rows})
     styles = {1: ("C0", "proximal locked (configuration 1)"), 2: ("C3", "distal locked (configuration 2)")}
     for ax, shape in zip(axes, ("C", "S")):
@@ -162,7 +162,6 @@ def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     from tdcr_nlp.study_report import lock_position_html
 
     lock_position_html(rows, path.with_suffix(".html"), PAPER_UNLOCKED_C_CMI)  # interactive twin, hover values
@@ -185,7 +184,7 @@ def _ellipsoid(ax, centre_mm: np.ndarray, translational: np.ndarray, force_N: fl
 
 def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Path:
     """One 3D panel per ``d``: both sequences' shapes and their tip compliance ellipsoids (``force_N`` load)."""
-    fig = plt.figure(figsize=(4.2 * len(pairs), 4.6))
+    fig = Figure(figsize=(4.2 * len(pairs), 4.6))
     for index, pair in enumerate(pairs, start=1):
         ax = fig.add_subplot(1, len(pairs), index, projection="3d")
         drawn = [draw_step(ax, pair.proximal.final, "C0", "proximal locked"), draw_step(ax, pair.distal.final, "C3", "distal locked")]
@@ -208,7 +207,6 @@ def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Pat
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -220,7 +218,8 @@ def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "",
 
     good = [r for r in rows if r["success"] and np.isfinite(r["max_disk_error_m"])]
     keys = sorted({(r["model"], r["solver"]) for r in good})
-    fig, ax = plt.subplots(figsize=(9.0, 6.0))
+    fig = Figure(figsize=(9.0, 6.0))
+    ax = fig.subplots()
     markers = "osD^v<>ph*XP"
     summary = []
     for index, (model, solver) in enumerate(keys):
@@ -240,7 +239,6 @@ def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "",
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     from tdcr_nlp.study_report import speed_accuracy_html
 
     speed_accuracy_html(rows, path.with_suffix(".html"), reference, floor, front, summary)  # interactive twin
@@ -257,7 +255,8 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
             panels.append((f"{method}, direct {start}", f"{method}_{start}_success", f"{method}_{start}_same_branch"))
     columns = 3
     rows_count = -(-len(panels) // columns)
-    fig, axes = plt.subplots(rows_count, columns, figsize=(4.2 * columns, 3.3 * rows_count), squeeze=False)
+    fig = Figure(figsize=(4.2 * columns, 3.3 * rows_count))
+    axes = fig.subplots(rows_count, columns, squeeze=False)
     for ax, (title, key, branch) in zip(axes.ravel(), panels):
         sel = [r for r in rows if key in r]
         if not sel:
@@ -281,7 +280,6 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     from tdcr_nlp.study_report import robustness_html
 
     drawn = [panel for panel in panels if any(panel[1] in r for r in rows)]
@@ -291,13 +289,13 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
 
 def plot_lock_placement(result, path: str | Path) -> Path:
     """CMI landscape of a lock placement: CMI against d (one lock) or a d1-d2 map (two locks), optimum starred."""
-    import matplotlib.pyplot as plt
 
     shapes = sorted({c.shape for c in result.candidates})
     configurations = sorted({c.configuration for c in result.candidates})
     names = {1: "proximal locked (configuration 1)", 2: "distal locked (configuration 2)"}
     if result.n_locks == 1:
-        fig, axes = plt.subplots(1, len(shapes), figsize=(5.0 * len(shapes), 4.0), squeeze=False)
+        fig = Figure(figsize=(5.0 * len(shapes), 4.0))
+        axes = fig.subplots(1, len(shapes), squeeze=False)
         for ax, shape in zip(axes[0], shapes):
             for k, configuration in enumerate(configurations):
                 sel = sorted((c for c in result.candidates if c.shape == shape and c.configuration == configuration), key=lambda c: c.disks)
@@ -311,7 +309,8 @@ def plot_lock_placement(result, path: str | Path) -> Path:
             ax.legend(fontsize=7)
     else:
         pairs = [(s, c) for s in shapes for c in configurations]
-        fig, axes = plt.subplots(1, len(pairs), figsize=(4.5 * len(pairs), 4.0), squeeze=False)
+        fig = Figure(figsize=(4.5 * len(pairs), 4.0))
+        axes = fig.subplots(1, len(pairs), squeeze=False)
         n = max(max(c.disks) for c in result.candidates) + 1
         for ax, (shape, configuration) in zip(axes[0], pairs):
             grid = np.full((n, n), np.nan)
@@ -328,7 +327,6 @@ def plot_lock_placement(result, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
@@ -337,7 +335,8 @@ def plot_task_landscape(result, path: str | Path) -> Path:
     locks with one order per layout, otherwise by layout), infeasible layouts marked on the axis, best starred."""
     feasible = [c for c in result.layouts if c.feasible]
     two = result.n_locks == 2 and len({c.placed for c in result.layouts}) == len(result.layouts)
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig = Figure(figsize=(6.5, 4.5))
+    ax = fig.subplots()
     if two and feasible:
         n = max(max(c.placed) for c in result.layouts) + 1
         grid = np.full((n, n), np.nan)
@@ -370,13 +369,12 @@ def plot_task_landscape(result, path: str | Path) -> Path:
     ax.set_title(f"{len(feasible)} of {len(result.layouts)} layouts feasible, {result.objective} {result.measure}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return Path(path)
 
 
 def plot_layout_shapes(result, path: str | Path, count: int = 3) -> Path:
     """The verified final shapes of the best ``count`` feasible layouts of a task placement (3D, mm)."""
-    fig = plt.figure(figsize=(6.0, 5.5))
+    fig = Figure(figsize=(6.0, 5.5))
     ax = fig.add_subplot(projection="3d")
     shown = [c for c in result.layouts if c.feasible and c.disk_positions is not None][:count]
     points = [np.zeros((1, 3))]
@@ -395,5 +393,4 @@ def plot_layout_shapes(result, path: str | Path, count: int = 3) -> Path:
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return Path(path)
