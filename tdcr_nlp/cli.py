@@ -186,6 +186,11 @@ def solve_command(args: argparse.Namespace) -> int:
             print(_summary_line(step))
             if not step.success:
                 print(f"       {step.message}")
+    for step in result.steps:
+        if step.rod_buckling:
+            worst = float(step.rod_compression_ratio.max())
+            print(f"warning: step {step.index}: a locked rod carries {worst:.2f} times its Euler load over one disk "
+                  f"spacing ({step.rod_euler_load:.3g} N, pinned at both disks): it would buckle", file=sys.stderr)
     complete = result.success and len(result.steps) == len(scenario.steps)
     compliance = None
     if scenario.compliance and complete:

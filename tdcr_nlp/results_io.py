@@ -47,6 +47,10 @@ def _step_record(step: StepResult) -> dict[str, Any]:
         "locked_lengths_m": step.locked_lengths.tolist(),
         "rod_lengths_m": step.rod_lengths.tolist(),
         "rod_forces_N": step.rod_forces.tolist(),
+        "rod_euler_load_N": float(step.rod_euler_load),
+        "rod_compression_ratio": step.rod_compression_ratio.tolist(),
+        "rod_buckling": bool(step.rod_buckling),
+        "stability_decided_by": step.stability.decided_by,
         "tendon_piece_tensions_N": step.tendon_tensions.tolist(),
     }
 

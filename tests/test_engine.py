@@ -189,3 +189,31 @@ def test_rod_euler_load_and_a_locked_rod_compressed_past_it():
     assert not moment.final.rod_buckling and np.all(moment.final.rod_compression_ratio == 0.0)
     rodless = replace(coarse, rods=None, lock_disks=())
     assert rodless.n_rods == 0 and rod_euler_load(rodless, 1e9) == 0.0
+
+
+def test_the_cli_flags_and_warns_about_a_rod_past_its_euler_load(tmp_path):
+    """A coarse robot whose locked rod is compressed past its Euler load: result.json flags the step, the CLI warns."""
+    import json
+
+    import yaml
+
+    from tdcr_nlp.cli import main
+
+    from pathlib import Path
+
+    scenario = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "paper_case1.yaml").read_text())
+    scenario["name"] = "buckle"
+    scenario["robot"].update(n_disks=8, lock_disks=[0, 4, 8])
+    for tendon in scenario["robot"]["tendons"]:
+        tendon["end_disk"] = 8
+    scenario["gravity_m_s2"] = [0.0, 0.0, 0.0]
+    scenario["model"]["locking"] = "rod_axial"
+    scenario["sequence"] = [{"locked": [0, 4], "tensions_N": [0.0, 0.3, 0.3]},
+                            {"locked": [0, 4], "tensions_N": [0.0, 4.0, 4.0]}]
+    path = tmp_path / "buckle.yaml"
+    path.write_text(yaml.safe_dump(scenario))
+    code = main(["solve", str(path), "--out", str(tmp_path / "out"), "--no-cache", "--no-plots", "--quiet"])
+    assert code == 0
+    steps = json.loads((tmp_path / "out" / "result.json").read_text())["steps"]
+    assert [s["rod_buckling"] for s in steps] == [False, True]
+    assert max(max(row) for row in steps[1]["rod_compression_ratio"]) > 1.0
