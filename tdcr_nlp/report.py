@@ -1,19 +1,19 @@
 """Interactive HTML report of a solved sequence (layer 5): ``result.html`` beside ``result.json``.
 
 One self-contained page (plotly, its JavaScript embedded, so it works offline): a 3D scene of the robot that
-the user can turn and zoom, with equal axis scales, and a slider with one frame per solved step (the rest
-state first). Each frame draws backbone, disks (engaged locks in red), rods (rods in a locked portion thick
+the user can turn and zoom, with equal axis scales, and a slider with one position per solved step (the rest
+state first); "play" animates the sequence through the continuous loading path of every step (up to 12
+accepted points of the runner's path per step, ``StepResult.loading_path``). Each frame draws backbone, disks (engaged locks in red), rods (rods in a locked portion thick
 and red), tendons, the lock mechanisms (filled when engaged) and, where the tip compliance was computed, the
 ellipsoid of tip displacements under a small force in every direction; a table beside it lists the step's
 tensions, piece tensions, internal moments or rod forces, stability and solver figures.
 
 The geometry is :func:`tdcr_nlp.plotting.step_geometry` (the same data as the PNG figures); nothing is re-solved.
-The sequence runner does not keep the intermediate states of its continuous loading path, so the frames are
-the end points of the steps.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -162,18 +162,22 @@ def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None
     ``compliance`` is a ``compliance_record`` (its ``matrix`` [m/N, rad/N...] and ``step`` index): the
     ellipsoid and CMI are shown on that step.
     """
-    frames, extents = [], []
+    frames, extents, final_frames = [], [], []
     for step in steps:
         matrix = cmi = None
         if compliance is not None and int(compliance["step"]) == step.index:
             matrix, cmi = np.asarray(compliance["matrix"]), float(compliance["cmi"])
+        table = _table(step_table_rows(step, cmi))
+        for k, state in enumerate(path_states(step)[:-1]):  # the continuous loading path, for "play"
+            frames.append(go.Frame(name=f"{step.index}.{k}", data=scene_traces(state) + [table]))
         traces = scene_traces(step, matrix)
         extents.append(step_geometry(step).points)
-        frames.append(go.Frame(name=str(step.index), data=traces + [_table(step_table_rows(step, cmi))]))
+        frames.append(go.Frame(name=str(step.index), data=traces + [table]))
+        final_frames.append(frames[-1])
     figure = make_subplots(rows=1, cols=2, column_widths=[0.62, 0.38], specs=[[{"type": "scene"}, {"type": "table"}]])
-    for trace in frames[-1].data[:-1]:  # the page opens on the last step
+    for trace in final_frames[-1].data[:-1]:  # the page opens on the last step
         figure.add_trace(trace, row=1, col=1)
-    figure.add_trace(frames[-1].data[-1], row=1, col=2)
+    figure.add_trace(final_frames[-1].data[-1], row=1, col=2)
     figure.frames = frames
     animate = dict(mode="immediate", frame=dict(duration=0, redraw=True), transition=dict(duration=0))
     slider = dict(
@@ -182,13 +186,27 @@ def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None
     )
     play = dict(type="buttons", showactive=False, x=0.0, y=0.0, xanchor="left", yanchor="top", pad=dict(t=45),
                 buttons=[dict(label="play", method="animate",
-                              args=[None, dict(mode="immediate", frame=dict(duration=900, redraw=True), fromcurrent=True)])])
+                              args=[None, dict(mode="immediate", frame=dict(duration=150, redraw=True), fromcurrent=True)])])
     figure.update_layout(
         title=title, height=720, sliders=[slider], updatemenus=[play], scene=_cube(np.vstack(extents)),
         legend=dict(x=0.0, y=1.0), margin=dict(l=10, r=10, t=50, b=10),
         meta=dict(n_disks=int(steps[0].problem.robot.n_disks), steps=[int(s.index) for s in steps]),
     )
     return figure
+
+
+def path_states(step: StepResult, most: int = 12) -> list[StepResult]:
+    """The step at (at most ``most``, evenly picked) accepted points of its continuous loading path, drawn as
+    steps of their own (frames from the model's ``disk_frames``, nothing re-solved); the step itself last."""
+    path = list(step.loading_path)
+    if len(path) <= 1:
+        return [step]
+    picks = np.unique(np.linspace(0, len(path) - 1, min(most, len(path))).round().astype(int))
+    states = []
+    for k in picks[:-1]:
+        x = np.asarray(path[k])
+        states.append(replace(step, x=x, disk_frames=step.problem.frames(x)))
+    return states + [step]
 
 
 def write_result_html(path: str | Path, title: str, steps: list[StepResult], compliance: dict | None = None) -> Path:

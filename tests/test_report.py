@@ -51,8 +51,19 @@ def test_figure_has_a_frame_and_slider_position_per_step_and_equal_axes():
     steps = [result.rest, *result.steps]
     record = compliance_record(result.final)
     figure = sequence_figure(steps, "case 1", record)
-    assert [f.name for f in figure.frames] == ["0", "1", "2"]
+    names = [f.name for f in figure.frames]
+    assert [name for name in names if "." not in name] == ["0", "1", "2"]
     assert [list(s.args[0]) for s in figure.layout.sliders[0].steps] == [["0"], ["1"], ["2"]]
+    # "play" runs through each step's continuous loading path: its accepted points come before the step's frame
+    for step in result.steps:
+        path_frames = [f for f in figure.frames if f.name.startswith(f"{step.index}.")]
+        assert len(step.loading_path) >= 1 and len(path_frames) == min(12, len(step.loading_path)) - 1
+        assert names.index(str(step.index)) == names.index(path_frames[-1].name) + 1 if path_frames else True
+        for frame in path_frames:
+            tip = np.array([float(v[0]) for v in (frame.data[8].x, frame.data[8].y, frame.data[8].z)])
+            at_path = [step.problem.frames(x)[-1, :3, 3] * 1e3 for x in step.loading_path]
+            assert min(np.linalg.norm(tip - t) for t in at_path) < 1e-9
+    assert sum("." in name for name in names) >= 2
     for frame in figure.frames:
         assert [t.name for t in frame.data[: len(TRACE_NAMES)]][:9] == list(TRACE_NAMES[:9])
     last = {t.name: t for t in figure.frames[-1].data}

@@ -231,6 +231,9 @@ class StepResult:
     linearization : Linearization or None
         Residual and Jacobian at ``(x, parameters)`` (the stability test's and compliance's Jacobian; the next
         step's tangent reuses it).
+    loading_path : tuple of ndarray
+        The unknowns ``x`` at every accepted point of the step's continuous loading (layout fade, then loads),
+        in order; the last is ``x`` when the step converged. For drawing the path (``result.html``).
     """
 
     index: int
@@ -264,6 +267,7 @@ class StepResult:
     parameters: np.ndarray = field(repr=False)
     snap_through_at: float | None = None
     linearization: Linearization | None = field(default=None, repr=False)
+    loading_path: tuple[np.ndarray, ...] = field(default=(), repr=False)
 
     @property
     def rod_buckling(self) -> bool:
@@ -376,6 +380,7 @@ class _PathReport:
     stopped_at: float | None = None
     last_x: np.ndarray | None = None  # the last equilibrium on the path (where a failed path stopped)
     linearization: Linearization | None = None  # at the path's last accepted point and load
+    path: list = field(default_factory=list)  # every accepted point along the path, in order
 
 
 def _conditioning(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> float:
@@ -494,6 +499,7 @@ def continue_along(
             x_before, lam_before = x, lam
             x, lam, last = sol.x, lam + h, sol
             here = None
+            report.path.append(x)
             report.substeps += 1
             h = min(2.0 * h, 1.0)
             continue
@@ -509,6 +515,7 @@ def continue_along(
             x_before = None
             x, lam, last = rescue.x, (1.0 if at_end else lam + h), rescue
             here = None
+            report.path.append(x)
             report.substeps += 1
             h = options.min_substep * 16
             continue
@@ -662,6 +669,7 @@ class SequenceRunner:
             parameters=p,
             snap_through_at=report.snap_at,
             linearization=linearization,
+            loading_path=tuple(report.path),
         )
 
     def _params(self, problem: StaticsProblem, loads: LoadCase, locked: dict[Portion, np.ndarray]) -> np.ndarray:
@@ -729,10 +737,11 @@ class SequenceRunner:
                 report = self._settle_after_release(new_problem, report, p_new)
                 settled = report.success
         if report.success and not settled:
-            snap = report.snap_at
+            snap, faded_path = report.snap_at, report.path
             report = continue_along(new_problem, self.chain, x, p_old, p_new, self.continuation, reuse)
             report.iterations += iterations
             report.substeps += substeps
+            report.path = faded_path + report.path
             if snap is not None and report.snap_at is None:
                 report.snap_at = snap
                 report.message = "snap-through while the layout change faded; then " + report.message
@@ -757,6 +766,7 @@ class SequenceRunner:
         return _PathReport(
             x=settled.x, success=True, iterations=failed.iterations + settled.iterations, substeps=failed.substeps + 1,
             residual_norm=settled.residual_norm, method=settled.method, snap_at=failed.stopped_at,
+            path=failed.path + [settled.x],
             message=(f"snap-through: the release meets a fold at {failed.stopped_at:.4f} of the layout fade with no "
                      f"stable equilibrium beyond it at the old loads; the robot settles in the stable equilibrium "
                      f"of the new loads; {settled.message}"),
