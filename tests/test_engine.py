@@ -217,3 +217,16 @@ def test_the_cli_flags_and_warns_about_a_rod_past_its_euler_load(tmp_path):
     steps = json.loads((tmp_path / "out" / "result.json").read_text())["steps"]
     assert [s["rod_buckling"] for s in steps] == [False, True]
     assert max(max(row) for row in steps[1]["rod_compression_ratio"]) > 1.0
+
+
+def test_importing_the_package_limits_blas_to_one_thread_unless_set():
+    """Results must not depend on where they ran: a different BLAS thread count changes the last bits."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    code = "import tdcr_nlp, os; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True).stdout.strip() == "1"
+    env["OPENBLAS_NUM_THREADS"] = "2"
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True).stdout.strip() == "2"
