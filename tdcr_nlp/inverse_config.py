@@ -497,6 +497,9 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                  "tensions_N": "; ".join(" ".join(f"{v:.6g}" for v in row) for row in a.tensions), "message": a.message}
                 for a in result.alternatives])
             best = result.best
+            if best is not None:  # the best plan's forward sequence, interactive (tdcr_nlp.report)
+                _write_sequence_html(out / "result.html", config.name, robot, best.layouts, best.tensions,
+                                     config.environment, model, solver)
             summary = (f"plan: {'ok' if result.success else 'FAILED'}; " + (
                 f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N" if best else result.message))
             success = result.success
@@ -546,6 +549,19 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
     document["success"] = bool(success)
     write_json(out / "result.json", document)
     return {"success": bool(success), "summary": summary, "elapsed_s": document["elapsed_s"]}
+
+
+def _write_sequence_html(path: Path, name: str, robot, layouts, tensions, environment, model, solver) -> None:
+    """``result.html`` of a found lock sequence: its forward run (cheap; the verification the answer passed)."""
+    from dataclasses import replace
+
+    from tdcr_nlp.analysis.sequence import run_sequence
+    from tdcr_nlp.report import write_result_html
+
+    locks = tuple(sorted(set(robot.lock_disks) | {d for layout in layouts for d in layout}))
+    steps = [Step(tuple(layout), tuple(max(float(t), 0.0) for t in row)) for layout, row in zip(layouts, tensions)]
+    result = run_sequence(replace(robot, lock_disks=locks), steps, environment, model, solver)
+    write_result_html(path, name, [result.rest, *result.steps])
 
 
 def _run_task_placement(config: InverseConfig, out: Path, progress, execution):

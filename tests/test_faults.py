@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 import os
 import signal
 import stat
@@ -721,3 +722,17 @@ def test_a_study_output_that_fails_to_write_is_exit_2_naming_the_file(tmp_path, 
     code, out, err = run_cli(args + ["--quiet"])
     assert code == 2 and TRACEBACK not in err
     assert f"cannot write {tmp_path / 'out' / 'rows.csv'} (Permission denied)" in err
+
+
+def test_a_found_plan_is_written_as_an_interactive_page_too(tmp_path):
+    """``plan`` writes the best plan's forward sequence as result.html beside result.json."""
+    length, bend = TINY["robot"]["length_m"], math.pi / 4  # the tip of a 45-degree constant-curvature bend
+    tip = [length / bend * (1 - math.cos(bend)), 0.0, length / bend * math.sin(bend)]
+    argv = _inverse("plan", {"kind": "plan", "target": {"tip_position_m": tip, "position_tolerance_m": 1e-3},
+                             "max_steps": 1, "stiffness": "none"})(tmp_path)
+    code, out, err = run_cli(argv + ["--quiet", "--workers", "1", "--no-cache"])
+    assert code == 0 and TRACEBACK not in err, err
+    document = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert document["result"]["success"] and document["result"]["alternatives"][0]["feasible"]
+    page = (tmp_path / "out" / "result.html").read_text()
+    assert "plotly" in page.lower() and len(page) > 1e6  # the embedded library: the page works offline
