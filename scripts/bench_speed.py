@@ -34,7 +34,7 @@ from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.jacobian import total_instructions  # the MX Jacobian and its SX factors
 from tdcr_nlp.model.problem import ModelOptions, build_core, build_statics_problem, geometry_key, set_build_cache
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
-from tdcr_nlp.analysis.sequence import continue_along
+from tdcr_nlp.analysis.continuation import continue_along
 from tdcr_nlp.solve.backends import ChordNewtonSolver, NewtonSolver, SolverChain, SolverOptions
 from tdcr_nlp.solve.batch import BatchSolver
 from tdcr_nlp.solve.compiled import compiled_functions, compiler_status

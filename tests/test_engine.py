@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from helpers import GRAVITY, TAU1, TAU2, case1, case3, problem, robot
-from tdcr_nlp.analysis import sequence as sequence_module
+from tdcr_nlp.analysis import continuation as continuation_module
 from tdcr_nlp.analysis.robustness import random_scene
 from tdcr_nlp.analysis.sequence import SequenceRunner, Stability, run_sequence
 from tdcr_nlp.loading import Environment, Step
@@ -114,7 +114,7 @@ def test_a_warm_small_change_step_evaluates_one_jacobian(monkeypatch):
     assert len(counted) == 1  # the new point's; the previous step's Jacobian gave the tangent and the corrector
     # and the result equals a full Newton corrector's (the chord is only a faster way to the same root)
     monkeypatch.setattr(ProblemEvaluator, "linearize", original)
-    monkeypatch.setattr(sequence_module, "CHORD_PRIMARIES", ())
+    monkeypatch.setattr(continuation_module, "CHORD_PRIMARIES", ())
     newton = runner.step(previous, nudged, 3, environment, first=False)
     np.testing.assert_allclose(step.disk_frames, newton.disk_frames, atol=1e-11)
 
