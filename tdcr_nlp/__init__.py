@@ -14,3 +14,30 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 __version__ = "0.1.0"
+
+# The public API, imported on first use (``import tdcr_nlp`` stays light): a five-line quick start needs only these.
+_PUBLIC = {
+    "Robot": "tdcr_nlp.robot",
+    "RodSet": "tdcr_nlp.robot",
+    "Tendon": "tdcr_nlp.robot",
+    "seed_robot": "tdcr_nlp.robot",
+    "Step": "tdcr_nlp.loading",
+    "Environment": "tdcr_nlp.loading",
+    "PointWrench": "tdcr_nlp.loading",
+    "ModelOptions": "tdcr_nlp.model.problem",
+    "SolverOptions": "tdcr_nlp.solve.backends",
+    "run_sequence": "tdcr_nlp.analysis.sequence",
+    "SequenceRunner": "tdcr_nlp.analysis.sequence",
+    "compliance": "tdcr_nlp.analysis.compliance",
+    "load_scenario": "tdcr_nlp.scenario",
+}
+__all__ = sorted(_PUBLIC) + ["__version__"]
+
+
+def __getattr__(name: str):
+    """``tdcr_nlp.<name>`` for the public API (PEP 562 lazy import)."""
+    if name in _PUBLIC:
+        import importlib
+
+        return getattr(importlib.import_module(_PUBLIC[name]), name)
+    raise AttributeError(f"module 'tdcr_nlp' has no attribute {name!r}")

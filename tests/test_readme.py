@@ -15,6 +15,7 @@ def test_readme_library_example_runs():
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         exec(compile(code, "README.md", "exec"), {})
+    assert re.findall(r"^from (\S+) import", code, re.M) == ["tdcr_nlp"]  # only the public API
     printed = out.getvalue().split()
     assert printed[0] == "True"  # final.success
     assert float(printed[-1]) > 0  # the CMI
@@ -26,3 +27,10 @@ def test_readme_opens_with_the_two_commands():
     assert 'pip install ".[test]"' in blocks[1] and "python -m pytest -q" in blocks[1]
     ci = (README.parent / ".ci" / "run").read_text()
     assert 'pip install -q ".[test]" && python -m pytest -q' in ci  # CI runs the README's test command
+
+
+def test_the_public_api_resolves_every_name():
+    import tdcr_nlp
+
+    for name in tdcr_nlp.__all__:
+        assert getattr(tdcr_nlp, name) is not None, name
