@@ -307,7 +307,8 @@ def test_plan_reaches_a_tip_only_a_locked_sequence_can_reach():
     # verified independently: the best plan's tensions through the forward runner
     steps = [Step(layout, tuple(t)) for layout, t in zip(best.layouts, best.tensions)]
     check = SequenceRunner(robot).run(steps)
-    np.testing.assert_allclose(check.final.tip_position, best_tip := check.final.tip_position)
+    best_tip = check.final.tip_position
+    assert abs(np.linalg.norm(best_tip - tip) - best.tip_error_m) < 1e-9  # the plan reports what a re-run gives
     assert np.linalg.norm(best_tip - tip) <= 1e-4 * 1.001
     np.testing.assert_allclose(compliance(check.final).cmi, best.cmi, rtol=1e-9)
     json.dumps(plan.to_dict())

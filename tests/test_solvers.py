@@ -7,6 +7,7 @@ import pytest
 
 from helpers import case1, chain, problem, robot
 from tdcr_nlp.analysis.sequence import stability
+from tdcr_nlp.errors import ConvergenceError
 from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, residual_norm
 from tdcr_nlp.solve.results import SolveStatus
 
@@ -62,7 +63,7 @@ def test_iteration_limit_reports_failure(method):
     assert sol.residual_norm == residual_norm(prob, sol.x, p)
     assert sol.residual_norm > limited.tolerance
     assert "not converged" in sol.message
-    with pytest.raises(Exception):
+    with pytest.raises(ConvergenceError, match="not converged"):
         sol.raise_for_status()
 
 
