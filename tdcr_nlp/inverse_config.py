@@ -45,6 +45,7 @@ from tdcr_nlp.analysis.inverse import (
     InverseOptions,
     PlanTarget,
     calibrate,
+    engagement_layouts,
     find_same_shape,
     measurement_records,
     measurements_from_records,
@@ -591,6 +592,9 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     plot_layout_shapes(result, out / "best_layouts.png")
     feasible = sum(c.feasible for c in result.layouts)
     best = result.best
+    if best is not None:  # the best layout's forward sequence, interactive (tdcr_nlp.report)
+        _write_sequence_html(out / "result.html", config.name, robot, engagement_layouts(best.order), best.tensions,
+                             config.environment, scenario.model, scenario.solver)
     summary = (f"place locks for the task: {feasible} of {len(result.layouts)} layouts feasible; " +
                (f"best {list(best.order)}, {task.measure} {best.measure:.4g} m/N" if best else
                 "none feasible: " + (result.layouts[0].reason if result.layouts else "no layout")))

@@ -136,6 +136,7 @@ task:
     assert [r["placed"] for r in rows] == ["4", "3", "2"]  # the further out the lock, the stiffer (brute force above)
     assert all(r["feasible"] == "True" for r in rows)
     assert (out / "landscape.png").stat().st_size > 0 and (out / "best_layouts.png").stat().st_size > 0
+    assert "plotly" in (out / "result.html").read_text().lower()  # the best layout's sequence, interactive
 
 
 def test_cli_impossible_candidate_lists_are_input_errors(tmp_path, capsys):

@@ -258,11 +258,16 @@ class PlanTask:
     guess: np.ndarray
 
 
+def engagement_layouts(order) -> tuple[tuple[int, ...], ...]:
+    """The engaged locks of each step when the locks of ``order`` engage one per step: ``D_e`` = its first ``e``."""
+    return tuple(tuple(sorted(order[: e + 1])) for e in range(len(order)))
+
+
 def plan_order(task: PlanTask) -> tuple[PlanAlternative, float]:
     """Plan the tensions of one lock order (steps ``D_e`` = its first ``e`` locks); ``(alternative, build s)``."""
     target_positions, weights, direction, _ = plan_inputs(task.robot, task.target)
     order = task.order
-    layouts = tuple(tuple(sorted(order[: e + 1])) for e in range(len(order)))
+    layouts = engagement_layouts(order)
     steps = [Step(layout, tuple(task.guess), label=f"engage {order[e]}") for e, layout in enumerate(layouts)]
     return _plan_one(task.robot, order, steps, task.target, target_positions, weights, direction, task.stiffness,
                      task.effort_weight, task.environment, task.model, task.solver, task.options)
