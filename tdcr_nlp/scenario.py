@@ -28,7 +28,7 @@ from pydantic.fields import FieldInfo
 
 from tdcr_nlp.errors import ModelError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
-from tdcr_nlp.model.problem import LOCKING_FORMULATIONS, ModelOptions
+from tdcr_nlp.model.problem import BALANCES, LOCKING_FORMULATIONS, ModelOptions
 from tdcr_nlp.robot import RodSet, Robot, Tendon
 from tdcr_nlp.solve.backends import METHODS, SolverOptions
 from tdcr_nlp.yaml_reader import ROOT, read_text, read_yaml, read_yaml_file
@@ -154,6 +154,7 @@ DiskCount = _rule(int, f"an integer in 1..{MAX_DISKS} (the largest robot the mod
 Tension = _rule(float, f"a tension in [0, {MAX_FORCE_N:g}] N", _between(0.0, MAX_FORCE_N))
 Direction = _rule(str, "'pull' or 'release'", lambda v: v in ("pull", "release"))
 Locking = _rule(str, _one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)
+Balance = _rule(str, _one_of(BALANCES), lambda v: v in BALANCES)
 Method = _rule(str, _one_of(METHODS), lambda v: v in METHODS)
 Tolerance = _rule(float, "a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision rounding)", _between(1e-14, 1.0))
 Iterations = _rule(int, "an integer in 1..100000", _between(1, 100000))
@@ -206,6 +207,7 @@ class ModelFile(_Schema):
     locking: Locking | None = None
     rod_points: RodPoints | None = None
     arcs_per_subsegment: Arcs | None = None
+    balance: Balance | None = None
     auto: bool | None = None
     tolerance_m: _rule(float, "a tolerance in [1e-12, 1] m", _between(1e-12, 1.0)) | None = None
 

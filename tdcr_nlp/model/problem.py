@@ -69,9 +69,11 @@ from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks,
                                    model_parameters, parameter_layout)
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
+from tdcr_nlp.model.virtual_work import virtual_work_row
 from tdcr_nlp.robot import Robot
 
 LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
+BALANCES = ("proximal", "virtual_work")
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,10 @@ class ModelOptions:
         One curvature ``(kx, ky, eps)`` shared by every subsegment, balanced at the base only (3 unknowns):
         the constant-curvature model, which applies to an unlocked single-segment robot without gravity or
         point loads (every tendon ending at the tip).
+    balance : str
+        ``proximal`` (default): MODEL.md's moment balance about each arc's proximal end (first order in the
+        arc length); ``virtual_work``: the principle of virtual work on the same arcs
+        (:mod:`tdcr_nlp.model.virtual_work`, second order; dense residual Jacobian).
     """
 
     locking: str = "internal_moment"
@@ -106,8 +112,13 @@ class ModelOptions:
     gravity_terms: bool = True
     wrench_terms: bool = True
     constant_curvature: bool = False
+    balance: str = "proximal"
 
     def __post_init__(self) -> None:
+        if self.balance not in BALANCES:
+            raise ModelError(f"balance must be one of {BALANCES}; got {self.balance!r}")
+        if self.balance != "proximal" and self.constant_curvature:
+            raise ModelError("constant_curvature uses the proximal balance")
         if self.locking not in LOCKING_FORMULATIONS:
             raise ModelError(f"locking must be one of {LOCKING_FORMULATIONS}; got {self.locking!r}")
         if self.rod_points < 1:
@@ -565,6 +576,7 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
         suffix_force[j] = suffix_force[j + 1] + all_loads[j].total[:3]
         suffix_moment[j] = suffix_moment[j + 1] + all_loads[j].total[3:]
     balance = ArcBalance.of(robot, youngs, shear)
+    virtual_work = options.balance == "virtual_work"
     moment_terms = []
     residual_rows = []
     for a in range(1, n_arcs + 1):
@@ -580,8 +592,12 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
                 m_vec = ca.vertcat(m_int[:, i], 0)
             terms.append((masks[subsegment, i], m_vec))
         moment_terms.append(terms)
-        row = balance.row(node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
-                          suffix_force[first_disk], suffix_moment[first_disk], terms)
+        if virtual_work:
+            row = virtual_work_row(robot, arc_len, node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
+                                   suffix_force[first_disk], suffix_moment[first_disk], youngs, shear, terms)
+        else:
+            row = balance.row(node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
+                              suffix_force[first_disk], suffix_moment[first_disk], terms)
         if constant and a > 1:
             continue  # the constant-curvature model balances the moment at the base only
         residual_rows.append((row[1] if planar else row) / moment_scale)
@@ -609,7 +625,9 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     q_in = ca.vec(q_unknown)
     functions = {}
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
-    if constant or dense_reference:  # constant curvature: 3 rows and 3 unknowns, the dense AD is small
+    # constant curvature: 3 rows and 3 unknowns, the dense AD is small; the virtual-work balance has no
+    # structured Jacobian (tdcr_nlp.model.jacobian builds the proximal rows' one)
+    if constant or dense_reference or virtual_work:
         functions["residual_jacobian"] = ca.Function(
             "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
         )

@@ -1,0 +1,182 @@
+"""The second-order PCC variant ``balance: virtual_work`` (docs/model.md section 4.1)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from tdcr_nlp.analysis.compliance import compliance
+from tdcr_nlp.analysis.sequence import SequenceRunner, run_sequence
+from tdcr_nlp.cli import main
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.loading import Environment, PointWrench, Step
+from tdcr_nlp.model.loads import ArcBalance
+from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.model.virtual_work import _arc_virtual_work, radial_weight
+from tdcr_nlp.robot import seed_robot
+from tdcr_nlp.scenario import load_scenario
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+VIRTUAL_WORK = ModelOptions(balance="virtual_work")
+GRAVITY = Environment((0.0, 0.0, -9.81))
+
+
+def asymmetry(matrix: np.ndarray) -> float:
+    """``max |C - C^T| / max |C|``."""
+    return float(np.abs(matrix - matrix.T).max() / np.abs(matrix).max())
+
+
+def test_default_balance_is_proximal_and_unknown_is_rejected():
+    assert ModelOptions().balance == "proximal"
+    with pytest.raises(ModelError, match="balance must be one of"):
+        ModelOptions(balance="midpoint")
+    with pytest.raises(ModelError, match="constant_curvature"):
+        ModelOptions(balance="virtual_work", constant_curvature=True)
+
+
+def test_unknown_balance_in_a_scenario_is_named_with_its_key_path(tmp_path, capsys):
+    text = (CONFIGS / "bend_90.yaml").read_text().replace("  rod_points: 10\n", "  rod_points: 10\n  balance: midpoint\n")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    assert main(["validate", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "model.balance" in err and "virtual_work" in err and "midpoint" in err
+    good = tmp_path / "good.yaml"
+    good.write_text(text.replace("balance: midpoint", "balance: virtual_work"))
+    assert load_scenario(good).model.balance == "virtual_work"
+
+
+@pytest.mark.parametrize("x", [0.0, 1e-3, -0.049, 0.051, -0.3, 0.6])
+def test_radial_weight_is_the_integral(x):
+    value = float(ca.Function("g", [s := ca.SX.sym("x")], [radial_weight(s)])(x))
+    exact = quad(lambda t: t / (1.0 - x * t), 0.0, 1.0, epsabs=1e-15, epsrel=1e-13)[0]
+    assert value == pytest.approx(exact, rel=1e-12)
+
+
+def test_elastic_term_is_modelmd_law_to_third_order():
+    """Unloaded, the row is ``dW_el/du``: MODEL.md's ``M_el`` up to its non-conservative part, of third order in
+    ``r_b |k|`` for three rods 120 degrees apart (checked: the gap shrinks ~8x per halving of the curvature)."""
+    robot = seed_robot()
+    row = _arc_virtual_work(robot, robot.subsegment_length)
+    balance = ArcBalance.of(robot, robot.youngs_modulus, robot.shear_modulus)
+    q_sym = ca.SX.sym("q", 3)
+    m_el = ca.Function("m", [q_sym], [balance.row(ca.SX.eye(3), ca.SX.zeros(3), q_sym, ca.SX.eye(3),
+                                                    ca.SX.zeros(3), ca.SX.zeros(3), [])])
+    gaps = []
+    for scale in (8.0, 4.0, 2.0):
+        q = np.array([0.7, -0.4, 0.0]) * scale
+        ours = row(q, np.zeros(3), np.zeros(3), robot.youngs_modulus, robot.shear_modulus).full().ravel()
+        theirs = m_el(q).full().ravel()
+        gaps.append(np.linalg.norm(ours - theirs) / np.linalg.norm(theirs))
+    assert gaps[0] < 1e-4
+    assert gaps[0] / gaps[1] > 6 and gaps[1] / gaps[2] > 6
+    # torsion alone: G J eps, as the proximal row at zero bending
+    q = np.array([0.0, 0.0, 3.0])
+    np.testing.assert_allclose(row(q, np.zeros(3), np.zeros(3), robot.youngs_modulus, robot.shear_modulus).full().ravel(),
+                               m_el(q).full().ravel(), rtol=1e-13, atol=1e-15)
+
+
+def test_compliance_is_symmetric_under_conservative_loads():
+    """Seed robot bent by gravity and a constant tip force (no tension, no friction): Maxwell-Betti holds to
+    rounding with ``virtual_work``; MODEL.md's proximal balance is asymmetric by ~1e-2 on the same scene."""
+    robot = seed_robot()
+    step = Step((0,), (0.0, 0.0, 0.0), loads=(PointWrench(robot.n_disks, force=(0.15, 0.05, 0.0)),))
+    measured = {}
+    for balance in ("proximal", "virtual_work"):
+        final = run_sequence(robot, [step], GRAVITY, ModelOptions(balance=balance)).final
+        assert final.success
+        assert math.degrees(math.acos(final.disk_frames[-1, 2, 2])) > 60.0  # bent
+        measured[balance] = asymmetry(compliance(final).matrix)
+    print(f"\ncompliance asymmetry, dead loads: {measured}")
+    assert measured["virtual_work"] < 1e-9
+    assert measured["proximal"] > 1e-3
+
+
+def test_tendon_loads_under_the_pass_through_rule_are_not_conservative():
+    """MODEL.md's in-plane rule at pass-through holes is not ``-tau grad(length)``: the tendon-bent robot's
+    compliance stays asymmetric under ``virtual_work`` too (docs/model.md section 4.1)."""
+    robot = seed_robot()
+    final = run_sequence(robot, [Step((0,), (1.96, 0.49, 2.94))], GRAVITY, VIRTUAL_WORK).final
+    assert final.success
+    assert asymmetry(compliance(final).matrix) > 1e-3
+
+
+def test_straight_tip_load_error_falls_as_one_over_n_squared():
+    """Straight unlocked robot, lateral tip force. Piecewise-constant curvature by virtual work is the Ritz
+    solution: ``kappa_a`` is the arc mean of ``F (L - s) / EI``, so ``delta = F/EI sum_a (int_a (L - s))^2 / l
+    = F L^3 / (3 EI) (1 - 1/(4 n^2))`` (proximal: ``1 + 3/(4n) - 1/(4n^2)``)."""
+    ratios = {}
+    for n in (4, 8, 16):
+        robot = seed_robot(n_disks=n, lock_disks=())
+        rest = SequenceRunner(robot, VIRTUAL_WORK).run([], Environment()).rest
+        c = compliance(rest).matrix
+        beam = robot.length**3 / (3.0 * robot.bending_stiffness_total)
+        ratios[n] = (c[0, 0] / beam, c[1, 1] / beam)
+        np.testing.assert_allclose(ratios[n], 1.0 - 1.0 / (4 * n * n), rtol=1e-9)
+    errors = {n: 1.0 - r[0] for n, r in ratios.items()}
+    print(f"\nvirtual_work straight tip-load error 1 - C/(L^3/3EI): {errors}")
+    assert errors[4] / errors[8] == pytest.approx(4.0, rel=1e-6)
+    assert errors[8] / errors[16] == pytest.approx(4.0, rel=1e-6)
+
+
+def test_planar_reduction_is_exact_for_virtual_work():
+    scenario = load_scenario(CONFIGS / "bend_90.yaml")
+    tips = []
+    for planar in (False, True):
+        options = replace(scenario.model, balance="virtual_work", planar=planar)
+        final = run_sequence(scenario.robot, scenario.steps, scenario.environment, options).final
+        assert final.success
+        tips.append(final.disk_frames[-1, :3, 3])
+    np.testing.assert_allclose(tips[0], tips[1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
+def test_locked_sequence_solves_close_to_proximal(locking):
+    """Locking works unchanged; the two balances differ by their discretisation error (a few mm)."""
+    robot = seed_robot()
+    steps = [Step((0,), (1.5, 0.0, 0.3)), Step((0, 8), (0.3, 1.2, 0.0))]
+    tips = {}
+    for balance in ("proximal", "virtual_work"):
+        result = run_sequence(robot, steps, GRAVITY, ModelOptions(locking=locking, balance=balance))
+        assert all(step.success for step in result.steps)
+        assert result.final.residual_norm < 1e-9
+        tips[balance] = result.final.disk_frames[-1, :3, 3]
+    gap = np.linalg.norm(tips["proximal"] - tips["virtual_work"])
+    print(f"\n{locking}: proximal - virtual_work tip {1e3 * gap:.3f} mm")
+    assert 1e-5 < gap < 2e-2
+
+
+@pytest.mark.slow
+def test_second_order_convergence_on_the_3d_bend_against_cosserat():
+    """Seed robot's 3D bend (tensions (1.96, 0.49, 2.94) N, gravity) with 1, 2, 4, 8 arcs per disk spacing
+    against the Cosserat rod (Gauss-Legendre degree 3, 4 intervals per spacing, the speed-accuracy reference).
+    Measured (2026-12-15): gaps 2.695 / 1.021 / 0.278 / 0.071 mm, orders 1.40 / 1.87 / 1.97 (proximal: 24.3 /
+    26.0 / 14.3 / 7.0 mm)."""
+    from tdcr_nlp.analysis.speed_accuracy import Scene, cosserat_sequence
+    from tdcr_nlp.model.cosserat import CosseratOptions
+
+    scenario = load_scenario(CONFIGS / "unlocked_3d_bend.yaml")
+    steps = scenario.steps[1:]
+    assert steps[0].tensions == (1.96, 0.49, 2.94)
+    reference = cosserat_sequence(Scene("bend", scenario.robot, steps, scenario.environment),
+                                  CosseratOptions(scheme="collocation", collocation_degree=3,
+                                                  intervals_per_subsegment=4))[-1].tip_position
+    gaps = {}
+    for balance in ("proximal", "virtual_work"):
+        for arcs in (1, 2, 4, 8) if balance == "virtual_work" else (1,):
+            options = replace(scenario.model, balance=balance, arcs_per_subsegment=arcs)
+            final = run_sequence(scenario.robot, steps, scenario.environment, options).final
+            assert final.success
+            gaps[balance, arcs] = float(np.linalg.norm(final.disk_frames[-1, :3, 3] - reference))
+    vw = [gaps["virtual_work", k] for k in (1, 2, 4, 8)]
+    orders = [math.log2(vw[i] / vw[i + 1]) for i in range(3)]
+    print(f"\ngaps [mm] {np.round(1e3 * np.array(vw), 3)}, orders {np.round(orders, 2)}, "
+          f"proximal {1e3 * gaps['proximal', 1]:.2f} mm")
+    assert min(orders[1:]) >= 1.8
+    assert vw[0] <= 0.5 * gaps["proximal", 1]
