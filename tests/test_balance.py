@@ -17,10 +17,11 @@ from tdcr_nlp.cli import main
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.loads import ArcBalance
-from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.model.problem import ModelOptions, build_core, dense_reference_core, geometry_key
 from tdcr_nlp.model.virtual_work import _arc_virtual_work, radial_weight
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.scenario import load_scenario
+from test_jacobian import LOCKS, bent_state, small_robot
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 VIRTUAL_WORK = ModelOptions(balance="virtual_work")
@@ -53,10 +54,16 @@ def test_unknown_balance_in_a_scenario_is_named_with_its_key_path(tmp_path, caps
 
 
 @pytest.mark.parametrize("x", [0.0, 1e-3, -0.049, 0.051, -0.3, 0.6])
-def test_radial_weight_is_the_integral(x):
-    value = float(ca.Function("g", [s := ca.SX.sym("x")], [radial_weight(s)])(x))
+def test_radial_weight_is_the_integral_and_its_derivative(x):
+    s = ca.SX.sym("x")
+    g, dg = radial_weight(s)
+    values = ca.Function("g", [s], [g, dg, ca.gradient(g, s)])(x)
+    value, derivative, by_ad = (float(v) for v in values)
     exact = quad(lambda t: t / (1.0 - x * t), 0.0, 1.0, epsabs=1e-15, epsrel=1e-13)[0]
+    exact_derivative = quad(lambda t: t * t / (1.0 - x * t) ** 2, 0.0, 1.0, epsabs=1e-15, epsrel=1e-13)[0]
     assert value == pytest.approx(exact, rel=1e-12)
+    assert derivative == pytest.approx(exact_derivative, rel=1e-11)
+    assert by_ad == pytest.approx(exact_derivative, rel=1e-11)
 
 
 def test_elastic_term_is_modelmd_law_to_third_order():
@@ -80,6 +87,28 @@ def test_elastic_term_is_modelmd_law_to_third_order():
     q = np.array([0.0, 0.0, 3.0])
     np.testing.assert_allclose(row(q, np.zeros(3), np.zeros(3), robot.youngs_modulus, robot.shear_modulus).full().ravel(),
                                m_el(q).full().ravel(), rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("locking,planar,arcs,portions,friction", [
+    ("internal_moment", False, 1, 0, 0.2), ("internal_moment", False, 2, 2, 0.2), ("internal_moment", True, 2, 1, 0.0),
+    ("rod_axial", False, 1, 3, 0.2), ("rod_axial", False, 2, 2, 0.0), ("internal_moment_paper", False, 1, 1, 0.2),
+])
+def test_structured_jacobian_equals_the_dense_one(locking, planar, arcs, portions, friction):
+    """The structured Jacobian (tdcr_nlp.model.jacobian) needs only that an arc's row depends on the loads
+    beyond it through their resultant and on its own arc: true of the virtual-work row too."""
+    rob = small_robot(friction)
+    options = ModelOptions(locking=locking, planar=planar, arcs_per_subsegment=arcs, rod_points=3,
+                           balance="virtual_work")
+    core = build_core(geometry_key(rob), options, portions)
+    dense = dense_reference_core(geometry_key(rob), options, portions)
+    for seed in (1, 2):
+        x, p = bent_state(core, rob, LOCKS, seed)
+        jac, r = (v.full() for v in core.functions["residual_jacobian"](x, p))
+        jac_dense, r_dense = (v.full() for v in dense.functions["residual_jacobian"](x, p))
+        np.testing.assert_array_equal(r, r_dense)
+        scale = np.max(np.abs(jac_dense))
+        assert scale > 0.1
+        np.testing.assert_allclose(jac, jac_dense, rtol=0, atol=1e-12 * scale)
 
 
 def test_compliance_is_symmetric_under_conservative_loads():
@@ -180,3 +209,21 @@ def test_second_order_convergence_on_the_3d_bend_against_cosserat():
           f"proximal {1e3 * gaps['proximal', 1]:.2f} mm")
     assert min(orders[1:]) >= 1.8
     assert vw[0] <= 0.5 * gaps["proximal", 1]
+
+
+@pytest.mark.parametrize("q", [(0.0, 0.0, 0.0), (1e-3, -2e-3, 0.5), (0.4, 0.2, -1.0), (9.0, -14.0, 3.0), (40.0, 25.0, 0.0)])
+def test_arc_spin_is_the_derivative_of_the_arc_rotation(q):
+    """The closed-form spin (left Jacobian of SO(3)) against CasADi's derivative of the arc transform, on
+    both sides of the series switch."""
+    from tdcr_nlp.model.kinematics import arc_transform
+    from tdcr_nlp.model.virtual_work import arc_spin
+
+    s = 0.015
+    q_sym = ca.SX.sym("q", 3)
+    rotation, _ = arc_transform(q_sym, s)
+    by_ad = ca.horzcat(*[ca.vertcat(m[2, 1], m[0, 2], m[1, 0]) for m in
+                         (ca.mtimes(ca.jacobian(ca.vec(rotation), q_sym[i]).reshape((3, 3)), rotation.T)
+                          for i in range(3))])
+    spins = ca.Function("spins", [q_sym], [arc_spin(q_sym, rotation, s), by_ad])
+    ours, expected = (v.full() for v in spins(np.array(q)))
+    np.testing.assert_allclose(ours, expected, rtol=0, atol=1e-14 * s)

@@ -32,6 +32,7 @@ import casadi as ca
 from tdcr_nlp.model.kinematics import arc_transform, skew
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
+from tdcr_nlp.model.virtual_work import virtual_work_row
 
 
 @dataclass
@@ -172,7 +173,11 @@ class _LocalPieces:
         rel_rotation, _ = arc_transform(q_a, self.setup.arc_length)
         balance = ArcBalance.of(robot, youngs, youngs / (2.0 * (1.0 + robot.poisson_ratio)))
         terms = [(masks[i], m_vecs[:, i]) for i in range(n_terms)]
-        row = balance.row(rotated, moved, q_a, rel_rotation, force, moment, terms)
+        if self.setup.options.balance == "virtual_work":
+            row = virtual_work_row(robot, self.setup.arc_length, rotated, moved, q_a, rel_rotation, force, moment,
+                                   youngs, youngs / (2.0 * (1.0 + robot.poisson_ratio)), terms)
+        else:
+            row = balance.row(rotated, moved, q_a, rel_rotation, force, moment, terms)
         derivative = ca.Function("d", [r_prev, o_prev, q_a, force, moment, youngs, masks, m_vecs, motion],
                                  [ca.jacobian(row, motion), ca.jacobian(row, ca.vertcat(force, moment)),
                                   ca.jacobian(row, q_a)])

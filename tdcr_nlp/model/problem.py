@@ -101,7 +101,7 @@ class ModelOptions:
     balance : str
         ``proximal`` (default): MODEL.md's moment balance about each arc's proximal end (first order in the
         arc length); ``virtual_work``: the principle of virtual work on the same arcs
-        (:mod:`tdcr_nlp.model.virtual_work`, second order; dense residual Jacobian).
+        (:mod:`tdcr_nlp.model.virtual_work`, second order).
     """
 
     locking: str = "internal_moment"
@@ -625,9 +625,7 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     q_in = ca.vec(q_unknown)
     functions = {}
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
-    # constant curvature: 3 rows and 3 unknowns, the dense AD is small; the virtual-work balance has no
-    # structured Jacobian (tdcr_nlp.model.jacobian builds the proximal rows' one)
-    if constant or dense_reference or virtual_work:
+    if constant or dense_reference:  # constant curvature: 3 rows and 3 unknowns, the dense AD is small
         functions["residual_jacobian"] = ca.Function(
             "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
         )

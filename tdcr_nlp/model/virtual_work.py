@@ -29,7 +29,7 @@ from functools import lru_cache
 
 import casadi as ca
 
-from tdcr_nlp.model.kinematics import arc_transform
+from tdcr_nlp.model.kinematics import _TAYLOR_SWITCH, arc_transform, sinc_terms, skew
 from tdcr_nlp.robot import Robot
 
 
@@ -40,17 +40,46 @@ def _vee(skew_matrix: ca.SX) -> ca.SX:
 _SERIES_SWITCH = 0.05  # |x| below which radial_weight uses its series (truncation < 1e-15)
 
 
-def radial_weight(x: ca.SX) -> ca.SX:
-    """``g(x) = int_0^1 t / (1 - x t) dt = (-ln(1 - x) - x) / x^2`` (``g(0) = 1/2``) for ``x < 1``, smooth
-    through ``x = 0``: the series ``sum_m x^m / (m + 2)`` below ``|x| = 0.05`` and a safe argument in the exact
-    branch."""
+def _horner(x: ca.SX, coefficients: list) -> ca.SX:
+    value = coefficients[-1]
+    for c in reversed(coefficients[:-1]):
+        value = value * x + c
+    return value
+
+
+def radial_weight(x: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``g(x) = int_0^1 t / (1 - x t) dt = (-ln(1 - x) - x) / x^2`` (``g(0) = 1/2``) and ``g'(x) =
+    (1 / (1 - x) - 2 g) / x`` for ``x < 1``, smooth through ``x = 0``: the series ``sum_m x^m / (m + 2)``
+    (and its derivative) below ``|x| = 0.05``, a safe argument in the exact branch."""
     small = ca.fabs(x) < _SERIES_SWITCH
     x_safe = ca.if_else(small, 0.5, x)
     # 1 - x > 0 on every physical state (a rod's curvature |k| / (1 - r_b k_b)); the floor keeps a solver's
     # trial step past it finite (the proximal law's 1 / (1 - x) is finite there too)
-    exact = (-ca.log(ca.fmax(1 - x_safe, 1e-9)) - x_safe) / (x_safe * x_safe)
-    series = sum(x**m / (m + 2) for m in range(11))
-    return ca.if_else(small, series, exact)
+    rest = ca.fmax(1 - x_safe, 1e-9)
+    g_exact = (-ca.log(rest) - x_safe) / (x_safe * x_safe)
+    dg_exact = (1 / rest - 2 * g_exact) / x_safe
+    g_series = _horner(x, [1.0 / (m + 2) for m in range(11)])
+    dg_series = _horner(x, [(m + 1.0) / (m + 3) for m in range(10)])
+    return ca.if_else(small, g_series, g_exact), ca.if_else(small, dg_series, dg_exact)
+
+
+def arc_spin(q: ca.SX, rotation: ca.SX, arc_length: float) -> ca.SX:
+    """``vee(dR/dq_i R^T)`` (3, 3), column ``i``: the spin of the arc's distal frame per unknown, in the
+    proximal frame. ``R = exp([theta]) Rz(eps s)`` with ``theta = s (-ky, kx, 0)``: the bending columns are
+    the left Jacobian of SO(3), ``J(theta) = I + f2 [theta] + f3 [theta]^2`` (``f2 = (1 - cos t)/t^2``,
+    ``f3 = (t - sin t)/t^3``), times ``dtheta/dq``; the twist column is ``s R e3``."""
+    s = arc_length
+    theta = s * ca.vertcat(-q[1], q[0], 0)
+    x = ca.dot(theta, theta)
+    _, f2 = sinc_terms(x)
+    small = x < _TAYLOR_SWITCH
+    x_safe = ca.if_else(small, 1.0, x)
+    t = ca.sqrt(x_safe)
+    f3 = ca.if_else(small, 1 / 6 - x / 120 + x**2 / 5040 - x**3 / 362880 + x**4 / 39916800,
+                    (t - ca.sin(t)) / (t * x_safe))
+    w = skew(theta)
+    left = ca.SX.eye(3) + f2 * w + f3 * ca.mtimes(w, w)
+    return ca.horzcat(s * left[:, 1], -s * left[:, 0], s * rotation[:, 2])
 
 
 @lru_cache(maxsize=64)
@@ -66,22 +95,20 @@ def _arc_virtual_work(robot: Robot, arc_length: float) -> ca.Function:
     shear = ca.SX.sym("G")
     kx, ky, eps = q[0], q[1], q[2]
     bend_squared = kx * kx + ky * ky
-    energy_density = youngs * robot.backbone_second_moment * bend_squared / 2
+    # dW_el/dq / l: E I_c k + sum_b E I_b (2 g k + |k|^2 r_b n_b g'), n_b = (cos psi_b, sin psi_b), plus G J eps
+    bending = robot.backbone_second_moment * ca.vertcat(kx, ky)
     i_b = robot.rods.second_moment if robot.n_rods else 0.0
     for angle in (robot.rods.angles if robot.n_rods else ()):
-        k_b = kx * math.cos(angle) + ky * math.sin(angle)
-        energy_density = energy_density + youngs * i_b * bend_squared * radial_weight(robot.rods.radius * k_b)
+        direction = ca.DM([math.cos(angle), math.sin(angle)])
+        g, dg = radial_weight(robot.rods.radius * (kx * direction[0] + ky * direction[1]))
+        bending = bending + i_b * (2 * g * ca.vertcat(kx, ky) + bend_squared * robot.rods.radius * dg * direction)
     j_total = 2.0 * robot.backbone_second_moment + robot.n_rods * 2.0 * i_b
-    energy_density = energy_density + shear * j_total * eps * eps / 2
+    elastic = ca.vertcat(youngs * bending, shear * j_total * eps)
     rotation, position = arc_transform(q, arc_length)
     moment_distal = moment - ca.cross(position, force)
     # the loads' virtual work, loads held fixed: F . dp/dq_i + M_distal . vee(dR/dq_i R^T)
-    load_work = ca.SX.zeros(3)
-    for i in range(3):
-        d_rotation = ca.jacobian(ca.vec(rotation), q[i]).reshape((3, 3))
-        spin = _vee(ca.mtimes(d_rotation, rotation.T))
-        load_work[i] = ca.dot(force, ca.jacobian(position, q[i])) + ca.dot(moment_distal, spin)
-    elastic = ca.gradient(energy_density, q)
+    spin = arc_spin(q, rotation, arc_length)
+    load_work = ca.mtimes(ca.jacobian(position, q).T, force) + ca.mtimes(spin.T, moment_distal)
     row_q = elastic - load_work / arc_length  # d/dq (kx, ky, eps)
     row_u = ca.vertcat(-row_q[1], row_q[0], row_q[2])  # d/du, u = (-ky, kx, eps)
     return ca.Function("arc_virtual_work", [q, force, moment, youngs, shear], [row_u],

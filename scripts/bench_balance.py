@@ -1,0 +1,87 @@
+"""Cost of the virtual-work balance against MODEL.md's proximal one (docs/benchmarks.md "Second-order PCC").
+
+Run: python scripts/bench_balance.py [--repeats 40] [--arcs 1,2]
+
+Per balance and arcs per disk spacing, on the seed robot (16 disks, gravity): the symbolic build (no disk
+cache), one ``residual_jacobian`` evaluation, a warm small-change step of the unlocked 3D bend (tensions
+(1.96, 0.49, 2.94) N nudged by up to 0.5 %, internal_moment) and the same with locks {0, 8} (rod_axial);
+medians of ``time.thread_time`` (CPU time of this thread) and of the runner's reported ``solve_time_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+
+os.environ["TDCR_NLP_CACHE"] = tempfile.mkdtemp(prefix="bench_balance_")  # a cold build every run
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
+
+from tdcr_nlp.analysis.sequence import SequenceRunner  # noqa: E402
+from tdcr_nlp.loading import Environment, Step  # noqa: E402
+from tdcr_nlp.model.problem import ModelOptions, build_statics_problem  # noqa: E402
+from tdcr_nlp.robot import seed_robot  # noqa: E402
+
+GRAVITY = Environment((0.0, 0.0, -9.81))
+BEND = np.array([1.96, 0.49, 2.94])
+
+
+def warm_step(runner: SequenceRunner, engaged: tuple, repeats: int) -> tuple[float, float]:
+    """Median CPU and reported time [s] of warm steps with the tensions nudged around ``BEND``."""
+    first = [Step((0,), (2.45, 1.47, 0.49))]
+    if len(engaged) > 1:
+        first.append(Step(engaged, tuple(BEND)))
+    previous = runner.run(first, GRAVITY).final
+    assert previous.success, previous.message
+    cpu, reported = [], []
+    for k in range(repeats):
+        tensions = BEND * (1.0 + 0.001 * ((k % 10) - 5))
+        start = time.thread_time()
+        previous = runner.step(previous, Step(engaged, tuple(tensions)), len(first), GRAVITY, first=False)
+        cpu.append(time.thread_time() - start)
+        reported.append(previous.solve_time_s)
+        assert previous.success, previous.message
+    return statistics.median(cpu), statistics.median(reported)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=40)
+    parser.add_argument("--arcs", default="1,2")
+    args = parser.parse_args()
+    robot = seed_robot()
+    print(f"machine: {platform.machine()}, Python {platform.python_version()}, casadi {ca.__version__}, "
+          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {os.getloadavg()[0]:.2f}")
+    print("| balance | arcs | build [s] | residual_jacobian [us] | warm step unlocked [us] (reported) "
+          "| warm step locked rod_axial [us] (reported) |")
+    print("|---|---|---|---|---|---|")
+    for arcs in (int(a) for a in args.arcs.split(",")):
+        for balance in ("proximal", "virtual_work"):
+            options = ModelOptions(balance=balance, arcs_per_subsegment=arcs)
+            start = time.perf_counter()
+            problem = build_statics_problem(robot, options, (0,))
+            build = time.perf_counter() - start
+            x = np.full(problem.n_x, 0.5)
+            p = problem.parameters(tuple(BEND), gravity=(0.0, 0.0, -9.81))
+            jacobian = problem.residual_jacobian
+            jacobian(x, p)
+            samples = []
+            for _ in range(args.repeats):
+                start = time.thread_time()
+                jacobian(x, p)
+                samples.append(time.thread_time() - start)
+            unlocked = warm_step(SequenceRunner(robot, options), (0,), args.repeats)
+            locked = warm_step(SequenceRunner(robot, ModelOptions(locking="rod_axial", balance=balance,
+                                                                  arcs_per_subsegment=arcs)), (0, 8), args.repeats)
+            print(f"| {balance} | {arcs} | {build:.2f} | {1e6 * statistics.median(samples):.0f} "
+                  f"| {1e6 * unlocked[0]:.0f} ({1e6 * unlocked[1]:.0f}) | {1e6 * locked[0]:.0f} ({1e6 * locked[1]:.0f}) |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
