@@ -102,6 +102,7 @@ def _settings(scenario) -> dict:
     return {
         "locking": scenario.model.locking,
         "rod_points": scenario.model.rod_points,
+        "balance": scenario.model.balance,
         "solver": {
             "method": scenario.solver.method,
             "tolerance": scenario.solver.tolerance,

@@ -145,6 +145,8 @@ class ExplorerSession:
             options = self.scenario.model
             data["model"] = {"locking": options.locking, "rod_points": options.rod_points,
                              "arcs_per_subsegment": options.arcs_per_subsegment}
+            if options.balance != "proximal":
+                data["model"]["balance"] = options.balance
         sequence = list(data["sequence"][: len(self.steps) - self.moves])
         for step in self.steps[len(self.steps) - self.moves :]:
             record = {"locked": list(step.locked), "tensions_N": [float(t) for t in step.tensions], "label": step.label}

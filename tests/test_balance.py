@@ -227,3 +227,29 @@ def test_arc_spin_is_the_derivative_of_the_arc_rotation(q):
     spins = ca.Function("spins", [q_sym], [arc_spin(q_sym, rotation, s), by_ad])
     ours, expected = (v.full() for v in spins(np.array(q)))
     np.testing.assert_allclose(ours, expected, rtol=0, atol=1e-14 * s)
+
+
+def test_model_auto_keeps_the_balance_and_its_reductions_stay_exact():
+    """``model: auto`` with ``balance: virtual_work``: the planar reduction, the dropped terms and ``w`` are
+    chosen as for the proximal balance and meet the tolerance against the full virtual-work model; constant
+    curvature (the proximal balance's one-arc model) is not used."""
+    from tdcr_nlp.analysis.model_selection import choose_model
+
+    robot = seed_robot()
+    tau = robot.ninety_degree_tension()
+    s_shape = (Step((0,), (tau, 0.0, 0.0)), Step((0, 8), (0.0, 2 * tau, 2 * tau)))
+    sideways = Environment((-9.81, 0.0, 0.0))
+    choice = choose_model(robot, s_shape, sideways, VIRTUAL_WORK, 1e-6)
+    assert choice.options.balance == "virtual_work" and choice.options.planar
+    assert choice.to_dict()["balance"] == "virtual_work"
+    full = run_sequence(robot, s_shape, sideways, replace(VIRTUAL_WORK, rod_points=20))
+    auto = run_sequence(robot, s_shape, sideways, choice.options)
+    assert full.success and auto.success
+    gap = max(float(np.max(np.linalg.norm(a.disk_positions - b.disk_positions, axis=1)))
+              for a, b in zip(full.steps, auto.steps))
+    assert gap <= 1e-6
+    unloaded = (Step((0,), (1.0, 0.3, 0.0)),)
+    assert choose_model(robot, unloaded, Environment(), ModelOptions()).options.constant_curvature
+    kept = choose_model(robot, unloaded, Environment(), VIRTUAL_WORK)
+    assert not kept.options.constant_curvature and kept.options.balance == "virtual_work"
+    assert any("balance virtual_work kept" in reason for reason in kept.reasons)

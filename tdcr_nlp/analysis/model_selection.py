@@ -14,6 +14,8 @@ Rules, each exact or backed by a measurement:
 * **Rod points** ``w``: the smallest value whose measured disk-position deviation from ``w = 20`` stays
   within half the tolerance (``ROD_POINTS_TIP_DEVIATION_M``, measured by ``scripts/measure_rod_points.py`` over
   every shipped locked scenario in both formulations; it falls like ``1/w^2``).
+* **Balance**: kept from the base options. The planar reduction, the dropped terms and ``w`` are exact (or
+  measured) for ``virtual_work`` too; constant curvature is used only with the proximal balance.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ class ModelChoice:
             "wrench_terms": o.wrench_terms,
             "arcs_per_subsegment": o.arcs_per_subsegment,
             "constant_curvature": o.constant_curvature,
+            "balance": o.balance,
             "reasons": list(self.reasons),
         }
 
@@ -128,6 +131,12 @@ def choose_model(
         reasons.append("rod_points = 1: no locked portion, rod lengths only enter the bookkeeping")
     constant = (not locks and not gravity and not loads and robot.friction_coefficient == 0.0
                 and all(t.end_disk == robot.n_disks for t in robot.tendons))
+    if base.balance != "proximal":
+        # the reductions above are exact for either balance; the balance itself (like arcs_per_subsegment) is a
+        # discretisation whose answer differs by millimetres, so it is kept as given. Constant curvature is
+        # exact only for the proximal balance's rows (one balance at the base).
+        reasons.append(f"balance {base.balance} kept (a discretisation choice; constant curvature not used)")
+        constant = False
     if constant:
         planar = False
         reasons[0] = ("constant curvature: unlocked, frictionless, no gravity or loads, every tendon ending at the "
