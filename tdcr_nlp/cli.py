@@ -262,7 +262,7 @@ def _execution_problems(args: argparse.Namespace) -> list[str]:
 
             connect(scheduler).close()
         except ImportError:
-            problems.append(f"--scheduler: expected the 'distributed' package (pip install \".[cluster]\"); found it not installed")
+            problems.append("--scheduler: expected the 'distributed' package (pip install \".[cluster]\"); found it not installed")
         except OSError as error:
             problems.append(f"--scheduler: expected a reachable Dask scheduler address; found {scheduler!r} ({error})")
     return problems

@@ -199,7 +199,7 @@ def readouts(session: ExplorerSession, outcome: MoveOutcome | None, response_s: 
 
 def build_app(session: ExplorerSession):
     """The Dash app of the explorer page (``app.server`` is its Flask application)."""
-    from dash import ALL, Dash, Input, Output, State, ctx, dcc, html, no_update
+    from dash import ALL, Dash, Input, Output, ctx, dcc, html, no_update
 
     scenario = session.scenario
     limit = _tension_limit(scenario)

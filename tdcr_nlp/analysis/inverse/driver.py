@@ -19,7 +19,7 @@ import numpy as np
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, Step, wrench_array
-from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp
+from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
@@ -174,6 +174,34 @@ def _run(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, u
         build_time_s=build_time,
         max_equality_violation=violation,
     )
+
+
+@dataclass(frozen=True)
+class FirstPhase:
+    """The first (fitting) phase shared by same-shape and planning: the NLP, its IPOPT solver, the run, the
+    parameter vector it ended with (friction directions updated) and the build time [s] it cost now."""
+
+    nlp: SequenceNlp
+    solver: ca.Function
+    run: NlpRun
+    p: np.ndarray = field(repr=False)
+    build_time_s: float
+
+
+def run_first_phase(robot, model, layouts, steps, warm, options: InverseOptions, parameters) -> FirstPhase:
+    """Build (cached) the one-sequence NLP of ``layouts``, warm-start it from the forward run ``warm`` and solve it
+    with the exact Hessian, re-running while the tensions found change the friction directions.
+    ``parameters(nlp) -> p``: the phase's target and weights (same-shape or planning)."""
+    nlp, t_nlp = _build(nlp_spec(robot, model, (layouts,)))
+    solver, t_build = _ipopt(nlp, options, "exact")
+    p = parameters(nlp)
+    nlp.parameters.set(p, "w_effort", options.effort_weight)
+    w0 = np.zeros(nlp.n_w)
+    _warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
+    lbx, ubx = nlp.variable_bounds(options.max_tension)
+    lbg, ubg = nlp.constraint_bounds()
+    run, p = _run_with_friction(nlp, solver, t_build, w0, p, lbx, ubx, lbg, ubg, robot, steps)
+    return FirstPhase(nlp=nlp, solver=solver, run=run, p=p, build_time_s=t_nlp + t_build)
 
 
 def _run_with_friction(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg, robot, steps, rounds: int = 4):

@@ -18,7 +18,7 @@ from tdcr_nlp.model.inverse_nlp import SequenceNlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions, locked_portions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.analysis.inverse.driver import InverseOptions, NlpRun, _as_disk_array, _build, _check_model, _complete, _copy_friction, _disk_errors, _ipopt, _layouts, _positions, _replace_tensions, _run, _run_with_friction, _shape_parameters, _tensions, _transfer, _verify, _warm_start, _with_locks
+from tdcr_nlp.analysis.inverse.driver import InverseOptions, run_first_phase, NlpRun, _as_disk_array, _build, _check_model, _complete, _copy_friction, _disk_errors, _ipopt, _layouts, _positions, _replace_tensions, _run, _shape_parameters, _tensions, _transfer, _verify, _with_locks
 
 
 Progress = Callable[[int, int, str], None]
@@ -358,16 +358,10 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
     layouts = _layouts(steps)
     build = 0.0
     warm = _verify(robot, steps, environment, model, solver)
-    nlp, t_nlp = _build(nlp_spec(robot, model, (layouts,)))
-    ipopt, t_build = _ipopt(nlp, options, "exact")
-    build += t_nlp + t_build
-    p = _plan_parameters(nlp, robot, environment, steps, target_positions, weights, direction)
-    nlp.parameters.set(p, "w_effort", options.effort_weight)
-    w0 = np.zeros(nlp.n_w)
-    _warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
-    lbx, ubx = nlp.variable_bounds(options.max_tension)
-    lbg, ubg = nlp.constraint_bounds()
-    reach, p = _run_with_friction(nlp, ipopt, t_build, w0, p, lbx, ubx, lbg, ubg, robot, steps)
+    first = run_first_phase(robot, model, layouts, steps, warm, options,
+                            lambda nlp: _plan_parameters(nlp, robot, environment, steps, target_positions, weights, direction))
+    nlp, ipopt, reach, p = first.nlp, first.solver, first.run, first.p
+    build += first.build_time_s
     phases = [reach]
     position_tol, direction_tol = target.position_tolerance, target.direction_tolerance
     errors = _disk_errors(_positions(nlp, reach.w, p), target_positions)

@@ -16,7 +16,7 @@ from tdcr_nlp.model.inverse_nlp import nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.analysis.inverse.driver import InverseOptions, _as_disk_array, _build, _check_model, _complete, _copy_friction, _disk_errors, _ipopt, _layouts, _positions, _replace_tensions, _run, _run_with_friction, _shape_parameters, _tensions, _transfer, _verify, _warm_start, _with_locks
+from tdcr_nlp.analysis.inverse.driver import InverseOptions, run_first_phase, _as_disk_array, _build, _check_model, _complete, _copy_friction, _disk_errors, _ipopt, _layouts, _positions, _replace_tensions, _run, _shape_parameters, _tensions, _transfer, _verify, _with_locks
 
 
 
@@ -160,16 +160,10 @@ def find_same_shape(
     warm = _verify(robot, steps, environment, model, solver)
     initial_error = float(np.max(_disk_errors(warm.final.disk_positions, target))) if _complete(warm, steps) else float("nan")
 
-    nlp, t_nlp = _build(nlp_spec(robot, model, (layouts,)))
-    ipopt, t_build = _ipopt(nlp, options, "exact")
-    build += t_nlp + t_build
-    p = _shape_parameters(nlp, robot, environment, steps, target, weights)
-    nlp.parameters.set(p, "w_effort", options.effort_weight)
-    w0 = np.zeros(nlp.n_w)
-    _warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
-    lbx, ubx = nlp.variable_bounds(options.max_tension)
-    lbg, ubg = nlp.constraint_bounds()
-    phase1, p = _run_with_friction(nlp, ipopt, t_build, w0, p, lbx, ubx, lbg, ubg, robot, steps)
+    first = run_first_phase(robot, model, layouts, steps, warm, options,
+                            lambda nlp: _shape_parameters(nlp, robot, environment, steps, target, weights))
+    nlp, phase1, p = first.nlp, first.run, first.p
+    build += first.build_time_s
     phases = [phase1]
     best, messages = phase1, []
     if not phase1.success:
