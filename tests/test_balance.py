@@ -9,7 +9,6 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
-from scipy.integrate import quad
 
 from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.sequence import SequenceRunner, run_sequence
@@ -59,8 +58,10 @@ def test_radial_weight_is_the_integral_and_its_derivative(x):
     g, dg = radial_weight(s)
     values = ca.Function("g", [s], [g, dg, ca.gradient(g, s)])(x)
     value, derivative, by_ad = (float(v) for v in values)
-    exact = quad(lambda t: t / (1.0 - x * t), 0.0, 1.0, epsabs=1e-15, epsrel=1e-13)[0]
-    exact_derivative = quad(lambda t: t * t / (1.0 - x * t) ** 2, 0.0, 1.0, epsabs=1e-15, epsrel=1e-13)[0]
+    nodes, weights = np.polynomial.legendre.leggauss(60)  # exact to round-off for these analytic integrands
+    t, w = 0.5 * (nodes + 1.0), 0.5 * weights
+    exact = float(w @ (t / (1.0 - x * t)))
+    exact_derivative = float(w @ (t * t / (1.0 - x * t) ** 2))
     assert value == pytest.approx(exact, rel=1e-12)
     assert derivative == pytest.approx(exact_derivative, rel=1e-11)
     assert by_ad == pytest.approx(exact_derivative, rel=1e-11)
