@@ -230,3 +230,32 @@ def test_importing_the_package_limits_blas_to_one_thread_unless_set():
     assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True).stdout.strip() == "1"
     env["OPENBLAS_NUM_THREADS"] = "2"
     assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True).stdout.strip() == "2"
+
+
+def test_compiled_hot_path_equals_the_virtual_machine_and_falls_back_without_a_compiler(tmp_path, monkeypatch):
+    """``solver.compiled: true`` gives the VM's results (the same Functions, generated as C); with no C compiler
+    on the path it runs the VM and says so."""
+    from tdcr_nlp.robot import seed_robot
+    from tdcr_nlp.solve import compiled
+    from tdcr_nlp.solve.backends import SolverOptions
+
+    monkeypatch.setenv("TDCR_NLP_CACHE", str(tmp_path / "cache"))
+    robot = seed_robot(n_disks=2, lock_disks=(0, 1, 2))
+    steps = [Step((0,), (0.3, 0.05, 0.05)), Step((0, 1), (0.05, 0.3, 0.05))]
+    model = ModelOptions(rod_points=2, locking="rod_axial")
+    vm = run_sequence(robot, steps, Environment(GRAVITY), model, SolverOptions(compiled=False))
+    if compiled.find_compiler() is not None:
+        fast = run_sequence(robot, steps, Environment(GRAVITY), model, SolverOptions(compiled=True))
+        assert evaluator(fast.final.problem, True).compiled
+        for a, b in zip(vm.steps, fast.steps):
+            np.testing.assert_allclose(a.disk_frames, b.disk_frames, atol=1e-12)
+            assert a.stability.stable == b.stability.stable
+    monkeypatch.setattr(compiled, "find_compiler", lambda: None)
+    compiled._LOADED.clear()
+    problem = vm.final.problem
+    fallback = compiled.compiled_functions(problem)
+    assert not fallback.compiled and "virtual machine" in fallback.note
+    assert not compiled.resolve_compiled("auto")
+    np.testing.assert_array_equal(fallback.functions["residual"](vm.final.x, vm.final.parameters).full(),
+                                  problem.residual(vm.final.x, vm.final.parameters).full())
+    compiled._LOADED.clear()
