@@ -24,6 +24,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,7 +35,9 @@ from tdcr_nlp.cache import default_root, shared_cache
 FLAGS = ("-O1", "-fPIC", "-shared")
 LIBRARY = "library.so"
 _LOCK = threading.Lock()
-_LOADED: dict[tuple[int, str], "CompiledFunctions"] = {}
+# per symbolic core, and only as long as it lives (keyed by the object, not by id(): a collected core's address
+# can be reused by another model's core)
+_LOADED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 class _CompilerFailed(Exception):
@@ -112,7 +115,7 @@ def compiled_functions(problem) -> CompiledFunctions:
     """
     import time
 
-    key = (id(problem.core), "hot path")
+    key = problem.core
     with _LOCK:
         if key in _LOADED:
             return _LOADED[key]
