@@ -18,6 +18,7 @@ import os
 import platform
 import statistics
 import time
+from functools import partial
 
 import casadi as ca
 import numpy as np
@@ -63,17 +64,17 @@ def main() -> None:
         print(f"\n[{locking}] build (3 layouts + rootfinders): {build:.2f} s")
         print("step | raw Newton cold [ms] (iters) | raw Newton warm [ms] (iters) | runner step [ms] | substeps")
         previous = result.rest
-        for step_result, step in zip(result.steps, steps):
+        for step_result, step in zip(result.steps, steps, strict=True):
             problem, p = step_result.problem, step_result.parameters
             x0 = np.zeros(problem.n_x)
-            cold = median_time(lambda: newton.attempt(problem, x0, p), args.repeats)
+            cold = median_time(partial(newton.attempt, problem, x0, p), args.repeats)
             _, cold_attempt = newton.attempt(problem, x0, p)
             near = problem.layout.with_block(p, "tensions", 0.95 * problem.layout.get(p, "tensions"))
             x_near, _ = newton.attempt(problem, step_result.x, near)
-            warm = median_time(lambda: newton.attempt(problem, x_near, p), args.repeats)
+            warm = median_time(partial(newton.attempt, problem, x_near, p), args.repeats)
             _, warm_attempt = newton.attempt(problem, x_near, p)
             runner_time = median_time(
-                lambda: runner.step(previous, step, step_result.index, environment, step_result.index == 1),
+                partial(runner.step, previous, step, step_result.index, environment, step_result.index == 1),
                 max(5, args.repeats // 5),
             )
             print(f"{step_result.index} | {cold * 1e3:.2f} ({cold_attempt.iterations}) | {warm * 1e3:.2f} "

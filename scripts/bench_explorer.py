@@ -67,7 +67,8 @@ def main() -> None:
             drawn_before = driver.execute_script("return window.__drawn.length")
             moves_before = session.moves
             handle.send_keys(Keys.ARROW_RIGHT if move % 2 == 0 else Keys.ARROW_LEFT)
-            wait.until(lambda d: session.moves > moves_before and d.execute_script("return window.__drawn.length") > drawn_before)
+            wait.until(lambda d, moves_before=moves_before, drawn_before=drawn_before: session.moves > moves_before
+                       and d.execute_script("return window.__drawn.length") > drawn_before)
             time.sleep(0.05)  # let any further redraw events of this move arrive
             keys, drawn = driver.execute_script("return [window.__keys, window.__drawn]")
             latencies.append(min(t for t in drawn[drawn_before:] if t >= keys[-1]) - keys[-1])

@@ -30,9 +30,10 @@ def main() -> None:
                                   replace(scenario.model, locking=locking), scenario.solver)
             for locking in ("internal_moment", "rod_axial")
         }
-        for a, b in zip(results["internal_moment"].steps, results["rod_axial"].steps):
+        for a, b in zip(results["internal_moment"].steps, results["rod_axial"].steps, strict=True):
             ta, tb = a.tip_position * 1e3, b.tip_position * 1e3
-            fmt = lambda t: "(" + ", ".join(f"{v:.2f}" for v in t) + ")"
+            def fmt(t):
+                return "(" + ", ".join(f"{v:.2f}" for v in t) + ")"
             print(f"| {name} | {a.index} | {list(a.locked)} | {fmt(ta)} | {fmt(tb)} | {np.linalg.norm(ta - tb):.2f} |")
 
 

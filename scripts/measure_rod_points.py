@@ -27,7 +27,7 @@ def main() -> None:
     for name in NAMES:
         scenario = load_scenario(CONFIGS / f"{name}.yaml")
         for locking in ("internal_moment", "rod_axial"):
-            def run(w):
+            def run(w, scenario=scenario, locking=locking):
                 return run_sequence(scenario.robot, scenario.steps, scenario.environment,
                                     replace(scenario.model, locking=locking, rod_points=w), scenario.solver)
             reference = run(20)
@@ -35,7 +35,7 @@ def main() -> None:
                 result = run(w)
                 assert result.success and reference.success
                 gap = max(float(np.max(np.linalg.norm(a.disk_positions - b.disk_positions, axis=1)))
-                          for a, b in zip(result.steps, reference.steps))
+                          for a, b in zip(result.steps, reference.steps, strict=True))
                 deviation[w] = max(deviation[w], gap)
     print("| rod_points | largest disk-position deviation from rod_points = 20 [m] |\n|---|---|")
     for w in POINTS:

@@ -25,7 +25,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 MANIFEST = "MANIFEST.json"
 NAMESPACES = ("functions", "compiled")  # serialised CasADi Functions, compiled libraries

@@ -19,7 +19,8 @@ import os
 import pickle
 import sqlite3
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
+from collections.abc import Callable, Sequence
 
 from tdcr_nlp import __version__
 from tdcr_nlp.analysis.executor import ExecutorOptions, PieceOutput, StopFlag, execute

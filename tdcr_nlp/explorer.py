@@ -268,8 +268,8 @@ def build_app(session: ExplorerSession):
         figure = scene_figure(session) if outcome.accepted else no_update
         texts = readouts(session, outcome, time.perf_counter() - start)
         # send only what differs from the page (fewer components for the browser to re-render)
-        sliders = [t if t != v else no_update for t, v in zip(session.tensions, slider_values)]
-        boxes = [f"{t:.12g}" if parse_tension(v, "")[0] != t else no_update for t, v in zip(session.tensions, input_values)]
+        sliders = [t if t != v else no_update for t, v in zip(session.tensions, slider_values, strict=False)]
+        boxes = [f"{t:.12g}" if parse_tension(v, "")[0] != t else no_update for t, v in zip(session.tensions, input_values, strict=False)]
         checks = list(session.locked) if sorted(locks or ()) != list(session.locked) else no_update
         return (figure, sliders, boxes, checks, outcome.message, *[texts[name] for name in readout_ids])
 

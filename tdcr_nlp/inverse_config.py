@@ -560,7 +560,7 @@ def _write_sequence_html(path: Path, name: str, robot, layouts, tensions, enviro
     from tdcr_nlp.report import write_result_html
 
     locks = tuple(sorted(set(robot.lock_disks) | {d for layout in layouts for d in layout}))
-    steps = [Step(tuple(layout), tuple(max(float(t), 0.0) for t in row)) for layout, row in zip(layouts, tensions)]
+    steps = [Step(tuple(layout), tuple(max(float(t), 0.0) for t in row)) for layout, row in zip(layouts, tensions, strict=True)]
     result = run_sequence(replace(robot, lock_disks=locks), steps, environment, model, solver)
     write_result_html(path, name, [result.rest, *result.steps])
 

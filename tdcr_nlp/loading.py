@@ -136,7 +136,7 @@ class LoadCase:
     friction_direction: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @staticmethod
-    def zero(n_disks: int, n_tendons: int) -> "LoadCase":
+    def zero(n_disks: int, n_tendons: int) -> LoadCase:
         """No tension, no wrench, no gravity, every tendon pulled."""
         return LoadCase(
             tensions=np.zeros(n_tendons),

@@ -138,7 +138,7 @@ def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
     axes = fig.subplots(1, 2, sharey=False)
     lockings = sorted({r["locking"] for r in rows})
     styles = {1: ("C0", "proximal locked (configuration 1)"), 2: ("C3", "distal locked (configuration 2)")}
-    for ax, shape in zip(axes, ("C", "S")):
+    for ax, shape in zip(axes, ("C", "S"), strict=True):
         for locking in lockings:
             line = "-" if locking == "internal_moment" else "--"
             marker = "o" if locking == "internal_moment" else "s"
@@ -257,7 +257,7 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
     rows_count = -(-len(panels) // columns)
     fig = Figure(figsize=(4.2 * columns, 3.3 * rows_count))
     axes = fig.subplots(rows_count, columns, squeeze=False)
-    for ax, (title, key, branch) in zip(axes.ravel(), panels):
+    for ax, (title, key, branch) in zip(axes.ravel(), panels, strict=False):
         sel = [r for r in rows if key in r]
         if not sel:
             ax.set_visible(False)
@@ -296,7 +296,7 @@ def plot_lock_placement(result, path: str | Path) -> Path:
     if result.n_locks == 1:
         fig = Figure(figsize=(5.0 * len(shapes), 4.0))
         axes = fig.subplots(1, len(shapes), squeeze=False)
-        for ax, shape in zip(axes[0], shapes):
+        for ax, shape in zip(axes[0], shapes, strict=True):
             for k, configuration in enumerate(configurations):
                 sel = sorted((c for c in result.candidates if c.shape == shape and c.configuration == configuration), key=lambda c: c.disks)
                 ax.semilogy([c.disks[0] for c in sel], [c.cmi for c in sel], "-o", ms=3.5, color=f"C{3 * k}", label=names.get(configuration, str(configuration)))
@@ -312,7 +312,7 @@ def plot_lock_placement(result, path: str | Path) -> Path:
         fig = Figure(figsize=(4.5 * len(pairs), 4.0))
         axes = fig.subplots(1, len(pairs), squeeze=False)
         n = max(max(c.disks) for c in result.candidates) + 1
-        for ax, (shape, configuration) in zip(axes[0], pairs):
+        for ax, (shape, configuration) in zip(axes[0], pairs, strict=True):
             grid = np.full((n, n), np.nan)
             for c in result.candidates:
                 if c.shape == shape and c.configuration == configuration and len(c.disks) >= 2:

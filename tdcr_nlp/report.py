@@ -152,7 +152,7 @@ def _cube(points: np.ndarray) -> dict:
     low, high = points.min(axis=0), points.max(axis=0)
     centre, half = 0.5 * (low + high), 0.5 * np.max(high - low) + 5.0
     axes = {f"{a}axis": dict(range=[c - half, c + half], title=f"{a} [mm]", autorange=False)
-            for a, c in zip("xyz", centre)}
+            for a, c in zip("xyz", centre, strict=True)}
     return dict(aspectmode="cube", **axes)
 
 

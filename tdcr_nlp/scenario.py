@@ -20,7 +20,8 @@ import os
 import types
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Callable, Union, get_args, get_origin
+from typing import Annotated, Any, Union, get_args, get_origin
+from collections.abc import Callable
 
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError

@@ -96,8 +96,8 @@ def robustness_figure(rows: list[dict], panels: list[tuple[str, str, str | None]
         sel = [r for r in rows if key in r]
         ok = np.array([bool(r[key]) for r in sel], dtype=bool)
         same = np.array([bool(r[branch]) if branch else bool(r[key]) for r in sel], dtype=bool)
-        for (name, colour, symbol), mask in zip(kinds, (ok & same, ok & ~same, ~ok)):
-            chosen = [r for r, m in zip(sel, mask) if m]
+        for (name, colour, symbol), mask in zip(kinds, (ok & same, ok & ~same, ~ok), strict=True):
+            chosen = [r for r, m in zip(sel, mask, strict=True) if m]
             figure.add_trace(go.Scatter(
                 x=[r["tension_ratio"] for r in chosen], y=[r["bend_angle_deg"] for r in chosen], mode="markers",
                 name=name, legendgroup=name, showlegend=number == 0,

@@ -28,7 +28,8 @@ import signal
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
+from collections.abc import Callable, Iterable, Sequence
 
 POLL_S = 0.2  # how often a waiting loop looks at the stop flag
 
@@ -94,7 +95,7 @@ class StopFlag:
             raise KeyboardInterrupt
         self.requested = True
 
-    def __enter__(self) -> "StopFlag":
+    def __enter__(self) -> StopFlag:
         if threading.current_thread() is threading.main_thread():
             self._previous = signal.signal(signal.SIGINT, self._handler)
         return self

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from functools import lru_cache
-from typing import Callable
+from functools import cache
+from collections.abc import Callable
 
 import numpy as np
 
@@ -133,7 +133,7 @@ def equilibrium_census(
 STATEFUL_METHODS = ("chord",)  # back-ends that carry state from one call to the next
 
 
-@lru_cache(maxsize=None)
+@cache
 def _direct_backend(name: str):
     """One stateless back-end per method and process for the direct solves."""
     return BACKENDS[name](1e-10, 100)
@@ -181,7 +181,7 @@ def solve_scene(task: SceneTask) -> PieceOutput:
     elapsed = time.perf_counter() - start
     previous = result.rest
     rows = []
-    for step_result, step in zip(result.steps, scene.steps):
+    for step_result, step in zip(result.steps, scene.steps, strict=True):
         problem, p = step_result.problem, step_result.parameters
         row = {
             "scene": index, "step": step_result.index, "steps": len(scene.steps),

@@ -47,7 +47,7 @@ class Stability:
     lyapunov: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
-    def of(cls, stiffness: np.ndarray, lyapunov: np.ndarray | None = None) -> "Stability":
+    def of(cls, stiffness: np.ndarray, lyapunov: np.ndarray | None = None) -> Stability:
         """The stability of an equilibrium with stiffness ``stiffness``; ``lyapunov``: ``P`` of an earlier state."""
         stiffness = np.asarray(stiffness, dtype=float)
         finite = stiffness.size and np.all(np.isfinite(stiffness))

@@ -395,7 +395,7 @@ class CosseratProblem(LayoutView):
 
         return self.x_from_state_function(state)
 
-    def resample_from(self, other: "CosseratProblem", x_other: np.ndarray, p_other: np.ndarray) -> np.ndarray:
+    def resample_from(self, other: CosseratProblem, x_other: np.ndarray, p_other: np.ndarray) -> np.ndarray:
         """An initial guess (states, size ``n_states``) on this grid from a solution on another grid.
 
         Within each interval of ``other`` the SI states are interpolated linearly between the state after

@@ -191,7 +191,7 @@ class _LocalPieces:
 def _portion_length_jacobian(setup: JacobianSetup, pieces: _LocalPieces, cols: list) -> ca.SX:
     """d(portion rod lengths)/dq (n_b d, n_q): ``mask_{s,i} d ell_s / dq_b`` for arc ``b`` in subsegment ``s``."""
     robot, k = setup.robot, setup.options.arcs_per_subsegment
-    n_b, d = robot.n_rods, len(setup.portion_lengths)
+    d = len(setup.portion_lengths)
     local = pieces.rod_lengths()
     columns = []
     for s in range(1, robot.n_disks + 1):
@@ -398,7 +398,7 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
 
     # ---- the MX assembly: J = D + M_l (U V) + M_u (RW Z) [+ RF Fq]
     x_mx, p_mx = ca.MX.sym("x", n_x), ca.MX.sym("p", setup.p.numel())
-    out = dict(zip(names, factors(x_mx, p_mx)))
+    out = dict(zip(names, factors(x_mx, p_mx), strict=True))
     row_block = ca.DM([(a // len(rows)) // k for a in range(n_moment)])
     col_block = ca.DM([(b // len(cols)) // k for b in range(n_q)]).T
     row_index = ca.repmat(ca.MX(row_block), 1, n_q)

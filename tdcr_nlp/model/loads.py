@@ -109,7 +109,7 @@ class ArcBalance:
     shear: object
 
     @classmethod
-    def of(cls, robot: Robot, youngs, shear) -> "ArcBalance":
+    def of(cls, robot: Robot, youngs, shear) -> ArcBalance:
         return cls(robot, youngs, shear)
 
     def row(self, rotation_prev, origin_prev, q_arc, rel_rotation, force, moment, moment_terms) -> ca.SX:

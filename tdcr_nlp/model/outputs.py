@@ -16,7 +16,7 @@ import weakref
 
 import casadi as ca
 
-_COMPOSED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_COMPOSED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 STEP_OUTPUT_NAMES = ("T_base_disk", "ell", "t", "f")
 COMPLIANCE_TERM_NAMES = ("Jw", "pose", "J_pose")

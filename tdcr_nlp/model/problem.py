@@ -52,7 +52,6 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import shutil
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -157,7 +156,7 @@ class StaticsCore:
     n_x: int
     n_portions: int
     n_moment_components: int
-    layout: "ParameterLayout"
+    layout: ParameterLayout
     x_scale: np.ndarray
     moment_scale: float
     functions: dict
@@ -180,7 +179,7 @@ class LayoutView:
         return self.core.n_x
 
     @property
-    def layout(self) -> "ParameterLayout":
+    def layout(self) -> ParameterLayout:
         """Named slices of the parameter vector."""
         return self.core.layout
 

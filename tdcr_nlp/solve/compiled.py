@@ -37,7 +37,7 @@ LIBRARY = "library.so"
 _LOCK = threading.Lock()
 # per symbolic core, and only as long as it lives (keyed by the object, not by id(): a collected core's address
 # can be reused by another model's core)
-_LOADED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_LOADED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 class _CompilerFailed(Exception):
@@ -71,7 +71,7 @@ def hot_path_functions(problem) -> dict:
             "step_outputs": step_outputs_function(core), "compliance_terms": compliance_terms_function(core)}
 
 
-def _virtual_machine(problem, build_time: float, note: str) -> "CompiledFunctions":
+def _virtual_machine(problem, build_time: float, note: str) -> CompiledFunctions:
     functions = hot_path_functions(problem)
     return CompiledFunctions(functions["residual"], functions["residual_jacobian"], False, None, False, build_time,
                              note, functions)

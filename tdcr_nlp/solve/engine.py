@@ -53,7 +53,7 @@ class FunctionBuffers:
     def __call__(self, *arguments: np.ndarray) -> list[np.ndarray]:
         """Evaluate with ``arguments`` (inputs left out keep their values); returns the outputs' nonzeros
         (views that the next call overwrites)."""
-        for target, value in zip(self.inputs, arguments):
+        for target, value in zip(self.inputs, arguments, strict=False):
             target[:] = value
         self.trigger()
         return self.nonzeros
@@ -162,7 +162,7 @@ class ProblemEvaluator:
         return {name: self._compliance_terms.dense(i) for i, name in enumerate(COMPLIANCE_TERM_NAMES)}
 
 
-_EVALUATORS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_EVALUATORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def evaluator(problem, compiled: bool | str = False) -> ProblemEvaluator:

@@ -65,7 +65,7 @@ class EquilibriumSolution:
     method: str
     attempts: tuple[Attempt, ...] = ()
 
-    def raise_for_status(self) -> "EquilibriumSolution":
+    def raise_for_status(self) -> EquilibriumSolution:
         """Raise ``ConvergenceError`` unless ``success``; return self otherwise."""
         if not self.success:
             raise ConvergenceError(self.message)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -295,7 +295,7 @@ def calibrate(
             continue
         predicted = (rotation @ result.final.disk_positions[array[:, 0].astype(int)].T).T
         errors = np.linalg.norm(predicted - array[:, 1:], axis=1)
-        errors_by_key[key] = dict(zip(array[:, 0].astype(int), errors))
+        errors_by_key[key] = dict(zip(array[:, 0].astype(int), errors, strict=True))
         per_config[key] = {"rms_m": float(np.sqrt(np.mean(errors**2))), "max_m": float(np.max(errors)), "held_out": key in test}
 
     def rms(keys) -> float:
@@ -509,7 +509,7 @@ def _fit_gauss_newton(robot, configurations, measurements, train, nominal, envir
         for _ in range(30):
             step = -np.linalg.solve(jtj + damping * np.diag(np.maximum(np.diag(jtj), 1e-300)), grad)
             saved = [np.array(state.w) for state in states]
-            for state, tangent in zip(states, tangents):
+            for state, tangent in zip(states, tangents, strict=True):
                 state.w = np.array(state.w)
                 state.w[state.x_index] += tangent @ step
             trial = linearise(theta + step)
@@ -517,7 +517,7 @@ def _fit_gauss_newton(robot, configurations, measurements, train, nominal, envir
                 theta, current, accepted = theta + step, trial, True
                 damping = max(damping / 3.0, 1e-300)
                 break
-            for state, w in zip(states, saved):
+            for state, w in zip(states, saved, strict=True):
                 state.w = w
             damping *= 4.0
         iterations += 1

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import casadi as ca
 import numpy as np
@@ -216,7 +216,7 @@ def _run_with_friction(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg, robot
     used = friction_directions(steps)
     for _ in range(rounds):
         found = friction_directions(_replace_tensions(steps, _tensions(nlp, run.w)))
-        if all(np.array_equal(a, b) for a, b in zip(found, used)):
+        if all(np.array_equal(a, b) for a, b in zip(found, used, strict=True)):
             break
         p = np.array(p)
         for e, direction in enumerate(found, start=1):
@@ -256,7 +256,7 @@ def friction_directions(steps: Sequence[Step]) -> list[np.ndarray]:
 
 
 def _set_steps(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], robot: Robot, with_tensions: bool) -> None:
-    for e, (step, direction) in enumerate(zip(steps, friction_directions(steps)), start=1):
+    for e, (step, direction) in enumerate(zip(steps, friction_directions(steps), strict=True), start=1):
         nlp.parameters.set(p, ("wrenches", s, e), wrench_array(step.loads, robot.n_disks))
         nlp.parameters.set(p, ("friction_direction", s, e), direction)
         if with_tensions:
@@ -283,7 +283,7 @@ def _tensions(nlp: SequenceNlp, w: np.ndarray, s: int = 0) -> np.ndarray:
 def _replace_tensions(steps: Sequence[Step], tensions: np.ndarray) -> list[Step]:
     # IPOPT meets the bound tau >= 0 only to its bound relaxation (about 1e-10 N below zero); a Step rejects a
     # negative tension, so that rounding is clipped
-    return [replace(step, tensions=tuple(max(float(t), 0.0) for t in row)) for step, row in zip(steps, tensions)]
+    return [replace(step, tensions=tuple(max(float(t), 0.0) for t in row)) for step, row in zip(steps, tensions, strict=True)]
 
 
 def _disk_errors(positions: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -6,7 +6,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -388,7 +388,7 @@ def plan_layout(task: TaskLayoutTask) -> LayoutCandidate:
     plan = task.plan
     feasible, reason = _layout_feasibility(alternative, plan)
     positions, measure, cmi = None, float("nan"), alternative.cmi
-    steps = [Step(layout, tuple(t)) for layout, t in zip(alternative.layouts, alternative.tensions)]
+    steps = [Step(layout, tuple(t)) for layout, t in zip(alternative.layouts, alternative.tensions, strict=True)]
     verification = _verify(plan.robot, steps, plan.environment, plan.model, plan.solver)
     if _complete(verification, steps):
         final = verification.final
