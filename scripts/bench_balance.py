@@ -79,7 +79,8 @@ def main() -> None:
             locked = warm_step(SequenceRunner(robot, ModelOptions(locking="rod_axial", balance=balance,
                                                                   arcs_per_subsegment=arcs)), (0, 8), args.repeats)
             print(f"| {balance} | {arcs} | {build:.2f} | {1e6 * statistics.median(samples):.0f} "
-                  f"| {1e6 * unlocked[0]:.0f} ({1e6 * unlocked[1]:.0f}) | {1e6 * locked[0]:.0f} ({1e6 * locked[1]:.0f}) |",
+                  f"| {1e6 * unlocked[0]:.0f} ({1e6 * unlocked[1]:.0f}) | {1e6 * locked[0]:.0f} "
+                  f"({1e6 * locked[1]:.0f}) |",
                   flush=True)
 
 

@@ -87,7 +87,8 @@ def main() -> None:
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.platform()}; "
           f"python {platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     print(f"slider move answered (key press -> shape redrawn), {len(latencies)} moves: median "
-          f"{np.median(latencies):.1f} ms, quartiles {np.percentile(latencies, 25):.1f} / {np.percentile(latencies, 75):.1f} ms, "
+          f"{np.median(latencies):.1f} ms, quartiles {np.percentile(latencies, 25):.1f} / "
+          f"{np.percentile(latencies, 75):.1f} ms, "
           f"max {latencies.max():.1f} ms")
     print(f"of which: key press -> request sent median {np.nanmedian(responses[:, 0]):.1f} ms; request -> response "
           f"received median {np.nanmedian(responses[:, 1]):.1f} ms; the sequence step in it (server) median "

@@ -70,7 +70,8 @@ def bench_same_shape(robot, quick: bool) -> None:
             " / ".join("(" + ", ".join(f"{t:.3f}" for t in row) + ")" for row in result.tensions),
             phase.iterations, f"{phase.build_time_s:.2f}", f"{phase.solve_time_s * 1e3:.0f}",
         ])
-    print(table(["d", "success", "swap (seed) max disk gap [mm]", "NLP max [mm]", "verified max [mm]", "verified RMS [mm]", "CMI [m/N]",
+    print(table(["d", "success", "swap (seed) max disk gap [mm]", "NLP max [mm]", "verified max [mm]",
+                 "verified RMS [mm]", "CMI [m/N]",
                  "tensions step 1 / step 2 [N]", "IPOPT it", "build [s]", "solve [ms]"], rows))
     known = [Step((16,), (0.49, 2.45, 0.49)), Step((8, 16), (2.94, 0.49, 0.49))]
     target = target_from_sequence(robot, known)
@@ -86,30 +87,37 @@ def bench_same_shape(robot, quick: bool) -> None:
     start = [Step((16,), (0.0, 2 * tau, 2 * tau)), Step((d, 16), (tau, 0.0, 0.0))]
     rows = []
     for objective in (None, "min", "max"):
-        result = find_same_shape(robot, target, start, cmi_objective=objective, shape_tolerance=0.5e-3 if objective else None)
+        result = find_same_shape(robot, target, start, cmi_objective=objective,
+                                 shape_tolerance=0.5e-3 if objective else None)
         last = result.phases[-1]
-        rows.append([str(objective), result.success, f"{result.verified_max_disk_error_m * MM:.4f}", f"{result.cmi:.5f}",
+        rows.append([str(objective), result.success, f"{result.verified_max_disk_error_m * MM:.4f}",
+                     f"{result.cmi:.5f}",
                      " / ".join("(" + ", ".join(f"{t:.3f}" for t in row) + ")" for row in result.tensions),
                      last.iterations, f"{last.build_time_s:.2f}", f"{last.solve_time_s:.2f}"])
     print(f"\nCMI range within 0.5 mm of the d = {d} target (configuration 2 layouts; limited-memory Hessian):\n")
-    print(table(["CMI objective", "success", "verified max disk error [mm]", "CMI [m/N]", "tensions [N]", "IPOPT it (last phase)", "build [s]", "solve [s]"], rows))
+    print(table(["CMI objective", "success", "verified max disk error [mm]", "CMI [m/N]", "tensions [N]",
+                 "IPOPT it (last phase)", "build [s]", "solve [s]"], rows))
 
 
 def bench_plan(quick: bool) -> None:
     robot = seed_robot(lock_disks=(0, 8, 16), disk_mass=0.0)
     tau = robot.ninety_degree_tension()
     tip = target_from_sequence(robot, [Step((0,), (tau, 0.0, 0.0)), Step((0, 8), (0.0, 2 * tau, 2 * tau))])[-1]
-    print(f"\n## Planning: tip ({', '.join(f'{v * MM:.2f}' for v in tip)}) mm, locks {{0, 8, 16}}, up to 2 steps, stiffest\n")
+    print(f"\n## Planning: tip ({', '.join(f'{v * MM:.2f}' for v in tip)}) mm, locks {{0, 8, 16}}, up to 2 steps, "
+          "stiffest\n")
     start = time.perf_counter()
     plan = plan_actuation(robot, PlanTarget(tip_position=tuple(tip)), stiffness="none" if quick else "max")
     elapsed = time.perf_counter() - start
     rows = []
     for a in plan.alternatives:
-        rows.append([a.rank, list(a.order), "yes" if a.feasible else "no", f"{a.tip_error_m * MM:.3f}", f"{a.cmi:.4g}", f"{a.effort:.2f}",
+        rows.append([a.rank, list(a.order), "yes" if a.feasible else "no", f"{a.tip_error_m * MM:.3f}", f"{a.cmi:.4g}",
+                     f"{a.effort:.2f}",
                      f"{a.score:.3f}", " / ".join("(" + ", ".join(f"{t:.2f}" for t in row) + ")" for row in a.tensions),
                      " + ".join(f"{p.iterations} it {p.solve_time_s:.2f} s" for p in a.phases), a.message[:80]])
-    print(table(["rank", "order", "feasible", "tip error [mm]", "CMI [m/N]", "effort", "score", "tensions [N]", "IPOPT phases", "message"], rows))
-    print(f"\nplan success {plan.success}; build {plan.build_time_s:.1f} s, solve {plan.solve_time_s:.1f} s, total {elapsed:.1f} s")
+    print(table(["rank", "order", "feasible", "tip error [mm]", "CMI [m/N]", "effort", "score", "tensions [N]",
+                 "IPOPT phases", "message"], rows))
+    print(f"\nplan success {plan.success}; build {plan.build_time_s:.1f} s, solve {plan.solve_time_s:.1f} s, total "
+          f"{elapsed:.1f} s")
     far = plan_actuation(robot, PlanTarget(tip_position=(0.0, 0.0, 0.3)), stiffness="none")
     print(f"out-of-reach target (0, 0, 300) mm: success {far.success}: {far.message[:160]}")
 
@@ -124,9 +132,12 @@ def bench_placement(out: Path) -> None:
     table_rows = []
     for (shape, configuration), best in result.optima.items():
         study = {r["d"]: r["cmi_m_N"] for r in rows if r["shape"] == shape and r["configuration"] == configuration}
-        agree = max(abs(c.cmi / study[c.disks[0]] - 1) for c in result.candidates if c.shape == shape and c.configuration == configuration)
-        table_rows.append([shape, configuration, best.disks[0], f"{best.cmi:.4g}", min(study, key=study.get), f"{agree:.1e}"])
-    print(table(["shape", "configuration", "best d", "CMI [m/N]", "best d (lock_position_study)", "max rel. CMI difference"], table_rows))
+        agree = max(abs(c.cmi / study[c.disks[0]] - 1) for c in result.candidates if c.shape == shape
+                    and c.configuration == configuration)
+        table_rows.append([shape, configuration, best.disks[0], f"{best.cmi:.4g}", min(study, key=study.get),
+                           f"{agree:.1e}"])
+    print(table(["shape", "configuration", "best d", "CMI [m/N]", "best d (lock_position_study)",
+                 "max rel. CMI difference"], table_rows))
     png = plot_lock_placement(result, out / "lock_placement_landscape.png")
     start2 = time.perf_counter()
     two = place_locks(robot, n_locks=2, shapes=("C", "S"), configurations=(1,))
@@ -169,11 +180,15 @@ def bench_calibration(formulations: bool) -> None:
         start = time.perf_counter()
         result = calibrate(robot, configs, data, holdout=holdout, environment=gravity, groups=groups, method=method)
         results[method] = result
-        rows.append([method, result.success, f"{result.youngs_modulus / 1e9:.4f}", f"{(result.youngs_modulus / true_e - 1) * 100:+.3f}",
-                     ", ".join(f"{v:+.4f}" for v in np.degrees(result.angles - true_angles)), f"{result.train_rms_m * MM:.3f}",
-                     f"{result.test_rms_m * MM:.3f}", result.fit.iterations, f"{result.fit.build_time_s:.1f}", f"{result.fit.solve_time_s:.2f}",
+        rows.append([method, result.success, f"{result.youngs_modulus / 1e9:.4f}",
+                     f"{(result.youngs_modulus / true_e - 1) * 100:+.3f}",
+                     ", ".join(f"{v:+.4f}" for v in np.degrees(result.angles - true_angles)),
+                     f"{result.train_rms_m * MM:.3f}",
+                     f"{result.test_rms_m * MM:.3f}", result.fit.iterations, f"{result.fit.build_time_s:.1f}",
+                     f"{result.fit.solve_time_s:.2f}",
                      f"{time.perf_counter() - start:.1f}"])
-    print(table(["method", "success", "E [GPa]", "E error [%]", "angle errors [deg]", "train RMS [mm]", "held-out RMS [mm]", "iterations",
+    print(table(["method", "success", "E [GPa]", "E error [%]", "angle errors [deg]", "train RMS [mm]",
+                 "held-out RMS [mm]", "iterations",
                  "build [s]", "fit solve [s]", "total [s]"], rows))
     print("\nHeld-out errors, % of L (seed Table I layout):\n")
     print(results["gauss_newton"].table_markdown())
@@ -195,20 +210,24 @@ def bench_formulations() -> None:
         nlp = build_sequence_nlp(spec)
         result = find_same_shape(robot, target, start, cmi_objective="max", shape_tolerance=0.5e-3, options=options)
         phase = result.phases[-1]
-        rows.append([form, hessian, nlp.n_w, nlp.constraints.size, result.success, f"{result.cmi:.6f}", phase.iterations,
+        rows.append([form, hessian, nlp.n_w, nlp.constraints.size, result.success, f"{result.cmi:.6f}",
+                     phase.iterations,
                      f"{phase.build_time_s:.1f}", f"{phase.solve_time_s:.2f}"])
-    print(table(["compliance form", "Hessian", "unknowns", "constraints", "success", "CMI [m/N]", "iterations", "build [s]", "solve [s]"], rows))
+    print(table(["compliance form", "Hessian", "unknowns", "constraints", "success", "CMI [m/N]", "iterations",
+                 "build [s]", "solve [s]"], rows))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results/bench_inverse", help="directory for the landscape PNGs")
     parser.add_argument("--quick", action="store_true", help="skip the CMI phases (planning by effort only)")
-    parser.add_argument("--formulations", action="store_true", help="also exact-Hessian CMI phases and full-space calibration (minutes)")
+    parser.add_argument("--formulations", action="store_true",
+                        help="also exact-Hessian CMI phases and full-space calibration (minutes)")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, casadi {ca.__version__}; "
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, casadi "
+          f"{ca.__version__}; "
           f"date {time.strftime('%Y-%m-%d')}")
     total = time.perf_counter()
     bench_same_shape(seed_robot(lock_disks=(0, 4, 8, 12, 16), disk_mass=0.0), args.quick)

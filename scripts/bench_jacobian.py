@@ -2,7 +2,8 @@
 
 Prints, per disk count and Jacobian form: first build time, instruction counts (the Function and every
 sub-Function it calls, each counted once), the on-disk size of every cached Function (the cache entry; in
-brackets zlib-compressed) and its load time, and the median evaluation time of ``residual`` and ``residual_jacobian`` in the CasADi VM and compiled
+brackets zlib-compressed) and its load time, and the median evaluation time of ``residual`` and ``residual_jacobian`` in
+the CasADi VM and compiled
 (``ca.CodeGenerator`` + gcc -O1, as tdcr_nlp.solve.compiled). Robot: the seed geometry with n disks, locks
 (0, n/2, n) engaged (two portions, internal_moment), friction 0.1 and gravity: the largest graph the runner uses.
 
@@ -133,10 +134,12 @@ def main() -> None:
                         assert diff <= 1e-9 * np.max(np.abs(jac(x, p)[0].full())), diff
             rows[(n, form)] = jac(x, p)[0].full()
             print(f"| {n} | {core.n_x} | {form} | {build:.2f} | {total_instructions(jac)} ({res.n_instructions()}) | "
-                  f"{size / 1e6:.1f} ({packed / 1e6:.1f}) | {load:.3f} | {vm[0]:.0f} / {vm[1]:.0f} | {comp} |", flush=True)
+                  f"{size / 1e6:.1f} ({packed / 1e6:.1f}) | {load:.3f} | {vm[0]:.0f} / {vm[1]:.0f} | {comp} |",
+                  flush=True)
         if (n, "dense") in rows:
             a, b = rows[(n, "structured")], rows[(n, "dense")]
-            print(f"|   | | max rel. difference structured vs dense | {np.max(np.abs(a - b)) / np.max(np.abs(b)):.1e} | | | | | |")
+            print(f"|   | | max rel. difference structured vs dense | {np.max(np.abs(a - b)) / np.max(np.abs(b)):.1e} "
+                  "| | | | | |")
 
 
 if __name__ == "__main__":

@@ -41,12 +41,15 @@ def main() -> None:
         scenario = load_scenario(CONFIGS / f"{name}.yaml")
         for tolerance in (1e-5, 1e-6):
             choice = choose_model(scenario.robot, scenario.steps, scenario.environment, scenario.model, tolerance)
-            full_time, full = timed(SequenceRunner(scenario.robot, scenario.model, scenario.solver), scenario, args.repeats)
-            auto_time, auto = timed(SequenceRunner(scenario.robot, choice.options, scenario.solver), scenario, args.repeats)
+            full_time, full = timed(SequenceRunner(scenario.robot, scenario.model, scenario.solver), scenario,
+                                    args.repeats)
+            auto_time, auto = timed(SequenceRunner(scenario.robot, choice.options, scenario.solver), scenario,
+                                    args.repeats)
             gap = max(float(np.max(np.linalg.norm(a.disk_positions - b.disk_positions, axis=1)))
                       for a, b in zip(full.steps, auto.steps, strict=True))
             o = choice.options
-            chosen = f"{'planar' if o.planar else '3D'}, w={o.rod_points}, gravity {'on' if o.gravity_terms else 'off'}, loads {'on' if o.wrench_terms else 'off'}"
+            chosen = (f"{'planar' if o.planar else '3D'}, w={o.rod_points}, gravity {'on' if o.gravity_terms else 'off'}, "
+                      f"loads {'on' if o.wrench_terms else 'off'}")
             print(f"| {name} | {tolerance:.0e} | {chosen} | {full_time * 1e3:.2f} | {auto_time * 1e3:.2f} | "
                   f"{full_time / auto_time:.1f}x | {gap:.1e} |")
 

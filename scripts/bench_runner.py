@@ -98,7 +98,8 @@ def main() -> None:
     # ---- seed robot warm step
     seed = seed_robot(lock_disks=(0, 8, 16))
     warm, warm_cpu, runner, last = warm_steps(seed, solver, args.repeats)
-    report("seed robot warm small-change step, median solve_time_s", f"{warm * 1e6:.0f} us (CPU {warm_cpu * 1e6:.0f} us)",
+    report("seed robot warm small-change step, median solve_time_s",
+           f"{warm * 1e6:.0f} us (CPU {warm_cpu * 1e6:.0f} us)",
            "<= 50 us", warm <= 50e-6)
 
     # ---- compliance against a warm step
@@ -133,7 +134,8 @@ def main() -> None:
     start = time.perf_counter()
     study_rows = lock_position_study(seed_robot(), **kwargs)
     elapsed = time.perf_counter() - start
-    report(f"Fig. 7 study after build ({len(study_rows) - 1} sequences + C-shape, compliance)", f"{elapsed * 1e3:.0f} ms",
+    report(f"Fig. 7 study after build ({len(study_rows) - 1} sequences + C-shape, compliance)",
+           f"{elapsed * 1e3:.0f} ms",
            "<= 50 ms", elapsed <= 50e-3)
 
     # ---- scaling and builds
@@ -163,7 +165,8 @@ def main() -> None:
 
     # ---- whole process
     with tempfile.TemporaryDirectory() as out:
-        command = [sys.executable, "-m", "tdcr_nlp.cli", "solve", str(ROOT / "configs/paper_case1.yaml"), "--out", out, "--quiet"]
+        command = [sys.executable, "-m", "tdcr_nlp.cli", "solve", str(ROOT / "configs/paper_case1.yaml"), "--out", out,
+                   "--quiet"]
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         subprocess.run(command, check=True, env=env)  # warm the cache
         samples = []

@@ -67,7 +67,8 @@ def solve_times(problem, p, repeats: int, compiled: bool) -> dict:
     x_sol, attempt = newton.attempt(problem, x0, p)
     cold_ok = attempt.success
     if not cold_ok:  # the direct cold solve fails: reach the solution by continuous loading instead
-        report = continue_along(problem, SolverChain(), x0, problem.layout.with_block(p, "tensions", np.zeros(len(problem.robot.tendons))), p)
+        report = continue_along(problem, SolverChain(), x0,
+                                problem.layout.with_block(p, "tensions", np.zeros(len(problem.robot.tendons))), p)
         assert report.success, report.message
         x_sol = report.x
     near = problem.layout.with_block(p, "tensions", 0.99 * problem.layout.get(p, "tensions"))
@@ -77,7 +78,8 @@ def solve_times(problem, p, repeats: int, compiled: bool) -> dict:
     warm_chord = median_time(lambda: chord.attempt(problem, x_near, p), repeats)
     _, chord_attempt = chord.attempt(problem, x_near, p)
     _, warm_attempt = newton.attempt(problem, x_near, p)
-    return {"cold": cold, "cold_iter": attempt.iterations if cold_ok else "FAILED", "warm": warm, "warm_iter": warm_attempt.iterations,
+    return {"cold": cold, "cold_iter": attempt.iterations if cold_ok else "FAILED", "warm": warm,
+            "warm_iter": warm_attempt.iterations,
             "chord": warm_chord, "chord_iter": chord_attempt.iterations, "chord_ok": chord_attempt.success,
             "x": x_sol}
 
@@ -92,7 +94,8 @@ def main() -> None:
           f"casadi {ca.__version__}, {compiler_status()}; {time.strftime('%Y-%m-%d %H:%M')}\n")
 
     # ---- scaling with n (unlocked 90-degree bend with gravity)
-    print("| n | unknowns | build [s] | Jacobian instructions | eval | cold Newton [ms] (iter) | warm Newton [ms] (iter) | warm chord [ms] (iter) |")
+    print("| n | unknowns | build [s] | Jacobian instructions | eval | cold Newton [ms] (iter) | warm Newton [ms] "
+          "(iter) | warm chord [ms] (iter) |")
     print("|---|---|---|---|---|---|---|---|")
     scaling = []
     for n in args.sizes:
@@ -108,7 +111,8 @@ def main() -> None:
                 info = compiled_functions(problem)
                 build_c = time.perf_counter() - start
             t = solve_times(problem, p, repeats, compiled)
-            label = f"compiled ({'cached' if compiled and info.from_cache else 'compile'} {build_c:.1f} s)" if compiled else "VM"
+            label = (f"compiled ({'cached' if compiled and info.from_cache else 'compile'} {build_c:.1f} s)"
+                     if compiled else "VM")
             print(f"| {n} | {problem.n_x} | {build:.2f} | {total_instructions(problem.residual_jacobian)} | {label} | "
                   f"{t['cold'] * 1e3:.3f} ({t['cold_iter']}) | {t['warm'] * 1e3:.3f} ({t['warm_iter']}) | "
                   f"{t['chord'] * 1e3:.3f} ({t['chord_iter']}{'' if t['chord_ok'] else ', FAILED'}) |", flush=True)
@@ -133,19 +137,22 @@ def main() -> None:
         build_core(key, ModelOptions(), 0), build_core(key, ModelOptions(), 1)
         cached = time.perf_counter() - start
         set_build_cache(None)
-    print(f"\nbuild of the seed robot's model (no lock + one portion): first {first:.2f} s, cached on disk {cached:.2f} s")
+    print(f"\nbuild of the seed robot's model (no lock + one portion): first {first:.2f} s, cached on disk "
+          f"{cached:.2f} s")
 
     # ---- locked step and compliance (n = 16)
     robot = seed_robot()
     runner = SequenceRunner(robot)
     result = runner.run([Step((0,), (2.94, 0.49, 0.49)), Step((0, 8), (0.49, 2.45, 0.49))], Environment(tuple(GRAVITY)))
     step = result.final
-    print("\n| case-1 step 2 (locked {0, 8}, n = 16) | cold Newton [ms] | warm Newton [ms] | warm chord [ms] | compliance [ms] |")
+    print("\n| case-1 step 2 (locked {0, 8}, n = 16) | cold Newton [ms] | warm Newton [ms] | warm chord [ms] | "
+          "compliance [ms] |")
     print("|---|---|---|---|---|")
     for compiled in [False, True] if 16 in args.compiled_sizes else [False]:
         t = solve_times(step.problem, step.parameters, args.repeats, compiled)
         comp = median_time(lambda: compliance(step), args.repeats)
-        print(f"| {'compiled' if compiled else 'VM'} | {t['cold'] * 1e3:.3f} | {t['warm'] * 1e3:.3f} | {t['chord'] * 1e3:.3f} | {comp * 1e3:.3f} |")
+        print(f"| {'compiled' if compiled else 'VM'} | {t['cold'] * 1e3:.3f} | {t['warm'] * 1e3:.3f} | "
+              f"{t['chord'] * 1e3:.3f} | {comp * 1e3:.3f} |")
 
     # ---- Fig. 7 study after build
     for method in ("newton", "chord"):
@@ -182,12 +189,14 @@ def main() -> None:
     robot = tdcr_modeling_robot()
     problem = build_statics_problem(robot, ModelOptions(), ())
     p = problem.parameters([4.0, 0.0, 0.0, 0.0, 2.0, 0.0])
-    print("\n| tdcr-modeling robot (20 disks, 60 unknowns, q = (4, 0, 0, 0, 2, 0) N) | cold [ms] | warm Newton [ms] | warm chord [ms] | speed-up vs 5.7 ms warm |")
+    print("\n| tdcr-modeling robot (20 disks, 60 unknowns, q = (4, 0, 0, 0, 2, 0) N) | cold [ms] | warm Newton [ms] | "
+          "warm chord [ms] | speed-up vs 5.7 ms warm |")
     print("|---|---|---|---|---|")
     for compiled in [False, True] if 16 in args.compiled_sizes else [False]:
         t = solve_times(problem, p, args.repeats, compiled)
         best = min(t["warm"], t["chord"])
-        print(f"| {'compiled' if compiled else 'VM'} | {t['cold'] * 1e3:.3f} | {t['warm'] * 1e3:.3f} | {t['chord'] * 1e3:.3f} | {5.7e-3 / best:.0f}x |")
+        print(f"| {'compiled' if compiled else 'VM'} | {t['cold'] * 1e3:.3f} | {t['warm'] * 1e3:.3f} | "
+              f"{t['chord'] * 1e3:.3f} | {5.7e-3 / best:.0f}x |")
     frames = problem.frames(t["x"])
     print("tip position [m]:", np.array2string(frames[-1][:3, 3], precision=6),
           " segment-1 end (disk 10) [m]:", np.array2string(frames[10][:3, 3], precision=6))

@@ -38,13 +38,16 @@ def main() -> None:
     for label, flags in runs:
         out = folder / label.replace(" ", "_").replace("/", "_").replace(":", "_")
         start = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "tdcr_nlp.cli", "study", str(config), "--out", str(out), "--quiet", *flags],
+        proc = subprocess.run([sys.executable, "-m", "tdcr_nlp.cli", "study", str(config), "--out", str(out), "--quiet",
+                               *flags],
                               cwd=ROOT, capture_output=True, text=True)
         elapsed = time.perf_counter() - start
-        print(f"{label:>30}: {elapsed:7.1f} s for {args.scenes} scenes ({elapsed / args.scenes * 1e3:.0f} ms per scene), exit {proc.returncode}")
+        print(f"{label:>30}: {elapsed:7.1f} s for {args.scenes} scenes ({elapsed / args.scenes * 1e3:.0f} ms per "
+              f"scene), exit {proc.returncode}")
         outputs.append(out)
     for out in outputs[1:]:
-        same = all((out / name).read_bytes() == (outputs[0] / name).read_bytes() for name in ("rows.csv", "summary.json"))
+        same = all((out / name).read_bytes() == (outputs[0] / name).read_bytes()
+                   for name in ("rows.csv", "summary.json"))
         print(f"{out.name}: rows.csv and summary.json byte-identical to {outputs[0].name}: {same}")
 
 

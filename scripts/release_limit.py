@@ -41,7 +41,8 @@ def main() -> None:
     parser.add_argument("--mu", type=float, nargs="+", default=[0.1, 0.2, 0.3])
     parser.add_argument("--bisections", type=int, default=10)
     args = parser.parse_args()
-    print("| mu | largest held tension / tau_90 | total bend there (deg) | smooth path folds at (tau / tau_90) | continuous-rod bound 2/(pi mu) |")
+    print("| mu | largest held tension / tau_90 | total bend there (deg) | smooth path folds at (tau / tau_90) | "
+          "continuous-rod bound 2/(pi mu) |")
     print("|---|---|---|---|---|")
     for mu in args.mu:
         robot = replace(seed_robot(), friction_coefficient=mu, disk_mass=0.0)
@@ -49,7 +50,8 @@ def main() -> None:
         low, high, bend, fold = 0.0, 4.0, float("nan"), None
         ok, b, snap = holds(robot, high)
         if ok:
-            print(f"| {mu:g} | > {high:g} | {b:.1f} | {'-' if snap is None else f'{snap * high:.3f}'} | {2 / (math.pi * mu):.2f} |")
+            print(f"| {mu:g} | > {high:g} | {b:.1f} | {'-' if snap is None else f'{snap * high:.3f}'} | "
+                  f"{2 / (math.pi * mu):.2f} |")
             continue
         for _ in range(args.bisections):
             middle = 0.5 * (low + high)

@@ -278,7 +278,8 @@ class DiskCache:
         if not self.root.is_dir():
             return []
         names = [self.root / name for name in NAMESPACES + LEGACY_FOLDERS]
-        return [p for p in names if p.is_dir()] + sorted(self.root.glob("tdcr_nlp_*.so")) + sorted(self.root.glob("tdcr_nlp_*.tmp"))
+        return ([p for p in names if p.is_dir()]
+                + sorted(self.root.glob("tdcr_nlp_*.so")) + sorted(self.root.glob("tdcr_nlp_*.tmp")))
 
     def clear(self) -> int:
         """Remove every entry, partial file and older-layout file; returns the bytes freed."""

@@ -78,12 +78,14 @@ class Checkpoint:
 
     def finished(self) -> dict[int, PieceOutput]:
         """Every stored piece output by index."""
-        return {index: pickle.loads(blob) for index, blob in self.connection.execute("SELECT piece, output FROM pieces")}
+        return {index: pickle.loads(blob)
+                for index, blob in self.connection.execute("SELECT piece, output FROM pieces")}
 
     def store(self, index: int, output: PieceOutput) -> None:
         """Keep one finished piece (its own committed transaction)."""
         with self.connection:
-            self.connection.execute("INSERT OR REPLACE INTO pieces VALUES (?, ?)", (index, pickle.dumps(output, protocol=4)))
+            self.connection.execute("INSERT OR REPLACE INTO pieces VALUES (?, ?)",
+                                    (index, pickle.dumps(output, protocol=4)))
 
     def close(self) -> None:
         """Close the store."""

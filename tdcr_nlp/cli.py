@@ -181,7 +181,8 @@ def solve_command(args: argparse.Namespace) -> int:
             previous = result
     result = SequenceResult(rest=rest, steps=tuple(solved), build_time_s=runner.build_time_s)
     if not args.quiet:
-        print(f"{scenario.name}: {len(scenario.steps)} steps, {scenario.model.locking}, build {result.build_time_s:.2f} s")
+        print(f"{scenario.name}: {len(scenario.steps)} steps, {scenario.model.locking}, build "
+              f"{result.build_time_s:.2f} s")
         print("rest   " + _summary_line(result.rest)[7:])
         for step in result.steps:
             print(_summary_line(step))
@@ -262,7 +263,8 @@ def _execution_problems(args: argparse.Namespace) -> list[str]:
 
             connect(scheduler).close()
         except ImportError:
-            problems.append("--scheduler: expected the 'distributed' package (pip install \".[cluster]\"); found it not installed")
+            problems.append("--scheduler: expected the 'distributed' package (pip install \".[cluster]\"); found it "
+                            "not installed")
         except OSError as error:
             problems.append(f"--scheduler: expected a reachable Dask scheduler address; found {scheduler!r} ({error})")
     return problems
@@ -271,7 +273,8 @@ def _execution_problems(args: argparse.Namespace) -> list[str]:
 def _execution(args: argparse.Namespace, cache: Path | None):
     from tdcr_nlp.analysis.executor import ExecutorOptions
 
-    return ExecutorOptions(workers=args.workers, scheduler=args.scheduler, build_cache=None if cache is None else str(cache))
+    return ExecutorOptions(workers=args.workers, scheduler=args.scheduler,
+                           build_cache=None if cache is None else str(cache))
 
 
 def _interrupted(error, args: argparse.Namespace) -> int:
@@ -303,7 +306,8 @@ def study_command(args: argparse.Namespace) -> int:
     if study is not None and args.resume:
         plan = study_pieces(study)
         if plan is None:
-            problems.append(f"--resume: expected a study of independent pieces (robustness, lock_position_compliance, speed_accuracy); found kind {study.kind!r}")
+            problems.append("--resume: expected a study of independent pieces (robustness, lock_position_compliance, "
+                            f"speed_accuracy); found kind {study.kind!r}")
         else:
             problems += resume_problems(args.out, fingerprint(study.kind, plan[1]))
     if problems:
@@ -327,7 +331,8 @@ def _add_execution_flags(parser: argparse.ArgumentParser, resume: bool = True) -
     parser.add_argument("--workers", type=int, default=None,
                         help="local worker processes for independent pieces (default: the cores available)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="run the pieces on a Dask distributed cluster (tcp://host:port; pip install \".[cluster]\")")
+                        help="run the pieces on a Dask distributed cluster (tcp://host:port; pip install "
+                             "\".[cluster]\")")
     if resume:
         parser.add_argument("--resume", action="store_true",
                             help="finish an interrupted run from the checkpoint in --out")
@@ -360,7 +365,8 @@ def inverse_command(args: argparse.Namespace) -> int:
     try:
         return run(args)
     except KeyboardInterrupt:  # the workers are stopped by the executor; results are written only at the end
-        print(f"interrupted: {args.command} stopped before writing its results; run it again to finish", file=sys.stderr)
+        print(f"interrupted: {args.command} stopped before writing its results; run it again to finish",
+              file=sys.stderr)
         return EXIT_INTERRUPTED
 
 
@@ -406,7 +412,8 @@ def cache_command(args: argparse.Namespace) -> int:
     for name, space in sorted(info["namespaces"].items()):
         print(f"  {name}: {space['entries']} entries, {space['size_bytes'] / 1e6:.1f} MB")
     if info["other_bytes"] > 0:
-        print(f"other files: {info['other_bytes'] / 1e6:.1f} MB (older cache layouts; 'tdcr-nlp cache clear' removes them)")
+        print(f"other files: {info['other_bytes'] / 1e6:.1f} MB (older cache layouts; 'tdcr-nlp cache clear' removes "
+              "them)")
     return EXIT_OK
 
 

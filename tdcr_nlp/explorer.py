@@ -151,7 +151,8 @@ class ExplorerSession:
         for step in self.steps[len(self.steps) - self.moves :]:
             record = {"locked": list(step.locked), "tensions_N": [float(t) for t in step.tensions], "label": step.label}
             if step.loads:
-                record["loads"] = [{"disk": w.disk, "force_N": list(w.force), "moment_Nm": list(w.moment)} for w in step.loads]
+                record["loads"] = [{"disk": w.disk, "force_N": list(w.force), "moment_Nm": list(w.moment)}
+                                   for w in step.loads]
             sequence.append(record)
         data["sequence"] = sequence
         data["name"] = f"{self.scenario.name}_explored"
@@ -186,12 +187,14 @@ def readouts(session: ExplorerSession, outcome: MoveOutcome | None, response_s: 
     step = session.current
     tip = step.tip_position
     solve_ms = (outcome.solve_time_s if outcome else step.solve_time_s) * 1e3
-    solved = "no step solved" if outcome is not None and not outcome.accepted and not outcome.solve_time_s else f"solve {solve_ms:.1f} ms"
+    unsolved = outcome is not None and not outcome.accepted and not outcome.solve_time_s
+    solved = "no step solved" if unsolved else f"solve {solve_ms:.1f} ms"
     return {
         "tip-readout": " ".join(repr(float(v)) for v in tip),
         "tip-mm": f"tip ({tip[0] * 1e3:.2f}, {tip[1] * 1e3:.2f}, {tip[2] * 1e3:.2f}) mm",
         "solve-time": f"{solved}, response {response_s * 1e3:.1f} ms (solve + figure)",
-        "stability": ("stable" if step.stability.stable else "UNSTABLE") + f" (min. eigenvalue {step.stability.min_real_eigenvalue:.3g})",
+        "stability": ("stable" if step.stability.stable else "UNSTABLE")
+        + f" (min. eigenvalue {step.stability.min_real_eigenvalue:.3g})",
         "cmi": f"CMI {session.cmi:.4g} m/N" if session.cmi is not None else "CMI: not available",
         "step-count": f"step {step.index} ({session.moves} moves), locked {list(step.locked)}",
     }
@@ -209,7 +212,8 @@ def build_app(session: ExplorerSession):
     def tendon_row(k: int):
         return html.Div([
             html.Label(f"tendon {k + 1} [N]", style={"width": "7em", "display": "inline-block"}),
-            dcc.Input(id={"role": "tension-input", "index": k}, type="text", debounce=True, size="8", className="tension-input",
+            dcc.Input(id={"role": "tension-input", "index": k}, type="text", debounce=True, size="8",
+                      className="tension-input",
                       value=f"{session.tensions[k]:.12g}"),
             html.Div(dcc.Slider(id={"role": "tension-slider", "index": k}, min=0.0, max=limit, step=0.01,
                                 value=session.tensions[k], marks=None, allow_direct_input=False,
@@ -226,12 +230,15 @@ def build_app(session: ExplorerSession):
                 html.H4("tendon tensions"),
                 *[tendon_row(k) for k in range(n_tendons)],
                 html.H4("lock mechanisms (engaged)"),
-                dcc.Checklist(id="locks", options=[{"label": f" disk {d}", "value": d} for d in scenario.robot.lock_disks],
+                dcc.Checklist(id="locks",
+                              options=[{"label": f" disk {d}", "value": d} for d in scenario.robot.lock_disks],
                               value=list(session.locked), inline=True),
                 html.Div(session.start_message, id="message", style={"color": "crimson", "margin": "0.8em 0"}),
                 html.H4("state"),
-                html.Div([html.Span("tip [m]: "), html.Span(id="tip-readout", children=readouts(session, None, 0.0)["tip-readout"])]),
-                *[html.Div(id=name, children=text) for name, text in readouts(session, None, 0.0).items() if name != "tip-readout"],
+                html.Div([html.Span("tip [m]: "),
+                          html.Span(id="tip-readout", children=readouts(session, None, 0.0)["tip-readout"])]),
+                *[html.Div(id=name, children=text) for name, text in readouts(session, None, 0.0).items()
+                  if name != "tip-readout"],
                 html.Button("export scenario", id="export", style={"marginTop": "1em"}),
                 dcc.Download(id="download"),
                 html.Pre(id="export-yaml", style={"maxHeight": "14em", "overflow": "auto", "fontSize": "11px"}),
@@ -269,7 +276,8 @@ def build_app(session: ExplorerSession):
         texts = readouts(session, outcome, time.perf_counter() - start)
         # send only what differs from the page (fewer components for the browser to re-render)
         sliders = [t if t != v else no_update for t, v in zip(session.tensions, slider_values, strict=False)]
-        boxes = [f"{t:.12g}" if parse_tension(v, "")[0] != t else no_update for t, v in zip(session.tensions, input_values, strict=False)]
+        boxes = [f"{t:.12g}" if parse_tension(v, "")[0] != t else no_update
+                 for t, v in zip(session.tensions, input_values, strict=False)]
         checks = list(session.locked) if sorted(locks or ()) != list(session.locked) else no_update
         return (figure, sliders, boxes, checks, outcome.message, *[texts[name] for name in readout_ids])
 

@@ -89,7 +89,8 @@ class InverseStepFile(_Schema):
 
     locked: list[int]
     tensions_N: list[_rule(float, "a tension in [0, 1e+06] N", lambda v: 0 <= v <= 1e6)] | None = None
-    tensions_tau: list[_rule(float, "a multiple of the 90-degree tension in [0, 1000]", lambda v: 0 <= v <= 1e3)] | None = None
+    tensions_tau: list[_rule(float, "a multiple of the 90-degree tension in [0, 1000]",
+                             lambda v: 0 <= v <= 1e3)] | None = None
     friction_direction: list[Direction] | None = None
     loads: list[LoadFile] = []
     label: str | None = None
@@ -154,7 +155,8 @@ class PlaceLocksFile(_InverseFile):
     n_locks: Count = 1
     objective: _choice("min", "max") = "min"
     tension_N: Positive | None = None
-    max_exhaustive: _rule(int, "an integer in 1..100000 (layouts solved exhaustively)", lambda v: 1 <= v <= 100_000) = 500
+    max_exhaustive: _rule(int, "an integer in 1..100000 (layouts solved exhaustively)",
+                          lambda v: 1 <= v <= 100_000) = 500
 
 
 class ConfigurationFile(_Schema):
@@ -221,7 +223,8 @@ def _steps(files: list[InverseStepFile], tau: float) -> list[Step]:
                 locked=tuple(s.locked),
                 tensions=tuple(float(t) for t in tensions),
                 loads=tuple(PointWrench(w.disk, tuple(w.force_N), tuple(w.moment_Nm)) for w in s.loads),
-                friction_direction=None if s.friction_direction is None else tuple(PULL if d == "pull" else RELEASE for d in s.friction_direction),
+                friction_direction=None if s.friction_direction is None
+                else tuple(PULL if d == "pull" else RELEASE for d in s.friction_direction),
                 label=s.label or "",
             )
         )
@@ -233,10 +236,12 @@ def _step_problems(files: list[InverseStepFile] | None, where: str, robot, lock_
     for i, s in enumerate(files or []):
         given = [k for k in ("tensions_N", "tensions_tau") if getattr(s, k) is not None]
         if len(given) != 1:
-            problems.append(f"{where}[{i}]: expected exactly one of tensions_N, tensions_tau; found {given or 'neither'}")
+            problems.append(f"{where}[{i}]: expected exactly one of tensions_N, tensions_tau; found "
+                            f"{given or 'neither'}")
         values = s.tensions_N if s.tensions_N is not None else s.tensions_tau
         if values is not None and len(values) != len(robot.tendons):
-            problems.append(f"{where}[{i}]: expected {len(robot.tendons)} tensions (one per tendon); found {len(values)}")
+            problems.append(f"{where}[{i}]: expected {len(robot.tendons)} tensions (one per tendon); found "
+                            f"{len(values)}")
         for d in s.locked:
             if not 0 <= d <= robot.n_disks:
                 problems.append(f"{where}[{i}].locked: expected disks in 0..{robot.n_disks}; found {d}")
@@ -248,7 +253,8 @@ def _step_problems(files: list[InverseStepFile] | None, where: str, robot, lock_
             problems.append(f"{where}[{i}].locked: expected distinct disk indices; found {repeated} repeated")
         for k, load in enumerate(s.loads):
             if not 1 <= load.disk <= robot.n_disks:
-                problems.append(f"{where}[{i}].loads[{k}].disk: expected a disk in 1..{robot.n_disks}; found {load.disk}")
+                problems.append(f"{where}[{i}].loads[{k}].disk: expected a disk in 1..{robot.n_disks}; found "
+                                f"{load.disk}")
     return problems
 
 
@@ -276,7 +282,8 @@ def _task_problems(config: PlaceLocksFile, robot) -> list[str]:
             problems.append(f"task.candidate_disks[{i}]: expected a disk that is not a fixed lock; found {d}")
     free = len(set(task.candidate_disks) - set(task.fixed_locks))
     if 1 <= config.n_locks <= 3 and free < config.n_locks:
-        problems.append(f"task.candidate_disks: expected at least {config.n_locks} free candidate disks for n_locks; found {free}")
+        problems.append(f"task.candidate_disks: expected at least {config.n_locks} free candidate disks for n_locks; "
+                        f"found {free}")
     elif 1 <= config.n_locks <= 3:
         count = len(task_orders(task.candidate_disks, config.n_locks, task.fixed_locks, task.lock_order))
         if count > MAX_TASK_LAYOUTS:
@@ -314,7 +321,8 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
             if config.target_csv is not None:
                 problems += csv_problems((path.parent / config.target_csv).resolve(), "target_csv", robot.n_disks)
             if config.disk_weights is not None and len(config.disk_weights) != robot.n_disks + 1:
-                problems.append(f"disk_weights: expected {robot.n_disks + 1} weights (disks 0..n); found {len(config.disk_weights)}")
+                problems.append(f"disk_weights: expected {robot.n_disks + 1} weights (disks 0..n); found "
+                                f"{len(config.disk_weights)}")
         elif kind == "plan":
             if config.target.tip_position_m is None and config.target.tip_direction is None:
                 problems.append("target: expected tip_position_m and/or tip_direction; found neither")
@@ -330,17 +338,20 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
                         problems.append(f"orders[{i}]: expected disks of lock_disks; found {d}")
             direction = config.target.tip_direction
             if direction is not None and math.sqrt(sum(v * v for v in direction)) < 1e-12:
-                problems.append(f"target.tip_direction: expected a direction (a nonzero vector); found {list(direction)}")
+                problems.append("target.tip_direction: expected a direction (a nonzero vector); found "
+                                f"{list(direction)}")
         elif kind == "place_locks" and config.task is not None:
             problems += _task_problems(config, robot)
         elif kind == "place_locks":
             if not config.n_locks <= robot.n_disks - 1:
                 problems.append(f"n_locks: expected 1..{robot.n_disks - 1}; found {config.n_locks}")
             if len(robot.tendons) != 3:
-                problems.append(f"scenario: expected a robot with 3 tendons (the seed's study tensions); found {len(robot.tendons)}")
+                problems.append("scenario: expected a robot with 3 tendons (the seed's study tensions); found "
+                                f"{len(robot.tendons)}")
         elif kind == "calibrate":
             for key, entry in config.configurations.items():
-                problems += _step_problems(entry.sequence, f"configurations.{key}.sequence", robot, lock_disks_only=False)
+                problems += _step_problems(entry.sequence, f"configurations.{key}.sequence", robot,
+                                           lock_disks_only=False)
             if (config.measurements_csv is None) == (config.synthetic is None):
                 problems.append("measurements_csv: expected exactly one of measurements_csv, synthetic")
             for key in config.holdout:
@@ -409,7 +420,8 @@ def csv_problems(path: Path, key: str, n_disks: int, config_ids: set[str] | None
             problems.append(f"{where}, row {number}, column disk: expected an integer in 0..{n_disks}; found {text!r}")
         if disk is not None:
             if not 0 <= disk <= n_disks:
-                problems.append(f"{where}, row {number}, column disk: expected an integer in 0..{n_disks}; found {disk}")
+                problems.append(f"{where}, row {number}, column disk: expected an integer in 0..{n_disks}; found "
+                                f"{disk}")
             elif disk in seen.setdefault(config, set()):
                 problems.append(f"{where}, row {number}, column disk: expected each disk once"
                                 f"{' per configuration' if config_ids is not None else ''}; found disk {disk} again")
@@ -455,11 +467,13 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
     tau = robot.ninety_degree_tension()
     progress = (lambda i, n, m: print(f"[{i:3d}/{n}] {m}", file=sys.stderr, flush=True)) if show_progress else None
     start = time.perf_counter()
-    document: dict[str, Any] = {"name": config.name, "kind": config.kind, "source": config.source, "scenario": scenario.source}
+    document: dict[str, Any] = {"name": config.name, "kind": config.kind, "source": config.source,
+                                "scenario": scenario.source}
     try:
         if config.kind == "same_shape":
             if cfg.target_sequence is not None:
-                target = target_from_sequence(robot, _steps(cfg.target_sequence, tau), config.environment, model, solver)
+                target = target_from_sequence(robot, _steps(cfg.target_sequence, tau), config.environment, model,
+                                              solver)
             else:
                 rows = _read_csv((config.folder / cfg.target_csv).resolve())
                 target = np.zeros((robot.n_disks + 1, 3))
@@ -475,8 +489,10 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
 
                 verified = result.verification
                 write_result_html(out / "result.html", config.name, [verified.rest, *verified.steps])
-            summary = (f"same shape: {'ok' if result.success else 'FAILED'}; worst disk {result.verified_max_disk_error_m * 1e3:.3g} mm "
-                       f"(start {result.initial_max_disk_error_m * 1e3:.3g} mm), CMI {result.cmi:.4g} m/N; {result.message}")
+            summary = (f"same shape: {'ok' if result.success else 'FAILED'}; worst disk "
+                       f"{result.verified_max_disk_error_m * 1e3:.3g} mm "
+                       f"(start {result.initial_max_disk_error_m * 1e3:.3g} mm), CMI {result.cmi:.4g} m/N; "
+                       f"{result.message}")
             success = result.success
         elif config.kind == "plan":
             t = cfg.target
@@ -493,7 +509,8 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             )
             document["result"] = result.to_dict()
             write_csv(out / "alternatives.csv", [
-                {"rank": a.rank, "order": " ".join(map(str, a.order)), "feasible": a.feasible, "tip_error_m": a.tip_error_m,
+                {"rank": a.rank, "order": " ".join(map(str, a.order)), "feasible": a.feasible,
+                 "tip_error_m": a.tip_error_m,
                  "cmi_m_N": a.cmi, "effort": a.effort, "score": a.score,
                  "tensions_N": "; ".join(" ".join(f"{v:.6g}" for v in row) for row in a.tensions), "message": a.message}
                 for a in result.alternatives])
@@ -502,21 +519,24 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 _write_sequence_html(out / "result.html", config.name, robot, best.layouts, best.tensions,
                                      config.environment, model, solver)
             summary = (f"plan: {'ok' if result.success else 'FAILED'}; " + (
-                f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N" if best else result.message))
+                f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N"
+                if best else result.message))
             success = result.success
         elif config.kind == "place_locks" and cfg.task is not None:
             result, summary = _run_task_placement(config, out, progress, execution)
             document["result"] = result.to_dict()
             success = result.success
         elif config.kind == "place_locks":
-            result = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), cfg.n_locks, cfg.objective, cfg.tension_N,
+            result = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), cfg.n_locks, cfg.objective,
+                                 cfg.tension_N,
                                  cfg.max_exhaustive, model, solver, progress, execution)
             document["result"] = result.to_dict()
             write_csv(out / "rows.csv", result.rows())
             from tdcr_nlp.plotting import plot_lock_placement
 
             plot_lock_placement(result, out / "cmi_landscape.png")
-            summary = "place locks: " + "; ".join(f"{s}-shape configuration {c}: disks {list(b.disks)} CMI {b.cmi:.4g}" for (s, c), b in result.optima.items())
+            summary = "place locks: " + "; ".join(f"{s}-shape configuration {c}: disks {list(b.disks)} CMI {b.cmi:.4g}"
+                                                  for (s, c), b in result.optima.items())
             success = result.success
         else:
             steps = {key: _steps(entry.sequence, tau) for key, entry in cfg.configurations.items()}
@@ -533,7 +553,8 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             else:
                 measurements = measurements_from_records(_read_csv((config.folder / cfg.measurements_csv).resolve()))
             result = calibrate(
-                robot, steps, measurements, tuple(cfg.holdout), config.environment, measurement_frame, cfg.fit_youngs_modulus,
+                robot, steps, measurements, tuple(cfg.holdout), config.environment, measurement_frame,
+                cfg.fit_youngs_modulus,
                 cfg.fit_rotation, cfg.report_disks, groups, model, cfg.method, solver, config.options,
             )
             document["result"] = result.to_dict()
@@ -541,8 +562,9 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 write_csv(out / "measurements.csv", measurement_records(measurements))
             out.mkdir(parents=True, exist_ok=True)
             (out / "error_table.md").write_text(result.table_markdown() + "\n")
-            summary = (f"calibrate: {'ok' if result.success else 'FAILED'}; E = {result.youngs_modulus / 1e9:.4f} GPa, angles "
-                       f"({', '.join(f'{a:.4f}' for a in np.degrees(result.angles))}) deg, held-out RMS {result.test_rms_m * 1e3:.3g} mm")
+            summary = (f"calibrate: {'ok' if result.success else 'FAILED'}; E = {result.youngs_modulus / 1e9:.4f} GPa, "
+                       f"angles ({', '.join(f'{a:.4f}' for a in np.degrees(result.angles))}) deg, held-out RMS "
+                       f"{result.test_rms_m * 1e3:.3g} mm")
             success = result.success
     except ModelError as error:
         raise ScenarioError(config.source, [f"(input): {error}"]) from None
@@ -560,7 +582,8 @@ def _write_sequence_html(path: Path, name: str, robot, layouts, tensions, enviro
     from tdcr_nlp.report import write_result_html
 
     locks = tuple(sorted(set(robot.lock_disks) | {d for layout in layouts for d in layout}))
-    steps = [Step(tuple(layout), tuple(max(float(t), 0.0) for t in row)) for layout, row in zip(layouts, tensions, strict=True)]
+    steps = [Step(tuple(layout), tuple(max(float(t), 0.0) for t in row))
+             for layout, row in zip(layouts, tensions, strict=True)]
     result = run_sequence(replace(robot, lock_disks=locks), steps, environment, model, solver)
     write_result_html(path, name, [result.rest, *result.steps])
 

@@ -95,7 +95,8 @@ class Step:
             problems.append(f"Step.tensions must have one tension per tendon ({n_tendons}); got {len(self.tensions)}")
         problems += [f"Step.loads: disk {w.disk} is beyond the robot's last disk {n_disks}"
                      for w in self.loads if w.disk > n_disks]
-        problems += [f"Step.locked: disk {d} is beyond the robot's last disk {n_disks}" for d in self.locked if d > n_disks]
+        problems += [f"Step.locked: disk {d} is beyond the robot's last disk {n_disks}" for d in self.locked
+                     if d > n_disks]
         if problems:
             raise ModelError("step does not fit the robot: " + "; ".join(problems))
 

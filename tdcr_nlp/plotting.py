@@ -72,7 +72,8 @@ def step_geometry(step: StepResult, ring_points: int = 40) -> StepGeometry:
     robot = problem.robot
     backbone, rods = problem.backbone_curves(step.x[: problem.n_q])
     backbone, rods = backbone.full().T * MM, rods.full().T * MM
-    rods = np.stack([rods[:, 3 * k : 3 * k + 3] for k in range(robot.n_rods)]) if robot.n_rods else np.zeros((0, len(backbone), 3))
+    rods = (np.stack([rods[:, 3 * k : 3 * k + 3] for k in range(robot.n_rods)]) if robot.n_rods
+            else np.zeros((0, len(backbone), 3)))
     per_arc = (len(backbone) - 1) // robot.n_disks
     piece_subsegment = np.minimum(np.arange(len(backbone) - 1) // per_arc, robot.n_disks - 1)
     rod_locked = np.asarray(problem.locked_subsegments)[piece_subsegment] >= 0
@@ -144,7 +145,8 @@ def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
             marker = "o" if locking == "internal_moment" else "s"
             for configuration, (colour, name) in styles.items():
                 sel = sorted(
-                    (r for r in rows if r["locking"] == locking and r["shape"] == shape and r["configuration"] == configuration),
+                    (r for r in rows if r["locking"] == locking and r["shape"] == shape
+                     and r["configuration"] == configuration),
                     key=lambda r: r["d"],
                 )
                 if sel:
@@ -187,7 +189,8 @@ def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Pat
     fig = Figure(figsize=(4.2 * len(pairs), 4.6))
     for index, pair in enumerate(pairs, start=1):
         ax = fig.add_subplot(1, len(pairs), index, projection="3d")
-        drawn = [draw_step(ax, pair.proximal.final, "C0", "proximal locked"), draw_step(ax, pair.distal.final, "C3", "distal locked")]
+        drawn = [draw_step(ax, pair.proximal.final, "C0", "proximal locked"),
+                 draw_step(ax, pair.distal.final, "C3", "distal locked")]
         if pair.success:
             _ellipsoid(ax, pair.proximal.final.tip_position * MM, pair.proximal_compliance.translational, force_N, "C0")
             _ellipsoid(ax, pair.distal.final.tip_position * MM, pair.distal_compliance.translational, force_N, "C3")
@@ -203,7 +206,8 @@ def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Pat
         ax.set_zlabel("z [mm]")
         if index == 1:
             ax.legend(fontsize=7)
-    fig.suptitle(f"same shape, different stiffness; ellipsoids: tip displacement under {force_N * 1e3:.0f} mN", fontsize=9)
+    fig.suptitle(f"same shape, different stiffness; ellipsoids: tip displacement under {force_N * 1e3:.0f} mN",
+                 fontsize=9)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
@@ -230,7 +234,8 @@ def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "",
         colour = "C3" if model.startswith("Cosserat") else f"C{index % 10}"
         ax.loglog([t * 1e3], [e * 1e3], markers[index % len(markers)], color=colour, ms=6, label=f"{model} / {solver}")
     front = pareto_front([(t, e) for t, e, _, _ in summary])
-    ax.loglog([summary[i][0] * 1e3 for i in front], [summary[i][1] * 1e3 for i in front], "k--", lw=1.0, label="Pareto front")
+    ax.loglog([summary[i][0] * 1e3 for i in front], [summary[i][1] * 1e3 for i in front], "k--", lw=1.0,
+              label="Pareto front")
     ax.set_xlabel("median time per sequence step [ms]")
     ax.set_ylabel(f"largest disk-position error [mm], median over scenes\n(against {reference})", fontsize=9)
     ax.set_title("speed against accuracy: median over the study's scenes", fontsize=10)
@@ -270,7 +275,8 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
         ax.scatter(x[ok & ~same], y[ok & ~same], s=9, c="tab:orange", label="converged, other branch")
         ax.scatter(x[~ok], y[~ok], s=14, c="tab:red", marker="x", label="failed")
         share = ok.mean() if len(ok) else float("nan")
-        ax.set_title(f"{title}: {share:.1%} converged" + (f", {same.mean():.1%} same branch" if branch else ""), fontsize=8)
+        ax.set_title(f"{title}: {share:.1%} converged" + (f", {same.mean():.1%} same branch" if branch else ""),
+                     fontsize=8)
         ax.set_xlabel("largest tension / 90-degree tension", fontsize=8)
         ax.set_ylabel("tip bending angle [deg]", fontsize=8)
         ax.grid(alpha=0.3)
@@ -298,8 +304,10 @@ def plot_lock_placement(result, path: str | Path) -> Path:
         axes = fig.subplots(1, len(shapes), squeeze=False)
         for ax, shape in zip(axes[0], shapes, strict=True):
             for k, configuration in enumerate(configurations):
-                sel = sorted((c for c in result.candidates if c.shape == shape and c.configuration == configuration), key=lambda c: c.disks)
-                ax.semilogy([c.disks[0] for c in sel], [c.cmi for c in sel], "-o", ms=3.5, color=f"C{3 * k}", label=names.get(configuration, str(configuration)))
+                sel = sorted((c for c in result.candidates if c.shape == shape and c.configuration == configuration),
+                             key=lambda c: c.disks)
+                ax.semilogy([c.disks[0] for c in sel], [c.cmi for c in sel], "-o", ms=3.5, color=f"C{3 * k}",
+                            label=names.get(configuration, str(configuration)))
                 best = result.optima[(shape, configuration)]
                 ax.semilogy([best.disks[0]], [best.cmi], "*", ms=14, color=f"C{3 * k}", markeredgecolor="k")
             ax.set_title(f"{shape}-shape: {result.objective} CMI (star)")

@@ -3,7 +3,8 @@
 One self-contained page (plotly, its JavaScript embedded, so it works offline): a 3D scene of the robot that
 the user can turn and zoom, with equal axis scales, and a slider with one position per solved step (the rest
 state first); "play" animates the sequence through the continuous loading path of every step (up to 12
-accepted points of the runner's path per step, ``StepResult.loading_path``). Each frame draws backbone, disks (engaged locks in red), rods (rods in a locked portion thick
+accepted points of the runner's path per step, ``StepResult.loading_path``). Each frame draws backbone, disks (engaged
+locks in red), rods (rods in a locked portion thick
 and red), tendons, the lock mechanisms (filled when engaged) and, where the tip compliance was computed, the
 ellipsoid of tip displacements under a small force in every direction; a table beside it lists the step's
 tensions, piece tensions, internal moments or rod forces, stability and solver figures.
@@ -93,8 +94,10 @@ def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) 
         _line(_polylines(free_rings), "disks", "#777777", 2),
         _line(_polylines(locked_rings), "locked disks", "crimson", 5),
         _line(_polylines(geometry.tendon_holes), "tendons", "#222222", 2, dash="dash"),
-        _markers(centres[free_locks], "lock mechanisms (free)", "black", "circle-open", 8, [f"lock disk {d}: free" for d in free_locks]),
-        _markers(centres[engaged], "lock mechanisms (engaged)", "crimson", "diamond", 6, [f"lock disk {d}: engaged" for d in engaged]),
+        _markers(centres[free_locks], "lock mechanisms (free)", "black", "circle-open", 8,
+                 [f"lock disk {d}: free" for d in free_locks]),
+        _markers(centres[engaged], "lock mechanisms (engaged)", "crimson", "diamond", 6,
+                 [f"lock disk {d}: engaged" for d in engaged]),
         _markers(geometry.tip[None, :], "tip", "gold", "circle", 5, ["tip"]),
         _line(ellipsoid, f"compliance ellipsoid ({ELLIPSOID_FORCE_N * 1e3:.0f} mN)", "darkorange", 1.5),
     ]
@@ -113,7 +116,9 @@ def step_table_rows(step: StepResult, cmi: float | None = None) -> list[tuple[st
         ("engaged locks", str(list(step.locked)) if step.locked else "none"),
         ("status", status),
         ("tip [mm]", f"({tip[0]:.2f}, {tip[1]:.2f}, {tip[2]:.2f})"),
-        ("stability", f"{'stable' if step.stability.stable else 'UNSTABLE'} (min. eigenvalue {step.stability.min_real_eigenvalue:.3g})"),
+        ("stability",
+         f"{'stable' if step.stability.stable else 'UNSTABLE'} (min. eigenvalue "
+         f"{step.stability.min_real_eigenvalue:.3g})"),
         ("tensions [N]", _numbers(step.tensions)),
     ]
     pieces = np.asarray(step.tendon_tensions)
@@ -128,7 +133,8 @@ def step_table_rows(step: StepResult, cmi: float | None = None) -> list[tuple[st
         if np.abs(step.rod_forces).max(initial=0.0) > 0:
             rows.append((f"rod forces, portion {portion} [N]", _numbers(step.rod_forces[i])))
     if cmi is not None:
-        rows.append(("tip compliance CMI [m/N]", f"{cmi:.4g} (ellipsoid: tip displacement under {ELLIPSOID_FORCE_N * 1e3:.0f} mN)"))
+        rows.append(("tip compliance CMI [m/N]",
+                     f"{cmi:.4g} (ellipsoid: tip displacement under {ELLIPSOID_FORCE_N * 1e3:.0f} mN)"))
     rows += [
         ("solver", f"{step.method}, {step.iterations} iterations, residual {step.residual_norm:.1e}"),
         ("solve time", f"{step.solve_time_s * 1e3:.1f} ms, {step.substeps} continuation substeps"),
@@ -182,11 +188,13 @@ def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None
     animate = dict(mode="immediate", frame=dict(duration=0, redraw=True), transition=dict(duration=0))
     slider = dict(
         active=len(steps) - 1, currentvalue=dict(prefix="step: "), pad=dict(t=20), x=0.08, len=0.92,
-        steps=[dict(label=str(s.index) if s.index else "rest", method="animate", args=[[str(s.index)], animate]) for s in steps],
+        steps=[dict(label=str(s.index) if s.index else "rest", method="animate", args=[[str(s.index)], animate])
+               for s in steps],
     )
     play = dict(type="buttons", showactive=False, x=0.0, y=0.0, xanchor="left", yanchor="top", pad=dict(t=45),
                 buttons=[dict(label="play", method="animate",
-                              args=[None, dict(mode="immediate", frame=dict(duration=150, redraw=True), fromcurrent=True)])])
+                              args=[None,
+                                    dict(mode="immediate", frame=dict(duration=150, redraw=True), fromcurrent=True)])])
     figure.update_layout(
         title=title, height=720, sliders=[slider], updatemenus=[play], scene=_cube(np.vstack(extents)),
         legend=dict(x=0.0, y=1.0), margin=dict(l=10, r=10, t=50, b=10),

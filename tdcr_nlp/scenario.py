@@ -145,19 +145,22 @@ def _between(low: float, high: float, lower_open: bool = False):
 
 Length = _rule(float, f"a length in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", _between(MIN_LENGTH_M, MAX_LENGTH_M))
 Diameter = _rule(float, f"a diameter in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", _between(MIN_LENGTH_M, MAX_LENGTH_M))
-Modulus = _rule(float, f"a modulus in [{MIN_MODULUS_PA:g}, {MAX_MODULUS_PA:g}] Pa", _between(MIN_MODULUS_PA, MAX_MODULUS_PA))
+Modulus = _rule(float, f"a modulus in [{MIN_MODULUS_PA:g}, {MAX_MODULUS_PA:g}] Pa",
+                _between(MIN_MODULUS_PA, MAX_MODULUS_PA))
 Poisson = _rule(float, "a Poisson ratio in (-1, 0.5)", lambda v: -1.0 < v < 0.5)
 MassKg = _rule(float, f"a mass in [0, {MAX_MASS_KG:g}] kg", _between(0.0, MAX_MASS_KG))
 MassG = _rule(float, f"a mass in [0, {MAX_MASS_KG * 1e3:g}] g", _between(0.0, MAX_MASS_KG * 1e3))
 Friction = _rule(float, "a friction coefficient in [0, 10]", _between(0.0, 10.0))
 Angle = _rule(float, "an angle in [-3600, 3600] degrees", _between(-3600.0, 3600.0))
-DiskCount = _rule(int, f"an integer in 1..{MAX_DISKS} (the largest robot the model is built for)", _between(1, MAX_DISKS))
+DiskCount = _rule(int, f"an integer in 1..{MAX_DISKS} (the largest robot the model is built for)",
+                  _between(1, MAX_DISKS))
 Tension = _rule(float, f"a tension in [0, {MAX_FORCE_N:g}] N", _between(0.0, MAX_FORCE_N))
 Direction = _rule(str, "'pull' or 'release'", lambda v: v in ("pull", "release"))
 Locking = _rule(str, _one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)
 Balance = _rule(str, _one_of(BALANCES), lambda v: v in BALANCES)
 Method = _rule(str, _one_of(METHODS), lambda v: v in METHODS)
-Tolerance = _rule(float, "a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision rounding)", _between(1e-14, 1.0))
+Tolerance = _rule(float, "a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision rounding)",
+                  _between(1e-14, 1.0))
 Iterations = _rule(int, "an integer in 1..100000", _between(1, 100000))
 RodPoints = _rule(int, f"an integer in 1..{MAX_ROD_POINTS}", _between(1, MAX_ROD_POINTS))
 Arcs = _rule(int, f"an integer in 1..{MAX_ARCS}", _between(1, MAX_ARCS))
@@ -317,7 +320,8 @@ def _schema_problem(error: dict, root: type[BaseModel] = None) -> str:
         limit = next(iter(error.get("ctx", {}).values()), "?")
         what = description if description and not description.startswith(("a number", "an integer")) else None
         base_text = "an integer" if base is int else "a number"
-        return f"{_path(loc)}: expected {what + ', ' if what else ''}{base_text} {bounds[kind]} {limit}; found {_show(found)}"
+        expected = f"{what + ', ' if what else ''}{base_text} {bounds[kind]} {limit}"
+        return f"{_path(loc)}: expected {expected}; found {_show(found)}"
     if kind in ("too_short", "too_long"):
         return f"{_path(loc)}: expected {description or 'a list'} ({error['msg'].lower()}); found {_show(found)}"
     if kind == "finite_number":
@@ -411,7 +415,8 @@ def _rule_problems(raw: _Raw) -> list[str]:
             locks_a_portion = locks_a_portion or len(set(locked)) >= 2
             repeated = sorted({lock for lock in locked if locked.count(lock) > 1})
             if repeated:
-                problems.append(f"sequence[{e}].locked: expected distinct disk indices; found {_show(repeated)} repeated")
+                problems.append(f"sequence[{e}].locked: expected distinct disk indices; found {_show(repeated)} "
+                                "repeated")
             if locked and has_rods is False:
                 problems.append(
                     f"sequence[{e}].locked: expected [] (robot.rods is omitted: nothing to lock); "

@@ -161,7 +161,8 @@ def load_study(path: str | os.PathLike) -> Study:
             if scene is None:
                 continue
             if scene.robot.friction_coefficient > 0:
-                problems.append(f"scenes[{i}]: expected a frictionless robot (the Cosserat reference has no friction); found {scene.robot.friction_coefficient}")
+                problems.append(f"scenes[{i}]: expected a frictionless robot (the Cosserat reference has no friction); "
+                                f"found {scene.robot.friction_coefficient}")
             scenes.append(scene)
         if problems:
             raise ScenarioError(str(path), problems)
@@ -183,7 +184,8 @@ def load_study(path: str | os.PathLike) -> Study:
         if scenario is not None and config.d_values is not None:
             problems += _d_value_problems(config.d_values, scenario.robot.n_disks, config.d_values)
         if scenario is not None and len(scenario.robot.tendons) != 3:
-            problems.append(f"scenario: expected a robot with 3 tendons (the seed's study tensions); found {len(scenario.robot.tendons)}")
+            problems.append("scenario: expected a robot with 3 tendons (the seed's study tensions); found "
+                            f"{len(scenario.robot.tendons)}")
     if problems:
         raise ScenarioError(str(path), problems)
     return Study(name=config.name or path.stem, kind=kind, config=config, scenario=scenario, source=str(path))
@@ -248,7 +250,8 @@ def study_pieces(study: Study) -> tuple[Callable, list, str] | None:
         from tdcr_nlp.analysis.robustness import solve_scene, sweep_tasks
         from tdcr_nlp.model.problem import ModelOptions
 
-        tasks = sweep_tasks(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset, ModelOptions(locking=cfg.locking))
+        tasks = sweep_tasks(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset,
+                            ModelOptions(locking=cfg.locking))
         return solve_scene, tasks, "scene"
     if study.kind == "lock_position_compliance":
         from tdcr_nlp.analysis.studies import lock_position_tasks, solve_lock_position

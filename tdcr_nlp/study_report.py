@@ -1,7 +1,8 @@
 """Interactive twins of the study figures (layer 5): one self-contained HTML page per study PNG, with hover values.
 
 Same rows as :mod:`tdcr_nlp.plotting`'s PNGs (the Fig. 7 curves, the speed-accuracy chart, the robustness
-map); plotly's JavaScript is embedded so the pages work offline. ``*_figure`` builds the figure, ``*_html`` writes it to ``path``.
+map); plotly's JavaScript is embedded so the pages work offline. ``*_figure`` builds the figure, ``*_html`` writes it to
+``path``.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-CONFIGURATIONS = {1: ("#1f77b4", "proximal locked (configuration 1)"), 2: ("#d62728", "distal locked (configuration 2)")}
+CONFIGURATIONS = {1: ("#1f77b4", "proximal locked (configuration 1)"),
+                  2: ("#d62728", "distal locked (configuration 2)")}
 
 
 def _write(figure: go.Figure, path: str | Path) -> Path:
@@ -46,7 +48,8 @@ def lock_position_figure(rows: list[dict], paper_unlocked_cmi: float) -> go.Figu
             figure.add_hline(y=unlocked[0], line=dict(color="#555", dash="dot"), row=1, col=column,
                              annotation_text=f"unlocked C-shape (ours) {unlocked[0]:.4g}")
         figure.add_hline(y=paper_unlocked_cmi, line=dict(color="#999", dash="dashdot"), row=1, col=column,
-                         annotation_text=f"unlocked C-shape (paper) {paper_unlocked_cmi}", annotation_position="bottom right")
+                         annotation_text=f"unlocked C-shape (paper) {paper_unlocked_cmi}",
+                         annotation_position="bottom right")
         figure.update_xaxes(title_text="index d of the middle lock disk", row=1, col=column)
         figure.update_yaxes(title_text="CMI [m/N]", row=1, col=column)
     figure.update_layout(title="CMI against lock position (seed Fig. 7)", height=560, hovermode="closest")
@@ -66,15 +69,18 @@ def speed_accuracy_figure(rows: list[dict], reference: str, floor: float, front:
             x=[r["time_per_step_s"] * 1e3 for r in sel], y=[max(r["max_disk_error_m"], floor) * 1e3 for r in sel],
             mode="markers", marker=dict(color=colour, size=5, opacity=0.45), legendgroup=f"{model}/{solver}",
             showlegend=False, text=[str(r.get("scene", "")) for r in sel],
-            hovertemplate=f"{model} / {solver}<br>scene %{{text}}<br>%{{x:.3g}} ms per step<br>error %{{y:.3g}} mm<extra></extra>",
+            hovertemplate=f"{model} / {solver}<br>scene %{{text}}<br>%{{x:.3g}} ms per step<br>error %{{y:.3g}} "
+                          "mm<extra></extra>",
         ))
         figure.add_trace(go.Scatter(
             x=[t * 1e3], y=[e * 1e3], mode="markers", name=f"{model} / {solver}", legendgroup=f"{model}/{solver}",
             marker=dict(color=colour, size=12, line=dict(color="black", width=1)),
-            hovertemplate=f"{model} / {solver}: median over scenes<br>%{{x:.3g}} ms per step<br>error %{{y:.3g}} mm<extra></extra>",
+            hovertemplate=f"{model} / {solver}: median over scenes<br>%{{x:.3g}} ms per step<br>error %{{y:.3g}} "
+                          "mm<extra></extra>",
         ))
     figure.add_trace(go.Scatter(x=[summary[i][0] * 1e3 for i in front], y=[summary[i][1] * 1e3 for i in front],
-                                mode="lines", name="Pareto front", line=dict(color="black", dash="dash"), hoverinfo="skip"))
+                                mode="lines", name="Pareto front", line=dict(color="black", dash="dash"),
+                                hoverinfo="skip"))
     figure.update_xaxes(type="log", title_text="time per sequence step [ms]")
     figure.update_yaxes(type="log", title_text=f"largest disk-position error [mm] (against {reference})")
     figure.update_layout(title="speed against accuracy (large markers: medians over the scenes)", height=700)
@@ -102,7 +108,8 @@ def robustness_figure(rows: list[dict], panels: list[tuple[str, str, str | None]
                 x=[r["tension_ratio"] for r in chosen], y=[r["bend_angle_deg"] for r in chosen], mode="markers",
                 name=name, legendgroup=name, showlegend=number == 0,
                 marker=dict(color=colour, symbol=symbol, size=5 if symbol == "circle" else 8),
-                customdata=[[r["scene"], r["step"], r.get("friction", 0.0), r.get("message", "") or ""] for r in chosen],
+                customdata=[[r["scene"], r["step"], r.get("friction", 0.0), r.get("message", "") or ""]
+                            for r in chosen],
                 hovertemplate=("scene %{customdata[0]} step %{customdata[1]}, friction %{customdata[2]:.2f}<br>"
                                "tension ratio %{x:.2f}, bend %{y:.0f} deg<br>%{customdata[3]}<extra></extra>"),
             ), row=row, col=column)

@@ -82,7 +82,8 @@ class ComplianceResult:
 
 
 def _vee(skew_matrix: np.ndarray) -> np.ndarray:
-    return np.array([skew_matrix[2, 1] - skew_matrix[1, 2], skew_matrix[0, 2] - skew_matrix[2, 0], skew_matrix[1, 0] - skew_matrix[0, 1]]) / 2.0
+    return np.array([skew_matrix[2, 1] - skew_matrix[1, 2], skew_matrix[0, 2] - skew_matrix[2, 0],
+                     skew_matrix[1, 0] - skew_matrix[0, 1]]) / 2.0
 
 
 def _full_model_state(step: StepResult):
@@ -96,13 +97,15 @@ def _full_model_state(step: StepResult):
     options = problem.options
     if not options.planar and options.wrench_terms and not options.constant_curvature:
         return problem, step.x, step.parameters
-    full = build_statics_problem(problem.robot, replace(options, planar=False, wrench_terms=True, constant_curvature=False),
+    full = build_statics_problem(problem.robot,
+                                 replace(options, planar=False, wrench_terms=True, constant_curvature=False),
                                  problem.engaged)
     q, moments = problem.split_x(step.x)
     if full.n_moment_components == 2 and options.planar:
         moments = np.column_stack([np.zeros(len(moments)), moments[:, 0]]) if len(moments) else moments
     x = np.concatenate([q.ravel(), np.asarray(moments).ravel()])
-    p = full.layout.with_block(step.parameters, "residual_offset", np.zeros(full.n_x)) if full.n_p == len(step.parameters) else None
+    p = (full.layout.with_block(step.parameters, "residual_offset", np.zeros(full.n_x))
+         if full.n_p == len(step.parameters) else None)
     if p is None:
         layout = problem.layout
         p = full.parameters(

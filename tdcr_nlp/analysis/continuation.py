@@ -84,7 +84,8 @@ def _regular(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, threshold: f
 
 
 def _snap(
-    problem: StaticsProblem, chain: SolverChain, x: np.ndarray, p_here: np.ndarray, p_next: np.ndarray, p_end: np.ndarray
+    problem: StaticsProblem, chain: SolverChain, x: np.ndarray, p_here: np.ndarray, p_next: np.ndarray,
+    p_end: np.ndarray
 ) -> tuple[EquilibriumSolution, bool, bool]:
     """Where the robot goes when loading cannot continue from the equilibrium ``x`` at ``p_here``.
 
@@ -113,13 +114,15 @@ def _snap(
     return best, False, False
 
 
-def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.ndarray, x_before, p_before, rescue) -> str:
+def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.ndarray, x_before, p_before,
+                 rescue) -> str:
     """Why the path stopped at ``lam``: a fold (the Jacobian is, or is fast becoming, singular) or no path with
     a regular Jacobian; whether the motion beyond it settles; and the capstan amplification it shows."""
     here = _conditioning(problem, x, p_here)
     before = _conditioning(problem, x_before, p_before) if x_before is not None else here
     if here < 1e-3 or here < 0.5 * before:
-        kind = f"a fold (the Jacobian's smallest/largest singular value fell to {here:.1e}, from {before:.1e} one substep before)"
+        kind = (f"a fold (the Jacobian's smallest/largest singular value fell to {here:.1e}, from {before:.1e} one "
+                "substep before)")
     else:
         kind = f"no path with a regular Jacobian (smallest/largest singular value {here:.1e})"
     if rescue.success:
@@ -133,7 +136,8 @@ def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.
         pieces = problem.tendon_piece_tensions(x, p_here).full()
         amplification = float(np.max(pieces) / np.max(tensions))
         if amplification > 1.0 + 1e-9:
-            reason += (f"; capstan friction in the release direction raises a tendon's piece tension to {amplification:.2f} "
+            reason += ("; capstan friction in the release direction raises a tendon's piece tension to "
+                       f"{amplification:.2f} "
                        f"times the largest actuator tension (under MODEL.md's release rule a tendon pulls harder "
                        f"the more the robot bends, and above a friction-dependent tension no equilibrium is left)")
     return reason

@@ -12,7 +12,8 @@ into a :class:`PieceOutput`. :func:`execute` runs the pieces
 Results do not depend on where they ran: a piece function must not let one piece's solver state reach the
 next (the study functions make their stateful back-ends, such as the chord solver's stored Jacobian, per
 piece; built models and stateless solver objects are shared), and the caller receives each output with its
-piece index and assembles them in index order (tests/test_executor.py checks the bytes). Workers share built models through the on-disk build cache
+piece index and assembles them in index order (tests/test_executor.py checks the bytes). Workers share built models
+through the on-disk build cache
 (:func:`tdcr_nlp.model.problem.set_build_cache`): the directory is handed to every worker, so a model is
 built once per machine, then loaded.
 

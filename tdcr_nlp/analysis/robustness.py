@@ -120,7 +120,8 @@ def equilibrium_census(
             if problem.options.planar:  # one in-plane curvature per arc
                 x0[: problem.n_q] = np.cos(direction) * bend / length
             else:
-                x0[: problem.n_q] = np.tile([np.cos(direction), np.sin(direction), 0.0], problem.n_q // 3) * bend / length
+                x0[: problem.n_q] = np.tile([np.cos(direction), np.sin(direction), 0.0],
+                                            problem.n_q // 3) * bend / length
             solution = chain.solve(problem, x0, p)
             if not solution.success or any(problem.scaled_norm(solution.x - y) < 1e-6 for y in found):
                 continue
@@ -185,7 +186,8 @@ def solve_scene(task: SceneTask) -> PieceOutput:
         problem, p = step_result.problem, step_result.parameters
         row = {
             "scene": index, "step": step_result.index, "steps": len(scene.steps),
-            "locked": " ".join(map(str, step_result.locked)), "tension_ratio": float(max(step.tensions) / scene.robot.ninety_degree_tension()),
+            "locked": " ".join(map(str, step_result.locked)),
+            "tension_ratio": float(max(step.tensions) / scene.robot.ninety_degree_tension()),
             "friction": scene.robot.friction_coefficient, "gravity": bool(scene.environment.gravity[2] != 0.0),
             "tip_load": bool(step.loads), "bend_angle_deg": _bend_angle(step_result.disk_frames),
             "continuation_success": step_result.success, "residual_norm": step_result.residual_norm,
@@ -259,7 +261,8 @@ def summarise(rows: list[dict]) -> dict:
         ],
         "failed_scenes_without_any_stable_equilibrium": without_stable,
         "converged_share_of_scenes_with_a_stable_equilibrium": (
-            (len(scenes) - len(failed_rows)) / (len(scenes) - len(without_stable)) if len(scenes) > len(without_stable) else None
+            (len(scenes) - len(failed_rows)) / (len(scenes) - len(without_stable)) if len(scenes) > len(without_stable)
+            else None
         ),
         "direct_solve_shares": shares,
     }

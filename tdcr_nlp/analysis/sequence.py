@@ -215,7 +215,8 @@ def _carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> 
     return np.concatenate([np.asarray(x_old[: old.n_q]), new_moments.ravel()])
 
 
-def _friction_direction(step: Step, previous_tensions: np.ndarray, previous_direction: np.ndarray, first: bool) -> np.ndarray:
+def _friction_direction(step: Step, previous_tensions: np.ndarray, previous_direction: np.ndarray,
+                        first: bool) -> np.ndarray:
     if step.friction_direction is not None:
         return np.asarray(step.friction_direction, dtype=float)
     tensions = np.asarray(step.tensions, dtype=float)

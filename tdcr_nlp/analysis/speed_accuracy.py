@@ -78,7 +78,8 @@ def cosserat_sequence(scene: Scene, options: CosseratOptions) -> list:
             lengths = np.array([locked[pq] for pq in portions]) if portions else np.zeros((0, robot.n_rods))
             problem = build_cosserat_problem(robot, options, engaged)
             old = scene.steps[len(solutions) - 1]
-            p_start = problem.parameters(old.tensions, wrench_array(old.loads, robot.n_disks), gravity, lengths if portions else None)
+            p_start = problem.parameters(old.tensions, wrench_array(old.loads, robot.n_disks), gravity,
+                                         lengths if portions else None)
             solution = solve_cosserat(robot, step.tensions, wrenches, gravity, options,
                                       LockedRods(engaged, lengths) if portions else None,
                                       x0=previous.x, start=(previous.x, p_start))
@@ -110,7 +111,8 @@ def speed_accuracy_study(
     ``all_solvers_for`` lists the variant labels run with every solver; the others run with the first solver.
     """
     rows = []
-    total = len(scenes) * (1 + len(cosserat_grids) + sum(len(solvers) if v.label in all_solvers_for else 1 for v in variants))
+    total = len(scenes) * (1 + len(cosserat_grids)
+                           + sum(len(solvers) if v.label in all_solvers_for else 1 for v in variants))
     done = 0
 
     def tick(message: str) -> None:
@@ -151,7 +153,8 @@ def speed_accuracy_study(
                     result = runner.run(scene.steps, scene.environment)
                     times.append(time.perf_counter() - t0)
                 ok = result.success and len(result.steps) == len(scene.steps)
-                tip, disk = _errors(result.final.disk_positions, ref_positions) if ok and ref_ok else (float("nan"),) * 2
+                tip, disk = (_errors(result.final.disk_positions, ref_positions) if ok and ref_ok
+                             else (float("nan"),) * 2)
                 rows.append({**base, "model": variant.label, "family": "pcc", "locking": variant.options.locking,
                              "solver": solver_label, "compiled": solver_options.compiled, "success": ok,
                              "iterations": sum(s.iterations for s in result.steps),
@@ -209,7 +212,8 @@ def default_variants(locked: bool, constant_curvature_applies: bool = False) -> 
         short = "IM" if locking == "internal_moment" else "RA"
         variants.append(Variant(f"PCC {short}", ModelOptions(locking=locking)))
         for arcs in (2, 4):
-            variants.append(Variant(f"PCC x{arcs} arcs {short}", ModelOptions(locking=locking, arcs_per_subsegment=arcs)))
+            variants.append(Variant(f"PCC x{arcs} arcs {short}",
+                                    ModelOptions(locking=locking, arcs_per_subsegment=arcs)))
         variants.append(Variant(f"PCC VW {short}", ModelOptions(locking=locking, balance="virtual_work")))
         if locked:
             for w in (2, 5, 20):

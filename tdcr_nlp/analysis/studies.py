@@ -55,7 +55,8 @@ def configuration_steps(configuration: int, d: int, n: int, tau1: tuple, tau2: t
     raise ValueError(f"configuration must be 1 or 2; got {configuration}")
 
 
-def _row(locking: str, configuration: int, shape: str, d: int, result: SequenceResult, comp: ComplianceResult | None) -> dict:
+def _row(locking: str, configuration: int, shape: str, d: int, result: SequenceResult,
+         comp: ComplianceResult | None) -> dict:
     final = result.final
     tip = final.tip_position
     return {
@@ -128,7 +129,8 @@ def solve_lock_position(task: LockPositionTask) -> PieceOutput:
     result = runner.run(steps, Environment())
     comp = compliance(result.final) if result.success and len(result.steps) == len(steps) else None
     row = _row(task.locking, task.configuration, task.shape, task.d, result, comp)
-    message = f"{task.locking} configuration {task.configuration} {task.shape}-shape d={task.d}: CMI {row['cmi_m_N']:.4g}"
+    message = (f"{task.locking} configuration {task.configuration} {task.shape}-shape d={task.d}: "
+               f"CMI {row['cmi_m_N']:.4g}")
     return PieceOutput((row,), {"locking": task.locking, "configuration": task.configuration, "shape": task.shape,
                                 "d": task.d, "solve_time_s": time.perf_counter() - start}, message)
 
@@ -173,7 +175,8 @@ class SameShapePair:
     @property
     def success(self) -> bool:
         """Both sequences converged."""
-        return self.proximal.success and self.distal.success and self.proximal_compliance is not None and self.distal_compliance is not None
+        return (self.proximal.success and self.distal.success
+                and self.proximal_compliance is not None and self.distal_compliance is not None)
 
     @property
     def cmi_ratio(self) -> float:
@@ -220,7 +223,8 @@ def same_shape_study(
         proximal = runner.run([Step((0,), tau1), Step((0, d), tau2)])
         distal = runner.run([Step((n,), tau2), Step((d, n), tau1)])
         both = proximal.success and distal.success and len(proximal.steps) == len(distal.steps) == 2
-        gap = float(np.max(np.linalg.norm(proximal.final.disk_positions - distal.final.disk_positions, axis=1))) if both else float("nan")
+        gap = (float(np.max(np.linalg.norm(proximal.final.disk_positions - distal.final.disk_positions, axis=1)))
+               if both else float("nan"))
         pairs.append(
             SameShapePair(
                 d=d,
@@ -232,5 +236,6 @@ def same_shape_study(
             )
         )
         if progress:
-            progress(index, len(d_values), f"same shape d={d}: largest disk gap {gap * 1e3:.3f} mm, CMI ratio {pairs[-1].cmi_ratio:.3g}")
+            progress(index, len(d_values),
+                     f"same shape d={d}: largest disk gap {gap * 1e3:.3f} mm, CMI ratio {pairs[-1].cmi_ratio:.3g}")
     return pairs

@@ -142,7 +142,8 @@ def rotation_angles(rotation: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------ locked lengths
-def locked_length_rules(old_engaged: Layout, old_portions: tuple[Portion, ...], new_portions: tuple[Portion, ...]) -> tuple[Rule, ...]:
+def locked_length_rules(old_engaged: Layout, old_portions: tuple[Portion, ...],
+                        new_portions: tuple[Portion, ...]) -> tuple[Rule, ...]:
     """How each new portion gets its locked lengths (the case analysis of ``next_locked_lengths``).
 
     ``("sum", indices)``: both ends were engaged in step e-1, sum the old portions ``indices``;
@@ -159,7 +160,8 @@ def locked_length_rules(old_engaged: Layout, old_portions: tuple[Portion, ...], 
     return tuple(rules)
 
 
-def apply_locked_length_rules(rules: tuple[Rule, ...], old_locked: list, rod_lengths_sub, new_masks: list, old_masks: list) -> list:
+def apply_locked_length_rules(rules: tuple[Rule, ...], old_locked: list, rod_lengths_sub, new_masks: list,
+                              old_masks: list) -> list:
     """Locked lengths ``(n_b, 1)`` of each new portion (MX, SX or DM), from :func:`locked_length_rules`.
 
     ``rod_lengths_sub`` is the ``(n_b, n)`` output of the ``rod_lengths`` Function at step e-1's curvatures;
@@ -212,7 +214,8 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
         pose = core.functions["tip_pose_jacobian"](x)[0]
         j_x, j_f, j_tip = ca.jacobian(r, x), ca.jacobian(r, force), ca.jacobian(pose[0:3], x)
         c_t = -ca.mtimes(j_tip, ca.solve(j_x, j_f))
-        function = ca.Function("tip_compliance", [x, p], [c_t, j_x, j_f, j_tip], ["x", "p"], ["C_t", "J", "J_f", "J_tip"])
+        function = ca.Function("tip_compliance", [x, p], [c_t, j_x, j_f, j_tip], ["x", "p"],
+                               ["C_t", "J", "J_f", "J_tip"])
         _TIP_CACHE[id(core)] = (core, function)
     return _TIP_CACHE[id(core)][1]
 
@@ -273,7 +276,8 @@ class SequenceNlpSpec:
         if self.compliance and not self.model.wrench_terms:
             raise ModelError("the CMI needs the tip-wrench terms: ModelOptions(wrench_terms=True)")
         if self.free_tensions and self.model.planar:
-            raise ModelError("the planar reduction needs tensions symmetric about the x-z plane, which free tensions do not keep")
+            raise ModelError("the planar reduction needs tensions symmetric about the x-z plane, which free tensions "
+                             "do not keep")
         if self.compliance_form not in COMPLIANCE_FORMS:
             raise ModelError(f"compliance_form must be one of {COMPLIANCE_FORMS}; got {self.compliance_form!r}")
 
@@ -344,12 +348,14 @@ class SequenceNlp:
         """
         key = id(self)
         if key not in _GN_CACHE:
-            outer = ca.Function("gn_outer", [self.nlp["x"], self.nlp["p"]], [self.nlp["g"], self.shape_residuals]).expand()
+            outer = ca.Function("gn_outer", [self.nlp["x"], self.nlp["p"]],
+                                [self.nlp["g"], self.shape_residuals]).expand()
             w = ca.SX.sym("w", self.n_w)
             p = ca.SX.sym("p", self.parameters.size)
             g, e = outer(w, p)
             function = ca.Function(
-                "gauss_newton", [w, p], [g, ca.jacobian(g, w), e, ca.jacobian(e, w)], ["w", "p"], ["g", "J_g", "e", "J_e"]
+                "gauss_newton", [w, p], [g, ca.jacobian(g, w), e, ca.jacobian(e, w)], ["w", "p"],
+                ["g", "J_g", "e", "J_e"]
             )
             _GN_CACHE[key] = (self, function)
         return _GN_CACHE[key][1]
@@ -384,7 +390,8 @@ class SequenceNlp:
                     self.parameters.set(p, ("portion_masks", s, e), masks)
                 self.parameters.set(p, ("clamped", s, e), clamped)
 
-    def variable_bounds(self, max_tension: float, youngs_bounds: tuple[float, float] = (0.2, 5.0), angle_bound: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    def variable_bounds(self, max_tension: float, youngs_bounds: tuple[float, float] = (0.2, 5.0),
+                        angle_bound: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
         """``0 <= tau <= max_tension`` [N], ``|kappa L| <= 50``, ``E / E_ref`` in ``youngs_bounds``,
         ``|angle| <= angle_bound`` [rad]; everything else free."""
         lbx = np.full(self.n_w, -np.inf)
@@ -545,10 +552,13 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
         objective_cmi = 0.5 * ca.log(det * det + 1e-300)
         cmi_function = ca.Function("cmi", [w.vector(), par.vector()], [ca.sqrt(det * det)], ["w", "p"], ["cmi"])
 
-    f = w_shape * objective_shape + w_direction * objective_direction + w_effort * objective_effort + w_cmi * objective_cmi
+    f = (w_shape * objective_shape + w_direction * objective_direction
+         + w_effort * objective_effort + w_cmi * objective_cmi)
     w_vec, p_vec, g_vec = w.vector(), par.vector(), con.vector()
-    final_positions = ca.horzcat(*[c.functions["disk_frames"](xf)[0:3, list(range(3, 4 * (n + 1), 4))] for c, xf, _ in finals])
-    positions_function = ca.Function("final_disk_positions", [w_vec, p_vec], [final_positions], ["w", "p"], ["positions"])
+    final_positions = ca.horzcat(*[c.functions["disk_frames"](xf)[0:3, list(range(3, 4 * (n + 1), 4))]
+                                   for c, xf, _ in finals])
+    positions_function = ca.Function("final_disk_positions", [w_vec, p_vec], [final_positions], ["w", "p"],
+                                     ["positions"])
     start_function = None
     if sensitivity_start is not None:
         start_function = ca.Function("sensitivity_start", [w_vec, p_vec], [sensitivity_start[2]], ["w", "p"], ["S"])

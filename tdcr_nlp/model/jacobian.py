@@ -206,7 +206,8 @@ def _to_base(frame: tuple, local: ca.SX) -> ca.SX:
     """Wrench columns ``(f, m about O)`` in the frame ``(R, O)`` -> base frame about the base origin."""
     rotation, origin = frame
     force = ca.mtimes(rotation, local[:3, :])
-    moment = ca.mtimes(rotation, local[3:, :]) + ca.horzcat(*[ca.cross(origin, force[:, c]) for c in range(force.shape[1])])
+    moment = (ca.mtimes(rotation, local[3:, :])
+              + ca.horzcat(*[ca.cross(origin, force[:, c]) for c in range(force.shape[1])]))
     return ca.vertcat(force, moment)
 
 
@@ -408,7 +409,8 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
     if rod_axial:
         j_qq = j_qq + ca.mtimes(out["RF"], out["Fq"])
     if n_mi:
-        jac = ca.vertcat(ca.horzcat(j_qq, out["Jm"]), ca.horzcat(ca.densify(out["Jlen"]), ca.MX.zeros(n_x - n_moment, n_mi)))
+        jac = ca.vertcat(ca.horzcat(j_qq, out["Jm"]),
+                         ca.horzcat(ca.densify(out["Jlen"]), ca.MX.zeros(n_x - n_moment, n_mi)))
     else:
         jac = j_qq
     jacobian = ca.Function("residual_jacobian", [x_mx, p_mx], [jac, out["r"]], ["x", "p"], ["J", "r"])

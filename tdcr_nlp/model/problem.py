@@ -371,20 +371,23 @@ def _parameter_jacobian(direction: ca.Function) -> ca.Function:
     return ca.Function("residual_parameter_jacobian", [x, p], [columns], ["x", "p"], ["Jp"])
 
 
-def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, node_pos: list, arc_len: float) -> ca.Function:
+def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, node_pos: list,
+                     arc_len: float) -> ca.Function:
     """Points along the backbone and the rods (the same arc kinematics), for plots."""
     n_arcs = q.shape[1]
     per_arc = max(1, CURVE_POINTS_PER_SUBSEGMENT // (n_arcs // robot.n_disks))
     rod_local = []
     if robot.rods is not None:
-        rod_local = [ca.DM([robot.rods.radius * math.cos(a), robot.rods.radius * math.sin(a), 0.0]) for a in robot.rods.angles]
+        rod_local = [ca.DM([robot.rods.radius * math.cos(a), robot.rods.radius * math.sin(a), 0.0])
+                     for a in robot.rods.angles]
     backbone, rods = [node_pos[0]], [ca.vertcat(*rod_local) if rod_local else ca.SX.zeros(0)]
     for a in range(n_arcs):
         for m in range(1, per_arc + 1):
             r_s, p_s = arc_transform(q[:, a], m * arc_len / per_arc)
             rotation, origin = ca.mtimes(node_rot[a], r_s), node_pos[a] + ca.mtimes(node_rot[a], p_s)
             backbone.append(origin)
-            rods.append(ca.vertcat(*[origin + ca.mtimes(rotation, c) for c in rod_local]) if rod_local else ca.SX.zeros(0))
+            rods.append(ca.vertcat(*[origin + ca.mtimes(rotation, c) for c in rod_local]) if rod_local
+                        else ca.SX.zeros(0))
     return ca.Function(
         "backbone_curves", [q_in], [ca.horzcat(*backbone), ca.horzcat(*rods)], ["q"], ["backbone", "rods"]
     )
@@ -484,7 +487,8 @@ def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions:
     x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
     if functions is not None:
         functions = dict(functions)
-        functions.setdefault("residual_parameter_jacobian", _parameter_jacobian(functions["residual_parameter_direction"]))
+        functions.setdefault("residual_parameter_jacobian",
+                             _parameter_jacobian(functions["residual_parameter_direction"]))
         return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start)
 
     # ---- symbols

@@ -11,7 +11,8 @@ unknowns and every load beyond the arc held fixed,
 (``k_b = kx cos psi_b + ky sin psi_b``, ``g(x) = int_0^1 t / (1 - x t) dt``): the work of MODEL.md's moment law
 ``M_el = E (I_c + sum_b I_b / (1 - r_b k_b)) k`` along the radial path ``t q``, ``t`` from 0 to 1. That law is
 not exactly a gradient (its curl is of third order in ``r_b |k|`` for three rods 120 degrees apart), so
-``dW_el/dq`` equals it up to that non-conservative part and is hyperelastic. Varying only ``q_a`` moves every disk beyond the arc rigidly
+``dW_el/dq`` equals it up to that non-conservative part and is hyperelastic. Varying only ``q_a`` moves every disk
+beyond the arc rigidly
 with the arc's distal frame, so the load term is
 
     F . dp_a/dq_a + (M - p_a x F) . vee(dR_a/dq_a R_a^T)

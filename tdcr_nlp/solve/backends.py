@@ -461,7 +461,8 @@ class SolverChain:
     def settle(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> EquilibriumSolution:
         """The equilibrium the overdamped motion from ``x0`` settles in at ``p`` (:class:`PseudoTransientSolver`
         with the chain's tolerance): where the robot goes when it snaps from ``x0``."""
-        backend = shared_backend("pseudo_transient", self.options.tolerance, self.options.max_iterations, self.options.compiled)
+        backend = shared_backend("pseudo_transient", self.options.tolerance, self.options.max_iterations,
+                                 self.options.compiled)
         x, attempt = backend.attempt(problem, x0, p)
         return _solution(x, attempt, (attempt,))
 

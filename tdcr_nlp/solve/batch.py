@@ -83,7 +83,8 @@ class BatchSolver:
 
 
 def solve_batch(
-    problem: StaticsProblem, x0: np.ndarray, parameters: np.ndarray, options: SolverOptions | None = None, threads: int = 2
+    problem: StaticsProblem, x0: np.ndarray, parameters: np.ndarray, options: SolverOptions | None = None,
+    threads: int = 2
 ) -> BatchResult:
     """Solve many scenes of one layout in one call (see :class:`BatchSolver`)."""
     return BatchSolver(options, threads).solve(problem, x0, parameters)

@@ -104,7 +104,9 @@ def find_compiler() -> str | None:
 def compiler_status() -> str:
     """One line: which compiler compiled Functions would use, or that the VM is used."""
     compiler = find_compiler()
-    return f"compiled with {compiler} {' '.join(FLAGS[:1])}" if compiler else "no C compiler found: CasADi virtual machine"
+    if not compiler:
+        return "no C compiler found: CasADi virtual machine"
+    return f"compiled with {compiler} {' '.join(FLAGS[:1])}"
 
 
 def compiled_functions(problem) -> CompiledFunctions:
@@ -133,7 +135,8 @@ def compiled_functions(problem) -> CompiledFunctions:
             generator.generate(tmp + os.sep)
             source_path = Path(tmp, "tdcr_nlp_core.c")
             source = source_path.read_bytes()
-            digest = hashlib.sha256(source + compiler.encode() + " ".join(FLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+            digest = hashlib.sha256(source + compiler.encode() + " ".join(FLAGS).encode()
+                                    + ca.__version__.encode()).hexdigest()[:20]
             cache = shared_cache()
             folder = None if cache is None else cache.lookup("compiled", digest, (LIBRARY,))
             from_cache = folder is not None
@@ -156,7 +159,8 @@ def compiled_functions(problem) -> CompiledFunctions:
                 folder = None
             if folder is None:
                 result = _virtual_machine(problem, time.perf_counter() - start,
-                                          f"compiler failed ({failure[0] if failure else 'no library'}): CasADi virtual machine")
+                                          f"compiler failed ({failure[0] if failure else 'no library'}): CasADi "
+                                          "virtual machine")
                 _LOADED[key] = result
                 return result
             library = folder / LIBRARY
@@ -172,7 +176,8 @@ def compiled_functions(problem) -> CompiledFunctions:
                                           "compiled library does not load: CasADi virtual machine")
                 _LOADED[key] = result
                 return result
-        result = CompiledFunctions(functions["residual"], functions["residual_jacobian"], True, str(library), from_cache,
+        result = CompiledFunctions(functions["residual"], functions["residual_jacobian"], True, str(library),
+                                   from_cache,
                                    time.perf_counter() - start, note, functions)
         _LOADED[key] = result
         return result

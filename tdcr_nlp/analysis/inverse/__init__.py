@@ -54,7 +54,8 @@ from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult, find_same_shap
 __all__ = [
     "CALIBRATION_METHODS", "MEASUREMENT_COLUMNS", "CalibrationResult", "ErrorStatistics", "InverseOptions", "NlpRun",
     "PlacementCandidate", "PlacementResult", "PlanAlternative", "PlanResult", "PlanTarget", "SameShapeResult",
-    "calibrate", "constant_curvature_tensions", "engagement_layouts", "engagement_orders", "find_same_shape", "friction_directions",
+    "calibrate", "constant_curvature_tensions", "engagement_layouts", "engagement_orders", "find_same_shape",
+    "friction_directions",
     "measurement_records", "measurements_from_records", "place_locks", "placement_steps", "plan_actuation",
     "synthetic_measurements", "target_from_sequence",
 ]

@@ -38,7 +38,8 @@ def measurements_from_records(records: Iterable[Mapping]) -> dict[str, np.ndarra
     for index, record in enumerate(records):
         missing = [c for c in MEASUREMENT_COLUMNS if c not in record]
         if missing:
-            raise ModelError(f"measurement record {index}: missing column(s) {missing}; expected {list(MEASUREMENT_COLUMNS)}")
+            raise ModelError(f"measurement record {index}: missing column(s) {missing}; expected "
+                             f"{list(MEASUREMENT_COLUMNS)}")
         try:
             row = [int(record["disk"]), float(record["x_m"]), float(record["y_m"]), float(record["z_m"])]
         except (TypeError, ValueError) as error:
@@ -158,7 +159,8 @@ class CalibrationResult:
         head = "| | " + " | ".join(f"{g} disk {d} ({by_key[(g, d)].count})" for g, d in columns) + " |"
         rule = "|---|" + "---|" * len(columns)
         lines = [head, rule]
-        for label, attribute in (("Average", "mean_pct"), ("Median", "median_pct"), ("Minimum", "min_pct"), ("Maximum", "max_pct")):
+        for label, attribute in (("Average", "mean_pct"), ("Median", "median_pct"), ("Minimum", "min_pct"),
+                                 ("Maximum", "max_pct")):
             lines.append(f"| {label} | " + " | ".join(f"{getattr(by_key[c], attribute):.3f}" for c in columns) + " |")
         return "\n".join(lines)
 
@@ -273,7 +275,8 @@ def calibrate(
     initial_rotation = _kabsch(np.vstack(model_points), np.vstack(measured_points)) if model_points else np.eye(3)
     initial_angles = rotation_angles(initial_rotation) if fit_rotation else np.zeros(3)
 
-    fit_args = (robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame, fit_youngs_modulus, fit_rotation, initial_angles, model, options)
+    fit_args = (robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame,
+                fit_youngs_modulus, fit_rotation, initial_angles, model, options)
     if method == "gauss_newton":
         fit, youngs_scale, angles = _fit_gauss_newton(*fit_args)
     else:
@@ -296,7 +299,8 @@ def calibrate(
         predicted = (rotation @ result.final.disk_positions[array[:, 0].astype(int)].T).T
         errors = np.linalg.norm(predicted - array[:, 1:], axis=1)
         errors_by_key[key] = dict(zip(array[:, 0].astype(int), errors, strict=True))
-        per_config[key] = {"rms_m": float(np.sqrt(np.mean(errors**2))), "max_m": float(np.max(errors)), "held_out": key in test}
+        per_config[key] = {"rms_m": float(np.sqrt(np.mean(errors**2))), "max_m": float(np.max(errors)),
+                           "held_out": key in test}
 
     def rms(keys) -> float:
         values = [e for k in keys if k in errors_by_key for e in errors_by_key[k].values()]
@@ -313,7 +317,8 @@ def calibrate(
                 continue
             pct = 100.0 * values / robot.length
             statistics.append(
-                ErrorStatistics(group, int(disk), int(values.size), float(np.mean(pct)), float(np.median(pct)), float(np.min(pct)), float(np.max(pct)), float(np.mean(values)), float(np.max(values)))
+                ErrorStatistics(group, int(disk), int(values.size), float(np.mean(pct)), float(np.median(pct)),
+                                float(np.min(pct)), float(np.max(pct)), float(np.mean(values)), float(np.max(values)))
             )
     success = not messages
     return CalibrationResult(
@@ -352,11 +357,13 @@ def _calibration_parameters(nlp, robot, s, steps, measured, gravity, p=None):
     return p
 
 
-def _fit_ipopt(robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame, fit_e, fit_r, initial_angles, model, options):
+def _fit_ipopt(robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame, fit_e,
+               fit_r, initial_angles, model, options):
     """Full space: one NLP over every training configuration, exact Hessian (build time grows with the steps)."""
     gravity = np.asarray(environment.gravity, dtype=float)
     sequences = tuple(_layouts(configurations[key]) for key in train)
-    spec = nlp_spec(robot, model, sequences, free_tensions=False, fit_youngs_modulus=fit_e, fit_rotation=fit_r, gravity_in_measurement_frame=gravity_in_measurement_frame)
+    spec = nlp_spec(robot, model, sequences, free_tensions=False, fit_youngs_modulus=fit_e, fit_rotation=fit_r,
+                    gravity_in_measurement_frame=gravity_in_measurement_frame)
     nlp, t_nlp = _build(spec)
     ipopt, t_build = _ipopt(nlp, options, "exact")
     p = nlp.base_parameters(robot)
@@ -410,7 +417,8 @@ class GaussNewtonState:
     eq_rows: np.ndarray
 
 
-def _fit_gauss_newton(robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame, fit_e, fit_r, initial_angles, model, options, max_iterations=60):
+def _fit_gauss_newton(robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame,
+                      fit_e, fit_r, initial_angles, model, options, max_iterations=60):
     """Levenberg-Marquardt on theta = (E / E_ref, angles) with implicit-function sensitivities.
 
     Per configuration (one Function per sequence signature): the equilibria of its steps ``g(x, theta) = 0`` are
@@ -425,7 +433,8 @@ def _fit_gauss_newton(robot, configurations, measurements, train, nominal, envir
     for key in train:
         steps = list(configurations[key])
         layouts = _layouts(steps)
-        spec = nlp_spec(robot, model, (layouts,), free_tensions=False, fit_youngs_modulus=fit_e, fit_rotation=fit_r, gravity_in_measurement_frame=gravity_in_measurement_frame)
+        spec = nlp_spec(robot, model, (layouts,), free_tensions=False, fit_youngs_modulus=fit_e, fit_rotation=fit_r,
+                        gravity_in_measurement_frame=gravity_in_measurement_frame)
         t0 = time.perf_counter()
         nlp = build_sequence_nlp(spec)
         function = nlp.gauss_newton_function()
@@ -436,11 +445,14 @@ def _fit_gauss_newton(robot, configurations, measurements, train, nominal, envir
             nlp.parameters.set(p, "angles", np.zeros(3))
         w = np.zeros(nlp.n_w)
         _warm_start(nlp, w, 0, nominal[key], None)
-        theta_index = np.concatenate([np.arange(nlp.n_w)[nlp.variables.slices[k]] for k in ("E", "angles") if nlp.variables.has(k)])
+        theta_index = np.concatenate([np.arange(nlp.n_w)[nlp.variables.slices[k]] for k in ("E", "angles")
+                                      if nlp.variables.has(k)])
         x_index = np.setdiff1d(np.arange(nlp.n_w), theta_index)
-        eq_rows = np.concatenate([np.arange(nlp.constraints.size)[nlp.constraints.slices[k]] for k in nlp.constraints.keys("equilibrium")])
+        eq_rows = np.concatenate([np.arange(nlp.constraints.size)[nlp.constraints.slices[k]]
+                                  for k in nlp.constraints.keys("equilibrium")])
         states.append(GaussNewtonState(nlp, function, p, w, theta_index, x_index, eq_rows))
-    theta = np.concatenate(([np.ones(1)] if fit_e else []) + ([np.asarray(initial_angles, dtype=float)] if fit_r else []))
+    theta = np.concatenate(([np.ones(1)] if fit_e else [])
+                           + ([np.asarray(initial_angles, dtype=float)] if fit_r else []))
 
     def with_theta(state: GaussNewtonState, w, th):
         w = np.array(w)
@@ -478,7 +490,8 @@ def _fit_gauss_newton(robot, configurations, measurements, train, nominal, envir
         """Residuals, reduced Jacobian and tangents at theta (states restored in place)."""
         residuals, jacobians, tangents = [], [], []
         for state in states:
-            function, p, theta_index, x_index, eq_rows = state.function, state.p, state.theta_index, state.x_index, state.eq_rows
+            function, p, theta_index = state.function, state.p, state.theta_index
+            x_index, eq_rows = state.x_index, state.eq_rows
             w, ok = restore(state, with_theta(state, state.w, th))
             if not ok:
                 return None

@@ -255,7 +255,8 @@ def friction_directions(steps: Sequence[Step]) -> list[np.ndarray]:
     return out
 
 
-def _set_steps(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], robot: Robot, with_tensions: bool) -> None:
+def _set_steps(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], robot: Robot,
+               with_tensions: bool) -> None:
     for e, (step, direction) in enumerate(zip(steps, friction_directions(steps), strict=True), start=1):
         nlp.parameters.set(p, ("wrenches", s, e), wrench_array(step.loads, robot.n_disks))
         nlp.parameters.set(p, ("friction_direction", s, e), direction)
@@ -263,7 +264,8 @@ def _set_steps(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], r
             nlp.parameters.set(p, ("tensions", s, e), np.asarray(step.tensions, dtype=float))
 
 
-def _warm_start(nlp: SequenceNlp, w: np.ndarray, s: int, result: SequenceResult | None, tensions: Sequence | None) -> None:
+def _warm_start(nlp: SequenceNlp, w: np.ndarray, s: int, result: SequenceResult | None,
+                tensions: Sequence | None) -> None:
     """Scaled unknowns of sequence ``s`` from a forward result (straight where a step is missing)."""
     solved = {} if result is None else {step.index: step for step in (result.rest, *result.steps)}
     for e in nlp.steps[s]:
@@ -283,7 +285,8 @@ def _tensions(nlp: SequenceNlp, w: np.ndarray, s: int = 0) -> np.ndarray:
 def _replace_tensions(steps: Sequence[Step], tensions: np.ndarray) -> list[Step]:
     # IPOPT meets the bound tau >= 0 only to its bound relaxation (about 1e-10 N below zero); a Step rejects a
     # negative tension, so that rounding is clipped
-    return [replace(step, tensions=tuple(max(float(t), 0.0) for t in row)) for step, row in zip(steps, tensions, strict=True)]
+    return [replace(step, tensions=tuple(max(float(t), 0.0) for t in row))
+            for step, row in zip(steps, tensions, strict=True)]
 
 
 def _disk_errors(positions: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -327,9 +330,11 @@ def _complete(result: SequenceResult, steps: Sequence) -> bool:
 def _check_model(model: ModelOptions, environment: Environment, step_lists: Iterable[Sequence[Step]]) -> None:
     """Refuse model settings that would silently drop loads of the scene (the NLP would then be wrong)."""
     if not model.gravity_terms and np.any(np.asarray(environment.gravity, dtype=float) != 0.0):
-        raise ModelError("gravity acts but the model was built without gravity terms (ModelOptions(gravity_terms=True))")
+        raise ModelError("gravity acts but the model was built without gravity terms "
+                         "(ModelOptions(gravity_terms=True))")
     if not model.wrench_terms and any(step.loads for steps in step_lists for step in steps):
-        raise ModelError("a step has point loads but the model was built without wrench terms (ModelOptions(wrench_terms=True))")
+        raise ModelError("a step has point loads but the model was built without wrench terms "
+                         "(ModelOptions(wrench_terms=True))")
 
 
 def _shape_parameters(nlp, robot, environment, steps, target, weights) -> np.ndarray:

@@ -83,7 +83,8 @@ class PlacementResult:
     def rows(self) -> list[dict]:
         """Tidy rows of every candidate (for CSV)."""
         return [
-            {"shape": c.shape, "configuration": c.configuration, "disks": " ".join(str(d) for d in c.disks), "d": c.disks[0] if len(c.disks) == 1 else -1, "cmi_m_N": c.cmi, "success": c.success}
+            {"shape": c.shape, "configuration": c.configuration, "disks": " ".join(str(d) for d in c.disks),
+             "d": c.disks[0] if len(c.disks) == 1 else -1, "cmi_m_N": c.cmi, "success": c.success}
             for c in self.candidates
         ]
 
@@ -202,7 +203,8 @@ def place_locks(
             evaluations.append(found[index])
     for job_index, (shape, configuration) in enumerate(jobs, start=1):
         if method == "exhaustive":
-            best = min((evaluate(shape, configuration, disks) for disks in itertools.combinations(interior, n_locks)), key=value)
+            best = min((evaluate(shape, configuration, disks) for disks in itertools.combinations(interior, n_locks)),
+                       key=value)
         else:
             chosen: tuple = ()
             for _ in range(n_locks):  # greedy build-up
@@ -215,12 +217,14 @@ def place_locks(
                 for i, d in enumerate(best.disks):
                     for move in (d - 1, d + 1):
                         if move in interior and move not in best.disks:
-                            trial = evaluate(shape, configuration, tuple(sorted(best.disks[:i] + (move,) + best.disks[i + 1 :])))
+                            trial = evaluate(shape, configuration,
+                                             tuple(sorted(best.disks[:i] + (move,) + best.disks[i + 1 :])))
                             if value(trial) < value(best):
                                 best, improved = trial, True
         optima[(shape, configuration)] = best
         if progress:
-            progress(job_index, len(jobs), f"{shape}-shape configuration {configuration}: best disks {list(best.disks)}, CMI {best.cmi:.4g}")
+            progress(job_index, len(jobs),
+                     f"{shape}-shape configuration {configuration}: best disks {list(best.disks)}, CMI {best.cmi:.4g}")
     return PlacementResult(
         objective=objective,
         n_locks=n_locks,
@@ -368,7 +372,8 @@ def _layout_feasibility(alternative, plan: PlanTask) -> tuple[bool, str]:
     if alternative.feasible:
         return True, "ok"
     parts = alternative.message.split("; ")
-    only_stiffness = parts != ["ok"] and all(p.startswith(STIFFNESS_NOTE) or p == "reach-phase tensions kept" for p in parts)
+    only_stiffness = parts != ["ok"] and all(p.startswith(STIFFNESS_NOTE) or p == "reach-phase tensions kept"
+                                             for p in parts)
     target, slack = plan.target, plan.options.branch_tolerance
     errors = [e for e in (alternative.tip_error_m, alternative.shape_error_m) if not math.isnan(e)]
     within = (all(e <= target.position_tolerance * (1 + 1e-6) + slack for e in errors)
@@ -376,7 +381,8 @@ def _layout_feasibility(alternative, plan: PlanTask) -> tuple[bool, str]:
     if only_stiffness and within and not math.isnan(alternative.cmi):
         return True, "feasible with the reach phase's tensions: " + alternative.message
     if parts == ["ok"]:  # every phase converged, the verified error is too large
-        return False, (f"verified position error {max(errors):.3g} m exceeds the tolerance {target.position_tolerance:.3g} m"
+        return False, (f"verified position error {max(errors):.3g} m exceeds the tolerance "
+                       f"{target.position_tolerance:.3g} m"
                        if errors else "verified tip direction outside the tolerance")
     return False, alternative.message
 
@@ -447,7 +453,8 @@ def place_locks_for_task(
         raise ModelError(f"objective must be 'min' or 'max'; got {objective!r}")
     orders = task_orders(candidates, n_locks, fixed_locks, lock_order)
     if not orders:
-        raise ModelError(f"no layout: {len(set(candidates) - set(fixed_locks))} free candidate disks for {n_locks} locks")
+        raise ModelError(f"no layout: {len(set(candidates) - set(fixed_locks))} free candidate disks for {n_locks} "
+                         "locks")
     if len(orders) > MAX_TASK_LAYOUTS:
         raise ModelError(f"{len(orders)} layouts; at most {MAX_TASK_LAYOUTS} are planned exhaustively")
     start = time.perf_counter()

@@ -188,7 +188,8 @@ def constant_curvature_tensions(robot: Robot, tip_position: Sequence[float]) -> 
     best_sum = math.inf
     for a, b in itertools.combinations(range(len(robot.tendons)), 2):
         ta, tb = robot.tendons[a], robot.tendons[b]
-        matrix = np.array([[ta.radius * math.cos(ta.angle), tb.radius * math.cos(tb.angle)], [ta.radius * math.sin(ta.angle), tb.radius * math.sin(tb.angle)]])
+        matrix = np.array([[ta.radius * math.cos(ta.angle), tb.radius * math.cos(tb.angle)],
+                           [ta.radius * math.sin(ta.angle), tb.radius * math.sin(tb.angle)]])
         if abs(np.linalg.det(matrix)) < 1e-15:
             continue
         solution = np.linalg.solve(matrix, want)
@@ -199,7 +200,8 @@ def constant_curvature_tensions(robot: Robot, tip_position: Sequence[float]) -> 
     return best
 
 
-def _infeasibility_reason(nlp: SequenceNlp, run: NlpRun, options: InverseOptions, error_m: float, tolerance: float) -> str:
+def _infeasibility_reason(nlp: SequenceNlp, run: NlpRun, options: InverseOptions, error_m: float,
+                          tolerance: float) -> str:
     """Why the reach phase could not meet the tolerance: active tension bounds (negative / too much tension)."""
     lower, upper = [], []
     for key in nlp.variables.keys("tau"):
@@ -238,7 +240,8 @@ def plan_inputs(robot: Robot, target: PlanTarget) -> tuple[np.ndarray, np.ndarra
         direction = np.asarray(target.tip_direction, dtype=float)
         direction = direction / np.linalg.norm(direction)
     reach_point = target_positions[n] if weights[n] > 0 else None
-    guess = constant_curvature_tensions(robot, reach_point) if reach_point is not None else np.full(len(robot.tendons), 0.1)
+    guess = (constant_curvature_tensions(robot, reach_point) if reach_point is not None
+             else np.full(len(robot.tendons), 0.1))
     return target_positions, weights, direction, guess
 
 
@@ -330,11 +333,14 @@ def plan_actuation(
     build += sum(found[i][1] for i in range(len(tasks)))
     if reach_point is not None and np.linalg.norm(reach_point) > robot.length:
         for k, alt in enumerate(alternatives):
-            alternatives[k] = replace(alt, feasible=False, message=f"out of reach: the target is {np.linalg.norm(reach_point):.4g} m from the base, the robot is {robot.length:.4g} m long; " + alt.message)
+            alternatives[k] = replace(alt, feasible=False,
+                                      message=f"out of reach: the target is {np.linalg.norm(reach_point):.4g} m from "
+                                              f"the base, the robot is {robot.length:.4g} m long; " + alt.message)
     ranked = sorted(alternatives, key=lambda a: (not a.feasible, a.score if a.feasible else a.tip_error_m))
     ranked = [replace(a, rank=i + 1) for i, a in enumerate(ranked)]
     success = bool(ranked and ranked[0].feasible)
-    message = "ok" if success else ("no lock order reaches the target: " + ranked[0].message if ranked else "no candidate order")
+    message = "ok" if success else ("no lock order reaches the target: " + ranked[0].message if ranked
+                                    else "no candidate order")
     return PlanResult(
         success=success,
         message=message,
@@ -353,13 +359,15 @@ def _plan_parameters(nlp, robot, environment, steps, target_positions, weights, 
     return p
 
 
-def _plan_one(robot, order, steps, target, target_positions, weights, direction, stiffness, effort_weight, environment, model, solver, options):
+def _plan_one(robot, order, steps, target, target_positions, weights, direction, stiffness, effort_weight, environment,
+              model, solver, options):
     n = robot.n_disks
     layouts = _layouts(steps)
     build = 0.0
     warm = _verify(robot, steps, environment, model, solver)
     first = run_first_phase(robot, model, layouts, steps, warm, options,
-                            lambda nlp: _plan_parameters(nlp, robot, environment, steps, target_positions, weights, direction))
+                            lambda nlp: _plan_parameters(nlp, robot, environment, steps, target_positions, weights,
+                                                         direction))
     nlp, ipopt, reach, p = first.nlp, first.solver, first.run, first.p
     build += first.build_time_s
     phases = [reach]
@@ -378,13 +386,15 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
         if reach_error > position_tol:
             messages.append(_infeasibility_reason(nlp, reach, options, err, tol))
         else:
-            messages.append(f"tip direction off by {math.degrees(reach_direction):.3g} deg > {math.degrees(direction_tol):.3g} deg")
+            messages.append(f"tip direction off by {math.degrees(reach_direction):.3g} deg > "
+                            f"{math.degrees(direction_tol):.3g} deg")
     if reached:
         if stiffness == "none":
             snlp, s_ipopt, s_build = nlp, ipopt, 0.0
             sp = p.copy()
         else:
-            snlp, s_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True, compliance_form=options.compliance_form))
+            snlp, s_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True,
+                                          compliance_form=options.compliance_form))
             s_ipopt, s_build = _ipopt(snlp, options, options.compliance_hessian)
             build += s_nlp + s_build
             sp = _plan_parameters(snlp, robot, environment, steps, target_positions, weights, direction)
@@ -395,7 +405,8 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
         snlp.parameters.set(sp, "w_effort", effort_weight if stiffness != "none" else 1.0)
         s_lbx, s_ubx = snlp.variable_bounds(options.max_tension)
         s_lbg, s_ubg = snlp.constraint_bounds(
-            distance_tolerance=position_tol, weights=weights, direction_tolerance=direction_tol if direction is not None else None
+            distance_tolerance=position_tol, weights=weights,
+            direction_tolerance=direction_tol if direction is not None else None
         )
         stiff = _run(snlp, s_ipopt, s_build, _transfer(nlp, reach.w, snlp, sp), sp, s_lbx, s_ubx, s_lbg, s_ubg)
         phases.append(stiff)

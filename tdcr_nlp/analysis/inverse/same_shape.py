@@ -158,7 +158,8 @@ def find_same_shape(
     build = 0.0
 
     warm = _verify(robot, steps, environment, model, solver)
-    initial_error = float(np.max(_disk_errors(warm.final.disk_positions, target))) if _complete(warm, steps) else float("nan")
+    initial_error = (float(np.max(_disk_errors(warm.final.disk_positions, target))) if _complete(warm, steps)
+                     else float("nan"))
 
     first = run_first_phase(robot, model, layouts, steps, warm, options,
                             lambda nlp: _shape_parameters(nlp, robot, environment, steps, target, weights))
@@ -172,7 +173,8 @@ def find_same_shape(
     nlp_cmi = float("nan")
     active_nlp = nlp
     if cmi_objective is not None and phase1.success:
-        cnlp, c_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True, compliance_form=options.compliance_form))
+        cnlp, c_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True,
+                                      compliance_form=options.compliance_form))
         c_ipopt, c_build = _ipopt(cnlp, options, options.compliance_hessian)
         build += c_nlp + c_build
         cp = _shape_parameters(cnlp, robot, environment, steps, target, weights)
@@ -216,7 +218,8 @@ def find_same_shape(
         messages.append(
             f"the forward sequence lands {gap * 1e3:.3g} mm away from the NLP solution (another equilibrium branch)"
         )
-    if ok_forward and shape_tolerance is not None and not ver_max <= shape_tolerance * (1 + 1e-6) + options.branch_tolerance:
+    if (ok_forward and shape_tolerance is not None
+            and not ver_max <= shape_tolerance * (1 + 1e-6) + options.branch_tolerance):
         messages.append(
             f"infeasible: the closest shape found is {ver_max * 1e3:.4g} mm off at its worst disk, more than the "
             f"shape tolerance {shape_tolerance * 1e3:.4g} mm"
