@@ -56,7 +56,7 @@ def main() -> None:
         problems = [build_statics_problem(robot, model, layout) for layout in ((), (0,), (0, 8))]
         newton = NewtonSolver()
         for problem in problems:
-            newton._solver_for(problem)
+            newton.solver_for(problem)
         build = time.perf_counter() - start
         runner = SequenceRunner(robot, model)
         result = runner.run(steps, environment)

@@ -28,8 +28,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tdcr_nlp.model.problem import (FUNCTION_NAMES, ModelOptions, _build_core, dense_reference_core,  # noqa: E402
-                                    geometry_key)
+from tdcr_nlp.model.problem import (  # noqa: E402
+    FUNCTION_NAMES, ModelOptions, build_core_uncached, dense_reference_core, geometry_key,
+)
 from tdcr_nlp.model.jacobian import total_instructions  # noqa: E402
 from tdcr_nlp.robot import seed_robot  # noqa: E402
 
@@ -107,7 +108,8 @@ def main() -> None:
             if form == "dense" and n > args.dense_max:
                 continue
             start = time.perf_counter()
-            core = _build_core(key, options, 2) if form == "structured" else dense_reference_core(key, options, 2)
+            build_core = build_core_uncached if form == "structured" else dense_reference_core
+            core = build_core(key, options, 2)
             build = time.perf_counter() - start
             jac, res = core.functions["residual_jacobian"], core.functions["residual"]
             size = packed = 0

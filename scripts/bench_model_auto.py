@@ -48,7 +48,8 @@ def main() -> None:
             gap = max(float(np.max(np.linalg.norm(a.disk_positions - b.disk_positions, axis=1)))
                       for a, b in zip(full.steps, auto.steps, strict=True))
             o = choice.options
-            chosen = (f"{'planar' if o.planar else '3D'}, w={o.rod_points}, gravity {'on' if o.gravity_terms else 'off'}, "
+            chosen = (f"{'planar' if o.planar else '3D'}, w={o.rod_points}, gravity "
+                      f"{'on' if o.gravity_terms else 'off'}, "
                       f"loads {'on' if o.wrench_terms else 'off'}")
             print(f"| {name} | {tolerance:.0e} | {chosen} | {full_time * 1e3:.2f} | {auto_time * 1e3:.2f} | "
                   f"{full_time / auto_time:.1f}x | {gap:.1e} |")

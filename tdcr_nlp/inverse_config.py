@@ -35,7 +35,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -60,10 +60,10 @@ from tdcr_nlp.results_io import check_output_dir, write_csv, write_json
 from tdcr_nlp.scenario import (
     Direction,
     LoadFile,
+    Rule,
     Scenario,
     Vector3,
-    _one_of,
-    _rule,
+    one_of,
     read_kinded_file,
     referenced_scenario,
 )
@@ -71,13 +71,13 @@ from tdcr_nlp.scenario import (
 COMMAND_KIND = {"same-shape": "same_shape", "plan": "plan", "place-locks": "place_locks", "calibrate": "calibrate"}
 
 
-NonNegative = _rule(float, "a number >= 0", lambda v: v >= 0)
-Positive = _rule(float, "a number > 0", lambda v: v > 0)
-Count = _rule(int, "an integer >= 1", lambda v: v >= 1)
+NonNegative = Annotated[float, Rule("a number >= 0", lambda v: v >= 0)]
+Positive = Annotated[float, Rule("a number > 0", lambda v: v > 0)]
+Count = Annotated[int, Rule("an integer >= 1", lambda v: v >= 1)]
 
 
-def _choice(*names):
-    return _rule(str, _one_of(names), lambda v: v in names)
+def _choice(*names: str) -> Rule:
+    return Rule(one_of(names), lambda v: v in names)
 
 
 class _Schema(BaseModel):
@@ -88,9 +88,9 @@ class InverseStepFile(_Schema):
     """A step: locks, tensions in N or in multiples of the 90-degree tension, optional loads/directions."""
 
     locked: list[int]
-    tensions_N: list[_rule(float, "a tension in [0, 1e+06] N", lambda v: 0 <= v <= 1e6)] | None = None
-    tensions_tau: list[_rule(float, "a multiple of the 90-degree tension in [0, 1000]",
-                             lambda v: 0 <= v <= 1e3)] | None = None
+    tensions_N: list[Annotated[float, Rule("a tension in [0, 1e+06] N", lambda v: 0 <= v <= 1e6)]] | None = None
+    tensions_tau: list[Annotated[float, Rule("a multiple of the 90-degree tension in [0, 1000]",
+                                             lambda v: 0 <= v <= 1e3)]] | None = None
     friction_direction: list[Direction] | None = None
     loads: list[LoadFile] = []
     label: str | None = None
@@ -106,11 +106,11 @@ class _InverseFile(_Schema):
 
 
 class SameShapeFile(_InverseFile):
-    kind: _choice("same_shape")
-    sequence: _rule(list[InverseStepFile], "at least one step", lambda v: len(v) > 0)
+    kind: Annotated[str, _choice("same_shape")]
+    sequence: Annotated[list[InverseStepFile], Rule("at least one step", lambda v: len(v) > 0)]
     target_sequence: list[InverseStepFile] | None = None
     target_csv: str | None = None
-    cmi_objective: _choice("min", "max") | None = None
+    cmi_objective: Annotated[str, _choice("min", "max")] | None = None
     shape_tolerance_m: Positive | None = None
     disk_weights: list[NonNegative] | None = None
 
@@ -123,12 +123,13 @@ class TargetFile(_Schema):
 
 
 class PlanFile(_InverseFile):
-    kind: _choice("plan")
+    kind: Annotated[str, _choice("plan")]
     target: TargetFile
     lock_disks: list[int] | None = None
-    max_steps: _rule(int, "an integer in 1..4 (the candidate orders grow factorially)", lambda v: 1 <= v <= 4) = 2
+    max_steps: Annotated[int,
+                         Rule("an integer in 1..4 (the candidate orders grow factorially)", lambda v: 1 <= v <= 4)] = 2
     orders: list[list[int]] | None = None
-    stiffness: _choice("max", "min", "none") = "max"
+    stiffness: Annotated[str, _choice("max", "min", "none")] = "max"
     effort_weight: NonNegative = 0.01
 
 
@@ -139,29 +140,29 @@ class PlacementTaskFile(_Schema):
     target_sequence: list[InverseStepFile] | None = None
     candidate_disks: list[int]
     fixed_locks: list[int] = [0]
-    lock_order: _choice("proximal_first", "distal_first", "every") = "proximal_first"
-    measure: _choice("cmi", "compliance_along") = "cmi"
+    lock_order: Annotated[str, _choice("proximal_first", "distal_first", "every")] = "proximal_first"
+    measure: Annotated[str, _choice("cmi", "compliance_along")] = "cmi"
     direction: Vector3 | None = None
-    tensions: _choice("stiffest", "least_effort") = "stiffest"
+    tensions: Annotated[str, _choice("stiffest", "least_effort")] = "stiffest"
     effort_weight: NonNegative = 0.01
     shape_tolerance_m: Positive = 1e-4
 
 
 class PlaceLocksFile(_InverseFile):
-    kind: _choice("place_locks")
+    kind: Annotated[str, _choice("place_locks")]
     task: PlacementTaskFile | None = None
-    shapes: list[_choice("C", "S")] = ["C", "S"]
-    configurations: list[_rule(int, "1 or 2", lambda v: v in (1, 2))] = [1, 2]
+    shapes: list[Annotated[str, _choice("C", "S")]] = ["C", "S"]
+    configurations: list[Annotated[int, Rule("1 or 2", lambda v: v in (1, 2))]] = [1, 2]
     n_locks: Count = 1
-    objective: _choice("min", "max") = "min"
+    objective: Annotated[str, _choice("min", "max")] = "min"
     tension_N: Positive | None = None
-    max_exhaustive: _rule(int, "an integer in 1..100000 (layouts solved exhaustively)",
-                          lambda v: 1 <= v <= 100_000) = 500
+    max_exhaustive: Annotated[int, Rule("an integer in 1..100000 (layouts solved exhaustively)",
+                                        lambda v: 1 <= v <= 100_000)] = 500
 
 
 class ConfigurationFile(_Schema):
     group: str | None = None
-    sequence: _rule(list[InverseStepFile], "at least one step", lambda v: len(v) > 0)
+    sequence: Annotated[list[InverseStepFile], Rule("at least one step", lambda v: len(v) > 0)]
 
 
 class SyntheticFile(_Schema):
@@ -172,13 +173,13 @@ class SyntheticFile(_Schema):
 
 
 class CalibrateFile(_InverseFile):
-    kind: _choice("calibrate")
+    kind: Annotated[str, _choice("calibrate")]
     configurations: dict[str, ConfigurationFile]
     measurements_csv: str | None = None
     synthetic: SyntheticFile | None = None
     holdout: list[str] = []
-    gravity_frame: _choice("base", "measurement") = "base"
-    method: _choice("gauss_newton", "ipopt") = "gauss_newton"
+    gravity_frame: Annotated[str, _choice("base", "measurement")] = "base"
+    method: Annotated[str, _choice("gauss_newton", "ipopt")] = "gauss_newton"
     report_disks: list[int] | None = None
     fit_youngs_modulus: bool = True
     fit_rotation: bool = True

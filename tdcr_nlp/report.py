@@ -52,7 +52,7 @@ def _markers(points: np.ndarray, name: str, colour: str, symbol: str, size: floa
                 hovertemplate="%{text}<br>(%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>")
 
 
-def _rod_pieces(rods: np.ndarray, locked: np.ndarray, want_locked: bool) -> np.ndarray:
+def rod_pieces(rods: np.ndarray, locked: np.ndarray, want_locked: bool) -> np.ndarray:
     """The rods' points on curve pieces whose locked flag equals ``want_locked``, NaN elsewhere and between
     runs: shape (p, 3), ready for one line trace."""
     wanted = np.asarray(locked, dtype=bool) == want_locked
@@ -89,8 +89,8 @@ def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) 
     backbone["hovertemplate"] = "backbone (%{x:.2f}, %{y:.2f}, %{z:.2f}) mm<extra></extra>"
     return [
         backbone,
-        _line(_rod_pieces(geometry.rods, geometry.rod_locked, False), "rods", "seagreen", 2),
-        _line(_rod_pieces(geometry.rods, geometry.rod_locked, True), "locked rods", "crimson", 5),
+        _line(rod_pieces(geometry.rods, geometry.rod_locked, False), "rods", "seagreen", 2),
+        _line(rod_pieces(geometry.rods, geometry.rod_locked, True), "locked rods", "crimson", 5),
         _line(_polylines(free_rings), "disks", "#777777", 2),
         _line(_polylines(locked_rings), "locked disks", "crimson", 5),
         _line(_polylines(geometry.tendon_holes), "tendons", "#222222", 2, dash="dash"),

@@ -24,8 +24,9 @@ from typing import Annotated, Any, Union, get_args, get_origin
 from collections.abc import Callable
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, GetCoreSchemaHandler, ValidationError
 from pydantic.fields import FieldInfo
+from pydantic_core import core_schema
 
 from tdcr_nlp.errors import ModelError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
@@ -100,18 +101,26 @@ class _RuleError(ValueError):
         self.found = found
 
 
-def _rule(base: Any, expected: str, ok: Callable[[Any], bool], found: Callable[[Any], str] | None = None) -> Any:
-    """``Annotated`` type: ``base``, then ``ok(value)``, else the problem ``expected <expected>``."""
+class Rule:
+    """``Annotated`` metadata of a schema field: after the base type's own validation, ``ok(value)``, else the
+    problem ``expected <expected>; found <found(value)>`` (``found`` defaults to the value shown)."""
 
-    def check(value: Any) -> Any:
-        if not ok(value):
-            raise _RuleError(expected, None if found is None else found(value))
+    def __init__(self, expected: str, ok: Callable[[Any], bool], found: Callable[[Any], str] | None = None):
+        self.expected = expected
+        self.ok = ok
+        self.found = found
+
+    def check(self, value: Any) -> Any:
+        if not self.ok(value):
+            raise _RuleError(self.expected, None if self.found is None else self.found(value))
         return value
 
-    return Annotated[base, AfterValidator(check), Field(description=expected)]
+    def __get_pydantic_core_schema__(self, source: Any, handler: GetCoreSchemaHandler) -> core_schema.CoreSchema:
+        return core_schema.no_info_after_validator_function(self.check, handler(source))
 
 
-def _one_of(names: tuple[str, ...]) -> str:
+def one_of(names: tuple[str, ...]) -> str:
+    """``"one of 'a', 'b'"``: the expected text of a choice among ``names``."""
     return "one of " + ", ".join(repr(n) for n in names)
 
 
@@ -143,32 +152,35 @@ def _between(low: float, high: float, lower_open: bool = False):
     return (lambda v: low < v <= high) if lower_open else (lambda v: low <= v <= high)
 
 
-Length = _rule(float, f"a length in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", _between(MIN_LENGTH_M, MAX_LENGTH_M))
-Diameter = _rule(float, f"a diameter in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", _between(MIN_LENGTH_M, MAX_LENGTH_M))
-Modulus = _rule(float, f"a modulus in [{MIN_MODULUS_PA:g}, {MAX_MODULUS_PA:g}] Pa",
-                _between(MIN_MODULUS_PA, MAX_MODULUS_PA))
-Poisson = _rule(float, "a Poisson ratio in (-1, 0.5)", lambda v: -1.0 < v < 0.5)
-MassKg = _rule(float, f"a mass in [0, {MAX_MASS_KG:g}] kg", _between(0.0, MAX_MASS_KG))
-MassG = _rule(float, f"a mass in [0, {MAX_MASS_KG * 1e3:g}] g", _between(0.0, MAX_MASS_KG * 1e3))
-Friction = _rule(float, "a friction coefficient in [0, 10]", _between(0.0, 10.0))
-Angle = _rule(float, "an angle in [-3600, 3600] degrees", _between(-3600.0, 3600.0))
-DiskCount = _rule(int, f"an integer in 1..{MAX_DISKS} (the largest robot the model is built for)",
-                  _between(1, MAX_DISKS))
-Tension = _rule(float, f"a tension in [0, {MAX_FORCE_N:g}] N", _between(0.0, MAX_FORCE_N))
-Direction = _rule(str, "'pull' or 'release'", lambda v: v in ("pull", "release"))
-Locking = _rule(str, _one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)
-Balance = _rule(str, _one_of(BALANCES), lambda v: v in BALANCES)
-Method = _rule(str, _one_of(METHODS), lambda v: v in METHODS)
-Tolerance = _rule(float, "a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision rounding)",
-                  _between(1e-14, 1.0))
-Iterations = _rule(int, "an integer in 1..100000", _between(1, 100000))
-RodPoints = _rule(int, f"an integer in 1..{MAX_ROD_POINTS}", _between(1, MAX_ROD_POINTS))
-Arcs = _rule(int, f"an integer in 1..{MAX_ARCS}", _between(1, MAX_ARCS))
-Vector3 = _rule(list[float], "3 values (x, y, z)", lambda v: len(v) == 3, _count)
-Force3 = _rule(list[float], f"3 values (x, y, z), each within +-{MAX_FORCE_N:g}",
-               lambda v: len(v) == 3 and all(abs(c) <= MAX_FORCE_N for c in v), _count_or_values)
-Gravity3 = _rule(list[float], f"3 values (x, y, z), each within +-{MAX_GRAVITY:g} m/s^2",
-                 lambda v: len(v) == 3 and all(abs(c) <= MAX_GRAVITY for c in v), _count_or_values)
+LENGTH_RANGE = _between(MIN_LENGTH_M, MAX_LENGTH_M)
+Length = Annotated[float, Rule(f"a length in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", LENGTH_RANGE)]
+Diameter = Annotated[float, Rule(f"a diameter in [{MIN_LENGTH_M:g}, {MAX_LENGTH_M:g}] m", LENGTH_RANGE)]
+Modulus = Annotated[float, Rule(f"a modulus in [{MIN_MODULUS_PA:g}, {MAX_MODULUS_PA:g}] Pa",
+                                _between(MIN_MODULUS_PA, MAX_MODULUS_PA))]
+Poisson = Annotated[float, Rule("a Poisson ratio in (-1, 0.5)", lambda v: -1.0 < v < 0.5)]
+MassKg = Annotated[float, Rule(f"a mass in [0, {MAX_MASS_KG:g}] kg", _between(0.0, MAX_MASS_KG))]
+MassG = Annotated[float, Rule(f"a mass in [0, {MAX_MASS_KG * 1e3:g}] g", _between(0.0, MAX_MASS_KG * 1e3))]
+Friction = Annotated[float, Rule("a friction coefficient in [0, 10]", _between(0.0, 10.0))]
+Angle = Annotated[float, Rule("an angle in [-3600, 3600] degrees", _between(-3600.0, 3600.0))]
+DiskCount = Annotated[int, Rule(f"an integer in 1..{MAX_DISKS} (the largest robot the model is built for)",
+                                _between(1, MAX_DISKS))]
+Tension = Annotated[float, Rule(f"a tension in [0, {MAX_FORCE_N:g}] N", _between(0.0, MAX_FORCE_N))]
+Direction = Annotated[str, Rule("'pull' or 'release'", lambda v: v in ("pull", "release"))]
+Locking = Annotated[str, Rule(one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)]
+Balance = Annotated[str, Rule(one_of(BALANCES), lambda v: v in BALANCES)]
+Method = Annotated[str, Rule(one_of(METHODS), lambda v: v in METHODS)]
+Tolerance = Annotated[float, Rule("a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision "
+                                  "rounding)", _between(1e-14, 1.0))]
+Iterations = Annotated[int, Rule("an integer in 1..100000", _between(1, 100000))]
+RodPoints = Annotated[int, Rule(f"an integer in 1..{MAX_ROD_POINTS}", _between(1, MAX_ROD_POINTS))]
+Arcs = Annotated[int, Rule(f"an integer in 1..{MAX_ARCS}", _between(1, MAX_ARCS))]
+Vector3 = Annotated[list[float], Rule("3 values (x, y, z)", lambda v: len(v) == 3, _count)]
+Force3 = Annotated[list[float], Rule(f"3 values (x, y, z), each within +-{MAX_FORCE_N:g}",
+                                     lambda v: len(v) == 3 and all(abs(c) <= MAX_FORCE_N for c in v),
+                                     _count_or_values)]
+Gravity3 = Annotated[list[float], Rule(f"3 values (x, y, z), each within +-{MAX_GRAVITY:g} m/s^2",
+                                       lambda v: len(v) == 3 and all(abs(c) <= MAX_GRAVITY for c in v),
+                                       _count_or_values)]
 
 
 class _Schema(BaseModel):
@@ -183,7 +195,7 @@ class BackboneFile(_Schema):
 
 class RodsFile(_Schema):
     radius_m: Length
-    angles_deg: _rule(list[Angle], "at least one rod angle", lambda v: len(v) > 0)
+    angles_deg: Annotated[list[Angle], Rule("at least one rod angle", lambda v: len(v) > 0)]
     diameter_m: Diameter
 
 
@@ -198,7 +210,7 @@ class RobotFile(_Schema):
     n_disks: DiskCount
     backbone: BackboneFile
     rods: RodsFile | None = None
-    tendons: _rule(list[TendonFile], "at least one tendon", lambda v: len(v) > 0)
+    tendons: Annotated[list[TendonFile], Rule("at least one tendon", lambda v: len(v) > 0)]
     disk_mass_kg: MassKg | None = None
     disk_mass_g: MassG | None = None
     lock_disks: list[int] = []
@@ -213,7 +225,7 @@ class ModelFile(_Schema):
     arcs_per_subsegment: Arcs | None = None
     balance: Balance | None = None
     auto: bool | None = None
-    tolerance_m: _rule(float, "a tolerance in [1e-12, 1] m", _between(1e-12, 1.0)) | None = None
+    tolerance_m: Annotated[float, Rule("a tolerance in [1e-12, 1] m", _between(1e-12, 1.0))] | None = None
 
 
 class SolverFile(_Schema):
@@ -243,7 +255,7 @@ class ScenarioFile(_Schema):
     robot: RobotFile
     gravity_m_s2: Gravity3 | None = None
     model: ModelFile | None = None  # the string ``auto`` is read as ``{auto: true}``
-    sequence: _rule(list[StepFile], "at least one step", lambda v: len(v) > 0)
+    sequence: Annotated[list[StepFile], Rule("at least one step", lambda v: len(v) > 0)]
     compliance: bool = False
     solver: SolverFile | None = None
 
@@ -254,6 +266,15 @@ _BY_ERROR = {"int": "an integer", "float": "a number", "bool": "true or false", 
 _BY_TYPE = {int: "an integer", float: "a number", bool: "true or false", str: "a string", list: "a list"}
 
 
+def _description(item: Any) -> str | None:
+    """What an ``Annotated`` metadata item says is expected (a :class:`Rule`, a ``Field(description=...)``)."""
+    if isinstance(item, Rule):
+        return item.expected
+    if isinstance(item, FieldInfo):
+        return item.description
+    return None
+
+
 def _unwrap(annotation: Any) -> tuple[Any, str | None]:
     """Strip ``Optional`` and ``Annotated``; return the bare type and any description found."""
     description = None
@@ -262,8 +283,7 @@ def _unwrap(annotation: Any) -> tuple[Any, str | None]:
         if origin is Annotated:
             base, *metadata = get_args(annotation)
             for item in metadata:
-                if isinstance(item, FieldInfo) and item.description:
-                    description = item.description
+                description = _description(item) or description
             annotation = base
         elif origin in (Union, types.UnionType):
             members = [a for a in get_args(annotation) if a is not type(None)]
@@ -286,7 +306,8 @@ def _schema_at(loc: tuple, root: type[BaseModel] = None) -> tuple[Any, str | Non
             info = base.model_fields.get(part)
             if info is None:
                 return None, None
-            annotation, description = info.annotation, info.description
+            annotation = info.annotation
+            description = info.description or next(filter(None, map(_description, info.metadata)), None)
         else:
             return None, None
     base, inner = _unwrap(annotation)

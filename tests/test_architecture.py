@@ -82,3 +82,39 @@ def test_no_star_imports():
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom):
                 assert all(alias.name != "*" for alias in node.names), name
+
+
+def _is_private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def private_imports(source: str) -> list[str]:
+    """Names with a leading underscore that ``source`` takes from another module: ``from m import _x`` and
+    ``m._x`` on a module bound by ``import m`` (dunders such as ``__version__`` are public)."""
+    tree = ast.parse(source)
+    modules_bound = {alias.asname or alias.name.split(".")[0]
+                     for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            found += [f"from {node.module} import {a.name}" for a in node.names if _is_private(a.name)]
+        elif (isinstance(node, ast.Attribute) and _is_private(node.attr) and isinstance(node.value, ast.Name)
+              and node.value.id in modules_bound):
+            found.append(f"{node.value.id}.{node.attr}")
+    return found
+
+
+def test_the_private_import_scan_finds_what_it_should():
+    assert private_imports("from tdcr_nlp.scenario import Rule, _path\nimport os\nos._exit(0)\n") == [
+        "from tdcr_nlp.scenario import _path", "os._exit"]
+    assert private_imports("from tdcr_nlp import __version__\nself._x = 1\n") == []
+
+
+def test_no_private_name_is_imported_from_another_module():
+    """A name with a leading underscore is its module's own business: the package, its scripts and its tests use
+    only public names of other modules (a shared helper is made public instead)."""
+    root = PACKAGE.parent
+    paths = [*sorted(PACKAGE.rglob("*.py")), *sorted((root / "scripts").glob("*.py")),
+             *sorted((root / "tests").glob("*.py"))]
+    offenders = [f"{path.relative_to(root)}: {found}" for path in paths for found in private_imports(path.read_text())]
+    assert offenders == []

@@ -17,7 +17,7 @@ from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.loads import ArcBalance
 from tdcr_nlp.model.problem import ModelOptions, build_core, dense_reference_core, geometry_key
-from tdcr_nlp.model.virtual_work import _arc_virtual_work, radial_weight
+from tdcr_nlp.model.virtual_work import arc_virtual_work, radial_weight
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.scenario import load_scenario
 from test_jacobian import LOCKS, bent_state, small_robot
@@ -71,7 +71,7 @@ def test_elastic_term_is_modelmd_law_to_third_order():
     """Unloaded, the row is ``dW_el/du``: MODEL.md's ``M_el`` up to its non-conservative part, of third order in
     ``r_b |k|`` for three rods 120 degrees apart (checked: the gap shrinks ~8x per halving of the curvature)."""
     robot = seed_robot()
-    row = _arc_virtual_work(robot, robot.subsegment_length)
+    row = arc_virtual_work(robot, robot.subsegment_length)
     balance = ArcBalance.of(robot, robot.youngs_modulus, robot.shear_modulus)
     q_sym = ca.SX.sym("q", 3)
     m_el = ca.Function("m", [q_sym], [balance.row(ca.SX.eye(3), ca.SX.zeros(3), q_sym, ca.SX.eye(3),

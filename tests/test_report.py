@@ -154,15 +154,15 @@ def test_friction_scenario_table_lists_piece_tensions(tmp_path):
 
 
 def test_rod_pieces_split_at_the_lock_boundary():
-    from tdcr_nlp.report import _rod_pieces
+    from tdcr_nlp.report import rod_pieces
 
     rod = np.arange(15, dtype=float).reshape(1, 5, 3)  # 5 points, 4 pieces
     locked = np.array([True, False, False, True])
-    drawn = _rod_pieces(rod, locked, True)
+    drawn = rod_pieces(rod, locked, True)
     runs = [chunk for chunk in np.split(drawn, np.flatnonzero(np.isnan(drawn[:, 0]))) if np.isfinite(chunk).any()]
     runs = [chunk[np.isfinite(chunk[:, 0])] for chunk in runs]
     assert [run[:, 0].tolist() for run in runs] == [[0.0, 3.0], [9.0, 12.0]]
-    free = _rod_pieces(rod, locked, False)
+    free = rod_pieces(rod, locked, False)
     free = free[np.isfinite(free[:, 0])]
     assert free[:, 0].tolist() == [3.0, 6.0, 9.0]
 

@@ -161,7 +161,7 @@ task:
 
 def test_a_layout_whose_stiffness_phase_stalls_stays_feasible_with_its_reach_tensions():
     from tdcr_nlp.analysis.inverse import InverseOptions, PlanAlternative
-    from tdcr_nlp.analysis.inverse.placement import _layout_feasibility
+    from tdcr_nlp.analysis.inverse.placement import layout_feasibility
     from tdcr_nlp.analysis.inverse.planning import PlanTask
 
     target = PlanTarget(tip_position=(0.05, 0.0, 0.2), position_tolerance=1e-4)
@@ -172,10 +172,10 @@ def test_a_layout_whose_stiffness_phase_stalls_stays_feasible_with_its_reach_ten
                                0.05, 0.0, 0.0, message)
 
     stalled = "stiffness phase did not converge (Maximum_Iterations_Exceeded); reach-phase tensions kept"
-    feasible, reason = _layout_feasibility(alternative(stalled, 5e-5), plan)
+    feasible, reason = layout_feasibility(alternative(stalled, 5e-5), plan)
     assert feasible and "reach phase" in reason
-    assert _layout_feasibility(alternative(stalled, 3e-4), plan)[0] is False  # the reach tensions miss the target
-    assert _layout_feasibility(alternative("reach phase did not converge (Infeasible_Problem_Detected)", 5e-5), plan) == (
+    assert layout_feasibility(alternative(stalled, 3e-4), plan)[0] is False  # the reach tensions miss the target
+    assert layout_feasibility(alternative("reach phase did not converge (Infeasible_Problem_Detected)", 5e-5), plan) == (
         False, "reach phase did not converge (Infeasible_Problem_Detected)")
-    feasible, reason = _layout_feasibility(alternative("ok", 3e-4), plan)
+    feasible, reason = layout_feasibility(alternative("ok", 3e-4), plan)
     assert not feasible and "exceeds the tolerance" in reason

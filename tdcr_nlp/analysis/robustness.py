@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from tdcr_nlp.analysis.executor import PieceOutput
-from tdcr_nlp.analysis.sequence import SequenceRunner, _carry_over, stability
+from tdcr_nlp.analysis.sequence import SequenceRunner, carry_over, stability
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem
 from tdcr_nlp.robot import Robot, seed_robot
@@ -195,7 +195,7 @@ def solve_scene(task: SceneTask) -> PieceOutput:
             "substeps": step_result.substeps, "message": step_result.message if not step_result.success else "",
         }
         if backends and previous.success:
-            x_warm = _carry_over(previous.problem, previous.x, problem)
+            x_warm = carry_over(previous.problem, previous.x, problem)
             for name, backend in backends.items():
                 for start_name, x0 in (("warm", x_warm), ("cold", np.zeros(problem.n_x))):
                     x, attempt = backend.attempt(problem, x0, p)

@@ -203,7 +203,7 @@ def next_locked_lengths(
     return result
 
 
-def _carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> np.ndarray:
+def carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> np.ndarray:
     """The previous solution in the new layout (kept or split portions keep their internal moment)."""
     _, moments = old.split_x(x_old)
     new_moments = np.zeros((len(new.portions), new.n_moment_components))
@@ -352,7 +352,7 @@ class SequenceRunner:
             np.asarray(environment.gravity, dtype=float),
             direction,
         )
-        x_init = _carry_over(old_problem, previous.x, new_problem)
+        x_init = carry_over(old_problem, previous.x, new_problem)
         p_old = self._params(new_problem, old_loads, locked)
         p_new = self._params(new_problem, new_loads, locked)
         evaluator_ = evaluator(new_problem, self.chain.options.compiled)

@@ -20,13 +20,13 @@ from functools import lru_cache
 
 import casadi as ca
 
-_TAYLOR_SWITCH = 1e-2  # theta^2 below which the series is used (truncation < 1e-15)
+TAYLOR_SWITCH = 1e-2  # theta^2 below which the series is used (truncation < 1e-15)
 
 
 def sinc_terms(theta_squared: ca.SX) -> tuple[ca.SX, ca.SX]:
     """Return ``(sin t / t, (1 - cos t) / t^2)`` as smooth functions of ``t^2`` (no NaN at 0)."""
     x = theta_squared
-    small = x < _TAYLOR_SWITCH
+    small = x < TAYLOR_SWITCH
     x_safe = ca.if_else(small, 1.0, x)
     t = ca.sqrt(x_safe)
     f1_exact = ca.sin(t) / t

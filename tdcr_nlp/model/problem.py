@@ -420,7 +420,7 @@ def set_build_cache(directory: str | os.PathLike | None) -> None:
     build_core.cache_clear()
 
 
-def _cache_key(robot: Robot, options: ModelOptions, n_portions: int) -> str:
+def core_cache_key(robot: Robot, options: ModelOptions, n_portions: int) -> str:
     here = Path(__file__).resolve().parent
     sources = b"".join(path.read_bytes() for path in sorted(here.glob("*.py")))
     text = repr((robot, options, n_portions, ca.__version__)).encode() + sources
@@ -439,14 +439,14 @@ def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsC
 def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
     directory = _BUILD_CACHE[0]
     if directory is None:
-        return _build_core(robot, options, n_portions)
+        return build_core_uncached(robot, options, n_portions)
     start = time.perf_counter()
-    cache, key = cache_at(directory), f"core_{_cache_key(robot, options, n_portions)}"
+    cache, key = cache_at(directory), f"core_{core_cache_key(robot, options, n_portions)}"
     functions = load_functions(cache, "functions", key, FUNCTION_NAMES, ca.Function.load)
     if functions is not None:
-        core = _build_core(robot, options, n_portions, functions=functions)
+        core = build_core_uncached(robot, options, n_portions, functions=functions)
         return replace(core, build_time_s=time.perf_counter() - start)
-    core = _build_core(robot, options, n_portions)
+    core = build_core_uncached(robot, options, n_portions)
     store_functions(cache, "functions", key, {name: core.functions[name] for name in FUNCTION_NAMES})
     return core
 
@@ -455,7 +455,7 @@ build_core.cache_clear = _build_core_cached.cache_clear  # type: ignore[attr-def
 build_core.cache_info = _build_core_cached.cache_info  # type: ignore[attr-defined]
 
 
-def _build_core(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None,
+def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None,
                 dense_reference: bool = False) -> StaticsCore:
     """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled.
 
@@ -684,7 +684,7 @@ def dense_reference_core(robot: Robot, options: ModelOptions, n_portions: int) -
     """The core with ``residual_jacobian`` as the plain dense ``ca.jacobian(r, x)`` (not cached): kept only so
     that tests can show the structured Jacobian (:mod:`tdcr_nlp.model.jacobian`) equals it, and for
     ``scripts/bench_jacobian.py``."""
-    return _build_core(robot, options, n_portions, dense_reference=True)
+    return build_core_uncached(robot, options, n_portions, dense_reference=True)
 
 
 @lru_cache(maxsize=256)

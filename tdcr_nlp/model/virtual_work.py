@@ -30,7 +30,7 @@ from functools import lru_cache
 
 import casadi as ca
 
-from tdcr_nlp.model.kinematics import _TAYLOR_SWITCH, arc_transform, sinc_terms, skew
+from tdcr_nlp.model.kinematics import TAYLOR_SWITCH, arc_transform, sinc_terms, skew
 from tdcr_nlp.robot import Robot
 
 
@@ -73,7 +73,7 @@ def arc_spin(q: ca.SX, rotation: ca.SX, arc_length: float) -> ca.SX:
     theta = s * ca.vertcat(-q[1], q[0], 0)
     x = ca.dot(theta, theta)
     _, f2 = sinc_terms(x)
-    small = x < _TAYLOR_SWITCH
+    small = x < TAYLOR_SWITCH
     x_safe = ca.if_else(small, 1.0, x)
     t = ca.sqrt(x_safe)
     f3 = ca.if_else(small, 1 / 6 - x / 120 + x**2 / 5040 - x**3 / 362880 + x**4 / 39916800,
@@ -84,7 +84,7 @@ def arc_spin(q: ca.SX, rotation: ca.SX, arc_length: float) -> ca.SX:
 
 
 @lru_cache(maxsize=64)
-def _arc_virtual_work(robot: Robot, arc_length: float) -> ca.Function:
+def arc_virtual_work(robot: Robot, arc_length: float) -> ca.Function:
     """``arc_virtual_work(q, F, M, E, G) -> r`` (3,): the arc's virtual-work row conjugate to ``u`` [N m].
 
     ``q`` (3,) [1/m]; ``F`` (3,) [N] and ``M`` (3,) [N m]: the loads beyond the arc in the arc's proximal
@@ -123,7 +123,7 @@ def virtual_work_row(robot: Robot, arc_length: float, rotation_prev, origin_prev
     internal moments ``moment_terms`` act as in the proximal balance."""
     force_local = ca.mtimes(rotation_prev.T, force)
     moment_local = ca.mtimes(rotation_prev.T, moment - ca.cross(origin_prev, force))
-    row = _arc_virtual_work(robot, float(arc_length)).call([q_arc, force_local, moment_local, youngs, shear])[0]
+    row = arc_virtual_work(robot, float(arc_length)).call([q_arc, force_local, moment_local, youngs, shear])[0]
     for mask, m_vec in moment_terms:
         row = row + mask * ca.mtimes(rel_rotation, m_vec)
     return row

@@ -103,7 +103,7 @@ class _Backend:
             return pair.residual, pair.residual_jacobian
         return problem.residual, problem.residual_jacobian
 
-    def _solver_for(self, problem: StaticsProblem):
+    def solver_for(self, problem: StaticsProblem):
         """The back-end's solver object, built once per symbolic core (lock layouts share it: they differ
         only in parameters)."""
         owner = getattr(problem, "core", problem)
@@ -165,7 +165,7 @@ class NewtonSolver(_Backend):
         return ca.rootfinder("newton_residual", "newton", residual, opts)
 
     def _run(self, problem, x0, p):
-        solver = self._solver_for(problem)
+        solver = self.solver_for(problem)
         x = solver(x0, p).full().ravel()
         stats = solver.stats()
         return x, int(stats.get("iter_count", 0)), str(stats.get("return_status", "")) or "line search failed"
@@ -192,7 +192,7 @@ class IpoptSolver(_Backend):
         return ca.rootfinder("ipopt_residual", "nlpsol", problem.residual, opts)  # needs the SX graph
 
     def _run(self, problem, x0, p):
-        solver = self._solver_for(problem)
+        solver = self.solver_for(problem)
         x = solver(x0, p).full().ravel()
         stats = solver.stats()
         inner = stats.get("nlpsol", {}) or {}
@@ -360,7 +360,7 @@ class ChordNewtonSolver(_Backend):
         return True
 
     def _run(self, problem, x0, p):
-        state = self._solver_for(problem)
+        state = self.solver_for(problem)
         res, jac = state["residual"], state["jacobian"]
         res.inputs[1][:] = p
         jac.inputs[1][:] = p

@@ -50,7 +50,7 @@ class BatchSolver:
     def _functions(self, problem: StaticsProblem, count: int) -> tuple[ca.Function, ca.Function]:
         key = (id(problem.core), count)
         if key not in self._mapped:
-            rootfinder = self._newton._solver_for(problem)
+            rootfinder = self._newton.solver_for(problem)
             mode = "thread" if self.threads > 1 else "serial"
             extra = (self.threads,) if self.threads > 1 else ()
             self._mapped[key] = (

@@ -15,7 +15,10 @@ from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.analysis.inverse.driver import InverseOptions, NlpRun, _build, _check_model, _complete, _ipopt, _layouts, _run, _set_steps, _verify, _warm_start, _with_locks
+from tdcr_nlp.analysis.inverse.driver import (
+    InverseOptions, NlpRun, build_nlp, check_model_terms, ipopt_solver, is_complete, run_ipopt, set_step_parameters,
+    step_layouts, verify_forward, warm_start, with_lock_disks,
+)
 
 
 
@@ -76,7 +79,7 @@ def synthetic_measurements(
     in the measurement frame (the model sees ``R^T g``). Raises ``ModelError`` if a configuration does not converge.
     """
     rng = np.random.default_rng(seed)
-    robot = _with_locks(robot, [layout for steps in configurations.values() for layout in _layouts(steps)])
+    robot = with_lock_disks(robot, [layout for steps in configurations.values() for layout in step_layouts(steps)])
     n = robot.n_disks
     disks = list(range(1, n + 1)) if disks is None else list(disks)
     rotation = rotation_matrix(angles)
@@ -85,8 +88,8 @@ def synthetic_measurements(
     true_robot = replace(robot, youngs_modulus=float(youngs_modulus))
     out = {}
     for key, steps in configurations.items():
-        result = _verify(true_robot, list(steps), env, model, solver)
-        if not _complete(result, steps):
+        result = verify_forward(true_robot, list(steps), env, model, solver)
+        if not is_complete(result, steps):
             raise ModelError(f"configuration {key!r} did not converge: {result.final.message}")
         points = (rotation @ result.final.disk_positions[disks].T).T + noise_std * rng.standard_normal((len(disks), 3))
         out[key] = np.column_stack([np.array(disks, dtype=float), points])
@@ -254,8 +257,8 @@ def calibrate(
         array = np.asarray(array)
         if array.ndim != 2 or array.shape[1] != 4 or np.any(array[:, 0] < 0) or np.any(array[:, 0] > n):
             raise ModelError(f"measurements[{key!r}] must be rows (disk 0..{n}, x, y, z); got shape {array.shape}")
-    _check_model(model, environment, configurations.values())
-    robot = _with_locks(robot, [layout for steps in configurations.values() for layout in _layouts(steps)])
+    check_model_terms(model, environment, configurations.values())
+    robot = with_lock_disks(robot, [layout for steps in configurations.values() for layout in step_layouts(steps)])
     train = tuple(key for key in configurations if key not in set(holdout))
     test = tuple(key for key in configurations if key in set(holdout))
     if not train:
@@ -265,10 +268,10 @@ def calibrate(
 
     # nominal forward runs (warm start) and the Kabsch start rotation
     nominal_env = environment
-    nominal = {key: _verify(robot, list(configurations[key]), nominal_env, model, solver) for key in train}
+    nominal = {key: verify_forward(robot, list(configurations[key]), nominal_env, model, solver) for key in train}
     model_points, measured_points = [], []
     for key in train:
-        if _complete(nominal[key], configurations[key]):
+        if is_complete(nominal[key], configurations[key]):
             array = np.asarray(measurements[key])
             model_points.append(nominal[key].final.disk_positions[array[:, 0].astype(int)])
             measured_points.append(array[:, 1:])
@@ -291,9 +294,9 @@ def calibrate(
     env = Environment(tuple(rotation.T @ gravity)) if gravity_in_measurement_frame else environment
     per_config, errors_by_key = {}, {}
     for key, steps in configurations.items():
-        result = _verify(fitted, list(steps), env, model, solver)
+        result = verify_forward(fitted, list(steps), env, model, solver)
         array = np.asarray(measurements[key])
-        if not _complete(result, steps):
+        if not is_complete(result, steps):
             messages.append(f"prediction of {key!r} did not converge")
             continue
         predicted = (rotation @ result.final.disk_positions[array[:, 0].astype(int)].T).T
@@ -347,7 +350,7 @@ def _calibration_parameters(nlp, robot, s, steps, measured, gravity, p=None):
         p = nlp.base_parameters(robot)
         nlp.parameters.set(p, "gravity", gravity)
         nlp.parameters.set(p, "w_shape", 1.0)
-    _set_steps(nlp, p, s, steps, robot, with_tensions=True)
+    set_step_parameters(nlp, p, s, steps, robot, with_tensions=True)
     array = np.asarray(measured)
     targets, weights = np.zeros((n + 1, 3)), np.zeros(n + 1)
     targets[array[:, 0].astype(int)] = array[:, 1:]
@@ -361,11 +364,11 @@ def _fit_ipopt(robot, configurations, measurements, train, nominal, environment,
                fit_r, initial_angles, model, options):
     """Full space: one NLP over every training configuration, exact Hessian (build time grows with the steps)."""
     gravity = np.asarray(environment.gravity, dtype=float)
-    sequences = tuple(_layouts(configurations[key]) for key in train)
+    sequences = tuple(step_layouts(configurations[key]) for key in train)
     spec = nlp_spec(robot, model, sequences, free_tensions=False, fit_youngs_modulus=fit_e, fit_rotation=fit_r,
                     gravity_in_measurement_frame=gravity_in_measurement_frame)
-    nlp, t_nlp = _build(spec)
-    ipopt, t_build = _ipopt(nlp, options, "exact")
+    nlp, t_nlp = build_nlp(spec)
+    ipopt, t_build = ipopt_solver(nlp, options, "exact")
     p = nlp.base_parameters(robot)
     nlp.set_layouts(p, sequences)
     nlp.parameters.set(p, "gravity", gravity)
@@ -373,14 +376,14 @@ def _fit_ipopt(robot, configurations, measurements, train, nominal, environment,
     w0 = np.zeros(nlp.n_w)
     for s, key in enumerate(train):
         _calibration_parameters(nlp, robot, s, list(configurations[key]), measurements[key], gravity, p)
-        _warm_start(nlp, w0, s, nominal[key], None)
+        warm_start(nlp, w0, s, nominal[key], None)
     if fit_e:
         nlp.variables.set(w0, "E", 1.0)
     if fit_r:
         nlp.variables.set(w0, "angles", initial_angles)
     lbx, ubx = nlp.variable_bounds(options.max_tension)
     lbg, ubg = nlp.constraint_bounds()
-    fit = _run(nlp, ipopt, t_nlp + t_build, w0, p, lbx, ubx, lbg, ubg)
+    fit = run_ipopt(nlp, ipopt, t_nlp + t_build, w0, p, lbx, ubx, lbg, ubg)
     youngs_scale = float(nlp.variables.get(fit.w, "E")[0]) if fit_e else 1.0
     angles = nlp.variables.get(fit.w, "angles") if fit_r else np.zeros(3)
     return fit, youngs_scale, angles
@@ -432,7 +435,7 @@ def _fit_gauss_newton(robot, configurations, measurements, train, nominal, envir
     states: list[GaussNewtonState] = []
     for key in train:
         steps = list(configurations[key])
-        layouts = _layouts(steps)
+        layouts = step_layouts(steps)
         spec = nlp_spec(robot, model, (layouts,), free_tensions=False, fit_youngs_modulus=fit_e, fit_rotation=fit_r,
                         gravity_in_measurement_frame=gravity_in_measurement_frame)
         t0 = time.perf_counter()
@@ -444,7 +447,7 @@ def _fit_gauss_newton(robot, configurations, measurements, train, nominal, envir
         if not fit_r:
             nlp.parameters.set(p, "angles", np.zeros(3))
         w = np.zeros(nlp.n_w)
-        _warm_start(nlp, w, 0, nominal[key], None)
+        warm_start(nlp, w, 0, nominal[key], None)
         theta_index = np.concatenate([np.arange(nlp.n_w)[nlp.variables.slices[k]] for k in ("E", "angles")
                                       if nlp.variables.has(k)])
         x_index = np.setdiff1d(np.arange(nlp.n_w), theta_index)

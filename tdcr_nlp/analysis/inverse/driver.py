@@ -4,7 +4,7 @@ full-space NLP of :mod:`tdcr_nlp.model.inverse_nlp` (parameters, warm starts, tr
 
 Same-shape (:mod:`.same_shape`) and planning (:mod:`.planning`) both run two phases through it: a
 least-squares phase on positions (exact Hessian), then a compliance phase with the first phase's error as a
-constraint, started from the first phase's solution (:func:`_transfer`, :func:`_copy_friction`).
+constraint, started from the first phase's solution (:func:`transfer_solution`, :func:`copy_friction_directions`).
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class InverseOptions:
 _SOLVERS: dict = {}
 
 
-def _ipopt(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact") -> tuple[ca.Function, float]:
+def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact") -> tuple[ca.Function, float]:
     """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached)."""
     key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand)
     if key in _SOLVERS:
@@ -132,7 +132,7 @@ class NlpRun:
         }
 
 
-def _build(spec) -> tuple[SequenceNlp, float]:
+def build_nlp(spec) -> tuple[SequenceNlp, float]:
     """The (cached) NLP of ``spec`` and the time building it took now (about 0 when cached)."""
     start = time.perf_counter()
     nlp = build_sequence_nlp(spec)
@@ -142,7 +142,7 @@ def _build(spec) -> tuple[SequenceNlp, float]:
 RESTART_STATUSES = ("Error_In_Step_Computation", "Restoration_Failed", "Search_Direction_Becomes_Too_Small")
 
 
-def _run(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, ubx, lbg, ubg) -> NlpRun:
+def run_ipopt(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, ubx, lbg, ubg) -> NlpRun:
     """One IPOPT solve; a line search that aborts (``RESTART_STATUSES``) at a finite point is restarted once
     from that point, which resets a limited-memory Hessian's history (the point is still judged as returned)."""
     start = time.perf_counter()
@@ -192,12 +192,12 @@ def run_first_phase(robot, model, layouts, steps, warm, options: InverseOptions,
     """Build (cached) the one-sequence NLP of ``layouts``, warm-start it from the forward run ``warm`` and solve it
     with the exact Hessian, re-running while the tensions found change the friction directions.
     ``parameters(nlp) -> p``: the phase's target and weights (same-shape or planning)."""
-    nlp, t_nlp = _build(nlp_spec(robot, model, (layouts,)))
-    solver, t_build = _ipopt(nlp, options, "exact")
+    nlp, t_nlp = build_nlp(nlp_spec(robot, model, (layouts,)))
+    solver, t_build = ipopt_solver(nlp, options, "exact")
     p = parameters(nlp)
     nlp.parameters.set(p, "w_effort", options.effort_weight)
     w0 = np.zeros(nlp.n_w)
-    _warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
+    warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
     lbx, ubx = nlp.variable_bounds(options.max_tension)
     lbg, ubg = nlp.constraint_bounds()
     run, p = _run_with_friction(nlp, solver, t_build, w0, p, lbx, ubx, lbg, ubg, robot, steps)
@@ -210,28 +210,28 @@ def _run_with_friction(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg, robot
     The directions are discrete (MODEL.md section 3: the sign of each tension change), so the NLP holds them
     fixed; this fixed-point loop makes them those of the tensions it returns (as the forward run derives them).
     """
-    run = _run(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg)
+    run = run_ipopt(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg)
     if robot.friction_coefficient == 0.0:
         return run, p
     used = friction_directions(steps)
     for _ in range(rounds):
-        found = friction_directions(_replace_tensions(steps, _tensions(nlp, run.w)))
+        found = friction_directions(replace_tensions(steps, nlp_tensions(nlp, run.w)))
         if all(np.array_equal(a, b) for a, b in zip(found, used, strict=True)):
             break
         p = np.array(p)
         for e, direction in enumerate(found, start=1):
             nlp.parameters.set(p, ("friction_direction", 0, e), direction)
         used = found
-        run = _run(nlp, solver, 0.0, run.w, p, lbx, ubx, lbg, ubg)
+        run = run_ipopt(nlp, solver, 0.0, run.w, p, lbx, ubx, lbg, ubg)
     return run, p
 
 
 # ====================================================================================== sequences and helpers
-def _layouts(steps: Sequence[Step]) -> tuple[tuple[int, ...], ...]:
+def step_layouts(steps: Sequence[Step]) -> tuple[tuple[int, ...], ...]:
     return tuple(tuple(sorted(set(step.locked))) for step in steps)
 
 
-def _with_locks(robot: Robot, layouts: Iterable[tuple[int, ...]]) -> Robot:
+def with_lock_disks(robot: Robot, layouts: Iterable[tuple[int, ...]]) -> Robot:
     """The robot with every lock disk the layouts use (a lock added here carries ``robot.lock_mass``)."""
     used = sorted(set(robot.lock_disks) | {d for layout in layouts for d in layout})
     return robot if tuple(used) == tuple(robot.lock_disks) else replace(robot, lock_disks=tuple(used))
@@ -255,7 +255,7 @@ def friction_directions(steps: Sequence[Step]) -> list[np.ndarray]:
     return out
 
 
-def _set_steps(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], robot: Robot,
+def set_step_parameters(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], robot: Robot,
                with_tensions: bool) -> None:
     for e, (step, direction) in enumerate(zip(steps, friction_directions(steps), strict=True), start=1):
         nlp.parameters.set(p, ("wrenches", s, e), wrench_array(step.loads, robot.n_disks))
@@ -264,7 +264,7 @@ def _set_steps(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], r
             nlp.parameters.set(p, ("tensions", s, e), np.asarray(step.tensions, dtype=float))
 
 
-def _warm_start(nlp: SequenceNlp, w: np.ndarray, s: int, result: SequenceResult | None,
+def warm_start(nlp: SequenceNlp, w: np.ndarray, s: int, result: SequenceResult | None,
                 tensions: Sequence | None) -> None:
     """Scaled unknowns of sequence ``s`` from a forward result (straight where a step is missing)."""
     solved = {} if result is None else {step.index: step for step in (result.rest, *result.steps)}
@@ -275,25 +275,25 @@ def _warm_start(nlp: SequenceNlp, w: np.ndarray, s: int, result: SequenceResult 
             nlp.variables.set(w, ("tau", s, e), np.asarray(tensions[e - 1], dtype=float) / nlp.tension_scale)
 
 
-def _tensions(nlp: SequenceNlp, w: np.ndarray, s: int = 0) -> np.ndarray:
+def nlp_tensions(nlp: SequenceNlp, w: np.ndarray, s: int = 0) -> np.ndarray:
     """The tensions [N] of sequence ``s`` at ``w``, (steps, tendons); IPOPT meets the bound tau >= 0 only to its
     bound relaxation (about 1e-10 N below zero), which is clipped (a Step rejects a negative tension)."""
     tau = [nlp.variables.get(w, ("tau", s, e)) * nlp.tension_scale for e in nlp.steps[s] if e > 0]
     return np.maximum(np.array(tau), 0.0)
 
 
-def _replace_tensions(steps: Sequence[Step], tensions: np.ndarray) -> list[Step]:
+def replace_tensions(steps: Sequence[Step], tensions: np.ndarray) -> list[Step]:
     # IPOPT meets the bound tau >= 0 only to its bound relaxation (about 1e-10 N below zero); a Step rejects a
     # negative tension, so that rounding is clipped
     return [replace(step, tensions=tuple(max(float(t), 0.0) for t in row))
             for step, row in zip(steps, tensions, strict=True)]
 
 
-def _disk_errors(positions: np.ndarray, target: np.ndarray) -> np.ndarray:
+def disk_errors(positions: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(positions) - np.asarray(target), axis=1)
 
 
-def _as_disk_array(values, n_disks: int, name: str) -> np.ndarray:
+def as_disk_array(values, n_disks: int, name: str) -> np.ndarray:
     array = np.asarray(values, dtype=float)
     if array.shape == (n_disks, 3):
         array = np.vstack([np.zeros(3), array])
@@ -313,21 +313,21 @@ def target_from_sequence(
 
     Raises ``ModelError`` if the sequence does not converge.
     """
-    result = SequenceRunner(_with_locks(robot, _layouts(steps)), model, solver).run(list(steps), environment)
+    result = SequenceRunner(with_lock_disks(robot, step_layouts(steps)), model, solver).run(list(steps), environment)
     if not (result.success and len(result.steps) == len(steps)):
         raise ModelError(f"the target sequence did not converge: {result.final.message}")
     return result.final.disk_positions
 
 
-def _verify(robot, steps, environment, model, solver) -> SequenceResult:
-    return SequenceRunner(_with_locks(robot, _layouts(steps)), model, solver).run(list(steps), environment)
+def verify_forward(robot, steps, environment, model, solver) -> SequenceResult:
+    return SequenceRunner(with_lock_disks(robot, step_layouts(steps)), model, solver).run(list(steps), environment)
 
 
-def _complete(result: SequenceResult, steps: Sequence) -> bool:
+def is_complete(result: SequenceResult, steps: Sequence) -> bool:
     return bool(result.success and len(result.steps) == len(steps))
 
 
-def _check_model(model: ModelOptions, environment: Environment, step_lists: Iterable[Sequence[Step]]) -> None:
+def check_model_terms(model: ModelOptions, environment: Environment, step_lists: Iterable[Sequence[Step]]) -> None:
     """Refuse model settings that would silently drop loads of the scene (the NLP would then be wrong)."""
     if not model.gravity_terms and np.any(np.asarray(environment.gravity, dtype=float) != 0.0):
         raise ModelError("gravity acts but the model was built without gravity terms "
@@ -337,10 +337,10 @@ def _check_model(model: ModelOptions, environment: Environment, step_lists: Iter
                          "(ModelOptions(wrench_terms=True))")
 
 
-def _shape_parameters(nlp, robot, environment, steps, target, weights) -> np.ndarray:
+def shape_parameters(nlp, robot, environment, steps, target, weights) -> np.ndarray:
     p = nlp.base_parameters(robot)
-    nlp.set_layouts(p, (_layouts(steps),))
-    _set_steps(nlp, p, 0, steps, robot, with_tensions=False)
+    nlp.set_layouts(p, (step_layouts(steps),))
+    set_step_parameters(nlp, p, 0, steps, robot, with_tensions=False)
     nlp.parameters.set(p, "gravity", np.asarray(environment.gravity, dtype=float))
     nlp.parameters.set(p, ("targets", 0), np.asarray(target).ravel())
     nlp.parameters.set(p, ("weights", 0), weights)
@@ -348,19 +348,20 @@ def _shape_parameters(nlp, robot, environment, steps, target, weights) -> np.nda
     return p
 
 
-def _positions(nlp: SequenceNlp, w: np.ndarray, p: np.ndarray, s: int = 0) -> np.ndarray:
+def nlp_disk_positions(nlp: SequenceNlp, w: np.ndarray, p: np.ndarray, s: int = 0) -> np.ndarray:
     n = nlp.spec.robot.n_disks
     return nlp.positions(w, p).full().T[s * (n + 1) : (s + 1) * (n + 1)]
 
 
-def _copy_friction(source: SequenceNlp, p_source: np.ndarray, target: SequenceNlp, p_target: np.ndarray) -> None:
+def copy_friction_directions(source: SequenceNlp, p_source: np.ndarray, target: SequenceNlp,
+                             p_target: np.ndarray) -> None:
     """Carry the (fixed-point) friction directions of one phase into the next."""
     for key in source.parameters.keys("friction_direction"):
         if target.parameters.has(key):
             target.parameters.set(p_target, key, source.parameters.get(p_source, key))
 
 
-def _transfer(source: SequenceNlp, w: np.ndarray, target: SequenceNlp, p_target: np.ndarray) -> np.ndarray:
+def transfer_solution(source: SequenceNlp, w: np.ndarray, target: SequenceNlp, p_target: np.ndarray) -> np.ndarray:
     """Copy the shared blocks of a solution of ``source`` into a start vector of ``target`` (lifted sensitivities:
     their consistent values, so that the CMI term starts finite)."""
     out = np.zeros(target.n_w)

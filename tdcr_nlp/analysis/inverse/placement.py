@@ -19,7 +19,9 @@ from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.analysis.inverse.driver import InverseOptions, _check_model, _complete, _verify, _with_locks
+from tdcr_nlp.analysis.inverse.driver import (
+    InverseOptions, check_model_terms, is_complete, verify_forward, with_lock_disks,
+)
 from tdcr_nlp.analysis.inverse.planning import PlanTarget, PlanTask, plan_inputs, plan_order
 
 
@@ -136,7 +138,7 @@ def evaluate_placement(task: PlacementTask) -> PlacementCandidate:
     tau1, tau2 = shape_tensions(task.shape, task.configuration, task.tau, len(task.robot.tendons))
     steps = placement_steps(task.configuration, task.disks, n, tau1, tau2)
     result = SequenceRunner(task.robot, task.model, task.solver).run(steps, Environment())
-    ok = _complete(result, steps)
+    ok = is_complete(result, steps)
     cmi = compliance(result.final).cmi if ok else float("nan")
     return PlacementCandidate(task.shape, task.configuration, task.disks, cmi, ok, result.final.tip_position)
 
@@ -365,7 +367,7 @@ class TaskLayoutTask:
 STIFFNESS_NOTE = "stiffness phase did not converge"
 
 
-def _layout_feasibility(alternative, plan: PlanTask) -> tuple[bool, str]:
+def layout_feasibility(alternative, plan: PlanTask) -> tuple[bool, str]:
     """``(feasible, reason)`` of a planned layout: the verified errors within the target's tolerances. A
     stiffness phase that did not converge leaves the reach phase's (verified) tensions: still feasible, the
     reason says so (its measure is that of the reach-phase tensions)."""
@@ -392,11 +394,11 @@ def plan_layout(task: TaskLayoutTask) -> LayoutCandidate:
     run and evaluate the ranking measure there."""
     alternative, _ = plan_order(task.plan)
     plan = task.plan
-    feasible, reason = _layout_feasibility(alternative, plan)
+    feasible, reason = layout_feasibility(alternative, plan)
     positions, measure, cmi = None, float("nan"), alternative.cmi
     steps = [Step(layout, tuple(t)) for layout, t in zip(alternative.layouts, alternative.tensions, strict=True)]
-    verification = _verify(plan.robot, steps, plan.environment, plan.model, plan.solver)
-    if _complete(verification, steps):
+    verification = verify_forward(plan.robot, steps, plan.environment, plan.model, plan.solver)
+    if is_complete(verification, steps):
         final = verification.final
         positions = final.disk_positions
         if feasible:
@@ -458,8 +460,8 @@ def place_locks_for_task(
     if len(orders) > MAX_TASK_LAYOUTS:
         raise ModelError(f"{len(orders)} layouts; at most {MAX_TASK_LAYOUTS} are planned exhaustively")
     start = time.perf_counter()
-    robot = _with_locks(robot, orders)
-    _check_model(model, environment, [])
+    robot = with_lock_disks(robot, orders)
+    check_model_terms(model, environment, [])
     _, _, _, guess = plan_inputs(robot, target)
     if tensions not in TENSION_CHOICES:
         raise ModelError(f"tensions must be one of {TENSION_CHOICES}; got {tensions!r}")

@@ -18,7 +18,11 @@ from tdcr_nlp.model.inverse_nlp import SequenceNlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions, locked_portions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.analysis.inverse.driver import InverseOptions, run_first_phase, NlpRun, _as_disk_array, _build, _check_model, _complete, _copy_friction, _disk_errors, _ipopt, _layouts, _positions, _replace_tensions, _run, _shape_parameters, _tensions, _transfer, _verify, _with_locks
+from tdcr_nlp.analysis.inverse.driver import (
+    InverseOptions, NlpRun, as_disk_array, build_nlp, check_model_terms, copy_friction_directions, disk_errors,
+    ipopt_solver, is_complete, nlp_disk_positions, nlp_tensions, replace_tensions, run_first_phase, run_ipopt,
+    shape_parameters, step_layouts, transfer_solution, verify_forward, with_lock_disks,
+)
 
 
 Progress = Callable[[int, int, str], None]
@@ -230,7 +234,7 @@ def plan_inputs(robot: Robot, target: PlanTarget) -> tuple[np.ndarray, np.ndarra
     weights = np.zeros(n + 1)
     target_positions = np.zeros((n + 1, 3))
     if target.disk_positions is not None:
-        target_positions = _as_disk_array(target.disk_positions, n, "disk_positions")
+        target_positions = as_disk_array(target.disk_positions, n, "disk_positions")
         weights[1:] = 1.0
     elif target.tip_position is not None:
         target_positions[n] = np.asarray(target.tip_position, dtype=float)
@@ -304,12 +308,12 @@ def plan_actuation(
     """
     if stiffness not in ("max", "min", "none"):
         raise ModelError(f"stiffness must be 'max', 'min' or 'none'; got {stiffness!r}")
-    _check_model(model, environment, [])
+    check_model_terms(model, environment, [])
     n = robot.n_disks
     start = time.perf_counter()
     build = 0.0
     locks = tuple(robot.lock_disks if lock_disks is None else lock_disks)
-    robot = _with_locks(robot, [locks] + [tuple(o) for o in (orders or [])])
+    robot = with_lock_disks(robot, [locks] + [tuple(o) for o in (orders or [])])
     if orders is None:
         if not locks:
             locks = (0,)
@@ -352,7 +356,7 @@ def plan_actuation(
 
 
 def _plan_parameters(nlp, robot, environment, steps, target_positions, weights, direction):
-    p = _shape_parameters(nlp, robot, environment, steps, target_positions, weights)
+    p = shape_parameters(nlp, robot, environment, steps, target_positions, weights)
     if direction is not None:
         nlp.parameters.set(p, "direction_target", direction)
         nlp.parameters.set(p, "w_direction", 1.0)
@@ -362,9 +366,9 @@ def _plan_parameters(nlp, robot, environment, steps, target_positions, weights, 
 def _plan_one(robot, order, steps, target, target_positions, weights, direction, stiffness, effort_weight, environment,
               model, solver, options):
     n = robot.n_disks
-    layouts = _layouts(steps)
+    layouts = step_layouts(steps)
     build = 0.0
-    warm = _verify(robot, steps, environment, model, solver)
+    warm = verify_forward(robot, steps, environment, model, solver)
     first = run_first_phase(robot, model, layouts, steps, warm, options,
                             lambda nlp: _plan_parameters(nlp, robot, environment, steps, target_positions, weights,
                                                          direction))
@@ -372,7 +376,7 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
     build += first.build_time_s
     phases = [reach]
     position_tol, direction_tol = target.position_tolerance, target.direction_tolerance
-    errors = _disk_errors(_positions(nlp, reach.w, p), target_positions)
+    errors = disk_errors(nlp_disk_positions(nlp, reach.w, p), target_positions)
     reach_error = float(np.max(errors[weights > 0])) if np.any(weights > 0) else 0.0
     reach_direction = _direction_error(nlp, reach, direction)
     messages = []
@@ -393,12 +397,12 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
             snlp, s_ipopt, s_build = nlp, ipopt, 0.0
             sp = p.copy()
         else:
-            snlp, s_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True,
+            snlp, s_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                           compliance_form=options.compliance_form))
-            s_ipopt, s_build = _ipopt(snlp, options, options.compliance_hessian)
+            s_ipopt, s_build = ipopt_solver(snlp, options, options.compliance_hessian)
             build += s_nlp + s_build
             sp = _plan_parameters(snlp, robot, environment, steps, target_positions, weights, direction)
-            _copy_friction(nlp, p, snlp, sp)
+            copy_friction_directions(nlp, p, snlp, sp)
             snlp.parameters.set(sp, "w_cmi", 1.0 if stiffness == "max" else -1.0)
         snlp.parameters.set(sp, "w_shape", 0.0)
         snlp.parameters.set(sp, "w_direction", 0.0)
@@ -408,24 +412,25 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
             distance_tolerance=position_tol, weights=weights,
             direction_tolerance=direction_tol if direction is not None else None
         )
-        stiff = _run(snlp, s_ipopt, s_build, _transfer(nlp, reach.w, snlp, sp), sp, s_lbx, s_ubx, s_lbg, s_ubg)
+        stiff = run_ipopt(snlp, s_ipopt, s_build, transfer_solution(nlp, reach.w, snlp, sp), sp, s_lbx, s_ubx, s_lbg,
+                          s_ubg)
         phases.append(stiff)
         if stiff.success:
             best_nlp, best_run, best_p = snlp, stiff, sp
         else:
             messages.append(f"stiffness phase did not converge ({stiff.status}); reach-phase tensions kept")
-    tensions = _tensions(best_nlp, best_run.w)
-    verification = _verify(robot, _replace_tensions(steps, tensions), environment, model, solver)
+    tensions = nlp_tensions(best_nlp, best_run.w)
+    verification = verify_forward(robot, replace_tensions(steps, tensions), environment, model, solver)
     tip_error = direction_error = shape_error = cmi = float("nan")
-    if _complete(verification, steps):
+    if is_complete(verification, steps):
         final = verification.final
         if weights[n] > 0:
             tip_error = float(np.linalg.norm(final.tip_position - target_positions[n]))
         if target.disk_positions is not None:
-            shape_error = float(np.max(_disk_errors(final.disk_positions, target_positions)[1:]))
+            shape_error = float(np.max(disk_errors(final.disk_positions, target_positions)[1:]))
         direction_error = _angle(final.disk_frames[-1, :3, 2], direction) if direction is not None else 0.0
         cmi = compliance(final).cmi
-        gap = float(np.max(_disk_errors(final.disk_positions, _positions(best_nlp, best_run.w, best_p))))
+        gap = float(np.max(disk_errors(final.disk_positions, nlp_disk_positions(best_nlp, best_run.w, best_p))))
         if not gap <= options.branch_tolerance:
             messages.append(f"the forward sequence lands {gap * 1e3:.3g} mm away from the NLP solution")
     else:

@@ -16,7 +16,11 @@ from tdcr_nlp.model.inverse_nlp import nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.analysis.inverse.driver import InverseOptions, run_first_phase, _as_disk_array, _build, _check_model, _complete, _copy_friction, _disk_errors, _ipopt, _layouts, _positions, _replace_tensions, _run, _shape_parameters, _tensions, _transfer, _verify, _with_locks
+from tdcr_nlp.analysis.inverse.driver import (
+    InverseOptions, as_disk_array, build_nlp, check_model_terms, copy_friction_directions, disk_errors,
+    ipopt_solver, is_complete, nlp_disk_positions, nlp_tensions, replace_tensions, run_first_phase, run_ipopt,
+    shape_parameters, step_layouts, transfer_solution, verify_forward, with_lock_disks,
+)
 
 
 
@@ -140,7 +144,7 @@ def find_same_shape(
         Weights of the squared disk errors (default 1 for every disk).
     """
     n = robot.n_disks
-    target = _as_disk_array(target_positions, n, "target_positions")
+    target = as_disk_array(target_positions, n, "target_positions")
     weights = np.ones(n + 1) if disk_weights is None else np.asarray(disk_weights, dtype=float)
     if weights.shape != (n + 1,) or np.any(weights < 0):
         raise ModelError(f"disk_weights must be {n + 1} values >= 0")
@@ -151,18 +155,18 @@ def find_same_shape(
     steps = list(initial_steps)
     if not steps:
         raise ModelError("initial_steps needs at least one step")
-    _check_model(model, environment, [steps])
-    layouts = _layouts(steps)
-    robot = _with_locks(robot, layouts)
+    check_model_terms(model, environment, [steps])
+    layouts = step_layouts(steps)
+    robot = with_lock_disks(robot, layouts)
     start = time.perf_counter()
     build = 0.0
 
-    warm = _verify(robot, steps, environment, model, solver)
-    initial_error = (float(np.max(_disk_errors(warm.final.disk_positions, target))) if _complete(warm, steps)
+    warm = verify_forward(robot, steps, environment, model, solver)
+    initial_error = (float(np.max(disk_errors(warm.final.disk_positions, target))) if is_complete(warm, steps)
                      else float("nan"))
 
     first = run_first_phase(robot, model, layouts, steps, warm, options,
-                            lambda nlp: _shape_parameters(nlp, robot, environment, steps, target, weights))
+                            lambda nlp: shape_parameters(nlp, robot, environment, steps, target, weights))
     nlp, phase1, p = first.nlp, first.run, first.p
     build += first.build_time_s
     phases = [phase1]
@@ -173,17 +177,17 @@ def find_same_shape(
     nlp_cmi = float("nan")
     active_nlp = nlp
     if cmi_objective is not None and phase1.success:
-        cnlp, c_nlp = _build(nlp_spec(robot, model, (layouts,), compliance=True,
+        cnlp, c_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                       compliance_form=options.compliance_form))
-        c_ipopt, c_build = _ipopt(cnlp, options, options.compliance_hessian)
+        c_ipopt, c_build = ipopt_solver(cnlp, options, options.compliance_hessian)
         build += c_nlp + c_build
-        cp = _shape_parameters(cnlp, robot, environment, steps, target, weights)
-        _copy_friction(nlp, p, cnlp, cp)
+        cp = shape_parameters(cnlp, robot, environment, steps, target, weights)
+        copy_friction_directions(nlp, p, cnlp, cp)
         cnlp.parameters.set(cp, "w_shape", 0.0)
         cnlp.parameters.set(cp, "w_cmi", 1.0 if cmi_objective == "min" else -1.0)
         cnlp.parameters.set(cp, "w_effort", options.cmi_effort_weight)
-        cw0 = _transfer(nlp, phase1.w, cnlp, cp)
-        fit_error = _weighted_stats(_disk_errors(_positions(nlp, phase1.w, p), target), weights)[0]
+        cw0 = transfer_solution(nlp, phase1.w, cnlp, cp)
+        fit_error = _weighted_stats(disk_errors(nlp_disk_positions(nlp, phase1.w, p), target), weights)[0]
         if fit_error > shape_tolerance:
             messages.append(
                 f"infeasible: the closest shape found is {fit_error * 1e3:.4g} mm off at its worst disk, more than the "
@@ -192,7 +196,7 @@ def find_same_shape(
         else:
             c_lbx, c_ubx = cnlp.variable_bounds(options.max_tension)
             c_lbg, c_ubg = cnlp.constraint_bounds(distance_tolerance=shape_tolerance, weights=weights)
-            phase2 = _run(cnlp, c_ipopt, c_build, cw0, cp, c_lbx, c_ubx, c_lbg, c_ubg)
+            phase2 = run_ipopt(cnlp, c_ipopt, c_build, cw0, cp, c_lbx, c_ubx, c_lbg, c_ubg)
             phases.append(phase2)
             if phase2.success:
                 best, active_nlp, p = phase2, cnlp, cp
@@ -200,15 +204,15 @@ def find_same_shape(
             else:
                 messages.append(f"CMI phase did not converge ({phase2.status}); the shape-fit tensions are reported")
 
-    tensions = _tensions(active_nlp, best.w)
-    nlp_positions = _positions(active_nlp, best.w, p)
-    nlp_max, nlp_rms = _weighted_stats(_disk_errors(nlp_positions, target), weights)
-    verification = _verify(robot, _replace_tensions(steps, tensions), environment, model, solver)
-    ok_forward = _complete(verification, steps)
+    tensions = nlp_tensions(active_nlp, best.w)
+    nlp_positions = nlp_disk_positions(active_nlp, best.w, p)
+    nlp_max, nlp_rms = _weighted_stats(disk_errors(nlp_positions, target), weights)
+    verification = verify_forward(robot, replace_tensions(steps, tensions), environment, model, solver)
+    ok_forward = is_complete(verification, steps)
     if ok_forward:
         verified = verification.final.disk_positions
-        ver_max, ver_rms = _weighted_stats(_disk_errors(verified, target), weights)
-        gap = float(np.max(_disk_errors(verified, nlp_positions)))
+        ver_max, ver_rms = _weighted_stats(disk_errors(verified, target), weights)
+        gap = float(np.max(disk_errors(verified, nlp_positions)))
         cmi = compliance(verification.final).cmi
     else:
         verified = np.full((n + 1, 3), np.nan)
