@@ -79,7 +79,7 @@ def solve_on_grids(robot, grids, tensions, wrenches, gravity):
         if key in previous:
             coarse = previous[key]
             x0 = problem.resample_from(coarse.problem, coarse.x, coarse.parameters)
-        sol = solve_cosserat(robot, tensions, wrenches, gravity, options, x0=x0)
+        sol = solve_cosserat(robot, tensions, wrenches=wrenches, gravity=gravity, options=options, x0=x0)
         if not sol.success:
             raise RuntimeError(f"{label}: {sol.message}")
         results[label] = sol
@@ -147,8 +147,8 @@ def main() -> None:
               f"{tip_angle_deg(pcc.disk_frames):.3f} deg vs Cosserat {tip_angle_deg(reference.disk_frames):.3f} deg "
               f"(PCC solve {pcc_time:.2f} s)")
         no_factor = solve_cosserat(
-            robot, tensions, wrenches, gravity,
-            CosseratOptions(intervals_per_subsegment=4, rod_curvature_factor=False),
+            robot, tensions, wrenches=wrenches, gravity=gravity,
+            options=CosseratOptions(intervals_per_subsegment=4, rod_curvature_factor=False),
         )
         with_factor = results["rk4 N=4"]
         effect = np.linalg.norm(no_factor.tip_position - with_factor.tip_position)

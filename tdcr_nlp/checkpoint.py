@@ -98,6 +98,7 @@ def run_resumable(
     pieces: Sequence[Any],
     out: str | os.PathLike,
     execution: ExecutorOptions,
+    *,
     resume: bool = False,
     unit: str = "piece",
     show_progress: bool = True,
@@ -122,7 +123,7 @@ def run_resumable(
             progress.update(output.message)
 
         with StopFlag() as stop:
-            complete = execute(function, pieces, execution, skip=set(outputs), on_done=done, stop=stop)
+            complete = execute(function, pieces, options=execution, skip=set(outputs), on_done=done, stop=stop)
         progress.close()
         ordered = [outputs[i] for i in sorted(outputs)]
         if not complete:

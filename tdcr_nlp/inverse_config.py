@@ -481,8 +481,10 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 for row in rows:
                     target[int(row["disk"])] = [float(row["x_m"]), float(row["y_m"]), float(row["z_m"])]
             result = find_same_shape(
-                robot, target, _steps(cfg.sequence, tau), config.environment, cfg.cmi_objective, cfg.shape_tolerance_m,
-                None if cfg.disk_weights is None else np.array(cfg.disk_weights), model, solver, config.options,
+                robot, target, _steps(cfg.sequence, tau), environment=config.environment,
+                cmi_objective=cfg.cmi_objective, shape_tolerance=cfg.shape_tolerance_m,
+                disk_weights=None if cfg.disk_weights is None else np.array(cfg.disk_weights), model=model,
+                solver=solver, options=config.options,
             )
             document["result"] = result.to_dict()
             if result.verification is not None:  # the found sequence, interactive (tdcr_nlp.report)
@@ -504,9 +506,11 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 direction_tolerance=math.radians(t.direction_tolerance_deg),
             )
             result = plan_actuation(
-                robot, target, None if cfg.lock_disks is None else tuple(cfg.lock_disks), cfg.max_steps, cfg.stiffness,
-                cfg.effort_weight, None if cfg.orders is None else [tuple(o) for o in cfg.orders], config.environment,
-                model, solver, config.options, progress, execution,
+                robot, target, lock_disks=None if cfg.lock_disks is None else tuple(cfg.lock_disks),
+                max_steps=cfg.max_steps, stiffness=cfg.stiffness,
+                effort_weight=cfg.effort_weight, orders=None if cfg.orders is None else [tuple(o) for o in cfg.orders],
+                environment=config.environment,
+                model=model, solver=solver, options=config.options, progress=progress, execution=execution,
             )
             document["result"] = result.to_dict()
             write_csv(out / "alternatives.csv", [
@@ -517,8 +521,8 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 for a in result.alternatives])
             best = result.best
             if best is not None:  # the best plan's forward sequence, interactive (tdcr_nlp.report)
-                _write_sequence_html(out / "result.html", config.name, robot, best.layouts, best.tensions,
-                                     config.environment, model, solver)
+                _write_sequence_html(out / "result.html", config.name, robot=robot, layouts=best.layouts,
+                                     tensions=best.tensions, environment=config.environment, model=model, solver=solver)
             summary = (f"plan: {'ok' if result.success else 'FAILED'}; " + (
                 f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N"
                 if best else result.message))
@@ -528,9 +532,10 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             document["result"] = result.to_dict()
             success = result.success
         elif config.kind == "place_locks":
-            result = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), cfg.n_locks, cfg.objective,
-                                 cfg.tension_N,
-                                 cfg.max_exhaustive, model, solver, progress, execution)
+            result = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), n_locks=cfg.n_locks,
+                                 objective=cfg.objective, tau=cfg.tension_N,
+                                 max_exhaustive=cfg.max_exhaustive, model=model, solver=solver, progress=progress,
+                                 execution=execution)
             document["result"] = result.to_dict()
             write_csv(out / "rows.csv", result.rows())
             from tdcr_nlp.plotting import plot_lock_placement
@@ -546,7 +551,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             if cfg.synthetic is not None:
                 syn = cfg.synthetic
                 measurements = synthetic_measurements(
-                    robot, steps, syn.youngs_modulus_Pa, np.radians(syn.angles_deg), syn.noise_m,
+                    robot, steps, syn.youngs_modulus_Pa, np.radians(syn.angles_deg), noise_std=syn.noise_m,
                     environment=config.environment, gravity_in_measurement_frame=measurement_frame, seed=syn.seed,
                     model=model, solver=solver,
                 )
@@ -554,9 +559,10 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             else:
                 measurements = measurements_from_records(_read_csv((config.folder / cfg.measurements_csv).resolve()))
             result = calibrate(
-                robot, steps, measurements, tuple(cfg.holdout), config.environment, measurement_frame,
-                cfg.fit_youngs_modulus,
-                cfg.fit_rotation, cfg.report_disks, groups, model, cfg.method, solver, config.options,
+                robot, steps, measurements, holdout=tuple(cfg.holdout), environment=config.environment,
+                gravity_in_measurement_frame=measurement_frame, fit_youngs_modulus=cfg.fit_youngs_modulus,
+                fit_rotation=cfg.fit_rotation, report_disks=cfg.report_disks, groups=groups, model=model,
+                method=cfg.method, solver=solver, options=config.options,
             )
             document["result"] = result.to_dict()
             if cfg.synthetic is not None:
@@ -575,7 +581,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
     return {"success": bool(success), "summary": summary, "elapsed_s": document["elapsed_s"]}
 
 
-def _write_sequence_html(path: Path, name: str, robot, layouts, tensions, environment, model, solver) -> None:
+def _write_sequence_html(path: Path, name: str, *, robot, layouts, tensions, environment, model, solver) -> None:
     """``result.html`` of a found lock sequence: its forward run (cheap; the verification the answer passed)."""
     from dataclasses import replace
 
@@ -607,9 +613,12 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
                                      config.environment, scenario.model, scenario.solver)
         target = PlanTarget(disk_positions=shape, position_tolerance=task.shape_tolerance_m)
     result = place_locks_for_task(
-        robot, target, tuple(task.candidate_disks), cfg.n_locks, tuple(task.fixed_locks), task.lock_order,
-        task.measure, None if task.direction is None else tuple(task.direction), cfg.objective, task.tensions,
-        task.effort_weight, config.environment, scenario.model, scenario.solver, config.options, progress, execution,
+        robot, target, tuple(task.candidate_disks), n_locks=cfg.n_locks, fixed_locks=tuple(task.fixed_locks),
+        lock_order=task.lock_order,
+        measure=task.measure, direction=None if task.direction is None else tuple(task.direction),
+        objective=cfg.objective, tensions=task.tensions,
+        effort_weight=task.effort_weight, environment=config.environment, model=scenario.model, solver=scenario.solver,
+        options=config.options, progress=progress, execution=execution,
     )
     write_csv(out / "layouts.csv", result.rows())
     plot_task_landscape(result, out / "landscape.png")
@@ -617,8 +626,9 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     feasible = sum(c.feasible for c in result.layouts)
     best = result.best
     if best is not None:  # the best layout's forward sequence, interactive (tdcr_nlp.report)
-        _write_sequence_html(out / "result.html", config.name, robot, engagement_layouts(best.order), best.tensions,
-                             config.environment, scenario.model, scenario.solver)
+        _write_sequence_html(out / "result.html", config.name, robot=robot, layouts=engagement_layouts(best.order),
+                             tensions=best.tensions,
+                             environment=config.environment, model=scenario.model, solver=scenario.solver)
     summary = (f"place locks for the task: {feasible} of {len(result.layouts)} layouts feasible; " +
                (f"best {list(best.order)}, {task.measure} {best.measure:.4g} m/N" if best else
                 "none feasible: " + (result.layouts[0].reason if result.layouts else "no layout")))

@@ -74,7 +74,8 @@ class Step:
             problems.append(f"Step.tensions must be a non-empty tuple of tensions [N]; got {self.tensions!r}")
         else:
             for k, tension in enumerate(self.tensions):
-                check_number(problems, f"Step.tensions[{k}] (a tendon pulls, it cannot push)", tension, 0.0, unit="N")
+                check_number(problems, f"Step.tensions[{k}] (a tendon pulls, it cannot push)", tension, low=0.0,
+                             unit="N")
         if not isinstance(self.loads, tuple) or not all(isinstance(w, PointWrench) for w in self.loads):
             problems.append(f"Step.loads must be a tuple of PointWrench; got {self.loads!r}")
         if self.friction_direction is not None:
@@ -84,7 +85,7 @@ class Step:
                                 f"got {self.friction_direction!r}")
             else:
                 for k, d in enumerate(self.friction_direction):
-                    check_number(problems, f"Step.friction_direction[{k}]", d, -1.0, high=1.0)
+                    check_number(problems, f"Step.friction_direction[{k}]", d, low=-1.0, high=1.0)
         if problems:
             raise ModelError("invalid step: " + "; ".join(problems))
 

@@ -246,7 +246,8 @@ def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "",
     fig.savefig(path, dpi=120)
     from tdcr_nlp.study_report import speed_accuracy_html
 
-    speed_accuracy_html(rows, path.with_suffix(".html"), reference, floor, front, summary)  # interactive twin
+    # interactive twin
+    speed_accuracy_html(rows, path.with_suffix(".html"), reference, floor=floor, front=front, summary=summary)
     return path
 
 

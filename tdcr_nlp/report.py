@@ -45,7 +45,7 @@ def _line(points: np.ndarray, name: str, colour: str, width: float, dash: str = 
                 line=dict(color=colour, width=width, dash=dash), hoverinfo="skip", connectgaps=False)
 
 
-def _markers(points: np.ndarray, name: str, colour: str, symbol: str, size: float, text: list[str]) -> dict:
+def _markers(points: np.ndarray, name: str, colour: str, symbol: str, *, size: float, text: list[str]) -> dict:
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     return dict(type="scatter3d", x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="markers", name=name,
                 text=text, marker=dict(color=colour, symbol=symbol, size=size, line=dict(color="black", width=1)),
@@ -94,11 +94,11 @@ def scene_traces(step: StepResult, compliance_matrix: np.ndarray | None = None) 
         _line(_polylines(free_rings), "disks", "#777777", 2),
         _line(_polylines(locked_rings), "locked disks", "crimson", 5),
         _line(_polylines(geometry.tendon_holes), "tendons", "#222222", 2, dash="dash"),
-        _markers(centres[free_locks], "lock mechanisms (free)", "black", "circle-open", 8,
-                 [f"lock disk {d}: free" for d in free_locks]),
-        _markers(centres[engaged], "lock mechanisms (engaged)", "crimson", "diamond", 6,
-                 [f"lock disk {d}: engaged" for d in engaged]),
-        _markers(geometry.tip[None, :], "tip", "gold", "circle", 5, ["tip"]),
+        _markers(centres[free_locks], "lock mechanisms (free)", "black", "circle-open", size=8,
+                 text=[f"lock disk {d}: free" for d in free_locks]),
+        _markers(centres[engaged], "lock mechanisms (engaged)", "crimson", "diamond", size=6,
+                 text=[f"lock disk {d}: engaged" for d in engaged]),
+        _markers(geometry.tip[None, :], "tip", "gold", "circle", size=5, text=["tip"]),
         _line(ellipsoid, f"compliance ellipsoid ({ELLIPSOID_FORCE_N * 1e3:.0f} mN)", "darkorange", 1.5),
     ]
 

@@ -41,7 +41,7 @@ def as_tuple(owner, name: str) -> None:
         object.__setattr__(owner, name, tuple(value))
 
 
-def check_number(problems: list[str], field: str, value, low: float | None = None, low_open: bool = False,
+def check_number(problems: list[str], field: str, value, *, low: float | None = None, low_open: bool = False,
                  high: float | None = None, unit: str = "") -> None:
     """Append ``field must be ...; got ...`` to ``problems`` unless ``value`` is a finite number in range."""
     unit = f" [{unit}]" if unit else ""
@@ -88,7 +88,7 @@ class Tendon:
     def __post_init__(self) -> None:
         problems: list[str] = []
         check_number(problems, "Tendon.angle", self.angle, unit="rad")
-        check_number(problems, "Tendon.radius", self.radius, 0.0, True, unit="m")
+        check_number(problems, "Tendon.radius", self.radius, low=0.0, low_open=True, unit="m")
         if not is_integer(self.end_disk) or self.end_disk < 1:
             problems.append(f"Tendon.end_disk must be an integer >= 1; got {self.end_disk!r}")
         if problems:
@@ -116,8 +116,8 @@ class RodSet:
     def __post_init__(self) -> None:
         as_tuple(self, "angles")
         problems: list[str] = []
-        check_number(problems, "RodSet.radius", self.radius, 0.0, True, unit="m")
-        check_number(problems, "RodSet.diameter", self.diameter, 0.0, True, unit="m")
+        check_number(problems, "RodSet.radius", self.radius, low=0.0, low_open=True, unit="m")
+        check_number(problems, "RodSet.diameter", self.diameter, low=0.0, low_open=True, unit="m")
         if not isinstance(self.angles, tuple) or not self.angles:
             problems.append(f"RodSet.angles must be a non-empty tuple of angles [rad]; got {self.angles!r}")
         else:
@@ -188,11 +188,11 @@ class Robot:
         for name in ("tendons", "lock_disks", "disk_masses_override"):
             as_tuple(self, name)
         problems: list[str] = []
-        check_number(problems, "length", self.length, 0.0, True, unit="m")
+        check_number(problems, "length", self.length, low=0.0, low_open=True, unit="m")
         if not is_integer(self.n_disks) or self.n_disks < 1:
             problems.append(f"n_disks must be an integer >= 1; got {self.n_disks!r}")
-        check_number(problems, "backbone_diameter", self.backbone_diameter, 0.0, True, unit="m")
-        check_number(problems, "youngs_modulus", self.youngs_modulus, 0.0, True, unit="Pa")
+        check_number(problems, "backbone_diameter", self.backbone_diameter, low=0.0, low_open=True, unit="m")
+        check_number(problems, "youngs_modulus", self.youngs_modulus, low=0.0, low_open=True, unit="Pa")
         check_number(problems, "poisson_ratio", self.poisson_ratio)
         if is_number(self.poisson_ratio) and not -1.0 < self.poisson_ratio < 0.5:
             problems.append(f"poisson_ratio must lie in (-1, 0.5); got {self.poisson_ratio}")
@@ -202,12 +202,12 @@ class Robot:
             problems.append(f"rods must be a RodSet or None; got {type(self.rods).__name__}")
         if not isinstance(self.lock_disks, tuple) or not all(is_integer(d) for d in self.lock_disks):
             problems.append(f"lock_disks must be a tuple of disk indices; got {self.lock_disks!r}")
-        check_number(problems, "disk_mass", self.disk_mass, 0.0, unit="kg")
-        check_number(problems, "lock_mass", self.lock_mass, 0.0, unit="kg")
-        check_number(problems, "friction_coefficient", self.friction_coefficient, 0.0)
+        check_number(problems, "disk_mass", self.disk_mass, low=0.0, unit="kg")
+        check_number(problems, "lock_mass", self.lock_mass, low=0.0, unit="kg")
+        check_number(problems, "friction_coefficient", self.friction_coefficient, low=0.0)
         if self.disk_masses_override is not None:
             for i, mass in enumerate(self.disk_masses_override):
-                check_number(problems, f"disk_masses_override[{i}]", mass, 0.0, unit="kg")
+                check_number(problems, f"disk_masses_override[{i}]", mass, low=0.0, unit="kg")
         if problems:  # the rules below need the types to be right
             raise ModelError("invalid robot: " + "; ".join(problems))
         if not self.tendons:

@@ -295,7 +295,8 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True,
 
         execution = execution or ExecutorOptions(workers=1)
         function, pieces, unit = plan
-        outputs = run_resumable(study.kind, function, pieces, out, execution, resume, unit, show_progress)
+        outputs = run_resumable(study.kind, function, pieces, out, execution, resume=resume, unit=unit,
+                                show_progress=show_progress)
         write_rows(out, outputs)
         rows = [row for output in outputs for row in output.rows]
         timings["where"] = execution.where

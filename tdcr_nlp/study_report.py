@@ -124,7 +124,7 @@ def lock_position_html(rows: list[dict], path: str | Path, paper_unlocked_cmi: f
     return _write(lock_position_figure(rows, paper_unlocked_cmi), path)
 
 
-def speed_accuracy_html(rows: list[dict], path: str | Path, reference: str, floor: float, front: list[int],
+def speed_accuracy_html(rows: list[dict], path: str | Path, reference: str, *, floor: float, front: list[int],
                         summary: list[tuple[float, float, str, str]]) -> Path:
     """Write :func:`speed_accuracy_figure` as a self-contained page."""
     return _write(speed_accuracy_figure(rows, reference, floor, front, summary), path)

@@ -133,7 +133,8 @@ def test_jacobian_matches_finite_differences_on_a_locked_bent_state(scheme):
     direction = rng.standard_normal(problem.n_x)
     jac = problem.residual_jacobian(x, p)[0].full()
     step = 1e-6
-    fd = (problem.residual(x + step * direction, p).full() - problem.residual(x - step * direction, p).full()) / (2 * step)
+    fd = (problem.residual(x + step * direction, p).full() - problem.residual(x - step * direction,
+                                                                              p).full()) / (2 * step)
     assert np.allclose(jac @ direction, fd.ravel(), rtol=1e-6, atol=1e-6 * np.max(np.abs(fd)))
 
 
@@ -277,10 +278,11 @@ def test_rk4_and_collocation_agree_on_fine_grids_with_gravity_and_tip_load():
     wrenches = np.zeros((robot.n_disks, 6))
     wrenches[-1, :3] = (0.0, 0.0, -0.03)  # 3 g at the tip
     tensions = (robot.ninety_degree_tension(), 0.0, 0.0)
-    a = solve_cosserat(robot, tensions, wrenches, (0.0, 0.0, -9.81), CosseratOptions(intervals_per_subsegment=8))
+    a = solve_cosserat(robot, tensions, wrenches=wrenches, gravity=(0.0, 0.0, -9.81),
+                       options=CosseratOptions(intervals_per_subsegment=8))
     b = solve_cosserat(
-        robot, tensions, wrenches, (0.0, 0.0, -9.81),
-        CosseratOptions(scheme="collocation", collocation_degree=3, intervals_per_subsegment=4),
+        robot, tensions, wrenches=wrenches, gravity=(0.0, 0.0, -9.81),
+        options=CosseratOptions(scheme="collocation", collocation_degree=3, intervals_per_subsegment=4),
     )
     assert a.success and b.success
     assert np.max(np.abs(a.disk_positions - b.disk_positions)) < 1e-7

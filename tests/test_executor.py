@@ -76,7 +76,7 @@ def reference(tmp_path_factory):
 
 def test_local_workers_return_every_piece_once():
     seen = {}
-    assert execute(_square, list(range(7)), ExecutorOptions(workers=2), skip={3}, on_done=seen.__setitem__)
+    assert execute(_square, list(range(7)), options=ExecutorOptions(workers=2), skip={3}, on_done=seen.__setitem__)
     assert sorted(seen) == [0, 1, 2, 4, 5, 6]
     assert all(seen[i].rows[0]["square"] == i * i for i in seen)
 
@@ -95,7 +95,8 @@ def test_a_dask_cluster_writes_the_same_bytes_as_one_process(reference, tmp_path
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None, env={"PYTHONPATH": _env()["PYTHONPATH"],
                                                                "OPENBLAS_NUM_THREADS": "1"}) as cluster:
-        status = main(["study", str(config), "--out", str(tmp_path), "--scheduler", cluster.scheduler_address, "--quiet"])
+        status = main(["study", str(config), "--out", str(tmp_path), "--scheduler", cluster.scheduler_address,
+                       "--quiet"])
     assert status == 0
     for name in OUTPUTS:
         assert (tmp_path / name).read_bytes() == (expected / name).read_bytes(), name

@@ -96,7 +96,8 @@ def test_locked_length_rules_mirror_the_sequence_runner():
         rules = locked_length_rules(old_engaged, old_portions, new_portions)
         masks_new = [ca.DM(layout_masks_from_portions(new_portions, n)[i]) for i in range(len(new_portions))]
         masks_old = [ca.DM(layout_masks_from_portions(old_portions, n)[i]) for i in range(len(old_portions))]
-        got = apply_locked_length_rules(rules, [ca.DM(v) for v in old_locked.values()], ca.DM(sub.T), masks_new, masks_old)
+        got = apply_locked_length_rules(rules, [ca.DM(v) for v in old_locked.values()], ca.DM(sub.T), masks_new,
+                                        masks_old)
         for portion, value in zip(new_portions, got):
             np.testing.assert_allclose(np.asarray(value).ravel(), expected[portion], rtol=1e-14, atol=0)
 
@@ -127,7 +128,8 @@ def test_nlp_equilibria_vanish_at_the_forward_solution(locking, friction):
     """
     robot = small_robot(disk_mass=0.5e-3, friction=friction)
     model = ModelOptions(locking=locking)
-    seq_a = [Step((0,), (1.2, 0.2, 0.0)), Step((0, 6), (0.2, 1.0, 0.3)), Step((0, 3, 6), (0.0, 0.4, 1.5), loads=(PointWrench(6, (0.01, 0.0, -0.02)),))]
+    seq_a = [Step((0,), (1.2, 0.2, 0.0)), Step((0, 6), (0.2, 1.0, 0.3)),
+             Step((0, 3, 6), (0.0, 0.4, 1.5), loads=(PointWrench(6, (0.01, 0.0, -0.02)),))]
     seq_b = [Step((0, 3), (0.8, 0.0, 0.3)), Step((0, 3, 6), (0.1, 1.1, 0.2))]
     results = [run_sequence(robot, seq, GRAVITY, model) for seq in (seq_a, seq_b)]
     assert all(r.success for r in results)
@@ -168,7 +170,8 @@ def test_nlp_cmi_matches_the_ift_compliance():
     seq = [Step((6,), (0.3, 1.6, 0.3)), Step((3, 6), (2.0, 0.3, 0.3))]
     result = run_sequence(robot, seq)
     for form in ("solve", "lifted"):
-        nlp = build_sequence_nlp(nlp_spec(robot, ModelOptions(), (tuple(s.locked for s in seq),), compliance=True, compliance_form=form))
+        nlp = build_sequence_nlp(nlp_spec(robot, ModelOptions(), (tuple(s.locked for s in seq),), compliance=True,
+                                          compliance_form=form))
         p = nlp.base_parameters(robot)
         nlp.set_layouts(p, (tuple(s.locked for s in seq),))
         w = _warm(nlp, result)
@@ -246,7 +249,7 @@ def test_same_shape_with_friction_and_gravity_quick():
     """With friction the pull/release directions follow the found tensions (fixed point), as the forward run."""
     robot = small_robot(disk_mass=0.5e-3, friction=0.1)
     target = target_from_sequence(robot, [Step((6,), (0.3, 1.6, 0.3)), Step((3, 6), (2.0, 0.3, 0.9))], GRAVITY)
-    result = find_same_shape(robot, target, SMALL_START, GRAVITY)
+    result = find_same_shape(robot, target, SMALL_START, environment=GRAVITY)
     assert result.success, result.message
     assert result.verified_max_disk_error_m < 1e-6 < 1e-3 < result.initial_max_disk_error_m
 
@@ -329,7 +332,8 @@ def test_plan_out_of_reach_and_negative_tension_are_reported():
 def test_plan_with_a_tip_direction():
     robot = small_robot()
     final = run_sequence(robot, [Step((0,), (0.8, 0.4, 0.0)), Step((0, 3), (0.0, 0.2, 1.5))]).final
-    target = PlanTarget(tip_position=tuple(final.tip_position), tip_direction=tuple(final.disk_frames[-1, :3, 2]), position_tolerance=1e-4, direction_tolerance=math.radians(0.5))
+    target = PlanTarget(tip_position=tuple(final.tip_position), tip_direction=tuple(final.disk_frames[-1, :3, 2]),
+                        position_tolerance=1e-4, direction_tolerance=math.radians(0.5))
     plan = plan_actuation(robot, target, orders=[(0, 3)], stiffness="none")
     assert plan.success, plan.message
     assert plan.best.direction_error_rad <= math.radians(0.5) * 1.001
@@ -413,7 +417,8 @@ def test_calibration_recovers_exact_parameters_quick():
 def test_calibration_gauss_newton_and_ipopt_agree_with_noise():
     robot = small_robot()
     configs = _small_configurations()
-    data = synthetic_measurements(robot, configs, 56e9, np.radians([-1.0, 0.5, 2.0]), noise_std=0.5e-3, seed=4, environment=GRAVITY, gravity_in_measurement_frame=True)
+    data = synthetic_measurements(robot, configs, 56e9, np.radians([-1.0, 0.5, 2.0]), noise_std=0.5e-3, seed=4,
+                                  environment=GRAVITY, gravity_in_measurement_frame=True)
     kwargs = dict(environment=GRAVITY, gravity_in_measurement_frame=True)
     gn = calibrate(robot, configs, data, method="gauss_newton", **kwargs)
     ip = calibrate(robot, configs, data, method="ipopt", **kwargs)
@@ -453,7 +458,8 @@ def test_calibration_acceptance_half_millimetre_noise():
         elif kind == 1:
             configs[f"case2_{i}"] = [Step((16,), t1), Step((8, 16), t2)]
         else:
-            configs[f"case3_{i}"] = [Step((0,), t1), Step((0, 4), t2), Step((0, 4, 12), tuple(0.49 + rng.uniform(0.0, 2.0, 3)))]
+            configs[f"case3_{i}"] = [Step((0,), t1), Step((0, 4), t2),
+                                     Step((0, 4, 12), tuple(0.49 + rng.uniform(0.0, 2.0, 3)))]
     true_e, true_angles = 49e9, np.radians([1.0, -2.0, 3.0])
     data = synthetic_measurements(robot, configs, true_e, true_angles, noise_std=0.5e-3, environment=GRAVITY, seed=5)
     holdout = tuple(k for i, k in enumerate(configs) if i % 5 == 4)
@@ -461,7 +467,8 @@ def test_calibration_acceptance_half_millimetre_noise():
     result = calibrate(robot, configs, data, holdout=holdout, environment=GRAVITY, groups=groups)
     assert result.success, result.message
     assert abs(result.youngs_modulus / true_e - 1) < 0.01
-    angle_error = np.degrees(np.arccos(np.clip((np.trace(result.rotation.T @ rotation_matrix(true_angles)) - 1) / 2, -1, 1)))
+    angle_error = np.degrees(np.arccos(np.clip((np.trace(result.rotation.T @ rotation_matrix(true_angles)) - 1) / 2, -1,
+                                               1)))
     assert angle_error < 0.1
     assert np.max(np.abs(np.degrees(result.angles - true_angles))) < 0.1
     # held-out errors are noise-sized (0.5 mm per coordinate: ~0.87 mm per point)

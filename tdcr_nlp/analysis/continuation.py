@@ -84,7 +84,7 @@ def _regular(problem: StaticsProblem, x: np.ndarray, p: np.ndarray, threshold: f
 
 
 def _snap(
-    problem: StaticsProblem, chain: SolverChain, x: np.ndarray, p_here: np.ndarray, p_next: np.ndarray,
+    problem: StaticsProblem, chain: SolverChain, x: np.ndarray, p_here: np.ndarray, *, p_next: np.ndarray,
     p_end: np.ndarray
 ) -> tuple[EquilibriumSolution, bool, bool]:
     """Where the robot goes when loading cannot continue from the equilibrium ``x`` at ``p_here``.
@@ -114,7 +114,7 @@ def _snap(
     return best, False, False
 
 
-def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.ndarray, x_before, p_before,
+def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.ndarray, *, x_before, p_before,
                  rescue) -> str:
     """Why the path stopped at ``lam``: a fold (the Jacobian is, or is fast becoming, singular) or no path with
     a regular Jacobian; whether the motion beyond it settles; and the capstan amplification it shows."""
@@ -149,6 +149,7 @@ def continue_along(
     x0: np.ndarray,
     p_start: np.ndarray,
     p_end: np.ndarray,
+    *,
     options: ContinuationOptions = ContinuationOptions(),
     linearization: Linearization | None = None,
 ) -> PathReport:
@@ -181,7 +182,7 @@ def continue_along(
             here = evaluator_.linearize(x, p_here)
         x_pred = x + h * _tangent(evaluator_, here, dp)
         p_next = p_start + (lam + h) * dp if lam + h < 1.0 else np.asarray(p_end)
-        sol = _correct(problem, chain, evaluator_, here, x_pred, p_next)
+        sol = _correct(problem, chain, evaluator_, here, x_pred=x_pred, p_next=p_next)
         report.iterations += sol.iterations
         move = problem.scaled_norm(sol.x - x_pred)
         predicted = problem.scaled_norm(x_pred - x)
@@ -200,7 +201,7 @@ def continue_along(
             h *= 0.5
             continue
         # the path cannot be continued from here: a fold (snap-through) or a failing method
-        rescue, found, at_end = _snap(problem, chain, x, p_here, p_next, np.asarray(p_end))
+        rescue, found, at_end = _snap(problem, chain, x, p_here, p_next=p_next, p_end=np.asarray(p_end))
         report.iterations += rescue.iterations
         if found and snaps < options.max_snaps:
             report.snap_at = lam if report.snap_at is None else report.snap_at
@@ -218,7 +219,7 @@ def continue_along(
         report.residual_norm = min(rescue.residual_norm, sol.residual_norm)
         report.method = rescue.method
         p_before = p_start + lam_before * dp
-        report.message = _stop_reason(problem, lam, x, p_here, x_before, p_before, rescue)
+        report.message = _stop_reason(problem, lam, x, p_here, x_before=x_before, p_before=p_before, rescue=rescue)
         return report
     report.x = x
     report.linearization = here if here is not None else evaluator_.linearize(x, np.asarray(p_end))
@@ -241,6 +242,7 @@ def _correct(
     chain: SolverChain,
     evaluator_: ProblemEvaluator,
     linearization: Linearization,
+    *,
     x_pred: np.ndarray,
     p_next: np.ndarray,
 ) -> EquilibriumSolution:

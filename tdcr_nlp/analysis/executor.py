@@ -156,6 +156,7 @@ def connect(scheduler: str, timeout_s: float = 5.0):
 def execute(
     function: Callable[[Any], PieceOutput],
     pieces: Sequence[Any],
+    *,
     options: ExecutorOptions = ExecutorOptions(workers=1),
     skip: Iterable[int] = (),
     on_done: Callable[[int, PieceOutput], None] | None = None,

@@ -218,6 +218,7 @@ def solve_scene(task: SceneTask) -> PieceOutput:
 def robustness_sweep(
     n_scenes: int = 1000,
     seed: int = 2026,
+    *,
     methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient"),
     direct_subset: int = 250,
     model: ModelOptions = ModelOptions(),

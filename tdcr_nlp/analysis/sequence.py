@@ -253,7 +253,8 @@ class SequenceRunner:
             self.build_time_s += problem.build_time_s
         return problem
 
-    def _result(self, index, label, problem, x, p, loads, locked_lengths, report, start, lyapunov=None) -> StepResult:
+    def _result(self, index, label, problem, *, x, p, loads, locked_lengths, report, start,
+                lyapunov=None) -> StepResult:
         """The step's record: every output from one buffered call, stability and the residual norm from the
         linearisation at ``(x, p)`` (the path's last one when it ended there)."""
         robot = self.robot
@@ -327,13 +328,14 @@ class SequenceRunner:
         loads = LoadCase(zero.tensions, zero.wrenches, np.asarray(environment.gravity, float), zero.friction_direction)
         p0 = self._params(problem, zero, {})
         p1 = self._params(problem, loads, {})
-        report = continue_along(problem, self.chain, np.zeros(problem.n_x), p0, p1, self.continuation)
+        report = continue_along(problem, self.chain, np.zeros(problem.n_x), p0, p1, options=self.continuation)
         if report.success and report.substeps == 0:  # nothing to load: check the straight state itself
             norm = max_norm(evaluator(problem, self.chain.options.compiled).residual(report.x, p1))
             report.residual_norm, report.method = norm, "none"
             report.success = norm <= self.chain.tolerance
             report.message = "straight, unloaded" if report.success else "straight state is not an equilibrium"
-        return self._result(0, "rest", problem, report.x, p1, loads, np.zeros(0), report, start)
+        return self._result(0, "rest", problem, x=report.x, p=p1, loads=loads, locked_lengths=np.zeros(0),
+                            report=report, start=start)
 
     def step(self, previous: StepResult, step: Step, index: int, environment: Environment, first: bool) -> StepResult:
         """Solve ``step`` by continuous loading from the solved ``previous`` step."""
@@ -366,7 +368,7 @@ class SequenceRunner:
         if max_norm(offset) > 0.1 * self.chain.tolerance:
             # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
             faded = new_problem.layout.with_block(p_old, "residual_offset", offset)
-            report = continue_along(new_problem, self.chain, x_init, faded, p_old, self.continuation)
+            report = continue_along(new_problem, self.chain, x_init, faded, p_old, options=self.continuation)
             iterations, substeps, x = report.iterations, report.substeps, report.x
             reuse = report.linearization
             if not report.success and np.any(p_new != p_old):
@@ -374,7 +376,8 @@ class SequenceRunner:
                 settled = report.success
         if report.success and not settled:
             snap, faded_path = report.snap_at, report.path
-            report = continue_along(new_problem, self.chain, x, p_old, p_new, self.continuation, reuse)
+            report = continue_along(new_problem, self.chain, x, p_old, p_new, options=self.continuation,
+                                    linearization=reuse)
             report.iterations += iterations
             report.substeps += substeps
             report.path = faded_path + report.path
@@ -387,8 +390,8 @@ class SequenceRunner:
             report.success = report.residual_norm <= self.chain.tolerance
             report.message = "unchanged" if report.success else "carried-over state is not an equilibrium"
         lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
-        return self._result(index, step.label, new_problem, report.x, p_new, new_loads, lengths, report, start,
-                            previous.stability.lyapunov)
+        return self._result(index, step.label, new_problem, x=report.x, p=p_new, loads=new_loads,
+                            locked_lengths=lengths, report=report, start=start, lyapunov=previous.stability.lyapunov)
 
     def _settle_after_release(self, problem: StaticsProblem, failed: PathReport, p_new: np.ndarray) -> PathReport:
         """The release left no stable equilibrium at the old loads: the robot moves from where the fade stopped

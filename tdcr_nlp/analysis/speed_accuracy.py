@@ -60,7 +60,8 @@ def cosserat_sequence(scene: Scene, options: CosseratOptions) -> list:
         portions = locked_portions(engaged)
         wrenches = wrench_array(step.loads, robot.n_disks)
         if previous is None:
-            solution = solve_cosserat(robot, step.tensions, wrenches, gravity, options) if not portions else None
+            solution = solve_cosserat(robot, step.tensions, wrenches=wrenches, gravity=gravity,
+                                      options=options) if not portions else None
             if solution is None:  # locked from the start: rod lengths of the straight rod
                 straight = build_cosserat_problem(robot, options, ())
                 rest_x = straight.straight_state()
@@ -68,9 +69,9 @@ def cosserat_sequence(scene: Scene, options: CosseratOptions) -> list:
                 locked = next_locked_lengths((), {}, rod_sub, portions)
                 lengths = np.array([locked[pq] for pq in portions])
                 problem = build_cosserat_problem(robot, options, engaged)
-                p_start = problem.parameters(np.zeros(len(robot.tendons)), None, None, lengths)
-                solution = solve_cosserat(robot, step.tensions, wrenches, gravity, options,
-                                          LockedRods(engaged, lengths), x0=rest_x, start=(rest_x, p_start))
+                p_start = problem.parameters(np.zeros(len(robot.tendons)), None, None, locked_lengths=lengths)
+                solution = solve_cosserat(robot, step.tensions, wrenches=wrenches, gravity=gravity, options=options,
+                                          locked=LockedRods(engaged, lengths), x0=rest_x, start=(rest_x, p_start))
                 locked_prev = locked
         else:
             rod_sub = previous.problem.rod_lengths_per_subsegment(previous.x)
@@ -79,9 +80,9 @@ def cosserat_sequence(scene: Scene, options: CosseratOptions) -> list:
             problem = build_cosserat_problem(robot, options, engaged)
             old = scene.steps[len(solutions) - 1]
             p_start = problem.parameters(old.tensions, wrench_array(old.loads, robot.n_disks), gravity,
-                                         lengths if portions else None)
-            solution = solve_cosserat(robot, step.tensions, wrenches, gravity, options,
-                                      LockedRods(engaged, lengths) if portions else None,
+                                         locked_lengths=lengths if portions else None)
+            solution = solve_cosserat(robot, step.tensions, wrenches=wrenches, gravity=gravity, options=options,
+                                      locked=LockedRods(engaged, lengths) if portions else None,
                                       x0=previous.x, start=(previous.x, p_start))
             locked_prev = locked
         solutions.append(solution)
@@ -102,6 +103,7 @@ def speed_accuracy_study(
     solvers: list[tuple[str, SolverOptions]],
     cosserat_grids: list[tuple[str, CosseratOptions]],
     reference: CosseratOptions,
+    *,
     repeats: int = 3,
     all_solvers_for: tuple[str, ...] = (),
     progress: Progress | None = None,
@@ -186,7 +188,7 @@ def speed_accuracy_piece(task: SpeedAccuracyTask) -> PieceOutput:
     the timing file gets the scene's wall time."""
     start = time.perf_counter()
     rows = speed_accuracy_study([task.scene], list(task.variants), list(task.solvers), list(task.cosserat_grids),
-                                task.reference, task.repeats, task.all_solvers_for)
+                                task.reference, repeats=task.repeats, all_solvers_for=task.all_solvers_for)
     ok = sum(r["success"] for r in rows)
     return PieceOutput(tuple(rows), {"scene": task.scene.name, "piece_time_s": time.perf_counter() - start},
                        f"{task.scene.name}: {ok} of {len(rows)} runs converged")

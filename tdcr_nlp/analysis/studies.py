@@ -55,7 +55,7 @@ def configuration_steps(configuration: int, d: int, n: int, tau1: tuple, tau2: t
     raise ValueError(f"configuration must be 1 or 2; got {configuration}")
 
 
-def _row(locking: str, configuration: int, shape: str, d: int, result: SequenceResult,
+def _row(locking: str, configuration: int, shape: str, d: int, *, result: SequenceResult,
          comp: ComplianceResult | None) -> dict:
     final = result.final
     tip = final.tip_position
@@ -98,6 +98,7 @@ class LockPositionTask:
 
 def lock_position_tasks(
     robot: Robot,
+    *,
     d_values: list[int] | None = None,
     lockings: tuple[str, ...] = ("internal_moment", "rod_axial"),
     shapes: tuple[str, ...] = ("C", "S"),
@@ -128,7 +129,7 @@ def solve_lock_position(task: LockPositionTask) -> PieceOutput:
         steps = configuration_steps(task.configuration, task.d, n, tau1, tau2)
     result = runner.run(steps, Environment())
     comp = compliance(result.final) if result.success and len(result.steps) == len(steps) else None
-    row = _row(task.locking, task.configuration, task.shape, task.d, result, comp)
+    row = _row(task.locking, task.configuration, task.shape, task.d, result=result, comp=comp)
     message = (f"{task.locking} configuration {task.configuration} {task.shape}-shape d={task.d}: "
                f"CMI {row['cmi_m_N']:.4g}")
     return PieceOutput((row,), {"locking": task.locking, "configuration": task.configuration, "shape": task.shape,
@@ -137,6 +138,7 @@ def solve_lock_position(task: LockPositionTask) -> PieceOutput:
 
 def lock_position_study(
     robot: Robot,
+    *,
     d_values: list[int] | None = None,
     lockings: tuple[str, ...] = ("internal_moment", "rod_axial"),
     shapes: tuple[str, ...] = ("C", "S"),
@@ -151,7 +153,8 @@ def lock_position_study(
 
     Rows have ``configuration = 0`` and ``d = -1`` for the unlocked C-shape of each locking formulation.
     """
-    tasks = lock_position_tasks(robot, d_values, lockings, shapes, configurations, tau, model, solver)
+    tasks = lock_position_tasks(robot, d_values=d_values, lockings=lockings, shapes=shapes,
+                                configurations=configurations, tau=tau, model=model, solver=solver)
     rows = []
     for index, task in enumerate(tasks, start=1):
         output = solve_lock_position(task)
@@ -201,6 +204,7 @@ class SameShapePair:
 
 def same_shape_study(
     robot: Robot,
+    *,
     d_values: list[int] = (4, 8, 12),
     tau1: tuple | None = None,
     tau2: tuple | None = None,

@@ -330,6 +330,7 @@ class CosseratProblem(LayoutView):
         tensions: np.ndarray,
         wrenches: np.ndarray | None = None,
         gravity: np.ndarray | None = None,
+        *,
         locked_lengths: np.ndarray | None = None,
         disk_masses: np.ndarray | None = None,
     ) -> np.ndarray:

@@ -174,8 +174,10 @@ class _LocalPieces:
         balance = ArcBalance.of(robot, youngs, youngs / (2.0 * (1.0 + robot.poisson_ratio)))
         terms = [(masks[i], m_vecs[:, i]) for i in range(n_terms)]
         if self.setup.options.balance == "virtual_work":
-            row = virtual_work_row(robot, self.setup.arc_length, rotated, moved, q_a, rel_rotation, force, moment,
-                                   youngs, youngs / (2.0 * (1.0 + robot.poisson_ratio)), terms)
+            row = virtual_work_row(robot, self.setup.arc_length, rotated, moved, q_arc=q_a, rel_rotation=rel_rotation,
+                                   force=force, moment=moment,
+                                   youngs=youngs, shear=youngs / (2.0 * (1.0 + robot.poisson_ratio)),
+                                   moment_terms=terms)
         else:
             row = balance.row(rotated, moved, q_a, rel_rotation, force, moment, terms)
         derivative = ca.Function("d", [r_prev, o_prev, q_a, force, moment, youngs, masks, m_vecs, motion],

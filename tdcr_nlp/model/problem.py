@@ -291,6 +291,7 @@ class StaticsProblem(LayoutView):
         tensions: np.ndarray,
         wrenches: np.ndarray | None = None,
         gravity: np.ndarray | None = None,
+        *,
         friction_direction: np.ndarray | None = None,
         locked_lengths: np.ndarray | None = None,
         youngs_modulus: float | None = None,
@@ -371,7 +372,7 @@ def _parameter_jacobian(direction: ca.Function) -> ca.Function:
     return ca.Function("residual_parameter_jacobian", [x, p], [columns], ["x", "p"], ["Jp"])
 
 
-def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, node_pos: list,
+def _backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, *, node_pos: list,
                      arc_len: float) -> ca.Function:
     """Points along the backbone and the rods (the same arc kinematics), for plots."""
     n_arcs = q.shape[1]
@@ -596,8 +597,10 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
             terms.append((masks[subsegment, i], m_vec))
         moment_terms.append(terms)
         if virtual_work:
-            row = virtual_work_row(robot, arc_len, node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
-                                   suffix_force[first_disk], suffix_moment[first_disk], youngs, shear, terms)
+            row = virtual_work_row(robot, arc_len, node_rot[a - 1], node_pos[a - 1], q_arc=q[:, a - 1],
+                                   rel_rotation=rel_rot[a - 1],
+                                   force=suffix_force[first_disk], moment=suffix_moment[first_disk], youngs=youngs,
+                                   shear=shear, moment_terms=terms)
         else:
             row = balance.row(node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
                               suffix_force[first_disk], suffix_moment[first_disk], terms)
@@ -666,7 +669,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]
     )
     functions["rod_forces"] = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
-    functions["backbone_curves"] = _backbone_curves(robot, q_in, q, node_rot, node_pos, arc_len)
+    functions["backbone_curves"] = _backbone_curves(robot, q_in, q, node_rot, node_pos=node_pos, arc_len=arc_len)
 
     return StaticsCore(
         n_x=n_x,

@@ -116,7 +116,7 @@ def arc_virtual_work(robot: Robot, arc_length: float) -> ca.Function:
                        ["q", "F", "M", "E", "G"], ["r"])
 
 
-def virtual_work_row(robot: Robot, arc_length: float, rotation_prev, origin_prev, q_arc, rel_rotation,
+def virtual_work_row(robot: Robot, arc_length: float, rotation_prev, origin_prev, *, q_arc, rel_rotation,
                      force, moment, youngs, shear, moment_terms) -> ca.SX:
     """The (3,) virtual-work row of one arc [N m]; arguments as :meth:`tdcr_nlp.model.loads.ArcBalance.row`
     (``force``, ``moment``: the loads beyond the arc, base frame about the base origin). The locked portions'

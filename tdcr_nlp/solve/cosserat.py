@@ -185,6 +185,7 @@ def continue_in_load(
 def solve_cosserat(
     robot: Robot,
     tensions,
+    *,
     wrenches: np.ndarray | None = None,
     gravity=None,
     options: CosseratOptions = CosseratOptions(),
@@ -267,6 +268,7 @@ def cosserat_two_step(
     tensions_1,
     tensions_2,
     lock: tuple[int, int],
+    *,
     wrenches: np.ndarray | None = None,
     gravity=None,
     options: CosseratOptions = CosseratOptions(),
@@ -283,7 +285,7 @@ def cosserat_two_step(
     -------
     (step 1, step 2) : CosseratSolution
     """
-    first = solve_cosserat(robot, tensions_1, wrenches, gravity, options)
+    first = solve_cosserat(robot, tensions_1, wrenches=wrenches, gravity=gravity, options=options)
     if not first.success:
         return first, replace(first, success=False, message="step 1 failed: " + first.message)
     engaged = tuple(sorted(lock))
@@ -292,6 +294,7 @@ def cosserat_two_step(
     lengths = first.problem.portion_lengths(first.x, locked_portions(engaged))
     locked = LockedRods(engaged=engaged, lengths=lengths)
     problem = build_cosserat_problem(robot, options, engaged)
-    p_start = problem.parameters(tensions_1, wrenches, gravity, lengths)
-    second = solve_cosserat(robot, tensions_2, wrenches, gravity, options, locked, x0=first.x, start=(first.x, p_start))
+    p_start = problem.parameters(tensions_1, wrenches, gravity, locked_lengths=lengths)
+    second = solve_cosserat(robot, tensions_2, wrenches=wrenches, gravity=gravity, options=options, locked=locked,
+                            x0=first.x, start=(first.x, p_start))
     return first, second

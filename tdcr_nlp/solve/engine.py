@@ -207,6 +207,7 @@ def chord_correct(
     x0: np.ndarray,
     p: np.ndarray,
     tolerance: float,
+    *,
     max_iterations: int = 12,
     contraction: float = 0.5,
 ) -> ChordResult:

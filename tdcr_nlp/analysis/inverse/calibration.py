@@ -65,6 +65,7 @@ def synthetic_measurements(
     configurations: Mapping[str, Sequence[Step]],
     youngs_modulus: float,
     angles: Sequence[float],
+    *,
     noise_std: float = 0.0,
     disks: Sequence[int] | None = None,
     environment: Environment = Environment(),
@@ -202,6 +203,7 @@ def calibrate(
     robot: Robot,
     configurations: Mapping[str, Sequence[Step]],
     measurements: Mapping[str, np.ndarray],
+    *,
     holdout: Sequence[str] = (),
     environment: Environment = Environment(),
     gravity_in_measurement_frame: bool = False,
@@ -278,12 +280,12 @@ def calibrate(
     initial_rotation = _kabsch(np.vstack(model_points), np.vstack(measured_points)) if model_points else np.eye(3)
     initial_angles = rotation_angles(initial_rotation) if fit_rotation else np.zeros(3)
 
-    fit_args = (robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame,
-                fit_youngs_modulus, fit_rotation, initial_angles, model, options)
-    if method == "gauss_newton":
-        fit, youngs_scale, angles = _fit_gauss_newton(*fit_args)
-    else:
-        fit, youngs_scale, angles = _fit_ipopt(*fit_args)
+    fit_function = _fit_gauss_newton if method == "gauss_newton" else _fit_ipopt
+    fit, youngs_scale, angles = fit_function(
+        robot, configurations, measurements, train=train, nominal=nominal, environment=environment,
+        gravity_in_measurement_frame=gravity_in_measurement_frame, fit_e=fit_youngs_modulus, fit_r=fit_rotation,
+        initial_angles=initial_angles, model=model, options=options,
+    )
     build = fit.build_time_s
     messages = [] if fit.success else [f"fit did not converge ({fit.status})"]
     youngs = robot.youngs_modulus * youngs_scale
@@ -344,7 +346,7 @@ def calibrate(
     )
 
 
-def _calibration_parameters(nlp, robot, s, steps, measured, gravity, p=None):
+def _calibration_parameters(nlp, robot, s, steps, *, measured, gravity, p=None):
     n = robot.n_disks
     if p is None:
         p = nlp.base_parameters(robot)
@@ -360,7 +362,7 @@ def _calibration_parameters(nlp, robot, s, steps, measured, gravity, p=None):
     return p
 
 
-def _fit_ipopt(robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame, fit_e,
+def _fit_ipopt(robot, configurations, measurements, *, train, nominal, environment, gravity_in_measurement_frame, fit_e,
                fit_r, initial_angles, model, options):
     """Full space: one NLP over every training configuration, exact Hessian (build time grows with the steps)."""
     gravity = np.asarray(environment.gravity, dtype=float)
@@ -375,7 +377,8 @@ def _fit_ipopt(robot, configurations, measurements, train, nominal, environment,
     nlp.parameters.set(p, "w_shape", 1.0)
     w0 = np.zeros(nlp.n_w)
     for s, key in enumerate(train):
-        _calibration_parameters(nlp, robot, s, list(configurations[key]), measurements[key], gravity, p)
+        _calibration_parameters(nlp, robot, s, list(configurations[key]), measured=measurements[key], gravity=gravity,
+                                p=p)
         warm_start(nlp, w0, s, nominal[key], None)
     if fit_e:
         nlp.variables.set(w0, "E", 1.0)
@@ -383,7 +386,7 @@ def _fit_ipopt(robot, configurations, measurements, train, nominal, environment,
         nlp.variables.set(w0, "angles", initial_angles)
     lbx, ubx = nlp.variable_bounds(options.max_tension)
     lbg, ubg = nlp.constraint_bounds()
-    fit = run_ipopt(nlp, ipopt, t_nlp + t_build, w0, p, lbx, ubx, lbg, ubg)
+    fit = run_ipopt(nlp, ipopt, t_nlp + t_build, w0, p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     youngs_scale = float(nlp.variables.get(fit.w, "E")[0]) if fit_e else 1.0
     angles = nlp.variables.get(fit.w, "angles") if fit_r else np.zeros(3)
     return fit, youngs_scale, angles
@@ -420,7 +423,7 @@ class GaussNewtonState:
     eq_rows: np.ndarray
 
 
-def _fit_gauss_newton(robot, configurations, measurements, train, nominal, environment, gravity_in_measurement_frame,
+def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, environment, gravity_in_measurement_frame,
                       fit_e, fit_r, initial_angles, model, options, max_iterations=60):
     """Levenberg-Marquardt on theta = (E / E_ref, angles) with implicit-function sensitivities.
 
@@ -442,7 +445,7 @@ def _fit_gauss_newton(robot, configurations, measurements, train, nominal, envir
         nlp = build_sequence_nlp(spec)
         function = nlp.gauss_newton_function()
         build += time.perf_counter() - t0
-        p = _calibration_parameters(nlp, robot, 0, steps, measurements[key], gravity)
+        p = _calibration_parameters(nlp, robot, 0, steps, measured=measurements[key], gravity=gravity)
         nlp.set_layouts(p, (layouts,))
         if not fit_r:
             nlp.parameters.set(p, "angles", np.zeros(3))

@@ -142,7 +142,7 @@ def build_nlp(spec) -> tuple[SequenceNlp, float]:
 RESTART_STATUSES = ("Error_In_Step_Computation", "Restoration_Failed", "Search_Direction_Becomes_Too_Small")
 
 
-def run_ipopt(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, lbx, ubx, lbg, ubg) -> NlpRun:
+def run_ipopt(nlp: SequenceNlp, solver: ca.Function, build_time: float, w0, p, *, lbx, ubx, lbg, ubg) -> NlpRun:
     """One IPOPT solve; a line search that aborts (``RESTART_STATUSES``) at a finite point is restarted once
     from that point, which resets a limited-memory Hessian's history (the point is still judged as returned)."""
     start = time.perf_counter()
@@ -188,7 +188,7 @@ class FirstPhase:
     build_time_s: float
 
 
-def run_first_phase(robot, model, layouts, steps, warm, options: InverseOptions, parameters) -> FirstPhase:
+def run_first_phase(robot, model, layouts, steps, warm, *, options: InverseOptions, parameters) -> FirstPhase:
     """Build (cached) the one-sequence NLP of ``layouts``, warm-start it from the forward run ``warm`` and solve it
     with the exact Hessian, re-running while the tensions found change the friction directions.
     ``parameters(nlp) -> p``: the phase's target and weights (same-shape or planning)."""
@@ -200,17 +200,18 @@ def run_first_phase(robot, model, layouts, steps, warm, options: InverseOptions,
     warm_start(nlp, w0, 0, warm, [s.tensions for s in steps])
     lbx, ubx = nlp.variable_bounds(options.max_tension)
     lbg, ubg = nlp.constraint_bounds()
-    run, p = _run_with_friction(nlp, solver, t_build, w0, p, lbx, ubx, lbg, ubg, robot, steps)
+    run, p = _run_with_friction(nlp, solver, t_build, w0, p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, robot=robot,
+                                steps=steps)
     return FirstPhase(nlp=nlp, solver=solver, run=run, p=p, build_time_s=t_nlp + t_build)
 
 
-def _run_with_friction(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg, robot, steps, rounds: int = 4):
+def _run_with_friction(nlp, solver, build_time, w0, p, *, lbx, ubx, lbg, ubg, robot, steps, rounds: int = 4):
     """Run, and with friction re-run while the found tensions change the pull/release directions.
 
     The directions are discrete (MODEL.md section 3: the sign of each tension change), so the NLP holds them
     fixed; this fixed-point loop makes them those of the tensions it returns (as the forward run derives them).
     """
-    run = run_ipopt(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg)
+    run = run_ipopt(nlp, solver, build_time, w0, p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     if robot.friction_coefficient == 0.0:
         return run, p
     used = friction_directions(steps)
@@ -222,7 +223,7 @@ def _run_with_friction(nlp, solver, build_time, w0, p, lbx, ubx, lbg, ubg, robot
         for e, direction in enumerate(found, start=1):
             nlp.parameters.set(p, ("friction_direction", 0, e), direction)
         used = found
-        run = run_ipopt(nlp, solver, 0.0, run.w, p, lbx, ubx, lbg, ubg)
+        run = run_ipopt(nlp, solver, 0.0, run.w, p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     return run, p
 
 
@@ -256,6 +257,7 @@ def friction_directions(steps: Sequence[Step]) -> list[np.ndarray]:
 
 
 def set_step_parameters(nlp: SequenceNlp, p: np.ndarray, s: int, steps: Sequence[Step], robot: Robot,
+               *,
                with_tensions: bool) -> None:
     for e, (step, direction) in enumerate(zip(steps, friction_directions(steps), strict=True), start=1):
         nlp.parameters.set(p, ("wrenches", s, e), wrench_array(step.loads, robot.n_disks))
@@ -337,7 +339,7 @@ def check_model_terms(model: ModelOptions, environment: Environment, step_lists:
                          "(ModelOptions(wrench_terms=True))")
 
 
-def shape_parameters(nlp, robot, environment, steps, target, weights) -> np.ndarray:
+def shape_parameters(nlp, robot, environment, steps, *, target, weights) -> np.ndarray:
     p = nlp.base_parameters(robot)
     nlp.set_layouts(p, (step_layouts(steps),))
     set_step_parameters(nlp, p, 0, steps, robot, with_tensions=False)

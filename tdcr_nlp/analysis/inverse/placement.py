@@ -147,6 +147,7 @@ def place_locks(
     robot: Robot,
     shapes: Sequence[str] = ("C", "S"),
     configurations: Sequence[int] = (1, 2),
+    *,
     n_locks: int = 1,
     objective: str = "min",
     tau: float | None = None,
@@ -198,7 +199,7 @@ def place_locks(
     if method == "exhaustive":  # every placement is an independent piece: run them all through the executor
         keys = [(s, c, disks) for s, c in jobs for disks in itertools.combinations(interior, n_locks)]
         found: dict[int, PlacementCandidate] = {}
-        execute(evaluate_placement, [task(*key) for key in keys], execution or ExecutorOptions(workers=1),
+        execute(evaluate_placement, [task(*key) for key in keys], options=execution or ExecutorOptions(workers=1),
                 on_done=found.__setitem__)
         for index, key in enumerate(keys):
             cache[key] = found[index]
@@ -419,6 +420,7 @@ def place_locks_for_task(
     robot: Robot,
     target: PlanTarget,
     candidates: Sequence[int],
+    *,
     n_locks: int = 1,
     fixed_locks: Sequence[int] = (0,),
     lock_order: str = "proximal_first",
@@ -477,7 +479,7 @@ def place_locks_for_task(
             state = f"{layout.measure:.4g} m/N" if layout.feasible else f"infeasible: {layout.reason}"
             progress(len(found), len(tasks), f"locks {list(layout.order)}: {state}")
 
-    execute(plan_layout, tasks, execution or ExecutorOptions(workers=1), on_done=done)
+    execute(plan_layout, tasks, options=execution or ExecutorOptions(workers=1), on_done=done)
     sign = 1.0 if objective == "min" else -1.0
     layouts = [found[i] for i in range(len(tasks))]
     fixed = set(fixed_locks)

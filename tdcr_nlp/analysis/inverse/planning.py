@@ -276,13 +276,16 @@ def plan_order(task: PlanTask) -> tuple[PlanAlternative, float]:
     order = task.order
     layouts = engagement_layouts(order)
     steps = [Step(layout, tuple(task.guess), label=f"engage {order[e]}") for e, layout in enumerate(layouts)]
-    return _plan_one(task.robot, order, steps, task.target, target_positions, weights, direction, task.stiffness,
-                     task.effort_weight, task.environment, task.model, task.solver, task.options)
+    return _plan_one(task.robot, order, steps, target=task.target, target_positions=target_positions, weights=weights,
+                     direction=direction, stiffness=task.stiffness,
+                     effort_weight=task.effort_weight, environment=task.environment, model=task.model,
+                     solver=task.solver, options=task.options)
 
 
 def plan_actuation(
     robot: Robot,
     target: PlanTarget,
+    *,
     lock_disks: Sequence[int] | None = None,
     max_steps: int = 2,
     stiffness: str = "max",
@@ -332,7 +335,7 @@ def plan_actuation(
             progress(len(found), len(orders), f"order {list(alternative.order)}: "
                      f"{'feasible' if alternative.feasible else 'infeasible'}, {alternative.message}")
 
-    execute(plan_order, tasks, execution or ExecutorOptions(workers=1), on_done=done)
+    execute(plan_order, tasks, options=execution or ExecutorOptions(workers=1), on_done=done)
     alternatives = [found[i][0] for i in range(len(tasks))]
     build += sum(found[i][1] for i in range(len(tasks)))
     if reach_point is not None and np.linalg.norm(reach_point) > robot.length:
@@ -355,23 +358,25 @@ def plan_actuation(
     )
 
 
-def _plan_parameters(nlp, robot, environment, steps, target_positions, weights, direction):
-    p = shape_parameters(nlp, robot, environment, steps, target_positions, weights)
+def _plan_parameters(nlp, robot, environment, steps, *, target_positions, weights, direction):
+    p = shape_parameters(nlp, robot, environment, steps, target=target_positions, weights=weights)
     if direction is not None:
         nlp.parameters.set(p, "direction_target", direction)
         nlp.parameters.set(p, "w_direction", 1.0)
     return p
 
 
-def _plan_one(robot, order, steps, target, target_positions, weights, direction, stiffness, effort_weight, environment,
+def _plan_one(robot, order, steps, *, target, target_positions, weights, direction, stiffness, effort_weight,
+              environment,
               model, solver, options):
     n = robot.n_disks
     layouts = step_layouts(steps)
     build = 0.0
     warm = verify_forward(robot, steps, environment, model, solver)
-    first = run_first_phase(robot, model, layouts, steps, warm, options,
-                            lambda nlp: _plan_parameters(nlp, robot, environment, steps, target_positions, weights,
-                                                         direction))
+    first = run_first_phase(robot, model, layouts, steps, warm, options=options,
+                            parameters=lambda nlp: _plan_parameters(nlp, robot, environment, steps,
+                                                                    target_positions=target_positions, weights=weights,
+                                                         direction=direction))
     nlp, ipopt, reach, p = first.nlp, first.solver, first.run, first.p
     build += first.build_time_s
     phases = [reach]
@@ -401,7 +406,8 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
                                           compliance_form=options.compliance_form))
             s_ipopt, s_build = ipopt_solver(snlp, options, options.compliance_hessian)
             build += s_nlp + s_build
-            sp = _plan_parameters(snlp, robot, environment, steps, target_positions, weights, direction)
+            sp = _plan_parameters(snlp, robot, environment, steps, target_positions=target_positions, weights=weights,
+                                  direction=direction)
             copy_friction_directions(nlp, p, snlp, sp)
             snlp.parameters.set(sp, "w_cmi", 1.0 if stiffness == "max" else -1.0)
         snlp.parameters.set(sp, "w_shape", 0.0)
@@ -412,8 +418,8 @@ def _plan_one(robot, order, steps, target, target_positions, weights, direction,
             distance_tolerance=position_tol, weights=weights,
             direction_tolerance=direction_tol if direction is not None else None
         )
-        stiff = run_ipopt(snlp, s_ipopt, s_build, transfer_solution(nlp, reach.w, snlp, sp), sp, s_lbx, s_ubx, s_lbg,
-                          s_ubg)
+        stiff = run_ipopt(snlp, s_ipopt, s_build, transfer_solution(nlp, reach.w, snlp, sp), sp, lbx=s_lbx, ubx=s_ubx,
+                          lbg=s_lbg, ubg=s_ubg)
         phases.append(stiff)
         if stiff.success:
             best_nlp, best_run, best_p = snlp, stiff, sp

@@ -115,6 +115,7 @@ def find_same_shape(
     robot: Robot,
     target_positions: np.ndarray,
     initial_steps: Sequence[Step],
+    *,
     environment: Environment = Environment(),
     cmi_objective: str | None = None,
     shape_tolerance: float | None = None,
@@ -165,8 +166,9 @@ def find_same_shape(
     initial_error = (float(np.max(disk_errors(warm.final.disk_positions, target))) if is_complete(warm, steps)
                      else float("nan"))
 
-    first = run_first_phase(robot, model, layouts, steps, warm, options,
-                            lambda nlp: shape_parameters(nlp, robot, environment, steps, target, weights))
+    first = run_first_phase(robot, model, layouts, steps, warm, options=options,
+                            parameters=lambda nlp: shape_parameters(nlp, robot, environment, steps, target=target,
+                                                                    weights=weights))
     nlp, phase1, p = first.nlp, first.run, first.p
     build += first.build_time_s
     phases = [phase1]
@@ -181,7 +183,7 @@ def find_same_shape(
                                       compliance_form=options.compliance_form))
         c_ipopt, c_build = ipopt_solver(cnlp, options, options.compliance_hessian)
         build += c_nlp + c_build
-        cp = shape_parameters(cnlp, robot, environment, steps, target, weights)
+        cp = shape_parameters(cnlp, robot, environment, steps, target=target, weights=weights)
         copy_friction_directions(nlp, p, cnlp, cp)
         cnlp.parameters.set(cp, "w_shape", 0.0)
         cnlp.parameters.set(cp, "w_cmi", 1.0 if cmi_objective == "min" else -1.0)
@@ -196,7 +198,7 @@ def find_same_shape(
         else:
             c_lbx, c_ubx = cnlp.variable_bounds(options.max_tension)
             c_lbg, c_ubg = cnlp.constraint_bounds(distance_tolerance=shape_tolerance, weights=weights)
-            phase2 = run_ipopt(cnlp, c_ipopt, c_build, cw0, cp, c_lbx, c_ubx, c_lbg, c_ubg)
+            phase2 = run_ipopt(cnlp, c_ipopt, c_build, cw0, cp, lbx=c_lbx, ubx=c_ubx, lbg=c_lbg, ubg=c_ubg)
             phases.append(phase2)
             if phase2.success:
                 best, active_nlp, p = phase2, cnlp, cp
