@@ -157,3 +157,20 @@ def wrench_array(loads: tuple[PointWrench, ...], n_disks: int) -> np.ndarray:
         wrenches[load.disk - 1, :3] += load.force
         wrenches[load.disk - 1, 3:] += load.moment
     return wrenches
+
+
+def step_friction_direction(
+    step: Step, previous_tensions: np.ndarray | None, previous_direction: np.ndarray | None, first: bool
+) -> np.ndarray:
+    """Friction direction (n_tendons,) of ``step`` (MODEL.md section 3): the step's own when it gives one; else
+    every tendon pulled in the first step; else a tendon whose tension rises is pulled (+1), one whose tension
+    falls is released (-1), one whose tension is unchanged keeps the previous direction."""
+    if step.friction_direction is not None:
+        return np.asarray(step.friction_direction, dtype=float)
+    tensions = np.asarray(step.tensions, dtype=float)
+    if first:
+        return np.full(len(tensions), PULL)
+    direction = np.array(previous_direction, dtype=float)
+    direction[tensions > previous_tensions] = PULL
+    direction[tensions < previous_tensions] = RELEASE
+    return direction

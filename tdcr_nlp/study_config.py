@@ -207,16 +207,15 @@ def _grid_label(grid) -> str:
 def _speed_accuracy_tasks(study: Study) -> list:
     from dataclasses import replace as _replace
 
+    from tdcr_nlp.analysis.model_selection import constant_curvature_applies
     from tdcr_nlp.analysis.speed_accuracy import Scene, SpeedAccuracyTask, default_variants
 
     cfg = study.config
     tasks = []
     for scenario in study.scenes:
         locked = any(len(set(step.locked)) >= 2 for step in scenario.steps)
-        robot = scenario.robot
-        cc = (not locked and not any(scenario.environment.gravity) and not any(step.loads for step in scenario.steps)
-              and robot.friction_coefficient == 0.0 and all(t.end_disk == robot.n_disks for t in robot.tendons))
-        variants = default_variants(locked, cc)
+        applies = constant_curvature_applies(scenario.robot, scenario.steps, scenario.environment)
+        variants = default_variants(locked, applies)
         solvers = [(name, _replace(scenario.solver, method=name)) for name in cfg.solvers]
         if cfg.compiled:
             solvers += [(f"{name} compiled", _replace(scenario.solver, method=name, compiled=True))

@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tdcr_nlp.loading import Environment, Step, wrench_array
-from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.model.options import ModelOptions, constant_curvature_fits
 from tdcr_nlp.robot import Robot
 
 # Largest disk-position deviation [m] from rod_points = 20 over every shipped locked scenario, both
@@ -98,6 +98,14 @@ def planar_symmetry_problems(robot: Robot, steps: tuple[Step, ...], environment:
     return problems
 
 
+def constant_curvature_applies(robot: Robot, steps: tuple[Step, ...] | list[Step], environment: Environment) -> bool:
+    """Whether the constant-curvature model is exact for the scene (the module docstring's rule): no step locks
+    a portion, no friction, gravity or point load, every tendon ending at the tip."""
+    locks = any(len(set(step.locked)) >= 2 for step in steps)
+    return (constant_curvature_fits(robot, 1 if locks else 0) and robot.friction_coefficient == 0.0
+            and not any(g != 0.0 for g in environment.gravity) and not any(step.loads for step in steps))
+
+
 def choose_model(
     robot: Robot,
     steps: tuple[Step, ...],
@@ -129,8 +137,7 @@ def choose_model(
     else:
         rod_points = 1
         reasons.append("rod_points = 1: no locked portion, rod lengths only enter the bookkeeping")
-    constant = (not locks and not gravity and not loads and robot.friction_coefficient == 0.0
-                and all(t.end_disk == robot.n_disks for t in robot.tendons))
+    constant = constant_curvature_applies(robot, steps, environment)
     if base.balance != "proximal":
         # the reductions above are exact for either balance; the balance itself (like arcs_per_subsegment) is a
         # discretisation whose answer differs by millimetres, so it is kept as given. Constant curvature is

@@ -25,14 +25,15 @@ import numpy as np
 
 from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, continue_along, max_norm
 from tdcr_nlp.analysis.stability import Stability, stability
-from tdcr_nlp.loading import PULL, RELEASE, Environment, LoadCase, Step, wrench_array
+from tdcr_nlp.loading import Environment, LoadCase, Step, step_friction_direction, wrench_array
+from tdcr_nlp.model.layout import next_locked_lengths, span_lengths
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_core, build_statics_problem
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverChain, SolverOptions
 from tdcr_nlp.solve.engine import Linearization, evaluator
 
-__all__ = ["ContinuationOptions", "SequenceResult", "SequenceRunner", "Stability", "StepResult", "continue_along",
-           "next_locked_lengths", "rod_euler_load", "run_sequence", "stability"]
+__all__ = ["ContinuationOptions", "SequenceResult", "SequenceRunner", "Stability", "StepResult", "carry_over",
+           "continue_along", "next_locked_lengths", "rod_euler_load", "run_sequence", "stability"]
 
 Portion = tuple[int, int]
 
@@ -169,40 +170,6 @@ def rod_euler_load(robot: Robot, youngs_modulus: float) -> float:
     return math.pi**2 * youngs_modulus * robot.rods.second_moment / robot.subsegment_length**2
 
 
-def _span_length(rod_lengths_sub: np.ndarray, portion: Portion) -> np.ndarray:
-    return rod_lengths_sub[portion[0] : portion[1]].sum(axis=0)
-
-
-def next_locked_lengths(
-    old_engaged: tuple[int, ...],
-    old_locked: dict[Portion, np.ndarray],
-    rod_lengths_sub: np.ndarray,
-    new_portions: tuple[Portion, ...],
-) -> dict[Portion, np.ndarray]:
-    """``ell*`` of each new portion from the previous step (MODEL.md section 5).
-
-    Parameters
-    ----------
-    old_engaged : engaged locks of step e-1
-    old_locked : ``ell*`` [m] (n_b,) of each portion of step e-1
-    rod_lengths_sub : (n, n_b) rod lengths [m] per subsegment of step e-1's solved shape
-    new_portions : portions of step e
-    """
-    result = {}
-    for portion in new_portions:
-        p, q = portion
-        if p in old_engaged and q in old_engaged:
-            result[portion] = sum(ell for (a, b), ell in old_locked.items() if p <= a and b <= q)
-            continue
-        parent = next(((a, b) for (a, b) in old_locked if a <= p and q <= b), None)
-        if parent is not None:
-            ratio = _span_length(rod_lengths_sub, portion) / _span_length(rod_lengths_sub, parent)
-            result[portion] = old_locked[parent] * ratio
-        else:
-            result[portion] = _span_length(rod_lengths_sub, portion)
-    return result
-
-
 def carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> np.ndarray:
     """The previous solution in the new layout (kept or split portions keep their internal moment)."""
     _, moments = old.split_x(x_old)
@@ -213,19 +180,6 @@ def carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> n
                 if a <= p and r <= b:
                     new_moments[i] = moments[k]
     return np.concatenate([np.asarray(x_old[: old.n_q]), new_moments.ravel()])
-
-
-def _friction_direction(step: Step, previous_tensions: np.ndarray, previous_direction: np.ndarray,
-                        first: bool) -> np.ndarray:
-    if step.friction_direction is not None:
-        return np.asarray(step.friction_direction, dtype=float)
-    tensions = np.asarray(step.tensions, dtype=float)
-    if first:
-        return np.full(len(tensions), PULL)
-    direction = np.array(previous_direction, dtype=float)
-    direction[tensions > previous_tensions] = PULL
-    direction[tensions < previous_tensions] = RELEASE
-    return direction
 
 
 # ------------------------------------------------------------------------------------------ runner
@@ -266,7 +220,7 @@ class SequenceRunner:
         q, moments = problem.split_x(x)
         d = len(problem.portions)
         rod_sub = outputs["ell"].T if robot.n_rods else np.zeros((robot.n_disks, 0))
-        portion_lengths = np.array([_span_length(rod_sub, pq) for pq in problem.portions]).reshape(d, robot.n_rods)
+        portion_lengths = np.array([span_lengths(rod_sub, pq) for pq in problem.portions]).reshape(d, robot.n_rods)
         rod_forces = outputs["f"].T[:d, : robot.n_rods] if d else np.zeros((0, robot.n_rods))
         stability_ = stability(problem, x, p, linearization.jacobian, lyapunov)
         if problem.options.locking != "rod_axial":
@@ -346,7 +300,7 @@ class SequenceRunner:
         start = time.perf_counter()
         old_locked = {pq: previous.locked_lengths[i] for i, pq in enumerate(previous.portions)}
         locked = next_locked_lengths(previous.locked, old_locked, previous.subsegment_rod_lengths, new_problem.portions)
-        direction = _friction_direction(step, previous.tensions, previous.friction_direction, first)
+        direction = step_friction_direction(step, previous.tensions, previous.friction_direction, first)
         old_loads = LoadCase(previous.tensions, previous.wrenches, previous.gravity, previous.friction_direction)
         new_loads = LoadCase(
             np.asarray(step.tensions, dtype=float),

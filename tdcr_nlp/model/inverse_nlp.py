@@ -12,7 +12,7 @@ Constraints:
 
 * equilibrium of every step, ``r(x_{s,e}, p_{s,e}) = 0`` (the forward model's dimensionless residual), where
   the locked lengths ``ell*_{s,e}`` inside ``p_{s,e}`` are symbolic functions of the previous step's unknowns,
-  exactly mirroring :func:`tdcr_nlp.analysis.sequence.next_locked_lengths` (MODEL.md section 5): a portion
+  by the one rule :func:`tdcr_nlp.model.layout.locked_length_rules` (MODEL.md section 5): a portion
   whose two ends were engaged in step ``e-1`` sums the old ``ell*`` it spans, a portion inside an old portion
   splits that ``ell*`` in proportion to ``rod_lengths(q_{s,e-1})``, every other portion takes
   ``rod_lengths(q_{s,e-1})`` summed over its subsegments;
@@ -52,13 +52,13 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.layout import layout_masks, locked_portions  # noqa: F401 (layout_masks: part of this API)
+from tdcr_nlp.model.layout import LockedLengthRule as Rule
+from tdcr_nlp.model.layout import layout_masks, locked_length_rules, locked_portions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key
 from tdcr_nlp.robot import Robot
 
 Layout = tuple[int, ...]
 Portion = tuple[int, int]
-Rule = tuple  # ("new",) | ("sum", (old indices...)) | ("split", old index)
 COMPLIANCE_FORMS = ("solve", "lifted")
 CURVATURE_BOUND = 50.0  # bound on |kappa L| (keeps kappa < 1/r_b, where the rod factor is finite)
 
@@ -142,24 +142,6 @@ def rotation_angles(rotation: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------ locked lengths
-def locked_length_rules(old_engaged: Layout, old_portions: tuple[Portion, ...],
-                        new_portions: tuple[Portion, ...]) -> tuple[Rule, ...]:
-    """How each new portion gets its locked lengths (the case analysis of ``next_locked_lengths``).
-
-    ``("sum", indices)``: both ends were engaged in step e-1, sum the old portions ``indices``;
-    ``("split", i)``: inside old portion ``i``, split its ``ell*`` in proportion to the rod lengths;
-    ``("new",)``: the rod lengths of step e-1's shape summed over the portion.
-    """
-    rules = []
-    for p, q in new_portions:
-        if p in old_engaged and q in old_engaged:
-            rules.append(("sum", tuple(i for i, (a, b) in enumerate(old_portions) if p <= a and b <= q)))
-            continue
-        parent = next((i for i, (a, b) in enumerate(old_portions) if a <= p and q <= b), None)
-        rules.append(("split", parent) if parent is not None else ("new",))
-    return tuple(rules)
-
-
 def apply_locked_length_rules(rules: tuple[Rule, ...], old_locked: list, rod_lengths_sub, new_masks: list,
                               old_masks: list) -> list:
     """Locked lengths ``(n_b, 1)`` of each new portion (MX, SX or DM), from :func:`locked_length_rules`.

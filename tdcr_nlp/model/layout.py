@@ -22,6 +22,66 @@ def locked_portions(engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
     return tuple((locks[i], locks[i + 1]) for i in range(len(locks) - 1))
 
 
+Portion = tuple[int, int]
+LockedLengthRule = tuple  # ("new",) | ("sum", (old indices...)) | ("split", old index)
+
+
+def locked_length_rules(
+    old_engaged: tuple[int, ...], old_portions: tuple[Portion, ...], new_portions: tuple[Portion, ...]
+) -> tuple[LockedLengthRule, ...]:
+    """How each portion of step e gets its locked lengths ``ell*`` from step e-1 (MODEL.md section 5).
+
+    ``("sum", indices)``: both ends were engaged in step e-1, sum the old portions ``indices`` it spans;
+    ``("split", i)``: inside old portion ``i``, split its ``ell*`` in proportion to the rod lengths;
+    ``("new",)``: the rod lengths of step e-1's shape summed over the portion.
+    The one statement of the rule: :func:`next_locked_lengths` (numeric, the sequence runners) and
+    :func:`tdcr_nlp.model.inverse_nlp.apply_locked_length_rules` (symbolic, the inverse NLPs) apply it.
+    """
+    rules = []
+    for p, q in new_portions:
+        if p in old_engaged and q in old_engaged:
+            rules.append(("sum", tuple(i for i, (a, b) in enumerate(old_portions) if p <= a and b <= q)))
+            continue
+        parent = next((i for i, (a, b) in enumerate(old_portions) if a <= p and q <= b), None)
+        rules.append(("split", parent) if parent is not None else ("new",))
+    return tuple(rules)
+
+
+def span_lengths(rod_lengths_sub: np.ndarray, portion: Portion) -> np.ndarray:
+    """Rod lengths [m] (n_b,) of ``portion``: the rows ``p..q-1`` of ``rod_lengths_sub`` (n, n_b) summed."""
+    return rod_lengths_sub[portion[0] : portion[1]].sum(axis=0)
+
+
+def next_locked_lengths(
+    old_engaged: tuple[int, ...],
+    old_locked: dict[Portion, np.ndarray],
+    rod_lengths_sub: np.ndarray,
+    new_portions: tuple[Portion, ...],
+) -> dict[Portion, np.ndarray]:
+    """``ell*`` of each new portion from the previous step (MODEL.md section 5), by :func:`locked_length_rules`.
+
+    Parameters
+    ----------
+    old_engaged : engaged locks of step e-1
+    old_locked : ``ell*`` [m] (n_b,) of each portion of step e-1, in portion order
+    rod_lengths_sub : (n, n_b) rod lengths [m] per subsegment of step e-1's solved shape
+    new_portions : portions of step e
+    """
+    old_portions = tuple(old_locked)
+    rules = locked_length_rules(tuple(old_engaged), old_portions, tuple(new_portions))
+    result = {}
+    for portion, rule in zip(new_portions, rules, strict=True):
+        if rule[0] == "sum":
+            result[portion] = sum(old_locked[old_portions[k]] for k in rule[1])
+        elif rule[0] == "split":
+            parent = old_portions[rule[1]]
+            ratio = span_lengths(rod_lengths_sub, portion) / span_lengths(rod_lengths_sub, parent)
+            result[portion] = old_locked[parent] * ratio
+        else:
+            result[portion] = span_lengths(rod_lengths_sub, portion)
+    return result
+
+
 @dataclass(frozen=True)
 class ParameterLayout:
     """Named slices of the parameter vector ``p`` (the only place that knows the offsets)."""

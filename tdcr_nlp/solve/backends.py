@@ -75,8 +75,9 @@ class SolverOptions:
             raise ValueError(f"max_iterations must be >= 1; got {self.max_iterations}")
 
 
-def residual_norm(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> float:
-    """Max-norm of the residual at ``x`` (inf when anything is not finite)."""
+def residual_norm(problem, x: np.ndarray, p: np.ndarray) -> float:
+    """Max-norm of the residual at ``x`` (inf when anything is not finite): the one success measure of every
+    solve, for any problem with a ``residual(x, p)`` Function (PCC and Cosserat)."""
     if not np.all(np.isfinite(x)):
         return float("inf")
     r = problem.residual(x, p).full().ravel()

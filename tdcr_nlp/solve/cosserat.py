@@ -18,7 +18,7 @@ from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.cosserat import CosseratOptions, CosseratProblem, LockedRods, build_cosserat_problem
 from tdcr_nlp.model.problem import locked_portions
 from tdcr_nlp.robot import Robot
-from tdcr_nlp.solve.backends import NewtonSolver, SolverChain, SolverOptions
+from tdcr_nlp.solve.backends import NewtonSolver, SolverChain, SolverOptions, residual_norm
 
 
 @dataclass(frozen=True)
@@ -131,13 +131,6 @@ def _chain(tolerance: float, max_iterations: int, fallback: tuple[str, ...], lin
     return chain
 
 
-def _residual_norm(problem: CosseratProblem, x: np.ndarray, p: np.ndarray) -> float:
-    if not np.all(np.isfinite(x)):
-        return float("inf")
-    r = problem.residual(x, p).full().ravel()
-    return float(np.max(np.abs(r))) if np.all(np.isfinite(r)) else float("inf")
-
-
 def continue_in_load(
     problem: CosseratProblem,
     x_start: np.ndarray,
@@ -241,7 +234,7 @@ def solve_cosserat(
         x, success, more, substeps, message = continue_in_load(problem, start[0], start[1], p, options)
         iterations += more
         method = "continuation"
-    norm = _residual_norm(problem, x, p)
+    norm = residual_norm(problem, x, p)
     success = bool(success and np.isfinite(norm) and norm <= options.tolerance)
     d = len(problem.portions)
     forces = problem.rod_forces(x, p).full()[: robot.n_rods, :d].T if d else np.zeros((0, robot.n_rods))

@@ -18,7 +18,7 @@ import numpy as np
 
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.loading import PULL, RELEASE, Environment, Step, wrench_array
+from tdcr_nlp.loading import Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
@@ -239,20 +239,13 @@ def with_lock_disks(robot: Robot, layouts: Iterable[tuple[int, ...]]) -> Robot:
 
 
 def friction_directions(steps: Sequence[Step]) -> list[np.ndarray]:
-    """Friction direction of every step as the sequence runner derives it (MODEL.md section 3)."""
-    out, previous_t, previous_d = [], None, None
+    """Friction direction of every step, by the sequence runner's rule
+    (:func:`tdcr_nlp.loading.step_friction_direction`)."""
+    out: list[np.ndarray] = []
     for index, step in enumerate(steps):
-        tensions = np.asarray(step.tensions, dtype=float)
-        if step.friction_direction is not None:
-            direction = np.asarray(step.friction_direction, dtype=float)
-        elif index == 0:
-            direction = np.full(len(tensions), PULL)
-        else:
-            direction = np.array(previous_d, dtype=float)
-            direction[tensions > previous_t] = PULL
-            direction[tensions < previous_t] = RELEASE
-        out.append(direction)
-        previous_t, previous_d = tensions, direction
+        previous = steps[index - 1].tensions if index else None
+        out.append(step_friction_direction(step, None if previous is None else np.asarray(previous, dtype=float),
+                                           out[-1] if out else None, first=index == 0))
     return out
 
 

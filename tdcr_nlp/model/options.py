@@ -1,0 +1,75 @@
+"""Model settings (:class:`ModelOptions`) and where the constant-curvature model applies (model layer).
+
+No CasADi here: the settings key the build caches, and the scenario loaders and the model choice read them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.robot import Robot
+
+LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
+BALANCES = ("proximal", "virtual_work")
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """Model settings (hashable; they key the problem cache).
+
+    Attributes
+    ----------
+    locking : str
+        ``internal_moment`` (default), ``rod_axial`` or ``internal_moment_paper``.
+    rod_points : int
+        ``w``: chords per subsegment for rod lengths (>= 1).
+    friction_smoothing : float
+        Smoothing ``d`` [rad] of the hole angle in the capstan rule.
+    arcs_per_subsegment : int
+        Constant-curvature arcs per disk spacing (1: MODEL.md's PCC model; more: a finer variant).
+    planar : bool
+        Planar reduction for scenes symmetric about the base x-z plane (``kx`` unknowns only).
+    gravity_terms, wrench_terms : bool
+        Build the gravity / point-wrench terms (off for scenes without them: a smaller graph).
+    constant_curvature : bool
+        One curvature ``(kx, ky, eps)`` shared by every subsegment, balanced at the base only (3 unknowns):
+        the constant-curvature model, which applies to an unlocked single-segment robot without gravity or
+        point loads (every tendon ending at the tip).
+    balance : str
+        ``proximal`` (default): MODEL.md's moment balance about each arc's proximal end (first order in the
+        arc length); ``virtual_work``: the principle of virtual work on the same arcs
+        (:mod:`tdcr_nlp.model.virtual_work`, second order).
+    """
+
+    locking: str = "internal_moment"
+    rod_points: int = 10
+    friction_smoothing: float = 1e-6
+    arcs_per_subsegment: int = 1
+    planar: bool = False
+    gravity_terms: bool = True
+    wrench_terms: bool = True
+    constant_curvature: bool = False
+    balance: str = "proximal"
+
+    def __post_init__(self) -> None:
+        if self.balance not in BALANCES:
+            raise ModelError(f"balance must be one of {BALANCES}; got {self.balance!r}")
+        if self.balance != "proximal" and self.constant_curvature:
+            raise ModelError("constant_curvature uses the proximal balance")
+        if self.locking not in LOCKING_FORMULATIONS:
+            raise ModelError(f"locking must be one of {LOCKING_FORMULATIONS}; got {self.locking!r}")
+        if self.rod_points < 1:
+            raise ModelError(f"rod_points must be >= 1; got {self.rod_points}")
+        if self.arcs_per_subsegment < 1:
+            raise ModelError(f"arcs_per_subsegment must be >= 1; got {self.arcs_per_subsegment}")
+        if self.planar and self.locking == "internal_moment_paper":
+            raise ModelError("the planar reduction is not offered for internal_moment_paper")
+        if self.constant_curvature and (self.planar or self.arcs_per_subsegment != 1):
+            raise ModelError("constant_curvature excludes planar and arcs_per_subsegment > 1")
+
+
+def constant_curvature_fits(robot: Robot, n_portions: int) -> bool:
+    """Whether the constant-curvature model can be built: no locked portion, every tendon ending at the tip
+    (then every subsegment carries the same moment when there is no gravity, load or friction)."""
+    return n_portions == 0 and all(t.end_disk == robot.n_disks for t in robot.tendons)

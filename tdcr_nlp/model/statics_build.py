@@ -1,0 +1,371 @@
+"""The symbolic construction of the locked-TDCR static equilibrium: one :class:`StaticsCore` of named CasADi
+Functions per robot geometry, model setting and portion count (cached and viewed by :mod:`tdcr_nlp.model.problem`).
+
+Equations (MODEL.md sections 2-5; seed paper Rao et al. 2023, eqs. 4-16; routing and tendon forces of
+Rao et al. 2021, Front. Robot. AI 7:223):
+
+Kinematics: ``T_j = T_{j-1} [R_j p_j; 0 1]`` with the smooth PCC arc of :mod:`tdcr_nlp.model.kinematics`.
+
+Tendon ``k`` (angle ``psi_k``, radius ``r_k``, end disk ``e_k``), holes ``h_j = O_j + Q_j b_k``,
+piece tensions ``t_j`` (piece ``j`` between disks ``j-1`` and ``j``), ``a(x) = x / |x|``:
+
+    f = t_j a(h_{j-1} - h_j) + [j < e_k] t_{j+1} a(h_{j+1} - h_j)
+    pass-through (j < e_k):  F = f - (z_j . f) z_j - (t_j - t_{j+1}) z_j
+    terminating  (j = e_k):  F = f
+
+Capstan friction at every hole the tendon passes (base included, entering along the base z axis):
+``t_out = t_in exp(-s mu beta)``, ``beta`` the (smoothed) angle between the incoming and outgoing pieces,
+``s`` = +1 pull / -1 release.
+
+Gravity ``m_j g`` at ``O_j``; point wrenches at ``O_j``. For subsegment ``j`` (moments about ``O_{j-1}``,
+frame ``j-1``):
+
+    M_net,j = Q_{j-1}^T sum_{i>=j} [ sum_P (x_P - O_{j-1}) x F_P + sum M_P ]
+    M_el,j  = E (I_c + sum_k I_b / (1 - r_b (kx cos psi_b,k + ky sin psi_b,k))) (-ky, kx, 0)
+              + G (J_c + sum_k J_b) eps R_j e_3
+    M_el,j + g(j) R_j M_int,i - M_net,j = 0
+
+Locking (MODEL.md section 5), rod lengths by ``w`` chords per subsegment,
+``ell_j,k = sum_m |P(s_m) - P(s_{m-1})|`` with ``P(s) = p(s) + R(s) c_k``:
+
+* ``internal_moment``: unknown ``M_int,i = (mx, my, 0)`` per locked portion and the two constraints
+  ``sum_k (ell_i,k - ell*_i,k) (cos psi_b,k, sin psi_b,k) = 0``.
+* ``internal_moment_paper``: the seed's literal form, ``M_int,i = (mx, my, mz)`` and ``ell_i,k = ell*_i,k``
+  for every rod (offered for comparison; singular in planar scenes, MODEL.md section 5).
+* ``rod_axial``: locked rod ``k`` of portion ``(p, q)`` carries ``f = E A_b (ell - ell*) / ell*`` and acts
+  on disks ``p..q`` like a frictionless tendon anchored at both ends.
+
+The lock layout is a parameter too: portion membership masks ``m_i,j`` (subsegment ``j`` in portion ``i``)
+and clamp flags ``c_j`` (disk ``j`` carries an engaged lock) select where the internal moments act, which rod
+lengths are constrained and where rod forces act in full. One symbolic build therefore serves every lock
+layout with the same number of portions; :func:`build_statics_problem` returns a cheap view of it with the
+layout's masks filled in.
+
+Scaling: moment rows are divided by ``M_s = E I_total / L``, length rows by ``L``; the residual is
+dimensionless. A ``residual_offset`` parameter (subtracted from the scaled residual) lets the sequence runner
+fade an action continuously (a released portion's action, a layout change) without a rebuild.
+
+Only this package creates CasADi symbols.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp.errors import ModelError
+from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions
+from tdcr_nlp.model.kinematics import arc_transform
+from tdcr_nlp.model.layout import ParameterLayout, model_parameters, parameter_layout
+from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
+                                  subsegment_rod_lengths)
+from tdcr_nlp.model.options import ModelOptions, constant_curvature_fits
+from tdcr_nlp.model.virtual_work import virtual_work_row
+from tdcr_nlp.robot import Robot
+
+
+# the Functions a build keeps on disk; ``residual_parameter_jacobian`` is derived from
+# ``residual_parameter_direction`` on load (its serialised form grows as n^2)
+FUNCTION_NAMES = (
+    "residual",
+    "residual_jacobian",
+    "residual_parameter_direction",
+    "residual_tip_wrench_jacobian",
+    "disk_frames",
+    "tip_pose_jacobian",
+    "rod_lengths",
+    "tendon_piece_tensions",
+    "rod_forces",
+    "backbone_curves",
+)
+
+
+@dataclass(frozen=True, eq=False)
+class StaticsCore:
+    """The symbolic equilibrium of one robot geometry, model setting and number of locked portions.
+
+    Built once (cached); every lock layout with ``n_portions`` portions is a parameter setting of it.
+    """
+
+    n_x: int
+    n_portions: int
+    n_moment_components: int
+    layout: ParameterLayout
+    x_scale: np.ndarray
+    moment_scale: float
+    functions: dict
+    build_time_s: float
+
+
+def statics_parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayout:
+    n_t, n = len(robot.tendons), robot.n_disks
+    return parameter_layout([
+        ("tensions", n_t), ("friction_direction", n_t), ("friction_coefficient", 1), ("gravity", 3),
+        ("disk_masses", n), ("wrenches", 6 * n), ("locked_lengths", n_portions * robot.n_rods),
+        ("youngs_modulus", 1), ("portion_masks", n_portions * n), ("clamped", n + 1), ("residual_offset", n_x),
+    ])
+
+
+CURVE_POINTS_PER_SUBSEGMENT = 8
+
+
+def parameter_jacobian(direction: ca.Function) -> ca.Function:
+    """``residual_parameter_jacobian(x, p) -> Jp`` (n_x, n_p): the directional derivative mapped over the unit
+    directions (linear symbolic size; ``n_p`` forward sweeps per call, for tests and offline use)."""
+    n_x, n_p = direction.size1_in(0), direction.size1_in(1)
+    x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", n_p)
+    columns = direction.map("parameter_directions", "serial", n_p, [0, 1], [])(x, p, ca.DM.eye(n_p))
+    return ca.Function("residual_parameter_jacobian", [x, p], [columns], ["x", "p"], ["Jp"])
+
+
+def backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, *, node_pos: list,
+                     arc_len: float) -> ca.Function:
+    """Points along the backbone and the rods (the same arc kinematics), for plots."""
+    n_arcs = q.shape[1]
+    per_arc = max(1, CURVE_POINTS_PER_SUBSEGMENT // (n_arcs // robot.n_disks))
+    rod_local = []
+    if robot.rods is not None:
+        rod_local = [ca.DM([robot.rods.radius * math.cos(a), robot.rods.radius * math.sin(a), 0.0])
+                     for a in robot.rods.angles]
+    backbone, rods = [node_pos[0]], [ca.vertcat(*rod_local) if rod_local else ca.SX.zeros(0)]
+    for a in range(n_arcs):
+        for m in range(1, per_arc + 1):
+            r_s, p_s = arc_transform(q[:, a], m * arc_len / per_arc)
+            rotation, origin = ca.mtimes(node_rot[a], r_s), node_pos[a] + ca.mtimes(node_rot[a], p_s)
+            backbone.append(origin)
+            rods.append(ca.vertcat(*[origin + ca.mtimes(rotation, c) for c in rod_local]) if rod_local
+                        else ca.SX.zeros(0))
+    return ca.Function(
+        "backbone_curves", [q_in], [ca.horzcat(*backbone), ca.horzcat(*rods)], ["q"], ["backbone", "rods"]
+    )
+
+
+def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None,
+                dense_reference: bool = False) -> StaticsCore:
+    """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled.
+
+    Each disk spacing is split into ``k = options.arcs_per_subsegment`` constant-curvature arcs (``k = 1``
+    is MODEL.md's PCC model); arc ``a`` balances the moment about its own proximal end of every load on the
+    disks beyond it. With ``options.planar`` the unknowns are ``kx`` per arc only and the equations are the
+    ``y`` moment components (and the cosine rod-length combination): exact for scenes symmetric about the
+    base x-z plane, where ``ky = eps = 0`` and the other components vanish identically.
+    """
+    start = time.perf_counter()
+    n = robot.n_disks
+    k_arcs = options.arcs_per_subsegment
+    n_arcs = n * k_arcs
+    n_rods = robot.n_rods
+    locking = options.locking
+    paper = locking == "internal_moment_paper"
+    planar = options.planar
+    n_m = 0 if locking == "rod_axial" else (3 if paper else (1 if planar else 2))
+    constant = options.constant_curvature
+    if constant and not constant_curvature_fits(robot, n_portions):
+        raise ModelError("constant_curvature applies to an unlocked robot whose tendons all end at the tip")
+    n_qc = 1 if planar else 3
+    n_q = 3 if constant else n_qc * n_arcs
+    n_x = n_q + n_m * n_portions
+    layout = statics_parameter_layout(robot, n_portions, n_x)
+    arc_len = robot.subsegment_length / k_arcs
+    total_length = robot.length
+    moment_scale = robot.bending_stiffness_total / total_length
+    x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
+    if functions is not None:
+        functions = dict(functions)
+        functions.setdefault("residual_parameter_jacobian",
+                             parameter_jacobian(functions["residual_parameter_direction"]))
+        return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start)
+
+    # ---- symbols
+    if constant:
+        q_unknown = ca.SX.sym("q", 3, 1)
+        q = ca.repmat(q_unknown, 1, n_arcs)
+    else:
+        q_unknown = ca.SX.sym("q", n_qc, n_arcs)
+        q = ca.vertcat(q_unknown, ca.SX.zeros(2, n_arcs)) if planar else q_unknown
+    m_int = ca.SX.sym("m_int", n_m, n_portions)
+    x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int))
+    p = ca.SX.sym("p", layout.size)
+
+    params = model_parameters(p, layout, robot, n_portions)
+    tensions, gravity, disk_masses, wrenches = params.tensions, params.gravity, params.disk_masses, params.wrenches
+    friction_direction, mu = params.friction_direction, params.friction_coefficient
+    locked_lengths, masks, clamped = params.locked_lengths, params.masks, params.clamped  # masks[j-1, i]
+    youngs, offset = params.youngs_modulus, params.residual_offset
+    shear = youngs / (2.0 * (1.0 + robot.poisson_ratio))
+
+    # ---- kinematics over arcs; disk j sits at node j k
+    node, relative = node_frames(ca.SX.eye(3), ca.SX.zeros(3), [q[:, a] for a in range(n_arcs)], arc_len)
+    node_rot = [frame[0] for frame in node]
+    node_pos = [frame[1] for frame in node]
+    rel_rot = [frame[0] for frame in relative]
+    rot = [node_rot[j * k_arcs] for j in range(n + 1)]
+    pos = [node_pos[j * k_arcs] for j in range(n + 1)]
+    geometry = Geometry({j: (rot[j], pos[j]) for j in range(n + 1)})
+
+    # ---- rod lengths per subsegment (chord sums: w chords per subsegment, split evenly over its arcs)
+    chords_per_arc = max(1, math.ceil(options.rod_points / k_arcs))
+    rod_length = ca.SX.zeros(max(n_rods, 1), n)
+    if n_rods:
+        for j in range(n):
+            arcs = [q[:, a] for a in range(j * k_arcs, (j + 1) * k_arcs)]
+            rod_length[:n_rods, j] = subsegment_rod_lengths(robot, arcs, arc_len, chords_per_arc)
+    # portion lengths (n_b, 1) each: sum over member subsegments
+    portion_lengths = [ca.mtimes(rod_length, masks[:, i]) for i in range(n_portions)]
+
+    # ---- rod-axial forces: locked rod pieces act like frictionless tendons anchored at engaged locks
+    rod_axial = locking == "rod_axial" and n_portions > 0 and n_rods > 0
+    rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))
+    rod_pieces = [None] * (n + 2)  # rod_pieces[j] (n_b,): axial force of each rod in piece j
+    if rod_axial:
+        area = robot.rods.area
+
+        def rod_forces_of(lengths: list) -> ca.SX:
+            """Axial forces (n_b, d) [N] of the locked rods at portion lengths ``lengths[i]`` (n_b,)."""
+            return ca.horzcat(*[youngs * area * (lengths[i] - locked_lengths[:, i]) / locked_lengths[:, i]
+                                for i in range(n_portions)])
+
+        rod_force_out[:n_rods, :n_portions] = rod_forces_of(portion_lengths)
+        for j in range(1, n + 1):
+            piece = ca.SX.zeros(n_rods)
+            for i in range(n_portions):
+                piece = piece + masks[j - 1, i] * rod_force_out[:n_rods, i]
+            rod_pieces[j] = piece
+
+    # ---- loads per disk (tendons with capstan friction, gravity, point wrenches, rod-axial members)
+    use_friction = robot.friction_coefficient > 0.0
+    base_spec = LoadSpec(robot, friction=friction_direction * mu if use_friction else None,
+                         smoothing=options.friction_smoothing)
+    disk_specs = [None] * (n + 1)
+    for j in range(1, n + 1):
+        disk_specs[j] = replace(
+            base_spec,
+            gravity_force=disk_masses[j - 1] * gravity if options.gravity_terms else None,
+            wrench=wrenches[:, j - 1] if options.wrench_terms else None,
+            rod_pieces=(rod_pieces[j], rod_pieces[j + 1] if j < n else None) if rod_axial else None,
+            clamped=clamped[j] if rod_axial else None,
+        )
+    piece_tensions = ca.SX.zeros(len(robot.tendons), n)
+    t_piece, _ = base_tensions(base_spec, geometry, tensions)
+    disk_tensions, all_loads = [None] * (n + 1), [None] * (n + 1)
+    for j in range(1, n + 1):
+        disk_tensions[j] = list(t_piece)
+        loads = disk_loads(disk_specs[j], geometry, j, t_piece)
+        all_loads[j] = loads
+        for k, tendon in enumerate(robot.tendons):
+            if j <= tendon.end_disk:
+                piece_tensions[k, j - 1] = t_piece[k]
+        t_piece = [loads.next_tensions.get(k, t_piece[k]) for k in range(len(robot.tendons))]
+
+    # ---- moment balance per arc: loads on disks beyond the arc's proximal node
+    suffix_force = [ca.SX.zeros(3) for _ in range(n + 2)]
+    suffix_moment = [ca.SX.zeros(3) for _ in range(n + 2)]
+    for j in range(n, 0, -1):
+        suffix_force[j] = suffix_force[j + 1] + all_loads[j].total[:3]
+        suffix_moment[j] = suffix_moment[j + 1] + all_loads[j].total[3:]
+    balance = ArcBalance.of(robot, youngs, shear)
+    virtual_work = options.balance == "virtual_work"
+    moment_terms = []
+    residual_rows = []
+    for a in range(1, n_arcs + 1):
+        first_disk = -(-a // k_arcs)  # ceil(a / k): the first disk at or beyond the arc's distal node
+        subsegment = first_disk - 1
+        terms = []
+        for i in range(n_portions if n_m else 0):
+            if paper:
+                m_vec = m_int[:, i]
+            elif planar:
+                m_vec = ca.vertcat(0, m_int[0, i], 0)
+            else:
+                m_vec = ca.vertcat(m_int[:, i], 0)
+            terms.append((masks[subsegment, i], m_vec))
+        moment_terms.append(terms)
+        if virtual_work:
+            row = virtual_work_row(robot, arc_len, node_rot[a - 1], node_pos[a - 1], q_arc=q[:, a - 1],
+                                   rel_rotation=rel_rot[a - 1],
+                                   force=suffix_force[first_disk], moment=suffix_moment[first_disk], youngs=youngs,
+                                   shear=shear, moment_terms=terms)
+        else:
+            row = balance.row(node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
+                              suffix_force[first_disk], suffix_moment[first_disk], terms)
+        if constant and a > 1:
+            continue  # the constant-curvature model balances the moment at the base only
+        residual_rows.append((row[1] if planar else row) / moment_scale)
+    n_moment_rows = sum(row.numel() for row in residual_rows)
+    def length_rows(lengths: list) -> list:
+        """The locked-length constraint rows of the portion rod lengths ``lengths[i]`` (n_b,)."""
+        rows = []
+        if n_m and n_portions:
+            cos_b = ca.DM([math.cos(a) for a in robot.rods.angles])
+            sin_b = ca.DM([math.sin(a) for a in robot.rods.angles])
+            for i in range(n_portions):
+                diff = lengths[i] - locked_lengths[:, i]
+                if paper:
+                    rows.append(diff / total_length)
+                elif planar:
+                    rows.append(ca.dot(diff, cos_b) / total_length)
+                else:
+                    rows.append(ca.vertcat(ca.dot(diff, cos_b), ca.dot(diff, sin_b)) / total_length)
+        return rows
+
+    residual_rows += length_rows(portion_lengths)
+    r = ca.vertcat(*residual_rows) - offset
+
+    # ---- named Functions
+    q_in = ca.vec(q_unknown)
+    functions = {}
+    functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
+    if constant or dense_reference:  # constant curvature: 3 rows and 3 unknowns, the dense AD is small
+        functions["residual_jacobian"] = ca.Function(
+            "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
+        )
+    else:
+        setup = JacobianSetup(
+            robot=robot, options=options, arc_length=arc_len, q=q, x=x, p=p, q_unknown=q_unknown, m_int=m_int,
+            node_rot=node_rot, node_pos=node_pos, base_spec=base_spec, disk_specs=disk_specs,
+            disk_tensions=disk_tensions, all_loads=all_loads, moment_terms=moment_terms, youngs=youngs,
+            moment_scale=moment_scale,
+            suffix=[ca.vertcat(suffix_force[m], suffix_moment[m]) for m in range(n + 2)],
+            r=r, n_moment_rows=n_moment_rows, rod_force=rod_force_out[:n_rods, :] if rod_axial else None,
+            masks=masks, rod_chords=chords_per_arc, portion_lengths=portion_lengths, length_rows=length_rows,
+            rod_forces_of=rod_forces_of if rod_axial else None,
+        )
+        _, functions["residual_jacobian"] = jacobian_functions(setup)  # the factors are its sub-Function
+    tip_wrench = p[layout.slices["wrenches"]][6 * (n - 1) : 6 * n]
+    functions["residual_tip_wrench_jacobian"] = ca.Function(
+        "residual_tip_wrench_jacobian", [x, p], [ca.jacobian(r, tip_wrench)], ["x", "p"], ["Jw"]
+    )
+    dp = ca.SX.sym("dp", layout.size)
+    functions["residual_parameter_direction"] = ca.Function(
+        "residual_parameter_direction", [x, p, dp], [ca.jtimes(r, p, dp)], ["x", "p", "dp"], ["dr"]
+    )
+    functions["residual_parameter_jacobian"] = parameter_jacobian(functions["residual_parameter_direction"])
+    frames = ca.horzcat(
+        *[ca.vertcat(ca.horzcat(rot[j], pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
+    )
+    functions["disk_frames"] = ca.Function("disk_frames", [x], [frames], ["x"], ["T_base_disk"])
+    tip_pose = ca.vertcat(pos[n], ca.vec(rot[n]))
+    functions["tip_pose_jacobian"] = ca.Function(
+        "tip_pose_jacobian", [x], [tip_pose, ca.jacobian(tip_pose, x)], ["x"], ["pose", "J_pose"]
+    )
+    functions["rod_lengths"] = ca.Function("rod_lengths", [q_in], [rod_length], ["q"], ["ell"])
+    functions["tendon_piece_tensions"] = ca.Function(
+        "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]
+    )
+    functions["rod_forces"] = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
+    functions["backbone_curves"] = backbone_curves(robot, q_in, q, node_rot, node_pos=node_pos, arc_len=arc_len)
+
+    return StaticsCore(
+        n_x=n_x,
+        n_portions=n_portions,
+        n_moment_components=n_m,
+        layout=layout,
+        x_scale=x_scale,
+        moment_scale=moment_scale,
+        functions=functions,
+        build_time_s=time.perf_counter() - start,
+    )
