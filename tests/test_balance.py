@@ -188,13 +188,13 @@ def test_second_order_convergence_on_the_3d_bend_against_cosserat():
     against the Cosserat rod (Gauss-Legendre degree 3, 4 intervals per spacing, the speed-accuracy reference).
     Measured (2026-12-15): gaps 2.695 / 1.021 / 0.278 / 0.071 mm, orders 1.40 / 1.87 / 1.97 (proximal: 24.3 /
     26.0 / 14.3 / 7.0 mm)."""
-    from tdcr_nlp.analysis.speed_accuracy import Scene, cosserat_sequence
     from tdcr_nlp.model.cosserat import CosseratOptions
+    from tdcr_nlp.solve.cosserat import cosserat_sequence
 
     scenario = load_scenario(CONFIGS / "unlocked_3d_bend.yaml")
     steps = scenario.steps[1:]
     assert steps[0].tensions == (1.96, 0.49, 2.94)
-    reference = cosserat_sequence(Scene("bend", scenario.robot, steps, scenario.environment),
+    reference = cosserat_sequence(scenario.robot, steps, scenario.environment,
                                   CosseratOptions(scheme="collocation", collocation_degree=3,
                                                   intervals_per_subsegment=4))[-1].tip_position
     gaps = {}

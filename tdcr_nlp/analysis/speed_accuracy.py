@@ -5,8 +5,8 @@ For each scene (a robot, a sequence, an environment) and each PCC variant (arcs 
 locking formulation, planar reduction) and solver, the sequence is solved once (warm-up: builds and solver
 construction), then ``repeats`` more times; the row records the median wall time per step, iterations, success,
 and the final step's tip error and largest disk-position error against the reference: the Cosserat rod
-(:mod:`tdcr_nlp.model.cosserat`) on its finest grid, solved through the same locked-length bookkeeping
-(:func:`tdcr_nlp.analysis.sequence.next_locked_lengths`; locked rods as ``rod_axial``). Cosserat grids are rows
+(:mod:`tdcr_nlp.model.cosserat`) on its finest grid, solved through the same locked-length rule
+(:func:`tdcr_nlp.solve.cosserat.cosserat_sequence`; locked rods as ``rod_axial``). Cosserat grids are rows
 too. ``internal_moment`` rows on locked scenes include the formulations' model difference (MODEL.md section 5).
 """
 
@@ -20,11 +20,11 @@ from collections.abc import Callable
 import numpy as np
 
 from tdcr_nlp.analysis.executor import PieceOutput
-from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths
-from tdcr_nlp.loading import Environment, Step, wrench_array
-from tdcr_nlp.model.cosserat import CosseratOptions, LockedRods, build_cosserat_problem
-from tdcr_nlp.solve.cosserat import solve_cosserat
-from tdcr_nlp.model.problem import ModelOptions, locked_portions
+from tdcr_nlp.analysis.sequence import SequenceRunner
+from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.model.cosserat import CosseratOptions
+from tdcr_nlp.model.options import ModelOptions
+from tdcr_nlp.solve.cosserat import cosserat_sequence
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 
@@ -47,49 +47,6 @@ class Variant:
 
     label: str
     options: ModelOptions
-
-
-def cosserat_sequence(scene: Scene, options: CosseratOptions) -> list:
-    """Solve ``scene`` with the Cosserat model, step by step, with MODEL.md's locked-length bookkeeping."""
-    robot = scene.robot
-    gravity = np.asarray(scene.environment.gravity, dtype=float)
-    solutions = []
-    previous, engaged_prev, locked_prev = None, (), {}
-    for step in scene.steps:
-        engaged = tuple(sorted(set(step.locked)))
-        portions = locked_portions(engaged)
-        wrenches = wrench_array(step.loads, robot.n_disks)
-        if previous is None:
-            solution = solve_cosserat(robot, step.tensions, wrenches=wrenches, gravity=gravity,
-                                      options=options) if not portions else None
-            if solution is None:  # locked from the start: rod lengths of the straight rod
-                straight = build_cosserat_problem(robot, options, ())
-                rest_x = straight.straight_state()
-                rod_sub = straight.rod_lengths_per_subsegment(rest_x)
-                locked = next_locked_lengths((), {}, rod_sub, portions)
-                lengths = np.array([locked[pq] for pq in portions])
-                problem = build_cosserat_problem(robot, options, engaged)
-                p_start = problem.parameters(np.zeros(len(robot.tendons)), None, None, locked_lengths=lengths)
-                solution = solve_cosserat(robot, step.tensions, wrenches=wrenches, gravity=gravity, options=options,
-                                          locked=LockedRods(engaged, lengths), x0=rest_x, start=(rest_x, p_start))
-                locked_prev = locked
-        else:
-            rod_sub = previous.problem.rod_lengths_per_subsegment(previous.x)
-            locked = next_locked_lengths(engaged_prev, locked_prev, rod_sub, portions)
-            lengths = np.array([locked[pq] for pq in portions]) if portions else np.zeros((0, robot.n_rods))
-            problem = build_cosserat_problem(robot, options, engaged)
-            old = scene.steps[len(solutions) - 1]
-            p_start = problem.parameters(old.tensions, wrench_array(old.loads, robot.n_disks), gravity,
-                                         locked_lengths=lengths if portions else None)
-            solution = solve_cosserat(robot, step.tensions, wrenches=wrenches, gravity=gravity, options=options,
-                                      locked=LockedRods(engaged, lengths) if portions else None,
-                                      x0=previous.x, start=(previous.x, p_start))
-            locked_prev = locked
-        solutions.append(solution)
-        if not solution.success:
-            break
-        previous, engaged_prev = solution, engaged
-    return solutions
 
 
 def _errors(disk_positions: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
@@ -125,17 +82,17 @@ def speed_accuracy_study(
 
     for scene in scenes:
         start = time.perf_counter()
-        ref = cosserat_sequence(scene, reference)
+        ref = cosserat_sequence(scene.robot, scene.steps, scene.environment, reference)
         ref_ok = len(ref) == len(scene.steps) and all(s.success for s in ref)
         ref_positions = ref[-1].disk_positions if ref_ok else None
         tick(f"{scene.name}: Cosserat reference {'ok' if ref_ok else 'FAILED'} ({time.perf_counter() - start:.1f} s)")
         base = {"scene": scene.name, "steps": len(scene.steps), "reference_ok": ref_ok}
         for label, grid in cosserat_grids:
-            cosserat_sequence(scene, grid)  # warm-up (builds)
+            cosserat_sequence(scene.robot, scene.steps, scene.environment, grid)  # warm-up (builds)
             times, solutions = [], None
             for _ in range(repeats):
                 t0 = time.perf_counter()
-                solutions = cosserat_sequence(scene, grid)
+                solutions = cosserat_sequence(scene.robot, scene.steps, scene.environment, grid)
                 times.append(time.perf_counter() - t0)
             ok = len(solutions) == len(scene.steps) and all(s.success for s in solutions)
             tip, disk = _errors(solutions[-1].disk_positions, ref_positions) if ok and ref_ok else (float("nan"),) * 2

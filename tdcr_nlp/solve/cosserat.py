@@ -1,5 +1,5 @@
 """Solving the Cosserat reference model (:mod:`tdcr_nlp.model.cosserat`): Newton through the package's solver
-chain, load continuation when a direct solve fails, and a minimal two-step locking sequence (layer 3).
+chain, load continuation when a direct solve fails, and locking sequences (layer 3).
 
 Full Newton steps first (CasADi's line search stalled on this system: 100 iterations without converging
 against 11 full steps); the residual is re-evaluated at the returned point.
@@ -8,6 +8,7 @@ against 11 full steps); the residual is re-evaluated at the returned point.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
@@ -15,8 +16,9 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
+from tdcr_nlp.loading import Environment, Step, wrench_array
 from tdcr_nlp.model.cosserat import CosseratOptions, CosseratProblem, LockedRods, build_cosserat_problem
-from tdcr_nlp.model.problem import locked_portions
+from tdcr_nlp.model.layout import locked_portions, next_locked_lengths
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import NewtonSolver, SolverChain, SolverOptions, residual_norm
 
@@ -256,6 +258,78 @@ def solve_cosserat(
     )
 
 
+def cosserat_steps(
+    robot: Robot,
+    steps: Sequence[tuple[tuple[int, ...], np.ndarray, np.ndarray]],
+    gravity,
+    options: CosseratOptions = CosseratOptions(),
+) -> list[CosseratSolution]:
+    """Solve a locking sequence with the Cosserat model, each step from the previous one, with the locked-length
+    rule of every sequence runner (:func:`tdcr_nlp.model.layout.next_locked_lengths`; locked rods as
+    ``rod_axial``).
+
+    Parameters
+    ----------
+    robot : Robot
+        Frictionless.
+    steps : sequence of ``(engaged, tensions (n_tendons,) [N], wrenches (n, 6) [N, N m])``
+    gravity : (3,) [m/s^2], base frame, in every step
+
+    Returns
+    -------
+    list of CosseratSolution
+        One per step, up to and including the first that fails. A step starts from the previous step's
+        equilibrium at the previous loads (the first from the straight rod at zero load; locked from the start:
+        the straight rod's lengths) and is solved directly, by continuation in load where that fails.
+    """
+    gravity = np.asarray(gravity, dtype=float)
+    solutions: list[CosseratSolution] = []
+    previous, engaged_prev, locked_prev = None, (), {}
+    for index, (engaged, tensions, wrenches) in enumerate(steps):
+        engaged = tuple(sorted(set(engaged)))
+        portions = locked_portions(engaged)
+        if previous is None and not portions:
+            solution = solve_cosserat(robot, tensions, wrenches=wrenches, gravity=gravity, options=options)
+        else:
+            if previous is None:  # locked from the start: rod lengths of the straight rod, from zero load
+                straight = build_cosserat_problem(robot, options, ())
+                x_start = straight.straight_state()
+                rod_sub = straight.rod_lengths_per_subsegment(x_start)
+                old_tensions, old_wrenches = np.zeros(len(robot.tendons)), None
+                start_gravity = None
+            else:
+                x_start = previous.x
+                rod_sub = previous.problem.rod_lengths_per_subsegment(previous.x)
+                old_tensions, old_wrenches = steps[index - 1][1], steps[index - 1][2]
+                start_gravity = gravity
+            locked_prev = next_locked_lengths(engaged_prev, locked_prev, rod_sub, portions)
+            lengths = np.array([locked_prev[pq] for pq in portions]) if portions else np.zeros((0, robot.n_rods))
+            problem = build_cosserat_problem(robot, options, engaged)
+            p_start = problem.parameters(old_tensions, old_wrenches, start_gravity,
+                                         locked_lengths=lengths if portions else None)
+            solution = solve_cosserat(robot, tensions, wrenches=wrenches, gravity=gravity, options=options,
+                                      locked=LockedRods(engaged, lengths) if portions else None,
+                                      x0=x_start, start=(x_start, p_start))
+        solutions.append(solution)
+        if not solution.success:
+            break
+        previous, engaged_prev = solution, engaged
+    return solutions
+
+
+def cosserat_sequence(
+    robot: Robot,
+    steps: Sequence[Step],
+    environment: Environment = Environment(),
+    options: CosseratOptions = CosseratOptions(),
+) -> list[CosseratSolution]:
+    """:func:`cosserat_steps` of a sequence of :class:`~tdcr_nlp.loading.Step` (their locks, tensions and point
+    loads) under ``environment``'s gravity (frictionless: the steps' friction directions do not enter)."""
+    plan = [(step.locked, np.asarray(step.tensions, dtype=float), wrench_array(step.loads, robot.n_disks))
+            for step in steps]
+    return cosserat_steps(robot, plan, environment.gravity, options)
+
+
 def cosserat_two_step(
     robot: Robot,
     tensions_1,
@@ -266,7 +340,8 @@ def cosserat_two_step(
     gravity=None,
     options: CosseratOptions = CosseratOptions(),
 ) -> tuple[CosseratSolution, CosseratSolution]:
-    """A minimal locking sequence: step 1 unlocked, step 2 with the rods locked between two disks.
+    """A minimal locking sequence (:func:`cosserat_steps`): step 1 unlocked, step 2 with the rods locked between
+    two disks.
 
     Step 1 solves the unlocked robot at ``tensions_1`` (from the straight state, continuation if needed).
     The locked lengths ``ell*`` of portion ``lock = (p, q)`` are the rod lengths of step 1's shape, so step 1's
@@ -278,16 +353,14 @@ def cosserat_two_step(
     -------
     (step 1, step 2) : CosseratSolution
     """
-    first = solve_cosserat(robot, tensions_1, wrenches=wrenches, gravity=gravity, options=options)
-    if not first.success:
-        return first, replace(first, success=False, message="step 1 failed: " + first.message)
     engaged = tuple(sorted(lock))
     if len(engaged) != 2 or engaged[0] == engaged[1]:
         raise ModelError(f"lock must be two different disks; got {lock}")
-    lengths = first.problem.portion_lengths(first.x, locked_portions(engaged))
-    locked = LockedRods(engaged=engaged, lengths=lengths)
-    problem = build_cosserat_problem(robot, options, engaged)
-    p_start = problem.parameters(tensions_1, wrenches, gravity, locked_lengths=lengths)
-    second = solve_cosserat(robot, tensions_2, wrenches=wrenches, gravity=gravity, options=options, locked=locked,
-                            x0=first.x, start=(first.x, p_start))
-    return first, second
+    wrenches = np.zeros((robot.n_disks, 6)) if wrenches is None else np.asarray(wrenches, dtype=float)
+    solutions = cosserat_steps(robot, [((), np.asarray(tensions_1, dtype=float), wrenches),
+                                       (engaged, np.asarray(tensions_2, dtype=float), wrenches)],
+                               np.zeros(3) if gravity is None else gravity, options)
+    first = solutions[0]
+    if len(solutions) == 1:
+        return first, replace(first, success=False, message="step 1 failed: " + first.message)
+    return first, solutions[1]
