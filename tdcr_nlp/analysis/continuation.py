@@ -22,29 +22,8 @@ from tdcr_nlp.analysis.stability import stability
 from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.solve.backends import SolverChain
 from tdcr_nlp.solve.engine import Linearization, ProblemEvaluator, chord_correct, evaluator
+from tdcr_nlp.solve.path import ContinuationOptions, follow_path
 from tdcr_nlp.solve.results import EquilibriumSolution, SolveStatus
-
-
-@dataclass(frozen=True)
-class ContinuationOptions:
-    """Settings of the continuation.
-
-    Attributes
-    ----------
-    corrector_ratio : float
-        Largest accepted ratio of the corrector's move to the predicted step.
-    min_substep : float
-        Smallest load increment (fraction of the step) before the step is reported failed.
-    absolute_move : float
-        Corrector move (scaled norm) always accepted.
-    max_snaps : int
-        Snap-throughs allowed along one path.
-    """
-
-    corrector_ratio: float = 0.3
-    min_substep: float = 1.0 / 4096
-    absolute_move: float = 1e-7
-    max_snaps: int = 3
 
 
 def _tangent(evaluator_: ProblemEvaluator, linearization: Linearization, dp: np.ndarray) -> np.ndarray:
@@ -169,59 +148,64 @@ def continue_along(
     """
     evaluator_ = evaluator(problem, chain.options.compiled)
     dp = np.asarray(p_end) - np.asarray(p_start)
-    x = np.asarray(x0, dtype=float)
-    lam, h = 0.0, 1.0
-    report = PathReport(x=x, success=True, message="no load change")
-    last: EquilibriumSolution | None = None
-    x_before, lam_before, snaps = None, 0.0, 0
-    here = linearization if linearization is not None and linearization.at(x, p_start) else None
-    while lam < 1.0:
-        h = min(h, 1.0 - lam)
-        p_here = p_start + lam * dp
-        if here is None:
-            here = evaluator_.linearize(x, p_here)
-        x_pred = x + h * _tangent(evaluator_, here, dp)
-        p_next = p_start + (lam + h) * dp if lam + h < 1.0 else np.asarray(p_end)
-        sol = _correct(problem, chain, evaluator_, here, x_pred=x_pred, p_next=p_next)
-        report.iterations += sol.iterations
-        move = problem.scaled_norm(sol.x - x_pred)
-        predicted = problem.scaled_norm(x_pred - x)
-        on_branch = move <= options.corrector_ratio * predicted + options.absolute_move
-        if sol.success and not on_branch and h <= 4 * options.min_substep:
-            on_branch = move <= 1.5 * predicted + options.absolute_move and _regular(problem, sol.x, p_next)
-        if sol.success and on_branch:
-            x_before, lam_before = x, lam
-            x, lam, last = sol.x, lam + h, sol
-            here = None
-            report.path.append(x)
-            report.substeps += 1
-            h = min(2.0 * h, 1.0)
-            continue
-        if h > options.min_substep:
-            h *= 0.5
-            continue
+    report = PathReport(x=np.asarray(x0, dtype=float), success=True, message="no load change")
+    state = {"here": linearization if linearization is not None and linearization.at(report.x, p_start) else None,
+             "last": None, "x_before": None, "lam_before": 0.0, "snaps": 0, "rescue": None}
+
+    def p_at(lam: float, h: float) -> np.ndarray:  # the load at lam + h (exactly p_end at the end)
+        return p_start + (lam + h) * dp if lam + h < 1.0 else np.asarray(p_end)
+
+    def predict(x: np.ndarray, lam: float, h: float) -> np.ndarray:
+        if state["here"] is None:
+            state["here"] = evaluator_.linearize(x, p_start + lam * dp)
+        return x + h * _tangent(evaluator_, state["here"], dp)
+
+    def correct(x_pred: np.ndarray, lam: float, h: float) -> EquilibriumSolution:
+        return _correct(problem, chain, evaluator_, state["here"], x_pred=x_pred, p_next=p_at(lam, h))
+
+    def lenient(sol: EquilibriumSolution, move: float, predicted: float, lam: float, h: float) -> bool:
+        # at the smallest substeps, a move up to 1.5 predicted steps where the Jacobian is regular
+        if h > 4 * options.min_substep:
+            return False
+        return move <= 1.5 * predicted + options.absolute_move and _regular(problem, sol.x, p_at(lam, h))
+
+    def accepted(x: np.ndarray, lam: float, sol: EquilibriumSolution) -> None:
+        state["x_before"], state["lam_before"], state["last"], state["here"] = x, lam, sol, None
+        report.path.append(sol.x)
+
+    def stalled(x: np.ndarray, lam: float, h: float, sol: EquilibriumSolution):
         # the path cannot be continued from here: a fold (snap-through) or a failing method
-        rescue, found, at_end = _snap(problem, chain, x, p_here, p_next=p_next, p_end=np.asarray(p_end))
+        rescue, found, at_end = _snap(problem, chain, x, p_start + lam * dp, p_next=p_at(lam, h),
+                                      p_end=np.asarray(p_end))
         report.iterations += rescue.iterations
-        if found and snaps < options.max_snaps:
-            report.snap_at = lam if report.snap_at is None else report.snap_at
-            snaps += 1
-            x_before = None
-            x, lam, last = rescue.x, (1.0 if at_end else lam + h), rescue
-            here = None
-            report.path.append(x)
-            report.substeps += 1
-            h = options.min_substep * 16
-            continue
+        state["rescue"] = rescue
+        if not (found and state["snaps"] < options.max_snaps):
+            return None
+        report.snap_at = lam if report.snap_at is None else report.snap_at
+        state["snaps"] += 1
+        state["x_before"], state["last"], state["here"] = None, rescue, None
+        report.path.append(rescue.x)
+        report.substeps += 1
+        return rescue.x, (1.0 if at_end else lam + h), options.min_substep * 16
+
+    outcome = follow_path(report.x, predict=predict, correct=correct, scaled_norm=problem.scaled_norm, options=options,
+                          lenient=lenient, accepted=accepted, stalled=stalled)
+    report.iterations += outcome.iterations
+    report.substeps += outcome.substeps
+    x, lam, last, snaps = outcome.x, outcome.lam, state["last"], state["snaps"]
+    if not outcome.success:
+        rescue, sol = state["rescue"], outcome.failed
         report.x = rescue.x if rescue.residual_norm < sol.residual_norm else sol.x
         report.last_x, report.stopped_at = x, lam
         report.success = False
         report.residual_norm = min(rescue.residual_norm, sol.residual_norm)
         report.method = rescue.method
-        p_before = p_start + lam_before * dp
-        report.message = _stop_reason(problem, lam, x, p_here, x_before=x_before, p_before=p_before, rescue=rescue)
+        p_before = p_start + state["lam_before"] * dp
+        report.message = _stop_reason(problem, lam, x, p_start + lam * dp, x_before=state["x_before"],
+                                      p_before=p_before, rescue=rescue)
         return report
     report.x = x
+    here = state["here"]
     report.linearization = here if here is not None else evaluator_.linearize(x, np.asarray(p_end))
     if last is not None:
         report.message = last.message

@@ -21,6 +21,8 @@ from tdcr_nlp.model.cosserat import CosseratOptions, CosseratProblem, LockedRods
 from tdcr_nlp.model.layout import locked_portions, next_locked_lengths
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import NewtonSolver, SolverChain, SolverOptions, residual_norm
+from tdcr_nlp.solve.path import ContinuationOptions, follow_path
+
 
 
 @dataclass(frozen=True)
@@ -142,9 +144,11 @@ def continue_in_load(
 ) -> tuple[np.ndarray, bool, int, int, str]:
     """Follow the equilibrium from ``(x_start, p_start)`` to ``p_end`` along ``p(l) = p_start + l (p_end - p_start)``.
 
-    Tangent predictor ``x + h dx/dl`` (implicit-function theorem, exact sparse Jacobians) and a Newton
-    corrector; a substep is accepted when the corrector converges and moves less than half the predicted
-    step (it stays on the branch), otherwise it is halved down to ``min_load_step``; accepted steps double.
+    The package's one continuation loop (:func:`tdcr_nlp.solve.path.follow_path`): tangent predictor
+    ``x + h dx/dl`` (implicit-function theorem, exact sparse Jacobians) and a Newton corrector; a substep is
+    accepted when the corrector converges and moves less than ``ContinuationOptions.corrector_ratio`` times the
+    predicted step (the PCC runner's rule: it stays on the branch), otherwise it is halved down to
+    ``min_load_step``; accepted steps double. No snap-through: the reference is only solved where its path is smooth.
 
     Returns
     -------
@@ -154,27 +158,21 @@ def continue_in_load(
     chain = _chain(options.tolerance, options.continuation_iterations, options.fallback, True)
     p_start, p_end = np.asarray(p_start, float), np.asarray(p_end, float)
     dp = p_end - p_start
-    x = problem.complete(x_start, p_start)
-    lam, h, iterations, substeps = 0.0, options.first_load_step, 0, 0
-    while lam < 1.0:
-        h = min(h, 1.0 - lam)
+
+    def predict(x: np.ndarray, lam: float, h: float) -> np.ndarray:
         tangent = problem.tangent(x, p_start + lam * dp, dp).full().ravel()
-        if not np.all(np.isfinite(tangent)):
-            tangent = np.zeros_like(x)
-        x_pred = x + h * tangent
-        target = p_start + (lam + h) * dp if lam + h < 1.0 else p_end
-        sol = chain.solve(problem, x_pred, target)
-        iterations += sol.iterations
-        predicted = problem.scaled_norm(x_pred - x)
-        if sol.success and problem.scaled_norm(sol.x - x_pred) <= 0.5 * predicted + 1e-8:
-            x, lam = sol.x, lam + h
-            substeps += 1
-            h = min(2.0 * h, 1.0)
-            continue
-        h *= 0.5
-        if h < options.min_load_step:
-            return sol.x, False, iterations, substeps, f"continuation stopped at {lam:.4f} of the load: {sol.message}"
-    return x, True, iterations, substeps, f"continuation in {substeps} substeps"
+        return x + h * (tangent if np.all(np.isfinite(tangent)) else np.zeros_like(x))
+
+    def correct(x_pred: np.ndarray, lam: float, h: float):
+        return chain.solve(problem, x_pred, p_start + (lam + h) * dp if lam + h < 1.0 else p_end)
+
+    settings = ContinuationOptions(first_substep=options.first_load_step, min_substep=options.min_load_step)
+    outcome = follow_path(problem.complete(x_start, p_start), predict=predict, correct=correct,
+                          scaled_norm=problem.scaled_norm, options=settings)
+    if not outcome.success:
+        return (outcome.failed.x, False, outcome.iterations, outcome.substeps,
+                f"continuation stopped at {outcome.lam:.4f} of the load: {outcome.failed.message}")
+    return outcome.x, True, outcome.iterations, outcome.substeps, f"continuation in {outcome.substeps} substeps"
 
 
 def solve_cosserat(
