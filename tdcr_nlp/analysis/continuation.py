@@ -122,6 +122,18 @@ def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.
     return reason
 
 
+@dataclass
+class _PathState:
+    """What :func:`continue_along`'s hooks keep between substeps."""
+
+    here: Linearization | None = None  # at the last accepted point (None: to be evaluated)
+    last: EquilibriumSolution | None = None  # the last accepted solve
+    x_before: np.ndarray | None = None  # the accepted point before the last one
+    lam_before: float = 0.0
+    snaps: int = 0
+    rescue: EquilibriumSolution | None = None  # the last snap attempt
+
+
 def continue_along(
     problem: StaticsProblem,
     chain: SolverChain,
@@ -149,19 +161,20 @@ def continue_along(
     evaluator_ = evaluator(problem, chain.options.compiled)
     dp = np.asarray(p_end) - np.asarray(p_start)
     report = PathReport(x=np.asarray(x0, dtype=float), success=True, message="no load change")
-    state = {"here": linearization if linearization is not None and linearization.at(report.x, p_start) else None,
-             "last": None, "x_before": None, "lam_before": 0.0, "snaps": 0, "rescue": None}
+    reusable = linearization is not None and linearization.at(report.x, p_start)
+    state = _PathState(here=linearization if reusable else None)
 
     def p_at(lam: float, h: float) -> np.ndarray:  # the load at lam + h (exactly p_end at the end)
         return p_start + (lam + h) * dp if lam + h < 1.0 else np.asarray(p_end)
 
     def predict(x: np.ndarray, lam: float, h: float) -> np.ndarray:
-        if state["here"] is None:
-            state["here"] = evaluator_.linearize(x, p_start + lam * dp)
-        return x + h * _tangent(evaluator_, state["here"], dp)
+        if state.here is None:
+            state.here = evaluator_.linearize(x, p_start + lam * dp)
+        return x + h * _tangent(evaluator_, state.here, dp)
 
     def correct(x_pred: np.ndarray, lam: float, h: float) -> EquilibriumSolution:
-        return _correct(problem, chain, evaluator_, state["here"], x_pred=x_pred, p_next=p_at(lam, h))
+        assert state.here is not None  # set by predict
+        return _correct(problem, chain, evaluator_, state.here, x_pred=x_pred, p_next=p_at(lam, h))
 
     def lenient(sol: EquilibriumSolution, move: float, predicted: float, lam: float, h: float) -> bool:
         # at the smallest substeps, a move up to 1.5 predicted steps where the Jacobian is regular
@@ -170,7 +183,7 @@ def continue_along(
         return move <= 1.5 * predicted + options.absolute_move and _regular(problem, sol.x, p_at(lam, h))
 
     def accepted(x: np.ndarray, lam: float, sol: EquilibriumSolution) -> None:
-        state["x_before"], state["lam_before"], state["last"], state["here"] = x, lam, sol, None
+        state.x_before, state.lam_before, state.last, state.here = x, lam, sol, None
         report.path.append(sol.x)
 
     def stalled(x: np.ndarray, lam: float, h: float, sol: EquilibriumSolution):
@@ -178,12 +191,12 @@ def continue_along(
         rescue, found, at_end = _snap(problem, chain, x, p_start + lam * dp, p_next=p_at(lam, h),
                                       p_end=np.asarray(p_end))
         report.iterations += rescue.iterations
-        state["rescue"] = rescue
-        if not (found and state["snaps"] < options.max_snaps):
+        state.rescue = rescue
+        if not (found and state.snaps < options.max_snaps):
             return None
         report.snap_at = lam if report.snap_at is None else report.snap_at
-        state["snaps"] += 1
-        state["x_before"], state["last"], state["here"] = None, rescue, None
+        state.snaps += 1
+        state.x_before, state.last, state.here = None, rescue, None
         report.path.append(rescue.x)
         report.substeps += 1
         return rescue.x, (1.0 if at_end else lam + h), options.min_substep * 16
@@ -192,20 +205,21 @@ def continue_along(
                           lenient=lenient, accepted=accepted, stalled=stalled)
     report.iterations += outcome.iterations
     report.substeps += outcome.substeps
-    x, lam, last, snaps = outcome.x, outcome.lam, state["last"], state["snaps"]
+    x, lam, last, snaps = outcome.x, outcome.lam, state.last, state.snaps
     if not outcome.success:
-        rescue, sol = state["rescue"], outcome.failed
+        rescue, sol = state.rescue, outcome.failed
+        assert rescue is not None and sol is not None  # a path fails only where stalled tried a snap
         report.x = rescue.x if rescue.residual_norm < sol.residual_norm else sol.x
         report.last_x, report.stopped_at = x, lam
         report.success = False
         report.residual_norm = min(rescue.residual_norm, sol.residual_norm)
         report.method = rescue.method
-        p_before = p_start + state["lam_before"] * dp
-        report.message = _stop_reason(problem, lam, x, p_start + lam * dp, x_before=state["x_before"],
+        p_before = p_start + state.lam_before * dp
+        report.message = _stop_reason(problem, lam, x, p_start + lam * dp, x_before=state.x_before,
                                       p_before=p_before, rescue=rescue)
         return report
     report.x = x
-    here = state["here"]
+    here = state.here
     report.linearization = here if here is not None else evaluator_.linearize(x, np.asarray(p_end))
     if last is not None:
         report.message = last.message

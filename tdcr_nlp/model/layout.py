@@ -7,7 +7,9 @@ parameter vector and :func:`model_parameters` unpacks the blocks a model's equat
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
+from functools import reduce
 
 import casadi as ca
 import numpy as np
@@ -37,7 +39,7 @@ def locked_length_rules(
     The one statement of the rule: :func:`next_locked_lengths` (numeric, the sequence runners) and
     :func:`tdcr_nlp.model.inverse_nlp.apply_locked_length_rules` (symbolic, the inverse NLPs) apply it.
     """
-    rules = []
+    rules: list[LockedLengthRule] = []
     for p, q in new_portions:
         if p in old_engaged and q in old_engaged:
             rules.append(("sum", tuple(i for i, (a, b) in enumerate(old_portions) if p <= a and b <= q)))
@@ -72,7 +74,7 @@ def next_locked_lengths(
     result = {}
     for portion, rule in zip(new_portions, rules, strict=True):
         if rule[0] == "sum":
-            result[portion] = sum(old_locked[old_portions[k]] for k in rule[1])
+            result[portion] = reduce(operator.add, [old_locked[old_portions[k]] for k in rule[1]])
         elif rule[0] == "split":
             parent = old_portions[rule[1]]
             ratio = span_lengths(rod_lengths_sub, portion) / span_lengths(rod_lengths_sub, parent)

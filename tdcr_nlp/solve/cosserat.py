@@ -170,6 +170,7 @@ def continue_in_load(
     outcome = follow_path(problem.complete(x_start, p_start), predict=predict, correct=correct,
                           scaled_norm=problem.scaled_norm, options=settings)
     if not outcome.success:
+        assert outcome.failed is not None
         return (outcome.failed.x, False, outcome.iterations, outcome.substeps,
                 f"continuation stopped at {outcome.lam:.4f} of the load: {outcome.failed.message}")
     return outcome.x, True, outcome.iterations, outcome.substeps, f"continuation in {outcome.substeps} substeps"
@@ -282,7 +283,9 @@ def cosserat_steps(
     """
     gravity = np.asarray(gravity, dtype=float)
     solutions: list[CosseratSolution] = []
-    previous, engaged_prev, locked_prev = None, (), {}
+    previous: CosseratSolution | None = None
+    engaged_prev: tuple[int, ...] = ()
+    locked_prev: dict[tuple[int, int], np.ndarray] = {}
     for index, (engaged, tensions, wrenches) in enumerate(steps):
         engaged = tuple(sorted(set(engaged)))
         portions = locked_portions(engaged)
