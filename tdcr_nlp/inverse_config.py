@@ -487,11 +487,10 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 solver=solver, options=config.options,
             )
             document["result"] = result.to_dict()
-            if result.verification is not None:  # the found sequence, interactive (tdcr_nlp.report)
-                from tdcr_nlp.report import write_result_html
+            if result.verification is not None:  # the found sequence, interactive
+                from tdcr_nlp.inverse_report import write_sequence_html
 
-                verified = result.verification
-                write_result_html(out / "result.html", config.name, [verified.rest, *verified.steps])
+                write_sequence_html(out / "result.html", config.name, result.verification)
             summary = (f"same shape: {'ok' if result.success else 'FAILED'}; worst disk "
                        f"{result.verified_max_disk_error_m * 1e3:.3g} mm "
                        f"(start {result.initial_max_disk_error_m * 1e3:.3g} mm), CMI {result.cmi:.4g} m/N; "
@@ -520,9 +519,11 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                  "tensions_N": "; ".join(" ".join(f"{v:.6g}" for v in row) for row in a.tensions), "message": a.message}
                 for a in result.alternatives])
             best = result.best
-            if best is not None:  # the best plan's forward sequence, interactive (tdcr_nlp.report)
-                _write_sequence_html(out / "result.html", config.name, robot=robot, layouts=best.layouts,
-                                     tensions=best.tensions, environment=config.environment, model=model, solver=solver)
+            if best is not None:  # the best plan's forward sequence, interactive
+                from tdcr_nlp.inverse_report import write_layouts_html
+
+                write_layouts_html(out / "result.html", config.name, robot=robot, layouts=best.layouts,
+                                   tensions=best.tensions, environment=config.environment, model=model, solver=solver)
             summary = (f"plan: {'ok' if result.success else 'FAILED'}; " + (
                 f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N"
                 if best else result.message))
@@ -541,6 +542,10 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             from tdcr_nlp.plotting import plot_lock_placement
 
             plot_lock_placement(result, out / "cmi_landscape.png")
+            from tdcr_nlp.inverse_report import write_placement_html
+
+            write_placement_html(out / "result.html", config.name, robot=robot, result=result, tau=cfg.tension_N,
+                                 model=model, solver=solver)
             summary = "place locks: " + "; ".join(f"{s}-shape configuration {c}: disks {list(b.disks)} CMI {b.cmi:.4g}"
                                                   for (s, c), b in result.optima.items())
             success = result.success
@@ -569,6 +574,9 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 write_csv(out / "measurements.csv", measurement_records(measurements))
             out.mkdir(parents=True, exist_ok=True)
             (out / "error_table.md").write_text(result.table_markdown() + "\n")
+            from tdcr_nlp.inverse_report import write_calibration_html
+
+            write_calibration_html(out / "result.html", config.name, result, measurements)
             summary = (f"calibrate: {'ok' if result.success else 'FAILED'}; E = {result.youngs_modulus / 1e9:.4f} GPa, "
                        f"angles ({', '.join(f'{a:.4f}' for a in np.degrees(result.angles))}) deg, held-out RMS "
                        f"{result.test_rms_m * 1e3:.3g} mm")
@@ -581,23 +589,10 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
     return {"success": bool(success), "summary": summary, "elapsed_s": document["elapsed_s"]}
 
 
-def _write_sequence_html(path: Path, name: str, *, robot, layouts, tensions, environment, model, solver) -> None:
-    """``result.html`` of a found lock sequence: its forward run (cheap; the verification the answer passed)."""
-    from dataclasses import replace
-
-    from tdcr_nlp.analysis.sequence import run_sequence
-    from tdcr_nlp.report import write_result_html
-
-    locks = tuple(sorted(set(robot.lock_disks) | {d for layout in layouts for d in layout}))
-    steps = [Step(tuple(layout), tuple(max(float(t), 0.0) for t in row))
-             for layout, row in zip(layouts, tensions, strict=True)]
-    result = run_sequence(replace(robot, lock_disks=locks), steps, environment, model, solver)
-    write_result_html(path, name, [result.rest, *result.steps])
-
-
 def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     """``place-locks`` with a ``task``: ranked layouts (rows.csv), landscape and best shapes (PNG)."""
     from tdcr_nlp.analysis.inverse.placement import place_locks_for_task
+    from tdcr_nlp.inverse_report import write_layouts_html
     from tdcr_nlp.plotting import plot_layout_shapes, plot_task_landscape
 
     cfg, scenario = config.config, config.scenario
@@ -625,10 +620,10 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     plot_layout_shapes(result, out / "best_layouts.png")
     feasible = sum(c.feasible for c in result.layouts)
     best = result.best
-    if best is not None:  # the best layout's forward sequence, interactive (tdcr_nlp.report)
-        _write_sequence_html(out / "result.html", config.name, robot=robot, layouts=engagement_layouts(best.order),
-                             tensions=best.tensions,
-                             environment=config.environment, model=scenario.model, solver=scenario.solver)
+    if best is not None:  # the best layout's forward sequence, interactive
+        write_layouts_html(out / "result.html", config.name, robot=robot, layouts=engagement_layouts(best.order),
+                           tensions=best.tensions, environment=config.environment, model=scenario.model,
+                           solver=scenario.solver)
     summary = (f"place locks for the task: {feasible} of {len(result.layouts)} layouts feasible; " +
                (f"best {list(best.order)}, {task.measure} {best.measure:.4g} m/N" if best else
                 "none feasible: " + (result.layouts[0].reason if result.layouts else "no layout")))
@@ -639,7 +634,7 @@ def inverse_command(args) -> int:
     """``tdcr-nlp same-shape|plan|place-locks|calibrate CONFIG --out DIR``: exit 0 ok, 1 not solved, 2 bad input."""
     try:
         config = load_inverse(args.config, COMMAND_KIND[args.command])
-        out = check_output_dir(args.out, ("result.json",))
+        out = check_output_dir(args.out, ("result.json", "result.html"))
         summary = run_inverse(config, out, show_progress=not args.quiet, execution=getattr(args, "execution", None))
     except (ScenarioError, OutputError) as error:
         print(str(error), file=sys.stderr)

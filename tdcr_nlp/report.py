@@ -14,7 +14,7 @@ The geometry is :func:`tdcr_nlp.plotting.step_geometry` (the same data as the PN
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -162,34 +162,88 @@ def _cube(points: np.ndarray) -> dict:
     return dict(aspectmode="cube", **axes)
 
 
+@dataclass(frozen=True)
+class ReportRun:
+    """One solved sequence on a report page.
+
+    Attributes
+    ----------
+    label : str
+        Names the sequence on the slider and in the table ("" on a page with one sequence).
+    steps : list of StepResult
+        The rest state first, then every step.
+    compliance : dict, optional
+        A ``compliance_record`` (its ``matrix`` and ``step`` index): the ellipsoid and CMI on that step.
+    measured_m : ndarray (k, 3), optional
+        Measured disk positions [m] in the robot's base frame, drawn on the last step.
+    measured_text : tuple of str
+        Hover text of each measured point.
+    notes : tuple of (str, str)
+        Extra (quantity, value) rows of every step's table.
+    """
+
+    label: str
+    steps: list
+    compliance: dict | None = None
+    measured_m: np.ndarray | None = None
+    measured_text: tuple = ()
+    notes: tuple = ()
+
+
+def _measured(points_m: np.ndarray | None, text, shown: bool) -> dict:
+    """The measured-disks trace (empty without points; in the legend only on pages that have measurements)."""
+    points = np.zeros((0, 3)) if points_m is None else np.asarray(points_m, dtype=float) * 1e3
+    trace = _markers(points, "measured disks", "magenta", "x", 4, list(text) or ["measured"] * len(points))
+    return dict(trace, showlegend=shown)
+
+
 def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None = None) -> go.Figure:
-    """The report figure: 3D scene plus table, one animation frame and slider position per step.
+    """The report figure of one sequence: 3D scene plus table, one slider position per step.
 
     ``compliance`` is a ``compliance_record`` (its ``matrix`` [m/N, rad/N...] and ``step`` index): the
     ellipsoid and CMI are shown on that step.
     """
-    frames, extents, final_frames = [], [], []
-    for step in steps:
-        matrix = cmi = None
-        if compliance is not None and int(compliance["step"]) == step.index:
-            matrix, cmi = np.asarray(compliance["matrix"]), float(compliance["cmi"])
-        table = _table(step_table_rows(step, cmi))
-        for k, state in enumerate(path_states(step)[:-1]):  # the continuous loading path, for "play"
-            frames.append(go.Frame(name=f"{step.index}.{k}", data=scene_traces(state) + [table]))
-        traces = scene_traces(step, matrix)
-        extents.append(step_geometry(step).points)
-        frames.append(go.Frame(name=str(step.index), data=traces + [table]))
-        final_frames.append(frames[-1])
+    return runs_figure([ReportRun("", steps, compliance)], title)
+
+
+def runs_figure(runs: list[ReportRun], title: str) -> go.Figure:
+    """The report figure of one or more sequences: 3D scene plus table, one animation frame and slider
+    position per step (frames ``"<index>"``, or ``"<label>: <index>"`` when a run has a label), and before
+    each step's frame the accepted points of its continuous loading path (``"<index>.<k>"``), which "play"
+    runs through."""
+    frames, extents, slider_steps = [], [], []
+    shown = any(run.measured_m is not None for run in runs)
+    empty = _measured(None, (), shown)
+    for run in runs:
+        prefix = f"{run.label}: " if run.label else ""
+        last = run.steps[-1].index
+        for step in run.steps:
+            matrix = cmi = None
+            if run.compliance is not None and int(run.compliance["step"]) == step.index:
+                matrix, cmi = np.asarray(run.compliance["matrix"]), float(run.compliance["cmi"])
+            rows = step_table_rows(step, cmi)
+            if run.label:
+                rows.insert(1, ("sequence", run.label))
+            table = _table(rows + list(run.notes))
+            for k, state in enumerate(path_states(step)[:-1]):  # the continuous loading path, for "play"
+                frames.append(go.Frame(name=f"{prefix}{step.index}.{k}", data=scene_traces(state) + [empty, table]))
+            measured = _measured(run.measured_m, run.measured_text, shown) if step.index == last else empty
+            frames.append(go.Frame(name=f"{prefix}{step.index}", data=scene_traces(step, matrix) + [measured, table]))
+            extents.append(step_geometry(step).points)
+            label = str(step.index) if step.index else "rest"
+            slider_steps.append((frames[-1].name, f"{run.label} {label}" if run.label else label))
+        if run.measured_m is not None and len(run.measured_m):
+            extents.append(np.asarray(run.measured_m, dtype=float) * 1e3)
     figure = make_subplots(rows=1, cols=2, column_widths=[0.62, 0.38], specs=[[{"type": "scene"}, {"type": "table"}]])
-    for trace in final_frames[-1].data[:-1]:  # the page opens on the last step
+    opening = next(f for f in frames if f.name == slider_steps[-1][0])  # the page opens on the last step
+    for trace in opening.data[:-1]:
         figure.add_trace(trace, row=1, col=1)
-    figure.add_trace(final_frames[-1].data[-1], row=1, col=2)
+    figure.add_trace(opening.data[-1], row=1, col=2)
     figure.frames = frames
     animate = dict(mode="immediate", frame=dict(duration=0, redraw=True), transition=dict(duration=0))
     slider = dict(
-        active=len(steps) - 1, currentvalue=dict(prefix="step: "), pad=dict(t=20), x=0.08, len=0.92,
-        steps=[dict(label=str(s.index) if s.index else "rest", method="animate", args=[[str(s.index)], animate])
-               for s in steps],
+        active=len(slider_steps) - 1, currentvalue=dict(prefix="step: "), pad=dict(t=20), x=0.08, len=0.92,
+        steps=[dict(label=label, method="animate", args=[[name], animate]) for name, label in slider_steps],
     )
     play = dict(type="buttons", showactive=False, x=0.0, y=0.0, xanchor="left", yanchor="top", pad=dict(t=45),
                 buttons=[dict(label="play", method="animate",
@@ -198,7 +252,7 @@ def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None
     figure.update_layout(
         title=title, height=720, sliders=[slider], updatemenus=[play], scene=_cube(np.vstack(extents)),
         legend=dict(x=0.0, y=1.0), margin=dict(l=10, r=10, t=50, b=10),
-        meta=dict(n_disks=int(steps[0].problem.robot.n_disks), steps=[int(s.index) for s in steps]),
+        meta=dict(n_disks=int(runs[0].steps[0].problem.robot.n_disks), steps=[name for name, _ in slider_steps]),
     )
     return figure
 
@@ -218,7 +272,13 @@ def path_states(step: StepResult, most: int = 12) -> list[StepResult]:
 
 
 def write_result_html(path: str | Path, title: str, steps: list[StepResult], compliance: dict | None = None) -> Path:
-    """Write the self-contained report page (plotly's JavaScript embedded: works offline)."""
+    """Write the self-contained report page of one sequence (plotly's JavaScript embedded: works offline)."""
+    return write_runs_html(path, title, [ReportRun("", steps, compliance)])
+
+
+def write_runs_html(path: str | Path, title: str, runs: list[ReportRun]) -> Path:
+    """Write the self-contained report page of one or more sequences (:func:`runs_figure`)."""
     path = Path(path)
-    sequence_figure(steps, title, compliance).write_html(path, include_plotlyjs=True, full_html=True, auto_play=False)
+    path.parent.mkdir(parents=True, exist_ok=True)  # the first file an inverse command writes may be this one
+    runs_figure(runs, title).write_html(path, include_plotlyjs=True, full_html=True, auto_play=False)
     return path

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -127,3 +128,28 @@ def rotate_frames(frames: np.ndarray, angle: float) -> np.ndarray:
     """
     h = homogeneous_rot_z(angle)
     return np.einsum("ab,jbc,cd->jad", h, frames, h.T)
+
+
+def page_figure(path) -> dict:
+    """The plotly figure a self-contained page embeds (``write_html``): ``{"data", "layout", "frames"}``, with
+    plotly's binary arrays (``{"dtype", "bdata", "shape"}``) decoded to lists."""
+    import base64
+    import json
+
+    def decode(value):
+        if isinstance(value, dict):
+            if set(value) >= {"dtype", "bdata"}:
+                array = np.frombuffer(base64.b64decode(value["bdata"]), dtype=np.dtype(value["dtype"]))
+                return array.reshape([int(n) for n in str(value["shape"]).split(",")] if "shape" in value else -1).tolist()
+            return {k: decode(v) for k, v in value.items()}
+        return [decode(v) for v in value] if isinstance(value, list) else value
+
+    text = Path(path).read_text()
+    decoder = json.JSONDecoder()
+    call = text.rindex("Plotly.newPlot(")  # the page's own call, after the embedded library
+    data, end = decoder.raw_decode(text, text.index("[", call))
+    layout, end = decoder.raw_decode(text, text.index("{", end))
+    frames = []
+    if "addFrames(" in text[end:]:
+        frames, _ = decoder.raw_decode(text, text.index("[", text.index("addFrames(", end)))
+    return {"data": decode(data), "layout": decode(layout), "frames": decode(frames)}

@@ -20,6 +20,7 @@ LAYERS = {
     "yaml_reader": 5,
     "study_config": 5,
     "inverse_config": 5,
+    "inverse_report": 5,
     "results_io": 5,
     "plotting": 5,
     "report": 5,

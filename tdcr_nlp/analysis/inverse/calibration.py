@@ -137,6 +137,8 @@ class CalibrationResult:
     per_configuration : dict
         ``config_id -> {"rms_m", "max_m", "held_out"}``.
     fit : NlpRun
+    predictions : dict
+        ``config_id -> SequenceResult``: the forward runs with the fitted values (base frame), as checked.
     """
 
     success: bool
@@ -155,6 +157,7 @@ class CalibrationResult:
     fit: NlpRun | None = field(repr=False, default=None)
     build_time_s: float = 0.0
     solve_time_s: float = 0.0
+    predictions: dict = field(repr=False, default_factory=dict)
 
     def table_markdown(self) -> str:
         """The statistics in seed Table I's layout: one column per (group, disk), rows mean/median/min/max (%)."""
@@ -294,9 +297,9 @@ def calibrate(
     # forward predictions with the fitted values
     fitted = replace(robot, youngs_modulus=youngs)
     env = Environment(tuple(rotation.T @ gravity)) if gravity_in_measurement_frame else environment
-    per_config, errors_by_key = {}, {}
+    per_config, errors_by_key, predictions = {}, {}, {}
     for key, steps in configurations.items():
-        result = verify_forward(fitted, list(steps), env, model, solver)
+        result = predictions[key] = verify_forward(fitted, list(steps), env, model, solver)
         array = np.asarray(measurements[key])
         if not is_complete(result, steps):
             messages.append(f"prediction of {key!r} did not converge")
@@ -343,6 +346,7 @@ def calibrate(
         fit=fit,
         build_time_s=build,
         solve_time_s=time.perf_counter() - start - build,
+        predictions=predictions,
     )
 
 

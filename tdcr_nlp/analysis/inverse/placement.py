@@ -12,7 +12,7 @@ import numpy as np
 
 from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.executor import ExecutorOptions, execute
-from tdcr_nlp.analysis.sequence import SequenceRunner
+from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
 from tdcr_nlp.analysis.studies import configuration_steps, shape_tensions
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, Step
@@ -132,12 +132,25 @@ class PlacementTask:
     solver: SolverOptions | None
 
 
+def placement_task(robot: Robot, shape: str, configuration: int, disks: Sequence[int], tau: float | None = None, *,
+                   model: ModelOptions = ModelOptions(), solver: SolverOptions | None = None) -> PlacementTask:
+    """The piece that evaluates one placement: the seed recipe on ``robot`` with a lock mechanism at every disk,
+    no friction and (default) the robot's 90-degree tension ``tau`` [N]."""
+    study_robot = replace(robot, lock_disks=tuple(range(robot.n_disks + 1)), friction_coefficient=0.0)
+    tau = robot.ninety_degree_tension() if tau is None else float(tau)
+    return PlacementTask(study_robot, shape, configuration, tuple(disks), tau, model, solver)
+
+
+def placement_run(task: PlacementTask) -> tuple[list[Step], SequenceResult]:
+    """The seed recipe's steps with intermediate locks ``task.disks`` and their solved sequence (no gravity)."""
+    tau1, tau2 = shape_tensions(task.shape, task.configuration, task.tau, len(task.robot.tendons))
+    steps = placement_steps(task.configuration, task.disks, task.robot.n_disks, tau1, tau2)
+    return steps, SequenceRunner(task.robot, task.model, task.solver).run(steps, Environment())
+
+
 def evaluate_placement(task: PlacementTask) -> PlacementCandidate:
     """The seed recipe's sequence with intermediate locks ``task.disks``, its final CMI."""
-    n = task.robot.n_disks
-    tau1, tau2 = shape_tensions(task.shape, task.configuration, task.tau, len(task.robot.tendons))
-    steps = placement_steps(task.configuration, task.disks, n, tau1, tau2)
-    result = SequenceRunner(task.robot, task.model, task.solver).run(steps, Environment())
+    steps, result = placement_run(task)
     ok = is_complete(result, steps)
     cmi = compliance(result.final).cmi if ok else float("nan")
     return PlacementCandidate(task.shape, task.configuration, task.disks, cmi, ok, result.final.tip_position)
@@ -171,15 +184,13 @@ def place_locks(
     n = robot.n_disks
     if not 1 <= n_locks <= n - 1:
         raise ModelError(f"n_locks must lie in 1..{n - 1}; got {n_locks}")
-    tau = robot.ninety_degree_tension() if tau is None else float(tau)
     sign = 1.0 if objective == "min" else -1.0
     start = time.perf_counter()
-    study_robot = replace(robot, lock_disks=tuple(range(n + 1)), friction_coefficient=0.0)
     cache: dict = {}
     evaluations: list[PlacementCandidate] = []
 
     def task(shape: str, configuration: int, disks: tuple) -> PlacementTask:
-        return PlacementTask(study_robot, shape, configuration, disks, tau, model, solver)
+        return placement_task(robot, shape, configuration, disks, tau, model=model, solver=solver)
 
     def evaluate(shape: str, configuration: int, disks: tuple) -> PlacementCandidate:
         key = (shape, configuration, disks)

@@ -1,0 +1,134 @@
+"""``result.html`` beside the result.json of every inverse command (tdcr_nlp.inverse_report), on a 4-disk robot:
+the page exists, embeds its library, and draws the answer's sequence with the answer's numbers."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from helpers import page_figure
+from tdcr_nlp.cli import main
+
+TINY = {
+    "name": "tiny",
+    "robot": {
+        "length_m": 0.1,
+        "n_disks": 4,
+        "backbone": {"diameter_m": 0.7e-3, "youngs_modulus_Pa": 53.0e9, "poisson_ratio": 0.3},
+        "rods": {"radius_m": 4.25e-3, "angles_deg": [60, 180, 300], "diameter_m": 0.5e-3},
+        "tendons": [{"angle_deg": a, "radius_m": 4.25e-3, "end_disk": 4} for a in (0, 120, 240)],
+        "lock_disks": [0, 2, 4],
+    },
+    "model": {"rod_points": 2},
+    "sequence": [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}],
+}
+
+
+def _run(tmp_path: Path, command: str, config: dict) -> tuple[dict, dict]:
+    """Run ``command`` on ``config`` (with the tiny scenario); return result.json and result.html's figure."""
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(TINY))
+    path = tmp_path / "inverse.yaml"
+    path.write_text(yaml.safe_dump({"scenario": "s.yaml", "name": "tiny_inverse", **config}))
+    out = tmp_path / "out"
+    assert main([command, str(path), "--out", str(out), "--quiet", "--workers", "1", "--no-cache"]) == 0
+    page = (out / "result.html").read_text()
+    assert "Plotly.newPlot" in page and not re.search(r"<script[^>]+src=", page)  # self-contained: works offline
+    return json.loads((out / "result.json").read_text()), page_figure(out / "result.html")
+
+
+def _frame(figure: dict, name: str) -> dict:
+    """Traces of the frame ``name`` by trace name, the table as ``"table"`` (quantity -> value)."""
+    frame = next(f for f in figure["frames"] if f["name"] == name)
+    traces = {t.get("name"): t for t in frame["data"] if t.get("type") != "table"}
+    cells = frame["data"][-1]["cells"]["values"]
+    traces["table"] = dict(zip(cells[0], cells[1]))
+    return traces
+
+
+def _points(trace: dict) -> np.ndarray:
+    points = np.column_stack([np.asarray(trace[a], dtype=float) for a in "xyz"]) if len(trace["x"]) else np.zeros((0, 3))
+    return points[np.all(np.isfinite(points), axis=1)]
+
+
+def _slider(figure: dict) -> list[str]:
+    return [s["args"][0][0] for s in figure["layout"]["sliders"][0]["steps"]]
+
+
+def test_calibrate_page_shows_every_configuration_with_its_measured_disks(tmp_path):
+    configurations = {
+        "a": {"sequence": [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}]},
+        "b": {"sequence": [{"locked": [0], "tensions_N": [0.0, 0.5, 0.0]}]},
+        "c": {"sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.3]}, {"locked": [0, 2], "tensions_N": [0.0, 0.4, 0.0]}]},
+    }
+    document, figure = _run(tmp_path, "calibrate", {
+        "kind": "calibrate", "configurations": configurations, "holdout": ["b"], "report_disks": [2, 4],
+        "synthetic": {"youngs_modulus_Pa": 50.0e9, "angles_deg": [1.0, -2.0, 3.0], "noise_m": 0.0}})
+    result = document["result"]
+    assert _slider(figure) == ["a (fitted): 0", "a (fitted): 1", "b (held out): 0", "b (held out): 1",
+                               "c (fitted): 0", "c (fitted): 1", "c (fitted): 2"]
+    rotation = np.array(result["rotation"])
+    rows = [line.split(",") for line in (tmp_path / "out" / "measurements.csv").read_text().splitlines()[1:]]
+    for key in configurations:
+        last = _slider(figure)[[n.split(" ")[0] for n in _slider(figure)].index(key) + len(configurations[key]["sequence"])]
+        traces = _frame(figure, last)
+        measured = np.array([[float(v) for v in r[2:]] for r in rows if r[0] == key]) @ rotation * 1e3  # base frame, mm
+        np.testing.assert_allclose(_points(traces["measured disks"]), measured, atol=1e-9)
+        # no noise: the fitted model's tip lies on the measured tip (a wrong rotation would miss it by millimetres)
+        assert np.linalg.norm(_points(traces["tip"])[0] - measured[-1]) < 1e-3
+        assert f"{result['youngs_modulus_Pa'] / 1e9:.4f} GPa" in traces["table"]["fitted values"]
+        rms = result["per_configuration"][key]["rms_m"]
+        assert f"RMS error {rms * 1e3:.3g} mm" in traces["table"]["measured disks"]
+        assert len(_points(_frame(figure, last.replace(last.split(": ")[1], "0"))["measured disks"])) == 0
+    assert "held out" in _frame(figure, "b (held out): 1")["table"]["measured disks"]
+
+
+def test_seed_recipe_place_locks_page_shows_each_optimum_with_its_ellipsoid(tmp_path):
+    document, figure = _run(tmp_path, "place-locks", {"kind": "place_locks", "shapes": ["C"], "configurations": [1, 2]})
+    optima = document["result"]["optima"]
+    assert len(optima) == 2
+    for optimum in optima:
+        label = f"{optimum['shape']}-shape configuration {optimum['configuration']}, locks {optimum['disks']}"
+        assert f"{label}: 2" in _slider(figure)
+        traces = _frame(figure, f"{label}: 2")
+        assert traces["table"]["placement"].startswith(f"lowest CMI {optimum['cmi_m_N']:.6g} m/N")
+        assert traces["table"]["tip compliance CMI [m/N]"].startswith(f"{optimum['cmi_m_N']:.4g}")  # re-run = the answer
+        assert traces["table"]["engaged locks"] == str(sorted({0 if optimum["configuration"] == 1 else 4, *optimum["disks"]}))
+        np.testing.assert_allclose(_points(traces["tip"])[0], np.array(optimum["tip_position_m"]) * 1e3, atol=1e-9)
+        assert len(_points(traces["compliance ellipsoid (10 mN)"])) > 100
+
+
+def test_plan_page_ends_at_the_target_with_the_tip_ellipsoid(tmp_path):
+    length, bend = TINY["robot"]["length_m"], math.pi / 4
+    tip = [length / bend * (1 - math.cos(bend)), 0.0, length / bend * math.sin(bend)]
+    document, figure = _run(tmp_path, "plan", {"kind": "plan", "max_steps": 1, "stiffness": "max",
+                                               "target": {"tip_position_m": tip, "position_tolerance_m": 1e-3}})
+    best = document["result"]["alternatives"][0]
+    traces = _frame(figure, _slider(figure)[-1])
+    error_mm = np.linalg.norm(_points(traces["tip"])[0] - np.array(tip) * 1e3)
+    assert error_mm == pytest.approx(best["tip_error_m"] * 1e3, abs=1e-6)  # the page's run is the answer's
+    assert error_mm <= 1.0 + 1e-6  # within the 1 mm tolerance
+    assert traces["table"]["tip compliance CMI [m/N]"].startswith(f"{best['cmi_m_N']:.4g}")
+    assert len(_points(traces["compliance ellipsoid (10 mN)"])) > 100
+
+
+@pytest.mark.parametrize("objective", [None, "min"])
+def test_same_shape_page_is_the_verified_sequence_with_its_cmi(tmp_path, objective):
+    target = [{"locked": [0], "tensions_N": [0.4, 0.0, 0.0]}, {"locked": [0, 2], "tensions_N": [0.0, 0.3, 0.0]}]
+    config = {"kind": "same_shape", "target_sequence": target, "shape_tolerance_m": 1e-4,
+              "sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.0]}, {"locked": [0, 2], "tensions_N": [0.0, 0.2, 0.0]}]}
+    if objective:
+        config["cmi_objective"] = objective
+    document, figure = _run(tmp_path, "same-shape", config)
+    found = document["result"]
+    traces = _frame(figure, _slider(figure)[-1])
+    assert _slider(figure) == ["0", "1", "2"]
+    np.testing.assert_allclose(_points(traces["tip"])[0], np.array(found["disk_positions_m"][-1]) * 1e3, atol=1e-9)
+    assert traces["table"]["tensions [N]"] == ", ".join(f"{v:.4g}" for v in found["tensions_N"][-1])
+    assert traces["table"]["tip compliance CMI [m/N]"].startswith(f"{found['cmi_m_N']:.4g}")
+    assert len(_points(traces["compliance ellipsoid (10 mN)"])) > 100
