@@ -85,7 +85,7 @@ def write_calibration_html(path: str | Path, name: str, result: CalibrationResul
                                             f"largest {record['max_m'] * 1e3:.3g} mm"))
             model_points = prediction.final.disk_positions[disks]
             text = [f"disk {d} measured ({role}): {np.linalg.norm(p - m) * 1e3:.3g} mm from the model"
-                    for d, p, m in zip(disks, model_points, measured)]
+                    for d, p, m in zip(disks, model_points, measured, strict=True)]
         else:
             notes.append(("measured disks", f"{len(disks)} ({role}); the prediction did not converge"))
             text = [f"disk {d} measured ({role})" for d in disks]

@@ -193,7 +193,7 @@ class ReportRun:
 def _measured(points_m: np.ndarray | None, text, shown: bool) -> dict:
     """The measured-disks trace (empty without points; in the legend only on pages that have measurements)."""
     points = np.zeros((0, 3)) if points_m is None else np.asarray(points_m, dtype=float) * 1e3
-    trace = _markers(points, "measured disks", "magenta", "x", 4, list(text) or ["measured"] * len(points))
+    trace = _markers(points, "measured disks", "magenta", "x", size=4, text=list(text) or ["measured"] * len(points))
     return dict(trace, showlegend=shown)
 
 

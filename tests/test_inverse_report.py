@@ -47,12 +47,14 @@ def _frame(figure: dict, name: str) -> dict:
     frame = next(f for f in figure["frames"] if f["name"] == name)
     traces = {t.get("name"): t for t in frame["data"] if t.get("type") != "table"}
     cells = frame["data"][-1]["cells"]["values"]
-    traces["table"] = dict(zip(cells[0], cells[1]))
+    traces["table"] = dict(zip(cells[0], cells[1], strict=True))
     return traces
 
 
 def _points(trace: dict) -> np.ndarray:
-    points = np.column_stack([np.asarray(trace[a], dtype=float) for a in "xyz"]) if len(trace["x"]) else np.zeros((0, 3))
+    if not len(trace["x"]):
+        return np.zeros((0, 3))
+    points = np.column_stack([np.asarray(trace[a], dtype=float) for a in "xyz"])
     return points[np.all(np.isfinite(points), axis=1)]
 
 
@@ -64,7 +66,8 @@ def test_calibrate_page_shows_every_configuration_with_its_measured_disks(tmp_pa
     configurations = {
         "a": {"sequence": [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}]},
         "b": {"sequence": [{"locked": [0], "tensions_N": [0.0, 0.5, 0.0]}]},
-        "c": {"sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.3]}, {"locked": [0, 2], "tensions_N": [0.0, 0.4, 0.0]}]},
+        "c": {"sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.3]},
+                           {"locked": [0, 2], "tensions_N": [0.0, 0.4, 0.0]}]},
     }
     document, figure = _run(tmp_path, "calibrate", {
         "kind": "calibrate", "configurations": configurations, "holdout": ["b"], "report_disks": [2, 4],
@@ -75,7 +78,8 @@ def test_calibrate_page_shows_every_configuration_with_its_measured_disks(tmp_pa
     rotation = np.array(result["rotation"])
     rows = [line.split(",") for line in (tmp_path / "out" / "measurements.csv").read_text().splitlines()[1:]]
     for key in configurations:
-        last = _slider(figure)[[n.split(" ")[0] for n in _slider(figure)].index(key) + len(configurations[key]["sequence"])]
+        first = [name.split(" ")[0] for name in _slider(figure)].index(key)
+        last = _slider(figure)[first + len(configurations[key]["sequence"])]
         traces = _frame(figure, last)
         measured = np.array([[float(v) for v in r[2:]] for r in rows if r[0] == key]) @ rotation * 1e3  # base frame, mm
         np.testing.assert_allclose(_points(traces["measured disks"]), measured, atol=1e-9)
@@ -97,8 +101,9 @@ def test_seed_recipe_place_locks_page_shows_each_optimum_with_its_ellipsoid(tmp_
         assert f"{label}: 2" in _slider(figure)
         traces = _frame(figure, f"{label}: 2")
         assert traces["table"]["placement"].startswith(f"lowest CMI {optimum['cmi_m_N']:.6g} m/N")
-        assert traces["table"]["tip compliance CMI [m/N]"].startswith(f"{optimum['cmi_m_N']:.4g}")  # re-run = the answer
-        assert traces["table"]["engaged locks"] == str(sorted({0 if optimum["configuration"] == 1 else 4, *optimum["disks"]}))
+        assert traces["table"]["tip compliance CMI [m/N]"].startswith(f"{optimum['cmi_m_N']:.4g}")  # = the answer
+        end = 0 if optimum["configuration"] == 1 else 4
+        assert traces["table"]["engaged locks"] == str(sorted({end, *optimum["disks"]}))
         np.testing.assert_allclose(_points(traces["tip"])[0], np.array(optimum["tip_position_m"]) * 1e3, atol=1e-9)
         assert len(_points(traces["compliance ellipsoid (10 mN)"])) > 100
 
@@ -121,7 +126,8 @@ def test_plan_page_ends_at_the_target_with_the_tip_ellipsoid(tmp_path):
 def test_same_shape_page_is_the_verified_sequence_with_its_cmi(tmp_path, objective):
     target = [{"locked": [0], "tensions_N": [0.4, 0.0, 0.0]}, {"locked": [0, 2], "tensions_N": [0.0, 0.3, 0.0]}]
     config = {"kind": "same_shape", "target_sequence": target, "shape_tolerance_m": 1e-4,
-              "sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.0]}, {"locked": [0, 2], "tensions_N": [0.0, 0.2, 0.0]}]}
+              "sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.0]},
+                           {"locked": [0, 2], "tensions_N": [0.0, 0.2, 0.0]}]}
     if objective:
         config["cmi_objective"] = objective
     document, figure = _run(tmp_path, "same-shape", config)
