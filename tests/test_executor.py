@@ -176,5 +176,6 @@ repeats: 1
         with (out / "rows.csv").open() as handle:
             tables.append([{k: v for k, v in row.items() if k != "time_per_step_s"} for row in csv.DictReader(handle)])
         assert (out / "speed_vs_accuracy.png").exists() and (out / "timings.csv").exists()
+        assert (out / "speed_vs_accuracy.html").stat().st_size > 1e6  # the interactive twin (tests/test_study_pages.py)
     assert tables[0] == tables[1] and len(tables[0]) > 10
     assert {row["scene"] for row in tables[0]} == {"bend_90", "unlocked_3d_bend"}

@@ -1,0 +1,88 @@
+"""``tdcr-nlp study`` writes an interactive twin of each chart (tdcr_nlp.study_report) beside its PNG: the Fig. 7
+curves, the speed-accuracy chart and the robustness map, self-contained, with the rows' values and hover text."""
+
+from __future__ import annotations
+
+import csv
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from helpers import page_figure
+from tdcr_nlp.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = {
+    "name": "small",
+    "robot": {
+        "length_m": 0.1, "n_disks": 4,
+        "backbone": {"diameter_m": 0.7e-3, "youngs_modulus_Pa": 53.0e9, "poisson_ratio": 0.3},
+        "rods": {"radius_m": 4.25e-3, "angles_deg": [60, 180, 300], "diameter_m": 0.5e-3},
+        "tendons": [{"angle_deg": a, "radius_m": 4.25e-3, "end_disk": 4} for a in (0, 120, 240)],
+        "lock_disks": [0, 2, 4],
+    },
+    "model": {"rod_points": 2},
+    "sequence": [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}],
+}
+
+
+def _study(tmp_path: Path, config: dict, page: str) -> tuple[list[dict], dict]:
+    """Run the study; return its rows.csv and the figure of ``page`` (checked to be self-contained)."""
+    (tmp_path / "small.yaml").write_text(yaml.safe_dump(SMALL))
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(config))
+    out = tmp_path / "out"
+    assert main(["study", str(path), "--out", str(out), "--workers", "1", "--quiet", "--no-cache"]) == 0
+    assert (out / page).with_suffix(".png").stat().st_size > 0  # the PNG stays, for papers
+    text = (out / page).read_text()
+    assert "Plotly.newPlot" in text and not re.search(r"<script[^>]+src=", text)
+    with (out / "rows.csv").open() as handle:
+        return list(csv.DictReader(handle)), page_figure(out / page)
+
+
+def test_fig7_page_has_every_curve_with_hover_values(tmp_path):
+    config = {"kind": "lock_position_compliance", "scenario": "small.yaml", "d_values": [1, 2, 3],
+              "lockings": ["internal_moment"]}
+    rows, figure = _study(tmp_path, config, "cmi_vs_lock_position.html")
+    curves = [t for t in figure["data"] if t.get("mode") == "lines+markers"]
+    assert len(curves) == 4  # C and S, configurations 1 and 2
+    for curve in curves:
+        shape = "C" if curve.get("xaxis", "x") == "x" else "S"
+        configuration = "1" if curve["name"].startswith("proximal") else "2"
+        mine = sorted((r for r in rows if r["shape"] == shape and r["configuration"] == configuration),
+                      key=lambda r: int(r["d"]))
+        assert list(curve["x"]) == [int(r["d"]) for r in mine] == [1, 2, 3]
+        np.testing.assert_allclose(curve["y"], [float(r["cmi_m_N"]) for r in mine], rtol=1e-12)
+        assert "CMI %{y:.4g} m/N" in curve["hovertemplate"] and "d = %{x}" in curve["hovertemplate"]
+
+
+@pytest.mark.slow
+def test_speed_accuracy_page_has_every_scene_point_and_the_medians(tmp_path):
+    rows, figure = _study(tmp_path, {"kind": "speed_accuracy", "scenes": [str(ROOT / "configs" / "bend_90.yaml")],
+                                     "solvers": ["newton"], "repeats": 1,
+                                     "reference": {"scheme": "rk4", "intervals_per_subsegment": 1}},
+                          "speed_vs_accuracy.html")
+    good = [r for r in rows if r["success"] == "True" and np.isfinite(float(r["max_disk_error_m"]))]
+    scene_points = [t for t in figure["data"] if t.get("showlegend") is False]
+    assert sum(len(t["x"]) for t in scene_points) == len(good) > 3
+    for trace in scene_points:
+        assert "scene %{text}" in trace["hovertemplate"] and "error %{y:.3g} mm" in trace["hovertemplate"]
+        model = trace["hovertemplate"].split(" / ")[0]
+        mine = sorted(float(r["time_per_step_s"]) * 1e3 for r in good if r["model"] == model)
+        np.testing.assert_allclose(sorted(trace["x"]), mine, rtol=1e-12)
+    assert any("median over scenes" in t.get("hovertemplate", "") for t in figure["data"])
+    assert any(t.get("name") == "Pareto front" for t in figure["data"])
+
+
+@pytest.mark.slow
+def test_robustness_page_has_every_step_with_its_failure_message(tmp_path):
+    rows, figure = _study(tmp_path, {"kind": "robustness", "scenes": 2, "seed": 3, "methods": ["newton"],
+                                     "direct_subset": 1}, "robustness_map.html")
+    continuation = [t for t in figure["data"] if t.get("xaxis", "x") == "x"]  # first panel: the default chain
+    assert sum(len(t["x"]) for t in continuation) == len(rows)
+    drawn = sorted((int(c[0]), int(c[1])) for t in continuation for c in t["customdata"])
+    assert drawn == sorted((int(r["scene"]), int(r["step"])) for r in rows)
+    assert all("scene %{customdata[0]} step %{customdata[1]}" in t["hovertemplate"] for t in continuation)
