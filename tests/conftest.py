@@ -5,3 +5,13 @@ bit-identical (a different OpenBLAS thread count changes the last bits of matrix
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+README_FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "figures")
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--readme-screenshots", action="store_true", default=False,
+        help="the browser tests (tests/test_browser.py) also write the README's screenshots "
+             f"{README_FIGURES}/report_page.png and explorer_page.png",
+    )

@@ -2,14 +2,18 @@
 ``chromium-driver``, installed by ``.ci/run`` through ``scripts/install_browser.sh``) driven by selenium.
 
 One browser session for the module. Every test saves screenshots in ``out/browser-screenshots/`` (git-ignored;
-the folder is printed with ``-s``): they are for a person to look at, not compared.
+the folder is printed with ``-s``): they are for a person to look at, not compared. With
+``--readme-screenshots`` (tests/conftest.py) the tests also write the README's two screenshots,
+``docs/figures/report_page.png`` (the report of configs/paper_case1.yaml at step 2) and
+``docs/figures/explorer_page.png`` (the explorer after three moves):
+
+    python -m pytest -q tests/test_browser.py --readme-screenshots
 """
 
 from __future__ import annotations
 
 import shutil
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +64,12 @@ def screenshots():
     return folder
 
 
+@pytest.fixture(scope="module")
+def readme_figures(request):
+    """The README's figure folder when ``--readme-screenshots`` is given, else None."""
+    return ROOT / "docs" / "figures" if request.config.getoption("--readme-screenshots") else None
+
+
 def _wait(driver, condition, what: str):
     return WebDriverWait(driver, WAIT_S, poll_frequency=0.05).until(lambda d: condition(d), message=what)
 
@@ -68,7 +78,9 @@ def _wait(driver, condition, what: str):
 SCENE_STATE = """
 const gd = document.querySelector('.js-plotly-plot');
 const rings = name => { const x = Array.from(gd._fullData.find(t => t.name === name).x); let c = 0;
-  for (let i = 0; i < x.length; i++) { if (Number.isFinite(x[i]) && (i + 1 === x.length || !Number.isFinite(x[i + 1]))) c++; }
+  for (let i = 0; i < x.length; i++) {
+    if (Number.isFinite(x[i]) && (i + 1 === x.length || !Number.isFinite(x[i + 1]))) c++;
+  }
   return c; };
 return {active: gd._fullLayout.sliders[0].active, steps: gd.layout.sliders[0].steps.length,
         disks: rings('disks') + rings('locked disks'), locked: rings('locked disks'),
@@ -76,11 +88,13 @@ return {active: gd._fullLayout.sliders[0].active, steps: gd.layout.sliders[0].st
 """
 
 
-def test_report_page_shows_every_disk_and_its_slider_reaches_every_step(browser, screenshots, tmp_path):
+def test_report_page_shows_every_disk_and_its_slider_reaches_every_step(browser, screenshots, readme_figures,
+                                                                       tmp_path):
     assert main(["solve", str(CASE1), "--out", str(tmp_path), "--quiet", "--no-plots"]) == 0
     scenario = load_scenario(CASE1)
     browser.get((tmp_path / "result.html").as_uri())
-    _wait(browser, lambda d: d.execute_script("return !!document.querySelector('.js-plotly-plot .main-svg')"), "plot drawn")
+    _wait(browser, lambda d: d.execute_script("return !!document.querySelector('.js-plotly-plot .main-svg')"),
+          "plot drawn")
     state = browser.execute_script(SCENE_STATE)
     assert state["steps"] == len(scenario.steps) + 1
     assert state["disks"] == scenario.robot.n_disks + 1  # every disk of the robot, base included
@@ -91,12 +105,15 @@ def test_report_page_shows_every_disk_and_its_slider_reaches_every_step(browser,
         fraction = index / (state["steps"] - 1)
         x = int((fraction - 0.5) * (width - 30))
         ActionChains(browser).move_to_element_with_offset(rail, x, 0).click().perform()
-        _wait(browser, lambda d: d.execute_script(SCENE_STATE)["active"] == index, f"slider at step {index}")
-        state = _wait(browser, lambda d: (s := d.execute_script(SCENE_STATE))["table_step"].startswith(str(index)) and s,
+        _wait(browser, lambda d, i=index: d.execute_script(SCENE_STATE)["active"] == i, f"slider at step {index}")
+        state = _wait(browser,
+                      lambda d, i=index: (s := d.execute_script(SCENE_STATE))["table_step"].startswith(str(i)) and s,
                       f"frame of step {index} drawn")
         assert state["disks"] == scenario.robot.n_disks + 1
         assert state["locked"] == expected_locked[index]
         browser.save_screenshot(str(screenshots / f"report_step{index}.png"))
+        if readme_figures is not None and index == 2:
+            browser.save_screenshot(str(readme_figures / "report_page.png"))
 
 
 # ----------------------------------------------------------------------------------------- explorer
@@ -120,7 +137,7 @@ def _tip(driver) -> np.ndarray:
     return np.array([float(v) for v in _text(driver, "tip-readout").split()])
 
 
-def test_explorer_slider_lock_bad_input_and_export(browser, screenshots, explorer):
+def test_explorer_slider_lock_bad_input_and_export(browser, screenshots, readme_figures, explorer):
     session, url = explorer
     scenario = session.scenario
     browser.get(url)
@@ -148,7 +165,7 @@ def test_explorer_slider_lock_bad_input_and_export(browser, screenshots, explore
         box = browser.find_elements(By.CSS_SELECTOR, ".tension-input input, input.tension-input")[0]
         box.send_keys(Keys.CONTROL, "a")  # select the text and type over it, as a user does
         box.send_keys(bad, Keys.ENTER)
-        _wait(browser, lambda d: repr(bad) in _text(d, "message"), f"message for {bad!r}")
+        _wait(browser, lambda d, b=bad: repr(b) in _text(d, "message"), f"message for {bad!r}")
         assert "expected" in _text(browser, "message") and "state kept" in _text(browser, "message")
         np.testing.assert_allclose(_tip(browser), moved, atol=0)
     browser.save_screenshot(str(screenshots / "explorer_bad_input.png"))
@@ -166,6 +183,8 @@ def test_explorer_slider_lock_bad_input_and_export(browser, screenshots, explore
     _wait(browser, lambda d: "3 moves" in _text(d, "step-count"), "typed tension solved")
     final = _tip(browser)
     browser.save_screenshot(str(screenshots / "explorer.png"))
+    if readme_figures is not None:
+        browser.save_screenshot(str(readme_figures / "explorer_page.png"))
 
     # export: the YAML reproduces the page's tip
     browser.find_element(By.ID, "export").click()

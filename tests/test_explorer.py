@@ -78,8 +78,11 @@ def test_explore_refuses_an_invalid_scenario_with_exit_2(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text(CASE1.read_text().replace("n_disks: 16", "n_disks: -3").replace("locked: [0, 8]", "locked: [0, 9]"))
     assert main(["explore", str(bad), "--port", "0"]) == 2
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    err = captured.err
     assert "robot.n_disks: expected an integer in 1..64 (the largest robot the model is built for); found -3" in err
+    assert "2 problems" in err and "sequence[1].locked[1]: expected one of robot.lock_disks [0, 8, 16]; found 9" in err
+    assert "http://" not in captured.out  # nothing served: no URL printed
 
 
 def test_explore_command_serves_on_localhost_prints_its_url_and_stops_on_ctrl_c():
@@ -131,3 +134,46 @@ def test_export_keeps_the_point_loads_of_the_scenario(tmp_path):
     assert replay.steps[-1].loads == scenario.steps[-1].loads and replay.steps[-1].tensions == (1.9, 0.0, 0.0)
     result = run_sequence(replay.robot, replay.steps, replay.environment, replay.model, replay.solver)
     np.testing.assert_allclose(result.final.tip_position, session.current.tip_position, atol=1e-9, rtol=0)
+
+
+def _page_request(app, session, tensions, typed, locks, changed: str) -> dict:
+    """POST one change to the page's callback as the browser does (Dash's update request); the answer by id."""
+    n = len(tensions)
+    slider = [{"id": {"index": k, "role": "tension-slider"}, "property": "value", "value": tensions[k]}
+              for k in range(n)]
+    boxes = [{"id": {"index": k, "role": "tension-input"}, "property": "value", "value": typed[k]} for k in range(n)]
+    names = list(readouts(session, None, 0.0))
+    outputs = [{"id": "scene", "property": "figure"}, [{"id": s["id"], "property": "value"} for s in slider],
+               [{"id": b["id"], "property": "value"} for b in boxes], {"id": "locks", "property": "value"},
+               {"id": "message", "property": "children"}, *[{"id": name, "property": "children"} for name in names]]
+    body = {"output": next(key for key in app.callback_map if key.startswith("..scene.")),
+            "outputs": outputs, "inputs": [slider, boxes, {"id": "locks", "property": "value", "value": list(locks)}],
+            "changedPropIds": [changed], "state": []}
+    response = app.server.test_client().post("/_dash-update-component", json=body)
+    assert response.status_code in (200, 204), response.get_data(as_text=True)
+    answer = response.get_json() or {}
+    return {key: value.get("children", value.get("figure")) for key, value in answer.get("response", {}).items()}
+
+
+def test_the_page_answers_bad_input_with_a_message_and_keeps_serving():
+    """Without a browser: the page's own requests (Flask test client) with text, negative and NaN tensions get a
+    message, no new figure and the tip unchanged; the next good value is solved as usual."""
+    from tdcr_nlp.explorer import build_app
+
+    session = ExplorerSession(_scenario())
+    app = build_app(session)
+    tensions = list(session.tensions)
+    typed = [f"{t:.12g}" for t in tensions]
+    tip = readouts(session, None, 0.0)["tip-readout"]
+    box = '{"index":1,"role":"tension-input"}.value'
+    for bad in ("abc", "-1", "nan"):
+        answer = _page_request(app, session, tensions, typed[:1] + [bad] + typed[2:], session.locked, box)
+        assert answer["message"] == f"tendon 2: expected {'a' if bad == 'abc' else 'a finite'} tension >= 0 N; " \
+                                    f"found {bad!r} (state kept)"
+        assert "scene" not in answer and answer["tip-readout"] == tip and session.moves == 0
+    answer = _page_request(app, session, tensions, typed[:1] + ["2.5"] + typed[2:], session.locked, box)
+    assert answer["message"] == "" and session.moves == 1 and session.tensions[1] == 2.5 and answer["scene"]["data"]
+    direct = run_sequence(session.scenario.robot, [*session.scenario.steps, Step((0, 8), (0.49, 2.5, 0.49))],
+                          session.scenario.environment, session.scenario.model, session.scenario.solver)
+    np.testing.assert_allclose([float(v) for v in answer["tip-readout"].split()], direct.final.tip_position,
+                               atol=1e-9, rtol=0)
