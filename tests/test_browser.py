@@ -145,7 +145,8 @@ def test_explorer_slider_lock_bad_input_and_export(browser, screenshots, readme_
     start = _tip(browser)
     np.testing.assert_allclose(start, session.current.tip_position, atol=0)
 
-    # move tendon 2's slider one notch (keyboard on the slider handle)
+    # move tendon 2's slider one notch (keyboard on the slider handle); the sliders render after the readout
+    _wait(browser, lambda d: len(d.find_elements(By.CSS_SELECTOR, "[role=slider]")) >= 2, "sliders drawn")
     handle = browser.find_elements(By.CSS_SELECTOR, "[role=slider]")[1]
     handle.send_keys(Keys.ARROW_RIGHT)
     _wait(browser, lambda d: "1 moves" in _text(d, "step-count"), "slider move solved")
