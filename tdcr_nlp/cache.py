@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from collections.abc import Callable
 
+from tdcr_nlp.errors import OptionsError
+
 MANIFEST = "MANIFEST.json"
 NAMESPACES = ("functions", "compiled")  # serialised CasADi Functions, compiled libraries
 LEGACY_FOLDERS = ("builds",)  # the layout before verified entries (removed by ``clear``)
@@ -116,7 +118,7 @@ class DiskCache:
     # ------------------------------------------------------------------------------- entries
     def _entry(self, namespace: str, key: str) -> Path:
         if namespace not in NAMESPACES:
-            raise ValueError(f"unknown cache namespace {namespace!r}; expected one of {NAMESPACES}")
+            raise OptionsError(f"unknown cache namespace {namespace!r}; expected one of {NAMESPACES}")
         return self.root / namespace / key
 
     def _verify(self, folder: Path, names: tuple[str, ...]) -> str | None:

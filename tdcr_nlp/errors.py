@@ -1,4 +1,16 @@
-"""Exception types of tdcr_nlp (layer 0)."""
+"""Exception types of tdcr_nlp (layer 0): one family under :class:`TdcrError`.
+
+* ``TdcrError`` - the base of every error tdcr_nlp raises on purpose;
+  * ``InputError`` - input the library cannot use (also a ``ValueError``):
+    * ``ModelError`` - a robot, load or model option that cannot be modelled;
+    * ``OptionsError`` - a solver, inverse-problem, executor or study option outside its range;
+    * ``ScenarioError`` - an invalid scenario, study or inverse-problem file, every problem listed (CLI exit 2);
+  * ``OutputError`` - an output path that cannot be used (CLI exit 2);
+  * ``ConvergenceError`` - ``raise_for_status`` on a result that did not converge (CLI exit 1).
+
+The command line validates every file before it solves, so a ``ModelError`` or ``OptionsError`` that reaches it
+is an internal error (exit 3, like any other exception). Library callers catch ``TdcrError``.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +19,20 @@ class TdcrError(Exception):
     """Base class of every error raised on purpose by tdcr_nlp."""
 
 
-class ModelError(TdcrError):
+class InputError(TdcrError, ValueError):
+    """Input the library cannot use (a value out of its range, a wrong shape, an unknown name); a ``ValueError``
+    too, so that ``except ValueError`` keeps catching bad input."""
+
+
+class ModelError(InputError):
     """A robot, load or model option that cannot be modelled (programming-level input checks)."""
 
 
-class ScenarioError(TdcrError):
+class OptionsError(InputError):
+    """A solver, inverse-problem, executor or study option outside its range."""
+
+
+class ScenarioError(InputError):
     """An invalid scenario file; ``problems`` lists every problem, one line each."""
 
     def __init__(self, source: str, problems: list[str]):

@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, GetCoreSchemaHandler, ValidationErro
 from pydantic.fields import FieldInfo
 from pydantic_core import core_schema
 
-from tdcr_nlp.errors import ModelError, ScenarioError
+from tdcr_nlp.errors import InputError, ModelError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
 from tdcr_nlp.model.problem import BALANCES, LOCKING_FORMULATIONS, ModelOptions
 from tdcr_nlp.robot import RodSet, Robot, Tendon
@@ -92,7 +92,7 @@ def _path(loc: tuple) -> str:
     return text or ROOT
 
 
-class _RuleError(ValueError):
+class _RuleError(InputError):
     """A rule violation: what was expected and, optionally, how to describe what was found."""
 
     def __init__(self, expected: str, found: str | None = None):

@@ -28,7 +28,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from tdcr_nlp.analysis.executor import ExecutorOptions
 from tdcr_nlp.analysis.studies import same_shape_study
-from tdcr_nlp.errors import ScenarioError
+from tdcr_nlp.errors import InputError, ScenarioError
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
 from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
 from tdcr_nlp.results_io import write_csv, write_json
@@ -38,7 +38,7 @@ from tdcr_nlp.scenario import Method, Scenario, read_kinded_file, read_yaml_file
 def _check(expected: str, ok):
     def check(value):
         if not ok(value):
-            raise ValueError(expected)
+            raise InputError(expected)
         return value
 
     return AfterValidator(check)

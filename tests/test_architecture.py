@@ -119,3 +119,21 @@ def test_no_private_name_is_imported_from_another_module():
              *sorted((root / "tests").glob("*.py"))]
     offenders = [f"{path.relative_to(root)}: {found}" for path in paths for found in private_imports(path.read_text())]
     assert offenders == []
+
+
+def test_errors_raised_on_purpose_are_one_family():
+    """tdcr_nlp raises its own errors (tdcr_nlp.errors, all under TdcrError), not bare ValueError, TypeError or
+    RuntimeError; an exception class of the package derives from one of them or is module-private control flow."""
+    from tdcr_nlp import errors
+
+    bare = ("ValueError", "TypeError", "RuntimeError", "Exception")
+    offenders = []
+    for name, path in modules():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call) and isinstance(node.exc.func, ast.Name):
+                if node.exc.func.id in bare:
+                    offenders.append(f"{name}:{node.lineno}: raise {node.exc.func.id}")
+    assert offenders == []
+    family = [getattr(errors, n) for n in dir(errors) if n.endswith("Error")]
+    assert family and all(issubclass(e, errors.TdcrError) for e in family)
+    assert issubclass(errors.ModelError, ValueError) and issubclass(errors.OptionsError, errors.InputError)

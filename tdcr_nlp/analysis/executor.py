@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from typing import Any
 from collections.abc import Callable, Iterable, Sequence
 
+from tdcr_nlp.errors import OptionsError
+
 POLL_S = 0.2  # how often a waiting loop looks at the stop flag
 
 
@@ -63,7 +65,7 @@ class ExecutorOptions:
 
     def __post_init__(self) -> None:
         if self.workers is not None and self.workers < 1:
-            raise ValueError(f"workers must be >= 1; got {self.workers}")
+            raise OptionsError(f"workers must be >= 1; got {self.workers}")
 
     @property
     def where(self) -> str:

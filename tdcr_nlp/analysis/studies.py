@@ -21,6 +21,7 @@ import numpy as np
 from tdcr_nlp.analysis.compliance import ComplianceResult, compliance
 from tdcr_nlp.analysis.executor import PieceOutput
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
+from tdcr_nlp.errors import ModelError, OptionsError
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
@@ -36,14 +37,14 @@ def _study_robot(robot: Robot, lock_disks: tuple[int, ...]) -> Robot:
 def shape_tensions(shape: str, configuration: int, tau: float, n_tendons: int = 3) -> tuple[tuple, tuple]:
     """``(tau1, tau2)`` of the study's C- or S-shape for configuration 1 or 2 (three tendons)."""
     if n_tendons != 3:
-        raise ValueError("the seed's study tensions are defined for three tendons")
+        raise ModelError("the seed's study tensions are defined for three tendons")
     c_tension = (tau, 0.0, 0.0)
     if shape == "C":
         return c_tension, c_tension
     if shape == "S":
         s_tension = (0.0, 2.0 * tau, 2.0 * tau)
         return (c_tension, s_tension) if configuration == 1 else (s_tension, c_tension)
-    raise ValueError(f"shape must be 'C' or 'S'; got {shape!r}")
+    raise OptionsError(f"shape must be 'C' or 'S'; got {shape!r}")
 
 
 def configuration_steps(configuration: int, d: int, n: int, tau1: tuple, tau2: tuple) -> list[Step]:
@@ -52,7 +53,7 @@ def configuration_steps(configuration: int, d: int, n: int, tau1: tuple, tau2: t
         return [Step((0,), tau1, label="bend"), Step((0, d), tau2, label="lock proximal")]
     if configuration == 2:
         return [Step((n,), tau1, label="bend"), Step((d, n), tau2, label="lock distal")]
-    raise ValueError(f"configuration must be 1 or 2; got {configuration}")
+    raise OptionsError(f"configuration must be 1 or 2; got {configuration}")
 
 
 def _row(locking: str, configuration: int, shape: str, d: int, *, result: SequenceResult,

@@ -28,7 +28,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from tdcr_nlp.errors import interrupt_count, is_interrupt
+from tdcr_nlp.errors import OptionsError, interrupt_count, is_interrupt
 from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.solve.engine import FunctionBuffers
 from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
@@ -66,13 +66,13 @@ class SolverOptions:
     def __post_init__(self) -> None:
         for name in (self.method, *self.fallback):
             if name not in METHODS:
-                raise ValueError(f"solver method must be one of {METHODS}; got {name!r}")
+                raise OptionsError(f"solver method must be one of {METHODS}; got {name!r}")
         if self.compiled not in (True, False, "auto"):
-            raise ValueError(f"compiled must be true, false or 'auto'; got {self.compiled!r}")
+            raise OptionsError(f"compiled must be true, false or 'auto'; got {self.compiled!r}")
         if not self.tolerance > 0:
-            raise ValueError(f"tolerance must be > 0; got {self.tolerance}")
+            raise OptionsError(f"tolerance must be > 0; got {self.tolerance}")
         if self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be >= 1; got {self.max_iterations}")
+            raise OptionsError(f"max_iterations must be >= 1; got {self.max_iterations}")
 
 
 def residual_norm(problem, x: np.ndarray, p: np.ndarray) -> float:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.outputs import COMPLIANCE_TERM_NAMES, STEP_OUTPUT_NAMES
 
 
@@ -48,7 +49,7 @@ class FunctionBuffers:
         self._triplets = [sp.get_triplet() for sp in self.sparsity]
         for i in range(function.n_in()):
             if not function.sparsity_in(i).is_dense():
-                raise ValueError(f"{function.name()}: input {i} must be dense for FunctionBuffers")
+                raise ModelError(f"{function.name()}: input {i} must be dense for FunctionBuffers")
 
     def __call__(self, *arguments: np.ndarray) -> list[np.ndarray]:
         """Evaluate with ``arguments`` (inputs left out keep their values); returns the outputs' nonzeros

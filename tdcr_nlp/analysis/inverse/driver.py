@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
-from tdcr_nlp.errors import ModelError
+from tdcr_nlp.errors import ModelError, OptionsError
 from tdcr_nlp.loading import Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
@@ -71,11 +71,12 @@ class InverseOptions:
 
     def __post_init__(self) -> None:
         if not self.max_tension > 0:
-            raise ValueError(f"max_tension must be > 0 N; got {self.max_tension}")
+            raise OptionsError(f"max_tension must be > 0 N; got {self.max_tension}")
         if self.compliance_hessian not in ("limited-memory", "exact"):
-            raise ValueError(f"compliance_hessian must be 'limited-memory' or 'exact'; got {self.compliance_hessian!r}")
+            raise OptionsError("compliance_hessian must be 'limited-memory' or 'exact'; "
+                               f"got {self.compliance_hessian!r}")
         if self.effort_weight < 0:
-            raise ValueError(f"effort_weight must be >= 0; got {self.effort_weight}")
+            raise OptionsError(f"effort_weight must be >= 0; got {self.effort_weight}")
 
 
 _SOLVERS: dict = {}
