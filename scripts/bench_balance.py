@@ -1,4 +1,4 @@
-"""Cost of the virtual-work balance against MODEL.md's proximal one (docs/benchmarks.md "Second-order PCC").
+"""Cost of the virtual-work balance against docs/model.md's proximal one (docs/benchmarks.md "Second-order PCC").
 
 Run: python scripts/bench_balance.py [--repeats 40] [--arcs 1,2]
 

@@ -1,4 +1,4 @@
-"""Benchmark of the core model (issue 2): build time, cold and warm solve time per step of seed case 1.
+"""Benchmark of the core model: build time, cold and warm solve time per step of seed case 1.
 
 Run: python scripts/bench_core.py [--repeats 50]
 

@@ -1,6 +1,6 @@
 """Explorer latency: how long a tension-slider move takes to be answered, solve and redraw, for the seed robot.
 
-Starts ``tdcr-nlp explore configs/paper_case1.yaml`` in-process (the seed robot of MODEL.md section 8), opens
+Starts ``tdcr-nlp explore configs/paper_case1.yaml`` in-process (the seed robot of docs/model.md section 1), opens
 it in headless Chromium (``scripts/install_browser.sh``) and moves tendon 2's slider one notch (0.01 N) at a
 time with the keyboard, alternately up and down. In the page, the time runs from the key press to the end of
 plotly's redraw of the new shape (``plotly_afterplot``): request, sequence step, compliance, figure, response

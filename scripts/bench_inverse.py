@@ -1,4 +1,4 @@
-"""Benchmark and demonstration of the inverse problems (issue 5); prints markdown tables, writes a PNG.
+"""Benchmark and demonstration of the inverse problems; prints markdown tables, writes a PNG.
 
 Run: python scripts/bench_inverse.py [--out DIR] [--quick] [--formulations]
 

@@ -1,4 +1,4 @@
-"""The structured residual Jacobian against the dense ``ca.jacobian(r, x)``, n = 16 .. 128 (issue 10, item 1).
+"""The structured residual Jacobian against the dense ``ca.jacobian(r, x)``, n = 16 .. 128 (docs/benchmarks.md).
 
 Prints, per disk count and Jacobian form: first build time, instruction counts (the Function and every
 sub-Function it calls, each counted once), the on-disk size of every cached Function (the cache entry; in

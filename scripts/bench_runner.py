@@ -4,7 +4,7 @@ Run: python scripts/bench_runner.py [--compiled] [--repeats 40] [--skip-scaling]
 
 Figures are medians of ``solve_time_s`` as the runner reports it in result.json (stability included), and of
 ``time.thread_time`` (CPU time of the calling thread: less sensitive to other processes on a shared machine).
-Ratios are measured in the same run. Targets (the speed issue):
+Ratios are measured in the same run. Targets (docs/benchmarks.md):
 
 * seed robot, warm small-change step (rod_axial, gravity, locks {0, 8}, tensions nudged by up to 0.5 %):
   at most 50 us;

@@ -1,4 +1,4 @@
-"""Speed benchmarks (issue 6): per-step solves cold and warm, scaling with n, compiled vs VM, compliance,
+"""Speed benchmarks: per-step solves cold and warm, scaling with n, compiled vs VM, compliance,
 the Fig. 7 study, batched solves, the tdcr-modeling robot, build times (first and cached).
 
 Run: python scripts/bench_speed.py [--sizes 16 32 64 128] [--compiled-sizes 16] [--repeats 30]
@@ -9,7 +9,7 @@ Definitions
 * warm Newton: from the solution at 99 % of the tensions;
 * warm chord: ChordNewtonSolver from the same start, keeping its Jacobian from the previous call (as in a
   sequence or a control loop);
-* scene: the seed robot (MODEL.md section 8) bent by one tendon at the 90-degree tension, gravity -z, and the
+* scene: the seed robot (docs/model.md section 1) bent by one tendon at the 90-degree tension, gravity -z, and the
   locked case-1 step 2 for n = 16. For n > 16 the disk mass is 0.2 g x 16 / n (the same total weight): 128 disks
   of 0.2 g weigh 0.25 N, more than this backbone's self-weight buckling load (about 7.84 E I / L^3 = 0.15 N).
 """

@@ -2,7 +2,7 @@
 
 Run: python scripts/compare_locking.py
 Prints, for every step of each shipped paper case, the tip positions under ``internal_moment`` and
-``rod_axial`` and their distance [mm] (MODEL.md section 5: they are different models and differ by
+``rod_axial`` and their distance [mm] (docs/model.md section 6: they are different models and differ by
 1.6-11 mm at the tip in the paper's 3D cases).
 """
 

@@ -1,8 +1,8 @@
-"""PCC vs Cosserat on the seed robot, and the Cosserat model's grid convergence (issue 4, item 1).
+"""PCC vs Cosserat on the seed robot, and the Cosserat model's grid convergence (docs/model.md section 14).
 
 Run: python scripts/cosserat_convergence.py [--quick]
 
-Scenes (seed robot, MODEL.md section 8 defaults, frictionless, unlocked, tendon 1 at the 90 degree tension
+Scenes (seed robot, the defaults of docs/model.md section 1, frictionless, unlocked, tendon 1 at the 90 degree tension
 ``tau = pi E I_tot / (2 L r)``, 50 g pretension on no tendon):
 
 * ``bend``: the tension alone, no gravity;
@@ -19,7 +19,7 @@ For each scene:
 * the effect of the rods' ``1 / (1 - r_b kappa cos)`` stiffness factor on the Cosserat tip.
 
 Then the PCC-vs-Cosserat gap for n = 8, 16, 32 disks at the same length (it falls as the disk spacing
-squared) and the locked case 1 of MODEL.md section 8 without gravity (locks {0, 8}, rod_axial in both models).
+squared) and the locked case 1 (configs/paper_case1.yaml) without gravity (locks {0, 8}, rod_axial in both models).
 Finer grids are warm-started from the coarser solution of the same scene (``resample_from``).
 """
 

@@ -1,11 +1,12 @@
-"""The largest tendon tension that MODEL.md's release-direction capstan rule can hold (issue 4's robustness).
+"""The largest tendon tension that docs/model.md's release-direction capstan rule can hold (the robustness study's
+failures).
 
 Under the rule, a released tendon's tension grows along it, ``t_out = t_in exp(mu beta)`` at every hole, so
 the more the robot bends the more the tendon pulls: above some tension the loading path folds and no stable
 equilibrium is left. This script finds that tension for one tendon on the seed robot (no gravity, unlocked,
 loaded from rest in the release direction) by bisection on whether the sequence runner converges, for
 several friction coefficients, and prints it next to the continuous-rod bound ``2 / (pi mu)`` (where
-``theta' = (r tau / EI) exp(mu theta)`` stops having a solution; in MODEL.md's discrete model the fold
+``theta' = (r tau / EI) exp(mu theta)`` stops having a solution; in docs/model.md's discrete model the fold
 comes earlier).
 
     python scripts/release_limit.py [--mu 0.1 0.2 0.3] [--bisections 10]

@@ -1,8 +1,8 @@
 """Load and sequence description: what acts on the robot in each step (layer 1, SI units).
 
 A sequence ``Z = (z_1 .. z_T)`` with ``z_e = (D_e, tau_e)`` plus optional point wrenches and friction
-directions (MODEL.md section 6; seed section II). Friction directions are ``+1`` (pull) and ``-1``
-(release); ``None`` means "from the tension change" (MODEL.md section 3).
+directions (docs/model.md section 8; seed section II). Friction directions are ``+1`` (pull) and ``-1``
+(release); ``None`` means "from the tension change" (docs/model.md section 3).
 """
 
 from __future__ import annotations
@@ -162,7 +162,7 @@ def wrench_array(loads: tuple[PointWrench, ...], n_disks: int) -> np.ndarray:
 def step_friction_direction(
     step: Step, previous_tensions: np.ndarray | None, previous_direction: np.ndarray | None, first: bool
 ) -> np.ndarray:
-    """Friction direction (n_tendons,) of ``step`` (MODEL.md section 3): the step's own when it gives one; else
+    """Friction direction (n_tendons,) of ``step`` (docs/model.md section 3): the step's own when it gives one; else
     every tendon pulled in the first step; else a tendon whose tension rises is pulled (+1), one whose tension
     falls is released (-1), one whose tension is unchanged keeps the previous direction."""
     if step.friction_direction is not None:

@@ -1,4 +1,4 @@
-"""Result files: ``result.json`` exactly as SCENARIO.md specifies, plus documented extra keys (layer 5).
+"""Result files: ``result.json`` exactly as docs/scenario.md specifies, plus documented extra keys (layer 5).
 
 Contract keys per step: ``success``, ``locked``, ``disk_frames`` (n+1 4x4 frames, base first, metres),
 ``tip_position_m``, ``residual_norm``, ``iterations``, ``solve_time_s``; top-level ``name``, ``steps`` and,

@@ -1,6 +1,6 @@
 """Robot description: plain, frozen dataclasses in SI units (layer 1 of the pipeline).
 
-The robot is the one of MODEL.md section 1 (Rao et al., IEEE RA-L 8(6), 2023, section III):
+The robot is the one of docs/model.md section 1 (Rao et al., IEEE RA-L 8(6), 2023, section III):
 a central backbone of length ``L`` with ``n`` equally spaced disks after the fixed base disk 0,
 any number of tendons (angle, radius, terminating disk), any number of passive rods that pass through
 every disk, disk and lock-mechanism masses and a tendon friction coefficient.
@@ -144,7 +144,7 @@ class RodSet:
 
 @dataclass(frozen=True)
 class Robot:
-    """A tendon-driven continuum robot with lockable passive rods (MODEL.md section 1), SI units.
+    """A tendon-driven continuum robot with lockable passive rods (docs/model.md section 1), SI units.
 
     Attributes
     ----------
@@ -282,7 +282,7 @@ def seed_robot(
     lock_mass: float = 1.0e-3,
     friction_coefficient: float = 0.0,
 ) -> Robot:
-    """The seed paper's prototype with MODEL.md section 8's assumed defaults.
+    """The seed paper's prototype with the assumed defaults of docs/model.md section 1.
 
     L = 0.24 m, tendons at 0/120/240 deg and rods at 60/180/300 deg, both at 4.25 mm,
     E = 53 GPa, nu = 0.3, central rod 0.7 mm, passive rods 0.5 mm.

@@ -1,7 +1,7 @@
 """Scenario files: YAML text in file units -> validated SI domain objects (layer 1 of the pipeline).
 
 This module and :mod:`tdcr_nlp.yaml_reader` (the YAML text itself) are the only ones that know scenario YAML,
-degrees and file units (SCENARIO.md). It reads a scenario file, checks it against a pydantic schema
+degrees and file units (docs/scenario.md). It reads a scenario file, checks it against a pydantic schema
 (``extra="forbid"``: unknown keys are errors), applies the
 cross-field rules and converts the result into :class:`~tdcr_nlp.robot.Robot`,
 :class:`~tdcr_nlp.loading.Step` and friends, with angles in radians and masses in kg.

@@ -39,7 +39,7 @@ def robot(
     disk_mass: float = 0.2e-3,
     friction_coefficient: float = 0.0,
 ) -> Robot:
-    """The seed robot (MODEL.md section 8 defaults) with every lock disk the tests need."""
+    """The seed robot (the defaults of docs/model.md section 1) with every lock disk the tests need."""
     return seed_robot(
         n_disks=n_disks, lock_disks=lock_disks, disk_mass=disk_mass, friction_coefficient=friction_coefficient
     )
@@ -91,12 +91,12 @@ def sequence(
 
 
 def case1(locking: str, gravity=GRAVITY) -> SequenceResult:
-    """MODEL.md section 8, case 1: locks {0, 8}: ({0}, tau1), ({0, 8}, tau2)."""
+    """The seed's case 1 (configs/paper_case1.yaml): locks {0, 8}: ({0}, tau1), ({0, 8}, tau2)."""
     return sequence((Step((0,), TAU1), Step((0, 8), TAU2)), locking, gravity)
 
 
 def case3(locking: str, gravity=GRAVITY) -> SequenceResult:
-    """MODEL.md section 8, case 3: locks {0, 4, 12}: ({0}, tau1), ({0, 4}, tau2), ({0, 4, 12}, tau3)."""
+    """The seed's case 3 (configs/paper_case3.yaml): locks {0, 4, 12}: ({0}, tau1), ({0, 4}, tau2), ({0, 4, 12}, tau3)."""
     return sequence((Step((0,), TAU1), Step((0, 4), TAU2), Step((0, 4, 12), TAU3)), locking, gravity)
 
 

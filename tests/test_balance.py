@@ -68,7 +68,7 @@ def test_radial_weight_is_the_integral_and_its_derivative(x):
 
 
 def test_elastic_term_is_modelmd_law_to_third_order():
-    """Unloaded, the row is ``dW_el/du``: MODEL.md's ``M_el`` up to its non-conservative part, of third order in
+    """Unloaded, the row is ``dW_el/du``: docs/model.md's ``M_el`` up to its non-conservative part, of third order in
     ``r_b |k|`` for three rods 120 degrees apart (checked: the gap shrinks ~8x per halving of the curvature)."""
     robot = seed_robot()
     row = arc_virtual_work(robot, robot.subsegment_length)
@@ -114,7 +114,7 @@ def test_structured_jacobian_equals_the_dense_one(locking, planar, arcs, portion
 
 def test_compliance_is_symmetric_under_conservative_loads():
     """Seed robot bent by gravity and a constant tip force (no tension, no friction): Maxwell-Betti holds to
-    rounding with ``virtual_work``; MODEL.md's proximal balance is asymmetric by ~1e-2 on the same scene."""
+    rounding with ``virtual_work``; docs/model.md's proximal balance is asymmetric by ~1e-2 on the same scene."""
     robot = seed_robot()
     step = Step((0,), (0.0, 0.0, 0.0), loads=(PointWrench(robot.n_disks, force=(0.15, 0.05, 0.0)),))
     measured = {}
@@ -129,7 +129,7 @@ def test_compliance_is_symmetric_under_conservative_loads():
 
 
 def test_tendon_loads_under_the_pass_through_rule_are_not_conservative():
-    """MODEL.md's in-plane rule at pass-through holes is not ``-tau grad(length)``: the tendon-bent robot's
+    """docs/model.md's in-plane rule at pass-through holes is not ``-tau grad(length)``: the tendon-bent robot's
     compliance stays asymmetric under ``virtual_work`` too (docs/model.md section 4.1)."""
     robot = seed_robot()
     final = run_sequence(robot, [Step((0,), (1.96, 0.49, 2.94))], GRAVITY, VIRTUAL_WORK).final

@@ -145,7 +145,7 @@ sequence:
 
 
 def test_step_that_cannot_converge_exits_1_and_writes_the_file(tmp_path):
-    # The paper's literal three-constraint form has no exact solution in a 3D locked step (MODEL.md 5).
+    # The paper's literal three-constraint form has no exact solution in a 3D locked step (docs/model.md section 6).
     scenario = tmp_path / "paper_form.yaml"
     scenario.write_text(NOT_CONVERGING)
     code = main(["solve", str(scenario), "--out", str(tmp_path / "out"), "--no-plots", "--quiet", "--no-cache"])
@@ -173,7 +173,7 @@ def test_study_configs_validate():
     for path in sorted((ROOT / "configs" / "studies").glob("*.yaml")):
         study = load_study(path)
         if study.kind == "robustness":
-            assert study.config.scenes >= 1000  # the issue asks for at least 1000 random scenes
+            assert study.config.scenes >= 1000  # the study's contract: at least 1000 random scenes
             continue
         scenarios = study.scenes if study.kind == "speed_accuracy" else (study.scenario,)
         assert scenarios and all(s.robot.n_disks == 16 for s in scenarios)

@@ -1,11 +1,11 @@
-"""Tests of the tip compliance (MODEL.md section 7; ``tdcr_nlp.analysis.compliance``).
+"""Tests of the tip compliance (docs/model.md section 11; ``tdcr_nlp.analysis.compliance``).
 
 Exact compliance is checked against central differences of re-solved equilibria; the translational block
 against Maxwell-Betti (symmetric positive definite); the straight robot against the closed form of the PCC
 discretisation; the 120-degree routing symmetry and linearity at small load; and the near-singular flag on the
 paper's literal three-component locking form.
 
-Conventions (MODEL.md 7, compliance.py): ``C`` is 6x6, rows ``(dp [m], dtheta [rad])``, columns
+Conventions (docs/model.md section 11, compliance.py): ``C`` is 6x6, rows ``(dp [m], dtheta [rad])``, columns
 ``(force [N], moment [N m])``, base frame, tip wrench at the centre of disk ``n`` (row ``n-1`` of the
 ``(n, 6)`` ``wrenches`` parameter), ``R(w) ~ (I + [dtheta]x) R(0)``.
 
@@ -41,9 +41,9 @@ TAU90 = SEED.ninety_degree_tension()  # pi E I_total / (2 L r_d) ~ 0.411 N
 CASES = {
     # (a) unlocked robot bent by one tendon at the 90-degree tension (no gravity, no friction)
     "unlocked_bend": (SEED, (Step((0,), (TAU90, 0.0, 0.0)),), NO_GRAVITY),
-    # (b) MODEL.md 8 case 1 with gravity
+    # (b) the seed's case 1 (configs/paper_case1.yaml) with gravity
     "case1": (SEED, (Step((0,), (2.94, 0.49, 0.49)), Step((0, 8), (0.49, 2.45, 0.49))), GRAVITY),
-    # (c) MODEL.md 8 case 3 with gravity
+    # (c) the seed's case 3 (configs/paper_case3.yaml) with gravity
     "case3": (
         SEED_CASE3,
         (Step((0,), (2.45, 0.49, 0.49)), Step((0, 4), (0.49, 2.94, 0.49)), Step((0, 4, 12), (0.49, 0.49, 3.43))),
@@ -133,7 +133,7 @@ def solve_with_tip_wrench(step: StepResult, newton: NewtonSolver, tip_wrench: np
 
 def finite_difference_compliance(step: StepResult, newton: NewtonSolver, h_force: float, h_moment: float) -> np.ndarray:
     """Central differences of re-solved equilibria: ``dp = (p(+h) - p(-h)) / 2h``,
-    ``dtheta = log(R(+h) R(-h)^T) / 2h`` (left, i.e. base-frame, rotation vector as in MODEL.md 7)."""
+    ``dtheta = log(R(+h) R(-h)^T) / 2h`` (left, i.e. base-frame, rotation vector as in docs/model.md section 11)."""
     matrix = np.zeros((6, 6))
     for column in range(6):
         h = h_force if column < 3 else h_moment
@@ -241,7 +241,7 @@ def test_unlocked_translational_block_positive_definite(solved):
 def test_unlocked_translational_block_symmetric_where_the_model_allows(solved, runner):
     """Maxwell-Betti: the dead-load translational block of a conservative system is symmetric.
 
-    The issue asks for 1e-8 on the bent, unlocked robot; MODEL.md's PCC balance (curvature from the moment
+    The target is 1e-8 on the bent, unlocked robot; docs/model.md's PCC balance (curvature from the moment
     about each subsegment's proximal disk) is not the energy-consistent discretisation, so a bent state
     carries an O(1/n) asymmetry (2.8e-2 at n = 16; see the next test, which checks that it halves when n
     doubles). What holds to 1e-8 is the straight robot, where the block is exactly symmetric; the bent state's
@@ -257,7 +257,7 @@ def test_unlocked_translational_block_symmetric_where_the_model_allows(solved, r
 def test_translational_asymmetry_is_a_discretisation_effect(runner):
     """Diagnostic for the asymmetry: it is O(1/n) and present under purely dead loads too.
 
-    In the PCC model each subsegment's curvature follows the moment about its proximal disk (MODEL.md 4),
+    In the PCC model each subsegment's curvature follows the moment about its proximal disk (docs/model.md section 4),
     which is not the generalised force of the virtual-work (energy) discretisation, so the discrete compliance is
     not Maxwell-Betti symmetric; the asymmetry vanishes like 1/n. (Closed form at the straight state:
     dtheta_y/df_x = (1 + 1/n) L^2 / (2 EI) while dp_x/dm_y = L^2 / (2 EI); see the straight-robot test.)
@@ -322,7 +322,7 @@ def test_straight_robot_compliance_closed_form(straight):
 
 # ------------------------------------------------------------------------------ 6. near-singular flag
 def test_paper_formulation_flags_planar_singularity(runner):
-    """``internal_moment_paper`` in a planar locked scene is exactly singular (MODEL.md 5): the step fails to
+    """``internal_moment_paper`` in a planar locked scene is exactly singular (docs/model.md section 6): the step fails to
     converge or ``compliance`` reports ``near_singular``."""
     robot = SEED
     steps = [Step((0,), (TAU90, 0.0, 0.0)), Step((0, 8), (TAU90, 0.0, 0.0))]

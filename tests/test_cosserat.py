@@ -22,12 +22,12 @@ from tdcr_nlp.robot import seed_robot
 
 SEED = seed_robot()
 SMALL = seed_robot(n_disks=4, lock_disks=(0, 2, 4))  # cheap builds for the exact-solution tests
-TAU1 = (2.94, 0.49, 0.49)  # seed case 1 tensions [N] (MODEL.md section 8)
+TAU1 = (2.94, 0.49, 0.49)  # seed case 1 tensions [N] (configs/paper_case1.yaml)
 TAU2 = (0.49, 2.45, 0.49)
 
 
 def _bending_stiffness_with_factor(robot, kappa: float, phi: float) -> float:
-    """E (I_c + sum_k I_b / (1 - r_b kappa cos(psi_k - phi))) for a bend towards angle phi (MODEL.md 4)."""
+    """E (I_c + sum_k I_b / (1 - r_b kappa cos(psi_k - phi))) for a bend towards angle phi (docs/model.md section 4)."""
     rods = robot.rods
     total = robot.backbone_second_moment
     for angle in rods.angles:

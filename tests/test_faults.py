@@ -1,4 +1,4 @@
-"""Fault corpus (issue 15): hostile but fair input, damaged caches, unusable outputs, interrupts, crashes.
+"""Fault corpus: hostile but fair input, damaged caches, unusable outputs, interrupts, crashes.
 
 Every case runs the command line and checks the exit code of the contract (0 ok, 1 not converged, 2 invalid
 input or output path, 3 internal error, 130 interrupted), that no traceback is printed, that the message names

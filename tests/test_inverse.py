@@ -1,7 +1,7 @@
-"""Tests of the inverse problems (issue 5): the full-space NLP, same shape, planning, lock placement, calibration.
+"""Tests of the inverse problems: the full-space NLP, same shape, planning, lock placement, calibration.
 
 Quick tests use a six-disk version of the seed robot (symbolic builds well under a second); the acceptance
-tests of the issue on the 16-disk robot are marked ``slow``. Every NLP answer is also checked against an
+tests on the 16-disk robot are marked ``slow``. Every NLP answer is also checked against an
 independent forward run where it matters, so a wrong bookkeeping or derivative shows up as a failure.
 """
 
@@ -445,7 +445,7 @@ def test_measurement_csv_round_trip_and_errors(tmp_path):
 
 @pytest.mark.slow
 def test_calibration_acceptance_half_millimetre_noise():
-    """Issue 5 acceptance: E within 1 %, base rotation within 0.1 degree, from data with 0.5 mm noise."""
+    """Calibration target: E within 1 %, base rotation within 0.1 degree, from data with 0.5 mm noise."""
     robot = seed_robot(lock_disks=(0, 4, 8, 12, 16))
     rng = np.random.default_rng(11)
     configs = {}

@@ -1,4 +1,4 @@
-"""Tests of the statics model itself (MODEL.md sections 2-5): straight state, 90 degree bend, symmetry,
+"""Tests of the statics model itself (docs/model.md sections 2-6): straight state, 90 degree bend, symmetry,
 small-deflection beam limit, exact Jacobians, an independent transcription of the residual, smooth
 kinematics.
 
@@ -150,7 +150,7 @@ def test_tendon_shift_rotates_locked_sequence_with_gravity(locking, mu):
 
 # ------------------------------------------------------------------------------ 4. beam limit
 # Tip force F along +x at disk n, straight robot, no gravity, no tension. Moment balance of subsegment j about
-# its proximal disk O_{j-1} (MODEL.md section 4), linearised: the arm from O_{j-1} to the tip is L - (j-1) l,
+# its proximal disk O_{j-1} (docs/model.md section 4), linearised: the arm from O_{j-1} to the tip is L - (j-1) l,
 # so EI kx_j = F (L - (j-1) l), kappa_j = F l (n - j + 1) / EI (EI = E I_total: the rod factor
 # 1/(1 - r_b k cos psi) adds only O(k^2) because sum cos psi_b = 0).
 # Small-angle tip deflection: subsegment j contributes its own arc deflection kappa_j l^2 / 2 plus its end
@@ -311,7 +311,7 @@ def test_residual_parameter_direction_matches_central_differences(locking, mu, g
 
 
 # ------------------------------------------------------------------------------ 7. independent transcription
-# A direct NumPy transcription of MODEL.md sections 2-5 (Rodrigues' formula instead of the series, the plain
+# A direct NumPy transcription of docs/model.md sections 2-6 (Rodrigues' formula instead of the series, the plain
 # hole angle instead of the smoothed one, explicit load sums): the library's residual must be the same function.
 
 
@@ -329,7 +329,7 @@ def _expm_so3(w):
 
 
 def _arc(q, s):
-    """MODEL.md section 2: R = exp(s [(-ky, kx, 0)]x) Rz(eps s), p = (kx s^2 C, ky s^2 C, s S)."""
+    """docs/model.md section 2: R = exp(s [(-ky, kx, 0)]x) Rz(eps s), p = (kx s^2 C, ky s^2 C, s S)."""
     kx, ky, eps = q
     theta = s * math.hypot(kx, ky)
     c = (1 - math.cos(theta)) / theta**2 if theta > 0 else 0.5
@@ -349,7 +349,7 @@ def _angle(a, b):
 
 
 def reference_residual(rob, locking, engaged, x, tensions, gravity, wrenches, locked_lengths, direction, w=10):
-    """An independent NumPy transcription of MODEL.md sections 2-5 (dimensionless residual)."""
+    """An independent NumPy transcription of docs/model.md sections 2-6 (dimensionless residual)."""
     n, l, L = rob.n_disks, rob.subsegment_length, rob.length
     rods = rob.rods
     locks = sorted(set(engaged))

@@ -13,7 +13,7 @@ from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.scenario import Scenario, load_scenario, parse_scenario, scenario_from_yaml_text
 from tdcr_nlp.solve.backends import SolverOptions
 
-# The example of /work/shared/spec/SCENARIO.md, verbatim.
+# The example scenario of the public contract (docs/scenario.md), verbatim.
 EXAMPLE = """\
 name: paper_case1                  # optional, defaults to the file's stem
 robot:
@@ -34,7 +34,7 @@ robot:
   friction_coefficient: 0.0        # mu at every tendon hole
 gravity_m_s2: [0.0, 0.0, -9.81]    # base frame; omit for none
 model:
-  locking: internal_moment         # internal_moment or rod_axial (MODEL.md section 5)
+  locking: internal_moment         # internal_moment or rod_axial (docs/model.md section 6)
   rod_points: 10                   # w, points per subsegment for rod lengths
 sequence:                          # solved in order, each step from the previous one
   - locked: [0]                    # engaged locks, a subset of robot.lock_disks

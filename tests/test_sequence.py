@@ -1,4 +1,4 @@
-"""Tests of the sequence runner (MODEL.md sections 5-6): the seed's cases, full locking, stability,
+"""Tests of the sequence runner (docs/model.md sections 6-8): the seed's cases, full locking, stability,
 locked-length bookkeeping, release, reported iterations and times.
 
 Sequences are cached for the session in ``helpers.sequence`` (the problems they build are shared with the
@@ -45,7 +45,7 @@ def test_case1_converges_and_keeps_locked_lengths(locking):
     rods = robot().rods
     directions = np.column_stack([np.cos(rods.angles), np.sin(rods.angles)])  # (n_b, 2)
     diff = step2.rod_lengths - step2.locked_lengths  # (1, n_b) [m]
-    # ell* is the rod length of step 1's shape, the shape in which the lock engaged (MODEL.md section 5)
+    # ell* is the rod length of step 1's shape, the shape in which the lock engaged (docs/model.md section 7)
     sub = step1.problem.rod_lengths_per_subsegment(step1.x)
     np.testing.assert_allclose(step2.locked_lengths[0], sub[0:8].sum(axis=0), rtol=1e-15)
     if locking == "internal_moment":
@@ -75,7 +75,7 @@ def test_case1_tip_difference_between_formulations():
     # the same unlocked step 1 in both
     np.testing.assert_allclose(case1("internal_moment").steps[0].disk_frames,
                                case1("rod_axial").steps[0].disk_frames, atol=1e-12)
-    # Different models (MODEL.md section 5: 1.6-11 mm at the tip in the paper's 3D cases)
+    # Different models (docs/model.md section 6: 1.6-11 mm at the tip in the paper's 3D cases)
     assert 0.0 < difference < 0.020
 
 
@@ -234,7 +234,7 @@ def test_case3_converges(locking):
 
 @pytest.mark.parametrize("locking", FORMULATIONS)
 def test_case2_distal_lock_converges(locking):
-    """MODEL.md section 8, case 2: locks at {8, 16}: ({16}, tau1), ({8, 16}, tau2); one lock alone locks nothing."""
+    """The seed's case 2 (configs/paper_case2.yaml): locks at {8, 16}: ({16}, tau1), ({8, 16}, tau2); one lock alone locks nothing."""
     result = sequence((Step((16,), TAU1), Step((8, 16), TAU2)), locking, GRAVITY)
     for step in _all_steps(result):
         assert step.success, step.message

@@ -1,4 +1,4 @@
-"""Tests of the compliance studies of the seed's section VI (``tdcr_nlp.analysis.studies``; MODEL.md 7-8).
+"""Tests of the compliance studies of the seed's section VI (``tdcr_nlp.analysis.studies``; docs/model.md section 11).
 
 * Fig. 7 / VI-C (``lock_position_study``, C-shape, locks {0, d, 16}, d = 1..15, configurations 1 and 2, both
   well-posed locking formulations): locking stiffens, and the unlocked C-shape CMI is the paper's 1.36.
@@ -19,7 +19,7 @@ from tdcr_nlp.robot import seed_robot
 
 FORMULATIONS = ("internal_moment", "rod_axial")
 D_VALUES = list(range(1, 16))
-PAPER_UNLOCKED_CMI = 1.36  # m/N, seed section VI-C (MODEL.md 7-8)
+PAPER_UNLOCKED_CMI = 1.36  # m/N, seed section VI-C (docs/model.md section 11)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_fig7_every_run_converges(fig7_rows):
 
 @pytest.mark.parametrize("locking", FORMULATIONS)
 def test_unlocked_c_shape_cmi_is_the_papers(fig7_rows, locking):
-    """MODEL.md 8: with the assumed robot parameters the unlocked C-shape CMI is the paper's 1.36 m/N.
+    """With the assumed robot parameters (docs/model.md section 1) the unlocked C-shape CMI is the paper's 1.36 m/N.
 
     2 % tolerance: the parameters (E, diameters) are assumed, not published; 2 % of the CMI (a product of three
     compliances) is ~0.7 % per compliance (measured 1.3569, -0.23 %).
@@ -125,7 +125,7 @@ def test_same_shape_different_stiffness_at_d8(same_shape_pairs, locking):
 
 @pytest.mark.parametrize("locking", FORMULATIONS)
 def test_same_shape_pairs_are_close(same_shape_pairs, locking):
-    """MODEL.md 8: the shapes differ by "a fraction of a millimetre to a few millimetres": every disk of every
+    """Seed VI-B: the shapes differ by "a fraction of a millimetre to a few millimetres": every disk of every
     pair within 5 mm (measured at most 2.7 mm); and they are not identical (the locked portion still bends a
     little under the later tension), so the gap is above 1 um."""
     for pair in same_shape_pairs[locking]:

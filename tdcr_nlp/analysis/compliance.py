@@ -1,4 +1,4 @@
-"""Tip compliance by the implicit-function theorem, and the compliance manipulability index (MODEL.md 7).
+"""Tip compliance by the implicit-function theorem, and the compliance manipulability index (docs/model.md section 11).
 
 At a solved step ``r(x, p) = 0`` with tensions, friction directions and locked lengths held, a tip wrench
 ``w = (f, l)`` (base frame, at the centre of disk n; it is the disk-n entry of the ``wrenches`` parameter)
@@ -37,7 +37,7 @@ class ComplianceResult:
     singular_values : ndarray, shape (3,)
         Of the translational block ``matrix[:3, :3]`` [m/N].
     cmi : float
-        Product of ``singular_values`` (the ellipsoid volume measure; m/N as in MODEL.md).
+        Product of ``singular_values`` (the ellipsoid volume measure; m/N as in docs/model.md section 11).
     jacobian_condition : float
         2-norm condition number of the equilibrium Jacobian ``dr/dx`` in scaled unknowns
         (curvatures times L, internal moments over E I_total / L); computed when first asked for.

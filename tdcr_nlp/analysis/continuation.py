@@ -117,7 +117,7 @@ def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.
         if amplification > 1.0 + 1e-9:
             reason += ("; capstan friction in the release direction raises a tendon's piece tension to "
                        f"{amplification:.2f} "
-                       f"times the largest actuator tension (under MODEL.md's release rule a tendon pulls harder "
+                       f"times the largest actuator tension (under docs/model.md's release rule a tendon pulls harder "
                        f"the more the robot bends, and above a friction-dependent tension no equilibrium is left)")
     return reason
 

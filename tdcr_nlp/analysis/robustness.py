@@ -1,4 +1,4 @@
-"""Robustness map (issue 4): a seeded random sweep of scenes, each solved by the default solver chain with
+"""Robustness map: a seeded random sweep of scenes, each solved by the default solver chain with
 continuous loading, and each step re-solved directly (warm from the previous step, and cold from straight)
 by every back-end, to show where methods fail and whether direct solves land on the continuation's branch.
 

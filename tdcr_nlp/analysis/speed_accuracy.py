@@ -1,4 +1,4 @@
-"""Speed against accuracy (issue 4): every model variant and solver on a fixed set of scenes, timed and
+"""Speed against accuracy: every model variant and solver on a fixed set of scenes, timed and
 compared with the finest Cosserat grid (layer 4).
 
 For each scene (a robot, a sequence, an environment) and each PCC variant (arcs per disk spacing, rod points,
@@ -7,7 +7,7 @@ construction), then ``repeats`` more times; the row records the median wall time
 and the final step's tip error and largest disk-position error against the reference: the Cosserat rod
 (:mod:`tdcr_nlp.model.cosserat`) on its finest grid, solved through the same locked-length rule
 (:func:`tdcr_nlp.solve.cosserat.cosserat_sequence`; locked rods as ``rod_axial``). Cosserat grids are rows
-too. ``internal_moment`` rows on locked scenes include the formulations' model difference (MODEL.md section 5).
+too. ``internal_moment`` rows on locked scenes include the formulations' model difference (docs/model.md section 6).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Compliance studies of the seed paper's section VI (layer 4): tidy rows, no file formats.
 
-* :func:`lock_position_study` - seed VI-C / Fig. 7 and MODEL.md section 8: locks at ``{0, d, n}``,
+* :func:`lock_position_study` - seed VI-C / Fig. 7 (docs/model.md section 11): locks at ``{0, d, n}``,
   configuration 1 ``Z = ({0}, tau1), ({0, d}, tau2)`` and configuration 2 ``Z = ({n}, tau1), ({d, n}, tau2)``;
   C-shape ``tau1 = tau2 = (tau, 0, 0)``; S-shape ``tau1 = (tau, 0, 0)``, ``tau2 = 2 (0, tau, tau)`` for
   configuration 1 and swapped for configuration 2. No gravity, no friction. Plus the unlocked C-shape.

@@ -1,5 +1,5 @@
 """A Cosserat-rod reference model of the locked TDCR (Rucker & Webster 2011 with the discrete-disk tendon routing
-of MODEL.md section 3; locked rods as ``rod_axial``): its options, lock layouts and the problem view of a cached
+of docs/model.md section 3; locked rods as ``rod_axial``): its options, lock layouts and the problem view of a cached
 symbolic core. The equations and their construction are :mod:`tdcr_nlp.model.cosserat_build`.
 """
 
@@ -35,7 +35,7 @@ class CosseratOptions:
     collocation_degree : int
         ``d`` for ``collocation`` (order ``2 d``).
     rod_curvature_factor : bool
-        Include the rods' ``1 / (1 - r_b kappa cos)`` stiffness factor of MODEL.md section 4.
+        Include the rods' ``1 / (1 - r_b kappa cos)`` stiffness factor of docs/model.md section 4.
     constitutive_newton_steps : int
         Symbolic Newton steps of the curvature inversion when the factor is on.
     tolerance : float
@@ -90,7 +90,7 @@ class CosseratOptions:
 
 @dataclass(frozen=True)
 class LockedRods:
-    """Engaged locks and the locked lengths of the portions they bound (``rod_axial``, MODEL.md section 5).
+    """Engaged locks and the locked lengths of the portions they bound (``rod_axial``, docs/model.md section 6).
 
     Attributes
     ----------

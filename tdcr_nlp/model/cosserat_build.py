@@ -3,8 +3,8 @@ the problem view, options and lock layouts are :mod:`tdcr_nlp.model.cosserat`.
 
 Source: Rucker & Webster, "Statics and dynamics of continuum robots with general tendon routing and
 external loading", IEEE T-RO 27(6), 2011, section II (the Cosserat rod) with the tendons treated as POINT
-loads at the disks, i.e. the discrete-disk routing of MODEL.md section 3 (Rao et al., Front. Robot. AI
-7:223, 2021), not R&W's continuous routing. The locked rods use MODEL.md section 5's ``rod_axial`` idea.
+loads at the disks, i.e. the discrete-disk routing of docs/model.md section 3 (Rao et al., Front. Robot. AI
+7:223, 2021), not R&W's continuous routing. The locked rods use docs/model.md section 6's ``rod_axial`` idea.
 This is the high-fidelity reference the PCC model (:mod:`tdcr_nlp.model.problem`) is compared with.
 
 Backbone (inextensible, unshearable, straight at rest, arc length ``s`` in [0, L]), between disks:
@@ -20,7 +20,7 @@ frame** (R&W's convention). The curvature ``u`` [1/m] is in the **local** frame:
     I(u) = I_c + sum_k I_b / (1 - r_b (u_y cos psi_b,k - u_x sin psi_b,k))   (rod_curvature_factor=True)
     I(u) = I_tot = I_c + n_b I_b                                             (rod_curvature_factor=False)
 
-``J_tot = J_c + n_b J_b``. With ``u = (-ky, kx, eps)`` the factor is MODEL.md section 4's
+``J_tot = J_c + n_b J_b``. With ``u = (-ky, kx, eps)`` the factor is docs/model.md section 4's
 ``1 / (1 - r_b (kx cos psi + ky sin psi))``: a rod at radius ``r_b`` follows a parallel curve whose curvature
 (per its own arc length) is the backbone's divided by that factor's denominator, so it bends more on the
 inside of the bend. It is included by default so that the Cosserat-vs-PCC comparison compares two
@@ -33,13 +33,13 @@ For three rods at 120 degrees the first-order terms cancel and the bending stiff
 ``s = 1 / (E I_tot)``; measured: two steps already agree with six to 1e-15 m at the tip, for the seed robot
 at 137 degrees and for a one-rod robot.
 
-Point loads at disk ``j`` (``s_j = j L / n``), all in the base frame (MODEL.md section 3):
+Point loads at disk ``j`` (``s_j = j L / n``), all in the base frame (docs/model.md section 3):
 
 * tendon ``k`` (frictionless only), holes ``h_j = p(s_j) + R(s_j) b_k``, ``a(x) = x / |x|``, tension ``tau``:
   ``f = tau a(h_{j-1} - h_j) + [j < e_k] tau a(h_{j+1} - h_j)``; pass-through ``F = f - (z_j . f) z_j``,
   terminating ``F = f``, ``z_j = R(s_j) e3``, applied at ``h_j``;
 * disk weight ``m_j g`` and point wrenches at the disk centre ``p(s_j)``;
-* ``rod_axial`` (MODEL.md section 5): locked rod ``k`` of portion ``(p, q)`` carries
+* ``rod_axial`` (docs/model.md section 6): locked rod ``k`` of portion ``(p, q)`` carries
   ``f = E A_b (ell - ell*) / ell*`` and acts on disks ``p..q`` like a frictionless tendon anchored at both
   ends (full force on engaged-lock disks, in-plane part on the others). The rod length
   ``ell = int |P'(s)| ds``, ``P(s) = p(s) + R(s) b_k``, ``|P'| = |e3 + u x b_k|``, is integrated by the same

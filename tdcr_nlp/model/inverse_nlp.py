@@ -12,7 +12,7 @@ Constraints:
 
 * equilibrium of every step, ``r(x_{s,e}, p_{s,e}) = 0`` (the forward model's dimensionless residual), where
   the locked lengths ``ell*_{s,e}`` inside ``p_{s,e}`` are symbolic functions of the previous step's unknowns,
-  by the one rule :func:`tdcr_nlp.model.layout.locked_length_rules` (MODEL.md section 5): a portion
+  by the one rule :func:`tdcr_nlp.model.layout.locked_length_rules` (docs/model.md section 7): a portion
   whose two ends were engaged in step ``e-1`` sums the old ``ell*`` it spans, a portion inside an old portion
   splits that ``ell*`` in proportion to ``rod_lengths(q_{s,e-1})``, every other portion takes
   ``rod_lengths(q_{s,e-1})`` summed over its subsegments;
@@ -29,7 +29,7 @@ Objective (the weights are NLP parameters, so one build serves every phase)::
       + w_cmi log CMI                                                (final step of sequence 0)
 
 ``CMI = |det C_t|`` with ``C_t = -(dO_n/dx) (dr/dx)^{-1} (dr/df_tip)`` the translational tip compliance by the
-implicit-function theorem (MODEL.md section 7; the product of the singular values of a 3x3 matrix is the
+implicit-function theorem (docs/model.md section 11; the product of the singular values of a 3x3 matrix is the
 absolute value of its determinant). ``compliance_form="solve"``: the inverse is a symbolic linear solve in the
 graph; ``"lifted"``: ``S = dx/df_tip`` is an unknown with the linear constraints ``(dr/dx) S + dr/df_tip = 0``.
 

@@ -1,4 +1,4 @@
-"""Smooth piecewise-constant-curvature kinematics in CasADi SX (MODEL.md section 2).
+"""Smooth piecewise-constant-curvature kinematics in CasADi SX (docs/model.md section 2).
 
 State of subsegment ``j``: ``q_j = (kx, ky, eps)`` [1/m]; angular rate ``u = (-ky, kx, eps)`` in the
 proximal frame. Transform of the distal disk in the frame of the proximal disk at arc length ``s``
@@ -10,7 +10,8 @@ proximal frame. Transform of the distal disk in the frame of the proximal disk a
     f1     = sin(theta) / theta,  f2 = (1 - cos(theta)) / theta^2
 
 ``f1`` and ``f2`` are analytic in ``theta^2``: a Taylor branch below ``theta^2 = 1e-2`` and a
-"safe argument" in the exact branch keep every value and derivative finite (casadi-practice section 3).
+"safe argument" in the exact branch keep every value and derivative finite (CasADi differentiates both
+branches of ``if_else``, so a NaN in the unused one would reach the Jacobian).
 Frame convention: ``T_base_disk[j] = T_base_disk[j-1] @ [[R_j, p_j], [0, 1]]``, ``T_base_disk[0] = I``.
 """
 

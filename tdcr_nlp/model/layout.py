@@ -31,7 +31,7 @@ LockedLengthRule = tuple  # ("new",) | ("sum", (old indices...)) | ("split", old
 def locked_length_rules(
     old_engaged: tuple[int, ...], old_portions: tuple[Portion, ...], new_portions: tuple[Portion, ...]
 ) -> tuple[LockedLengthRule, ...]:
-    """How each portion of step e gets its locked lengths ``ell*`` from step e-1 (MODEL.md section 5).
+    """How each portion of step e gets its locked lengths ``ell*`` from step e-1 (docs/model.md section 7).
 
     ``("sum", indices)``: both ends were engaged in step e-1, sum the old portions ``indices`` it spans;
     ``("split", i)``: inside old portion ``i``, split its ``ell*`` in proportion to the rod lengths;
@@ -60,7 +60,7 @@ def next_locked_lengths(
     rod_lengths_sub: np.ndarray,
     new_portions: tuple[Portion, ...],
 ) -> dict[Portion, np.ndarray]:
-    """``ell*`` of each new portion from the previous step (MODEL.md section 5), by :func:`locked_length_rules`.
+    """``ell*`` of each new portion from the previous step (docs/model.md section 7), by :func:`locked_length_rules`.
 
     Parameters
     ----------

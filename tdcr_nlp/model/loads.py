@@ -1,4 +1,5 @@
-"""The loads on one disk of the PCC model (MODEL.md sections 3-5), written once for the residual and its Jacobian.
+"""The loads on one disk of the PCC model (docs/model.md sections 3, 4 and 6), written once for the residual and its
+Jacobian.
 
 Disk ``j`` carries, in the base frame, with moments about the base origin:
 
@@ -99,7 +100,7 @@ def subsegment_rod_lengths(robot: Robot, arcs: list, arc_length: float, chords_p
 
 @dataclass(frozen=True)
 class ArcBalance:
-    """The moment balance of one arc (MODEL.md section 4), unscaled [N m]:
+    """The moment balance of one arc (docs/model.md section 4), unscaled [N m]:
 
     ``M_el(q_a) + sum_i mask_i R_a M_int,i - R_{a-1}^T (M - O_{a-1} x F)``, ``(F, M)`` the loads beyond the arc
     (base frame, about the base origin)."""

@@ -27,7 +27,7 @@ class ModelOptions:
     friction_smoothing : float
         Smoothing ``d`` [rad] of the hole angle in the capstan rule.
     arcs_per_subsegment : int
-        Constant-curvature arcs per disk spacing (1: MODEL.md's PCC model; more: a finer variant).
+        Constant-curvature arcs per disk spacing (1: docs/model.md's PCC model; more: a finer variant).
     planar : bool
         Planar reduction for scenes symmetric about the base x-z plane (``kx`` unknowns only).
     gravity_terms, wrench_terms : bool
@@ -37,7 +37,7 @@ class ModelOptions:
         the constant-curvature model, which applies to an unlocked single-segment robot without gravity or
         point loads (every tendon ending at the tip).
     balance : str
-        ``proximal`` (default): MODEL.md's moment balance about each arc's proximal end (first order in the
+        ``proximal`` (default): docs/model.md's moment balance about each arc's proximal end (first order in the
         arc length); ``virtual_work``: the principle of virtual work on the same arcs
         (:mod:`tdcr_nlp.model.virtual_work`, second order).
     """

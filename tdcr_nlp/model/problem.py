@@ -102,7 +102,7 @@ class StaticsProblem(LayoutView):
 
     @property
     def n_q(self) -> int:
-        """Number of curvature unknowns (``3 n`` for MODEL.md's model; ``k`` arcs and planar change it)."""
+        """Number of curvature unknowns (``3 n`` for docs/model.md's model; ``k`` arcs and planar change it)."""
         return self.core.n_x - self.core.n_moment_components * self.core.n_portions
 
     @property
@@ -118,7 +118,7 @@ class StaticsProblem(LayoutView):
         return np.kron(np.eye(self.n_q // 3), block)
 
     def stiffness(self, x: np.ndarray, p: np.ndarray, jacobian: np.ndarray | None = None) -> np.ndarray:
-        """The stiffness ``K = dr/du`` at fixed loads (MODEL.md section 6), ``u = (-ky, kx, eps)`` the rotation
+        """The stiffness ``K = dr/du`` at fixed loads (docs/model.md section 10), ``u = (-ky, kx, eps)`` the rotation
         conjugate to each subsegment's moment balance; with internal moments, projected onto the null space of
         the locked-length constraints, ``Z^T K Z`` (so its size is ``n_q`` minus the constraints' rank).
         Dimensionless; the equilibrium is stable when every eigenvalue has a positive real part. ``jacobian``:

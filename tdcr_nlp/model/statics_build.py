@@ -1,7 +1,7 @@
 """The symbolic construction of the locked-TDCR static equilibrium: one :class:`StaticsCore` of named CasADi
 Functions per robot geometry, model setting and portion count (cached and viewed by :mod:`tdcr_nlp.model.problem`).
 
-Equations (MODEL.md sections 2-5; seed paper Rao et al. 2023, eqs. 4-16; routing and tendon forces of
+Equations (docs/model.md sections 2-6; seed paper Rao et al. 2023, eqs. 4-16; routing and tendon forces of
 Rao et al. 2021, Front. Robot. AI 7:223):
 
 Kinematics: ``T_j = T_{j-1} [R_j p_j; 0 1]`` with the smooth PCC arc of :mod:`tdcr_nlp.model.kinematics`.
@@ -25,13 +25,13 @@ frame ``j-1``):
               + G (J_c + sum_k J_b) eps R_j e_3
     M_el,j + g(j) R_j M_int,i - M_net,j = 0
 
-Locking (MODEL.md section 5), rod lengths by ``w`` chords per subsegment,
+Locking (docs/model.md section 6), rod lengths by ``w`` chords per subsegment,
 ``ell_j,k = sum_m |P(s_m) - P(s_{m-1})|`` with ``P(s) = p(s) + R(s) c_k``:
 
 * ``internal_moment``: unknown ``M_int,i = (mx, my, 0)`` per locked portion and the two constraints
   ``sum_k (ell_i,k - ell*_i,k) (cos psi_b,k, sin psi_b,k) = 0``.
 * ``internal_moment_paper``: the seed's literal form, ``M_int,i = (mx, my, mz)`` and ``ell_i,k = ell*_i,k``
-  for every rod (offered for comparison; singular in planar scenes, MODEL.md section 5).
+  for every rod (offered for comparison; singular in planar scenes, docs/model.md section 6.4).
 * ``rod_axial``: locked rod ``k`` of portion ``(p, q)`` carries ``f = E A_b (ell - ell*) / ell*`` and acts
   on disks ``p..q`` like a frictionless tendon anchored at both ends.
 
@@ -149,7 +149,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled.
 
     Each disk spacing is split into ``k = options.arcs_per_subsegment`` constant-curvature arcs (``k = 1``
-    is MODEL.md's PCC model); arc ``a`` balances the moment about its own proximal end of every load on the
+    is docs/model.md's PCC model); arc ``a`` balances the moment about its own proximal end of every load on the
     disks beyond it. With ``options.planar`` the unknowns are ``kx`` per arc only and the equations are the
     ``y`` moment components (and the cosine rod-length combination): exact for scenes symmetric about the
     base x-z plane, where ``ky = eps = 0`` and the other components vanish identically.

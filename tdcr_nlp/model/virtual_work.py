@@ -1,6 +1,6 @@
 """The virtual-work balance of one PCC arc (``balance: virtual_work``; docs/model.md section 4b).
 
-MODEL.md's balance (``proximal``) equates the elastic moment of arc ``a`` with the moment of the loads beyond
+docs/model.md's balance (``proximal``) equates the elastic moment of arc ``a`` with the moment of the loads beyond
 it about the arc's proximal end: first order in the arc length. This variant applies the principle of virtual
 work to the same piecewise-constant-curvature (Ritz) discretisation: with ``q_a = (kx, ky, eps)`` the arc's
 unknowns and every load beyond the arc held fixed,
@@ -8,7 +8,7 @@ unknowns and every load beyond the arc held fixed,
     dW_el/dq_a - sum_P [F_P . dx_P/dq_a + M_P . dtheta_P/dq_a] = 0,
 
 ``W_el = l_a [E I_c |k|^2 / 2 + sum_b E I_b |k|^2 g(r_b k_b) + G J eps^2 / 2]`` the arc's elastic energy
-(``k_b = kx cos psi_b + ky sin psi_b``, ``g(x) = int_0^1 t / (1 - x t) dt``): the work of MODEL.md's moment law
+(``k_b = kx cos psi_b + ky sin psi_b``, ``g(x) = int_0^1 t / (1 - x t) dt``): the work of docs/model.md's moment law
 ``M_el = E (I_c + sum_b I_b / (1 - r_b k_b)) k`` along the radial path ``t q``, ``t`` from 0 to 1. That law is
 not exactly a gradient (its curl is of third order in ``r_b |k|`` for three rods 120 degrees apart), so
 ``dW_el/dq`` equals it up to that non-conservative part and is hyperelastic. Varying only ``q_a`` moves every disk

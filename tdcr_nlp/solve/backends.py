@@ -3,7 +3,7 @@
 Every back-end solves ``r(x, p) = 0`` (the dimensionless residual) from a start ``x0`` and is judged the same
 way: the residual is re-evaluated at the returned point, and the solve is successful only if every value is
 finite and ``max|r| <= tolerance``. CasADi's ``newton`` reports success on a NaN Jacobian
-(casadi-practice section 1), so its own flag is never trusted alone.
+(measured with CasADi 3.8), so its own flag is never trusted alone.
 
 * :class:`NewtonSolver` - CasADi ``rootfinder('newton')``, exact Jacobian, backtracking line search.
 * :class:`IpoptSolver` - IPOPT on the square system (CasADi ``rootfinder('nlpsol')``).

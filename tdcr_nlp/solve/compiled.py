@@ -13,7 +13,7 @@ file never reaches ``dlopen``). Without a usable cache (``--no-cache``, read-onl
 a temporary folder. Without a working C compiler
 the uncompiled CasADi virtual machine is used; :func:`compiler_status` reports which.
 
-Compile flags are ``-O1`` (casadi-practice section 2: ``-O2``/``-O3`` take 4-5x longer for little gain here).
+Compile flags are ``-O1`` (measured: ``-O2``/``-O3`` take 4-5x longer to compile for little gain here).
 """
 
 from __future__ import annotations

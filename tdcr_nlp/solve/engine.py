@@ -2,7 +2,7 @@
 linearisation of the last accepted equilibrium, reused wherever the same Jacobian is needed.
 
 A Python-level ``ca.Function`` call costs about 20 us plus the DM conversions; a FunctionBuffer trigger costs
-well under 1 us (casadi-practice section 0, point 9). :class:`ProblemEvaluator` keeps one buffer per Function
+well under 1 us (measured with CasADi 3.8). :class:`ProblemEvaluator` keeps one buffer per Function
 of a symbolic core (``residual``, ``residual_jacobian``, ``residual_parameter_direction`` and the composed
 ``step_outputs`` of :mod:`tdcr_nlp.model.outputs`), compiled where asked for and available
 (:mod:`tdcr_nlp.solve.compiled`).

@@ -209,7 +209,7 @@ def run_first_phase(robot, model, layouts, steps, warm, *, options: InverseOptio
 def _run_with_friction(nlp, solver, build_time, w0, p, *, lbx, ubx, lbg, ubg, robot, steps, rounds: int = 4):
     """Run, and with friction re-run while the found tensions change the pull/release directions.
 
-    The directions are discrete (MODEL.md section 3: the sign of each tension change), so the NLP holds them
+    The directions are discrete (docs/model.md section 3: the sign of each tension change), so the NLP holds them
     fixed; this fixed-point loop makes them those of the tensions it returns (as the forward run derives them).
     """
     run = run_ipopt(nlp, solver, build_time, w0, p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
