@@ -185,7 +185,10 @@ class CalibrateFile(_InverseFile):
     fit_rotation: bool = True
 
 
-SCHEMAS = {"same_shape": SameShapeFile, "plan": PlanFile, "place_locks": PlaceLocksFile, "calibrate": CalibrateFile}
+InverseFile = SameShapeFile | PlanFile | PlaceLocksFile | CalibrateFile
+SCHEMAS: dict[str, type[InverseFile]] = {
+    "same_shape": SameShapeFile, "plan": PlanFile, "place_locks": PlaceLocksFile, "calibrate": CalibrateFile,
+}
 
 
 @dataclass(frozen=True)
@@ -194,7 +197,7 @@ class InverseConfig:
 
     name: str
     kind: str
-    config: BaseModel
+    config: InverseFile
     scenario: Scenario
     source: str
 
@@ -218,7 +221,7 @@ class InverseConfig:
 def _steps(files: list[InverseStepFile], tau: float) -> list[Step]:
     steps = []
     for s in files:
-        tensions = s.tensions_N if s.tensions_N is not None else [tau * t for t in s.tensions_tau]
+        tensions = s.tensions_N if s.tensions_N is not None else [tau * t for t in s.tensions_tau or ()]
         steps.append(
             Step(
                 locked=tuple(s.locked),
@@ -264,6 +267,7 @@ def _task_problems(config: PlaceLocksFile, robot) -> list[str]:
     from tdcr_nlp.analysis.inverse.placement import MAX_TASK_LAYOUTS, task_orders
 
     task, n, problems = config.task, robot.n_disks, []
+    assert task is not None  # called for a file with a task
     if not 1 <= config.n_locks <= 3:
         problems.append(f"n_locks: expected 1, 2 or 3 locks to place for a task; found {config.n_locks}")
     if (task.target is None) == (task.target_sequence is None):
@@ -312,7 +316,7 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
         problems += scenario_problems
     if config is not None and scenario is not None:
         robot = scenario.robot
-        if kind == "same_shape":
+        if isinstance(config, SameShapeFile):
             problems += _step_problems(config.sequence, "sequence", robot)
             problems += _step_problems(config.target_sequence, "target_sequence", robot)
             if (config.target_sequence is None) == (config.target_csv is None):
@@ -324,7 +328,7 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
             if config.disk_weights is not None and len(config.disk_weights) != robot.n_disks + 1:
                 problems.append(f"disk_weights: expected {robot.n_disks + 1} weights (disks 0..n); found "
                                 f"{len(config.disk_weights)}")
-        elif kind == "plan":
+        elif isinstance(config, PlanFile):
             if config.target.tip_position_m is None and config.target.tip_direction is None:
                 problems.append("target: expected tip_position_m and/or tip_direction; found neither")
             for d in config.lock_disks or []:
@@ -341,15 +345,15 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
             if direction is not None and math.sqrt(sum(v * v for v in direction)) < 1e-12:
                 problems.append("target.tip_direction: expected a direction (a nonzero vector); found "
                                 f"{list(direction)}")
-        elif kind == "place_locks" and config.task is not None:
+        elif isinstance(config, PlaceLocksFile) and config.task is not None:
             problems += _task_problems(config, robot)
-        elif kind == "place_locks":
+        elif isinstance(config, PlaceLocksFile):
             if not config.n_locks <= robot.n_disks - 1:
                 problems.append(f"n_locks: expected 1..{robot.n_disks - 1}; found {config.n_locks}")
             if len(robot.tendons) != 3:
                 problems.append("scenario: expected a robot with 3 tendons (the seed's study tensions); found "
                                 f"{len(robot.tendons)}")
-        elif kind == "calibrate":
+        elif isinstance(config, CalibrateFile):
             for key, entry in config.configurations.items():
                 problems += _step_problems(entry.sequence, f"configurations.{key}.sequence", robot,
                                            lock_disks_only=False)
@@ -368,6 +372,7 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
                 problems.append("holdout: expected at least one configuration left to fit; found all held out")
     if problems:
         raise ScenarioError(str(path), problems)
+    assert config is not None and scenario is not None  # both are there when nothing is wrong
     return InverseConfig(name=config.name or path.stem, kind=kind, config=config, scenario=scenario, source=str(path))
 
 
@@ -409,7 +414,7 @@ def csv_problems(path: Path, key: str, n_disks: int, config_ids: set[str] | None
     problems: list[str] = []
     seen: dict[str, set[int]] = {}
     for number, row in enumerate(rows, start=2):
-        config = row.get("config_id") if config_ids is not None else ""
+        config = (row.get("config_id") or "") if config_ids is not None else ""
         if config_ids is not None and config not in config_ids:
             problems.append(f"{where}, row {number}, column config_id: expected one of the configurations "
                             f"{', '.join(sorted(config_ids))}; found {config!r}")
@@ -471,84 +476,85 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
     document: dict[str, Any] = {"name": config.name, "kind": config.kind, "source": config.source,
                                 "scenario": scenario.source}
     try:
-        if config.kind == "same_shape":
+        if isinstance(cfg, SameShapeFile):
             if cfg.target_sequence is not None:
                 target = target_from_sequence(robot, _steps(cfg.target_sequence, tau), config.environment, model,
                                               solver)
             else:
+                assert cfg.target_csv is not None  # load_inverse checked: a target_sequence or a target_csv
                 rows = _read_csv((config.folder / cfg.target_csv).resolve())
                 target = np.zeros((robot.n_disks + 1, 3))
                 for row in rows:
                     target[int(row["disk"])] = [float(row["x_m"]), float(row["y_m"]), float(row["z_m"])]
-            result = find_same_shape(
+            same = find_same_shape(
                 robot, target, _steps(cfg.sequence, tau), environment=config.environment,
                 cmi_objective=cfg.cmi_objective, shape_tolerance=cfg.shape_tolerance_m,
                 disk_weights=None if cfg.disk_weights is None else np.array(cfg.disk_weights), model=model,
                 solver=solver, options=config.options,
             )
-            document["result"] = result.to_dict()
-            if result.verification is not None:  # the found sequence, interactive
+            document["result"] = same.to_dict()
+            if same.verification is not None:  # the found sequence, interactive
                 from tdcr_nlp.inverse_report import write_sequence_html
 
-                write_sequence_html(out / "result.html", config.name, result.verification)
-            summary = (f"same shape: {'ok' if result.success else 'FAILED'}; worst disk "
-                       f"{result.verified_max_disk_error_m * 1e3:.3g} mm "
-                       f"(start {result.initial_max_disk_error_m * 1e3:.3g} mm), CMI {result.cmi:.4g} m/N; "
-                       f"{result.message}")
-            success = result.success
-        elif config.kind == "plan":
+                write_sequence_html(out / "result.html", config.name, same.verification)
+            summary = (f"same shape: {'ok' if same.success else 'FAILED'}; worst disk "
+                       f"{same.verified_max_disk_error_m * 1e3:.3g} mm "
+                       f"(start {same.initial_max_disk_error_m * 1e3:.3g} mm), CMI {same.cmi:.4g} m/N; "
+                       f"{same.message}")
+            success = same.success
+        elif isinstance(cfg, PlanFile):
             t = cfg.target
-            target = PlanTarget(
+            plan_target = PlanTarget(
                 tip_position=None if t.tip_position_m is None else tuple(t.tip_position_m),
                 tip_direction=None if t.tip_direction is None else tuple(t.tip_direction),
                 position_tolerance=t.position_tolerance_m,
                 direction_tolerance=math.radians(t.direction_tolerance_deg),
             )
-            result = plan_actuation(
-                robot, target, lock_disks=None if cfg.lock_disks is None else tuple(cfg.lock_disks),
+            plan = plan_actuation(
+                robot, plan_target, lock_disks=None if cfg.lock_disks is None else tuple(cfg.lock_disks),
                 max_steps=cfg.max_steps, stiffness=cfg.stiffness,
                 effort_weight=cfg.effort_weight, orders=None if cfg.orders is None else [tuple(o) for o in cfg.orders],
                 environment=config.environment,
                 model=model, solver=solver, options=config.options, progress=progress, execution=execution,
             )
-            document["result"] = result.to_dict()
+            document["result"] = plan.to_dict()
             write_csv(out / "alternatives.csv", [
                 {"rank": a.rank, "order": " ".join(map(str, a.order)), "feasible": a.feasible,
                  "tip_error_m": a.tip_error_m,
                  "cmi_m_N": a.cmi, "effort": a.effort, "score": a.score,
                  "tensions_N": "; ".join(" ".join(f"{v:.6g}" for v in row) for row in a.tensions), "message": a.message}
-                for a in result.alternatives])
-            best = result.best
+                for a in plan.alternatives])
+            best = plan.best
             if best is not None:  # the best plan's forward sequence, interactive
                 from tdcr_nlp.inverse_report import write_layouts_html
 
                 write_layouts_html(out / "result.html", config.name, robot=robot, layouts=best.layouts,
                                    tensions=best.tensions, environment=config.environment, model=model, solver=solver)
-            summary = (f"plan: {'ok' if result.success else 'FAILED'}; " + (
+            summary = (f"plan: {'ok' if plan.success else 'FAILED'}; " + (
                 f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N"
-                if best else result.message))
-            success = result.success
-        elif config.kind == "place_locks" and cfg.task is not None:
+                if best else plan.message))
+            success = plan.success
+        elif isinstance(cfg, PlaceLocksFile) and cfg.task is not None:
             result, summary = _run_task_placement(config, out, progress, execution)
             document["result"] = result.to_dict()
             success = result.success
-        elif config.kind == "place_locks":
-            result = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), n_locks=cfg.n_locks,
+        elif isinstance(cfg, PlaceLocksFile):
+            placement = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), n_locks=cfg.n_locks,
                                  objective=cfg.objective, tau=cfg.tension_N,
                                  max_exhaustive=cfg.max_exhaustive, model=model, solver=solver, progress=progress,
                                  execution=execution)
-            document["result"] = result.to_dict()
-            write_csv(out / "rows.csv", result.rows())
+            document["result"] = placement.to_dict()
+            write_csv(out / "rows.csv", placement.rows())
             from tdcr_nlp.plotting import plot_lock_placement
 
-            plot_lock_placement(result, out / "cmi_landscape.png")
+            plot_lock_placement(placement, out / "cmi_landscape.png")
             from tdcr_nlp.inverse_report import write_placement_html
 
-            write_placement_html(out / "result.html", config.name, robot=robot, result=result, tau=cfg.tension_N,
+            write_placement_html(out / "result.html", config.name, robot=robot, result=placement, tau=cfg.tension_N,
                                  model=model, solver=solver)
             summary = "place locks: " + "; ".join(f"{s}-shape configuration {c}: disks {list(b.disks)} CMI {b.cmi:.4g}"
-                                                  for (s, c), b in result.optima.items())
-            success = result.success
+                                                  for (s, c), b in placement.optima.items())
+            success = placement.success
         else:
             steps = {key: _steps(entry.sequence, tau) for key, entry in cfg.configurations.items()}
             groups = {key: entry.group or "all" for key, entry in cfg.configurations.items()}
@@ -562,25 +568,26 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 )
                 document["synthetic"] = syn.model_dump()
             else:
+                assert cfg.measurements_csv is not None  # load_inverse checked: synthetic or a CSV
                 measurements = measurements_from_records(_read_csv((config.folder / cfg.measurements_csv).resolve()))
-            result = calibrate(
+            calibration = calibrate(
                 robot, steps, measurements, holdout=tuple(cfg.holdout), environment=config.environment,
                 gravity_in_measurement_frame=measurement_frame, fit_youngs_modulus=cfg.fit_youngs_modulus,
                 fit_rotation=cfg.fit_rotation, report_disks=cfg.report_disks, groups=groups, model=model,
                 method=cfg.method, solver=solver, options=config.options,
             )
-            document["result"] = result.to_dict()
+            document["result"] = calibration.to_dict()
             if cfg.synthetic is not None:
                 write_csv(out / "measurements.csv", measurement_records(measurements))
             out.mkdir(parents=True, exist_ok=True)
-            (out / "error_table.md").write_text(result.table_markdown() + "\n")
+            (out / "error_table.md").write_text(calibration.table_markdown() + "\n")
             from tdcr_nlp.inverse_report import write_calibration_html
 
-            write_calibration_html(out / "result.html", config.name, result, measurements)
-            summary = (f"calibrate: {'ok' if result.success else 'FAILED'}; E = {result.youngs_modulus / 1e9:.4f} GPa, "
-                       f"angles ({', '.join(f'{a:.4f}' for a in np.degrees(result.angles))}) deg, held-out RMS "
-                       f"{result.test_rms_m * 1e3:.3g} mm")
-            success = result.success
+            write_calibration_html(out / "result.html", config.name, calibration, measurements)
+            summary = (f"calibrate: {'ok' if calibration.success else 'FAILED'}; E = {calibration.youngs_modulus / 1e9:.4f} GPa, "
+                       f"angles ({', '.join(f'{a:.4f}' for a in np.degrees(calibration.angles))}) deg, held-out RMS "
+                       f"{calibration.test_rms_m * 1e3:.3g} mm")
+            success = calibration.success
     except ModelError as error:
         raise ScenarioError(config.source, [f"(input): {error}"]) from None
     document["elapsed_s"] = time.perf_counter() - start
@@ -596,6 +603,7 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     from tdcr_nlp.plotting import plot_layout_shapes, plot_task_landscape
 
     cfg, scenario = config.config, config.scenario
+    assert isinstance(cfg, PlaceLocksFile) and cfg.task is not None  # called for a place-locks task
     task, robot = cfg.task, scenario.robot
     if task.target is not None:
         t = task.target
@@ -604,6 +612,7 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
                             position_tolerance=t.position_tolerance_m,
                             direction_tolerance=math.radians(t.direction_tolerance_deg))
     else:
+        assert task.target_sequence is not None  # load_inverse checked: exactly one of target, target_sequence
         shape = target_from_sequence(robot, _steps(task.target_sequence, robot.ninety_degree_tension()),
                                      config.environment, scenario.model, scenario.solver)
         target = PlanTarget(disk_positions=shape, position_tolerance=task.shape_tolerance_m)

@@ -23,8 +23,8 @@ class PointWrench:
     """A force [N] and moment [N m] in the base frame acting at the centre of disk ``disk`` (1..n)."""
 
     disk: int
-    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    force: tuple[float, ...] = (0.0, 0.0, 0.0)  # (3,), checked
+    moment: tuple[float, ...] = (0.0, 0.0, 0.0)  # (3,), checked
 
     def __post_init__(self) -> None:
         as_tuple(self, "force")
@@ -106,7 +106,7 @@ class Step:
 class Environment:
     """What acts in every step: gravity [m/s^2] in the base frame (zeros for none)."""
 
-    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gravity: tuple[float, ...] = (0.0, 0.0, 0.0)  # (3,), checked
 
     def __post_init__(self) -> None:
         as_tuple(self, "gravity")

@@ -20,8 +20,8 @@ import os
 import types
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Union, get_args, get_origin
-from collections.abc import Callable
+from typing import Annotated, Any, TypeVar, Union, get_args, get_origin
+from collections.abc import Callable, Mapping
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, GetCoreSchemaHandler, ValidationError
@@ -34,6 +34,8 @@ from tdcr_nlp.model.problem import BALANCES, LOCKING_FORMULATIONS, ModelOptions
 from tdcr_nlp.robot import RodSet, Robot, Tendon
 from tdcr_nlp.solve.backends import METHODS, SolverOptions
 from tdcr_nlp.yaml_reader import ROOT, read_text, read_yaml, read_yaml_file
+
+FileModel = TypeVar("FileModel", bound=BaseModel)
 
 @dataclass(frozen=True)
 class Scenario:
@@ -294,7 +296,7 @@ def _unwrap(annotation: Any) -> tuple[Any, str | None]:
             return annotation, description
 
 
-def _schema_at(loc: tuple, root: type[BaseModel] = None) -> tuple[Any, str | None]:
+def _schema_at(loc: tuple, root: type[BaseModel] | None = None) -> tuple[Any, str | None]:
     """The schema type and description at ``loc`` (``None`` when the path leaves the schema)."""
     annotation: Any = ScenarioFile if root is None else root
     description = None
@@ -314,7 +316,7 @@ def _schema_at(loc: tuple, root: type[BaseModel] = None) -> tuple[Any, str | Non
     return base, description or inner
 
 
-def _schema_problem(error: dict, root: type[BaseModel] = None) -> str:
+def _schema_problem(error: Mapping[str, Any], root: type[BaseModel] | None = None) -> str:
     """One pydantic error as ``path: expected ...; found ...`` (``root``: the file schema, default scenario)."""
     loc, kind, found = tuple(error["loc"]), error["type"], error.get("input")
     if kind == "extra_forbidden":
@@ -590,7 +592,7 @@ def scenario_from_yaml_text(text: str, source: str = "<string>", default_name: s
     return _parse(data, source, default_name, duplicates)
 
 
-def validate_file_schema(root: type[BaseModel], data: object) -> tuple[BaseModel | None, list[str], list[tuple]]:
+def validate_file_schema(root: type[FileModel], data: object) -> tuple[FileModel | None, list[str], list[tuple]]:
     """Validate parsed YAML against a file schema; return ``(model or None, problems, bad locations)``.
 
     Shared by the other file kinds (study configurations) so that every file reports problems alike.
@@ -602,7 +604,8 @@ def validate_file_schema(root: type[BaseModel], data: object) -> tuple[BaseModel
         return None, [_schema_problem(e, root) for e in errors], [tuple(e["loc"]) for e in errors]
 
 
-def read_kinded_file(path: Path, schemas: dict, what: str) -> tuple[str, BaseModel | None, list[str]]:
+def read_kinded_file(path: Path, schemas: Mapping[str, type[FileModel]],
+                     what: str) -> tuple[str, FileModel | None, list[str]]:
     """Read a YAML file whose ``kind`` key picks its schema (study and inverse-problem files).
 
     Returns ``(kind, validated model or None, problems)``. A root that is not a mapping, or an unknown kind,
@@ -612,7 +615,7 @@ def read_kinded_file(path: Path, schemas: dict, what: str) -> tuple[str, BaseMod
     if not isinstance(data, dict):
         raise ScenarioError(str(path), [f"(root): expected a mapping of {what} keys; found {_show(data)}"])
     kind = data.get("kind")
-    if kind not in schemas:
+    if not isinstance(kind, str) or kind not in schemas:
         raise ScenarioError(str(path), [f"kind: expected one of {', '.join(schemas)}; found {kind!r}"])
     config, problems, _ = validate_file_schema(schemas[kind], data)
     return kind, config, problems

@@ -44,7 +44,8 @@ def _check(expected: str, ok):
     return AfterValidator(check)
 
 
-Locking = Annotated[Literal[LOCKING_FORMULATIONS], Field(description="one of " + ", ".join(LOCKING_FORMULATIONS))]
+Locking = Annotated[str, _check("one of " + ", ".join(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS),
+                    Field(description="one of " + ", ".join(LOCKING_FORMULATIONS))]
 Tension3 = Annotated[
     list[Annotated[float, Field(ge=0.0, le=1e6)]],
     _check("3 tensions >= 0 N", lambda v: len(v) == 3),
@@ -114,7 +115,8 @@ class RobustnessStudyFile(BaseModel):
     locking: Locking = "internal_moment"
 
 
-SCHEMAS = {
+StudyFile = LockPositionStudyFile | SameShapeStudyFile | SpeedAccuracyStudyFile | RobustnessStudyFile
+SCHEMAS: dict[str, type[StudyFile]] = {
     "lock_position_compliance": LockPositionStudyFile,
     "same_shape": SameShapeStudyFile,
     "speed_accuracy": SpeedAccuracyStudyFile,
@@ -128,7 +130,7 @@ class Study:
 
     name: str
     kind: str
-    config: BaseModel
+    config: StudyFile
     scenario: Scenario | None
     source: str
     scenes: tuple[Scenario, ...] = ()
@@ -151,9 +153,9 @@ def load_study(path: str | os.PathLike) -> Study:
     path = Path(path)
     kind, config, problems = read_kinded_file(path, SCHEMAS, "study")
     scenario = None
-    if config is not None and kind == "robustness":
+    if isinstance(config, RobustnessStudyFile):
         return Study(name=config.name or path.stem, kind=kind, config=config, scenario=None, source=str(path))
-    if config is not None and kind == "speed_accuracy":
+    if isinstance(config, SpeedAccuracyStudyFile):
         scenes = []
         for i, name in enumerate(config.scenes):
             scene, scene_problems = referenced_scenario(path.parent, name, f"scenes[{i}]")
@@ -178,7 +180,7 @@ def load_study(path: str | os.PathLike) -> Study:
             if scenario is not None and isinstance(d_values, list):
                 problems += _d_value_problems([d for d in d_values if isinstance(d, int) and not isinstance(d, bool)
                                                and d >= 1], scenario.robot.n_disks, d_values)
-    if config is not None:
+    if isinstance(config, _StudyFile):
         scenario, scenario_problems = referenced_scenario(path.parent, config.scenario, "scenario")
         problems += scenario_problems
         if scenario is not None and config.d_values is not None:
@@ -188,6 +190,7 @@ def load_study(path: str | os.PathLike) -> Study:
                             f"{len(scenario.robot.tendons)}")
     if problems:
         raise ScenarioError(str(path), problems)
+    assert config is not None  # there when nothing is wrong
     return Study(name=config.name or path.stem, kind=kind, config=config, scenario=scenario, source=str(path))
 
 
@@ -211,6 +214,7 @@ def _speed_accuracy_tasks(study: Study) -> list:
     from tdcr_nlp.analysis.speed_accuracy import Scene, SpeedAccuracyTask, default_variants
 
     cfg = study.config
+    assert isinstance(cfg, SpeedAccuracyStudyFile)
     tasks = []
     for scenario in study.scenes:
         locked = any(len(set(step.locked)) >= 2 for step in scenario.steps)
@@ -232,6 +236,7 @@ def _finish_speed_accuracy(study: Study, rows: list[dict], out: Path) -> dict[st
     from tdcr_nlp.plotting import plot_speed_accuracy
 
     cfg = study.config
+    assert isinstance(cfg, SpeedAccuracyStudyFile)
     plot_speed_accuracy(rows, out / "speed_vs_accuracy.png", reference=_grid_label(cfg.reference))
     return {"all_converged": all(r["success"] for r in rows), "runs": len(rows),
             "reference": _grid_label(cfg.reference)}
@@ -245,21 +250,22 @@ def study_pieces(study: Study) -> tuple[Callable, list, str] | None:
     """``(function, pieces, unit)`` of a study whose runs are independent pieces for the executor
     (robustness scenes, Fig. 7 runs, speed-accuracy scenes); None for the kinds that run in this process."""
     cfg, scenario = study.config, study.scenario
-    if study.kind == "robustness":
+    if isinstance(cfg, RobustnessStudyFile):
         from tdcr_nlp.analysis.robustness import solve_scene, sweep_tasks
         from tdcr_nlp.model.problem import ModelOptions
 
-        tasks = sweep_tasks(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset,
+        scene_tasks = sweep_tasks(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset,
                             ModelOptions(locking=cfg.locking))
-        return solve_scene, tasks, "scene"
-    if study.kind == "lock_position_compliance":
+        return solve_scene, scene_tasks, "scene"
+    if isinstance(cfg, LockPositionStudyFile):
         from tdcr_nlp.analysis.studies import lock_position_tasks, solve_lock_position
 
+        assert scenario is not None  # a lock-position study has its scenario
         tasks = lock_position_tasks(scenario.robot, d_values=cfg.d_values, lockings=tuple(cfg.lockings),
                                     shapes=tuple(cfg.shapes), configurations=tuple(cfg.configurations),
                                     tau=cfg.tension_N, model=scenario.model, solver=scenario.solver)
         return solve_lock_position, tasks, "run"
-    if study.kind == "speed_accuracy":
+    if isinstance(cfg, SpeedAccuracyStudyFile):
         from tdcr_nlp.analysis.speed_accuracy import speed_accuracy_piece
 
         return speed_accuracy_piece, _speed_accuracy_tasks(study), "scene"
@@ -305,7 +311,7 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True,
         summary["paper_unlocked_c_shape_cmi"] = 1.36
         summary["all_converged"] = all(r["success"] for r in rows)
         summary["runs"] = len(rows)
-    elif study.kind == "robustness":
+    elif isinstance(cfg, RobustnessStudyFile):
         from tdcr_nlp.analysis.robustness import summarise
         from tdcr_nlp.plotting import plot_robustness
 
@@ -316,6 +322,7 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True,
     elif study.kind == "speed_accuracy":
         summary.update(_finish_speed_accuracy(study, rows, out))
     else:
+        assert isinstance(cfg, SameShapeStudyFile) and scenario is not None
         rows, pairs_by_locking = [], {}
         for locking in cfg.lockings:
             pairs = same_shape_study(

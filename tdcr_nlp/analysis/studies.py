@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -207,8 +207,8 @@ def same_shape_study(
     robot: Robot,
     *,
     d_values: list[int] = (4, 8, 12),
-    tau1: tuple | None = None,
-    tau2: tuple | None = None,
+    tau1: Sequence[float] | None = None,
+    tau2: Sequence[float] | None = None,
     locking: str = "internal_moment",
     model: ModelOptions = ModelOptions(),
     solver: SolverOptions | None = None,

@@ -25,7 +25,9 @@ are few). The ``n^2`` work is in two dense products of thin matrices.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 
@@ -33,14 +35,18 @@ from tdcr_nlp.model.kinematics import arc_transform, skew
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
 from tdcr_nlp.model.virtual_work import virtual_work_row
+from tdcr_nlp.robot import Robot
+
+if TYPE_CHECKING:
+    from tdcr_nlp.model.problem import ModelOptions
 
 
 @dataclass
 class JacobianSetup:
     """What the PCC builder hands over: its symbols, the actual SX of frames, tensions and loads."""
 
-    robot: object
-    options: object
+    robot: Robot
+    options: ModelOptions
     arc_length: float
     q: ca.SX  # (3, n_arcs) curvatures (planar: ky = eps = 0)
     x: ca.SX
@@ -63,8 +69,8 @@ class JacobianSetup:
     masks: ca.SX | None  # (n, d)
     rod_chords: int  # chords per arc of the rod lengths
     portion_lengths: list  # [i] (n_b,) rod lengths of portion i
-    length_rows: object  # lengths -> the locked-length rows (list of SX)
-    rod_forces_of: object  # lengths -> rod forces (n_b, d), rod_axial only
+    length_rows: Callable[[list], list]  # lengths -> the locked-length rows (list of SX)
+    rod_forces_of: Callable[[list], ca.SX]  # lengths -> rod forces (n_b, d), rod_axial only
 
 
 def _vee_columns(d_rotation: ca.SX, rotation: ca.SX) -> ca.SX:

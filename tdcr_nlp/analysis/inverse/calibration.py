@@ -64,7 +64,7 @@ def synthetic_measurements(
     robot: Robot,
     configurations: Mapping[str, Sequence[Step]],
     youngs_modulus: float,
-    angles: Sequence[float],
+    angles: Sequence[float] | np.ndarray,
     *,
     noise_std: float = 0.0,
     disks: Sequence[int] | None = None,
