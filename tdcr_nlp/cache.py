@@ -233,7 +233,7 @@ class DiskCache:
     # ------------------------------------------------------------------------------ whole cache
     def entries(self) -> list[EntryInfo]:
         """Every complete entry (manifest present), least recently used first."""
-        found = []
+        found: list[EntryInfo] = []
         if not self.root.is_dir():
             return found
         for manifest in [m for space in NAMESPACES for m in self.root.glob(f"{space}/*/{MANIFEST}")]:

@@ -18,6 +18,7 @@ import signal
 import sys
 import tempfile
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ class _Session:
     def __init__(self) -> None:
         self.where = "starting"
         self.kept = ""
-        self.salvage = None
+        self.salvage: Callable[[str], str] | None = None
 
 
 SESSION = _Session()
@@ -127,7 +128,7 @@ def solve_command(args: argparse.Namespace) -> int:
         return EXIT_INVALID
 
     from tdcr_nlp.analysis.compliance import compliance_record
-    from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
+    from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner, StepResult
     from tdcr_nlp.results_io import result_document
 
     _use_build_cache(args)
@@ -150,10 +151,11 @@ def solve_command(args: argparse.Namespace) -> int:
         settings["rod_points"] = model.rod_points
     requested = [s.locked for s in scenario.steps]
     runner = SequenceRunner(scenario.robot, model, scenario.solver)
-    solved: list = []
-    rest = None
+    solved: list[StepResult] = []
+    rest: StepResult | None = None
 
     def document_so_far(message: str) -> dict:
+        assert rest is not None  # salvage() writes nothing before the rest state exists
         partial = SequenceResult(rest=rest, steps=tuple(solved), build_time_s=runner.build_time_s)
         document = result_document(scenario.name, partial, requested, settings, None)
         for record in document["steps"][len(solved):]:
@@ -172,13 +174,13 @@ def solve_command(args: argparse.Namespace) -> int:
     SESSION.salvage = salvage
     previous = rest
     if rest.success:
-        for index, step in enumerate(scenario.steps, start=1):
+        for index, scenario_step in enumerate(scenario.steps, start=1):
             SESSION.where = f"solving step {index} of {len(scenario.steps)}"
-            result = runner.step(previous, step, index, scenario.environment, first=index == 1)
-            solved.append(result)
-            if not result.success:
+            step_result = runner.step(previous, scenario_step, index, scenario.environment, first=index == 1)
+            solved.append(step_result)
+            if not step_result.success:
                 break
-            previous = result
+            previous = step_result
     result = SequenceResult(rest=rest, steps=tuple(solved), build_time_s=runner.build_time_s)
     if not args.quiet:
         print(f"{scenario.name}: {len(scenario.steps)} steps, {scenario.model.locking}, build "
@@ -313,6 +315,7 @@ def study_command(args: argparse.Namespace) -> int:
     if problems:
         print(str(ScenarioError(args.config, problems)), file=sys.stderr)
         return EXIT_INVALID
+    assert study is not None and out is not None  # both are there when nothing is wrong
     cache = _use_build_cache(args)
     SESSION.where = f"running the study {study.name}"
     SESSION.kept = f"whatever the study had written is in {out}"

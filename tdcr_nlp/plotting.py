@@ -255,7 +255,7 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
     """Where each method fails: panels of (largest tension / 90-degree tension, tip bending angle) per step,
     green = converged on the continuation's branch, orange = converged elsewhere, red = failed. The interactive
     twin goes to ``path`` with the suffix ``.html``."""
-    panels = [("continuation (default chain)", "continuation_success", None)]
+    panels: list[tuple[str, str, str | None]] = [("continuation (default chain)", "continuation_success", None)]
     for method in methods:
         for start in ("warm", "cold"):
             panels.append((f"{method}, direct {start}", f"{method}_{start}_success", f"{method}_{start}_same_branch"))

@@ -96,7 +96,8 @@ def result_document(
         "rest_state": _step_record(result.rest),
         "build_time_s": float(result.build_time_s),
         "settings": settings,
-        "versions": {"tdcr_nlp": __version__, "casadi": ca.__version__, "numpy": np.__version__},
+        "versions": {"tdcr_nlp": __version__, "casadi": ca.__version__,  # type: ignore[attr-defined]
+                     "numpy": np.__version__},
     }
     if compliance is not None:
         document["compliance"] = compliance

@@ -74,12 +74,13 @@ def _snap(
     growing amounts, both ways. Only a stable equilibrium counts. Returns the solution (else the attempt of
     smallest residual), whether a stable equilibrium was found, and whether it lies at the path's end.
     """
-    best = None
+    best: EquilibriumSolution | None = None
     for target, at_end in ((p_next, False), (p_end, True)):
         trial = chain.settle(problem, x, target)
         if trial.success and stability(problem, trial.x, target).stable:
             return trial, True, at_end
         best = trial if best is None or trial.residual_norm < best.residual_norm else best
+    assert best is not None  # the settle loop above ran
     jac = problem.residual_jacobian(x, p_here)[0].full() * problem.x_scale[None, :]
     weakest = np.linalg.svd(jac)[2][-1] * problem.x_scale
     scale = 1.0 / problem.scaled_norm(weakest)

@@ -91,7 +91,7 @@ class StopFlag:
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous = None
+        self._previous: Any = None  # the SIGINT handler before __enter__
 
     def _handler(self, signum, frame) -> None:
         if self.requested:
@@ -156,12 +156,12 @@ def connect(scheduler: str, timeout_s: float = 5.0):
 
 
 def execute(
-    function: Callable[[Any], PieceOutput],
+    function: Callable[[Any], Any],
     pieces: Sequence[Any],
     *,
     options: ExecutorOptions = ExecutorOptions(workers=1),
     skip: Iterable[int] = (),
-    on_done: Callable[[int, PieceOutput], None] | None = None,
+    on_done: Callable[[int, Any], None] | None = None,
     stop: StopFlag | None = None,
 ) -> bool:
     """Run ``function(pieces[i])`` for every ``i`` not in ``skip``; call ``on_done(i, output)`` in this process
@@ -209,6 +209,7 @@ def execute(
 def _execute_on_cluster(todo, options: ExecutorOptions, on_done, stop: StopFlag) -> bool:
     from distributed import as_completed
 
+    assert options.scheduler is not None  # the cluster path runs only with a scheduler
     client = connect(options.scheduler)
     try:
         futures = [client.submit(_call_on_cluster, function, options.build_cache, index, piece, pure=False)

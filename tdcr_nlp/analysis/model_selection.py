@@ -75,7 +75,7 @@ def planar_symmetry_problems(robot: Robot, steps: tuple[Step, ...], environment:
         for angle in robot.rods.angles:
             if not any(_same_angle(_mirror(angle), other) for other in robot.rods.angles):
                 problems.append(f"rod at {math.degrees(angle):.1f} deg has no mirror rod")
-    mirror_of = {}
+    mirror_of: dict[int, int] = {}
     for k, tendon in enumerate(robot.tendons):
         for m, other in enumerate(robot.tendons):
             if (_same_angle(_mirror(tendon.angle), other.angle) and other.radius == tendon.radius
@@ -89,8 +89,9 @@ def planar_symmetry_problems(robot: Robot, steps: tuple[Step, ...], environment:
         for k, tension in enumerate(tensions):
             if tension == 0.0:
                 continue
-            m = mirror_of.get(k)
-            if m is None or tensions[m] != tension or (directions is not None and directions[m] != directions[k]):
+            mirror = mirror_of.get(k)
+            if (mirror is None or tensions[mirror] != tension
+                    or (directions is not None and directions[mirror] != directions[k])):
                 problems.append(f"step {index}: tendon {k} is not mirrored by an equal tension")
         wrenches = wrench_array(step.loads, robot.n_disks)
         if np.any(wrenches[:, 1] != 0.0) or np.any(wrenches[:, 3] != 0.0) or np.any(wrenches[:, 5] != 0.0):

@@ -57,7 +57,7 @@ def random_scene(rng: np.random.Generator, index: int, base: Robot | None = None
             active[rng.integers(n_tendons)] = True
         tensions = np.where(active, rng.uniform(0.0, 2.0 * tau, n_tendons), 0.0)
         largest = max(largest, float(tensions.max()))
-        loads = ()
+        loads: tuple[PointWrench, ...] = ()
         if rng.random() < 0.3:
             direction = rng.normal(size=3)
             force = tuple(float(v) for v in direction / np.linalg.norm(direction) * rng.uniform(0.0, 0.05))
@@ -226,7 +226,7 @@ def robustness_sweep(
 ) -> list[dict]:
     """One row per (scene, step), in this process: :func:`solve_scene` of every :func:`sweep_tasks` piece.
     (The CLI runs the same pieces through :mod:`tdcr_nlp.analysis.executor`.)"""
-    rows = []
+    rows: list[dict] = []
     for task in sweep_tasks(n_scenes, seed, methods, direct_subset, model):
         rows += solve_scene(task).rows
         index = task.scene.index

@@ -156,7 +156,7 @@ def lock_position_study(
     """
     tasks = lock_position_tasks(robot, d_values=d_values, lockings=lockings, shapes=shapes,
                                 configurations=configurations, tau=tau, model=model, solver=solver)
-    rows = []
+    rows: list[dict] = []
     for index, task in enumerate(tasks, start=1):
         output = solve_lock_position(task)
         rows += output.rows
@@ -187,6 +187,7 @@ class SameShapePair:
         """CMI of the distal-locked sequence over that of the proximal-locked one."""
         if not self.success:
             return float("nan")
+        assert self.distal_compliance is not None and self.proximal_compliance is not None  # success says so
         return self.distal_compliance.cmi / self.proximal_compliance.cmi
 
     def row(self, locking: str) -> dict:
@@ -206,7 +207,7 @@ class SameShapePair:
 def same_shape_study(
     robot: Robot,
     *,
-    d_values: list[int] = (4, 8, 12),
+    d_values: Sequence[int] = (4, 8, 12),
     tau1: Sequence[float] | None = None,
     tau2: Sequence[float] | None = None,
     locking: str = "internal_moment",

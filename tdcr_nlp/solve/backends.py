@@ -22,6 +22,7 @@ Back-ends build their CasADi solver objects lazily, once per problem.
 from __future__ import annotations
 
 import time
+from typing import Any
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -89,7 +90,7 @@ def residual_norm(problem, x: np.ndarray, p: np.ndarray) -> float:
 class _Backend:
     name = "backend"
 
-    def __init__(self, tolerance: float = 1e-10, max_iterations: int = 100, compiled: bool = False):
+    def __init__(self, tolerance: float = 1e-10, max_iterations: int = 100, compiled: bool | str = False):
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.compiled = compiled
@@ -155,7 +156,7 @@ class NewtonSolver(_Backend):
 
     def _build(self, problem: StaticsProblem):
         residual, jacobian = self.functions(problem)
-        opts = {
+        opts: dict[str, Any] = {
             "abstol": self.tolerance * 1e-2,
             "abstolStep": 1e-16,
             "max_iter": self.max_iterations,
@@ -178,7 +179,7 @@ class IpoptSolver(_Backend):
     name = "ipopt"
 
     def _build(self, problem: StaticsProblem):
-        opts = {
+        opts: dict[str, Any] = {
             "nlpsol": "ipopt",
             "error_on_fail": False,
             "nlpsol_options": {
@@ -457,6 +458,7 @@ class SolverChain:
                 best_x, best = x, attempt
             if attempt.success:
                 break
+        assert best_x is not None and best is not None  # at least one back-end ran
         return _solution(best_x, best, tuple(attempts))
 
     def settle(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> EquilibriumSolution:

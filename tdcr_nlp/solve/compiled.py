@@ -136,7 +136,7 @@ def compiled_functions(problem) -> CompiledFunctions:
             source_path = Path(tmp, "tdcr_nlp_core.c")
             source = source_path.read_bytes()
             digest = hashlib.sha256(source + compiler.encode() + " ".join(FLAGS).encode()
-                                    + ca.__version__.encode()).hexdigest()[:20]
+                                    + ca.__version__.encode()).hexdigest()[:20]  # type: ignore[attr-defined]
             cache = shared_cache()
             folder = None if cache is None else cache.lookup("compiled", digest, (LIBRARY,))
             from_cache = folder is not None

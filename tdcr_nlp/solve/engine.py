@@ -43,9 +43,9 @@ class FunctionBuffers:
         self.nonzeros = [np.zeros(sp.nnz()) for sp in self.sparsity]
         self.buffer, self.trigger = function.buffer()
         for i, values in enumerate(self.inputs):
-            self.buffer.set_arg(i, memoryview(values))
+            self.buffer.set_arg(i, memoryview(values))  # type: ignore[call-arg, arg-type]
         for i, values in enumerate(self.nonzeros):
-            self.buffer.set_res(i, memoryview(values))
+            self.buffer.set_res(i, memoryview(values))  # type: ignore[call-arg, arg-type]
         self._triplets = [sp.get_triplet() for sp in self.sparsity]
         for i in range(function.n_in()):
             if not function.sparsity_in(i).is_dense():

@@ -147,7 +147,7 @@ class CalibrationResult:
     angles: np.ndarray
     rotation: np.ndarray = field(repr=False)
     initial_youngs_modulus: float = 0.0
-    initial_angles: np.ndarray = field(repr=False, default=None)
+    initial_angles: np.ndarray | None = field(repr=False, default=None)
     train_ids: tuple = ()
     test_ids: tuple = ()
     train_rms_m: float = float("nan")

@@ -254,7 +254,7 @@ class PlanTask:
     """One lock order of a plan (a piece for the executor): everything :func:`plan_order` needs."""
 
     robot: Robot
-    order: tuple
+    order: Sequence[int]
     target: PlanTarget
     stiffness: str
     effort_weight: float

@@ -179,6 +179,7 @@ def find_same_shape(
     nlp_cmi = float("nan")
     active_nlp = nlp
     if cmi_objective is not None and phase1.success:
+        assert shape_tolerance is not None  # checked above: the CMI objective needs it
         cnlp, c_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                       compliance_form=options.compliance_form))
         c_ipopt, c_build = ipopt_solver(cnlp, options, options.compliance_hessian)
@@ -202,6 +203,7 @@ def find_same_shape(
             phases.append(phase2)
             if phase2.success:
                 best, active_nlp, p = phase2, cnlp, cp
+                assert cnlp.cmi is not None  # built with compliance=True
                 nlp_cmi = float(cnlp.cmi(phase2.w, cp))
             else:
                 messages.append(f"CMI phase did not converge ({phase2.status}); the shape-fit tensions are reported")
