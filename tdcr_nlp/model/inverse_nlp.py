@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 from functools import lru_cache
 
 import casadi as ca
@@ -314,7 +315,7 @@ class SequenceNlp:
     positions: ca.Function
     cmi: ca.Function | None
     build_time_s: float
-    shape_residuals: ca.MX = None
+    shape_residuals: ca.MX | None = None
     sensitivity_start: ca.Function | None = None
 
     @property
@@ -330,6 +331,7 @@ class SequenceNlp:
         """
         key = id(self)
         if key not in _GN_CACHE:
+            assert self.shape_residuals is not None  # set by build_sequence_nlp
             outer = ca.Function("gn_outer", [self.nlp["x"], self.nlp["p"]],
                                 [self.nlp["g"], self.shape_residuals]).expand()
             w = ca.SX.sym("w", self.n_w)
@@ -454,13 +456,14 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     direction_target = par.add("direction_target", 3)
 
     cores, steps_present, finals, residual_blocks = {}, {}, [], []
-    objective_shape, objective_effort = 0, 0
+    objective_shape: Any = 0  # a float, then MX sums
+    objective_effort: Any = 0
     for s, (needs_rest, signature) in enumerate(spec.signatures):
         indices = ([0] if needs_rest else []) + list(range(1, len(signature) + 1))
         steps_present[s] = tuple(indices)
         old_locked: list = []
         old_masks: list = []
-        previous = None  # (core, x) of step e-1
+        previous: tuple[Any, Any] | None = None  # (core, x) of step e-1
         for e in indices:
             n_portions, rules = (0, ()) if e == 0 else signature[e - 1]
             core = build_core(robot, model, n_portions)
@@ -494,6 +497,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
             }
             locked = []
             if n_portions:
+                assert previous is not None  # a locked portion needs a step before it
                 previous_core, previous_x = previous
                 rod_sub = previous_core.functions["rod_lengths"](previous_x[: curvature_count(previous_core)])
                 locked = apply_locked_length_rules(rules, old_locked, rod_sub, masks, old_masks)
@@ -502,6 +506,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
             p_step = _assemble(core, core.layout.pack(), overrides)
             con.add(("equilibrium", s, e), core.n_x, core.functions["residual"](x, p_step))
             old_locked, old_masks, previous = locked, masks, (core, x)
+        assert previous is not None  # every sequence has a step
         finals.append((previous[0], previous[1], p_step))
         core, x, _ = finals[-1]
         positions = core.functions["disk_frames"](x)[0:3, list(range(3, 4 * (n + 1), 4))]  # (3, n+1)
@@ -518,7 +523,9 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     objective_direction = ca.sumsqr(tip_axis - direction_target)
     con.add("direction", 1, objective_direction)
 
-    cmi_function, objective_cmi, sensitivity_start = None, 0, None
+    cmi_function: ca.Function | None = None
+    objective_cmi: Any = 0
+    sensitivity_start: tuple | None = None
     if spec.compliance:
         c_t, j_x, j_f, j_tip = tip_compliance_function(core0, n)(x0, p0)
         if spec.compliance_form == "lifted":

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 
@@ -93,7 +93,7 @@ class _LocalPieces:
         self.friction = setup.base_spec.friction is not None
         self.rod_axial = setup.rod_force is not None
         self._windows: dict = {}
-        self._twist = None
+        self._twist: ca.Function | None = None
         self._balance: dict = {}
 
     def window(self, j: int) -> ca.Function:
@@ -124,12 +124,13 @@ class _LocalPieces:
         frames, _ = node_frames(ca.SX.eye(3), ca.SX(3, 1), [q_loc[:, i] for i in range(m)], setup.arc_length)
         geometry = Geometry({j - 1: frames[0], j: frames[k]} | ({} if tip else {j + 1: frames[2 * k]}))
         loads = disk_loads(spec, geometry, j, [t_in[i] for i in range(self.n_t)])
+        assert loads.total is not None  # disk_loads sums every load
         q_vec = ca.vec(q_loc)
         outputs = [ca.jacobian(loads.total, q_vec)]
         if self.friction:
             logs = ca.vertcat(*[loads.log_factors.get(i, ca.SX(0)) for i in range(self.n_t)])
             outputs.append(ca.jacobian(logs, q_vec))
-        if self.rod_axial:
+        if pieces is not None:
             outputs.append(ca.jacobian(loads.total, ca.vertcat(*pieces)))
         function = ca.Function(f"disk_window_{len(self._windows)}", inputs, outputs)
         self._windows[signature] = function
@@ -201,12 +202,14 @@ def _portion_length_jacobian(setup: JacobianSetup, pieces: _LocalPieces, cols: l
     robot, k = setup.robot, setup.options.arcs_per_subsegment
     d = len(setup.portion_lengths)
     local = pieces.rod_lengths()
+    masks = setup.masks
+    assert masks is not None  # rod lengths are rows only with locked portions
     columns = []
     for s in range(1, robot.n_disks + 1):
         derivative = local(setup.q[:, list(range((s - 1) * k, s * k))])  # (n_b, 3k)
         for i in range(k):
             block = derivative[:, 3 * i: 3 * i + 3][:, cols]
-            columns.append(ca.vertcat(*[block * setup.masks[s - 1, p] for p in range(d)]))
+            columns.append(ca.vertcat(*[block * masks[s - 1, p] for p in range(d)]))
     return ca.horzcat(*columns)
 
 
@@ -238,7 +241,8 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
     friction, rod_axial = pieces.friction, pieces.rod_axial
     r_dim = 6 + (n_t if friction else 0)
     n_b = robot.n_rods
-    n_f = n_b * setup.rod_force.shape[1] if rod_axial else 0
+    rod_force, masks = setup.rod_force, setup.masks
+    n_f = n_b * rod_force.shape[1] if rod_force is not None else 0
 
     # ---- per arc b: the base-frame twist xi_b (6 x 3) of everything beyond the arc
     twist = pieces.twist()
@@ -252,7 +256,11 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
         twists.append(ca.vertcat(phi, translation))
 
     # ---- disk windows: local derivatives of each disk's loads, mapped to the base frame
-    dw_own, dw_next, dlog_own, dlog_next, dw_dpf = [None] * (n + 1), [None] * (n + 1), {}, {}, [None] * (n + 1)
+    dw_own: list[Any] = [None] * (n + 1)  # [j] (filled for j = 1..n)
+    dw_next: list[Any] = [None] * (n + 1)
+    dw_dpf: list[Any] = [None] * (n + 1)
+    dlog_own: dict[int, Any] = {}
+    dlog_next: dict[int, Any] = {}
     for j in range(1, n + 1):
         spec = setup.disk_specs[j]
         arcs = list(range((j - 1) * k, min(j + 1, n) * k))
@@ -279,7 +287,7 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
             dlog_own[j], dlog_next[j] = out[1][:, : 3 * k], out[1][:, 3 * k :]
         if rod_axial:
             dw_dpf[j] = _to_base(frame, out[-1])
-    if friction:
+    if setup.base_spec.friction is not None:
         dlog_next[0] = pieces.base_window()(setup.q[:, list(range(k))], setup.base_spec.friction)
 
     # ---- suffix sums of the rigid-motion / tension-scaling / rod-force derivatives of the loads
@@ -287,7 +295,7 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
     body_suffix, tendon_suffix = [zero6] * (n + 2), [[zero6] * n_t for _ in range(n + 2)]
     fixed_force, fixed_moment = [ca.SX.zeros(3)] * (n + 2), [ca.SX.zeros(3, 3)] * (n + 2)
     rod_suffix = [ca.SX.zeros(6, n_f)] * (n + 2)
-    tendon_wrench = [None] * (n + 1)
+    tendon_wrench: list[Any] = [None] * (n + 1)
     for j in range(n, 0, -1):
         loads = setup.all_loads[j]
         body = zero6
@@ -304,11 +312,12 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
         else:
             fixed_force[j], fixed_moment[j] = fixed_force[j + 1], fixed_moment[j + 1]
         if rod_axial:
+            assert rod_force is not None and masks is not None  # rod_axial with locked portions
             blocks = []
-            for i in range(setup.rod_force.shape[1]):
-                block = dw_dpf[j][:, :n_b] * setup.masks[j - 1, i]
+            for i in range(rod_force.shape[1]):
+                block = dw_dpf[j][:, :n_b] * masks[j - 1, i]
                 if j < n:
-                    block = block + dw_dpf[j][:, n_b:] * setup.masks[j, i]
+                    block = block + dw_dpf[j][:, n_b:] * masks[j, i]
                 blocks.append(block)
             rod_suffix[j] = rod_suffix[j + 1] + ca.horzcat(*blocks)
 
@@ -320,22 +329,22 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
             return rigid
         return ca.horzcat(rigid, *tendon_suffix[m])
 
-    psi = [None] + [psi_suffix(m) for m in range(1, n + 1)] + [ca.SX.zeros(6, r_dim)]
+    psi: list[Any] = [None] + [psi_suffix(m) for m in range(1, n + 1)] + [ca.SX.zeros(6, r_dim)]
 
     # ---- per column arc b: twist, tension scaling, and the upper factor Z_b
     v_cols, z_cols, z_diag = [], [], []
     for b in range(1, n_arcs + 1):
         s, i = (b - 1) // k + 1, (b - 1) % k
         v_b = twists[b - 1]
-        own = near = slice(3 * i, 3 * i + 3)  # arc b's columns in window s (own arcs) and window s - 1 (next arcs)
+        own_cols = near_cols = slice(3 * i, 3 * i + 3)  # arc b: columns in window s (own), window s - 1 (next)
         if friction:
-            lam_half = dlog_next[s - 1][:, near]
-            lam_full = lam_half + dlog_own[s][:, own]
+            lam_half = dlog_next[s - 1][:, near_cols]
+            lam_full = lam_half + dlog_own[s][:, own_cols]
             v_b = ca.vertcat(v_b, lam_full)
-        z_b = dw_own[s][:, own] + ca.mtimes(psi[s + 1], v_b)
+        z_b = dw_own[s][:, own_cols] + ca.mtimes(psi[s + 1], v_b)
         if friction:
             z_b = z_b + ca.mtimes(ca.horzcat(*tendon_wrench[s]), lam_half)
-        previous = dw_next[s - 1][:, near] if s > 1 else ca.SX.zeros(6, 3)
+        previous = dw_next[s - 1][:, near_cols] if s > 1 else ca.SX.zeros(6, 3)
         z_diag.append(z_b)  # Z_b without the previous disk's term: the same-subsegment rows
         z_cols.append(z_b + previous)
         v_cols.append(v_b)
@@ -407,21 +416,21 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
 
     # ---- the MX assembly: J = D + M_l (U V) + M_u (RW Z) [+ RF Fq]
     x_mx, p_mx = ca.MX.sym("x", n_x), ca.MX.sym("p", setup.p.numel())
-    out = dict(zip(names, factors(x_mx, p_mx), strict=True))
+    factor: dict[str, Any] = dict(zip(names, factors(x_mx, p_mx), strict=True))
     row_block = ca.DM([(a // len(rows)) // k for a in range(n_moment)])
     col_block = ca.DM([(b // len(cols)) // k for b in range(n_q)]).T
     row_index = ca.repmat(ca.MX(row_block), 1, n_q)
     col_index = ca.repmat(ca.MX(col_block), n_moment, 1)
-    j_qq = (ca.densify(out["D"]) + (col_index < row_index) * ca.mtimes(out["U"], out["V"])
-            + (col_index > row_index) * ca.mtimes(out["RW"], out["Z"]))
+    j_qq = (ca.densify(factor["D"]) + (col_index < row_index) * ca.mtimes(factor["U"], factor["V"])
+            + (col_index > row_index) * ca.mtimes(factor["RW"], factor["Z"]))
     if rod_axial:
-        j_qq = j_qq + ca.mtimes(out["RF"], out["Fq"])
+        j_qq = j_qq + ca.mtimes(factor["RF"], factor["Fq"])
     if n_mi:
-        jac = ca.vertcat(ca.horzcat(j_qq, out["Jm"]),
-                         ca.horzcat(ca.densify(out["Jlen"]), ca.MX.zeros(n_x - n_moment, n_mi)))
+        jac = ca.vertcat(ca.horzcat(j_qq, factor["Jm"]),
+                         ca.horzcat(ca.densify(factor["Jlen"]), ca.MX.zeros(n_x - n_moment, n_mi)))
     else:
         jac = j_qq
-    jacobian = ca.Function("residual_jacobian", [x_mx, p_mx], [jac, out["r"]], ["x", "p"], ["J", "r"])
+    jacobian = ca.Function("residual_jacobian", [x_mx, p_mx], [jac, factor["r"]], ["x", "p"], ["J", "r"])
     return factors, jacobian
 
 

@@ -99,7 +99,7 @@ def unit(v: ca.SX) -> ca.SX:
     return v / ca.norm_2(v)
 
 
-def smooth_angle(a: ca.SX, b: ca.SX, smoothing: float) -> ca.SX:
+def smooth_angle(a: ca.SX | ca.DM, b: ca.SX, smoothing: float) -> ca.SX:
     """Angle [rad] between unit vectors ``a`` and ``b``, smoothed near 0.
 
     ``atan2(sqrt(|a x b|^2 + d^2) - d, a . b)``: exact to within ``d`` [rad], twice differentiable at

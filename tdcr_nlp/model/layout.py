@@ -165,15 +165,18 @@ def model_parameters(p: ca.SX, layout: ParameterLayout, robot: Robot, n_portions
     def block(name: str) -> ca.SX | None:
         return p[layout.slices[name]] if name in layout.slices else None
 
+    def required(name: str) -> ca.SX:  # the blocks of every model's layout
+        return p[layout.slices[name]]
+
     n = robot.n_disks
     return ModelParameters(
-        tensions=block("tensions"),
-        gravity=block("gravity"),
-        disk_masses=block("disk_masses"),
-        wrenches=ca.reshape(block("wrenches"), 6, n),
-        locked_lengths=ca.reshape(block("locked_lengths"), max(robot.n_rods, 1), n_portions) if n_portions else None,
-        masks=ca.reshape(block("portion_masks"), n, n_portions) if n_portions else None,
-        clamped=block("clamped"),
+        tensions=required("tensions"),
+        gravity=required("gravity"),
+        disk_masses=required("disk_masses"),
+        wrenches=ca.reshape(required("wrenches"), 6, n),
+        locked_lengths=ca.reshape(required("locked_lengths"), max(robot.n_rods, 1), n_portions) if n_portions else None,
+        masks=ca.reshape(required("portion_masks"), n, n_portions) if n_portions else None,
+        clamped=required("clamped"),
         friction_direction=block("friction_direction"),
         friction_coefficient=block("friction_coefficient"),
         youngs_modulus=block("youngs_modulus"),

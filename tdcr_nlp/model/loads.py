@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 
@@ -84,10 +85,11 @@ def subsegment_rod_lengths(robot: Robot, arcs: list, arc_length: float, chords_p
     """Rod lengths (n_b,) [m] of one subsegment made of ``arcs`` (curvature 3-vectors): the sum of
     ``chords_per_arc`` equal-``s`` chords per arc of each rod's curve ``P(s) = p(s) + R(s) c_k``."""
     rods = robot.rods
+    assert rods is not None  # rod lengths exist only for a robot with rods
     rod_local = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
-    lengths = [0] * len(rod_local)
+    lengths: list[Any] = [0] * len(rod_local)
     for q in arcs:
-        points = [[c] for c in rod_local]
+        points: list[list[Any]] = [[c] for c in rod_local]
         for m in range(1, chords_per_arc + 1):
             r_s, p_s = arc_transform(q, m * arc_length / chords_per_arc)
             for kk, c in enumerate(rod_local):
@@ -106,8 +108,8 @@ class ArcBalance:
     (base frame, about the base origin)."""
 
     robot: Robot
-    youngs: object
-    shear: object
+    youngs: Any  # E [Pa]: a float or an SX parameter
+    shear: Any  # G [Pa]: a float or an SX parameter
 
     @classmethod
     def of(cls, robot: Robot, youngs, shear) -> ArcBalance:
@@ -118,12 +120,13 @@ class ArcBalance:
         robot = self.robot
         net = ca.mtimes(rotation_prev.T, moment - ca.cross(origin_prev, force))
         kx, ky, eps = q_arc[0], q_arc[1], q_arc[2]
-        i_b = robot.rods.second_moment if robot.n_rods else 0.0
+        rods = robot.rods if robot.n_rods else None
+        i_b = rods.second_moment if rods is not None else 0.0
         j_total = 2.0 * robot.backbone_second_moment + robot.n_rods * 2.0 * i_b
         factor = robot.backbone_second_moment
-        if robot.n_rods:
-            for angle in robot.rods.angles:
-                factor = factor + i_b / (1.0 - robot.rods.radius * (kx * math.cos(angle) + ky * math.sin(angle)))
+        if rods is not None:
+            for angle in rods.angles:
+                factor = factor + i_b / (1.0 - rods.radius * (kx * math.cos(angle) + ky * math.sin(angle)))
         m_el = self.youngs * factor * ca.vertcat(-ky, kx, 0) + self.shear * j_total * eps * rel_rotation[:, 2]
         row = m_el - net
         for mask, m_vec in moment_terms:
@@ -164,7 +167,8 @@ class DiskLoads:
 def base_tensions(spec: LoadSpec, geometry: Geometry, tensions) -> tuple[list, list]:
     """Piece-1 tensions: the applied ones after the base hole's capstan friction (entering along ``z_0``),
     and the log factors ``-s mu beta_0`` (None without friction)."""
-    out, logs = [], []
+    out: list[Any] = []
+    logs: list[Any] = []
     for k, tendon in enumerate(spec.robot.tendons):
         if spec.friction is None:
             out.append(tensions[k])
@@ -222,6 +226,7 @@ def disk_loads(spec: LoadSpec, geometry: Geometry, j: int, tensions: list) -> Di
     loads.base_force = base_force
     if spec.rod_pieces is not None:
         rods = robot.rods
+        assert rods is not None and spec.clamped is not None  # rod pieces come with rods and the clamp flag
         piece, piece_next = spec.rod_pieces
         rod_sum = ca.SX.zeros(6)
         for kk, angle in enumerate(rods.angles):

@@ -98,11 +98,13 @@ def arc_virtual_work(robot: Robot, arc_length: float) -> ca.Function:
     bend_squared = kx * kx + ky * ky
     # dW_el/dq / l: E I_c k + sum_b E I_b (2 g k + |k|^2 r_b n_b g'), n_b = (cos psi_b, sin psi_b), plus G J eps
     bending = robot.backbone_second_moment * ca.vertcat(kx, ky)
-    i_b = robot.rods.second_moment if robot.n_rods else 0.0
-    for angle in (robot.rods.angles if robot.n_rods else ()):
+    rods = robot.rods if robot.n_rods else None
+    i_b = rods.second_moment if rods is not None else 0.0
+    angles, radius = (rods.angles, rods.radius) if rods is not None else ((), 0.0)
+    for angle in angles:
         direction = ca.DM([math.cos(angle), math.sin(angle)])
-        g, dg = radial_weight(robot.rods.radius * (kx * direction[0] + ky * direction[1]))
-        bending = bending + i_b * (2 * g * ca.vertcat(kx, ky) + bend_squared * robot.rods.radius * dg * direction)
+        g, dg = radial_weight(radius * (kx * direction[0] + ky * direction[1]))
+        bending = bending + i_b * (2 * g * ca.vertcat(kx, ky) + bend_squared * radius * dg * direction)
     j_total = 2.0 * robot.backbone_second_moment + robot.n_rods * 2.0 * i_b
     elastic = ca.vertcat(youngs * bending, shear * j_total * eps)
     rotation, position = arc_transform(q, arc_length)
