@@ -70,7 +70,7 @@ class JacobianSetup:
     rod_chords: int  # chords per arc of the rod lengths
     portion_lengths: list  # [i] (n_b,) rod lengths of portion i
     length_rows: Callable[[list], list]  # lengths -> the locked-length rows (list of SX)
-    rod_forces_of: Callable[[list], ca.SX]  # lengths -> rod forces (n_b, d), rod_axial only
+    rod_forces_of: Callable[[list], ca.SX] | None  # lengths -> rod forces (n_b, d), rod_axial only
 
 
 def _vee_columns(d_rotation: ca.SX, rotation: ca.SX) -> ca.SX:
@@ -406,6 +406,7 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
 
     if rod_axial:
         rod_rows = ca.vertcat(*[ca.mtimes(rw_rows[a - 1], rod_suffix[(a - 1) // k + 1]) for a in range(1, n_arcs + 1)])
+        assert setup.rod_forces_of is not None  # rod_axial
         outputs += [rod_rows, by_lengths(ca.vec(setup.rod_forces_of(split)))]
         names += ["RF", "Fq"]
     if n_mi:

@@ -13,6 +13,7 @@ from functools import reduce
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.robot import Robot
@@ -91,7 +92,7 @@ class ParameterLayout:
     slices: dict[str, slice]
     size: int
 
-    def pack(self, **blocks: np.ndarray) -> np.ndarray:
+    def pack(self, **blocks: npt.ArrayLike) -> np.ndarray:
         """Assemble ``p`` from named blocks; missing blocks are zero."""
         p = np.zeros(self.size)
         for name, value in blocks.items():
