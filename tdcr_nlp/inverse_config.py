@@ -584,7 +584,8 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             from tdcr_nlp.inverse_report import write_calibration_html
 
             write_calibration_html(out / "result.html", config.name, calibration, measurements)
-            summary = (f"calibrate: {'ok' if calibration.success else 'FAILED'}; E = {calibration.youngs_modulus / 1e9:.4f} GPa, "
+            summary = (f"calibrate: {'ok' if calibration.success else 'FAILED'}; E = "
+                       f"{calibration.youngs_modulus / 1e9:.4f} GPa, "
                        f"angles ({', '.join(f'{a:.4f}' for a in np.degrees(calibration.angles))}) deg, held-out RMS "
                        f"{calibration.test_rms_m * 1e3:.3g} mm")
             success = calibration.success

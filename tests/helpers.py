@@ -10,7 +10,7 @@ their (hashable) description.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +32,7 @@ TAU2 = (0.49, 2.45, 0.49)
 TAU3 = (0.49, 0.49, 2.45)
 
 
-@lru_cache(maxsize=None)
+@cache
 def robot(
     n_disks: int = 16,
     lock_disks: tuple[int, ...] = (0, 4, 8, 12, 16),
@@ -52,7 +52,7 @@ def problem(
     return build_statics_problem(robot() if robot_ is None else robot_, ModelOptions(locking=locking), engaged)
 
 
-@lru_cache(maxsize=None)
+@cache
 def chain(method: str = "newton", fallback: tuple[str, ...] = (), max_iterations: int = 100) -> SolverChain:
     """A shared solver chain: back-ends build their CasADi solvers once per problem (IPOPT takes ~1 s)."""
     return SolverChain(SolverOptions(method=method, fallback=fallback, max_iterations=max_iterations))
@@ -77,7 +77,7 @@ def straight_portion_lengths(prob: StaticsProblem) -> np.ndarray:
     return np.array([sub[a:b].sum(axis=0) for a, b in prob.portions]).reshape(len(prob.portions), -1)
 
 
-@lru_cache(maxsize=None)
+@cache
 def sequence(
     steps: tuple[Step, ...],
     locking: str = "internal_moment",
@@ -96,7 +96,8 @@ def case1(locking: str, gravity=GRAVITY) -> SequenceResult:
 
 
 def case3(locking: str, gravity=GRAVITY) -> SequenceResult:
-    """The seed's case 3 (configs/paper_case3.yaml): locks {0, 4, 12}: ({0}, tau1), ({0, 4}, tau2), ({0, 4, 12}, tau3)."""
+    """The seed's case 3 (configs/paper_case3.yaml): locks {0, 4, 12}: ({0}, tau1), ({0, 4}, tau2),
+    ({0, 4, 12}, tau3)."""
     return sequence((Step((0,), TAU1), Step((0, 4), TAU2), Step((0, 4, 12), TAU3)), locking, gravity)
 
 
@@ -140,7 +141,8 @@ def page_figure(path) -> dict:
         if isinstance(value, dict):
             if set(value) >= {"dtype", "bdata"}:
                 array = np.frombuffer(base64.b64decode(value["bdata"]), dtype=np.dtype(value["dtype"]))
-                return array.reshape([int(n) for n in str(value["shape"]).split(",")] if "shape" in value else -1).tolist()
+                return array.reshape([int(n) for n in str(value["shape"]).split(",")] if "shape" in value
+                                     else -1).tolist()
             return {k: decode(v) for k, v in value.items()}
         return [decode(v) for v in value] if isinstance(value, list) else value
 

@@ -41,7 +41,8 @@ def test_default_balance_is_proximal_and_unknown_is_rejected():
 
 
 def test_unknown_balance_in_a_scenario_is_named_with_its_key_path(tmp_path, capsys):
-    text = (CONFIGS / "bend_90.yaml").read_text().replace("  rod_points: 10\n", "  rod_points: 10\n  balance: midpoint\n")
+    text = (CONFIGS / "bend_90.yaml").read_text().replace("  rod_points: 10\n",
+                                                          "  rod_points: 10\n  balance: midpoint\n")
     bad = tmp_path / "bad.yaml"
     bad.write_text(text)
     assert main(["validate", str(bad)]) == 2
@@ -86,7 +87,8 @@ def test_elastic_term_is_modelmd_law_to_third_order():
     assert gaps[0] / gaps[1] > 6 and gaps[1] / gaps[2] > 6
     # torsion alone: G J eps, as the proximal row at zero bending
     q = np.array([0.0, 0.0, 3.0])
-    np.testing.assert_allclose(row(q, np.zeros(3), np.zeros(3), robot.youngs_modulus, robot.shear_modulus).full().ravel(),
+    np.testing.assert_allclose(row(q, np.zeros(3), np.zeros(3), robot.youngs_modulus,
+                                   robot.shear_modulus).full().ravel(),
                                m_el(q).full().ravel(), rtol=1e-13, atol=1e-15)
 
 
@@ -212,7 +214,8 @@ def test_second_order_convergence_on_the_3d_bend_against_cosserat():
     assert vw[0] <= 0.5 * gaps["proximal", 1]
 
 
-@pytest.mark.parametrize("q", [(0.0, 0.0, 0.0), (1e-3, -2e-3, 0.5), (0.4, 0.2, -1.0), (9.0, -14.0, 3.0), (40.0, 25.0, 0.0)])
+@pytest.mark.parametrize("q",
+                         [(0.0, 0.0, 0.0), (1e-3, -2e-3, 0.5), (0.4, 0.2, -1.0), (9.0, -14.0, 3.0), (40.0, 25.0, 0.0)])
 def test_arc_spin_is_the_derivative_of_the_arc_rotation(q):
     """The closed-form spin (left Jacobian of SO(3)) against CasADi's derivative of the arc transform, on
     both sides of the series switch."""
@@ -247,7 +250,7 @@ def test_model_auto_keeps_the_balance_and_its_reductions_stay_exact():
     auto = run_sequence(robot, s_shape, sideways, choice.options)
     assert full.success and auto.success
     gap = max(float(np.max(np.linalg.norm(a.disk_positions - b.disk_positions, axis=1)))
-              for a, b in zip(full.steps, auto.steps))
+              for a, b in zip(full.steps, auto.steps, strict=True))
     assert gap <= 1e-6
     unloaded = (Step((0,), (1.0, 0.3, 0.0)),)
     assert choose_model(robot, unloaded, Environment(), ModelOptions()).options.constant_curvature

@@ -51,7 +51,7 @@ def test_solve_writes_contract_result(path, tmp_path, capsys):
     assert doc["name"] == scenario.name
     assert len(doc["steps"]) == len(scenario.steps)
     n = scenario.robot.n_disks
-    for record, step in zip(doc["steps"], scenario.steps):
+    for record, step in zip(doc["steps"], scenario.steps, strict=True):
         assert STEP_KEYS <= set(record)
         assert record["success"] is True
         assert record["locked"] == list(step.locked)
@@ -76,7 +76,8 @@ def test_solve_writes_contract_result(path, tmp_path, capsys):
 
 
 def test_plots_are_written(tmp_path):
-    assert main(["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path), "--quiet", "--no-cache"]) == 0
+    assert main(["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path), "--quiet",
+                 "--no-cache"]) == 0
     for index in (1, 2):
         figure = tmp_path / f"shape_step{index}.png"
         assert figure.stat().st_size > 10_000

@@ -271,7 +271,8 @@ def test_translational_asymmetry_is_a_discretisation_effect(runner):
         tendon = run.run([Step((), (tau, 0.0, 0.0))], NO_GRAVITY)
         dead = run.run([Step((), (0.0, 0.0, 0.0), loads=(PointWrench(n, force=(0.02, 0.0, 0.0)),))], NO_GRAVITY)
         assert tendon.success and dead.success
-        measured[n] = (asymmetry(compliance(tendon.final).translational), asymmetry(compliance(dead.final).translational))
+        measured[n] = (asymmetry(compliance(tendon.final).translational),
+                       asymmetry(compliance(dead.final).translational))
     print(f"\nasymmetry of C[:3,:3] (tendon bend, dead-force bend): n=16 {measured[16]}, n=32 {measured[32]}")
     for kind in (0, 1):
         assert measured[16][kind] > 1e-3  # real, not rounding
@@ -322,8 +323,8 @@ def test_straight_robot_compliance_closed_form(straight):
 
 # ------------------------------------------------------------------------------ 6. near-singular flag
 def test_paper_formulation_flags_planar_singularity(runner):
-    """``internal_moment_paper`` in a planar locked scene is exactly singular (docs/model.md section 6): the step fails to
-    converge or ``compliance`` reports ``near_singular``."""
+    """``internal_moment_paper`` in a planar locked scene is exactly singular (docs/model.md section 6.4): the step
+    fails to converge or ``compliance`` reports ``near_singular``."""
     robot = SEED
     steps = [Step((0,), (TAU90, 0.0, 0.0)), Step((0, 8), (TAU90, 0.0, 0.0))]
     result = runner(robot, "internal_moment_paper").run(steps, NO_GRAVITY)

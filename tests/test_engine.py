@@ -21,7 +21,8 @@ def _bent_locked_state(locking="rod_axial"):
     rng = np.random.default_rng(3)
     x = np.concatenate([rng.normal(0.0, 3.0, prob.n_q), rng.normal(0.0, 1e-3, prob.n_x - prob.n_q)])
     p = prob.parameters(tensions=np.array([1.5, 0.4, 2.0]), gravity=np.array(GRAVITY),
-                        locked_lengths=np.full(len(prob.portions) * 3, 0.12), friction_direction=np.array([1.0, -1.0, 1.0]))
+                        locked_lengths=np.full(len(prob.portions) * 3, 0.12),
+                        friction_direction=np.array([1.0, -1.0, 1.0]))
     return prob, x, p
 
 
@@ -68,7 +69,7 @@ def test_chord_success_means_the_residual_at_the_returned_point_meets_the_tolera
     ev = evaluator(prob)
     stale = ev.linearize(x_star + distance * rng.normal(size=prob.n_x) * prob.x_scale, p)
     tolerance = 1e-10
-    for trial in range(5):
+    for _ in range(5):
         start = x_star + 0.3 * rng.normal(size=prob.n_x) * prob.x_scale
         chord = chord_correct(ev, stale, start, p, tolerance)
         independent = float(np.max(np.abs(prob.residual(chord.x, p).full())))
@@ -172,7 +173,8 @@ def test_rod_euler_load_and_a_locked_rod_compressed_past_it():
     coarse = seed_robot(n_disks=8, lock_disks=(0, 4, 8))
     spacing = coarse.length / 8
     second_moment = np.pi * coarse.rods.diameter**4 / 64
-    assert rod_euler_load(coarse, coarse.youngs_modulus) == pytest.approx(np.pi**2 * coarse.youngs_modulus * second_moment / spacing**2)
+    euler = np.pi**2 * coarse.youngs_modulus * second_moment / spacing**2
+    assert rod_euler_load(coarse, coarse.youngs_modulus) == pytest.approx(euler)
     model = ModelOptions(locking="rod_axial")
     gentle = run_sequence(coarse, [Step((0, 4), (0.0, 0.3, 0.3)), Step((0, 4), (0.0, 0.6, 0.6))], Environment(), model)
     hard = run_sequence(coarse, [Step((0, 4), (0.0, 0.3, 0.3)), Step((0, 4), (0.0, 4.0, 4.0))], Environment(), model)
@@ -183,7 +185,8 @@ def test_rod_euler_load_and_a_locked_rod_compressed_past_it():
     # the rod at 180 degrees lies between the pulled tendons (120 and 240 degrees): it is the compressed one
     compressed = int(np.argmax(step.rod_compression_ratio[0]))
     assert np.isclose(coarse.rods.angles[compressed], np.pi)
-    assert step.rod_compression_ratio[0, compressed] == pytest.approx(-step.rod_forces[0, compressed] / step.rod_euler_load)
+    ratio = -step.rod_forces[0, compressed] / step.rod_euler_load
+    assert step.rod_compression_ratio[0, compressed] == pytest.approx(ratio)
     # internal-moment locking has no rod forces to compare
     moment = run_sequence(coarse, [Step((0, 4), (0.0, 0.3, 0.3)), Step((0, 4), (0.0, 4.0, 4.0))], Environment())
     assert not moment.final.rod_buckling and np.all(moment.final.rod_compression_ratio == 0.0)
@@ -247,7 +250,7 @@ def test_compiled_hot_path_equals_the_virtual_machine_and_falls_back_without_a_c
     if compiled.find_compiler() is not None:
         fast = run_sequence(robot, steps, Environment(GRAVITY), model, SolverOptions(compiled=True))
         assert evaluator(fast.final.problem, True).compiled
-        for a, b in zip(vm.steps, fast.steps):
+        for a, b in zip(vm.steps, fast.steps, strict=True):
             np.testing.assert_allclose(a.disk_frames, b.disk_frames, atol=1e-12)
             assert a.stability.stable == b.stability.stable
     monkeypatch.setattr(compiled, "find_compiler", lambda: None)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CASE1 = ROOT / "configs" / "paper_case1.yaml"
 
 
-@lru_cache(maxsize=None)
+@cache
 def _scenario():
     return load_scenario(CASE1)
 
@@ -93,7 +93,8 @@ def test_explore_command_serves_on_localhost_prints_its_url_and_stops_on_ctrl_c(
     import urllib.request
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", "explore", str(CASE1), "--port", "0", "--no-cache"],
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", "explore", str(CASE1), "--port", "0",
+                                "--no-cache"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         line = process.stdout.readline()

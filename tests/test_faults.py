@@ -221,7 +221,9 @@ CORPUS = [
      ["row 7", "column disk", "0..4", "99"], ["out"]),
     ("same-shape-disk-minus-1", _inverse("same-shape", SAME_SHAPE, TARGET_ROWS.replace("\n4,", "\n-1,")), 2,
      ["column disk", "-1"], ["out"]),
-    ("same-shape-missing-disk", _inverse("same-shape", SAME_SHAPE, "".join(line for line in TARGET_ROWS.splitlines(True) if not line.startswith("3,"))), 2,
+    ("same-shape-missing-disk",
+     _inverse("same-shape", SAME_SHAPE,
+              "".join(line for line in TARGET_ROWS.splitlines(True) if not line.startswith("3,"))), 2,
      ["every disk", "disk(s) 3"], ["out"]),
     # 8. smaller
     ("locked-repeated", _scenario(lambda d: d["sequence"][1].update(locked=[0, 2, 2])), 2,
@@ -272,7 +274,8 @@ def test_read_only_out_is_exit_2_before_solving(tmp_path):
     folder.mkdir()
     folder.chmod(stat.S_IRUSR | stat.S_IXUSR)
     try:
-        code, out, err = run_cli(["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(folder), "--no-cache"])
+        code, out, err = run_cli(["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(folder),
+                                  "--no-cache"])
     finally:
         folder.chmod(stat.S_IRWXU)
     assert code == 2 and "cannot write" in err and "rest" not in out
@@ -625,7 +628,7 @@ def test_shipped_scenario_result_is_byte_identical_across_runs_timings_aside(tmp
             for k in a:
                 walk(a[k], b[k], k)
         elif isinstance(a, list):
-            for x, y in zip(a, b):
+            for x, y in zip(a, b, strict=False):
                 walk(x, y, key)
         elif a != b:
             differing.add(key)

@@ -65,7 +65,8 @@ def _mutated(path, action, value) -> dict:
 
 
 @settings(max_examples=150, **SETTINGS)
-@given(path=st.sampled_from(PATHS), action=st.sampled_from(["replace", "replace", "delete", "unknown-key", "duplicate"]),
+@given(path=st.sampled_from(PATHS),
+       action=st.sampled_from(["replace", "replace", "delete", "unknown-key", "duplicate"]),
        value=ANY_VALUE, cut=st.one_of(st.none(), st.integers(min_value=0, max_value=2000)))
 def test_validate_never_crashes_on_mutated_scenarios(tmp_path_factory, path, action, value, cut):
     if time.monotonic() - START[0] > VALIDATE_BUDGET_S:

@@ -11,7 +11,7 @@ import csv
 import json
 import math
 from dataclasses import replace
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -52,13 +52,13 @@ from tdcr_nlp.robot import seed_robot
 GRAVITY = Environment((0.0, 0.0, -9.81))
 
 
-@lru_cache(maxsize=None)
+@cache
 def small_robot(disk_mass: float = 0.0, friction: float = 0.0):
     """The seed robot with six disks and locks on disks 0, 2, 3, 4 and 6 (fast symbolic builds)."""
     return seed_robot(n_disks=6, lock_disks=(0, 2, 3, 4, 6), disk_mass=disk_mass, friction_coefficient=friction)
 
 
-@lru_cache(maxsize=None)
+@cache
 def full_robot():
     """The seed robot (16 disks), weightless, locks at 0, 4, 8, 12, 16 (the seed's VI-B study)."""
     return seed_robot(lock_disks=(0, 4, 8, 12, 16), disk_mass=0.0)
@@ -98,7 +98,7 @@ def test_locked_length_rules_mirror_the_sequence_runner():
         masks_old = [ca.DM(layout_masks_from_portions(old_portions, n)[i]) for i in range(len(old_portions))]
         got = apply_locked_length_rules(rules, [ca.DM(v) for v in old_locked.values()], ca.DM(sub.T), masks_new,
                                         masks_old)
-        for portion, value in zip(new_portions, got):
+        for portion, value in zip(new_portions, got, strict=True):
             np.testing.assert_allclose(np.asarray(value).ravel(), expected[portion], rtol=1e-14, atol=0)
 
 
@@ -139,7 +139,7 @@ def test_nlp_equilibria_vanish_at_the_forward_solution(locking, friction):
     nlp.set_layouts(p, layouts)
     nlp.parameters.set(p, "gravity", GRAVITY.gravity)
     w = np.zeros(nlp.n_w)
-    for s, (seq, result) in enumerate(zip((seq_a, seq_b), results)):
+    for s, (seq, result) in enumerate(zip((seq_a, seq_b), results, strict=True)):
         for e, step in enumerate(result.steps, start=1):
             nlp.parameters.set(p, ("friction_direction", s, e), step.friction_direction)
         for e, step in enumerate(seq, start=1):
@@ -306,9 +306,9 @@ def test_plan_reaches_a_tip_only_a_locked_sequence_can_reach():
     assert not unlocked.feasible and "closest approach" in unlocked.message
     feasible = [a for a in plan.alternatives if a.feasible]
     assert [a.rank for a in plan.alternatives] == list(range(1, len(plan.alternatives) + 1))
-    assert all(a.score <= b.score for a, b in zip(feasible, feasible[1:]))
+    assert all(a.score <= b.score for a, b in zip(feasible, feasible[1:], strict=False))
     # verified independently: the best plan's tensions through the forward runner
-    steps = [Step(layout, tuple(t)) for layout, t in zip(best.layouts, best.tensions)]
+    steps = [Step(layout, tuple(t)) for layout, t in zip(best.layouts, best.tensions, strict=True)]
     check = SequenceRunner(robot).run(steps)
     best_tip = check.final.tip_position
     assert abs(np.linalg.norm(best_tip - tip) - best.tip_error_m) < 1e-9  # the plan reports what a re-run gives

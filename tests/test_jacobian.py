@@ -38,7 +38,7 @@ def bent_state(core, robot, locks: tuple, seed: int) -> tuple[np.ndarray, np.nda
     p[layout.slices["disk_masses"]] = rng.uniform(0.5e-3, 2e-3, n)
     p[layout.slices["wrenches"]] = 0.05 * rng.standard_normal(6 * n)
     p[layout.slices["youngs_modulus"]] = robot.youngs_modulus
-    portions = list(zip(locks[:-1], locks[1:]))[: core.n_portions]
+    portions = list(zip(locks[:-1], locks[1:], strict=False))[: core.n_portions]
     masks = np.zeros((core.n_portions, n))
     clamped = np.zeros(n + 1)
     for i, (a, b) in enumerate(portions):
@@ -90,7 +90,8 @@ def test_constant_curvature_keeps_its_small_dense_jacobian():
     core = build_core(geometry_key(rob), ModelOptions(constant_curvature=True), 0)
     x, p = bent_state(core, rob, LOCKS, 3)
     h = 1e-6
-    fd = np.column_stack([(core.functions["residual"](x + h * e, p).full() - core.functions["residual"](x - h * e, p).full()).ravel() / (2 * h)
+    residual = core.functions["residual"]
+    fd = np.column_stack([(residual(x + h * e, p).full() - residual(x - h * e, p).full()).ravel() / (2 * h)
                           for e in np.eye(3)])
     jac = core.functions["residual_jacobian"](x, p)[0].full()
     np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-6 * np.max(np.abs(jac)))
@@ -128,7 +129,7 @@ def _sizes(n_values: tuple) -> tuple[list, list]:
 
 
 def _assert_linear(values: list) -> None:
-    ratios = [b / a for a, b in zip(values[:-1], values[1:])]
+    ratios = [b / a for a, b in zip(values[:-1], values[1:], strict=False)]
     assert all(ratio <= 2.3 for ratio in ratios), (values, ratios)
 
 

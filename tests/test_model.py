@@ -142,7 +142,7 @@ def test_tendon_shift_rotates_locked_sequence_with_gravity(locking, mu):
         res = sequence(steps, locking, GRAVITY, robot(friction_coefficient=mu))
         assert res.success, [s.message for s in res.steps]
         results.append(res)
-    for step, step_shifted in zip(results[0].steps, results[1].steps):
+    for step, step_shifted in zip(results[0].steps, results[1].steps, strict=True):
         _assert_rotated(step.disk_frames, step_shifted.disk_frames, +120.0)
     # the locked step really changed the shape (the lock matters for the check)
     assert np.linalg.norm(results[0].steps[1].tip_position - results[0].steps[0].tip_position) > 1e-2

@@ -24,7 +24,8 @@ S_SHAPE = (Step((0,), (TAU, 0.0, 0.0)), Step((0, 8), (0.0, 2 * TAU, 2 * TAU)))
 
 
 def max_disk_gap(a, b) -> float:
-    return max(float(np.max(np.linalg.norm(x.disk_positions - y.disk_positions, axis=1))) for x, y in zip(a.steps, b.steps))
+    return max(float(np.max(np.linalg.norm(x.disk_positions - y.disk_positions, axis=1)))
+               for x, y in zip(a.steps, b.steps, strict=True))
 
 
 @pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
@@ -67,7 +68,8 @@ def test_symmetry_checks_find_each_asymmetry():
     assert planar_symmetry_problems(ROBOT, in_plane, Environment()) == []
     uneven = (Step((0,), (0.0, TAU, 0.5 * TAU)),)
     assert planar_symmetry_problems(ROBOT, uneven, Environment())
-    lopsided = replace(ROBOT, rods=RodSet(ROBOT.rods.radius, tuple(math.radians(a) for a in (30.0, 180.0, 300.0)), 0.5e-3))
+    lopsided = replace(ROBOT,
+                       rods=RodSet(ROBOT.rods.radius, tuple(math.radians(a) for a in (30.0, 180.0, 300.0)), 0.5e-3))
     assert planar_symmetry_problems(lopsided, S_SHAPE, Environment())
 
 
@@ -97,8 +99,10 @@ def test_constant_curvature_is_exact_where_it_applies(tensions):
 
 def test_constant_curvature_does_not_apply_with_friction_gravity_locks_or_mid_tendons():
     steps = (Step((0,), (2.0, 1.0, 0.3)),)
-    assert not choose_model(replace(ROBOT, friction_coefficient=0.1), steps, Environment(), ModelOptions()).options.constant_curvature
+    assert not choose_model(replace(ROBOT, friction_coefficient=0.1), steps, Environment(),
+                            ModelOptions()).options.constant_curvature
     assert not choose_model(ROBOT, steps, Environment((0.0, 0.0, -9.81)), ModelOptions()).options.constant_curvature
-    assert not choose_model(ROBOT, (Step((0, 8), (2.0, 1.0, 0.3)),), Environment(), ModelOptions()).options.constant_curvature
+    assert not choose_model(ROBOT, (Step((0, 8), (2.0, 1.0, 0.3)),), Environment(),
+                            ModelOptions()).options.constant_curvature
     with pytest.raises(ModelError):
         run_sequence(ROBOT, (Step((0, 8), (1.0, 0.0, 0.0)),), Environment(), ModelOptions(constant_curvature=True))

@@ -32,7 +32,8 @@ def test_scene_draws_every_disk_and_marks_the_locked_ones():
     assert _rings(traces["disks"]) + _rings(traces["locked disks"]) == n + 1
     assert _rings(traces["locked disks"]) == 2
     engaged = traces["lock mechanisms (engaged)"]
-    np.testing.assert_allclose(np.column_stack([engaged["x"], engaged["y"], engaged["z"]]), step.disk_positions[[0, 8]] * 1e3)
+    np.testing.assert_allclose(np.column_stack([engaged["x"], engaged["y"], engaged["z"]]),
+                               step.disk_positions[[0, 8]] * 1e3)
     np.testing.assert_allclose([traces["tip"][a][0] for a in "xyz"], step.tip_position * 1e3)
     assert len(traces["compliance ellipsoid (10 mN)"]["x"]) == 0  # not computed here
 
@@ -90,7 +91,8 @@ def test_table_lists_tensions_moments_stability_and_cmi():
 
 
 def test_solve_writes_a_self_contained_result_html(tmp_path):
-    assert main(["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path), "--quiet", "--no-plots", "--no-cache"]) == 0
+    assert main(["solve", str(ROOT / "configs" / "paper_case1.yaml"), "--out", str(tmp_path), "--quiet", "--no-plots",
+                 "--no-cache"]) == 0
     page = (tmp_path / "result.html").read_text()
     assert not re.search(r"<script[^>]+src=", page)  # plotly.js embedded: works offline
     assert "Plotly.newPlot" in page and "paper_case1" in page
@@ -100,7 +102,8 @@ def test_solve_writes_a_self_contained_result_html(tmp_path):
 
 # ------------------------------------------------------------------------- study figures' interactive twins
 def _fig7_rows() -> list[dict]:
-    rows = [{"locking": "internal_moment", "shape": "C", "configuration": 0, "d": 0, "cmi_m_N": 1.3569, "success": True}]
+    rows = [{"locking": "internal_moment", "shape": "C", "configuration": 0, "d": 0, "cmi_m_N": 1.3569,
+             "success": True}]
     for shape in ("C", "S"):
         for configuration in (1, 2):
             rows += [{"locking": "internal_moment", "shape": shape, "configuration": configuration, "d": d,
@@ -123,7 +126,8 @@ def test_study_pngs_get_interactive_twins_with_the_same_values(tmp_path):
     assert "CMI %{y:.4g} m/N" in curves[0].hovertemplate
 
     speed = [{"model": m, "solver": "newton", "success": True, "scene": f"s{k}", "time_per_step_s": t * (1 + k),
-              "max_disk_error_m": e} for m, t, e in (("PCC", 1e-3, 5e-3), ("Cosserat fine", 1e-1, 1e-12)) for k in range(3)]
+              "max_disk_error_m": e} for m, t, e in (("PCC", 1e-3, 5e-3), ("Cosserat fine", 1e-1, 1e-12))
+             for k in range(3)]
     plot_speed_accuracy(speed, tmp_path / "speed.png", reference="reference")
     assert "median over scenes" in (tmp_path / "speed.html").read_text()
 
@@ -169,7 +173,8 @@ def test_rod_pieces_split_at_the_lock_boundary():
 
 @pytest.mark.slow
 def test_same_shape_writes_the_found_sequence_as_result_html(tmp_path):
-    assert main(["same-shape", str(ROOT / "configs" / "inverse" / "same_shape_vi_b.yaml"), "--out", str(tmp_path), "--quiet"]) == 0
+    assert main(["same-shape", str(ROOT / "configs" / "inverse" / "same_shape_vi_b.yaml"), "--out", str(tmp_path),
+                 "--quiet"]) == 0
     page = (tmp_path / "result.html").read_text()
     assert "Plotly.newPlot" in page and not re.search(r"<script[^>]+src=", page)
     found = json.loads((tmp_path / "result.json").read_text())["result"]

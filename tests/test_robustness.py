@@ -24,7 +24,8 @@ def test_census_finds_no_stable_equilibrium_where_release_friction_cannot_hold_t
     rough = robot(friction_coefficient=0.4)
     prob = problem("internal_moment", (), rough)
     p = prob.parameters(
-        tensions=np.array([2.0 * rough.ninety_degree_tension(), 0.0, 0.0]), friction_direction=np.array([-1.0, 1.0, 1.0])
+        tensions=np.array([2.0 * rough.ninety_degree_tension(), 0.0, 0.0]),
+        friction_direction=np.array([-1.0, 1.0, 1.0])
     )
     census = equilibrium_census(prob, p, **SMALL_GRID)
     assert census.stable == 0

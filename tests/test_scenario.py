@@ -166,7 +166,8 @@ def test_strings_are_not_coerced_to_numbers():
     data = yaml.safe_load(EXAMPLE)  # YAML 1.1: youngs_modulus_Pa is the string '53.0e9' here
     with pytest.raises(ScenarioError) as info:
         parse_scenario(data)
-    assert info.value.problems == ["robot.backbone.youngs_modulus_Pa: expected a modulus in [1000, 1e+13] Pa; found '53.0e9'"]
+    assert info.value.problems == ["robot.backbone.youngs_modulus_Pa: expected a modulus in [1000, 1e+13] Pa; found "
+                                   "'53.0e9'"]
 
 
 def test_plain_tdcr_without_locks_is_valid():
@@ -194,7 +195,8 @@ CASES = [
     ("unknown key with a close match (and so a missing one)",
      [("n_disks: 16", "n_disk: 16")],
      ["robot.n_disk: unknown key; did you mean 'n_disks'?",
-      "robot.n_disks: expected an integer in 1..64 (the largest robot the model is built for) (required key); found nothing"]),
+      "robot.n_disks: expected an integer in 1..64 (the largest robot the model is built for) (required key); found "
+      "nothing"]),
     ("unknown key without a close match",
      [("max_iterations: 100}", "max_iterations: 100, colour: red}")],
      ["solver.colour: unknown key; expected one of method, tolerance, max_iterations, fallback, compiled"]),
@@ -263,10 +265,12 @@ CASES = [
      ["solver.method: expected one of 'newton', 'chord', 'ipopt', 'least_squares', 'pseudo_transient'; found 'gauss'"]),
     ("unknown fallback method",
      [("method: newton,", "method: newton, fallback: [ipopt, simplex],")],
-     ["solver.fallback[1]: expected one of 'newton', 'chord', 'ipopt', 'least_squares', 'pseudo_transient'; found 'simplex'"]),
+     ["solver.fallback[1]: expected one of 'newton', 'chord', 'ipopt', 'least_squares', 'pseudo_transient'; found "
+      "'simplex'"]),
     ("zero tolerance",
      [("tolerance: 1.0e-10", "tolerance: 0.0")],
-     ["solver.tolerance: expected a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision rounding); found 0.0"]),
+     ["solver.tolerance: expected a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision "
+      "rounding); found 0.0"]),
     ("zero iterations",
      [("max_iterations: 100", "max_iterations: 0")],
      ["solver.max_iterations: expected an integer in 1..100000; found 0"]),

@@ -234,7 +234,8 @@ def test_case3_converges(locking):
 
 @pytest.mark.parametrize("locking", FORMULATIONS)
 def test_case2_distal_lock_converges(locking):
-    """The seed's case 2 (configs/paper_case2.yaml): locks at {8, 16}: ({16}, tau1), ({8, 16}, tau2); one lock alone locks nothing."""
+    """The seed's case 2 (configs/paper_case2.yaml): locks at {8, 16}: ({16}, tau1), ({8, 16}, tau2); one lock
+    alone locks nothing."""
     result = sequence((Step((16,), TAU1), Step((8, 16), TAU2)), locking, GRAVITY)
     for step in _all_steps(result):
         assert step.success, step.message
@@ -274,7 +275,7 @@ def test_runner_is_deterministic():
     env = Environment(GRAVITY)
     a = SequenceRunner(robot(), ModelOptions()).run(steps, env)
     b = SequenceRunner(robot(), ModelOptions()).run(steps, env)
-    for sa, sb in zip(_all_steps(a), _all_steps(b)):
+    for sa, sb in zip(_all_steps(a), _all_steps(b), strict=True):
         np.testing.assert_array_equal(sa.x, sb.x)
         assert sa.iterations == sb.iterations
 
@@ -320,6 +321,7 @@ def test_release_without_equilibrium_at_the_old_loads_settles_under_the_new_ones
     assert final.residual_norm < 1e-10
     assert final.stability.stable
     # it is the stable equilibrium a multi-start search finds at the new loads
-    census = equilibrium_census(final.problem, final.parameters, bends_deg=(30, 90, 150, 270), directions_deg=(0, 90, 180, 270))
+    census = equilibrium_census(final.problem, final.parameters, bends_deg=(30, 90, 150, 270),
+                                directions_deg=(0, 90, 180, 270))
     assert census.stable >= 1
     assert min(abs(b - total_bend_deg(final.problem, final.x)) for b in census.stable_bends_deg) < 1e-6

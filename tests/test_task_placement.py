@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import csv
 from dataclasses import replace
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,7 @@ from tdcr_nlp.robot import seed_robot
 CANDIDATES = (1, 2, 3, 4, 5)
 
 
-@lru_cache(maxsize=None)
+@cache
 def small_robot():
     """The seed robot with six disks, weightless (fast builds)."""
     return seed_robot(n_disks=6, lock_disks=(0, 3, 6), disk_mass=0.0)
@@ -35,7 +35,7 @@ def _c_shape(robot, d: int) -> list[Step]:
     return [Step((0,), tau), Step((0, d), tau)]
 
 
-@lru_cache(maxsize=None)
+@cache
 def brute_force_cmi() -> dict[int, float]:
     """CMI of the C-shape after locking {0, d}, from one forward run per candidate d: locking at the same
     tension does not move the robot, so every layout reproduces the same shape with the same tensions."""
@@ -48,7 +48,7 @@ def brute_force_cmi() -> dict[int, float]:
     return cmi
 
 
-@lru_cache(maxsize=None)
+@cache
 def c_shape_target() -> np.ndarray:
     return target_from_sequence(small_robot(), _c_shape(small_robot(), 3))
 
@@ -82,7 +82,7 @@ def test_stiffest_tensions_are_never_more_compliant_than_the_forward_recipe():
         assert c.cmi <= brute[c.placed[0]] * (1 + 1e-6)
         assert c.measure == c.cmi
     assert [c.rank for c in result.layouts] == [1, 2, 3, 4, 5]
-    assert all(a.measure <= b.measure for a, b in zip(result.layouts, result.layouts[1:]))
+    assert all(a.measure <= b.measure for a, b in zip(result.layouts, result.layouts[1:], strict=False))
 
 
 def test_an_unreachable_target_reports_every_layout_with_its_reason():
@@ -175,7 +175,8 @@ def test_a_layout_whose_stiffness_phase_stalls_stays_feasible_with_its_reach_ten
     feasible, reason = layout_feasibility(alternative(stalled, 5e-5), plan)
     assert feasible and "reach phase" in reason
     assert layout_feasibility(alternative(stalled, 3e-4), plan)[0] is False  # the reach tensions miss the target
-    assert layout_feasibility(alternative("reach phase did not converge (Infeasible_Problem_Detected)", 5e-5), plan) == (
+    assert layout_feasibility(alternative("reach phase did not converge (Infeasible_Problem_Detected)", 5e-5),
+                              plan) == (
         False, "reach phase did not converge (Infeasible_Problem_Detected)")
     feasible, reason = layout_feasibility(alternative("ok", 3e-4), plan)
     assert not feasible and "exceeds the tolerance" in reason

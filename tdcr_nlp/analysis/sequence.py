@@ -27,7 +27,7 @@ from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, cont
 from tdcr_nlp.analysis.stability import Stability, stability
 from tdcr_nlp.loading import Environment, LoadCase, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.layout import next_locked_lengths, span_lengths
-from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_core, build_statics_problem
+from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem, core_cache_info
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverChain, SolverOptions
 from tdcr_nlp.solve.engine import Linearization, evaluator
@@ -201,9 +201,9 @@ class SequenceRunner:
 
     def problem(self, engaged: tuple[int, ...]) -> StaticsProblem:
         """The (cached) problem of a lock layout; symbolic build time is accumulated in ``build_time_s``."""
-        before = build_core.cache_info().misses
+        before = core_cache_info().misses
         problem = build_statics_problem(self.robot, self.model, tuple(sorted(set(engaged))))
-        if build_core.cache_info().misses > before:
+        if core_cache_info().misses > before:
             self.build_time_s += problem.build_time_s
         return problem
 
@@ -351,6 +351,7 @@ class SequenceRunner:
         """The release left no stable equilibrium at the old loads: the robot moves from where the fade stopped
         while the loads take their new values, and settles where its overdamped motion under the new loads
         does (when that is a stable equilibrium; otherwise the fade's failure stands)."""
+        assert failed.last_x is not None  # the fade stopped at an equilibrium of its path
         settled = self.chain.settle(problem, failed.last_x, p_new)
         if not (settled.success and stability(problem, settled.x, p_new).stable):
             failed.iterations += settled.iterations

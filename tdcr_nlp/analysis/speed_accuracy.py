@@ -15,6 +15,7 @@ from __future__ import annotations
 import statistics
 import time
 from dataclasses import dataclass, replace
+from typing import Any
 from collections.abc import Callable
 
 import numpy as np
@@ -24,7 +25,7 @@ from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.cosserat import CosseratOptions
 from tdcr_nlp.model.options import ModelOptions
-from tdcr_nlp.solve.cosserat import cosserat_sequence
+from tdcr_nlp.solve.cosserat import CosseratSolution, cosserat_sequence
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 
@@ -69,7 +70,7 @@ def speed_accuracy_study(
 
     ``all_solvers_for`` lists the variant labels run with every solver; the others run with the first solver.
     """
-    rows = []
+    rows: list[dict[str, Any]] = []
     total = len(scenes) * (1 + len(cosserat_grids)
                            + sum(len(solvers) if v.label in all_solvers_for else 1 for v in variants))
     done = 0
@@ -89,13 +90,15 @@ def speed_accuracy_study(
         base = {"scene": scene.name, "steps": len(scene.steps), "reference_ok": ref_ok}
         for label, grid in cosserat_grids:
             cosserat_sequence(scene.robot, scene.steps, scene.environment, grid)  # warm-up (builds)
-            times, solutions = [], None
+            times: list[float] = []
+            solutions: list[CosseratSolution] = []
             for _ in range(repeats):
                 t0 = time.perf_counter()
                 solutions = cosserat_sequence(scene.robot, scene.steps, scene.environment, grid)
                 times.append(time.perf_counter() - t0)
             ok = len(solutions) == len(scene.steps) and all(s.success for s in solutions)
-            tip, disk = _errors(solutions[-1].disk_positions, ref_positions) if ok and ref_ok else (float("nan"),) * 2
+            tip, disk = (_errors(solutions[-1].disk_positions, ref_positions) if ok and ref_positions is not None
+                         else (float("nan"),) * 2)
             rows.append({**base, "model": label, "family": "cosserat", "locking": "rod_axial", "solver": "newton",
                          "compiled": False, "success": ok, "iterations": sum(s.iterations for s in solutions),
                          "time_per_step_s": statistics.median(times) / len(scene.steps),
@@ -112,7 +115,7 @@ def speed_accuracy_study(
                     result = runner.run(scene.steps, scene.environment)
                     times.append(time.perf_counter() - t0)
                 ok = result.success and len(result.steps) == len(scene.steps)
-                tip, disk = (_errors(result.final.disk_positions, ref_positions) if ok and ref_ok
+                tip, disk = (_errors(result.final.disk_positions, ref_positions) if ok and ref_positions is not None
                              else (float("nan"),) * 2)
                 rows.append({**base, "model": variant.label, "family": "pcc", "locking": variant.options.locking,
                              "solver": solver_label, "compiled": solver_options.compiled, "success": ok,

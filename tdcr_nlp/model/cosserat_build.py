@@ -89,6 +89,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 from functools import lru_cache
 
 import casadi as ca
@@ -195,12 +196,13 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     youngs = robot.youngs_modulus
     shear = robot.shear_modulus
     i_c = robot.backbone_second_moment
-    i_b = robot.rods.second_moment if n_rods else 0.0
+    rods = robot.rods if n_rods else None
+    i_b = rods.second_moment if rods is not None else 0.0
     i_total = i_c + n_rods * i_b
     j_total = 2.0 * i_total
     rod_holes = []
-    if n_rods:
-        rod_holes = [(robot.rods.radius * math.cos(a), robot.rods.radius * math.sin(a)) for a in robot.rods.angles]
+    if rods is not None:
+        rod_holes = [(rods.radius * math.cos(a), rods.radius * math.sin(a)) for a in rods.angles]
 
     # ---- right-hand side y' = f(y) and the rod-length rates, as a named Function
     y = ca.SX.sym("y", STATE_SIZE)
@@ -212,7 +214,8 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
         # (1 - s c_k = 1 - r_b (u_y cos psi_k - u_x sin psi_k)); Newton from s = 1 / (E I_tot)
         s_b = 1.0 / (youngs * i_total)
         for _ in range(newton_steps):
-            value, slope = youngs * s_b * i_c, youngs * i_c
+            value: Any = youngs * s_b * i_c  # SX once the rods' terms are added
+            slope: Any = youngs * i_c
             for bx, by in rod_holes:
                 c = m_loc[1] * bx - m_loc[0] * by
                 denominator = 1.0 - s_b * c
@@ -225,11 +228,11 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     u = ca.vertcat(bend_compliance * m_loc[0], bend_compliance * m_loc[1], m_loc[2] / (shear * j_total))
     tangent = rot[:, 2]
     dy = ca.vertcat(tangent, ca.vec(ca.mtimes(rot, skew(u))), ca.SX.zeros(3), -ca.cross(tangent, force))
-    rates = []
+    rate_list = []
     for bx, by in rod_holes:
         stretch = 1.0 + u[0] * by - u[1] * bx  # (e3 + u x b)_z
-        rates.append(ca.sqrt(stretch**2 + (u[2] * bx) ** 2 + (u[2] * by) ** 2))
-    rates = ca.vertcat(*rates) if rates else ca.SX.zeros(0)
+        rate_list.append(ca.sqrt(stretch**2 + (u[2] * bx) ** 2 + (u[2] * by) ** 2))
+    rates = ca.vertcat(*rate_list) if rate_list else ca.SX.zeros(0)
     rhs = ca.Function("cosserat_rhs", [y], [dy, rates, u], ["y"], ["dy", "rod_rates", "u"])
 
     # ---- unknowns
@@ -237,7 +240,8 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     base_reaction = ca.SX.sym("base_reaction", 6)
     x_parts.append(base_reaction)
     offset = 6
-    stages_sym, nodes_sym = [], [None]
+    stages_sym: list[list] = []
+    nodes_sym: list[Any] = [None]  # [k] for nodes k = 1..m_total
     for k in range(1, m_total + 1):
         stage_list = []
         for r in range(degree):
@@ -274,8 +278,8 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     stage_states = [[z * y_scale_dm for z in stages_sym[k - 1]] for k in range(1, m_total + 1)]
 
     # ---- integration over each interval: prediction of the next node (before a jump), defect rows
-    defects = []  # collocation rows per interval (scaled)
-    predicted = [None]
+    defects: list[list] = []  # collocation rows per interval (scaled)
+    predicted: list[Any] = [None]
     length_increments = []  # (n_b,) per interval
     if scheme == "rk4":
         for k in range(1, m_total + 1):
@@ -345,10 +349,12 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     if n_portions and n_rods:
         lifted_length = ca.reshape(rod_length_sym, n_rods, n) * robot.length
         length_rows = [ca.vec(lifted_length - rod_length) / robot.length]
-        area = robot.rods.area
-        for k, angle in enumerate(robot.rods.angles):
-            g = [hole(j, angle, robot.rods.radius) for j in range(n + 1)]
-            piece = [0] * (n + 2)
+        rods = robot.rods
+        assert rods is not None and masks is not None and locked_lengths is not None  # locked portions, rods
+        area = rods.area
+        for k, angle in enumerate(rods.angles):
+            g = [hole(j, angle, rods.radius) for j in range(n + 1)]
+            piece: list[Any] = [0] * (n + 2)
             for i in range(n_portions):
                 portion_length = ca.mtimes(lifted_length[k, :], masks[:, i])
                 rest = locked_lengths[k, i]

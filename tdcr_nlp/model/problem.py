@@ -237,13 +237,13 @@ def set_build_cache(directory: str | os.PathLike | None) -> None:
     change never reuses a stale build.
     """
     _BUILD_CACHE[0] = None if directory is None else Path(directory)
-    build_core.cache_clear()
+    _build_core_cached.cache_clear()
 
 
 def core_cache_key(robot: Robot, options: ModelOptions, n_portions: int) -> str:
     here = Path(__file__).resolve().parent
     sources = b"".join(path.read_bytes() for path in sorted(here.glob("*.py")))
-    text = repr((robot, options, n_portions, ca.__version__)).encode() + sources
+    text = repr((robot, options, n_portions, ca.__version__)).encode() + sources  # type: ignore[attr-defined]
     return hashlib.sha256(text).hexdigest()[:24]
 
 
@@ -275,6 +275,11 @@ build_core.cache_clear = _build_core_cached.cache_clear  # type: ignore[attr-def
 build_core.cache_info = _build_core_cached.cache_info  # type: ignore[attr-defined]
 
 
+def core_cache_info():
+    """``functools.lru_cache`` statistics (hits, misses, ...) of the in-memory core cache of :func:`build_core`."""
+    return _build_core_cached.cache_info()
+
+
 def dense_reference_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
     """The core with ``residual_jacobian`` as the plain dense ``ca.jacobian(r, x)`` (not cached): kept only so
     that tests can show the structured Jacobian (:mod:`tdcr_nlp.model.jacobian`) equals it, and for
@@ -299,7 +304,7 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
     if options.locking == "internal_moment_paper" and portions and robot.n_rods != 3:
         raise ModelError("internal_moment_paper is square only for exactly three rods")
     if options.locking == "internal_moment" and portions:
-        angles = np.array(robot.rods.angles)
+        angles = np.array(robot.rods.angles if robot.rods is not None else ())
         directions = np.column_stack([np.cos(angles), np.sin(angles)])
         if np.linalg.matrix_rank(directions, tol=1e-9) < 2:
             raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")

@@ -52,7 +52,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -196,6 +198,10 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     friction_direction, mu = params.friction_direction, params.friction_coefficient
     locked_lengths, masks, clamped = params.locked_lengths, params.masks, params.clamped  # masks[j-1, i]
     youngs, offset = params.youngs_modulus, params.residual_offset
+    assert youngs is not None and offset is not None and friction_direction is not None and mu is not None  # PCC
+    # the portion masks (n, d) and reference lengths (n_b, d); empty without locked portions
+    mask_matrix = masks if masks is not None else ca.SX(n, 0)
+    rest_lengths = locked_lengths if locked_lengths is not None else ca.SX(max(n_rods, 1), 0)
     shear = youngs / (2.0 * (1.0 + robot.poisson_ratio))
 
     # ---- kinematics over arcs; disk j sits at node j k
@@ -215,32 +221,35 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
             arcs = [q[:, a] for a in range(j * k_arcs, (j + 1) * k_arcs)]
             rod_length[:n_rods, j] = subsegment_rod_lengths(robot, arcs, arc_len, chords_per_arc)
     # portion lengths (n_b, 1) each: sum over member subsegments
-    portion_lengths = [ca.mtimes(rod_length, masks[:, i]) for i in range(n_portions)]
+    portion_lengths = [ca.mtimes(rod_length, mask_matrix[:, i]) for i in range(n_portions)]
 
     # ---- rod-axial forces: locked rod pieces act like frictionless tendons anchored at engaged locks
     rod_axial = locking == "rod_axial" and n_portions > 0 and n_rods > 0
     rod_force_out = ca.SX.zeros(max(n_rods, 1), max(n_portions, 1))
-    rod_pieces = [None] * (n + 2)  # rod_pieces[j] (n_b,): axial force of each rod in piece j
+    rod_pieces: list[Any] = [None] * (n + 2)  # rod_pieces[j] (n_b,): axial force of each rod in piece j
+    rod_forces_of: Callable[[list], ca.SX] | None = None
     if rod_axial:
+        assert robot.rods is not None  # rod_axial needs rods
         area = robot.rods.area
 
-        def rod_forces_of(lengths: list) -> ca.SX:
+        def axial_forces(lengths: list) -> ca.SX:
             """Axial forces (n_b, d) [N] of the locked rods at portion lengths ``lengths[i]`` (n_b,)."""
-            return ca.horzcat(*[youngs * area * (lengths[i] - locked_lengths[:, i]) / locked_lengths[:, i]
+            return ca.horzcat(*[youngs * area * (lengths[i] - rest_lengths[:, i]) / rest_lengths[:, i]
                                 for i in range(n_portions)])
 
-        rod_force_out[:n_rods, :n_portions] = rod_forces_of(portion_lengths)
+        rod_forces_of = axial_forces
+        rod_force_out[:n_rods, :n_portions] = axial_forces(portion_lengths)
         for j in range(1, n + 1):
             piece = ca.SX.zeros(n_rods)
             for i in range(n_portions):
-                piece = piece + masks[j - 1, i] * rod_force_out[:n_rods, i]
+                piece = piece + mask_matrix[j - 1, i] * rod_force_out[:n_rods, i]
             rod_pieces[j] = piece
 
     # ---- loads per disk (tendons with capstan friction, gravity, point wrenches, rod-axial members)
     use_friction = robot.friction_coefficient > 0.0
     base_spec = LoadSpec(robot, friction=friction_direction * mu if use_friction else None,
                          smoothing=options.friction_smoothing)
-    disk_specs = [None] * (n + 1)
+    disk_specs: list[Any] = [None] * (n + 1)
     for j in range(1, n + 1):
         disk_specs[j] = replace(
             base_spec,
@@ -251,7 +260,8 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         )
     piece_tensions = ca.SX.zeros(len(robot.tendons), n)
     t_piece, _ = base_tensions(base_spec, geometry, tensions)
-    disk_tensions, all_loads = [None] * (n + 1), [None] * (n + 1)
+    disk_tensions: list[Any] = [None] * (n + 1)
+    all_loads: list[Any] = [None] * (n + 1)
     for j in range(1, n + 1):
         disk_tensions[j] = list(t_piece)
         loads = disk_loads(disk_specs[j], geometry, j, t_piece)
@@ -282,7 +292,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
                 m_vec = ca.vertcat(0, m_int[0, i], 0)
             else:
                 m_vec = ca.vertcat(m_int[:, i], 0)
-            terms.append((masks[subsegment, i], m_vec))
+            terms.append((mask_matrix[subsegment, i], m_vec))
         moment_terms.append(terms)
         if virtual_work:
             row = virtual_work_row(robot, arc_len, node_rot[a - 1], node_pos[a - 1], q_arc=q[:, a - 1],
@@ -300,10 +310,11 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         """The locked-length constraint rows of the portion rod lengths ``lengths[i]`` (n_b,)."""
         rows = []
         if n_m and n_portions:
+            assert robot.rods is not None  # locked portions need rods
             cos_b = ca.DM([math.cos(a) for a in robot.rods.angles])
             sin_b = ca.DM([math.sin(a) for a in robot.rods.angles])
             for i in range(n_portions):
-                diff = lengths[i] - locked_lengths[:, i]
+                diff = lengths[i] - rest_lengths[:, i]
                 if paper:
                     rows.append(diff / total_length)
                 elif planar:
@@ -332,7 +343,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
             suffix=[ca.vertcat(suffix_force[m], suffix_moment[m]) for m in range(n + 2)],
             r=r, n_moment_rows=n_moment_rows, rod_force=rod_force_out[:n_rods, :] if rod_axial else None,
             masks=masks, rod_chords=chords_per_arc, portion_lengths=portion_lengths, length_rows=length_rows,
-            rod_forces_of=rod_forces_of if rod_axial else None,
+            rod_forces_of=rod_forces_of,
         )
         _, functions["residual_jacobian"] = jacobian_functions(setup)  # the factors are its sub-Function
     tip_wrench = p[layout.slices["wrenches"]][6 * (n - 1) : 6 * n]

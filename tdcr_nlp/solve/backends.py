@@ -94,7 +94,7 @@ class _Backend:
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.compiled = compiled
-        self._cache: dict[int, object] = {}
+        self._cache: dict[int, tuple[Any, Any]] = {}  # id(core) -> (core kept alive, solver)
 
     def functions(self, problem: StaticsProblem) -> tuple[ca.Function, ca.Function]:
         """``(residual, residual_jacobian)``: compiled ones when asked for and available."""

@@ -60,17 +60,17 @@ class CosseratSolution:
     success: bool
     residual_norm: float
     disk_frames: np.ndarray = field(repr=False)
+    x: np.ndarray = field(repr=False)
+    rod_lengths: np.ndarray = field(repr=False)
+    rod_forces: np.ndarray = field(repr=False)
+    problem: CosseratProblem = field(repr=False)
+    parameters: np.ndarray = field(repr=False)
     iterations: int = 0
     solve_time_s: float = 0.0
-    x: np.ndarray = field(default=None, repr=False)
     message: str = ""
     method: str = ""
     substeps: int = 0
-    rod_lengths: np.ndarray = field(default=None, repr=False)
-    rod_forces: np.ndarray = field(default=None, repr=False)
     locked: LockedRods | None = field(default=None, repr=False)
-    problem: CosseratProblem = field(default=None, repr=False)
-    parameters: np.ndarray = field(default=None, repr=False)
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -164,7 +164,8 @@ def continue_in_load(
         return x + h * (tangent if np.all(np.isfinite(tangent)) else np.zeros_like(x))
 
     def correct(x_pred: np.ndarray, lam: float, h: float):
-        return chain.solve(problem, x_pred, p_start + (lam + h) * dp if lam + h < 1.0 else p_end)
+        # a CosseratProblem has every member the chain uses; the chain's hint names only the PCC problem
+        return chain.solve(problem, x_pred, p_start + (lam + h) * dp if lam + h < 1.0 else p_end)  # type: ignore[arg-type]
 
     settings = ContinuationOptions(first_substep=options.first_load_step, min_substep=options.min_load_step)
     outcome = follow_path(problem.complete(x_start, p_start), predict=predict, correct=correct,
@@ -228,7 +229,7 @@ def solve_cosserat(
     start = (problem.complete(start[0], start[1]), np.asarray(start[1], float))
     x0 = start[0] if x0 is None else problem.complete(x0, p)
     chain = _chain(options.tolerance, options.max_iterations, options.fallback, False)
-    sol = chain.solve(problem, x0, p)
+    sol = chain.solve(problem, x0, p)  # type: ignore[arg-type]  # a CosseratProblem serves the chain (see above)
     x, success, iterations, substeps = sol.x, sol.success, sol.iterations, 0
     method, message = "direct", sol.message
     if not success:
