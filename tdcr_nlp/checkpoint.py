@@ -115,7 +115,7 @@ def run_resumable(
     checkpoint = Checkpoint(out, fingerprint(kind, pieces), len(pieces), resume)
     try:
         outputs = checkpoint.finished()
-        progress = Progress(len(pieces), len(outputs), unit, kind, enabled=show_progress)
+        progress = Progress(len(pieces), initial=len(outputs), unit=unit, label=kind, enabled=show_progress)
 
         def done(index: int, output: PieceOutput) -> None:
             checkpoint.store(index, output)

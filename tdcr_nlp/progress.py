@@ -32,7 +32,7 @@ class Progress:
     enabled : False writes nothing
     """
 
-    def __init__(self, total: int, initial: int = 0, unit: str = "piece", label: str = "",
+    def __init__(self, total: int, *, initial: int = 0, unit: str = "piece", label: str = "",
                  stream: TextIO | None = None, enabled: bool = True):
         self.total, self.done, self.unit, self.label = total, initial, unit, label
         self.stream = stream or sys.stderr

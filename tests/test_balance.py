@@ -76,7 +76,7 @@ def test_elastic_term_is_modelmd_law_to_third_order():
     balance = ArcBalance.of(robot, robot.youngs_modulus, robot.shear_modulus)
     q_sym = ca.SX.sym("q", 3)
     m_el = ca.Function("m", [q_sym], [balance.row(ca.SX.eye(3), ca.SX.zeros(3), q_sym, ca.SX.eye(3),
-                                                    ca.SX.zeros(3), ca.SX.zeros(3), [])])
+                                                    force=ca.SX.zeros(3), moment=ca.SX.zeros(3), moment_terms=[])])
     gaps = []
     for scale in (8.0, 4.0, 2.0):
         q = np.array([0.7, -0.4, 0.0]) * scale

@@ -186,7 +186,7 @@ class _LocalPieces:
                                    youngs=youngs, shear=youngs / (2.0 * (1.0 + robot.poisson_ratio)),
                                    moment_terms=terms)
         else:
-            row = balance.row(rotated, moved, q_a, rel_rotation, force, moment, terms)
+            row = balance.row(rotated, moved, q_a, rel_rotation, force=force, moment=moment, moment_terms=terms)
         derivative = ca.Function("d", [r_prev, o_prev, q_a, force, moment, youngs, masks, m_vecs, motion],
                                  [ca.jacobian(row, motion), ca.jacobian(row, ca.vertcat(force, moment)),
                                   ca.jacobian(row, q_a)])

@@ -115,7 +115,7 @@ class ArcBalance:
     def of(cls, robot: Robot, youngs, shear) -> ArcBalance:
         return cls(robot, youngs, shear)
 
-    def row(self, rotation_prev, origin_prev, q_arc, rel_rotation, force, moment, moment_terms) -> ca.SX:
+    def row(self, rotation_prev, origin_prev, q_arc, rel_rotation, *, force, moment, moment_terms) -> ca.SX:
         """The (3,) balance; ``moment_terms``: ``(mask, M_int)`` pairs acting on this arc."""
         robot = self.robot
         net = ca.mtimes(rotation_prev.T, moment - ca.cross(origin_prev, force))

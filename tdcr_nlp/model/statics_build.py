@@ -301,7 +301,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
                                    shear=shear, moment_terms=terms)
         else:
             row = balance.row(node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
-                              suffix_force[first_disk], suffix_moment[first_disk], terms)
+                              force=suffix_force[first_disk], moment=suffix_moment[first_disk], moment_terms=terms)
         if constant and a > 1:
             continue  # the constant-curvature model balances the moment at the base only
         residual_rows.append((row[1] if planar else row) / moment_scale)
