@@ -1,16 +1,16 @@
-"""Interactive HTML report of a solved sequence (layer 5): ``result.html`` beside ``result.json``.
+"""Interactive HTML report of solved sequences (layer 5): ``result.html`` beside ``result.json``.
 
 One self-contained page (plotly, its JavaScript embedded, so it works offline): a 3D scene of the robot that
 the user can turn and zoom, with equal axis scales, and a slider with one position per solved step (the rest
 state first); "play" animates the sequence through the continuous loading path of every step (up to 12
-accepted points of the runner's path per step, ``StepResult.loading_path``). Each frame draws backbone, disks (engaged
-locks in red), rods (rods in a locked portion thick
-and red), tendons, the lock mechanisms (filled when engaged) and, where the tip compliance was computed, the
-ellipsoid of tip displacements under a small force in every direction; a table beside it lists the step's
-tensions, piece tensions, internal moments or rod forces, stability and solver figures.
+accepted points of the runner's path per step, ``StepResult.loading_path``). Each frame draws backbone, disks
+(engaged locks in red), rods (rods in a locked portion thick and red), tendons, the lock mechanisms (filled
+when engaged) and, where the tip compliance was computed, the ellipsoid of tip displacements under a small
+force in every direction; a table beside it lists the step's tensions, piece tensions, internal moments or rod
+forces, stability and solver figures. A page can hold several sequences (:class:`ReportRun`, one after the
+other on the slider, e.g. every configuration of a calibration, with its measured disks).
 
-The geometry is :func:`tdcr_nlp.plotting.step_geometry` (the same data as the PNG figures); nothing is re-solved.
-"""
+The geometry is :func:`tdcr_nlp.plotting.step_geometry` (the same data as the PNG figures); nothing is re-solved."""
 
 from __future__ import annotations
 
