@@ -131,7 +131,10 @@ def step_table_rows(step: StepResult, cmi: float | None = None) -> list[tuple[st
         if step.internal_moments.size:
             rows.append((f"internal moment, portion {portion} [N mm]", _numbers(step.internal_moments[i] * 1e3)))
         if np.abs(step.rod_forces).max(initial=0.0) > 0:
-            rows.append((f"rod forces, portion {portion} [N]", _numbers(step.rod_forces[i])))
+            rows.append((f"rod forces, portion {portion} [N], tension positive", _numbers(step.rod_forces[i])))
+            ratio = step.rod_compression_ratio[i]
+            rows.append((f"rod compression / Euler load ({step.rod_euler_load:.3g} N), portion {portion}",
+                         _numbers(ratio, 3) + ("  BUCKLED" if np.any(ratio > 1.0) else "")))
     if cmi is not None:
         rows.append(("tip compliance CMI [m/N]",
                      f"{cmi:.4g} (ellipsoid: tip displacement under {ELLIPSOID_FORCE_N * 1e3:.0f} mN)"))

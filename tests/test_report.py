@@ -86,7 +86,17 @@ def test_table_lists_tensions_moments_stability_and_cmi():
     assert any(key.startswith("internal moment, portion (0, 8)") for key in rows)
     assert rows["tip compliance CMI [m/N]"].startswith("0.0923")
     rod_axial = dict(step_table_rows(case1("rod_axial").final))
-    assert any(key.startswith("rod forces, portion (0, 8)") for key in rod_axial)
+    step = case1("rod_axial").final
+    forces = rod_axial["rod forces, portion (0, 8) [N], tension positive"]
+    np.testing.assert_allclose([float(v) for v in forces.split(", ")], step.rod_forces[0], rtol=1e-3)
+    ratios = rod_axial[f"rod compression / Euler load ({step.rod_euler_load:.3g} N), portion (0, 8)"]
+    np.testing.assert_allclose([float(v) for v in ratios.split(", ")], step.rod_compression_ratio[0], rtol=5e-3)
+    assert ratios.count(", ") == 2 and "BUCKLED" not in ratios  # one per rod; none past its Euler load here
+    from dataclasses import replace
+
+    buckled = dict(step_table_rows(replace(step, rod_compression_ratio=np.array([[0.0, 1.2, 0.0]]))))
+    key = f"rod compression / Euler load ({step.rod_euler_load:.3g} N), portion (0, 8)"
+    assert buckled[key] == "0, 1.2, 0  BUCKLED"
 
 
 def test_solve_writes_a_self_contained_result_html(tmp_path):
