@@ -211,6 +211,9 @@ def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Pat
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
+    from tdcr_nlp.study_report import same_shape_html
+
+    same_shape_html(pairs, path.with_suffix(".html"))  # interactive twin: both sequences of every d
     return path
 
 

@@ -1,7 +1,8 @@
 """Interactive twins of the study figures (layer 5): one self-contained HTML page per study PNG, with hover values.
 
 Same rows as :mod:`tdcr_nlp.plotting`'s PNGs (the Fig. 7 curves, the speed-accuracy chart, the robustness
-map); plotly's JavaScript is embedded so the pages work offline. ``*_figure`` builds the figure, ``*_html`` writes it to
+map; the same-shape pairs as :mod:`tdcr_nlp.report` pages); plotly's JavaScript is embedded so the pages work
+offline. ``*_figure`` builds the figure, ``*_html`` writes it to
 ``path``.
 """
 
@@ -133,3 +134,18 @@ def speed_accuracy_html(rows: list[dict], path: str | Path, reference: str, *, f
 def robustness_html(rows: list[dict], panels: list[tuple[str, str, str | None]], path: str | Path) -> Path:
     """Write :func:`robustness_figure` as a self-contained page."""
     return _write(robustness_figure(rows, panels), path)
+
+
+def same_shape_html(pairs: list, path: str | Path, title: str = "same shape, different stiffness") -> Path:
+    """The same-shape study's sequences as a report page (:mod:`tdcr_nlp.report`): for each ``d`` the
+    proximal-locked and then the distal-locked sequence, each with its tip compliance ellipsoid and CMI."""
+    from tdcr_nlp.report import ReportRun, write_runs_html
+
+    runs = []
+    for pair in pairs:
+        gap = (("largest disk gap to the other sequence", f"{pair.max_disk_distance_m * 1e3:.3g} mm"),)
+        for name, sequence, found in (("proximal locked", pair.proximal, pair.proximal_compliance),
+                                      ("distal locked", pair.distal, pair.distal_compliance)):
+            record = None if found is None else {"matrix": found.matrix, "cmi": found.cmi, "step": sequence.final.index}
+            runs.append(ReportRun(f"d = {pair.d}, {name}", [sequence.rest, *sequence.steps], record, notes=gap))
+    return write_runs_html(path, title, runs)

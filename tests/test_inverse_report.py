@@ -122,14 +122,12 @@ def test_plan_page_ends_at_the_target_with_the_tip_ellipsoid(tmp_path):
     assert len(_points(traces["compliance ellipsoid (10 mN)"])) > 100
 
 
-@pytest.mark.parametrize("objective", [None, "min"])
-def test_same_shape_page_is_the_verified_sequence_with_its_cmi(tmp_path, objective):
+def test_same_shape_page_is_the_verified_sequence_with_its_cmi(tmp_path):
     target = [{"locked": [0], "tensions_N": [0.4, 0.0, 0.0]}, {"locked": [0, 2], "tensions_N": [0.0, 0.3, 0.0]}]
     config = {"kind": "same_shape", "target_sequence": target, "shape_tolerance_m": 1e-4,
               "sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.0]},
                            {"locked": [0, 2], "tensions_N": [0.0, 0.2, 0.0]}]}
-    if objective:
-        config["cmi_objective"] = objective
+    config["cmi_objective"] = "min"  # both phases: the page shows the sequence after the CMI phase
     document, figure = _run(tmp_path, "same-shape", config)
     found = document["result"]
     traces = _frame(figure, _slider(figure)[-1])

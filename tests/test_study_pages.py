@@ -1,5 +1,6 @@
 """``tdcr-nlp study`` writes an interactive twin of each chart (tdcr_nlp.study_report) beside its PNG: the Fig. 7
-curves, the speed-accuracy chart and the robustness map, self-contained, with the rows' values and hover text."""
+curves, the speed-accuracy chart and the robustness map, self-contained, with the rows' values and hover text;
+the same-shape study's sequences as a report page."""
 
 from __future__ import annotations
 
@@ -86,3 +87,20 @@ def test_robustness_page_has_every_step_with_its_failure_message(tmp_path):
     drawn = sorted((int(c[0]), int(c[1])) for t in continuation for c in t["customdata"])
     assert drawn == sorted((int(r["scene"]), int(r["step"])) for r in rows)
     assert all("scene %{customdata[0]} step %{customdata[1]}" in t["hovertemplate"] for t in continuation)
+
+
+def test_same_shape_page_has_both_sequences_of_every_d_with_their_cmi(tmp_path):
+    config = {"kind": "same_shape", "scenario": "small.yaml", "d_values": [1, 2], "lockings": ["internal_moment"]}
+    rows, figure = _study(tmp_path, config, "same_shape_internal_moment.html")
+    names = [s["args"][0][0] for s in figure["layout"]["sliders"][0]["steps"]]
+    assert names == [f"d = {d}, {side} locked: {k}"
+                     for d in (1, 2) for side in ("proximal", "distal") for k in range(3)]
+    for row in rows:
+        for side in ("proximal", "distal"):
+            frame = next(f for f in figure["frames"] if f["name"] == f"d = {row['d']}, {side} locked: 2")
+            cells = dict(zip(*frame["data"][-1]["cells"]["values"], strict=True))
+            assert cells["tip compliance CMI [m/N]"].startswith(f"{float(row[f'cmi_{side}_locked_m_N']):.4g}")
+            gap = f"{float(row['max_disk_distance_m']) * 1e3:.3g} mm"
+            assert cells["largest disk gap to the other sequence"] == gap
+            ellipsoid = next(t for t in frame["data"] if t.get("name", "").startswith("compliance ellipsoid"))
+            assert np.isfinite(np.asarray(ellipsoid["x"], dtype=float)).sum() > 100
