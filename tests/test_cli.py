@@ -158,6 +158,12 @@ def test_step_that_cannot_converge_exits_1_and_writes_the_file(tmp_path):
     assert steps[1]["success"] is False and steps[1]["residual_norm"] > 1e-10
     assert "not converged" in steps[1]["message"] or "continuation stopped" in steps[1]["message"]
     assert steps[2]["solved"] is False and steps[2]["disk_frames"] is None
+    from helpers import page_figure
+
+    figure = page_figure(tmp_path / "out" / "result.html")  # the page too: the failed step drawn and marked
+    assert [s["args"][0][0] for s in figure["layout"]["sliders"][0]["steps"]] == ["0", "1", "2"]
+    status = dict(zip(*figure["frames"][-1]["data"][-1]["cells"]["values"], strict=True))["status"]
+    assert status.startswith("NOT CONVERGED: ") and steps[1]["message"] in status
 
 
 def test_validate_command(tmp_path, capsys):
