@@ -519,11 +519,12 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                  "tensions_N": "; ".join(" ".join(f"{v:.6g}" for v in row) for row in a.tensions), "message": a.message}
                 for a in result.alternatives])
             best = result.best
-            if best is not None:  # the best plan's forward sequence, interactive
-                from tdcr_nlp.inverse_report import write_layouts_html
+            first = result.alternatives[0] if result.alternatives else None
+            from tdcr_nlp.inverse_report import write_ranked_html  # the best (or closest) plan, interactive
 
-                write_layouts_html(out / "result.html", config.name, robot=robot, layouts=best.layouts,
-                                   tensions=best.tensions, environment=config.environment, model=model, solver=solver)
+            write_ranked_html(out / "result.html", config.name, robot=robot, first=first,
+                              layouts=first.layouts if first else (), feasible=best is not None, why=result.message,
+                              environment=config.environment, model=model, solver=solver)
             summary = (f"plan: {'ok' if result.success else 'FAILED'}; " + (
                 f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N"
                 if best else result.message))
@@ -592,7 +593,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
 def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     """``place-locks`` with a ``task``: ranked layouts (rows.csv), landscape and best shapes (PNG)."""
     from tdcr_nlp.analysis.inverse.placement import place_locks_for_task
-    from tdcr_nlp.inverse_report import write_layouts_html
+    from tdcr_nlp.inverse_report import write_ranked_html
     from tdcr_nlp.plotting import plot_layout_shapes, plot_task_landscape
 
     cfg, scenario = config.config, config.scenario
@@ -620,10 +621,11 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     plot_layout_shapes(result, out / "best_layouts.png")
     feasible = sum(c.feasible for c in result.layouts)
     best = result.best
-    if best is not None:  # the best layout's forward sequence, interactive
-        write_layouts_html(out / "result.html", config.name, robot=robot, layouts=engagement_layouts(best.order),
-                           tensions=best.tensions, environment=config.environment, model=scenario.model,
-                           solver=scenario.solver)
+    first = result.layouts[0] if result.layouts else None  # the best (or closest) layout, interactive
+    write_ranked_html(out / "result.html", config.name, robot=robot, first=first,
+                      layouts=engagement_layouts(first.order) if first else (), feasible=best is not None,
+                      why=first.reason if first else "", environment=config.environment, model=scenario.model,
+                      solver=scenario.solver)
     summary = (f"place locks for the task: {feasible} of {len(result.layouts)} layouts feasible; " +
                (f"best {list(best.order)}, {task.measure} {best.measure:.4g} m/N" if best else
                 "none feasible: " + (result.layouts[0].reason if result.layouts else "no layout")))

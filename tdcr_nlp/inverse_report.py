@@ -1,12 +1,12 @@
 """``result.html`` of the inverse commands (layer 5): the answer's forward sequences, drawn by :mod:`tdcr_nlp.report`.
 
-``same-shape``: the verified sequence; ``plan`` and ``place-locks`` with a ``task``: the best plan's or layout's
-sequence; ``place-locks`` with the seed recipe: the optimal placement of every shape and configuration, one
-after the other on the slider; ``calibrate``: every configuration as predicted with the fitted values, the
-measured disks drawn beside the last step. Where the command ranks by compliance (all but ``calibrate``), the
-last step's tip compliance ellipsoid and CMI are shown. The forward runs are the ones the answers were
-verified with (re-run here where the answer does not keep them); nothing else is solved.
-"""
+``same-shape``: the verified sequence; ``plan`` and ``place-locks`` with a ``task``: the best plan's or
+layout's sequence (without a feasible one, the closest candidate's, marked); ``place-locks`` with the seed
+recipe: the optimal placement of every shape and configuration, one after the other on the slider;
+``calibrate``: every configuration as predicted with the fitted values, the measured disks drawn beside the
+last step. Where the command ranks by compliance (all but ``calibrate``), the last step's tip compliance
+ellipsoid and CMI are shown. The forward runs are the ones the answers were verified with (re-run here where
+the answer does not keep them); nothing else is solved."""
 
 from __future__ import annotations
 
@@ -43,14 +43,29 @@ def write_sequence_html(path: str | Path, name: str, result: SequenceResult) -> 
     return write_runs_html(path, name, [_run("", result)])
 
 
-def write_layouts_html(path: str | Path, name: str, *, robot, layouts, tensions, environment, model, solver) -> Path:
+def write_layouts_html(path: str | Path, name: str, *, robot, layouts, tensions, environment, model, solver,
+                       notes: tuple = ()) -> Path:
     """The page of a found lock sequence (``plan``, ``place-locks`` with a task): its forward run, the
-    verification the answer passed, with the robot's lock mechanisms extended to the layouts' disks."""
+    verification the answer passed, with the robot's lock mechanisms extended to the layouts' disks; ``notes``
+    are extra (quantity, value) rows of every step's table."""
     locks = tuple(sorted(set(robot.lock_disks) | {d for layout in layouts for d in layout}))
     steps = [Step(tuple(layout), tuple(max(float(t), 0.0) for t in row))
              for layout, row in zip(layouts, tensions, strict=True)]
     result = run_sequence(replace(robot, lock_disks=locks), steps, environment, model, solver)
-    return write_sequence_html(path, name, result)
+    return write_runs_html(path, name, [_run("", result, notes)])
+
+
+def write_ranked_html(path: str | Path, name: str, *, robot, first, layouts, feasible: bool, why: str, environment,
+                      model, solver) -> Path | None:
+    """The page of ``plan`` or ``place-locks`` with a task: the first-ranked candidate ``first`` (its
+    ``tensions``, engaged through ``layouts``), which is the answer when ``feasible``; otherwise the closest
+    candidate, marked as no answer with ``why`` in every step's table. None (no page) when there is no
+    candidate or its tensions are not finite (nothing to run)."""
+    if first is None or not np.all(np.isfinite(first.tensions)):
+        return None
+    notes = () if feasible else (("answer", f"NONE FEASIBLE: the closest candidate is shown ({why})"),)
+    return write_layouts_html(path, name, robot=robot, layouts=layouts, tensions=first.tensions,
+                              environment=environment, model=model, solver=solver, notes=notes)
 
 
 def write_placement_html(path: str | Path, name: str, *, robot, result: PlacementResult, tau: float | None,

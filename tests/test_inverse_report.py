@@ -30,13 +30,14 @@ TINY = {
 }
 
 
-def _run(tmp_path: Path, command: str, config: dict) -> tuple[dict, dict]:
-    """Run ``command`` on ``config`` (with the tiny scenario); return result.json and result.html's figure."""
+def _run(tmp_path: Path, command: str, config: dict, code: int = 0) -> tuple[dict, dict]:
+    """Run ``command`` on ``config`` (with the tiny scenario; exit ``code``); return result.json and
+    result.html's figure."""
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(TINY))
     path = tmp_path / "inverse.yaml"
     path.write_text(yaml.safe_dump({"scenario": "s.yaml", "name": "tiny_inverse", **config}))
     out = tmp_path / "out"
-    assert main([command, str(path), "--out", str(out), "--quiet", "--workers", "1", "--no-cache"]) == 0
+    assert main([command, str(path), "--out", str(out), "--quiet", "--workers", "1", "--no-cache"]) == code
     page = (out / "result.html").read_text()
     assert "Plotly.newPlot" in page and not re.search(r"<script[^>]+src=", page)  # self-contained: works offline
     return json.loads((out / "result.json").read_text()), page_figure(out / "result.html")
@@ -136,3 +137,14 @@ def test_same_shape_page_is_the_verified_sequence_with_its_cmi(tmp_path):
     assert traces["table"]["tensions [N]"] == ", ".join(f"{v:.4g}" for v in found["tensions_N"][-1])
     assert traces["table"]["tip compliance CMI [m/N]"].startswith(f"{found['cmi_m_N']:.4g}")
     assert len(_points(traces["compliance ellipsoid (10 mN)"])) > 100
+
+
+def test_plan_without_a_feasible_order_shows_the_closest_one_marked(tmp_path):
+    document, figure = _run(tmp_path, "plan", {"kind": "plan", "max_steps": 1, "stiffness": "none",
+                                               "target": {"tip_position_m": [0.0, 0.0, 0.3]}}, code=1)
+    result = document["result"]
+    assert not result["success"] and "out of reach" in result["message"]
+    closest = result["alternatives"][0]
+    traces = _frame(figure, _slider(figure)[-1])
+    assert traces["table"]["answer"] == f"NONE FEASIBLE: the closest candidate is shown ({result['message']})"
+    assert traces["table"]["tensions [N]"] == ", ".join(f"{max(v, 0.0):.4g}" for v in closest["tensions_N"][-1])
