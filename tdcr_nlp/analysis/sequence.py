@@ -31,6 +31,7 @@ from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_p
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverChain, SolverOptions
 from tdcr_nlp.solve.engine import Linearization, evaluator
+from tdcr_nlp.solve.results import DiskFramesView
 
 __all__ = ["ContinuationOptions", "SequenceResult", "SequenceRunner", "Stability", "StepResult", "carry_over",
            "continue_along", "next_locked_lengths", "rod_euler_load", "run_sequence", "stability"]
@@ -39,7 +40,7 @@ Portion = tuple[int, int]
 
 
 @dataclass(frozen=True)
-class StepResult:
+class StepResult(DiskFramesView):
     """One solved step of a sequence (all SI; arrays are NumPy).
 
     Attributes
@@ -131,16 +132,6 @@ class StepResult:
     def rod_buckling(self) -> bool:
         """A locked rod carries more compression than its Euler load over one disk spacing."""
         return bool(np.any(self.rod_compression_ratio > 1.0))
-
-    @property
-    def tip_position(self) -> np.ndarray:
-        """Tip (disk n centre) position [m], base frame, shape (3,)."""
-        return self.disk_frames[-1, :3, 3]
-
-    @property
-    def disk_positions(self) -> np.ndarray:
-        """Disk centres [m], shape (n+1, 3), base first."""
-        return self.disk_frames[:, :3, 3]
 
 
 @dataclass(frozen=True)

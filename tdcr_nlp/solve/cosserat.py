@@ -22,11 +22,12 @@ from tdcr_nlp.model.layout import locked_portions, next_locked_lengths
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import NewtonSolver, SolverChain, SolverOptions, residual_norm
 from tdcr_nlp.solve.path import ContinuationOptions, follow_path
+from tdcr_nlp.solve.results import DiskFramesView
 
 
 
 @dataclass(frozen=True)
-class CosseratSolution:
+class CosseratSolution(DiskFramesView):
     """A Cosserat equilibrium solve (SI).
 
     Attributes
@@ -71,16 +72,6 @@ class CosseratSolution:
     method: str = ""
     substeps: int = 0
     locked: LockedRods | None = field(default=None, repr=False)
-
-    @property
-    def tip_position(self) -> np.ndarray:
-        """Tip (disk n centre) position [m], base frame, shape (3,)."""
-        return self.disk_frames[-1, :3, 3]
-
-    @property
-    def disk_positions(self) -> np.ndarray:
-        """Disk centres [m], shape (n+1, 3), base first."""
-        return self.disk_frames[:, :3, 3]
 
     def node_states(self) -> tuple[np.ndarray, np.ndarray]:
         """SI states (18, M+1) along the grid after and before the disk jumps (``p, vec R, n, m``)."""

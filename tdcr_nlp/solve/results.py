@@ -70,3 +70,20 @@ class EquilibriumSolution:
         if not self.success:
             raise ConvergenceError(self.message)
         return self
+
+
+class DiskFramesView:
+    """Positions read off a result's ``disk_frames`` (n+1, 4, 4) ``T_base_disk`` [m], base first: the one place
+    that says the tip is disk n's centre (every equilibrium result, PCC or Cosserat, has these properties)."""
+
+    disk_frames: np.ndarray
+
+    @property
+    def tip_position(self) -> np.ndarray:
+        """Tip (disk n centre) position [m], base frame, shape (3,)."""
+        return self.disk_frames[-1, :3, 3]
+
+    @property
+    def disk_positions(self) -> np.ndarray:
+        """Disk centres [m], shape (n+1, 3), base first."""
+        return self.disk_frames[:, :3, 3]
