@@ -420,32 +420,29 @@ def _rule_problems(raw: _Raw) -> list[str]:
     has_rods = None if not (rods is None or isinstance(rods, dict)) else rods is not None
     n_rods = raw.length("robot", "rods", "angles_deg") if has_rods else None
     lock_disks = raw.get("robot", "lock_disks", default=[])
+
+    def lock_list_problems(where: str, locks: list) -> bool:
+        """Distinct disks, and none where there are no rods to lock (the rule of the robot's lock disks and of
+        every step's locks); whether the list was refused for want of rods."""
+        repeated = sorted({lock for lock in locks if locks.count(lock) > 1})
+        if repeated:
+            problems.append(f"{where}: expected distinct disk indices; found {_show(repeated)} repeated")
+        if locks and has_rods is False:
+            problems.append(f"{where}: expected [] (robot.rods is omitted: nothing to lock); found {_show(locks)}")
+            return True
+        return False
+
     if lock_disks is not _INVALID:
         for i, lock in enumerate(lock_disks):
             disk_index(("robot", "lock_disks", i), lock, 0)
-        repeated = sorted({lock for lock in lock_disks if lock_disks.count(lock) > 1})
-        if repeated:
-            problems.append(f"robot.lock_disks: expected distinct disk indices; found {_show(repeated)} repeated")
-        if lock_disks and has_rods is False:
-            problems.append(
-                f"robot.lock_disks: expected [] (robot.rods is omitted: nothing to lock); found {_show(lock_disks)}"
-            )
+        lock_list_problems("robot.lock_disks", lock_disks)
 
     locks_a_portion = False
     for e in range(raw.length("sequence") or 0):
         locked = raw.get("sequence", e, "locked")
         if isinstance(locked, list):
             locks_a_portion = locks_a_portion or len(set(locked)) >= 2
-            repeated = sorted({lock for lock in locked if locked.count(lock) > 1})
-            if repeated:
-                problems.append(f"sequence[{e}].locked: expected distinct disk indices; found {_show(repeated)} "
-                                "repeated")
-            if locked and has_rods is False:
-                problems.append(
-                    f"sequence[{e}].locked: expected [] (robot.rods is omitted: nothing to lock); "
-                    f"found {_show(locked)}"
-                )
-            elif isinstance(lock_disks, list) and has_rods:
+            if not lock_list_problems(f"sequence[{e}].locked", locked) and isinstance(lock_disks, list) and has_rods:
                 for i, lock in enumerate(locked):
                     if lock not in lock_disks:
                         problems.append(
