@@ -57,16 +57,8 @@ from tdcr_nlp.analysis.inverse import (
 from tdcr_nlp.errors import ModelError, OutputError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
 from tdcr_nlp.results_io import check_output_dir, write_csv, write_json
-from tdcr_nlp.scenario import (
-    Direction,
-    LoadFile,
-    Rule,
-    Scenario,
-    Vector3,
-    one_of,
-    read_kinded_file,
-    referenced_scenario,
-)
+from tdcr_nlp.scenario import Scenario, read_kinded_file, referenced_scenario
+from tdcr_nlp.scenario_schema import Direction, LoadFile, Rule, Vector3, one_of
 
 COMMAND_KIND = {"same-shape": "same_shape", "plan": "plan", "place-locks": "place_locks", "calibrate": "calibrate"}
 

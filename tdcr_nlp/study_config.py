@@ -32,7 +32,8 @@ from tdcr_nlp.errors import InputError, ScenarioError
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
 from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
 from tdcr_nlp.results_io import write_csv, write_json
-from tdcr_nlp.scenario import Method, Scenario, read_kinded_file, read_yaml_file, referenced_scenario
+from tdcr_nlp.scenario import Scenario, read_kinded_file, read_yaml_file, referenced_scenario
+from tdcr_nlp.scenario_schema import Method
 
 
 def _check(expected: str, ok):

@@ -17,6 +17,7 @@ LAYERS = {
     "solve": 3,
     "analysis": 4,
     "scenario": 5,
+    "scenario_schema": 5,
     "yaml_reader": 5,
     "study_config": 5,
     "inverse_config": 5,
