@@ -22,6 +22,7 @@ LAYERS = {
     "study_config": 5,
     "inverse_config": 5,
     "inverse_report": 5,
+    "inverse_schema": 5,
     "results_io": 5,
     "plotting": 5,
     "report": 5,
