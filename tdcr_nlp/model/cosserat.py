@@ -14,7 +14,7 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.cosserat_build import (FUNCTION_NAMES, STATE_SIZE, CosseratCore,  # noqa: F401 (part of this API)
                                            build_cosserat_core, gauss_legendre_collocation)
-from tdcr_nlp.model.layout import check_engaged, layout_masks, locked_portions  # noqa: F401
+from tdcr_nlp.model.layout import check_engaged, layout_masks, locked_portions, pack_parameters  # noqa: F401
 from tdcr_nlp.model.problem import LayoutView, geometry_key
 from tdcr_nlp.robot import Robot
 
@@ -212,16 +212,9 @@ class CosseratProblem(LayoutView):
         locked_lengths = np.asarray(locked_lengths, dtype=float)
         if locked_lengths.size != d * robot.n_rods:
             raise ModelError(f"locked_lengths needs shape ({d}, {robot.n_rods}); got {locked_lengths.shape}")
-        return self.layout.pack(
-            tensions=np.asarray(tensions, dtype=float),
-            wrenches=np.zeros((robot.n_disks, 6)) if wrenches is None else np.asarray(wrenches, float),
-            gravity=np.zeros(3) if gravity is None else np.asarray(gravity, float),
-            disk_masses=robot.disk_masses if disk_masses is None else np.asarray(disk_masses, float),
-            # stored (n_b, d) column-major, one column per portion
-            locked_lengths=locked_lengths.reshape(d, robot.n_rods).T.ravel(order="F") if d else np.zeros(0),
-            portion_masks=self.portion_masks.T.ravel(order="F") if d else np.zeros(0),
-            clamped=self.clamped,
-        )
+        return pack_parameters(self.layout, robot, portion_masks=self.portion_masks, clamped=self.clamped,
+                               tensions=tensions, wrenches=wrenches, gravity=gravity, disk_masses=disk_masses,
+                               locked_lengths=locked_lengths.reshape(d, robot.n_rods) if d else None)
 
     # ------------------------------------------------------------------ states <-> unknowns
     def x_from_state_function(self, state_at) -> np.ndarray:

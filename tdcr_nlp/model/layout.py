@@ -110,6 +110,50 @@ class ParameterLayout:
         return out
 
 
+def pack_parameters(
+    layout: ParameterLayout,
+    robot: Robot,
+    *,
+    portion_masks: np.ndarray,
+    clamped: np.ndarray,
+    tensions: np.ndarray,
+    wrenches: np.ndarray | None = None,
+    gravity: np.ndarray | None = None,
+    friction_direction: np.ndarray | None = None,
+    friction_coefficient: float | None = None,
+    disk_masses: np.ndarray | None = None,
+    locked_lengths: np.ndarray | None = None,
+    youngs_modulus: float | None = None,
+    residual_offset: np.ndarray | None = None,
+) -> np.ndarray:
+    """A model's parameter vector for one lock layout (SI): every block ``layout`` has, from the argument or its
+    default (no wrench, no gravity, every tendon pulled, the robot's friction coefficient, masses and Young's
+    modulus, zero locked lengths and residual offset). The PCC and Cosserat problems pack through this.
+
+    ``portion_masks`` (d, n) and ``locked_lengths`` (d, n_b) are stored row by row: portion after portion.
+    """
+
+    def zeros(name: str) -> np.ndarray:
+        block = layout.slices[name]
+        return np.zeros(block.stop - block.start)
+
+    values = {
+        "tensions": np.asarray(tensions, dtype=float),
+        "wrenches": np.zeros((robot.n_disks, 6)) if wrenches is None else np.asarray(wrenches, dtype=float),
+        "gravity": np.zeros(3) if gravity is None else np.asarray(gravity, dtype=float),
+        "friction_direction": np.ones(len(robot.tendons)) if friction_direction is None else friction_direction,
+        "friction_coefficient": robot.friction_coefficient if friction_coefficient is None else friction_coefficient,
+        "disk_masses": robot.disk_masses if disk_masses is None else np.asarray(disk_masses, dtype=float),
+        "locked_lengths": None if locked_lengths is None else np.asarray(locked_lengths, dtype=float),
+        "youngs_modulus": robot.youngs_modulus if youngs_modulus is None else youngs_modulus,
+        "portion_masks": portion_masks,
+        "clamped": clamped,
+        "residual_offset": residual_offset,
+    }
+    return layout.pack(**{name: zeros(name) if value is None else value
+                          for name, value in values.items() if name in layout.slices})
+
+
 def parameter_layout(sizes: list[tuple[str, int]]) -> ParameterLayout:
     """Consecutive named blocks of the given sizes."""
     slices, offset = {}, 0

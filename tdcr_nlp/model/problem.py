@@ -19,7 +19,8 @@ import numpy as np
 
 from tdcr_nlp.cache import cache_at, load_functions, store_functions
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.layout import ParameterLayout, check_engaged, layout_masks, locked_portions  # noqa: F401
+from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks, locked_portions,  # noqa: F401
+                                   pack_parameters)
 from tdcr_nlp.model.options import BALANCES, LOCKING_FORMULATIONS, ModelOptions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.statics_build import FUNCTION_NAMES, StaticsCore, build_core_uncached  # noqa: F401 (this API)
 from tdcr_nlp.robot import Robot
@@ -171,20 +172,11 @@ class StaticsProblem(LayoutView):
         friction_direction : (n_tendons,) +1 pull / -1 release
         locked_lengths : (d, n_b) [m], reference rod lengths ``ell*`` of each locked portion
         """
-        robot = self.robot
-        n_t = len(robot.tendons)
-        return self.layout.pack(
-            tensions=np.asarray(tensions, dtype=float),
-            wrenches=np.zeros((robot.n_disks, 6)) if wrenches is None else wrenches,
-            gravity=np.zeros(3) if gravity is None else gravity,
-            friction_direction=np.ones(n_t) if friction_direction is None else friction_direction,
-            friction_coefficient=robot.friction_coefficient if friction_coefficient is None else friction_coefficient,
-            disk_masses=robot.disk_masses if disk_masses is None else disk_masses,
-            locked_lengths=np.zeros(len(self.portions) * robot.n_rods) if locked_lengths is None else locked_lengths,
-            youngs_modulus=robot.youngs_modulus if youngs_modulus is None else youngs_modulus,
-            portion_masks=self.portion_masks,
-            clamped=self.clamped,
-            residual_offset=np.zeros(self.n_x) if residual_offset is None else residual_offset,
+        return pack_parameters(
+            self.layout, self.robot, portion_masks=self.portion_masks, clamped=self.clamped, tensions=tensions,
+            wrenches=wrenches, gravity=gravity, friction_direction=friction_direction,
+            friction_coefficient=friction_coefficient, disk_masses=disk_masses, locked_lengths=locked_lengths,
+            youngs_modulus=youngs_modulus, residual_offset=residual_offset,
         )
 
     def split_x(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
