@@ -14,7 +14,8 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.cosserat_build import (FUNCTION_NAMES, STATE_SIZE, CosseratCore,  # noqa: F401 (part of this API)
                                            build_cosserat_core, gauss_legendre_collocation)
-from tdcr_nlp.model.layout import check_engaged, layout_masks, locked_portions, pack_parameters  # noqa: F401
+from tdcr_nlp.model.layout import (check_engaged, layout_masks, locked_portions,  # noqa: F401
+                                   pack_parameters, span_lengths)
 from tdcr_nlp.model.problem import LayoutView, geometry_key
 from tdcr_nlp.robot import Robot
 
@@ -287,7 +288,7 @@ class CosseratProblem(LayoutView):
     def portion_lengths(self, x: np.ndarray, portions: tuple[tuple[int, int], ...]) -> np.ndarray:
         """Rod lengths [m] of the given portions, shape (d, n_b)."""
         sub = self.rod_lengths_per_subsegment(x)
-        return np.array([sub[a:b].sum(axis=0) for a, b in portions]).reshape(len(portions), self.robot.n_rods)
+        return np.array([span_lengths(sub, portion) for portion in portions]).reshape(len(portions), self.robot.n_rods)
 
 
 def _check_robot(robot: Robot) -> None:

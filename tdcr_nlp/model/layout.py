@@ -175,6 +175,14 @@ def layout_masks(engaged: tuple[int, ...], n_disks: int) -> tuple[np.ndarray, np
     return masks, clamped
 
 
+def subsegment_portions(masks: np.ndarray) -> np.ndarray:
+    """Each subsegment's portion index (n,) from the portion masks (d, n) of :func:`layout_masks` (-1: unlocked)."""
+    index = np.full(masks.shape[1], -1, dtype=int)
+    portions, subsegments = np.nonzero(masks)
+    index[subsegments] = portions
+    return index
+
+
 def check_engaged(robot: Robot, engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
     """The locked portions of ``engaged`` after checking every lock is one of the robot's and that a locked
     portion has rods to lock (ModelError otherwise)."""

@@ -20,7 +20,7 @@ import numpy as np
 from tdcr_nlp.cache import cache_at, load_functions, store_functions
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks, locked_portions,  # noqa: F401
-                                   pack_parameters)
+                                   pack_parameters, subsegment_portions)
 from tdcr_nlp.model.options import BALANCES, LOCKING_FORMULATIONS, ModelOptions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.statics_build import FUNCTION_NAMES, StaticsCore, build_core_uncached  # noqa: F401 (this API)
 from tdcr_nlp.robot import Robot
@@ -302,9 +302,7 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
             raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")
     core = build_core(geometry_key(robot), options, len(portions))
     masks, clamped = layout_masks(engaged, n)
-    locked_sub = np.full(n, -1, dtype=int)
-    for i, (a, b) in enumerate(portions):
-        locked_sub[a:b] = i
+    locked_sub = subsegment_portions(masks)
     return StaticsProblem(
         robot=robot,
         options=options,
