@@ -32,6 +32,7 @@ import numpy as np
 from tdcr_nlp.errors import OptionsError, interrupt_count, is_interrupt
 from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.solve.engine import FunctionBuffers
+from tdcr_nlp.solve.least_squares import LevenbergMarquardtOptions, levenberg_marquardt
 from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
 
 METHODS = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient")
@@ -202,47 +203,22 @@ class IpoptSolver(_Backend):
 
 
 class LeastSquaresSolver(_Backend):
-    """Levenberg-Marquardt on ``0.5 |r|^2`` with the exact Jacobian (Nielsen's damping update)."""
+    """Levenberg-Marquardt on ``0.5 |r|^2`` with the exact Jacobian and Nielsen's damping update
+    (:func:`tdcr_nlp.solve.least_squares.levenberg_marquardt`), stopped at a hundredth of the tolerance."""
 
     name = "least_squares"
 
     def _run(self, problem, x0, p):
         residual_jacobian = self.functions(problem)[1]
-        x = np.array(x0, dtype=float)
-        jac, r = residual_jacobian(x, p)
-        jac, r = jac.full(), r.full().ravel()
-        damping, nu = None, 2.0
-        cost = 0.5 * r @ r
-        for iteration in range(1, self.max_iterations + 1):
-            if not np.all(np.isfinite(r)) or not np.all(np.isfinite(jac)):
-                return x, iteration, "non-finite residual or Jacobian"
-            if np.max(np.abs(r), initial=0.0) <= self.tolerance * 1e-2:
-                return x, iteration - 1, "converged"
-            jtj = jac.T @ jac
-            grad = jac.T @ r
-            if damping is None:
-                damping = 1e-6 * max(np.max(np.diag(jtj)), 1e-300)
-            try:
-                step = -np.linalg.solve(jtj + damping * np.diag(np.maximum(np.diag(jtj), 1e-12)), grad)
-            except np.linalg.LinAlgError:
-                damping *= 10.0
-                continue
-            x_trial = x + step
-            jac_trial, r_trial = residual_jacobian(x_trial, p)
-            r_trial = r_trial.full().ravel()
-            cost_trial = 0.5 * r_trial @ r_trial
-            predicted = -(grad @ step + 0.5 * step @ (jtj @ step))
-            gain = (cost - cost_trial) / predicted if predicted > 0 else -1.0
-            if np.isfinite(cost_trial) and gain > 0:
-                x, r, jac, cost = x_trial, r_trial, jac_trial.full(), cost_trial
-                damping *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
-                nu = 2.0
-            else:
-                damping *= nu
-                nu *= 2.0
-                if damping > 1e30:
-                    return x, iteration, "damping exploded (no descent)"
-        return x, self.max_iterations, "max_iterations"
+
+        def evaluate(x: np.ndarray, _step) -> tuple[np.ndarray, np.ndarray]:
+            jac, r = residual_jacobian(x, p)
+            return r.full().ravel(), jac.full()
+
+        options = LevenbergMarquardtOptions(max_iterations=self.max_iterations,
+                                            residual_tolerance=self.tolerance * 1e-2)
+        result = levenberg_marquardt(x0, evaluate, options)
+        return result.x, result.iterations, result.message
 
 
 class PseudoTransientSolver(_Backend):

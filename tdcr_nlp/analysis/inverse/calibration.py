@@ -15,6 +15,7 @@ from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
+from tdcr_nlp.solve.least_squares import LevenbergMarquardtOptions, levenberg_marquardt
 from tdcr_nlp.analysis.inverse.driver import (
     InverseOptions, NlpRun, build_nlp, check_model_terms, ipopt_solver, is_complete, run_ipopt, set_step_parameters,
     step_layouts, verify_forward, warm_start, with_lock_disks,
@@ -433,8 +434,10 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
 
     Per configuration (one Function per sequence signature): the equilibria of its steps ``g(x, theta) = 0`` are
     restored by Newton on the stacked steps (warm, so the branch is kept), then ``dx/dtheta = -g_x^{-1} g_theta``
-    and the residual Jacobian ``e_theta + e_x dx/dtheta`` (exact, CasADi). The step ``(J^T J + lambda diag) d = -J^T e``
-    is accepted when the cost decreases; the states follow by the tangent ``x + (dx/dtheta) d`` and a restoration.
+    and the residual Jacobian ``e_theta + e_x dx/dtheta`` (exact, CasADi). The steps are the package's one
+    Levenberg-Marquardt loop (:func:`tdcr_nlp.solve.least_squares.levenberg_marquardt`, stopped where the gradient,
+    the step or the decrease vanish); the states follow a trial step by the tangent ``x + (dx/dtheta) d`` and a
+    restoration, and go back where the trial is rejected.
     """
     start = time.perf_counter()
     gravity = np.asarray(environment.gravity, dtype=float)
@@ -514,46 +517,38 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
             tangents.append(sensitivity)
         return np.concatenate(residuals), np.vstack(jacobians), tangents
 
-    status, iterations = "max_iterations", 0
-    current = linearise(theta)
-    if current is None:
-        status = "restoration_failed"
-    damping = None
-    while current is not None and iterations < max_iterations:
-        residual, jacobian, tangents = current
-        cost = float(residual @ residual)
-        jtj, grad = jacobian.T @ jacobian, jacobian.T @ residual
-        if damping is None:
-            damping = 1e-3 * float(np.max(np.diag(jtj)))
-        if float(np.max(np.abs(grad))) <= 1e-14 * max(1.0, cost):
-            status = "converged"
-            break
-        accepted = False
-        for _ in range(30):
-            step = -np.linalg.solve(jtj + damping * np.diag(np.maximum(np.diag(jtj), 1e-300)), grad)
-            saved = [np.array(state.w) for state in states]
-            for state, tangent in zip(states, tangents, strict=True):
+    # the states follow each trial step by their tangents (then a restoration); a rejected trial puts them back
+    tangents: dict[str, list | None] = {"accepted": None, "candidate": None}
+    saved: list[np.ndarray] = []
+
+    def evaluate(th: np.ndarray, step: np.ndarray | None):
+        if tangents["candidate"] is not None:  # the last trial was accepted
+            tangents["accepted"], tangents["candidate"] = tangents["candidate"], None
+        if step is not None:
+            saved[:] = [np.array(state.w) for state in states]
+            for state, tangent in zip(states, tangents["accepted"], strict=True):
                 state.w = np.array(state.w)
                 state.w[state.x_index] += tangent @ step
-            trial = linearise(theta + step)
-            if trial is not None and float(trial[0] @ trial[0]) <= cost:
-                theta, current, accepted = theta + step, trial, True
-                damping = max(damping / 3.0, 1e-300)
-                break
-            for state, w in zip(states, saved, strict=True):
-                state.w = w
-            damping *= 4.0
-        iterations += 1
-        if not accepted:
-            status = "no_descent" if current is not None else "restoration_failed"
-            break
-        new_cost = float(current[0] @ current[0])
-        if float(np.max(np.abs(step))) <= 1e-10 or cost - new_cost <= 1e-14 * cost:
-            status = "converged"
-            break
-    if current is None:
-        current = (np.array([np.nan]), None, None)
-    residual = current[0]
+        out = linearise(th)
+        if out is None:
+            return None
+        if step is None:
+            tangents["accepted"] = out[2]
+        else:
+            tangents["candidate"] = out[2]
+        return out[0], out[1]
+
+    def rejected() -> None:
+        tangents["candidate"] = None
+        for state, w in zip(states, saved, strict=True):
+            state.w = w
+
+    settings = LevenbergMarquardtOptions(max_iterations=max_iterations, gradient_tolerance=1e-14,
+                                         step_tolerance=1e-10, decrease_tolerance=1e-14, initial_damping=1e-3)
+    lm = levenberg_marquardt(theta, evaluate, settings, rejected=rejected)
+    theta, iterations, residual = lm.x, lm.iterations, lm.residual
+    status = {"converged": "converged", "damping exploded (no descent)": "no_descent",
+              "max_iterations": "max_iterations"}.get(lm.message, "restoration_failed")
     fit = NlpRun(
         w=np.array(theta),
         objective=float(residual @ residual),
