@@ -79,7 +79,7 @@ def levenberg_marquardt(
         return LevenbergMarquardtResult(x, np.array([np.nan]), 0, "not evaluable at the start")
     r, jac = start
     damping, nu = None, 2.0
-    cost = 0.5 * r @ r
+    cost = float(0.5 * r @ r)
     for iteration in range(1, options.max_iterations + 1):
         if not np.all(np.isfinite(r)) or not np.all(np.isfinite(jac)):
             return LevenbergMarquardtResult(x, r, iteration, "non-finite residual or Jacobian")
@@ -91,7 +91,7 @@ def levenberg_marquardt(
                 and np.max(np.abs(grad), initial=0.0) <= options.gradient_tolerance * max(1.0, 2.0 * cost)):
             return LevenbergMarquardtResult(x, r, iteration - 1, "converged")
         if damping is None:
-            damping = options.initial_damping * max(np.max(np.diag(jtj)), 1e-300)
+            damping = options.initial_damping * max(float(np.max(np.diag(jtj))), 1e-300)
         try:
             step = -np.linalg.solve(jtj + damping * np.diag(np.maximum(np.diag(jtj), 1e-12)), grad)
         except np.linalg.LinAlgError:
@@ -99,7 +99,7 @@ def levenberg_marquardt(
             continue
         trial = evaluate(x + step, step)
         r_trial = trial[0] if trial is not None else np.array([np.nan])
-        cost_trial = 0.5 * r_trial @ r_trial
+        cost_trial = float(0.5 * r_trial @ r_trial)
         predicted = -(grad @ step + 0.5 * step @ (jtj @ step))
         gain = (cost - cost_trial) / predicted if predicted > 0 else -1.0
         if trial is not None and np.isfinite(cost_trial) and gain > 0:

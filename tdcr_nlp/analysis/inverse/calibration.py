@@ -526,6 +526,7 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
             tangents["accepted"], tangents["candidate"] = tangents["candidate"], None
         if step is not None:
             saved[:] = [np.array(state.w) for state in states]
+            assert tangents["accepted"] is not None  # set at the start point
             for state, tangent in zip(states, tangents["accepted"], strict=True):
                 state.w = np.array(state.w)
                 state.w[state.x_index] += tangent @ step
