@@ -126,6 +126,14 @@ def _chain(tolerance: float, max_iterations: int, fallback: tuple[str, ...], lin
     return chain
 
 
+# The Cosserat reference's acceptance in the one continuation loop (the PCC runner's ContinuationOptions default
+# is 0.3 and 1e-7). Measured on the speed-accuracy study (6 scenes x 4 grids) and a 4-step locking sequence:
+# with 0.3 the disk positions agree to 2.1e-12 m but the Cosserat rows take 2-40 % more Newton iterations, so the
+# reference keeps its looser ratio and its study rows stay as they were.
+COSSERAT_CORRECTOR_RATIO = 0.5
+COSSERAT_ABSOLUTE_MOVE = 1e-8
+
+
 def continue_in_load(
     problem: CosseratProblem,
     x_start: np.ndarray,
@@ -137,8 +145,8 @@ def continue_in_load(
 
     The package's one continuation loop (:func:`tdcr_nlp.solve.path.follow_path`): tangent predictor
     ``x + h dx/dl`` (implicit-function theorem, exact sparse Jacobians) and a Newton corrector; a substep is
-    accepted when the corrector converges and moves less than ``ContinuationOptions.corrector_ratio`` times the
-    predicted step (the PCC runner's rule: it stays on the branch), otherwise it is halved down to
+    accepted when the corrector converges and moves less than ``COSSERAT_CORRECTOR_RATIO`` times the predicted
+    step plus ``COSSERAT_ABSOLUTE_MOVE`` (it stays on the branch), otherwise it is halved down to
     ``min_load_step``; accepted steps double. No snap-through: the reference is only solved where its path is smooth.
 
     Returns
@@ -158,7 +166,8 @@ def continue_in_load(
         # a CosseratProblem has every member the chain uses; the chain's hint names only the PCC problem
         return chain.solve(problem, x_pred, p_start + (lam + h) * dp if lam + h < 1.0 else p_end)  # type: ignore[arg-type]
 
-    settings = ContinuationOptions(first_substep=options.first_load_step, min_substep=options.min_load_step)
+    settings = ContinuationOptions(corrector_ratio=COSSERAT_CORRECTOR_RATIO, absolute_move=COSSERAT_ABSOLUTE_MOVE,
+                                   first_substep=options.first_load_step, min_substep=options.min_load_step)
     outcome = follow_path(problem.complete(x_start, p_start), predict=predict, correct=correct,
                           scaled_norm=problem.scaled_norm, options=settings)
     if not outcome.success:
