@@ -1,0 +1,147 @@
+"""Compiled hot-path Functions (tdcr_nlp.solve.compiled): every compiled Function equals the CasADi Function it
+was generated from; libraries are kept per model layout in the build cache and loaded, not recompiled, on the
+next use; a compiler that fails, a missing compiler and a missing cache each fall back or work around, and
+say which; ``compiled: auto`` means compiled only where a compiler exists and built models are kept.
+
+(The sequence runner's compiled results against the VM's: test_engine; a damaged library: test_faults.)"""
+
+from __future__ import annotations
+
+import stat
+
+import numpy as np
+import pytest
+
+from tdcr_nlp import cache as disk_cache
+from tdcr_nlp.model import problem as problem_module
+from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
+from tdcr_nlp.robot import seed_robot
+from tdcr_nlp.solve import compiled
+
+ROBOT = seed_robot(n_disks=1, lock_disks=(0, 1), friction_coefficient=0.1)  # compiles in about a second
+MODEL = ModelOptions(rod_points=2, locking="rod_axial")
+LAYOUTS = ((), (0, 1))
+needs_compiler = pytest.mark.skipif(compiled.find_compiler() is None, reason="no C compiler on this machine")
+
+
+@pytest.fixture
+def fresh(tmp_path, monkeypatch):
+    """A build cache of its own and no library loaded in this process (for the duration of one test)."""
+    monkeypatch.setenv("TDCR_NLP_CACHE", str(tmp_path / "cache"))
+    compiled._LOADED.clear()
+    yield tmp_path / "cache"
+    compiled._LOADED.clear()
+
+
+def _problem(engaged=(0, 1)):
+    return build_statics_problem(ROBOT, MODEL, engaged)
+
+
+def _random_inputs(function, rng):
+    """Random numeric values for every input of a CasADi Function (states, parameters, directions)."""
+    return [rng.normal(0.0, 0.5, function.size_in(i)) for i in range(function.n_in())]
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """Both layouts compiled once for the module into a cache of its own: (cache folder, {engaged: result})."""
+    folder = tmp_path_factory.mktemp("compiled") / "cache"
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("TDCR_NLP_CACHE", str(folder))
+        compiled._LOADED.clear()
+        results = {engaged: compiled.compiled_functions(_problem(engaged)) for engaged in LAYOUTS}
+        yield folder, results
+    compiled._LOADED.clear()
+
+
+@needs_compiler
+@pytest.mark.parametrize("engaged", LAYOUTS, ids=["unlocked", "locked"])
+def test_every_compiled_function_equals_the_function_it_was_generated_from(built, engaged):
+    folder, results = built
+    problem, result = _problem(engaged), results[engaged]
+    assert result.compiled and not result.from_cache, result.note
+    assert result.library.startswith(str(folder)) and result.note.startswith("compiled")
+    vm = compiled.hot_path_functions(problem)
+    assert set(result.functions) == set(vm) == set(compiled.COMPILED_NAMES)
+    rng = np.random.default_rng(5)
+    for name in compiled.COMPILED_NAMES:
+        ours, theirs = result.functions[name], vm[name]
+        assert ours.n_out() == theirs.n_out() and ours.n_in() == theirs.n_in(), name
+        for _ in range(2):
+            inputs = _random_inputs(theirs, rng)
+            for a, b in zip(ours.call(inputs), theirs.call(inputs)):
+                a, b = a.full(), b.full()
+                assert a.shape == b.shape, name
+                scale = max(1.0, float(np.max(np.abs(b))))
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale, err_msg=name)
+    assert result.residual is result.functions["residual"]
+
+
+@needs_compiler
+def test_a_library_is_kept_per_layout_and_loaded_from_the_cache_next_time(built, monkeypatch):
+    folder, results = built
+    monkeypatch.setenv("TDCR_NLP_CACHE", str(folder))
+    first, other = results[(0, 1)], results[()]
+    problem = _problem((0, 1))
+    assert compiled.compiled_functions(problem) is first  # held in memory for the same core
+    assert other.library != first.library  # another layout, another library
+    entries = sorted((folder / "compiled").iterdir())
+    assert len(entries) == 2 and all((entry / "library.so").is_file() for entry in entries)
+    compiled._LOADED.clear()  # as a new process would start
+    again = compiled.compiled_functions(problem)
+    assert again.compiled and again.from_cache and again.library == first.library
+    assert again.note.startswith("loaded")
+    assert sorted((folder / "compiled").iterdir()) == entries  # nothing compiled again
+    x, p = np.full(problem.n_x, 0.05), problem.parameters(tensions=np.array([0.3, 0.0, 0.1]))
+    np.testing.assert_allclose(again.residual(x, p).full(), problem.residual(x, p).full(), rtol=0, atol=1e-12)
+
+
+@needs_compiler
+def test_without_a_usable_cache_the_library_is_built_in_a_temporary_folder(fresh):
+    problem = _problem()
+    disk_cache.set_disabled(True)
+    try:
+        result = compiled.compiled_functions(problem)
+    finally:
+        disk_cache.set_disabled(False)
+    assert result.compiled and not result.from_cache
+    assert not result.library.startswith(str(fresh)) and not fresh.exists()  # nothing kept
+    x, p = np.full(problem.n_x, -0.05), problem.parameters(tensions=np.array([0.0, 0.4, 0.2]))
+    np.testing.assert_allclose(result.residual(x, p).full(), problem.residual(x, p).full(), rtol=0, atol=1e-12)
+
+
+def test_a_compiler_that_fails_falls_back_to_the_virtual_machine_and_says_why(fresh, tmp_path, monkeypatch):
+    broken = tmp_path / "broken-cc"
+    broken.write_text("#!/bin/sh\necho 'fatal error: this compiler is broken' >&2\nexit 1\n")
+    broken.chmod(broken.stat().st_mode | stat.S_IXUSR)
+    monkeypatch.setenv("CC", str(broken))
+    assert compiled.find_compiler() == str(broken)
+    assert compiled.compiler_status() == f"compiled with {broken} -O1"
+    problem = _problem()
+    result = compiled.compiled_functions(problem)
+    assert not result.compiled and result.library is None
+    assert result.note.startswith("compiler failed") and "this compiler is broken" in result.note
+    assert "virtual machine" in result.note
+    assert not list((fresh / "compiled").glob("*/library.so"))  # no failed build kept as an entry
+    x, p = np.full(problem.n_x, 0.05), problem.parameters(tensions=np.array([0.3, 0.0, 0.1]))
+    np.testing.assert_array_equal(result.residual(x, p).full(), problem.residual(x, p).full())
+
+
+def test_without_a_compiler_the_virtual_machine_runs_and_auto_means_not_compiled(fresh, monkeypatch):
+    monkeypatch.setattr(compiled, "find_compiler", lambda: None)
+    assert compiled.compiler_status() == "no C compiler found: CasADi virtual machine"
+    result = compiled.compiled_functions(_problem())
+    assert not result.compiled and "no C compiler" in result.note
+    monkeypatch.setattr(problem_module, "build_cache_directory", lambda: fresh)
+    assert compiled.resolve_compiled("auto") is False  # kept builds, but nothing to compile with
+    assert compiled.resolve_compiled(True) is True and compiled.resolve_compiled(False) is False
+
+
+@needs_compiler
+def test_auto_means_compiled_only_where_built_models_are_kept(fresh, monkeypatch):
+    monkeypatch.setattr(problem_module, "build_cache_directory", lambda: None)
+    assert compiled.resolve_compiled("auto") is False
+    assert compiled.resolve_compiled(True) is True
+    monkeypatch.setattr(problem_module, "build_cache_directory", lambda: fresh)
+    assert compiled.resolve_compiled("auto") is True
+    assert compiled.resolve_compiled(False) is False
