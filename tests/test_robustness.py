@@ -3,10 +3,25 @@ model without a stable equilibrium from a failing method, and the sweep's summar
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
+import pytest
 
 from helpers import problem, robot
-from tdcr_nlp.analysis.robustness import equilibrium_census, robustness_sweep, summarise, total_bend_deg
+from tdcr_nlp.analysis import robustness
+from tdcr_nlp.analysis.robustness import (
+    RandomScene,
+    SceneTask,
+    equilibrium_census,
+    robustness_sweep,
+    solve_scene,
+    summarise,
+    total_bend_deg,
+)
+from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.robot import seed_robot
 
 SMALL_GRID = {"bends_deg": (30, 150, 270, 510, 750), "directions_deg": (0, 90, 180, 270)}
 
@@ -38,16 +53,29 @@ def test_total_bend_of_a_constant_curvature_shape():
     assert abs(total_bend_deg(prob, x) - 90.0) < 1e-12
 
 
-def test_small_sweep_summary_is_consistent():
-    rows = robustness_sweep(n_scenes=4, seed=7, methods=("newton",), direct_subset=2)
-    summary = summarise(rows)
-    assert summary["scenes"] == 4
-    assert summary["steps"] == len(rows)
-    failed = {r["scene"] for r in rows if not r["continuation_success"]}
-    assert summary["scenes_converged_share"] == 1.0 - len(failed) / 4
-    assert {f["scene"] for f in summary["failed_scenes"]} == failed
-    assert all("census" in f and f["reason"] for f in summary["failed_scenes"])
-    assert all(r["residual_norm"] < 1e-9 for r in rows if r["continuation_success"])
-    # the direct solves ran for the first two scenes only
-    assert all("newton_warm_success" in r for r in rows if r["scene"] < 2 and r["step"] > 1)
-    assert not any("newton_warm_success" in r for r in rows if r["scene"] >= 2)
+def test_sweep_summary_names_the_failed_scene_with_its_census(monkeypatch):
+    """Two seeded random scenes (seed 7: both converge) and a scene that cannot converge: capstan friction in
+    the release direction (mu = 0.4) leaves no equilibrium at step 2. The summary counts it, names it with its
+    step, reason and census, and keeps it out of the converged share."""
+    monkeypatch.setattr(robustness, "equilibrium_census", partial(equilibrium_census, **SMALL_GRID))
+    rows = robustness_sweep(n_scenes=2, seed=7, methods=("newton",), direct_subset=1)
+    assert all(r["continuation_success"] for r in rows)
+    assert all(r["residual_norm"] < 1e-9 for r in rows)
+    # the direct solves ran for the first scene only
+    assert all("newton_warm_success" in r for r in rows if r["scene"] == 0 and r["step"] > 1)
+    assert not any("newton_warm_success" in r for r in rows if r["scene"] == 1)
+    rough = seed_robot(n_disks=6, lock_disks=(0, 6), friction_coefficient=0.4)
+    tau = rough.ninety_degree_tension()
+    steps = (Step((), (3.0 * tau, 0.0, 0.0)), Step((), (2.0 * tau, 0.0, 0.0)), Step((), (tau, 0.0, 0.0)))
+    failing = solve_scene(SceneTask(RandomScene(2, rough, steps, Environment(), 3.0), (), ModelOptions()))
+    assert [r["continuation_success"] for r in failing.rows] == [True, False]  # it stops at the failed step
+    assert "FAILED" in failing.message
+    summary = summarise(rows + list(failing.rows))
+    assert summary["scenes"] == 3 and summary["steps"] == len(rows) + 2
+    assert summary["scenes_converged_share"] == pytest.approx(2 / 3, rel=1e-15)
+    (failed,) = summary["failed_scenes"]
+    assert failed["scene"] == 2 and failed["step"] == 2 and "capstan" in failed["reason"]
+    assert failed["census"] == {"starts": 20, "equilibria": 0, "stable": 0}
+    assert summary["failed_scenes_without_any_stable_equilibrium"] == [2]
+    assert summary["converged_share_of_scenes_with_a_stable_equilibrium"] == 1.0
+    assert summary["largest_residual_of_converged_steps"] == max(r["residual_norm"] for r in rows + [failing.rows[0]])
