@@ -195,11 +195,15 @@ INVERSE_CONFIGS = sorted((ROOT / "configs" / "inverse").glob("*.yaml"))
 
 
 def test_every_inverse_config_validates():
-    from tdcr_nlp.inverse_config import load_inverse
+    """Each shipped inverse file loads (a problem raises ScenarioError), every kind has one, and its robot is
+    the scenario's."""
+    from tdcr_nlp.inverse_config import SCHEMAS, load_inverse
 
-    assert len(INVERSE_CONFIGS) >= 4
-    for path in INVERSE_CONFIGS:
-        load_inverse(path)
+    loaded = [load_inverse(path) for path in INVERSE_CONFIGS]
+    assert {config.kind for config in loaded} == set(SCHEMAS)
+    for path, config in zip(INVERSE_CONFIGS, loaded):
+        assert isinstance(config.config, SCHEMAS[config.kind]) and config.source == str(path)
+        assert config.scenario.robot.n_disks >= 1 and config.scenario.steps
 
 
 def test_place_locks_cli(tmp_path):

@@ -1,15 +1,17 @@
-"""Fuzzing the command line with mutated scenarios (hypothesis, derandomized, bounded in examples and time).
+"""Fuzzing the command line with mutated scenarios (hypothesis, derandomized: the same examples every run).
 
 A valid tiny scenario is mutated (a value replaced by another of any type or magnitude, a key removed, an
 unknown key added, the text cut short); the CLI must exit 0, 1 or 2 and never print a traceback. ``validate``
-takes many examples (it is cheap); ``solve`` takes fewer, with numeric mutations that keep the robot small.
+takes many examples (it is cheap); ``solve`` takes fewer, with numeric mutations that keep the robot small,
+and many more in the ``slow`` run. A fixed example count, not a time budget: every run checks the same cases,
+however loaded the machine.
 """
 
 from __future__ import annotations
 
 import json
-import time
 
+import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -18,7 +20,6 @@ from test_faults import TINY, TRACEBACK, forget_builds, run_cli
 
 SETTINGS = dict(derandomize=True, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-VALIDATE_BUDGET_S, SOLVE_BUDGET_S = 10.0, 25.0
 
 ANY_VALUE = st.one_of(
     st.none(), st.booleans(), st.integers(min_value=-10**30, max_value=10**30),
@@ -69,8 +70,6 @@ def _mutated(path, action, value) -> dict:
        action=st.sampled_from(["replace", "replace", "delete", "unknown-key", "duplicate"]),
        value=ANY_VALUE, cut=st.one_of(st.none(), st.integers(min_value=0, max_value=2000)))
 def test_validate_never_crashes_on_mutated_scenarios(tmp_path_factory, path, action, value, cut):
-    if time.monotonic() - START[0] > VALIDATE_BUDGET_S:
-        return
     text = yaml.safe_dump(_mutated(path, action, value), allow_unicode=True)
     if cut is not None:
         text = text[:cut]
@@ -85,11 +84,7 @@ MAGNITUDES = st.one_of(st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
                        st.sampled_from([0.0, 1e-9, 1e-6, 1e3, 1e6, -1e-9]))
 
 
-@settings(max_examples=25, **SETTINGS)
-@given(path=st.sampled_from(NUMERIC_PATHS), value=MAGNITUDES)
-def test_solve_never_crashes_on_mutated_values(tmp_path_factory, path, value):
-    if time.monotonic() - START[0] > VALIDATE_BUDGET_S + SOLVE_BUDGET_S:
-        return
+def _solve_never_crashes(tmp_path_factory, path, value) -> None:
     folder = tmp_path_factory.mktemp("fuzzsolve")
     file = folder / "s.yaml"
     file.write_text(yaml.safe_dump(_mutated(path, "replace", value)))
@@ -102,11 +97,17 @@ def test_solve_never_crashes_on_mutated_values(tmp_path_factory, path, value):
         assert json.loads((folder / "out" / "result.json").read_text())["success"] == (code == 0)
 
 
-START = [time.monotonic()]
+@settings(max_examples=10, **SETTINGS)
+@given(path=st.sampled_from(NUMERIC_PATHS), value=MAGNITUDES)
+def test_solve_never_crashes_on_mutated_values(tmp_path_factory, path, value):
+    _solve_never_crashes(tmp_path_factory, path, value)
 
 
-def setup_module(module) -> None:
-    START[0] = time.monotonic()
+@pytest.mark.slow
+@settings(max_examples=80, **SETTINGS)
+@given(path=st.sampled_from(NUMERIC_PATHS), value=MAGNITUDES)
+def test_solve_never_crashes_on_many_mutated_values(tmp_path_factory, path, value):
+    _solve_never_crashes(tmp_path_factory, path, value)
 
 
 def teardown_module(module) -> None:

@@ -241,7 +241,7 @@ def test_same_shape_unreachable_tolerance_is_reported_infeasible():
     assert "infeasible" in result.message
     assert result.verified_max_disk_error_m > 1e-4
     assert result.branch_gap_m < 1e-9  # the NLP itself converged to the closest shape
-    with pytest.raises(ModelError):
+    with pytest.raises(ModelError, match="cmi_objective needs a shape_tolerance"):
         find_same_shape(robot, target, SMALL_START, cmi_objective="max")  # no tolerance given
 
 

@@ -104,5 +104,5 @@ def test_constant_curvature_does_not_apply_with_friction_gravity_locks_or_mid_te
     assert not choose_model(ROBOT, steps, Environment((0.0, 0.0, -9.81)), ModelOptions()).options.constant_curvature
     assert not choose_model(ROBOT, (Step((0, 8), (2.0, 1.0, 0.3)),), Environment(),
                             ModelOptions()).options.constant_curvature
-    with pytest.raises(ModelError):
+    with pytest.raises(ModelError, match="constant_curvature applies to an unlocked robot"):
         run_sequence(ROBOT, (Step((0, 8), (1.0, 0.0, 0.0)),), Environment(), ModelOptions(constant_curvature=True))

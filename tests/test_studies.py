@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
+from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.studies import lock_position_study, same_shape_study
 from tdcr_nlp.robot import seed_robot
 
@@ -91,7 +93,7 @@ def test_locking_stiffens(fig7_rows, locking, configuration):
 
 # ------------------------------------------------------------------------------ 5. VI-B: same shape, other stiffness
 def test_same_shape_table(same_shape_pairs):
-    """Print the VI-B table (both formulations)."""
+    """The VI-B table (both formulations), printed, and its rows checked against the pairs' shapes."""
     print("\nsame shape, different stiffness (VI-B):")
     print(f"{'locking':>16} {'d':>3} {'ok':>5} {'max gap [mm]':>12} {'tip gap [mm]':>12} "
           f"{'CMI prox [m/N]':>14} {'CMI dist [m/N]':>14} {'dist/prox':>9}")
@@ -101,7 +103,19 @@ def test_same_shape_table(same_shape_pairs):
             print(f"{locking:>16} {row['d']:>3} {row['success']!s:>5} {1e3 * row['max_disk_distance_m']:>12.4f} "
                   f"{1e3 * row['tip_distance_m']:>12.4f} {row['cmi_proximal_locked_m_N']:>14.5f} "
                   f"{row['cmi_distal_locked_m_N']:>14.5f} {row['cmi_ratio_distal_over_proximal']:>9.3f}")
-    assert all(len(pairs) == 3 for pairs in same_shape_pairs.values())
+    # each row states what its pair's sequences give, recomputed here from the solved shapes
+    for locking, pairs in same_shape_pairs.items():
+        for pair in pairs:
+            row = pair.row(locking)
+            proximal, distal = pair.proximal.final, pair.distal.final
+            gaps = np.linalg.norm(proximal.disk_positions - distal.disk_positions, axis=1)
+            assert row["locking"] == locking and row["d"] == pair.d and row["success"] is True
+            assert row["max_disk_distance_m"] == pytest.approx(gaps.max(), rel=1e-12)
+            assert row["tip_distance_m"] == pytest.approx(gaps[-1], rel=1e-12)
+            assert row["cmi_proximal_locked_m_N"] == pytest.approx(compliance(proximal).cmi, rel=1e-12)
+            assert row["cmi_distal_locked_m_N"] == pytest.approx(compliance(distal).cmi, rel=1e-12)
+            assert row["cmi_ratio_distal_over_proximal"] == pytest.approx(
+                row["cmi_distal_locked_m_N"] / row["cmi_proximal_locked_m_N"], rel=1e-12)
 
 
 @pytest.mark.parametrize("locking", FORMULATIONS)
