@@ -7,6 +7,7 @@ say which; ``compiled: auto`` means compiled only where a compiler exists and bu
 
 from __future__ import annotations
 
+import contextlib
 import stat
 
 import numpy as np
@@ -26,11 +27,23 @@ needs_compiler = pytest.mark.skipif(compiled.find_compiler() is None, reason="no
 
 @pytest.fixture
 def fresh(tmp_path, monkeypatch):
-    """A build cache of its own and no library loaded in this process (for the duration of one test)."""
+    """A build cache of its own, turned on, and no library loaded in this process (for one test)."""
     monkeypatch.setenv("TDCR_NLP_CACHE", str(tmp_path / "cache"))
-    compiled._LOADED.clear()
-    yield tmp_path / "cache"
-    compiled._LOADED.clear()
+    with _cache_on():
+        compiled._LOADED.clear()
+        yield tmp_path / "cache"
+        compiled._LOADED.clear()
+
+
+@contextlib.contextmanager
+def _cache_on():
+    """The shared cache turned on (a ``--no-cache`` run earlier in this process turns it off), then as before."""
+    was_off = disk_cache.shared_cache() is None
+    disk_cache.set_disabled(False)
+    try:
+        yield
+    finally:
+        disk_cache.set_disabled(was_off)
 
 
 def _problem(engaged=(0, 1)):
@@ -46,7 +59,7 @@ def _random_inputs(function, rng):
 def built(tmp_path_factory):
     """Both layouts compiled once for the module into a cache of its own: (cache folder, {engaged: result})."""
     folder = tmp_path_factory.mktemp("compiled") / "cache"
-    with pytest.MonkeyPatch.context() as patch:
+    with pytest.MonkeyPatch.context() as patch, _cache_on():
         patch.setenv("TDCR_NLP_CACHE", str(folder))
         compiled._LOADED.clear()
         results = {engaged: compiled.compiled_functions(_problem(engaged)) for engaged in LAYOUTS}
@@ -81,6 +94,11 @@ def test_every_compiled_function_equals_the_function_it_was_generated_from(built
 def test_a_library_is_kept_per_layout_and_loaded_from_the_cache_next_time(built, monkeypatch):
     folder, results = built
     monkeypatch.setenv("TDCR_NLP_CACHE", str(folder))
+    with _cache_on():
+        _check_kept_and_loaded(folder, results)
+
+
+def _check_kept_and_loaded(folder, results) -> None:
     first, other = results[(0, 1)], results[()]
     problem = _problem((0, 1))
     assert compiled.compiled_functions(problem) is first  # held in memory for the same core

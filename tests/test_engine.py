@@ -243,7 +243,7 @@ def test_compiled_hot_path_equals_the_virtual_machine_and_falls_back_without_a_c
     from tdcr_nlp.solve.backends import SolverOptions
 
     monkeypatch.setenv("TDCR_NLP_CACHE", str(tmp_path / "cache"))
-    robot = seed_robot(n_disks=2, lock_disks=(0, 1, 2))
+    robot = seed_robot(n_disks=1, lock_disks=(0, 1))  # one disk: each layout's library compiles in about a second
     steps = [Step((0,), (0.3, 0.05, 0.05)), Step((0, 1), (0.05, 0.3, 0.05))]
     model = ModelOptions(rod_points=2, locking="rod_axial")
     vm = run_sequence(robot, steps, Environment(GRAVITY), model, SolverOptions(compiled=False))

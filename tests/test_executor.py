@@ -89,7 +89,9 @@ def test_two_workers_write_the_same_bytes_as_one(reference, tmp_path):
     assert (tmp_path / "timings.csv").exists()
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_writes_the_same_bytes_as_one_process(reference, tmp_path):
+    """Starting a two-process cluster costs more than the study (the default run checks two local workers)."""
     distributed = pytest.importorskip("distributed")
     config, expected = reference
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -159,14 +161,36 @@ def test_a_checkpoint_of_another_config_is_an_input_error(reference, tmp_path, c
     assert "found none" in capsys.readouterr().err
 
 
+SMALL_SCENE = """name: {name}
+robot:
+  length_m: 0.1
+  n_disks: 4
+  backbone: {{diameter_m: 0.7e-3, youngs_modulus_Pa: 53.0e9, poisson_ratio: 0.3}}
+  rods: {{radius_m: 4.25e-3, angles_deg: [60, 180, 300], diameter_m: 0.5e-3}}
+  tendons:
+    - {{angle_deg: 0, radius_m: 4.25e-3, end_disk: 4}}
+    - {{angle_deg: 120, radius_m: 4.25e-3, end_disk: 4}}
+    - {{angle_deg: 240, radius_m: 4.25e-3, end_disk: 4}}
+  lock_disks: [0, 2, 4]
+sequence: {sequence}
+"""
+
+
 def test_speed_accuracy_scenes_run_as_pieces_with_only_their_times_depending_on_where(tmp_path):
+    """Two four-disk scenes (an unlocked 3D bend and a locked two-step sequence) with every default variant:
+    the rows do not depend on the worker count, except their timing column."""
     import csv
 
+    scenes = {"bend_3d": "[{locked: [0], tensions_N: [0.5, 0.2, 0.0]}]",
+              "locked_two_step": "[{locked: [0], tensions_N: [0.5, 0.0, 0.0]}, {locked: [0, 2], tensions_N: [0.1, 0.4, 0.0]}]"}
+    for name, sequence in scenes.items():
+        (tmp_path / f"{name}.yaml").write_text(SMALL_SCENE.format(name=name, sequence=sequence))
     config = tmp_path / "speed.yaml"
     config.write_text(f"""kind: speed_accuracy
-scenes: [{ROOT / 'configs/bend_90.yaml'}, {ROOT / 'configs/unlocked_3d_bend.yaml'}]
-solvers: [newton]
-reference: {{scheme: rk4, intervals_per_subsegment: 1}}
+scenes: [bend_3d.yaml, locked_two_step.yaml]
+solvers: [newton, chord]
+reference: {{scheme: rk4, intervals_per_subsegment: 2}}
+cosserat_grids: [{{scheme: rk4, intervals_per_subsegment: 1}}]
 repeats: 1
 """)
     tables = []
@@ -178,4 +202,6 @@ repeats: 1
         assert (out / "speed_vs_accuracy.png").exists() and (out / "timings.csv").exists()
         assert (out / "speed_vs_accuracy.html").stat().st_size > 1e6  # the interactive twin (tests/test_study_pages.py)
     assert tables[0] == tables[1] and len(tables[0]) > 10
-    assert {row["scene"] for row in tables[0]} == {"bend_90", "unlocked_3d_bend"}
+    assert {row["scene"] for row in tables[0]} == set(scenes)
+    assert all(row["reference_ok"] == "True" for row in tables[0])
+    assert sum(row["success"] == "True" for row in tables[0]) >= len(tables[0]) - 2

@@ -402,7 +402,7 @@ def test_interrupt_that_casadi_turns_into_an_error_is_raised_again(monkeypatch):
     from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
     from tdcr_nlp.solve.backends import NewtonSolver
 
-    problem = build_statics_problem(seed_robot(n_disks=2, lock_disks=(0,)), ModelOptions(rod_points=1), ())
+    problem = build_statics_problem(seed_robot(n_disks=1, lock_disks=(0,)), ModelOptions(rod_points=1), ())
 
     def interrupted(self, problem, x0, p):
         raise RuntimeError("Error in Function::call for 'rf' [Newton] at .../function.cpp:514:\nKeyboardInterrupt")
@@ -417,7 +417,7 @@ def test_interrupt_that_ipopt_absorbs_is_raised_again(monkeypatch):
     from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
     from tdcr_nlp.solve.backends import IpoptSolver
 
-    problem = build_statics_problem(seed_robot(n_disks=2, lock_disks=(0,)), ModelOptions(rod_points=1), ())
+    problem = build_statics_problem(seed_robot(n_disks=1, lock_disks=(0,)), ModelOptions(rod_points=1), ())
     solver = IpoptSolver()
 
     def absorbed(self, problem, x0, p):
@@ -645,7 +645,7 @@ def test_damaged_compiled_library_is_rebuilt_never_loaded(tmp_path):
 
     if compiled.find_compiler() is None:
         pytest.skip("no C compiler")
-    problem = build_statics_problem(seed_robot(n_disks=2, lock_disks=(0,)),
+    problem = build_statics_problem(seed_robot(n_disks=1, lock_disks=(0,)),
                                     ModelOptions(rod_points=1, gravity_terms=False, wrench_terms=False), ())
     x, p = np.full(problem.n_x, 0.1), problem.parameters(tensions=np.array([0.3, 0.0, 0.1]))
     expected = problem.residual(x, p).full()

@@ -139,8 +139,9 @@ def test_instructions_and_cache_entry_grow_linearly_small_n():
     _assert_linear(sizes)
 
 
+@pytest.mark.slow
 def test_instructions_and_cache_entry_grow_linearly_up_to_128_disks():
-    """About 12 s on two cores (the builds dominate)."""
+    """The builds of 64 and 128 disks dominate (the default run checks 4, 8 and 16 disks above)."""
     instructions, sizes = _sizes((16, 32, 64, 128))
     _assert_linear(instructions)
     _assert_linear(sizes)

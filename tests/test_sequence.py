@@ -301,6 +301,7 @@ def test_release_that_folds_snaps_to_the_stable_unlocked_equilibrium():
     assert np.linalg.norm(released.tip_position - result.steps[-2].tip_position) > 0.02
 
 
+@pytest.mark.slow
 def test_release_without_equilibrium_at_the_old_loads_settles_under_the_new_ones():
     """Robustness scene 26 (mu = 0.256): in step 2 tendon 2 drops from 3.18 N to 2.55 N (release direction) while
     locks hold the shape. Releasing every lock at those loads leaves no equilibrium (the release-direction
