@@ -24,9 +24,9 @@ def test_readme_library_example_runs():
 def test_readme_opens_with_the_two_commands():
     blocks = re.findall(r"```bash\n(.*?)```", README.read_text(), re.S)
     assert "pip install ." in blocks[0] and "tdcr-nlp solve configs/" in blocks[0]
-    assert 'pip install ".[test]"' in blocks[1] and "python -m pytest -q" in blocks[1]
-    ci = (README.parent / ".ci" / "run").read_text()
-    assert 'pip install -q ".[test]" && python -m pytest -q' in ci  # CI runs the README's test command
+    assert 'pip install ".[test]"' in blocks[1] and "python -m pytest -q" in blocks[1] and "-m slow" in blocks[1]
+    ci = (README.parent / ".ci" / "run").read_text().splitlines()
+    assert blocks[1].strip() in ci  # CI runs exactly the README's test command, as one line
 
 
 def test_the_public_api_resolves_every_name():

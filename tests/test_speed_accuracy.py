@@ -1,5 +1,5 @@
-"""The speed-accuracy study's parts (tdcr_nlp.analysis.speed_accuracy): the Cosserat reference run through a
-sequence with the locked-length bookkeeping, the study's rows (errors against the reference, which models run
+"""The speed-accuracy study's parts (tdcr_nlp.analysis.speed_accuracy): its Cosserat reference run through a
+sequence with the locked-length bookkeeping (tdcr_nlp.solve.cosserat.cosserat_sequence), the study's rows (errors against the reference, which models run
 with which solvers, progress), the Pareto front and the default variants.
 
 A four-disk robot and a coarse RK4 grid keep the Cosserat builds to about a second each.
@@ -11,20 +11,13 @@ import numpy as np
 import pytest
 
 from tdcr_nlp.analysis.sequence import run_sequence
-from tdcr_nlp.analysis.speed_accuracy import (
-    Scene,
-    Variant,
-    cosserat_sequence,
-    default_variants,
-    pareto_front,
-    speed_accuracy_study,
-)
+from tdcr_nlp.analysis.speed_accuracy import Scene, Variant, default_variants, pareto_front, speed_accuracy_study
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.cosserat import CosseratOptions
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.solve.cosserat import solve_cosserat
+from tdcr_nlp.solve.cosserat import cosserat_sequence, solve_cosserat
 
 ROBOT = seed_robot(n_disks=4, lock_disks=(0, 2, 4))
 TAU = ROBOT.ninety_degree_tension()
@@ -45,14 +38,14 @@ def _rod_strain_ok(solution) -> float:
 
 @pytest.fixture(scope="module")
 def three_steps():
-    return cosserat_sequence(Scene("three", ROBOT, THREE_STEPS, GRAVITY), GRID)
+    return cosserat_sequence(ROBOT, THREE_STEPS, GRAVITY, GRID)
 
 
 def test_cosserat_sequence_locks_each_portion_at_the_shape_it_had(three_steps):
     first, second, third = three_steps
     assert all(s.success for s in three_steps), [s.message for s in three_steps]
     # step 1 is the unlocked solve itself
-    direct = solve_cosserat(ROBOT, THREE_STEPS[0].tensions, None, GRAVITY.gravity, GRID)
+    direct = solve_cosserat(ROBOT, THREE_STEPS[0].tensions, gravity=GRAVITY.gravity, options=GRID)
     np.testing.assert_allclose(first.disk_frames, direct.disk_frames, rtol=0, atol=1e-12)
     assert first.locked is None
     # step 2: portion (0, 2) locked at the lengths its rods had in step 1's shape
@@ -67,13 +60,13 @@ def test_cosserat_sequence_locks_each_portion_at_the_shape_it_had(three_steps):
         assert _rod_strain_ok(step) < 1e-12
         assert np.max(np.abs(step.rod_forces)) > 1e-3  # the locked rods carry load
     # the locks matter: the same tensions on the unlocked robot give another shape
-    free = solve_cosserat(ROBOT, THREE_STEPS[2].tensions, None, GRAVITY.gravity, GRID, x0=second.x)
+    free = solve_cosserat(ROBOT, THREE_STEPS[2].tensions, gravity=GRAVITY.gravity, options=GRID, x0=second.x)
     assert np.linalg.norm(free.tip_position - third.tip_position) > 1e-3
 
 
 def test_cosserat_sequence_locked_from_the_start_keeps_the_straight_rod_lengths():
     steps = (Step((0, 2), (0.0, TAU, 0.0)), Step((0, 2), (0.0, TAU, 0.5 * TAU)))
-    first, second = cosserat_sequence(Scene("locked", ROBOT, steps, Environment()), GRID)
+    first, second = cosserat_sequence(ROBOT, steps, Environment(), GRID)
     assert first.success and second.success
     np.testing.assert_allclose(first.locked.lengths, [[2 * ROBOT.subsegment_length] * ROBOT.n_rods], rtol=1e-12)
     np.testing.assert_array_equal(second.locked.lengths, first.locked.lengths)  # the same lock, kept
@@ -82,11 +75,11 @@ def test_cosserat_sequence_locked_from_the_start_keeps_the_straight_rod_lengths(
     assert np.linalg.norm(second.tip_position - first.tip_position) > 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="cosserat_sequence continues a released step from the locked state, which is "
+@pytest.mark.xfail(strict=True, reason="cosserat_steps continues a released step from the locked state, which is "
                    "no equilibrium of the unlocked robot once the locked rods carry load: the step fails")
 def test_cosserat_sequence_releasing_loaded_locks_reaches_the_unlocked_equilibrium():
     steps = (Step((0, 2), (0.0, TAU, 0.0)), Step((), (0.0, TAU, 0.0)))
-    locked, released = cosserat_sequence(Scene("release", ROBOT, steps, Environment()), GRID)
+    locked, released = cosserat_sequence(ROBOT, steps, Environment(), GRID)
     assert np.max(np.abs(locked.rod_forces)) > 1e-3  # the rods held the bend
     assert released.success and released.locked is None
     direct = solve_cosserat(ROBOT, (0.0, TAU, 0.0), options=GRID)
@@ -98,7 +91,7 @@ def test_cosserat_sequence_stops_at_the_first_failed_step():
     and step 3 is not attempted."""
     hobbled = CosseratOptions(intervals_per_subsegment=2, max_iterations=2, continuation_iterations=1, min_load_step=0.25)
     steps = (Step((0,), (0.0, 0.0, 0.0)), Step((0, 2), (2 * TAU, 0.0, 0.0)), Step((0, 2), (TAU, 0.0, 0.0)))
-    solutions = cosserat_sequence(Scene("fails", ROBOT, steps, Environment()), hobbled)
+    solutions = cosserat_sequence(ROBOT, steps, Environment(), hobbled)
     assert [s.success for s in solutions] == [True, False]
     assert solutions[1].residual_norm > hobbled.tolerance
 
@@ -136,7 +129,7 @@ def test_study_rows_cover_each_model_with_its_solvers_and_report_progress(study)
 
 def test_study_errors_are_distances_to_the_reference(study):
     scene, rows, _ = study
-    reference = cosserat_sequence(scene, GRID)[-1].disk_positions
+    reference = cosserat_sequence(scene.robot, scene.steps, scene.environment, GRID)[-1].disk_positions
     same, finer = rows[0], rows[1]
     assert same["tip_error_m"] == 0.0 and same["max_disk_error_m"] == 0.0  # the reference against itself
     assert 0.0 < finer["tip_error_m"] <= finer["max_disk_error_m"] < 1e-3  # two grids of one rod model
