@@ -177,18 +177,18 @@ sequence: {sequence}
 
 
 def test_speed_accuracy_scenes_run_as_pieces_with_only_their_times_depending_on_where(tmp_path):
-    """Two four-disk scenes (an unlocked 3D bend and a locked two-step sequence) with every default variant:
-    the rows do not depend on the worker count, except their timing column."""
+    """Two four-disk scenes with every default variant: the rows do not depend on the worker count, except
+    their timing column. (What the rows hold, locked scenes included: test_speed_accuracy.)"""
     import csv
 
     scenes = {"bend_3d": "[{locked: [0], tensions_N: [0.5, 0.2, 0.0]}]",
-              "locked_two_step": "[{locked: [0], tensions_N: [0.5, 0.0, 0.0]}, {locked: [0, 2], tensions_N: [0.1, 0.4, 0.0]}]"}
+              "bend_tip_load": "[{locked: [0], tensions_N: [0.0, 0.4, 0.0], loads: [{disk: 4, force_N: [0.0, 0.0, -0.01]}]}]"}
     for name, sequence in scenes.items():
         (tmp_path / f"{name}.yaml").write_text(SMALL_SCENE.format(name=name, sequence=sequence))
     config = tmp_path / "speed.yaml"
     config.write_text(f"""kind: speed_accuracy
-scenes: [bend_3d.yaml, locked_two_step.yaml]
-solvers: [newton, chord]
+scenes: [bend_3d.yaml, bend_tip_load.yaml]
+solvers: [newton]
 reference: {{scheme: rk4, intervals_per_subsegment: 2}}
 cosserat_grids: [{{scheme: rk4, intervals_per_subsegment: 1}}]
 repeats: 1
