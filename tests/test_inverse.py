@@ -414,7 +414,9 @@ def test_calibration_recovers_exact_parameters_quick():
     json.dumps(result.to_dict())
 
 
+@pytest.mark.slow
 def test_calibration_gauss_newton_and_ipopt_agree_with_noise():
+    """IPOPT's calibration is the slow half (the default run checks Gauss-Newton's exact recovery above)."""
     robot = small_robot()
     configs = _small_configurations()
     data = synthetic_measurements(robot, configs, 56e9, np.radians([-1.0, 0.5, 2.0]), noise_std=0.5e-3, seed=4,
