@@ -26,7 +26,7 @@ def test_each_scene_gets_the_single_newton_solution():
     batch = solve_batch(prob, np.zeros(prob.n_x), parameters)
     assert batch.x.shape == (len(SCENE_FACTORS), prob.n_x)
     assert batch.success.tolist() == [True] * len(SCENE_FACTORS)
-    for x, norm, p in zip(batch.x, batch.residual_norm, parameters):
+    for x, norm, p in zip(batch.x, batch.residual_norm, parameters, strict=True):
         single = chain("newton").solve(prob, np.zeros(prob.n_x), p)
         assert single.success
         # the same rootfinder from the same start: the same root (a mapped call only batches the evaluations)
@@ -51,7 +51,7 @@ def test_a_failing_scene_is_reported_and_does_not_spoil_the_others():
     limited = solve_batch(prob, np.zeros(prob.n_x), np.vstack([far, parameters[[0]]]), options=short)
     assert limited.success.tolist() == [False, False]
     assert np.all(limited.residual_norm > short.tolerance)
-    for x, norm, p in zip(limited.x, limited.residual_norm, np.vstack([far, parameters[[0]]])):
+    for x, norm, p in zip(limited.x, limited.residual_norm, np.vstack([far, parameters[[0]]]), strict=True):
         assert norm == residual_norm(prob, x, p)
     # and the zero-tension scene, whose straight start is an exact root, succeeds even with one iteration
     rest = solve_batch(prob, np.zeros(prob.n_x), np.array([prob.parameters(tensions=np.zeros(3))]), options=short)

@@ -201,7 +201,7 @@ def test_every_inverse_config_validates():
 
     loaded = [load_inverse(path) for path in INVERSE_CONFIGS]
     assert {config.kind for config in loaded} == set(SCHEMAS)
-    for path, config in zip(INVERSE_CONFIGS, loaded):
+    for path, config in zip(INVERSE_CONFIGS, loaded, strict=True):
         assert isinstance(config.config, SCHEMAS[config.kind]) and config.source == str(path)
         assert config.scenario.robot.n_disks >= 1 and config.scenario.steps
 

@@ -82,7 +82,7 @@ def test_every_compiled_function_equals_the_function_it_was_generated_from(built
         assert ours.n_out() == theirs.n_out() and ours.n_in() == theirs.n_in(), name
         for _ in range(2):
             inputs = _random_inputs(theirs, rng)
-            for a, b in zip(ours.call(inputs), theirs.call(inputs)):
+            for a, b in zip(ours.call(inputs), theirs.call(inputs), strict=True):
                 a, b = a.full(), b.full()
                 assert a.shape == b.shape, name
                 scale = max(1.0, float(np.max(np.abs(b))))

@@ -182,15 +182,16 @@ def test_speed_accuracy_scenes_run_as_pieces_with_only_their_times_depending_on_
     import csv
 
     scenes = {"bend_3d": "[{locked: [0], tensions_N: [0.5, 0.2, 0.0]}]",
-              "bend_tip_load": "[{locked: [0], tensions_N: [0.0, 0.4, 0.0], loads: [{disk: 4, force_N: [0.0, 0.0, -0.01]}]}]"}
+              "bend_tip_load": "[{locked: [0], tensions_N: [0.0, 0.4, 0.0],"
+                               " loads: [{disk: 4, force_N: [0.0, 0.0, -0.01]}]}]"}
     for name, sequence in scenes.items():
         (tmp_path / f"{name}.yaml").write_text(SMALL_SCENE.format(name=name, sequence=sequence))
     config = tmp_path / "speed.yaml"
-    config.write_text(f"""kind: speed_accuracy
+    config.write_text("""kind: speed_accuracy
 scenes: [bend_3d.yaml, bend_tip_load.yaml]
 solvers: [newton]
-reference: {{scheme: rk4, intervals_per_subsegment: 2}}
-cosserat_grids: [{{scheme: rk4, intervals_per_subsegment: 1}}]
+reference: {scheme: rk4, intervals_per_subsegment: 2}
+cosserat_grids: [{scheme: rk4, intervals_per_subsegment: 1}]
 repeats: 1
 """)
     tables = []

@@ -116,8 +116,10 @@ def test_solver_options_reject_unknown_method():
         SolverOptions(fallback=("newton", "bogus"))
 
 
-@pytest.mark.parametrize("kwargs, message", [({"tolerance": 0.0}, "tolerance must be > 0"), ({"tolerance": -1e-9}, "tolerance must be > 0"),
-                                             ({"max_iterations": 0}, "max_iterations must be >= 1"), ({"compiled": "yes"}, "compiled must be")])
+@pytest.mark.parametrize("kwargs, message", [
+    ({"tolerance": 0.0}, "tolerance must be > 0"), ({"tolerance": -1e-9}, "tolerance must be > 0"),
+    ({"max_iterations": 0}, "max_iterations must be >= 1"), ({"compiled": "yes"}, "compiled must be"),
+])
 def test_solver_options_reject_bad_numbers(kwargs, message):
     with pytest.raises(ValueError, match=message):
         SolverOptions(**kwargs)

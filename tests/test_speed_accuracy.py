@@ -1,6 +1,7 @@
 """The speed-accuracy study's parts (tdcr_nlp.analysis.speed_accuracy): its Cosserat reference run through a
-sequence with the locked-length bookkeeping (tdcr_nlp.solve.cosserat.cosserat_sequence), the study's rows (errors against the reference, which models run
-with which solvers, progress), the Pareto front and the default variants.
+sequence with the locked-length bookkeeping (tdcr_nlp.solve.cosserat.cosserat_sequence), the study's rows
+(errors against the reference, which models run with which solvers, progress), the Pareto front and the
+default variants.
 
 A four-disk robot and a coarse RK4 grid keep the Cosserat builds to about a second each.
 """
@@ -89,7 +90,8 @@ def test_cosserat_sequence_releasing_loaded_locks_reaches_the_unlocked_equilibri
 def test_cosserat_sequence_stops_at_the_first_failed_step():
     """Two Newton iterations and one continuation substep cannot bend the robot by 180 degrees: step 2 fails,
     and step 3 is not attempted."""
-    hobbled = CosseratOptions(intervals_per_subsegment=2, max_iterations=2, continuation_iterations=1, min_load_step=0.25)
+    hobbled = CosseratOptions(intervals_per_subsegment=2, max_iterations=2, continuation_iterations=1,
+                              min_load_step=0.25)
     steps = (Step((0,), (0.0, 0.0, 0.0)), Step((0, 2), (2 * TAU, 0.0, 0.0)), Step((0, 2), (TAU, 0.0, 0.0)))
     solutions = cosserat_sequence(ROBOT, steps, Environment(), hobbled)
     assert [s.success for s in solutions] == [True, False]
@@ -100,7 +102,8 @@ def test_cosserat_sequence_stops_at_the_first_failed_step():
 def study():
     """A one-scene study: two Cosserat grids (one is the reference's own), two PCC variants, two solvers
     (the first variant with both), one repeat, with the progress calls recorded."""
-    scene = Scene("bend", ROBOT, (Step((0,), (0.5 * TAU, 0.0, 0.0)), Step((0, 2), (0.3 * TAU, 0.5 * TAU, 0.0))), GRAVITY)
+    steps = (Step((0,), (0.5 * TAU, 0.0, 0.0)), Step((0, 2), (0.3 * TAU, 0.5 * TAU, 0.0)))
+    scene = Scene("bend", ROBOT, steps, GRAVITY)
     calls = []
     rows = speed_accuracy_study(
         [scene],
