@@ -23,7 +23,7 @@ from functools import partial
 import casadi as ca
 import numpy as np
 
-from tdcr_nlp.analysis.sequence import SequenceRunner
+from tdcr_nlp.analysis.sequence import SequenceRunner, step_parameters, step_problem
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
 from tdcr_nlp.robot import seed_robot
@@ -65,7 +65,8 @@ def main() -> None:
         print("step | raw Newton cold [ms] (iters) | raw Newton warm [ms] (iters) | runner step [ms] | substeps")
         previous = result.rest
         for step_result, step in zip(result.steps, steps, strict=True):
-            problem, p = step_result.problem, step_result.parameters
+            problem = step_problem(step_result)
+            p = step_parameters(problem, step_result)
             x0 = np.zeros(problem.n_x)
             cold = median_time(partial(newton.attempt, problem, x0, p), args.repeats)
             _, cold_attempt = newton.attempt(problem, x0, p)

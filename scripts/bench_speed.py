@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.analysis.compliance import compliance
-from tdcr_nlp.analysis.sequence import SequenceRunner
+from tdcr_nlp.analysis.sequence import SequenceRunner, step_parameters, step_problem
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.jacobian import total_instructions  # the MX Jacobian and its SX factors
@@ -149,7 +149,8 @@ def main() -> None:
           "compliance [ms] |")
     print("|---|---|---|---|---|")
     for compiled in [False, True] if 16 in args.compiled_sizes else [False]:
-        t = solve_times(step.problem, step.parameters, args.repeats, compiled)
+        problem_ = step_problem(step)
+        t = solve_times(problem_, step_parameters(problem_, step), args.repeats, compiled)
         comp = median_time(lambda: compliance(step), args.repeats)
         print(f"| {'compiled' if compiled else 'VM'} | {t['cold'] * 1e3:.3f} | {t['warm'] * 1e3:.3f} | "
               f"{t['chord'] * 1e3:.3f} | {comp * 1e3:.3f} |")

@@ -20,7 +20,7 @@ import time
 from dataclasses import replace
 
 from tdcr_nlp.analysis.robustness import total_bend_deg
-from tdcr_nlp.analysis.sequence import SequenceRunner
+from tdcr_nlp.analysis.sequence import SequenceRunner, step_problem
 from tdcr_nlp.loading import RELEASE, PULL, Environment, Step
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import seed_robot
@@ -34,7 +34,7 @@ def holds(robot, ratio: float) -> tuple[bool, float, float | None]:
     result = SequenceRunner(robot, ModelOptions()).run((step,), Environment((0.0, 0.0, 0.0)))
     if not result.success:
         return False, float("nan"), None
-    return True, total_bend_deg(result.final.problem, result.final.x), result.final.snap_through_at
+    return True, total_bend_deg(step_problem(result.final), result.final.x), result.final.snap_through_at
 
 
 def main() -> None:

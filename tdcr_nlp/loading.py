@@ -7,7 +7,7 @@ directions (docs/model.md section 8; seed section II). Friction directions are `
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -114,38 +114,6 @@ class Environment:
         check_vector(problems, "Environment.gravity", self.gravity, 3, "m/s^2")
         if problems:
             raise ModelError("invalid environment: " + "; ".join(problems))
-
-
-@dataclass(frozen=True)
-class LoadCase:
-    """Numeric loads of one equilibrium solve, all SI (built by the sequence runner).
-
-    Attributes
-    ----------
-    tensions : ndarray, shape (n_tendons,)
-        Actuator tensions [N].
-    wrenches : ndarray, shape (n, 6)
-        Force [N] and moment [N m] at disk centres 1..n, base frame.
-    gravity : ndarray, shape (3,)
-        Gravity [m/s^2], base frame.
-    friction_direction : ndarray, shape (n_tendons,)
-        +1 pull, -1 release (values in between during continuation).
-    """
-
-    tensions: np.ndarray
-    wrenches: np.ndarray
-    gravity: np.ndarray
-    friction_direction: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-    @staticmethod
-    def zero(n_disks: int, n_tendons: int) -> LoadCase:
-        """No tension, no wrench, no gravity, every tendon pulled."""
-        return LoadCase(
-            tensions=np.zeros(n_tendons),
-            wrenches=np.zeros((n_disks, 6)),
-            gravity=np.zeros(3),
-            friction_direction=np.full(n_tendons, PULL),
-        )
 
 
 def wrench_array(loads: tuple[PointWrench, ...], n_disks: int) -> np.ndarray:

@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no GUI state, a faster import)
 import numpy as np  # noqa: E402
 
-from tdcr_nlp.analysis.sequence import StepResult  # noqa: E402
+from tdcr_nlp.analysis.sequence import StepResult, step_problem  # noqa: E402
 
 MM = 1e3
 
@@ -67,9 +67,10 @@ class StepGeometry:
 
 
 def step_geometry(step: StepResult, ring_points: int = 40) -> StepGeometry:
-    """Backbone, rod, disk and tendon points of a solved step [mm] (nothing is re-solved)."""
-    problem = step.problem
-    robot = problem.robot
+    """Backbone, rod, disk and tendon points of a solved step [mm] (nothing is re-solved; the curves are the
+    step's own problem's, :func:`~tdcr_nlp.analysis.sequence.step_problem`)."""
+    problem = step_problem(step)
+    robot = step.robot
     backbone, rods = problem.backbone_curves(step.x[: problem.n_q])
     backbone, rods = backbone.full().T * MM, rods.full().T * MM
     rods = (np.stack([rods[:, 3 * k : 3 * k + 3] for k in range(robot.n_rods)]) if robot.n_rods

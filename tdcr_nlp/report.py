@@ -21,7 +21,7 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from tdcr_nlp.analysis.sequence import StepResult
+from tdcr_nlp.analysis.sequence import StepResult, step_problem
 from tdcr_nlp.plotting import ellipsoid_points, step_geometry
 
 ELLIPSOID_FORCE_N = 0.01
@@ -255,7 +255,7 @@ def runs_figure(runs: list[ReportRun], title: str) -> go.Figure:
     figure.update_layout(
         title=title, height=720, sliders=[slider], updatemenus=[play], scene=_cube(np.vstack(extents)),
         legend=dict(x=0.0, y=1.0), margin=dict(l=10, r=10, t=50, b=10),
-        meta=dict(n_disks=int(runs[0].steps[0].problem.robot.n_disks), steps=[name for name, _ in slider_steps]),
+        meta=dict(n_disks=int(runs[0].steps[0].robot.n_disks), steps=[name for name, _ in slider_steps]),
     )
     return figure
 
@@ -267,10 +267,11 @@ def path_states(step: StepResult, most: int = 12) -> list[StepResult]:
     if len(path) <= 1:
         return [step]
     picks = np.unique(np.linspace(0, len(path) - 1, min(most, len(path))).round().astype(int))
+    problem = step_problem(step)
     states = []
     for k in picks[:-1]:
         x = np.asarray(path[k])
-        states.append(replace(step, x=x, disk_frames=step.problem.frames(x)))
+        states.append(replace(step, x=x, disk_frames=problem.frames(x)))
     return states + [step]
 
 

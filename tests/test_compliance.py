@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from tdcr_nlp.analysis.compliance import compliance
-from tdcr_nlp.analysis.sequence import SequenceRunner, StepResult
+from tdcr_nlp.analysis.sequence import SequenceRunner, StepResult, step_parameters, step_problem
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot, seed_robot
@@ -121,7 +121,8 @@ def solve_with_tip_wrench(step: StepResult, newton: NewtonSolver, tip_wrench: np
     Same problem (layout), same parameters (tensions, gravity, friction directions, locked lengths); Newton
     from ``step.x``.
     """
-    problem, p0 = step.problem, step.parameters
+    problem = step_problem(step)
+    p0 = step_parameters(problem, step)
     n = problem.robot.n_disks
     wrenches = problem.layout.get(p0, "wrenches").reshape(n, 6)
     wrenches[n - 1] += tip_wrench

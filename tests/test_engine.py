@@ -10,7 +10,7 @@ import pytest
 from helpers import GRAVITY, TAU1, TAU2, case1, case3, problem, robot
 from tdcr_nlp.analysis import continuation as continuation_module
 from tdcr_nlp.analysis.robustness import random_scene
-from tdcr_nlp.analysis.sequence import SequenceRunner, Stability, run_sequence
+from tdcr_nlp.analysis.sequence import SequenceRunner, Stability, run_sequence, step_parameters, step_problem
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.solve.engine import FunctionBuffers, ProblemEvaluator, chord_correct, evaluator
@@ -64,7 +64,7 @@ def test_chord_success_means_the_residual_at_the_returned_point_meets_the_tolera
     prob = problem("internal_moment", (0, 8))
     result = case1("internal_moment")
     step = result.steps[1]
-    x_star, p = step.x, step.parameters
+    x_star, p = step.x, step_parameters(prob, step)
     rng = np.random.default_rng(int(distance * 100))
     ev = evaluator(prob)
     stale = ev.linearize(x_star + distance * rng.normal(size=prob.n_x) * prob.x_scale, p)
@@ -92,7 +92,8 @@ def test_chord_reports_failure_for_a_singular_jacobian():
 def test_every_reported_residual_is_the_residual_at_the_returned_point(locking):
     for result in (case1(locking), case3(locking)):
         for step in (result.rest,) + result.steps:
-            independent = float(np.max(np.abs(step.problem.residual(step.x, step.parameters).full())))
+            step_prob = step_problem(step)
+            independent = float(np.max(np.abs(step_prob.residual(step.x, step_parameters(step_prob, step)).full())))
             assert step.residual_norm == independent
             assert step.success and independent <= 1e-10
 
@@ -249,16 +250,16 @@ def test_compiled_hot_path_equals_the_virtual_machine_and_falls_back_without_a_c
     vm = run_sequence(robot, steps, Environment(GRAVITY), model, SolverOptions(compiled=False))
     if compiled.find_compiler() is not None:
         fast = run_sequence(robot, steps, Environment(GRAVITY), model, SolverOptions(compiled=True))
-        assert evaluator(fast.final.problem, True).compiled
+        assert evaluator(step_problem(fast.final), True).compiled
         for a, b in zip(vm.steps, fast.steps, strict=True):
             np.testing.assert_allclose(a.disk_frames, b.disk_frames, atol=1e-12)
             assert a.stability.stable == b.stability.stable
     monkeypatch.setattr(compiled, "find_compiler", lambda: None)
     compiled._LOADED.clear()
-    problem = vm.final.problem
+    problem = step_problem(vm.final)
     fallback = compiled.compiled_functions(problem)
     assert not fallback.compiled and "virtual machine" in fallback.note
     assert not compiled.resolve_compiled("auto")
-    np.testing.assert_array_equal(fallback.functions["residual"](vm.final.x, vm.final.parameters).full(),
-                                  problem.residual(vm.final.x, vm.final.parameters).full())
+    np.testing.assert_array_equal(fallback.functions["residual"](vm.final.x, step_parameters(problem, vm.final)).full(),
+                                  problem.residual(vm.final.x, step_parameters(problem, vm.final)).full())
     compiled._LOADED.clear()

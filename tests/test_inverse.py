@@ -32,7 +32,7 @@ from tdcr_nlp.analysis.inverse import (
     synthetic_measurements,
     target_from_sequence,
 )
-from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths, run_sequence
+from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths, run_sequence, step_parameters, step_problem
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, PointWrench, Step
@@ -176,11 +176,12 @@ def test_nlp_cmi_matches_the_ift_compliance():
         nlp.set_layouts(p, (tuple(s.locked for s in seq),))
         w = _warm(nlp, result)
         if form == "lifted":  # the sensitivity unknowns at their consistent values
-            prob = result.final.problem
-            jac = prob.residual_jacobian(result.final.x, result.final.parameters)[0].full()
+            prob = step_problem(result.final)
+            final_p = step_parameters(prob, result.final)
+            jac = prob.residual_jacobian(result.final.x, final_p)[0].full()
             n = robot.n_disks
             col = prob.layout.slices["wrenches"].start + 6 * (n - 1)
-            jf = prob.residual_parameter_jacobian(result.final.x, result.final.parameters).full()[:, col : col + 3]
+            jf = prob.residual_parameter_jacobian(result.final.x, final_p).full()[:, col : col + 3]
             sens = -np.linalg.solve(jac, jf)
             unit = robot.length / nlp.tension_scale
             nlp.variables.set(w, "S", (sens / (prob.x_scale[:, None] * unit)).ravel(order="F"))

@@ -35,7 +35,7 @@ def test_planar_reduction_is_exact_on_a_planar_scene(locking):
     a = run_sequence(ROBOT, S_SHAPE, Environment((-9.81, 0.0, 0.0)), full)
     b = run_sequence(ROBOT, S_SHAPE, Environment((-9.81, 0.0, 0.0)), planar)
     assert a.success and b.success
-    assert b.final.problem.n_x < a.final.problem.n_x / 2
+    assert b.final.x.size < a.final.x.size / 2
     assert max_disk_gap(a, b) < 1e-12  # the same equations with ky = eps = 0 (no approximation)
     np.testing.assert_allclose(b.final.curvatures[:, 1:], 0.0, atol=0)
     assert np.max(np.abs(a.final.curvatures[:, 1:])) < 1e-12  # and the full model agrees that they vanish
@@ -89,7 +89,7 @@ def test_constant_curvature_is_exact_where_it_applies(tensions):
     assert choice.options.constant_curvature and "constant curvature" in choice.reasons[0]
     full = run_sequence(ROBOT, steps, Environment())
     auto = run_sequence(ROBOT, steps, Environment(), choice.options)
-    assert full.success and auto.success and auto.final.problem.n_x == 3
+    assert full.success and auto.success and auto.final.x.size == 3
     assert max_disk_gap(full, auto) < 1e-12
     # compliance of a constant-curvature step is taken on the full model at the same state
     from tdcr_nlp.analysis.compliance import compliance

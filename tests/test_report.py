@@ -11,6 +11,7 @@ import pytest
 
 from helpers import case1
 from tdcr_nlp.analysis.compliance import compliance_record
+from tdcr_nlp.analysis.sequence import step_problem
 from tdcr_nlp.cli import main
 from tdcr_nlp.plotting import step_geometry
 from tdcr_nlp.report import TRACE_NAMES, scene_traces, sequence_figure, step_table_rows
@@ -28,7 +29,7 @@ def test_scene_draws_every_disk_and_marks_the_locked_ones():
     result = case1("internal_moment")
     step = result.steps[1]  # locks {0, 8}
     traces = {t["name"]: t for t in scene_traces(step)}
-    n = step.problem.robot.n_disks
+    n = step.robot.n_disks
     assert _rings(traces["disks"]) + _rings(traces["locked disks"]) == n + 1
     assert _rings(traces["locked disks"]) == 2
     engaged = traces["lock mechanisms (engaged)"]
@@ -62,7 +63,7 @@ def test_figure_has_a_frame_and_slider_position_per_step_and_equal_axes():
         assert names.index(str(step.index)) == names.index(path_frames[-1].name) + 1 if path_frames else True
         for frame in path_frames:
             tip = np.array([float(v[0]) for v in (frame.data[8].x, frame.data[8].y, frame.data[8].z)])
-            at_path = [step.problem.frames(x)[-1, :3, 3] * 1e3 for x in step.loading_path]
+            at_path = [step_problem(step).frames(x)[-1, :3, 3] * 1e3 for x in step.loading_path]
             assert min(np.linalg.norm(tip - t) for t in at_path) < 1e-9
     assert sum("." in name for name in names) >= 2
     for frame in figure.frames:

@@ -22,7 +22,7 @@ from helpers import (
     sequence,
 )
 from tdcr_nlp.analysis.robustness import total_bend_deg, equilibrium_census
-from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths
+from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths, step_parameters, step_problem
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions
 
@@ -46,7 +46,7 @@ def test_case1_converges_and_keeps_locked_lengths(locking):
     directions = np.column_stack([np.cos(rods.angles), np.sin(rods.angles)])  # (n_b, 2)
     diff = step2.rod_lengths - step2.locked_lengths  # (1, n_b) [m]
     # ell* is the rod length of step 1's shape, the shape in which the lock engaged (docs/model.md section 7)
-    sub = step1.problem.rod_lengths_per_subsegment(step1.x)
+    sub = step_problem(step1).rod_lengths_per_subsegment(step1.x)
     np.testing.assert_allclose(step2.locked_lengths[0], sub[0:8].sum(axis=0), rtol=1e-15)
     if locking == "internal_moment":
         # The two constraints are residual rows scaled by 1/L: |r| < 1e-10 means < 2.4e-11 m, well inside 1e-9 m.
@@ -224,7 +224,7 @@ def test_case3_converges(locking):
     s2, s3 = result.steps[1], result.steps[2]
     # (0, 4) stays engaged from step 2 to 3 and keeps its ell*; (4, 12) is new and takes step 2's lengths
     np.testing.assert_array_equal(s3.locked_lengths[0], s2.locked_lengths[0])
-    sub = s2.problem.rod_lengths_per_subsegment(s2.x)
+    sub = step_problem(s2).rod_lengths_per_subsegment(s2.x)
     np.testing.assert_allclose(s3.locked_lengths[1], sub[4:12].sum(axis=0), rtol=1e-15)
     if locking == "internal_moment":
         rods = robot().rods
@@ -244,7 +244,7 @@ def test_case2_distal_lock_converges(locking):
     assert s1.portions == () and s2.portions == ((8, 16),)
     # {16} alone locks nothing: step 1 is case 1's unlocked step 1
     np.testing.assert_allclose(s1.disk_frames, case1(locking).steps[0].disk_frames, atol=1e-12)
-    sub = s1.problem.rod_lengths_per_subsegment(s1.x)
+    sub = step_problem(s1).rod_lengths_per_subsegment(s1.x)
     np.testing.assert_allclose(s2.locked_lengths[0], sub[8:16].sum(axis=0), rtol=1e-15)
     if locking == "internal_moment":
         rods = robot().rods
@@ -322,7 +322,8 @@ def test_release_without_equilibrium_at_the_old_loads_settles_under_the_new_ones
     assert final.residual_norm < 1e-10
     assert final.stability.stable
     # it is the stable equilibrium a multi-start search finds at the new loads
-    census = equilibrium_census(final.problem, final.parameters, bends_deg=(30, 90, 150, 270),
+    final_problem = step_problem(final)
+    census = equilibrium_census(final_problem, step_parameters(final_problem, final), bends_deg=(30, 90, 150, 270),
                                 directions_deg=(0, 90, 180, 270))
     assert census.stable >= 1
-    assert min(abs(b - total_bend_deg(final.problem, final.x)) for b in census.stable_bends_deg) < 1e-6
+    assert min(abs(b - total_bend_deg(final_problem, final.x)) for b in census.stable_bends_deg) < 1e-6

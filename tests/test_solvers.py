@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import case1, chain, problem, robot
-from tdcr_nlp.analysis.sequence import stability
+from tdcr_nlp.analysis.sequence import stability, step_parameters, step_problem
 from tdcr_nlp.errors import ConvergenceError
 from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, residual_norm
 from tdcr_nlp.solve.results import SolveStatus
@@ -165,6 +165,7 @@ def test_pseudo_transient_from_straight_reaches_a_locked_bent_step():
     locked-length constraints, the start is first moved onto them, then the motion settles where the
     continuation went."""
     step = case1("internal_moment").steps[-1]
-    result = chain("pseudo_transient").solve(step.problem, np.zeros(step.problem.n_x), step.parameters)
+    problem = step_problem(step)
+    result = chain("pseudo_transient").solve(problem, np.zeros(problem.n_x), step_parameters(problem, step))
     assert result.success, result.message
-    assert step.problem.scaled_norm(result.x - step.x) < 1e-8
+    assert problem.scaled_norm(result.x - step.x) < 1e-8

@@ -19,8 +19,8 @@ from functools import cached_property
 
 import numpy as np
 
-from tdcr_nlp.analysis.sequence import StepResult
-from tdcr_nlp.model.problem import build_statics_problem
+from tdcr_nlp.analysis.sequence import StepResult, step_parameters, step_problem
+from tdcr_nlp.model.problem import StaticsProblem, build_statics_problem
 from tdcr_nlp.solve.engine import evaluator
 
 NEAR_SINGULAR_CONDITION = 1e12
@@ -86,39 +86,26 @@ def _vee(skew_matrix: np.ndarray) -> np.ndarray:
                      skew_matrix[1, 0] - skew_matrix[0, 1]]) / 2.0
 
 
-def _full_model_state(step: StepResult):
-    """``(problem, x, p)`` of the full 3D model at a step solved with a reduced one (planar, constant curvature,
-    no wrench terms).
+def _full_model_state(step: StepResult) -> tuple[StaticsProblem, np.ndarray, np.ndarray, bool]:
+    """``(problem, x, p, reduced)`` of the full 3D model at ``step``; ``reduced`` when the step was solved with
+    a reduced one (planar, constant curvature, no wrench terms).
 
     A planar solution has ``ky = eps = 0`` and ``M_int = (0, my)``; the full model's residual vanishes there
     too (symmetry), and its compliance includes the out-of-plane directions the reduction leaves out.
     """
-    problem = step.problem
-    options = problem.options
+    options = step.model
     if not options.planar and options.wrench_terms and not options.constant_curvature:
-        return problem, step.x, step.parameters
-    full = build_statics_problem(problem.robot,
+        problem = step_problem(step)
+        return problem, step.x, step_parameters(problem, step), False
+    reduced = step_problem(step)
+    full = build_statics_problem(step.robot,
                                  replace(options, planar=False, wrench_terms=True, constant_curvature=False),
-                                 problem.engaged)
-    q, moments = problem.split_x(step.x)
+                                 step.locked)
+    q, moments = reduced.split_x(step.x)
     if full.n_moment_components == 2 and options.planar:
         moments = np.column_stack([np.zeros(len(moments)), moments[:, 0]]) if len(moments) else moments
     x = np.concatenate([q.ravel(), np.asarray(moments).ravel()])
-    p = (full.layout.with_block(step.parameters, "residual_offset", np.zeros(full.n_x))
-         if full.n_p == len(step.parameters) else None)
-    if p is None:
-        layout = problem.layout
-        p = full.parameters(
-            tensions=layout.get(step.parameters, "tensions"),
-            wrenches=layout.get(step.parameters, "wrenches").reshape(-1, 6),
-            gravity=layout.get(step.parameters, "gravity"),
-            friction_direction=layout.get(step.parameters, "friction_direction"),
-            locked_lengths=layout.get(step.parameters, "locked_lengths"),
-            youngs_modulus=float(layout.get(step.parameters, "youngs_modulus")[0]),
-            friction_coefficient=float(layout.get(step.parameters, "friction_coefficient")[0]),
-            disk_masses=layout.get(step.parameters, "disk_masses"),
-        )
-    return full, x, p
+    return full, x, step_parameters(full, step), True
 
 
 def compliance(step: StepResult) -> ComplianceResult:
@@ -128,9 +115,9 @@ def compliance(step: StepResult) -> ComplianceResult:
     model at the same state. The step's own Jacobian (its ``linearization``, the one the stability test used)
     is reused where it is the full model's, so the compliance costs one more buffered evaluation.
     """
-    problem, x, p = _full_model_state(step)
+    problem, x, p, reduced = _full_model_state(step)
     linearization = step.linearization
-    if problem is not step.problem or linearization is None or not linearization.at(x, p):
+    if reduced or linearization is None or not linearization.at(x, p):
         linearization = evaluator(problem).linearize(x, p)
     terms = evaluator(problem).compliance_terms(x, p)
     if linearization.inverse is not None:

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from functools import cache
+from functools import lru_cache
 from collections.abc import Callable
 
 import numpy as np
 
 from tdcr_nlp.analysis.executor import PieceOutput
-from tdcr_nlp.analysis.sequence import SequenceRunner, carry_over, stability
+from tdcr_nlp.analysis.sequence import SequenceRunner, carry_over, stability, step_parameters
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem
 from tdcr_nlp.robot import Robot, seed_robot
@@ -134,7 +134,7 @@ def equilibrium_census(
 STATEFUL_METHODS = ("chord",)  # back-ends that carry state from one call to the next
 
 
-@cache
+@lru_cache(maxsize=16)
 def _direct_backend(name: str):
     """One stateless back-end per method and process for the direct solves."""
     return BACKENDS[name](1e-10, 100)
@@ -183,7 +183,8 @@ def solve_scene(task: SceneTask) -> PieceOutput:
     previous = result.rest
     rows = []
     for step_result, step in zip(result.steps, scene.steps, strict=True):
-        problem, p = step_result.problem, step_result.parameters
+        problem = runner.problem(step_result.locked)
+        p = step_parameters(problem, step_result)
         row = {
             "scene": index, "step": step_result.index, "steps": len(scene.steps),
             "locked": " ".join(map(str, step_result.locked)),
@@ -195,7 +196,7 @@ def solve_scene(task: SceneTask) -> PieceOutput:
             "substeps": step_result.substeps, "message": step_result.message if not step_result.success else "",
         }
         if backends and previous.success:
-            x_warm = carry_over(previous.problem, previous.x, problem)
+            x_warm = carry_over(runner.problem(previous.locked), previous.x, problem)
             for name, backend in backends.items():
                 for start_name, x0 in (("warm", x_warm), ("cold", np.zeros(problem.n_x))):
                     x, attempt = backend.attempt(problem, x0, p)

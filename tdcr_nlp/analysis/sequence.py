@@ -25,7 +25,7 @@ import numpy as np
 
 from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, continue_along, max_norm
 from tdcr_nlp.analysis.stability import Stability, stability
-from tdcr_nlp.loading import Environment, LoadCase, Step, step_friction_direction, wrench_array
+from tdcr_nlp.loading import PULL, Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.layout import next_locked_lengths, span_lengths
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem, core_cache_info
 from tdcr_nlp.robot import Robot
@@ -34,14 +34,19 @@ from tdcr_nlp.solve.engine import Linearization, evaluator
 from tdcr_nlp.solve.results import DiskFramesView
 
 __all__ = ["ContinuationOptions", "SequenceResult", "SequenceRunner", "Stability", "StepResult", "carry_over",
-           "continue_along", "next_locked_lengths", "rod_euler_load", "run_sequence", "stability"]
+           "continue_along", "load_parameters", "next_locked_lengths", "rod_euler_load", "run_sequence", "stability",
+           "step_parameters", "step_problem"]
 
 Portion = tuple[int, int]
 
 
 @dataclass(frozen=True)
 class StepResult(DiskFramesView):
-    """One solved step of a sequence (all SI; arrays are NumPy).
+    """One solved step of a sequence: plain, frozen data (all SI; arrays are NumPy; no CasADi object).
+
+    What the step was solved with is described by value (``robot``, ``model``, ``locked``); the problem itself
+    is :func:`step_problem` and its parameter vector :func:`step_parameters`, for whoever evaluates the model
+    again (compliance, figures, direct re-solves).
 
     Attributes
     ----------
@@ -87,6 +92,10 @@ class StepResult(DiskFramesView):
         stable one beyond it; None for a step reached continuously.
     stability : Stability
     method : str
+    robot : Robot
+        The robot solved.
+    model : ModelOptions
+        The model options of the step's problem.
     linearization : Linearization or None
         Residual and Jacobian at ``(x, parameters)`` (the stability test's and compliance's Jacobian; the next
         step's tangent reuses it).
@@ -122,8 +131,8 @@ class StepResult(DiskFramesView):
     substeps: int
     stability: Stability
     method: str
-    problem: StaticsProblem = field(repr=False)
-    parameters: np.ndarray = field(repr=False)
+    robot: Robot = field(repr=False)
+    model: ModelOptions = field(repr=False)
     snap_through_at: float | None = None
     linearization: Linearization | None = field(default=None, repr=False)
     loading_path: tuple[np.ndarray, ...] = field(default=(), repr=False)
@@ -154,6 +163,39 @@ class SequenceResult:
 
 
 # ------------------------------------------------------------------------------------------ helpers
+def load_parameters(
+    problem: StaticsProblem,
+    *,
+    tensions: np.ndarray,
+    wrenches: np.ndarray,
+    gravity: np.ndarray,
+    friction_direction: np.ndarray,
+    locked_lengths: np.ndarray,
+) -> np.ndarray:
+    """The parameter vector of ``problem`` for these loads (SI) and locked lengths ``ell*`` (d, n_b) [m];
+    everything else (modulus, masses, friction coefficient) from the problem's robot."""
+    return problem.parameters(
+        tensions=tensions,
+        wrenches=wrenches,
+        gravity=gravity,
+        friction_direction=friction_direction,
+        locked_lengths=np.asarray(locked_lengths, dtype=float).ravel() if problem.portions else None,
+    )
+
+
+def step_problem(step: StepResult) -> StaticsProblem:
+    """The problem ``step`` was solved with, rebuilt from its description (robot, model options, engaged
+    locks): a cached build, cheap after the first."""
+    return build_statics_problem(step.robot, step.model, step.locked)
+
+
+def step_parameters(problem: StaticsProblem, step: StepResult) -> np.ndarray:
+    """The parameter vector of ``step``'s equilibrium (its loads and locked lengths) in ``problem``: the step's
+    own :func:`step_problem` or another model of the same robot and lock layout."""
+    return load_parameters(problem, tensions=step.tensions, wrenches=step.wrenches, gravity=step.gravity,
+                           friction_direction=step.friction_direction, locked_lengths=step.locked_lengths)
+
+
 def rod_euler_load(robot: Robot, youngs_modulus: float) -> float:
     """Euler load [N] of one passive rod over one disk spacing, pinned at both disks: ``pi^2 E I_b / l^2``."""
     if robot.rods is None or robot.n_rods == 0:
@@ -198,10 +240,12 @@ class SequenceRunner:
             self.build_time_s += problem.build_time_s
         return problem
 
-    def _result(self, index, label, problem, *, x, p, loads, locked_lengths, report, start,
-                lyapunov=None) -> StepResult:
+    def _result(self, index: int, label: str, problem: StaticsProblem, *, x: np.ndarray, p: np.ndarray,
+                loads: dict[str, np.ndarray], locked_lengths: np.ndarray, report: PathReport, start: float,
+                lyapunov: np.ndarray | None = None) -> StepResult:
         """The step's record: every output from one buffered call, stability and the residual norm from the
-        linearisation at ``(x, p)`` (the path's last one when it ended there)."""
+        linearisation at ``(x, p)`` (the path's last one when it ended there). ``loads``: the
+        :func:`load_parameters` keywords of ``p`` but the locked lengths."""
         robot = self.robot
         evaluator_ = evaluator(problem, self.chain.options.compiled)
         linearization = report.linearization
@@ -237,31 +281,21 @@ class SequenceRunner:
             rod_euler_load=euler,
             rod_compression_ratio=compression,
             tendon_tensions=outputs["t"],
-            tensions=np.array(loads.tensions),
-            friction_direction=np.array(loads.friction_direction),
-            wrenches=np.array(loads.wrenches),
-            gravity=np.array(loads.gravity),
+            tensions=np.array(loads["tensions"]),
+            friction_direction=np.array(loads["friction_direction"]),
+            wrenches=np.array(loads["wrenches"]),
+            gravity=np.array(loads["gravity"]),
             residual_norm=linearization.residual_norm,
             iterations=report.iterations,
             solve_time_s=elapsed,
             substeps=report.substeps,
             stability=stability_,
             method=report.method,
-            problem=problem,
-            parameters=p,
+            robot=robot,
+            model=problem.options,
             snap_through_at=report.snap_at,
             linearization=linearization,
             loading_path=tuple(report.path),
-        )
-
-    def _params(self, problem: StaticsProblem, loads: LoadCase, locked: dict[Portion, np.ndarray]) -> np.ndarray:
-        lengths = np.concatenate([locked[pq] for pq in problem.portions]) if problem.portions else None
-        return problem.parameters(
-            tensions=loads.tensions,
-            wrenches=loads.wrenches,
-            gravity=loads.gravity,
-            friction_direction=loads.friction_direction,
-            locked_lengths=lengths,
         )
 
     def rest_state(self, environment: Environment = Environment()) -> StepResult:
@@ -269,39 +303,44 @@ class SequenceRunner:
         robot = self.robot
         problem = self.problem(())
         start = time.perf_counter()
-        zero = LoadCase.zero(robot.n_disks, len(robot.tendons))
-        loads = LoadCase(zero.tensions, zero.wrenches, np.asarray(environment.gravity, float), zero.friction_direction)
-        p0 = self._params(problem, zero, {})
-        p1 = self._params(problem, loads, {})
+        n_tendons = len(robot.tendons)
+        zero = dict(tensions=np.zeros(n_tendons), wrenches=np.zeros((robot.n_disks, 6)), gravity=np.zeros(3),
+                    friction_direction=np.full(n_tendons, PULL))
+        loads = dict(zero, gravity=np.asarray(environment.gravity, float))
+        no_lengths = np.zeros(0)
+        p0 = load_parameters(problem, **zero, locked_lengths=no_lengths)
+        p1 = load_parameters(problem, **loads, locked_lengths=no_lengths)
         report = continue_along(problem, self.chain, np.zeros(problem.n_x), p0, p1, options=self.continuation)
         if report.success and report.substeps == 0:  # nothing to load: check the straight state itself
             norm = max_norm(evaluator(problem, self.chain.options.compiled).residual(report.x, p1))
             report.residual_norm, report.method = norm, "none"
             report.success = norm <= self.chain.tolerance
             report.message = "straight, unloaded" if report.success else "straight state is not an equilibrium"
-        return self._result(0, "rest", problem, x=report.x, p=p1, loads=loads, locked_lengths=np.zeros(0),
+        return self._result(0, "rest", problem, x=report.x, p=p1, loads=loads, locked_lengths=no_lengths,
                             report=report, start=start)
 
     def step(self, previous: StepResult, step: Step, index: int, environment: Environment, first: bool) -> StepResult:
         """Solve ``step`` by continuous loading from the solved ``previous`` step."""
         robot = self.robot
         step.check_for(robot.n_disks, len(robot.tendons))
-        old_problem = previous.problem
+        old_problem = step_problem(previous)
         new_problem = self.problem(step.locked)
         start = time.perf_counter()
         old_locked = {pq: previous.locked_lengths[i] for i, pq in enumerate(previous.portions)}
         locked = next_locked_lengths(previous.locked, old_locked, previous.subsegment_rod_lengths, new_problem.portions)
+        lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
         direction = step_friction_direction(step, previous.tensions, previous.friction_direction, first)
-        old_loads = LoadCase(previous.tensions, previous.wrenches, previous.gravity, previous.friction_direction)
-        new_loads = LoadCase(
-            np.asarray(step.tensions, dtype=float),
-            wrench_array(step.loads, robot.n_disks),
-            np.asarray(environment.gravity, dtype=float),
-            direction,
+        old_loads = dict(tensions=previous.tensions, wrenches=previous.wrenches, gravity=previous.gravity,
+                         friction_direction=previous.friction_direction)
+        new_loads = dict(
+            tensions=np.asarray(step.tensions, dtype=float),
+            wrenches=wrench_array(step.loads, robot.n_disks),
+            gravity=np.asarray(environment.gravity, dtype=float),
+            friction_direction=direction,
         )
         x_init = carry_over(old_problem, previous.x, new_problem)
-        p_old = self._params(new_problem, old_loads, locked)
-        p_new = self._params(new_problem, new_loads, locked)
+        p_old = load_parameters(new_problem, **old_loads, locked_lengths=lengths)
+        p_new = load_parameters(new_problem, **new_loads, locked_lengths=lengths)
         evaluator_ = evaluator(new_problem, self.chain.options.compiled)
         offset = evaluator_.residual(x_init, p_old)
         iterations, substeps = 0, 0
@@ -334,7 +373,6 @@ class SequenceRunner:
             report.residual_norm = max_norm(evaluator_.residual(report.x, p_new))
             report.success = report.residual_norm <= self.chain.tolerance
             report.message = "unchanged" if report.success else "carried-over state is not an equilibrium"
-        lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
         return self._result(index, step.label, new_problem, x=report.x, p=p_new, loads=new_loads,
                             locked_lengths=lengths, report=report, start=start, lyapunov=previous.stability.lyapunov)
 

@@ -121,7 +121,7 @@ def speed_accuracy_study(
                              "solver": solver_label, "compiled": solver_options.compiled, "success": ok,
                              "iterations": sum(s.iterations for s in result.steps),
                              "time_per_step_s": statistics.median(times) / len(scene.steps),
-                             "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": result.final.problem.n_x})
+                             "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": result.final.x.size})
                 tick(f"{scene.name}: {variant.label} / {solver_label}: tip error {tip:.2e} m, "
                      f"{rows[-1]['time_per_step_s'] * 1e3:.2f} ms per step")
     return rows

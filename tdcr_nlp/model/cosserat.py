@@ -137,8 +137,9 @@ class CosseratProblem(LayoutView):
     * ``rhs(y) -> (dy, rod_rates, u)``: the rod equations for one SI state ``y`` (18,): ``y'``, ``|P_k'|``
       (n_b,) and the local curvature ``u`` (3,) [1/m].
 
-    The problem object offers the small interface :class:`~tdcr_nlp.solve.backends.SolverChain` needs
-    (``residual``, ``residual_jacobian``, ``scaled_norm``, ``n_x``).
+    The problem satisfies :class:`tdcr_nlp.solve.protocol.Problem`, what the solver back-ends need
+    (``core``, ``n_x``, ``residual``, ``residual_jacobian``, ``x_scale``, ``scaled_norm``, ``pseudo_time_matrix``,
+    ``stiffness``).
     """
 
     robot: Robot
@@ -184,6 +185,20 @@ class CosseratProblem(LayoutView):
     def scaled_norm(self, dx: np.ndarray) -> float:
         """Max-norm of ``dx`` (the unknowns are already dimensionless)."""
         return float(np.max(np.abs(dx))) if len(dx) else 0.0
+
+    @property
+    def x_scale(self) -> np.ndarray:
+        """Ones (n_x,): the unknowns are already dimensionless."""
+        return np.ones(self.n_x)
+
+    def pseudo_time_matrix(self) -> np.ndarray:
+        """``V = I`` (n_x, n_x): every unknown moves in pseudo-time (no stiffness split is defined here)."""
+        return np.eye(self.n_x)
+
+    def stiffness(self, x: np.ndarray, p: np.ndarray, jacobian: np.ndarray | None = None) -> None:
+        """None: the shooting unknowns have no stiffness conjugate to the moment balance (stability is the
+        PCC model's, :meth:`tdcr_nlp.model.problem.StaticsProblem.stiffness`)."""
+        return None
 
     def parameters(
         self,

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Any
 from functools import lru_cache
@@ -179,7 +180,7 @@ def sequence_signature(layouts) -> tuple:
 
 
 # ------------------------------------------------------------------------------------------ tip compliance
-_TIP_CACHE: dict = {}
+_TIP_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # per core while it lives (not by id())
 
 
 def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
@@ -188,7 +189,7 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
     ``J = dr/dx``, ``J_f = dr/df_tip`` (the tip-force entries of the ``wrenches`` block), ``J_tip = dO_n/dx`` and
     the translational tip compliance ``C_t = -J_tip J^{-1} J_f`` [m/N] (a symbolic linear solve).
     """
-    if id(core) not in _TIP_CACHE:
+    if core not in _TIP_CACHE:
         x = ca.SX.sym("x", core.n_x)
         p = ca.SX.sym("p", core.layout.size)
         r = core.functions["residual"](x, p)
@@ -199,8 +200,8 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
         c_t = -ca.mtimes(j_tip, ca.solve(j_x, j_f))
         function = ca.Function("tip_compliance", [x, p], [c_t, j_x, j_f, j_tip], ["x", "p"],
                                ["C_t", "J", "J_f", "J_tip"])
-        _TIP_CACHE[id(core)] = (core, function)
-    return _TIP_CACHE[id(core)][1]
+        _TIP_CACHE[core] = function
+    return _TIP_CACHE[core]
 
 
 def curvature_count(core: StaticsCore) -> int:
@@ -217,7 +218,7 @@ def _det3(m) -> ca.MX:
 
 
 # ------------------------------------------------------------------------------------------ the NLP
-_GN_CACHE: dict = {}
+_GN_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # per NLP while it lives (not by id())
 
 
 @dataclass(frozen=True)
@@ -329,8 +330,7 @@ class SequenceNlp:
         ``e = vec(sqrt(W_s) (R^T m_s - O_s)) / L`` over every sequence (so ``sum e^2`` is the ``w_shape`` term).
         Expanded to SX once per NLP (cached); for Gauss-Newton with implicit-function sensitivities.
         """
-        key = id(self)
-        if key not in _GN_CACHE:
+        if self not in _GN_CACHE:
             assert self.shape_residuals is not None  # set by build_sequence_nlp
             outer = ca.Function("gn_outer", [self.nlp["x"], self.nlp["p"]],
                                 [self.nlp["g"], self.shape_residuals]).expand()
@@ -341,8 +341,8 @@ class SequenceNlp:
                 "gauss_newton", [w, p], [g, ca.jacobian(g, w), e, ca.jacobian(e, w)], ["w", "p"],
                 ["g", "J_g", "e", "J_e"]
             )
-            _GN_CACHE[key] = (self, function)
-        return _GN_CACHE[key][1]
+            _GN_CACHE[self] = function
+        return _GN_CACHE[self]
 
     def x_scale(self, s: int, e: int) -> np.ndarray:
         """Scale of the unknowns of step ``(s, e)``."""

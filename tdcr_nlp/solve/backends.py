@@ -1,4 +1,5 @@
-"""Pluggable equilibrium solvers on a :class:`~tdcr_nlp.model.problem.StaticsProblem` (layer 3).
+"""Pluggable equilibrium solvers on a :class:`~tdcr_nlp.solve.protocol.Problem` (layer 3): the PCC
+:class:`~tdcr_nlp.model.problem.StaticsProblem` or the Cosserat :class:`~tdcr_nlp.model.cosserat.CosseratProblem`.
 
 Every back-end solves ``r(x, p) = 0`` (the dimensionless residual) from a start ``x0`` and is judged the same
 way: the residual is re-evaluated at the returned point, and the solve is successful only if every value is
@@ -16,12 +17,13 @@ finite and ``max|r| <= tolerance``. CasADi's ``newton`` reports success on a NaN
   (pseudo-transient continuation): it settles in a stable equilibrium, where the robot goes after a fold.
 * :class:`SolverChain` - the primary method, then each fallback until one succeeds; every attempt is reported.
 
-Back-ends build their CasADi solver objects lazily, once per problem.
+Back-ends build their CasADi solver objects lazily, once per problem core (kept while the core lives).
 """
 
 from __future__ import annotations
 
 import time
+import weakref
 from typing import Any
 from dataclasses import dataclass
 from functools import lru_cache
@@ -30,9 +32,9 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import OptionsError, interrupt_count, is_interrupt
-from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.solve.engine import FunctionBuffers
 from tdcr_nlp.solve.least_squares import LevenbergMarquardtOptions, levenberg_marquardt
+from tdcr_nlp.solve.protocol import Problem
 from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
 
 METHODS = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient")
@@ -77,7 +79,7 @@ class SolverOptions:
             raise OptionsError(f"max_iterations must be >= 1; got {self.max_iterations}")
 
 
-def residual_norm(problem, x: np.ndarray, p: np.ndarray) -> float:
+def residual_norm(problem: Problem, x: np.ndarray, p: np.ndarray) -> float:
     """Max-norm of the residual at ``x`` (inf when anything is not finite): the one success measure of every
     solve, for any problem with a ``residual(x, p)`` Function (PCC and Cosserat)."""
     if not np.all(np.isfinite(x)):
@@ -95,9 +97,11 @@ class _Backend:
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.compiled = compiled
-        self._cache: dict[int, tuple[Any, Any]] = {}  # id(core) -> (core kept alive, solver)
+        # solver objects per symbolic core, as long as it lives (a weak key: not its id(), which a collected
+        # core's successor can reuse); cores themselves are bounded by the model's build cache
+        self._cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
-    def functions(self, problem: StaticsProblem) -> tuple[ca.Function, ca.Function]:
+    def functions(self, problem: Problem) -> tuple[ca.Function, ca.Function]:
         """``(residual, residual_jacobian)``: compiled ones when asked for and available."""
         from tdcr_nlp.solve.compiled import compiled_functions, resolve_compiled
 
@@ -106,23 +110,22 @@ class _Backend:
             return pair.residual, pair.residual_jacobian
         return problem.residual, problem.residual_jacobian
 
-    def solver_for(self, problem: StaticsProblem):
+    def solver_for(self, problem: Problem):
         """The back-end's solver object, built once per symbolic core (lock layouts share it: they differ
         only in parameters)."""
-        owner = getattr(problem, "core", problem)
-        key = id(owner)
-        if key not in self._cache:
-            self._cache[key] = (owner, self._build(problem))  # keep the core alive with its solver
-        return self._cache[key][1]
+        core = problem.core
+        if core not in self._cache:
+            self._cache[core] = self._build(problem)
+        return self._cache[core]
 
-    def _build(self, problem: StaticsProblem):
+    def _build(self, problem: Problem):
         return None
 
-    def _run(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> tuple:
+    def _run(self, problem: Problem, x0: np.ndarray, p: np.ndarray) -> tuple:
         """``(x, iterations, message)`` or ``(x, iterations, message, residual_at_x)``."""
         raise NotImplementedError
 
-    def attempt(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, Attempt]:
+    def attempt(self, problem: Problem, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, Attempt]:
         """One call of this back-end; returns the point reached and its report.
 
         The residual norm is that of the residual evaluated at the returned point (by the back-end's own last
@@ -155,7 +158,7 @@ class NewtonSolver(_Backend):
 
     name = "newton"
 
-    def _build(self, problem: StaticsProblem):
+    def _build(self, problem: Problem):
         residual, jacobian = self.functions(problem)
         opts: dict[str, Any] = {
             "abstol": self.tolerance * 1e-2,
@@ -179,7 +182,7 @@ class IpoptSolver(_Backend):
 
     name = "ipopt"
 
-    def _build(self, problem: StaticsProblem):
+    def _build(self, problem: Problem):
         opts: dict[str, Any] = {
             "nlpsol": "ipopt",
             "error_on_fail": False,
@@ -247,10 +250,8 @@ class PseudoTransientSolver(_Backend):
 
     def _run(self, problem, x0, p):
         residual_jacobian = self.functions(problem)[1]
-        pseudo_time = getattr(problem, "pseudo_time_matrix", None)
-        mass = pseudo_time() if pseudo_time else np.eye(problem.n_x)
-        stiffness = getattr(problem, "stiffness", None)
-        scale = getattr(problem, "x_scale", np.ones(problem.n_x))
+        mass = problem.pseudo_time_matrix()
+        scale = problem.x_scale
         moving = np.any(mass != 0.0, axis=0)  # the unknowns that move in pseudo-time (not the algebraic ones)
         x, jac, r = self._consistent_start(residual_jacobian, np.array(x0, dtype=float), p, mass, moving)
         norm, delta = float(np.linalg.norm(r)), self.initial_time_step
@@ -260,8 +261,9 @@ class PseudoTransientSolver(_Backend):
                 return x, iteration - 1, "non-finite residual or Jacobian", r
             if np.max(np.abs(r), initial=0.0) <= self.tolerance * 1e-2:
                 return x, iteration - 1, "converged", r
+            stiffness = problem.stiffness(x, p, jac)
             if stiffness is not None:
-                softest = float(np.min(np.linalg.eigvals(stiffness(x, p, jac)).real, initial=np.inf))
+                softest = float(np.min(np.linalg.eigvals(stiffness).real, initial=np.inf))
                 if softest < 0.0:
                     delta = min(delta, 0.5 / -softest)
             for _ in range(40):
@@ -322,7 +324,7 @@ class ChordNewtonSolver(_Backend):
 
     name = "chord"
 
-    def _build(self, problem: StaticsProblem):
+    def _build(self, problem: Problem):
         residual, jacobian = self.functions(problem)
         return {"residual": FunctionBuffers(residual), "jacobian": FunctionBuffers(jacobian), "inverse": None}
 
@@ -421,7 +423,7 @@ class SolverChain:
         return self.options.tolerance
 
     def solve(
-        self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray, primary_only: bool = False
+        self, problem: Problem, x0: np.ndarray, p: np.ndarray, primary_only: bool = False
     ) -> EquilibriumSolution:
         """Solve ``r(x, p) = 0`` from ``x0``; with ``primary_only`` no fallback is tried."""
         attempts = []
@@ -437,7 +439,7 @@ class SolverChain:
         assert best_x is not None and best is not None  # at least one back-end ran
         return _solution(best_x, best, tuple(attempts))
 
-    def settle(self, problem: StaticsProblem, x0: np.ndarray, p: np.ndarray) -> EquilibriumSolution:
+    def settle(self, problem: Problem, x0: np.ndarray, p: np.ndarray) -> EquilibriumSolution:
         """The equilibrium the overdamped motion from ``x0`` settles in at ``p`` (:class:`PseudoTransientSolver`
         with the chain's tolerance): where the robot goes when it snaps from ``x0``."""
         backend = shared_backend("pseudo_transient", self.options.tolerance, self.options.max_iterations,

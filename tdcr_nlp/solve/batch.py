@@ -9,6 +9,7 @@ their parameters (tensions, loads, lock masks, locked lengths) differ freely.
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass
 
 import casadi as ca
@@ -45,20 +46,17 @@ class BatchSolver:
         self.options = options or SolverOptions()
         self.threads = threads
         self._newton = NewtonSolver(self.options.tolerance, self.options.max_iterations, self.options.compiled)
-        self._mapped: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
+        # per symbolic core (a weak key, not its id()) and batch size
+        self._mapped: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
     def _functions(self, problem: StaticsProblem, count: int) -> tuple[ca.Function, ca.Function]:
-        key = (id(problem.core), count)
-        if key not in self._mapped:
+        per_core = self._mapped.setdefault(problem.core, {})
+        if count not in per_core:
             rootfinder = self._newton.solver_for(problem)
             mode = "thread" if self.threads > 1 else "serial"
             extra = (self.threads,) if self.threads > 1 else ()
-            self._mapped[key] = (
-                rootfinder.map(count, mode, *extra),
-                problem.residual.map(count, mode, *extra),
-                problem,  # keeps the problem alive with its mapped Functions
-            )[:2]
-        return self._mapped[key]
+            per_core[count] = (rootfinder.map(count, mode, *extra), problem.residual.map(count, mode, *extra))
+        return per_core[count]
 
     def solve(self, problem: StaticsProblem, x0: np.ndarray, parameters: np.ndarray) -> BatchResult:
         """Solve ``N`` scenes: ``x0`` (N, n_x) starts, ``parameters`` (N, n_p)."""
