@@ -39,7 +39,8 @@ from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
-from tdcr_nlp.model.problem import ModelOptions, core_cache_key, build_core, geometry_key, set_build_cache
+from tdcr_nlp.model.problem import ModelOptions, build_core, geometry_key
+from tdcr_nlp.solve.disk_cache import core_key, set_build_cache
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.compiled import compiler_status
@@ -151,7 +152,7 @@ def main() -> None:
             build_core(geometry_key(big), ModelOptions(), 0)
             cached = time.perf_counter() - start
             build_core(geometry_key(seed), ModelOptions(), 1)
-            seed_key = f"core_{core_cache_key(geometry_key(seed), ModelOptions(), 1)}"
+            seed_key = core_key(geometry_key(seed), ModelOptions(), 1)
             sizes = {entry.name: sum(f.stat().st_size for f in entry.rglob("*") if f.is_file())
                      for entry in Path(cache).rglob(seed_key + "*") if entry.is_dir()}
             set_build_cache(None)

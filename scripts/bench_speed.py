@@ -32,7 +32,8 @@ from tdcr_nlp.analysis.sequence import SequenceRunner, step_parameters, step_pro
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.jacobian import total_instructions  # the MX Jacobian and its SX factors
-from tdcr_nlp.model.problem import ModelOptions, build_core, build_statics_problem, geometry_key, set_build_cache
+from tdcr_nlp.model.problem import ModelOptions, build_core, build_statics_problem, geometry_key
+from tdcr_nlp.solve.disk_cache import set_build_cache
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
 from tdcr_nlp.analysis.continuation import continue_along
 from tdcr_nlp.solve.backends import ChordNewtonSolver, NewtonSolver, SolverChain, SolverOptions

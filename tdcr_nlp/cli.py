@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr_nlp.cache import CacheWarning
+from tdcr_nlp.solve.disk_cache import CacheWarning
 from tdcr_nlp.errors import OutputError, ScenarioError, count_interrupt, interrupt_count
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -48,8 +48,7 @@ SESSION = _Session()
 def _use_build_cache(args: argparse.Namespace) -> Path | None:
     """Keep built model Functions on disk (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``) unless ``--no-cache``;
     returns the cache folder (None: no cache), which worker processes are given too."""
-    from tdcr_nlp.cache import default_root, set_disabled, usable_root
-    from tdcr_nlp.model.problem import set_build_cache
+    from tdcr_nlp.solve.disk_cache import default_root, set_build_cache, set_disabled, usable_root
 
     if getattr(args, "no_cache", False):
         set_disabled(True)
@@ -401,7 +400,7 @@ def explore_command(args: argparse.Namespace) -> int:
 
 def cache_command(args: argparse.Namespace) -> int:
     """``cache info`` (where, how many entries, size against the cap) or ``cache clear``."""
-    from tdcr_nlp.cache import DiskCache, default_root
+    from tdcr_nlp.solve.disk_cache import DiskCache, default_root
 
     cache = DiskCache(default_root())
     if args.action == "clear":

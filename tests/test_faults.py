@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import yaml
 
-from tdcr_nlp import cache as disk_cache
+from tdcr_nlp.solve import disk_cache
 from tdcr_nlp import errors
 from tdcr_nlp.cli import main
 from tdcr_nlp.errors import ModelError, TdcrError
@@ -81,14 +81,13 @@ def run_subprocess(args: list[str], env: dict | None = None, **kwargs) -> subpro
 @pytest.fixture(autouse=True)
 def own_cache(tmp_path, monkeypatch):
     """Every case gets its own cache folder (and a fresh in-memory build cache)."""
-    from tdcr_nlp.model.problem import set_build_cache
 
     monkeypatch.setenv("TDCR_NLP_CACHE", str(tmp_path / "cache"))
     disk_cache._CACHES.clear()
     disk_cache._WARNED.clear()
     forget_builds()
     yield
-    set_build_cache(None)
+    disk_cache.set_build_cache(None)
     disk_cache.set_disabled(False)
     forget_builds()
 

@@ -111,7 +111,7 @@ def test_solve_never_crashes_on_many_mutated_values(tmp_path_factory, path, valu
 
 
 def teardown_module(module) -> None:
-    from tdcr_nlp.model.problem import set_build_cache
+    from tdcr_nlp.solve.disk_cache import set_build_cache
 
     set_build_cache(None)
     forget_builds()

@@ -13,9 +13,8 @@ Results do not depend on where they ran: a piece function must not let one piece
 next (the study functions make their stateful back-ends, such as the chord solver's stored Jacobian, per
 piece; built models and stateless solver objects are shared), and the caller receives each output with its
 piece index and assembles them in index order (tests/test_executor.py checks the bytes). Workers share built models
-through the on-disk build cache
-(:func:`tdcr_nlp.model.problem.set_build_cache`): the directory is handed to every worker, so a model is
-built once per machine, then loaded.
+through the on-disk build cache (:func:`tdcr_nlp.solve.disk_cache.set_build_cache`): the directory is handed to
+every worker, so a model is built once per machine, then loaded.
 
 Stopping: :class:`StopFlag` turns the first Ctrl-C into a request that the loop honours between pieces (the
 local workers ignore SIGINT and are terminated; cluster futures are cancelled); the caller keeps what finished.
@@ -121,7 +120,7 @@ _WORKER_CACHE: list = ["unset"]
 def _use_cache(build_cache: str | None) -> None:
     if _WORKER_CACHE[0] == build_cache:
         return
-    from tdcr_nlp.model.problem import set_build_cache
+    from tdcr_nlp.solve.disk_cache import set_build_cache
 
     set_build_cache(build_cache)
     _WORKER_CACHE[0] = build_cache

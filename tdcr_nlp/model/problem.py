@@ -7,17 +7,12 @@ Only this package creates CasADi symbols.
 
 from __future__ import annotations
 
-import hashlib
-import os
 import time
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
-from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
-from tdcr_nlp.cache import cache_at, load_functions, store_functions
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks, locked_portions,  # noqa: F401
                                    pack_parameters, subsegment_portions)
@@ -213,30 +208,16 @@ def geometry_key(robot: Robot) -> Robot:
                    friction_coefficient=friction)
 
 
-_BUILD_CACHE: list = [None]  # directory of serialised cores, or None (off)
+_CORE_STORE: list = [None]  # where built cores are kept (a FunctionStore of tdcr_nlp.solve.disk_cache), or None
 
 
-def build_cache_directory() -> Path | None:
-    """Where built Functions are kept on disk (None: not kept; see :func:`set_build_cache`)."""
-    return _BUILD_CACHE[0]
-
-
-def set_build_cache(directory: str | os.PathLike | None) -> None:
-    """Keep built Functions on disk in ``directory`` (None: off, the default for the library).
-
-    A cached core loads in a fraction of its build time. The key covers the robot geometry, the model
-    options, the portion count, the CasADi version and a hash of this package's model sources, so a code
-    change never reuses a stale build.
-    """
-    _BUILD_CACHE[0] = None if directory is None else Path(directory)
+def set_core_store(store) -> None:
+    """Keep built cores in ``store`` (None: off, the default for the library): an object with
+    ``load(robot, options, n_portions, names) -> {name: Function} | None`` and
+    ``save(robot, options, n_portions, functions)``. The model layer knows no files;
+    :func:`tdcr_nlp.solve.disk_cache.set_build_cache` installs the on-disk one."""
+    _CORE_STORE[0] = store
     _build_core_cached.cache_clear()
-
-
-def core_cache_key(robot: Robot, options: ModelOptions, n_portions: int) -> str:
-    here = Path(__file__).resolve().parent
-    sources = b"".join(path.read_bytes() for path in sorted(here.glob("*.py")))
-    text = repr((robot, options, n_portions, ca.__version__)).encode() + sources  # type: ignore[attr-defined]
-    return hashlib.sha256(text).hexdigest()[:24]
 
 
 def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
@@ -249,17 +230,16 @@ def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsC
 
 @lru_cache(maxsize=32)
 def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
-    directory = _BUILD_CACHE[0]
-    if directory is None:
+    store = _CORE_STORE[0]
+    if store is None:
         return build_core_uncached(robot, options, n_portions)
     start = time.perf_counter()
-    cache, key = cache_at(directory), f"core_{core_cache_key(robot, options, n_portions)}"
-    functions = load_functions(cache, "functions", key, FUNCTION_NAMES, ca.Function.load)
+    functions = store.load(robot, options, n_portions, FUNCTION_NAMES)
     if functions is not None:
         core = build_core_uncached(robot, options, n_portions, functions=functions)
         return replace(core, build_time_s=time.perf_counter() - start)
     core = build_core_uncached(robot, options, n_portions)
-    store_functions(cache, "functions", key, {name: core.functions[name] for name in FUNCTION_NAMES})
+    store.save(robot, options, n_portions, {name: core.functions[name] for name in FUNCTION_NAMES})
     return core
 
 

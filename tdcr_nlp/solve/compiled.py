@@ -7,8 +7,8 @@ so the maths stays written once. :func:`resolve_compiled` decides what ``solver.
 where a C compiler exists and built models are kept on disk (the command line's default), the CasADi virtual
 machine otherwise. Libraries are
 cached by the SHA-256 of the generated C source plus compiler and flags, as verified ``compiled/`` entries of
-:mod:`tdcr_nlp.cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second run with the same model layout does
-not recompile, and a damaged library is rebuilt (its checksum is checked before it is loaded, so a truncated
+:mod:`tdcr_nlp.solve.disk_cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second run with the same model
+layout does not recompile, and a damaged library is rebuilt (its checksum is checked before it is loaded, so a truncated
 file never reaches ``dlopen``). Without a usable cache (``--no-cache``, read-only) the library is compiled into
 a temporary folder. Without a working C compiler
 the uncompiled CasADi virtual machine is used; :func:`compiler_status` reports which.
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from tdcr_nlp.cache import default_root, shared_cache
+from tdcr_nlp.solve.disk_cache import build_cache_directory, default_root, shared_cache
 
 FLAGS = ("-O1", "-fPIC", "-shared")
 LIBRARY = "library.so"
@@ -79,17 +79,15 @@ def _virtual_machine(problem, build_time: float, note: str) -> CompiledFunctions
 
 def resolve_compiled(requested: bool | str) -> bool:
     """``solver.compiled`` as a decision: True/False as given; ``"auto"``: compiled when a C compiler exists and
-    built models are kept on disk (:func:`tdcr_nlp.model.problem.build_cache_directory`), since a compiled
+    built models are kept on disk (:func:`tdcr_nlp.solve.disk_cache.build_cache_directory`), since a compiled
     library is worth its compile time only when it is kept."""
     if requested != "auto":
         return bool(requested)
-    from tdcr_nlp.model.problem import build_cache_directory
-
     return build_cache_directory() is not None and find_compiler() is not None
 
 
 def cache_dir() -> Path:
-    """Where compiled libraries are kept (``compiled/`` entries of :func:`tdcr_nlp.cache.default_root`)."""
+    """Where compiled libraries are kept (``compiled/`` entries of :func:`tdcr_nlp.solve.disk_cache.default_root`)."""
     return default_root()
 
 

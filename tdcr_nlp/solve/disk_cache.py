@@ -1,4 +1,9 @@
-"""The on-disk build cache: verified, atomic, bounded entries (layer 0, knows no model).
+"""The on-disk build cache, the package's one disk cache: verified, atomic, bounded entries (layer 3).
+
+Everything that keeps built things on disk goes through this module: the model's serialised Functions
+(:func:`set_build_cache` hands the model layer a :class:`FunctionStore`; :mod:`tdcr_nlp.model` itself knows no
+files) and the compiled libraries of :mod:`tdcr_nlp.solve.compiled`; ``tdcr-nlp cache info|clear`` reads and
+empties it through :class:`DiskCache`.
 
 An entry is a folder ``ROOT/<namespace>/<key>/`` holding files (serialised CasADi Functions, compiled
 libraries) and ``MANIFEST.json``, written last, with each file's size and SHA-256. An entry is used only when
@@ -26,6 +31,8 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from collections.abc import Callable
+
+import casadi as ca
 
 from tdcr_nlp.errors import OptionsError
 
@@ -361,3 +368,55 @@ def set_disabled(disabled: bool) -> None:
 def shared_cache() -> DiskCache | None:
     """The cache in :func:`default_root` (compiled libraries), or None when turned off."""
     return None if _DISABLED[0] else cache_at(default_root())
+
+
+# ------------------------------------------------------------------------------ the model's build store
+_MODEL_SOURCES = Path(__file__).resolve().parent.parent / "model"
+
+
+def _model_sources_digest() -> bytes:
+    """The model package's sources (so a code change never reuses a stale build)."""
+    return b"".join(path.read_bytes() for path in sorted(_MODEL_SOURCES.glob("*.py")))
+
+
+def core_key(robot, options, n_portions: int) -> str:
+    """The entry name of a symbolic core: robot geometry, model options, portion count, the CasADi version and
+    the model's sources."""
+    text = repr((robot, options, n_portions, ca.__version__)).encode() + _model_sources_digest()
+    return f"core_{hashlib.sha256(text).hexdigest()[:24]}"
+
+
+class FunctionStore:
+    """Built model cores as serialised CasADi Functions in a :class:`DiskCache` (``functions/`` entries): the
+    store :func:`tdcr_nlp.model.problem.set_core_store` takes."""
+
+    def __init__(self, cache: DiskCache):
+        self.cache = cache
+
+    def load(self, robot, options, n_portions: int, names: tuple[str, ...]) -> dict | None:
+        """``{name: Function}`` of an intact entry, or None (missing or damaged: the caller builds and saves)."""
+        return load_functions(self.cache, "functions", core_key(robot, options, n_portions), names, ca.Function.load)
+
+    def save(self, robot, options, n_portions: int, functions: dict) -> None:
+        """Keep ``functions`` (name -> Function) as the core's entry."""
+        store_functions(self.cache, "functions", core_key(robot, options, n_portions), functions)
+
+
+_BUILD_DIRECTORY: list = [None]  # where built model Functions are kept, or None (off: the library's default)
+
+
+def set_build_cache(directory: str | os.PathLike | None) -> None:
+    """Keep built model Functions on disk in ``directory`` (None: off, the default for the library).
+
+    A cached core loads in a fraction of its build time; the key (:func:`core_key`) covers everything the build
+    depends on.
+    """
+    from tdcr_nlp.model.problem import set_core_store
+
+    _BUILD_DIRECTORY[0] = None if directory is None else Path(directory)
+    set_core_store(None if directory is None else FunctionStore(cache_at(directory)))
+
+
+def build_cache_directory() -> Path | None:
+    """Where built model Functions are kept on disk (None: not kept; see :func:`set_build_cache`)."""
+    return _BUILD_DIRECTORY[0]
