@@ -43,6 +43,7 @@ from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.inverse_nlp import build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.plotting import plot_lock_placement
+from tdcr_nlp.results_io import save_figure
 from tdcr_nlp.robot import seed_robot
 
 MM = 1e3
@@ -138,13 +139,13 @@ def bench_placement(out: Path) -> None:
                            f"{agree:.1e}"])
     print(table(["shape", "configuration", "best d", "CMI [m/N]", "best d (lock_position_study)",
                  "max rel. CMI difference"], table_rows))
-    png = plot_lock_placement(result, out / "lock_placement_landscape.png")
+    png = save_figure(out / "lock_placement_landscape.png", plot_lock_placement(result))
     start2 = time.perf_counter()
     two = place_locks(robot, n_locks=2, shapes=("C", "S"), configurations=(1,))
     print(f"\nexhaustive over d: {len(result.candidates)} runs in {elapsed:.1f} s; two locks (configuration 1): "
           + ", ".join(f"{s}: {list(b.disks)} CMI {b.cmi:.4g}" for (s, _), b in two.optima.items())
           + f" ({len(two.candidates)} runs, {time.perf_counter() - start2:.1f} s); landscape: {png}")
-    plot_lock_placement(two, out / "lock_placement_two_locks.png")
+    save_figure(out / "lock_placement_two_locks.png", plot_lock_placement(two))
 
 
 def calibration_data(n_configs: int = 15):

@@ -1,8 +1,9 @@
 """Resumable runs of independent pieces (layer 5): an SQLite checkpoint, one transaction per finished piece.
 
 :func:`run_resumable` runs a study's pieces through :func:`tdcr_nlp.analysis.executor.execute` and stores
-every finished piece's output in ``OUT/checkpoint.sqlite`` (table ``pieces``: piece index, pickled
-:class:`~tdcr_nlp.analysis.executor.PieceOutput`) in its own committed transaction, so a ``kill -9`` at any
+every finished piece's output in ``OUT/checkpoint.sqlite`` (:class:`tdcr_nlp.results_io.CheckpointStore`, the
+SQLite file; table ``pieces``: piece index, pickled :class:`~tdcr_nlp.analysis.executor.PieceOutput`) in its own
+committed transaction, so a ``kill -9`` at any
 moment loses at most the pieces still running. ``resume=True`` checks that the checkpoint belongs to the same
 work (a fingerprint of the pieces themselves, stored in table ``meta``) and runs only the missing pieces. The
 outputs are assembled in piece order from the checkpoint, so an interrupted-and-resumed run writes the same
@@ -17,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import os
 import pickle
-import sqlite3
 from pathlib import Path
 from typing import Any
 from collections.abc import Callable, Sequence
@@ -25,9 +25,7 @@ from collections.abc import Callable, Sequence
 from tdcr_nlp import __version__
 from tdcr_nlp.analysis.executor import ExecutorOptions, PieceOutput, StopFlag, execute
 from tdcr_nlp.progress import Progress
-from tdcr_nlp.results_io import write_csv
-
-CHECKPOINT_FILE = "checkpoint.sqlite"
+from tdcr_nlp.results_io import CheckpointStore, write_csv
 
 
 class Interrupted(Exception):
@@ -44,52 +42,6 @@ def fingerprint(kind: str, pieces: Sequence[Any]) -> str:
     for piece in pieces:
         digest.update(pickle.dumps(piece, protocol=4))
     return digest.hexdigest()
-
-
-def resume_problems(out: str | os.PathLike, print_: str) -> list[str]:
-    """Why ``OUT/checkpoint.sqlite`` cannot resume the work with fingerprint ``print_`` (empty: it can)."""
-    path = Path(out) / CHECKPOINT_FILE
-    if not path.exists():
-        return [f"--resume: expected a checkpoint {path} of an earlier run; found none"]
-    try:
-        with sqlite3.connect(path) as connection:
-            found = connection.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
-    except sqlite3.Error as error:
-        return [f"--resume: expected an SQLite checkpoint at {path}; found an unreadable file ({error})"]
-    if found is None or found[0] != print_:
-        return [f"--resume: expected a checkpoint of this configuration in {path}; found one of another "
-                "configuration (different pieces or settings)"]
-    return []
-
-
-class Checkpoint:
-    """The SQLite store of one run's finished pieces (see the module docstring)."""
-
-    def __init__(self, out: Path, print_: str, total: int, resume: bool):
-        self.path = out / CHECKPOINT_FILE
-        if not resume and self.path.exists():
-            self.path.unlink()
-        self.connection = sqlite3.connect(self.path)
-        with self.connection:
-            self.connection.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
-            self.connection.execute("CREATE TABLE IF NOT EXISTS pieces (piece INTEGER PRIMARY KEY, output BLOB)")
-            self.connection.execute("INSERT OR REPLACE INTO meta VALUES ('fingerprint', ?)", (print_,))
-            self.connection.execute("INSERT OR REPLACE INTO meta VALUES ('total', ?)", (str(total),))
-
-    def finished(self) -> dict[int, PieceOutput]:
-        """Every stored piece output by index."""
-        return {index: pickle.loads(blob)
-                for index, blob in self.connection.execute("SELECT piece, output FROM pieces")}
-
-    def store(self, index: int, output: PieceOutput) -> None:
-        """Keep one finished piece (its own committed transaction)."""
-        with self.connection:
-            self.connection.execute("INSERT OR REPLACE INTO pieces VALUES (?, ?)",
-                                    (index, pickle.dumps(output, protocol=4)))
-
-    def close(self) -> None:
-        """Close the store."""
-        self.connection.close()
 
 
 def run_resumable(
@@ -111,8 +63,7 @@ def run_resumable(
         Ctrl-C: the finished pieces are in the checkpoint and their rows in ``out/rows.csv``.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    checkpoint = Checkpoint(out, fingerprint(kind, pieces), len(pieces), resume)
+    checkpoint = CheckpointStore(out, fingerprint(kind, pieces), len(pieces), resume)
     try:
         outputs = checkpoint.finished()
         progress = Progress(len(pieces), initial=len(outputs), unit=unit, label=kind, enabled=show_progress)

@@ -212,7 +212,7 @@ def solve_command(args: argparse.Namespace) -> int:
     SESSION.kept = f"results kept in {written}"
     if not in_place:
         return EXIT_INVALID
-    from tdcr_nlp.report import write_result_html
+    from tdcr_nlp.results_io import save_figure, write_result_html
 
     SESSION.where = f"writing {out / 'result.html'}"
     write_result_html(out / "result.html", scenario.name, [result.rest, *result.steps], compliance)
@@ -223,7 +223,7 @@ def solve_command(args: argparse.Namespace) -> int:
 
         for step in result.steps:
             SESSION.where = f"drawing the figure of step {step.index}"
-            plot_step(step, out / f"shape_step{step.index}.png", title=scenario.name)
+            save_figure(out / f"shape_step{step.index}.png", plot_step(step, title=scenario.name))
     if not args.quiet:
         print(f"wrote {out / 'result.json'} and {out / 'result.html'}")
     return EXIT_OK if complete else EXIT_NOT_CONVERGED
@@ -289,8 +289,8 @@ def _interrupted(error, args: argparse.Namespace) -> int:
 
 def study_command(args: argparse.Namespace) -> int:
     """Run a study configuration (CSV, figures, summary.json in ``--out``)."""
-    from tdcr_nlp.checkpoint import Interrupted, fingerprint, resume_problems
-    from tdcr_nlp.results_io import check_output_dir
+    from tdcr_nlp.checkpoint import Interrupted, fingerprint
+    from tdcr_nlp.results_io import check_output_dir, checkpoint_problems
     from tdcr_nlp.study_config import load_study, run_study, study_pieces
 
     SESSION.where = f"reading {args.config}"
@@ -310,7 +310,7 @@ def study_command(args: argparse.Namespace) -> int:
             problems.append("--resume: expected a study of independent pieces (robustness, lock_position_compliance, "
                             f"speed_accuracy); found kind {study.kind!r}")
         else:
-            problems += resume_problems(args.out, fingerprint(study.kind, plan[1]))
+            problems += checkpoint_problems(args.out, fingerprint(study.kind, plan[1]))
     if problems:
         print(str(ScenarioError(args.config, problems)), file=sys.stderr)
         return EXIT_INVALID

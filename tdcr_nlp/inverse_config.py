@@ -56,7 +56,7 @@ from tdcr_nlp.analysis.inverse import (
 )
 from tdcr_nlp.errors import ModelError, OutputError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
-from tdcr_nlp.results_io import check_output_dir, write_csv, write_json
+from tdcr_nlp.results_io import check_output_dir, save_figure, write_csv, write_json, write_text
 from tdcr_nlp.scenario import Scenario, read_kinded_file, referenced_scenario
 from tdcr_nlp.inverse_schema import (COMMAND_KIND, SCHEMAS, CalibrateFile, InverseFile, InverseStepFile, PlaceLocksFile,
                                      PlanFile, SameShapeFile)
@@ -364,9 +364,9 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             )
             document["result"] = same.to_dict()
             if same.verification is not None:  # the found sequence, interactive
-                from tdcr_nlp.inverse_report import write_sequence_html
+                from tdcr_nlp.inverse_report import sequence_page
 
-                write_sequence_html(out / "result.html", config.name, same.verification)
+                write_text(out / "result.html", sequence_page(config.name, same.verification))
             summary = (f"same shape: {'ok' if same.success else 'FAILED'}; worst disk "
                        f"{same.verified_max_disk_error_m * 1e3:.3g} mm "
                        f"(start {same.initial_max_disk_error_m * 1e3:.3g} mm), CMI {same.cmi:.4g} m/N; "
@@ -396,11 +396,13 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 for a in plan.alternatives])
             best = plan.best
             first = plan.alternatives[0] if plan.alternatives else None
-            from tdcr_nlp.inverse_report import write_ranked_html  # the best (or closest) plan, interactive
+            from tdcr_nlp.inverse_report import ranked_page  # the best (or closest) plan, interactive
 
-            write_ranked_html(out / "result.html", config.name, robot=robot, first=first,
-                              layouts=first.layouts if first else (), feasible=best is not None, why=plan.message,
-                              environment=config.environment, model=model, solver=solver)
+            page = ranked_page(config.name, robot=robot, first=first, layouts=first.layouts if first else (),
+                               feasible=best is not None, why=plan.message, environment=config.environment,
+                               model=model, solver=solver)
+            if page is not None:
+                write_text(out / "result.html", page)
             summary = (f"plan: {'ok' if plan.success else 'FAILED'}; " + (
                 f"best order {list(best.order)}, tip error {best.tip_error_m * 1e3:.3g} mm, CMI {best.cmi:.4g} m/N"
                 if best else plan.message))
@@ -418,11 +420,11 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             write_csv(out / "rows.csv", placement.rows())
             from tdcr_nlp.plotting import plot_lock_placement
 
-            plot_lock_placement(placement, out / "cmi_landscape.png")
-            from tdcr_nlp.inverse_report import write_placement_html
+            save_figure(out / "cmi_landscape.png", plot_lock_placement(placement))
+            from tdcr_nlp.inverse_report import placement_page
 
-            write_placement_html(out / "result.html", config.name, robot=robot, result=placement, tau=cfg.tension_N,
-                                 model=model, solver=solver)
+            write_text(out / "result.html", placement_page(config.name, robot=robot, result=placement,
+                                                           tau=cfg.tension_N, model=model, solver=solver))
             summary = "place locks: " + "; ".join(f"{s}-shape configuration {c}: disks {list(b.disks)} CMI {b.cmi:.4g}"
                                                   for (s, c), b in placement.optima.items())
             success = placement.success
@@ -450,11 +452,10 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             document["result"] = calibration.to_dict()
             if cfg.synthetic is not None:
                 write_csv(out / "measurements.csv", measurement_records(measurements))
-            out.mkdir(parents=True, exist_ok=True)
-            (out / "error_table.md").write_text(calibration.table_markdown() + "\n")
-            from tdcr_nlp.inverse_report import write_calibration_html
+            write_text(out / "error_table.md", calibration.table_markdown() + "\n")
+            from tdcr_nlp.inverse_report import calibration_page
 
-            write_calibration_html(out / "result.html", config.name, calibration, measurements)
+            write_text(out / "result.html", calibration_page(config.name, calibration, measurements))
             summary = (f"calibrate: {'ok' if calibration.success else 'FAILED'}; E = "
                        f"{calibration.youngs_modulus / 1e9:.4f} GPa, "
                        f"angles ({', '.join(f'{a:.4f}' for a in np.degrees(calibration.angles))}) deg, held-out RMS "
@@ -471,7 +472,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
 def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     """``place-locks`` with a ``task``: ranked layouts (rows.csv), landscape and best shapes (PNG)."""
     from tdcr_nlp.analysis.inverse.placement import place_locks_for_task
-    from tdcr_nlp.inverse_report import write_ranked_html
+    from tdcr_nlp.inverse_report import ranked_page
     from tdcr_nlp.plotting import plot_layout_shapes, plot_task_landscape
 
     cfg, scenario = config.config, config.scenario
@@ -497,15 +498,16 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
         options=config.options, progress=progress, execution=execution,
     )
     write_csv(out / "layouts.csv", result.rows())
-    plot_task_landscape(result, out / "landscape.png")
-    plot_layout_shapes(result, out / "best_layouts.png")
+    save_figure(out / "landscape.png", plot_task_landscape(result))
+    save_figure(out / "best_layouts.png", plot_layout_shapes(result))
     feasible = sum(c.feasible for c in result.layouts)
     best = result.best
     first = result.layouts[0] if result.layouts else None  # the best (or closest) layout, interactive
-    write_ranked_html(out / "result.html", config.name, robot=robot, first=first,
-                      layouts=engagement_layouts(first.order) if first else (), feasible=best is not None,
-                      why=first.reason if first else "", environment=config.environment, model=scenario.model,
-                      solver=scenario.solver)
+    page = ranked_page(config.name, robot=robot, first=first, layouts=engagement_layouts(first.order) if first else (),
+                       feasible=best is not None, why=first.reason if first else "", environment=config.environment,
+                       model=scenario.model, solver=scenario.solver)
+    if page is not None:
+        write_text(out / "result.html", page)
     summary = (f"place locks for the task: {feasible} of {len(result.layouts)} layouts feasible; " +
                (f"best {list(best.order)}, {task.measure} {best.measure:.4g} m/N" if best else
                 "none feasible: " + (result.layouts[0].reason if result.layouts else "no layout")))

@@ -11,7 +11,6 @@ the answer does not keep them); nothing else is solved."""
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
@@ -20,7 +19,7 @@ from tdcr_nlp.analysis.inverse.calibration import CalibrationResult
 from tdcr_nlp.analysis.inverse.placement import PlacementResult, placement_run, placement_task
 from tdcr_nlp.analysis.sequence import SequenceResult, run_sequence
 from tdcr_nlp.loading import Step
-from tdcr_nlp.report import ReportRun, write_runs_html
+from tdcr_nlp.report import ReportRun, runs_page
 
 
 def _compliance(result: SequenceResult) -> dict | None:
@@ -38,13 +37,12 @@ def _run(label: str, result: SequenceResult, notes: tuple = ()) -> ReportRun:
     return ReportRun(label, [result.rest, *result.steps], _compliance(result), notes=notes)
 
 
-def write_sequence_html(path: str | Path, name: str, result: SequenceResult) -> Path:
+def sequence_page(name: str, result: SequenceResult) -> str:
     """The page of one found sequence (``same-shape``'s verification), with its last step's compliance."""
-    return write_runs_html(path, name, [_run("", result)])
+    return runs_page(name, [_run("", result)])
 
 
-def write_layouts_html(path: str | Path, name: str, *, robot, layouts, tensions, environment, model, solver,
-                       notes: tuple = ()) -> Path:
+def layouts_page(name: str, *, robot, layouts, tensions, environment, model, solver, notes: tuple = ()) -> str:
     """The page of a found lock sequence (``plan``, ``place-locks`` with a task): its forward run, the
     verification the answer passed, with the robot's lock mechanisms extended to the layouts' disks; ``notes``
     are extra (quantity, value) rows of every step's table."""
@@ -52,11 +50,11 @@ def write_layouts_html(path: str | Path, name: str, *, robot, layouts, tensions,
     steps = [Step(tuple(layout), tuple(max(float(t), 0.0) for t in row))
              for layout, row in zip(layouts, tensions, strict=True)]
     result = run_sequence(replace(robot, lock_disks=locks), steps, environment, model, solver)
-    return write_runs_html(path, name, [_run("", result, notes)])
+    return runs_page(name, [_run("", result, notes)])
 
 
-def write_ranked_html(path: str | Path, name: str, *, robot, first, layouts, feasible: bool, why: str, environment,
-                      model, solver) -> Path | None:
+def ranked_page(name: str, *, robot, first, layouts, feasible: bool, why: str, environment, model,
+                solver) -> str | None:
     """The page of ``plan`` or ``place-locks`` with a task: the first-ranked candidate ``first`` (its
     ``tensions``, engaged through ``layouts``), which is the answer when ``feasible``; otherwise the closest
     candidate, marked as no answer with ``why`` in every step's table. None (no page) when there is no
@@ -64,12 +62,11 @@ def write_ranked_html(path: str | Path, name: str, *, robot, first, layouts, fea
     if first is None or not np.all(np.isfinite(first.tensions)):
         return None
     notes = () if feasible else (("answer", f"NONE FEASIBLE: the closest candidate is shown ({why})"),)
-    return write_layouts_html(path, name, robot=robot, layouts=layouts, tensions=first.tensions,
-                              environment=environment, model=model, solver=solver, notes=notes)
+    return layouts_page(name, robot=robot, layouts=layouts, tensions=first.tensions, environment=environment,
+                        model=model, solver=solver, notes=notes)
 
 
-def write_placement_html(path: str | Path, name: str, *, robot, result: PlacementResult, tau: float | None,
-                         model, solver) -> Path:
+def placement_page(name: str, *, robot, result: PlacementResult, tau: float | None, model, solver) -> str:
     """The page of ``place-locks`` with the seed recipe: each (shape, configuration) optimum's sequence."""
     runs = []
     for (shape, configuration), best in result.optima.items():
@@ -78,10 +75,10 @@ def write_placement_html(path: str | Path, name: str, *, robot, result: Placemen
         label = f"{shape}-shape configuration {configuration}, locks {list(best.disks)}"
         objective = "lowest" if result.objective == "min" else "highest"
         runs.append(_run(label, run, (("placement", f"{objective} CMI {best.cmi:.6g} m/N ({result.method} search)"),)))
-    return write_runs_html(path, name, runs)
+    return runs_page(name, runs)
 
 
-def write_calibration_html(path: str | Path, name: str, result: CalibrationResult, measurements) -> Path:
+def calibration_page(name: str, result: CalibrationResult, measurements) -> str:
     """The page of ``calibrate``: every configuration predicted with the fitted values and its measured disks
     (``measurements``: config_id -> rows (disk, x, y, z) [m] in the measurement frame, drawn in the base frame
     through the fitted rotation), held-out ones marked."""
@@ -106,4 +103,4 @@ def write_calibration_html(path: str | Path, name: str, result: CalibrationResul
             text = [f"disk {d} measured ({role})" for d in disks]
         runs.append(ReportRun(f"{key} ({role})", [prediction.rest, *prediction.steps], None, measured, tuple(text),
                               tuple(notes)))
-    return write_runs_html(path, name, runs)
+    return runs_page(name, runs)

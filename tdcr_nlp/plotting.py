@@ -1,4 +1,8 @@
-"""Figures drawn from results (layer 5): robot shapes in 3D.
+"""Figures drawn from results (layer 5): robot shapes in 3D, study charts.
+
+Every ``plot_*`` returns its figure (matplotlib, with its resolution as the figure's dpi; charts with an
+interactive twin return the plotly twin too); :func:`tdcr_nlp.results_io.save_figure` writes them. Nothing here
+touches files.
 
 Backbone and rod curves come from the problem's ``backbone_curves`` CasADi Function (the model's own arc
 kinematics); disks and tendon holes are placed by applying the solved disk frames. Nothing is re-solved.
@@ -7,8 +11,6 @@ kinematics); disks and tendon holes are placed by applying the solved disk frame
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -108,9 +110,9 @@ def draw_step(ax, step: StepResult, colour: str = "C0", label: str | None = None
     return geometry.points
 
 
-def plot_step(step: StepResult, path: str | Path, title: str = "") -> Path:
-    """Write a 3D figure (PNG) of one solved step: backbone, disks (locks in red), rods, tendons."""
-    fig = Figure(figsize=(6.0, 6.0))
+def plot_step(step: StepResult, title: str = "") -> Figure:
+    """The 3D figure of one solved step: backbone, disks (locks in red), rods, tendons (110 dpi)."""
+    fig = Figure(figsize=(6.0, 6.0), dpi=110)
     ax = fig.add_subplot(111, projection="3d")
     points = draw_step(ax, step)
     _set_equal_3d(ax, points)
@@ -125,18 +127,16 @@ def plot_step(step: StepResult, path: str | Path, title: str = "") -> Path:
         fontsize=9,
     )
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    return path
+    return fig
 
 
 PAPER_UNLOCKED_C_CMI = 1.36  # seed section VI-C
 
 
-def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
-    """Two panels (C-shape, S-shape) of CMI against the middle lock disk ``d`` (the seed's Fig. 7); its
-    interactive twin goes to ``path`` with the suffix ``.html``."""
-    fig = Figure(figsize=(10.0, 4.0))
+def plot_lock_position_study(rows: list[dict]):
+    """Two panels (C-shape, S-shape) of CMI against the middle lock disk ``d`` (the seed's Fig. 7, 120 dpi) and
+    its interactive twin (plotly, hover values): ``(figure, twin)``."""
+    fig = Figure(figsize=(10.0, 4.0), dpi=120)
     axes = fig.subplots(1, 2, sharey=False)
     lockings = sorted({r["locking"] for r in rows})
     styles = {1: ("C0", "proximal locked (configuration 1)"), 2: ("C3", "distal locked (configuration 2)")}
@@ -163,12 +163,9 @@ def plot_lock_position_study(rows: list[dict], path: str | Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=6.5, loc="upper center")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    from tdcr_nlp.study_report import lock_position_html
+    from tdcr_nlp.study_report import lock_position_figure
 
-    lock_position_html(rows, path.with_suffix(".html"), PAPER_UNLOCKED_C_CMI)  # interactive twin, hover values
-    return path
+    return fig, lock_position_figure(rows, PAPER_UNLOCKED_C_CMI)
 
 
 def ellipsoid_points(centre_mm: np.ndarray, translational: np.ndarray, force_N: float) -> np.ndarray:
@@ -185,9 +182,10 @@ def _ellipsoid(ax, centre_mm: np.ndarray, translational: np.ndarray, force_N: fl
     ax.plot_wireframe(points[..., 0], points[..., 1], points[..., 2], color=colour, lw=0.4, alpha=0.6)
 
 
-def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Path:
-    """One 3D panel per ``d``: both sequences' shapes and their tip compliance ellipsoids (``force_N`` load)."""
-    fig = Figure(figsize=(4.2 * len(pairs), 4.6))
+def plot_same_shape(pairs: list, force_N: float = 0.01) -> tuple[Figure, str]:
+    """One 3D panel per ``d``: both sequences' shapes and their tip compliance ellipsoids (``force_N`` load;
+    110 dpi), and its interactive twin (the report page of both sequences of every ``d``): ``(figure, twin)``."""
+    fig = Figure(figsize=(4.2 * len(pairs), 4.6), dpi=110)
     for index, pair in enumerate(pairs, start=1):
         ax = fig.add_subplot(1, len(pairs), index, projection="3d")
         drawn = [draw_step(ax, pair.proximal.final, "C0", "proximal locked"),
@@ -210,23 +208,20 @@ def plot_same_shape(pairs: list, path: str | Path, force_N: float = 0.01) -> Pat
     fig.suptitle(f"same shape, different stiffness; ellipsoids: tip displacement under {force_N * 1e3:.0f} mN",
                  fontsize=9)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    from tdcr_nlp.study_report import same_shape_html
+    from tdcr_nlp.study_report import same_shape_page
 
-    same_shape_html(pairs, path.with_suffix(".html"))  # interactive twin: both sequences of every d
-    return path
+    return fig, same_shape_page(pairs)  # interactive twin: both sequences of every d
 
 
-def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "", floor: float = 1e-9) -> Path:
+def plot_speed_accuracy(rows: list[dict], reference: str = "", floor: float = 1e-9):
     """Log time per step against log max disk-position error, one marker per model and solver, per scene;
-    the Pareto front (over all scenes' medians) drawn. Errors below ``floor`` [m] are drawn at the floor.
-    The interactive twin (every scene's point too) goes to ``path`` with the suffix ``.html``."""
+    the Pareto front (over all scenes' medians) drawn. Errors below ``floor`` [m] are drawn at the floor
+    (120 dpi). Returns ``(figure, twin)``: the interactive twin shows every scene's point too."""
     from tdcr_nlp.analysis.speed_accuracy import pareto_front
 
     good = [r for r in rows if r["success"] and np.isfinite(r["max_disk_error_m"])]
     keys = sorted({(r["model"], r["solver"]) for r in good})
-    fig = Figure(figsize=(9.0, 6.0))
+    fig = Figure(figsize=(9.0, 6.0), dpi=120)
     ax = fig.subplots()
     markers = "osD^v<>ph*XP"
     summary = []
@@ -246,26 +241,22 @@ def plot_speed_accuracy(rows: list[dict], path: str | Path, reference: str = "",
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=5.5, ncol=2, loc="upper right")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    from tdcr_nlp.study_report import speed_accuracy_html
+    from tdcr_nlp.study_report import speed_accuracy_figure
 
-    # interactive twin
-    speed_accuracy_html(rows, path.with_suffix(".html"), reference, floor=floor, front=front, summary=summary)
-    return path
+    return fig, speed_accuracy_figure(rows, reference, floor, front, summary)
 
 
-def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path) -> Path:
+def plot_robustness(rows: list[dict], methods: tuple[str, ...]):
     """Where each method fails: panels of (largest tension / 90-degree tension, tip bending angle) per step,
-    green = converged on the continuation's branch, orange = converged elsewhere, red = failed. The interactive
-    twin goes to ``path`` with the suffix ``.html``."""
+    green = converged on the continuation's branch, orange = converged elsewhere, red = failed (110 dpi).
+    Returns ``(figure, twin)``, the twin with hover values."""
     panels: list[tuple[str, str, str | None]] = [("continuation (default chain)", "continuation_success", None)]
     for method in methods:
         for start in ("warm", "cold"):
             panels.append((f"{method}, direct {start}", f"{method}_{start}_success", f"{method}_{start}_same_branch"))
     columns = 3
     rows_count = -(-len(panels) // columns)
-    fig = Figure(figsize=(4.2 * columns, 3.3 * rows_count))
+    fig = Figure(figsize=(4.2 * columns, 3.3 * rows_count), dpi=110)
     axes = fig.subplots(rows_count, columns, squeeze=False)
     for ax, (title, key, branch) in zip(axes.ravel(), panels, strict=False):
         sel = [r for r in rows if key in r]
@@ -289,23 +280,21 @@ def plot_robustness(rows: list[dict], methods: tuple[str, ...], path: str | Path
         ax.set_visible(False)
     axes[0, 0].legend(fontsize=6)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    from tdcr_nlp.study_report import robustness_html
+    from tdcr_nlp.study_report import robustness_figure
 
     drawn = [panel for panel in panels if any(panel[1] in r for r in rows)]
-    robustness_html(rows, drawn, path.with_suffix(".html"))  # interactive twin, hover values
-    return path
+    return fig, robustness_figure(rows, drawn)
 
 
-def plot_lock_placement(result, path: str | Path) -> Path:
-    """CMI landscape of a lock placement: CMI against d (one lock) or a d1-d2 map (two locks), optimum starred."""
+def plot_lock_placement(result) -> Figure:
+    """CMI landscape of a lock placement: CMI against d (one lock) or a d1-d2 map (two locks), optimum starred
+    (120 dpi)."""
 
     shapes = sorted({c.shape for c in result.candidates})
     configurations = sorted({c.configuration for c in result.candidates})
     names = {1: "proximal locked (configuration 1)", 2: "distal locked (configuration 2)"}
     if result.n_locks == 1:
-        fig = Figure(figsize=(5.0 * len(shapes), 4.0))
+        fig = Figure(figsize=(5.0 * len(shapes), 4.0), dpi=120)
         axes = fig.subplots(1, len(shapes), squeeze=False)
         for ax, shape in zip(axes[0], shapes, strict=True):
             for k, configuration in enumerate(configurations):
@@ -322,7 +311,7 @@ def plot_lock_placement(result, path: str | Path) -> Path:
             ax.legend(fontsize=7)
     else:
         pairs = [(s, c) for s in shapes for c in configurations]
-        fig = Figure(figsize=(4.5 * len(pairs), 4.0))
+        fig = Figure(figsize=(4.5 * len(pairs), 4.0), dpi=120)
         axes = fig.subplots(1, len(pairs), squeeze=False)
         n = max(max(c.disks) for c in result.candidates) + 1
         for ax, (shape, configuration) in zip(axes[0], pairs, strict=True):
@@ -338,17 +327,15 @@ def plot_lock_placement(result, path: str | Path) -> Path:
             ax.set_ylabel("second lock disk")
             fig.colorbar(image, ax=ax, label="log10 CMI [m/N]")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    return path
+    return fig
 
 
-def plot_task_landscape(result, path: str | Path) -> Path:
+def plot_task_landscape(result) -> Figure:
     """A task placement's landscape: the ranking measure of every feasible layout (a d1-d2 map for two placed
     locks with one order per layout, otherwise by layout), infeasible layouts marked on the axis, best starred."""
     feasible = [c for c in result.layouts if c.feasible]
     two = result.n_locks == 2 and len({c.placed for c in result.layouts}) == len(result.layouts)
-    fig = Figure(figsize=(6.5, 4.5))
+    fig = Figure(figsize=(6.5, 4.5), dpi=120)
     ax = fig.subplots()
     if two and feasible:
         n = max(max(c.placed) for c in result.layouts) + 1
@@ -381,13 +368,12 @@ def plot_task_landscape(result, path: str | Path) -> Path:
         ax.legend(fontsize=7)
     ax.set_title(f"{len(feasible)} of {len(result.layouts)} layouts feasible, {result.objective} {result.measure}")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    return Path(path)
+    return fig
 
 
-def plot_layout_shapes(result, path: str | Path, count: int = 3) -> Path:
+def plot_layout_shapes(result, count: int = 3) -> Figure:
     """The verified final shapes of the best ``count`` feasible layouts of a task placement (3D, mm)."""
-    fig = Figure(figsize=(6.0, 5.5))
+    fig = Figure(figsize=(6.0, 5.5), dpi=120)
     ax = fig.add_subplot(projection="3d")
     shown = [c for c in result.layouts if c.feasible and c.disk_positions is not None][:count]
     points = [np.zeros((1, 3))]
@@ -405,5 +391,4 @@ def plot_layout_shapes(result, path: str | Path, count: int = 3) -> Path:
     if shown:
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    return Path(path)
+    return fig

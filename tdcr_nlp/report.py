@@ -15,7 +15,6 @@ The geometry is :func:`tdcr_nlp.plotting.step_geometry` (the same data as the PN
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 import plotly.graph_objects as go
@@ -275,14 +274,13 @@ def path_states(step: StepResult, most: int = 12) -> list[StepResult]:
     return states + [step]
 
 
-def write_result_html(path: str | Path, title: str, steps: list[StepResult], compliance: dict | None = None) -> Path:
-    """Write the self-contained report page of one sequence (plotly's JavaScript embedded: works offline)."""
-    return write_runs_html(path, title, [ReportRun("", steps, compliance)])
+def result_page(title: str, steps: list[StepResult], compliance: dict | None = None) -> str:
+    """The self-contained report page of one sequence as HTML text (plotly's JavaScript embedded: works offline);
+    :func:`tdcr_nlp.results_io.write_result_html` writes it."""
+    return runs_page(title, [ReportRun("", steps, compliance)])
 
 
-def write_runs_html(path: str | Path, title: str, runs: list[ReportRun]) -> Path:
-    """Write the self-contained report page of one or more sequences (:func:`runs_figure`)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)  # the first file an inverse command writes may be this one
-    runs_figure(runs, title).write_html(path, include_plotlyjs=True, full_html=True, auto_play=False)
-    return path
+def runs_page(title: str, runs: list[ReportRun]) -> str:
+    """The self-contained report page of one or more sequences (:func:`runs_figure`) as HTML text (the inverse
+    commands' pages, :mod:`tdcr_nlp.inverse_report`)."""
+    return runs_figure(runs, title).to_html(include_plotlyjs=True, full_html=True, auto_play=False)

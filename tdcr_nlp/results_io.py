@@ -1,5 +1,10 @@
 """Result files: ``result.json`` exactly as docs/scenario.md specifies, plus documented extra keys (layer 5).
 
+This module (with the scenario and config loaders and the CLI) is where files are written: JSON, CSV, text,
+figures (drawn by :mod:`tdcr_nlp.plotting`), HTML pages (built by :mod:`tdcr_nlp.report` and
+:mod:`tdcr_nlp.study_report`) and the study checkpoint (:class:`CheckpointStore`); the analysis and drawing
+modules only return data, figures and text. The build cache is :mod:`tdcr_nlp.solve.disk_cache`.
+
 Contract keys per step: ``success``, ``locked``, ``disk_frames`` (n+1 4x4 frames, base first, metres),
 ``tip_position_m``, ``residual_norm``, ``iterations``, ``solve_time_s``; top-level ``name``, ``steps`` and,
 when asked for, ``compliance`` (``matrix`` 6x6, ``cmi``). Extra keys carry their units in their names.
@@ -10,6 +15,8 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
+import sqlite3
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -18,8 +25,11 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp import __version__
+from tdcr_nlp.analysis.executor import PieceOutput
 from tdcr_nlp.analysis.sequence import SequenceResult, StepResult
 from tdcr_nlp.errors import OutputError
+
+CHECKPOINT_FILE = "checkpoint.sqlite"
 
 
 def _step_record(step: StepResult) -> dict[str, Any]:
@@ -110,15 +120,15 @@ def _umask() -> int:
     return mask
 
 
-def _write_atomically(path: str | os.PathLike, suffix: str, fill) -> Path:
+def _write_atomically(path: str | os.PathLike, suffix: str, fill, binary: bool = False) -> Path:
     """Write ``path`` through a temporary file in its folder and a rename: a reader sees the old file or the
     new one, never half of one; the temporary file is removed when anything fails. The file gets the usual
-    permissions (``0666`` less the umask, like the figures), not ``mkstemp``'s ``0600``."""
+    permissions (``0666`` less the umask), not ``mkstemp``'s ``0600``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=suffix)
     try:
-        with os.fdopen(fd, "w", newline="") as handle:
+        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", newline="", encoding="utf-8")) as handle:
             fill(handle)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
@@ -153,6 +163,38 @@ def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]]) -> Path:
     return _write_atomically(path, ".csv", fill)
 
 
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return _write_atomically(path, Path(path).suffix, lambda handle: handle.write(text))
+
+
+def save_figure(path: str | os.PathLike, figure, twin=None) -> Path:
+    """Write a matplotlib ``figure`` (format from the suffix, at the figure's own dpi) to ``path`` atomically;
+    an interactive ``twin`` (plotly figure) goes beside it with the suffix ``.html``."""
+    path = Path(path)
+    _write_atomically(path, path.suffix, lambda handle: figure.savefig(handle, format=path.suffix[1:], dpi="figure"),
+                      binary=True)
+    if twin is not None:
+        write_page(path.with_suffix(".html"), twin)
+    return path
+
+
+def write_page(path: str | os.PathLike, page) -> Path:
+    """Write a self-contained HTML page: ``page`` is HTML text or a plotly figure (its JavaScript embedded, so
+    the page works offline)."""
+    if not isinstance(page, str):
+        page = page.to_html(include_plotlyjs=True, full_html=True)
+    return write_text(path, page)
+
+
+def write_result_html(path: str | os.PathLike, title: str, steps: list[StepResult],
+                      compliance: dict | None = None) -> Path:
+    """Write ``result.html``, the interactive report of a solved sequence (:func:`tdcr_nlp.report.result_page`)."""
+    from tdcr_nlp.report import result_page
+
+    return write_text(path, result_page(title, steps, compliance))
+
+
 def check_output_dir(out: str | os.PathLike, files: tuple[str, ...] = ()) -> Path:
     """``out`` as a Path when results can be written there, else OutputError saying why (nothing is created).
 
@@ -179,3 +221,51 @@ def check_output_dir(out: str | os.PathLike, files: tuple[str, ...] = ()) -> Pat
     except OSError as error:
         raise OutputError(f"--out {out}: cannot write in {probe_in} ({error.strerror or error})") from None
     return out
+
+
+# ------------------------------------------------------------------------------------ study checkpoints
+def checkpoint_problems(out: str | os.PathLike, print_: str) -> list[str]:
+    """Why ``OUT/checkpoint.sqlite`` cannot resume the work with fingerprint ``print_`` (empty: it can)."""
+    path = Path(out) / CHECKPOINT_FILE
+    if not path.exists():
+        return [f"--resume: expected a checkpoint {path} of an earlier run; found none"]
+    try:
+        with sqlite3.connect(path) as connection:
+            found = connection.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
+    except sqlite3.Error as error:
+        return [f"--resume: expected an SQLite checkpoint at {path}; found an unreadable file ({error})"]
+    if found is None or found[0] != print_:
+        return [f"--resume: expected a checkpoint of this configuration in {path}; found one of another "
+                "configuration (different pieces or settings)"]
+    return []
+
+
+class CheckpointStore:
+    """The SQLite store of one run's finished pieces, ``OUT/checkpoint.sqlite`` (:mod:`tdcr_nlp.checkpoint`):
+    table ``meta`` (the work's fingerprint, the piece count), table ``pieces`` (index, pickled output), one
+    committed transaction per stored piece. ``resume=False`` starts a new file; ``out`` is created."""
+
+    def __init__(self, out: Path, print_: str, total: int, resume: bool):
+        out.mkdir(parents=True, exist_ok=True)
+        self.path = out / CHECKPOINT_FILE
+        if not resume and self.path.exists():
+            self.path.unlink()
+        self.connection = sqlite3.connect(self.path)
+        with self.connection:
+            self.connection.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+            self.connection.execute("CREATE TABLE IF NOT EXISTS pieces (piece INTEGER PRIMARY KEY, output BLOB)")
+            self.connection.execute("INSERT OR REPLACE INTO meta VALUES ('fingerprint', ?)", (print_,))
+            self.connection.execute("INSERT OR REPLACE INTO meta VALUES ('total', ?)", (str(total),))
+
+    def finished(self) -> dict[int, PieceOutput]:
+        """Every stored piece output by index."""
+        return {index: pickle.loads(blob) for index, blob in self.connection.execute("SELECT piece, output FROM pieces")}
+
+    def store(self, index: int, output: PieceOutput) -> None:
+        """Keep one finished piece (its own committed transaction)."""
+        with self.connection:
+            self.connection.execute("INSERT OR REPLACE INTO pieces VALUES (?, ?)", (index, pickle.dumps(output, protocol=4)))
+
+    def close(self) -> None:
+        """Close the store."""
+        self.connection.close()

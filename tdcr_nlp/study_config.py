@@ -31,7 +31,7 @@ from tdcr_nlp.analysis.studies import same_shape_study
 from tdcr_nlp.errors import InputError, ScenarioError
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
 from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
-from tdcr_nlp.results_io import write_csv, write_json
+from tdcr_nlp.results_io import save_figure, write_csv, write_json
 from tdcr_nlp.scenario import Scenario, read_kinded_file, read_yaml_file, referenced_scenario
 from tdcr_nlp.scenario_schema import Method
 
@@ -238,7 +238,7 @@ def _finish_speed_accuracy(study: Study, rows: list[dict], out: Path) -> dict[st
 
     cfg = study.config
     assert isinstance(cfg, SpeedAccuracyStudyFile)
-    plot_speed_accuracy(rows, out / "speed_vs_accuracy.png", reference=_grid_label(cfg.reference))
+    save_figure(out / "speed_vs_accuracy.png", *plot_speed_accuracy(rows, reference=_grid_label(cfg.reference)))
     return {"all_converged": all(r["success"] for r in rows), "runs": len(rows),
             "reference": _grid_label(cfg.reference)}
 
@@ -307,7 +307,7 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True,
         rows = [row for output in outputs for row in output.rows]
         timings["where"] = execution.where
     if study.kind == "lock_position_compliance":
-        plot_lock_position_study(rows, out / "cmi_vs_lock_position.png")
+        save_figure(out / "cmi_vs_lock_position.png", *plot_lock_position_study(rows))
         summary["unlocked_c_shape_cmi_m_N"] = {r["locking"]: r["cmi_m_N"] for r in rows if r["configuration"] == 0}
         summary["paper_unlocked_c_shape_cmi"] = 1.36
         summary["all_converged"] = all(r["success"] for r in rows)
@@ -316,7 +316,7 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True,
         from tdcr_nlp.analysis.robustness import summarise
         from tdcr_nlp.plotting import plot_robustness
 
-        plot_robustness(rows, tuple(cfg.methods), out / "robustness_map.png")
+        save_figure(out / "robustness_map.png", *plot_robustness(rows, tuple(cfg.methods)))
         report = summarise(rows)
         summary.update(report)
         summary["all_converged"] = report["scenes_converged_share"] == 1.0
@@ -338,7 +338,7 @@ def run_study(study: Study, out: str | os.PathLike, show_progress: bool = True,
             )
             pairs_by_locking[locking] = pairs
             rows += [pair.row(locking) for pair in pairs]
-            plot_same_shape(pairs, out / f"same_shape_{locking}.png")
+            save_figure(out / f"same_shape_{locking}.png", *plot_same_shape(pairs))
         write_csv(out / "rows.csv", rows)
         summary["all_converged"] = all(r["success"] for r in rows)
         summary["pairs"] = rows

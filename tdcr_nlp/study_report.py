@@ -2,13 +2,11 @@
 
 Same rows as :mod:`tdcr_nlp.plotting`'s PNGs (the Fig. 7 curves, the speed-accuracy chart, the robustness
 map; the same-shape pairs as :mod:`tdcr_nlp.report` pages); plotly's JavaScript is embedded so the pages work
-offline. ``*_figure`` builds the figure, ``*_html`` writes it to
-``path``.
+offline. ``*_figure`` builds the figure and ``same_shape_page`` the page; :func:`tdcr_nlp.results_io.write_page`
+writes them.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import plotly.graph_objects as go
@@ -16,12 +14,6 @@ from plotly.subplots import make_subplots
 
 CONFIGURATIONS = {1: ("#1f77b4", "proximal locked (configuration 1)"),
                   2: ("#d62728", "distal locked (configuration 2)")}
-
-
-def _write(figure: go.Figure, path: str | Path) -> Path:
-    path = Path(path)
-    figure.write_html(path, include_plotlyjs=True, full_html=True)
-    return path
 
 
 def lock_position_figure(rows: list[dict], paper_unlocked_cmi: float) -> go.Figure:
@@ -120,26 +112,10 @@ def robustness_figure(rows: list[dict], panels: list[tuple[str, str, str | None]
     return figure
 
 
-def lock_position_html(rows: list[dict], path: str | Path, paper_unlocked_cmi: float) -> Path:
-    """Write :func:`lock_position_figure` as a self-contained page."""
-    return _write(lock_position_figure(rows, paper_unlocked_cmi), path)
-
-
-def speed_accuracy_html(rows: list[dict], path: str | Path, reference: str, *, floor: float, front: list[int],
-                        summary: list[tuple[float, float, str, str]]) -> Path:
-    """Write :func:`speed_accuracy_figure` as a self-contained page."""
-    return _write(speed_accuracy_figure(rows, reference, floor, front, summary), path)
-
-
-def robustness_html(rows: list[dict], panels: list[tuple[str, str, str | None]], path: str | Path) -> Path:
-    """Write :func:`robustness_figure` as a self-contained page."""
-    return _write(robustness_figure(rows, panels), path)
-
-
-def same_shape_html(pairs: list, path: str | Path, title: str = "same shape, different stiffness") -> Path:
-    """The same-shape study's sequences as a report page (:mod:`tdcr_nlp.report`): for each ``d`` the
+def same_shape_page(pairs: list, title: str = "same shape, different stiffness") -> str:
+    """The same-shape study's sequences as a report page (:mod:`tdcr_nlp.report`, HTML text): for each ``d`` the
     proximal-locked and then the distal-locked sequence, each with its tip compliance ellipsoid and CMI."""
-    from tdcr_nlp.report import ReportRun, write_runs_html
+    from tdcr_nlp.report import ReportRun, runs_page
 
     runs = []
     for pair in pairs:
@@ -148,4 +124,4 @@ def same_shape_html(pairs: list, path: str | Path, title: str = "same shape, dif
                                       ("distal locked", pair.distal, pair.distal_compliance)):
             record = None if found is None else {"matrix": found.matrix, "cmi": found.cmi, "step": sequence.final.index}
             runs.append(ReportRun(f"d = {pair.d}, {name}", [sequence.rest, *sequence.steps], record, notes=gap))
-    return write_runs_html(path, title, runs)
+    return runs_page(title, runs)

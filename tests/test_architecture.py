@@ -138,3 +138,52 @@ def test_errors_raised_on_purpose_are_one_family():
     family = [getattr(errors, n) for n in dir(errors) if n.endswith("Error")]
     assert family and all(issubclass(e, errors.TdcrError) for e in family)
     assert issubclass(errors.ModelError, ValueError) and issubclass(errors.OptionsError, errors.InputError)
+
+
+# Modules that read or write files (issue 12): results, scenario and config files, the command line, and the one
+# disk cache. ``solve.compiled`` drives the C compiler, which works on files (the generated source and the
+# library, in a temporary folder or in a disk-cache entry).
+FILE_MODULES = {
+    "tdcr_nlp.results_io", "tdcr_nlp.scenario", "tdcr_nlp.yaml_reader", "tdcr_nlp.study_config",
+    "tdcr_nlp.inverse_config", "tdcr_nlp.cli", "tdcr_nlp.solve.disk_cache", "tdcr_nlp.solve.compiled",
+}
+FILE_METHODS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "savefig", "write_html", "write_image",
+                "to_csv", "mkdir", "makedirs", "unlink", "rmdir", "rmtree", "touch", "rename", "fdopen", "mkstemp",
+                "mkdtemp", "TemporaryDirectory", "NamedTemporaryFile", "generate"}
+FILE_FUNCTIONS = {("json", "dump"), ("json", "load"), ("pickle", "dump"), ("pickle", "load"), ("np", "save"),
+                  ("np", "savez"), ("np", "savetxt"), ("np", "load"), ("np", "loadtxt"), ("numpy", "save"),
+                  ("numpy", "load"), ("sqlite3", "connect"), ("os", "replace"), ("os", "remove"), ("shutil", "copy"),
+                  ("shutil", "copyfile"), ("shutil", "move"), ("Function", "load")}
+
+
+def file_calls(tree: ast.AST) -> list[tuple[int, str]]:
+    """``(line, call)`` of every call in ``tree`` that opens, writes, reads or removes a file."""
+    found = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call):
+            continue
+        function = node.func
+        if isinstance(function, ast.Name) and function.id == "open":
+            found.append((node.lineno, "open"))
+        elif isinstance(function, ast.Attribute):
+            owner = function.value.id if isinstance(function.value, ast.Name) else (
+                function.value.attr if isinstance(function.value, ast.Attribute) else None)
+            if function.attr in FILE_METHODS or (owner, function.attr) in FILE_FUNCTIONS:
+                found.append((node.lineno, f"{owner or '...'}.{function.attr}"))
+    return found
+
+
+def test_file_calls_are_recognised():
+    """The scan finds what it looks for (so the rule below can fail)."""
+    source = ("open('a')\nPath('b').write_text('x')\nfig.savefig(p)\njson.dump(d, h)\nsqlite3.connect(p)\n"
+              "np.save(p, a)\nca.Function.load(p)\nout.mkdir()\nx.replace('a', 'b')\njson.dumps(d)\n")
+    assert [call for _, call in file_calls(ast.parse(source))] == [
+        "open", "....write_text", "fig.savefig", "json.dump", "sqlite3.connect", "np.save", "Function.load", "out.mkdir"]
+
+
+def test_only_io_modules_read_or_write_files():
+    """No module outside results_io, the scenario and config loaders, the CLI and the disk cache touches files:
+    figures, pages and checkpoints are returned or handed to results_io."""
+    offenders = [f"{name}:{line} {call}" for name, path in modules() if name not in FILE_MODULES
+                 for line, call in file_calls(ast.parse(path.read_text()))]
+    assert offenders == []

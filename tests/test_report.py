@@ -124,10 +124,11 @@ def _fig7_rows() -> list[dict]:
 
 def test_study_pngs_get_interactive_twins_with_the_same_values(tmp_path):
     from tdcr_nlp.plotting import plot_lock_position_study, plot_robustness, plot_speed_accuracy
+    from tdcr_nlp.results_io import save_figure
     from tdcr_nlp.study_report import lock_position_figure, robustness_figure
 
     rows = _fig7_rows()
-    plot_lock_position_study(rows, tmp_path / "fig7.png")
+    save_figure(tmp_path / "fig7.png", *plot_lock_position_study(rows))
     page = (tmp_path / "fig7.html").read_text()
     assert not re.search(r"<script[^>]+src=", page) and "Plotly.newPlot" in page
     figure = lock_position_figure(rows, 1.36)
@@ -139,13 +140,13 @@ def test_study_pngs_get_interactive_twins_with_the_same_values(tmp_path):
     speed = [{"model": m, "solver": "newton", "success": True, "scene": f"s{k}", "time_per_step_s": t * (1 + k),
               "max_disk_error_m": e} for m, t, e in (("PCC", 1e-3, 5e-3), ("Cosserat fine", 1e-1, 1e-12))
              for k in range(3)]
-    plot_speed_accuracy(speed, tmp_path / "speed.png", reference="reference")
+    save_figure(tmp_path / "speed.png", *plot_speed_accuracy(speed, reference="reference"))
     assert "median over scenes" in (tmp_path / "speed.html").read_text()
 
     robust = [{"scene": k, "step": 1, "tension_ratio": 0.5 * k, "bend_angle_deg": 30.0 * k, "friction": 0.1,
                "message": "" if k % 3 else "fold", "continuation_success": bool(k % 3),
                "newton_warm_success": True, "newton_warm_same_branch": k % 2 == 0} for k in range(9)]
-    plot_robustness(robust, ("newton",), tmp_path / "robust.png")
+    save_figure(tmp_path / "robust.png", *plot_robustness(robust, ("newton",)))
     assert (tmp_path / "robust.html").stat().st_size > 1e6
     figure = robustness_figure(robust, [("continuation", "continuation_success", None),
                                         ("newton, direct warm", "newton_warm_success", "newton_warm_same_branch")])
