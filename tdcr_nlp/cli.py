@@ -126,9 +126,8 @@ def solve_command(args: argparse.Namespace) -> int:
         print(str(error), file=sys.stderr)
         return EXIT_INVALID
 
-    from tdcr_nlp.analysis.compliance import compliance_record
     from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner, StepResult
-    from tdcr_nlp.results_io import result_document
+    from tdcr_nlp.results_io import compliance_record, result_document, to_record
 
     _use_build_cache(args)
     model, choice = scenario.model, None
@@ -146,7 +145,7 @@ def solve_command(args: argparse.Namespace) -> int:
               file=sys.stderr, flush=True)
     settings = _settings(scenario)
     if choice is not None:
-        settings["model_choice"] = choice.to_dict()
+        settings["model_choice"] = to_record(choice)
         settings["rod_points"] = model.rod_points
     requested = [s.locked for s in scenario.steps]
     runner = SequenceRunner(scenario.robot, model, scenario.solver)

@@ -56,7 +56,7 @@ from tdcr_nlp.analysis.inverse import (
 )
 from tdcr_nlp.errors import ModelError, OutputError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
-from tdcr_nlp.results_io import check_output_dir, save_figure, write_csv, write_json, write_text
+from tdcr_nlp.results_io import check_output_dir, save_figure, to_record, write_csv, write_json, write_text
 from tdcr_nlp.scenario import Scenario, read_kinded_file, referenced_scenario
 from tdcr_nlp.inverse_schema import (COMMAND_KIND, SCHEMAS, CalibrateFile, InverseFile, InverseStepFile, PlaceLocksFile,
                                      PlanFile, SameShapeFile)
@@ -362,7 +362,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 disk_weights=None if cfg.disk_weights is None else np.array(cfg.disk_weights), model=model,
                 solver=solver, options=config.options,
             )
-            document["result"] = same.to_dict()
+            document["result"] = to_record(same)
             if same.verification is not None:  # the found sequence, interactive
                 from tdcr_nlp.inverse_report import sequence_page
 
@@ -387,7 +387,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 environment=config.environment,
                 model=model, solver=solver, options=config.options, progress=progress, execution=execution,
             )
-            document["result"] = plan.to_dict()
+            document["result"] = to_record(plan)
             write_csv(out / "alternatives.csv", [
                 {"rank": a.rank, "order": " ".join(map(str, a.order)), "feasible": a.feasible,
                  "tip_error_m": a.tip_error_m,
@@ -409,14 +409,14 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
             success = plan.success
         elif isinstance(cfg, PlaceLocksFile) and cfg.task is not None:
             result, summary = _run_task_placement(config, out, progress, execution)
-            document["result"] = result.to_dict()
+            document["result"] = to_record(result)
             success = result.success
         elif isinstance(cfg, PlaceLocksFile):
             placement = place_locks(robot, tuple(cfg.shapes), tuple(cfg.configurations), n_locks=cfg.n_locks,
                                  objective=cfg.objective, tau=cfg.tension_N,
                                  max_exhaustive=cfg.max_exhaustive, model=model, solver=solver, progress=progress,
                                  execution=execution)
-            document["result"] = placement.to_dict()
+            document["result"] = to_record(placement)
             write_csv(out / "rows.csv", placement.rows())
             from tdcr_nlp.plotting import plot_lock_placement
 
@@ -449,7 +449,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 fit_rotation=cfg.fit_rotation, report_disks=cfg.report_disks, groups=groups, model=model,
                 method=cfg.method, solver=solver, options=config.options,
             )
-            document["result"] = calibration.to_dict()
+            document["result"] = to_record(calibration)
             if cfg.synthetic is not None:
                 write_csv(out / "measurements.csv", measurement_records(measurements))
             write_text(out / "error_table.md", calibration.table_markdown() + "\n")

@@ -14,12 +14,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from tdcr_nlp.analysis.compliance import compliance_record
 from tdcr_nlp.analysis.inverse.calibration import CalibrationResult
 from tdcr_nlp.analysis.inverse.placement import PlacementResult, placement_run, placement_task
 from tdcr_nlp.analysis.sequence import SequenceResult, run_sequence
 from tdcr_nlp.loading import Step
 from tdcr_nlp.report import ReportRun, runs_page
+from tdcr_nlp.results_io import compliance_record
 
 
 def _compliance(result: SequenceResult) -> dict | None:

@@ -18,6 +18,7 @@ import os
 import pickle
 import sqlite3
 import tempfile
+from functools import singledispatch
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,14 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp import __version__
+from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.executor import PieceOutput
+from tdcr_nlp.analysis.inverse.calibration import CalibrationResult, ErrorStatistics
+from tdcr_nlp.analysis.inverse.driver import NlpRun
+from tdcr_nlp.analysis.inverse.placement import LayoutCandidate, PlacementCandidate, PlacementResult, TaskPlacementResult
+from tdcr_nlp.analysis.inverse.planning import PlanAlternative, PlanResult
+from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult
+from tdcr_nlp.analysis.model_selection import ModelChoice
 from tdcr_nlp.analysis.sequence import SequenceResult, StepResult
 from tdcr_nlp.errors import OutputError
 
@@ -62,6 +70,19 @@ def _step_record(step: StepResult) -> dict[str, Any]:
         "rod_buckling": bool(step.rod_buckling),
         "stability_decided_by": step.stability.decided_by,
         "tendon_piece_tensions_N": step.tendon_tensions.tolist(),
+    }
+
+
+def compliance_record(step: StepResult) -> dict:
+    """``compliance`` entry of result.json: ``matrix``, ``cmi`` and diagnostics of ``step``'s tip compliance."""
+    result = compliance(step)
+    return {
+        "matrix": result.matrix.tolist(),
+        "cmi": result.cmi,
+        "singular_values_m_N": result.singular_values.tolist(),
+        "jacobian_condition": result.jacobian_condition,
+        "near_singular": result.near_singular,
+        "step": int(step.index),
     }
 
 
@@ -221,6 +242,168 @@ def check_output_dir(out: str | os.PathLike, files: tuple[str, ...] = ()) -> Pat
     except OSError as error:
         raise OutputError(f"--out {out}: cannot write in {probe_in} ({error.strerror or error})") from None
     return out
+
+
+# ------------------------------------------------------------------------------- records of other results
+@singledispatch
+def to_record(result) -> dict[str, Any]:
+    """The JSON-ready record (SI units in the key names) of a result of the analysis layer: a model choice or
+    an inverse problem's result (same shape, plan, lock placement, calibration) and their parts."""
+    raise OutputError(f"no result record for {type(result).__name__}")
+
+
+@to_record.register
+def _(choice: ModelChoice) -> dict[str, Any]:
+    o = choice.options
+    return {
+        "locking": o.locking,
+        "rod_points": o.rod_points,
+        "planar": o.planar,
+        "gravity_terms": o.gravity_terms,
+        "wrench_terms": o.wrench_terms,
+        "arcs_per_subsegment": o.arcs_per_subsegment,
+        "constant_curvature": o.constant_curvature,
+        "balance": o.balance,
+        "reasons": list(choice.reasons),
+    }
+
+
+@to_record.register
+def _(run: NlpRun) -> dict[str, Any]:
+    return {
+        "status": run.status,
+        "success": run.success,
+        "iterations": run.iterations,
+        "objective": run.objective,
+        "solve_time_s": run.solve_time_s,
+        "build_time_s": run.build_time_s,
+        "max_equality_violation": run.max_equality_violation,
+    }
+
+
+@to_record.register
+def _(result: SameShapeResult) -> dict[str, Any]:
+    return {
+        "success": result.success,
+        "message": result.message,
+        "layouts": [list(layout) for layout in result.layouts],
+        "tensions_N": result.tensions.tolist(),
+        "initial_max_disk_error_m": result.initial_max_disk_error_m,
+        "nlp_max_disk_error_m": result.nlp_max_disk_error_m,
+        "nlp_rms_disk_error_m": result.nlp_rms_disk_error_m,
+        "verified_max_disk_error_m": result.verified_max_disk_error_m,
+        "verified_rms_disk_error_m": result.verified_rms_disk_error_m,
+        "branch_gap_m": result.branch_gap_m,
+        "cmi_m_N": result.cmi,
+        "nlp_cmi_m_N": result.nlp_cmi,
+        "cmi_objective": result.cmi_objective,
+        "shape_tolerance_m": result.shape_tolerance,
+        "disk_positions_m": result.disk_positions.tolist(),
+        "phases": [to_record(phase) for phase in result.phases],
+        "build_time_s": result.build_time_s,
+        "solve_time_s": result.solve_time_s,
+    }
+
+
+@to_record.register
+def _(alternative: PlanAlternative) -> dict[str, Any]:
+    return {
+        "rank": alternative.rank,
+        "order": list(alternative.order),
+        "layouts": [list(layout) for layout in alternative.layouts],
+        "tensions_N": alternative.tensions.tolist(),
+        "feasible": alternative.feasible,
+        "tip_error_m": alternative.tip_error_m,
+        "direction_error_rad": alternative.direction_error_rad,
+        "shape_error_m": alternative.shape_error_m,
+        "cmi_m_N": alternative.cmi,
+        "effort": alternative.effort,
+        "score": alternative.score,
+        "message": alternative.message,
+        "phases": [to_record(phase) for phase in alternative.phases],
+    }
+
+
+@to_record.register
+def _(plan: PlanResult) -> dict[str, Any]:
+    return {
+        "success": plan.success,
+        "message": plan.message,
+        "stiffness": plan.stiffness,
+        "alternatives": [to_record(a) for a in plan.alternatives],
+        "build_time_s": plan.build_time_s,
+        "solve_time_s": plan.solve_time_s,
+    }
+
+
+@to_record.register
+def _(candidate: PlacementCandidate) -> dict[str, Any]:
+    return {
+        "shape": candidate.shape,
+        "configuration": candidate.configuration,
+        "disks": list(candidate.disks),
+        "cmi_m_N": candidate.cmi,
+        "success": candidate.success,
+        "tip_position_m": candidate.tip_position.tolist(),
+    }
+
+
+@to_record.register
+def _(result: PlacementResult) -> dict[str, Any]:
+    return {
+        "success": result.success,
+        "objective": result.objective,
+        "n_locks": result.n_locks,
+        "method": result.method,
+        "optima": [to_record(c) for c in result.optima.values()],
+        "candidates": [to_record(c) for c in result.candidates],
+        "solve_time_s": result.solve_time_s,
+    }
+
+
+@to_record.register
+def _(candidate: LayoutCandidate) -> dict[str, Any]:
+    entry = candidate.row()
+    entry.update(order=list(candidate.order), placed=list(candidate.placed), tensions_N=candidate.tensions.tolist(),
+                 direction_error_rad=candidate.direction_error_rad,
+                 disk_positions_m=None if candidate.disk_positions is None else candidate.disk_positions.tolist())
+    entry.pop("direction_error_deg")
+    return entry
+
+
+@to_record.register
+def _(result: TaskPlacementResult) -> dict[str, Any]:
+    return {"success": result.success, "measure": result.measure, "objective": result.objective,
+            "n_locks": result.n_locks, "feasible_layouts": sum(c.feasible for c in result.layouts),
+            "layouts": [to_record(c) for c in result.layouts], "solve_time_s": result.solve_time_s}
+
+
+@to_record.register
+def _(statistics: ErrorStatistics) -> dict[str, Any]:
+    return dict(statistics.__dict__)
+
+
+@to_record.register
+def _(result: CalibrationResult) -> dict[str, Any]:
+    return {
+        "success": result.success,
+        "message": result.message,
+        "youngs_modulus_Pa": result.youngs_modulus,
+        "angles_rad": result.angles.tolist(),
+        "angles_deg": np.degrees(result.angles).tolist(),
+        "rotation": result.rotation.tolist(),
+        "initial_youngs_modulus_Pa": result.initial_youngs_modulus,
+        "initial_angles_rad": None if result.initial_angles is None else np.asarray(result.initial_angles).tolist(),
+        "train_ids": list(result.train_ids),
+        "test_ids": list(result.test_ids),
+        "train_rms_m": result.train_rms_m,
+        "test_rms_m": result.test_rms_m,
+        "statistics": [to_record(s) for s in result.statistics],
+        "per_configuration": result.per_configuration,
+        "fit": None if result.fit is None else to_record(result.fit),
+        "build_time_s": result.build_time_s,
+        "solve_time_s": result.solve_time_s,
+    }
 
 
 # ------------------------------------------------------------------------------------ study checkpoints

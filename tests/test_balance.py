@@ -18,6 +18,7 @@ from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.loads import ArcBalance
 from tdcr_nlp.model.problem import ModelOptions, build_core, dense_reference_core, geometry_key
 from tdcr_nlp.model.virtual_work import arc_virtual_work, radial_weight
+from tdcr_nlp.results_io import to_record
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.scenario import load_scenario
 from test_jacobian import LOCKS, bent_state, small_robot
@@ -245,7 +246,7 @@ def test_model_auto_keeps_the_balance_and_its_reductions_stay_exact():
     sideways = Environment((-9.81, 0.0, 0.0))
     choice = choose_model(robot, s_shape, sideways, VIRTUAL_WORK, 1e-6)
     assert choice.options.balance == "virtual_work" and choice.options.planar
-    assert choice.to_dict()["balance"] == "virtual_work"
+    assert to_record(choice)["balance"] == "virtual_work"
     full = run_sequence(robot, s_shape, sideways, replace(VIRTUAL_WORK, rod_points=20))
     auto = run_sequence(robot, s_shape, sideways, choice.options)
     assert full.success and auto.success

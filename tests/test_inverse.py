@@ -47,6 +47,7 @@ from tdcr_nlp.model.inverse_nlp import (
     sequence_signature,
 )
 from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.results_io import to_record
 from tdcr_nlp.robot import seed_robot
 
 GRAVITY = Environment((0.0, 0.0, -9.81))
@@ -212,7 +213,7 @@ def test_same_shape_recovers_a_known_target_quick():
     assert np.all(result.tensions >= 0) and np.all(result.tensions <= InverseOptions().max_tension)
     # the locked step's tensions are identifiable (the unlocked step's common mode is not)
     np.testing.assert_allclose(result.tensions[1], SMALL_TARGET[1].tensions, atol=2e-3)
-    json.dumps(result.to_dict())
+    json.dumps(to_record(result))
 
 
 def test_same_shape_cmi_phase_moves_the_cmi_within_the_tolerance():
@@ -315,7 +316,7 @@ def test_plan_reaches_a_tip_only_a_locked_sequence_can_reach():
     assert abs(np.linalg.norm(best_tip - tip) - best.tip_error_m) < 1e-9  # the plan reports what a re-run gives
     assert np.linalg.norm(best_tip - tip) <= 1e-4 * 1.001
     np.testing.assert_allclose(compliance(check.final).cmi, best.cmi, rtol=1e-9)
-    json.dumps(plan.to_dict())
+    json.dumps(to_record(plan))
 
 
 def test_plan_out_of_reach_and_negative_tension_are_reported():
@@ -364,7 +365,7 @@ def test_place_locks_agrees_with_the_brute_force_study_quick():
         for candidate in result.candidates:
             if candidate.shape == shape and candidate.configuration == configuration:
                 np.testing.assert_allclose(candidate.cmi, study[candidate.disks[0]], rtol=1e-12)
-    json.dumps(result.to_dict())
+    json.dumps(to_record(result))
 
 
 def test_place_locks_two_locks_local_search_finds_the_exhaustive_optimum():
@@ -412,7 +413,7 @@ def test_calibration_recovers_exact_parameters_quick():
     assert result.test_ids == ("d",) and result.test_rms_m < 1e-7
     assert [(s.group, s.disk) for s in result.statistics] == [("all", 3), ("all", 6)]
     assert "| Average |" in result.table_markdown()
-    json.dumps(result.to_dict())
+    json.dumps(to_record(result))
 
 
 @pytest.mark.slow

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from helpers import case1
-from tdcr_nlp.analysis.compliance import compliance_record
 from tdcr_nlp.analysis.sequence import step_problem
 from tdcr_nlp.cli import main
 from tdcr_nlp.plotting import step_geometry
+from tdcr_nlp.results_io import compliance_record
 from tdcr_nlp.report import TRACE_NAMES, scene_traces, sequence_figure, step_table_rows
 
 ROOT = Path(__file__).resolve().parents[1]

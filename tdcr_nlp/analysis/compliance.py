@@ -139,16 +139,3 @@ def compliance(step: StepResult) -> ComplianceResult:
         cmi=float(np.prod(singular)),
         scaled_jacobian=linearization.jacobian * problem.x_scale[None, :],
     )
-
-
-def compliance_record(step: StepResult) -> dict:
-    """``compliance`` entry of result.json: ``matrix``, ``cmi`` and diagnostics."""
-    result = compliance(step)
-    return {
-        "matrix": result.matrix.tolist(),
-        "cmi": result.cmi,
-        "singular_values_m_N": result.singular_values.tolist(),
-        "jacobian_condition": result.jacobian_condition,
-        "near_singular": result.near_singular,
-        "step": int(step.index),
-    }

@@ -43,21 +43,6 @@ class ModelChoice:
     options: ModelOptions
     reasons: tuple[str, ...]
 
-    def to_dict(self) -> dict:
-        """For result files."""
-        o = self.options
-        return {
-            "locking": o.locking,
-            "rod_points": o.rod_points,
-            "planar": o.planar,
-            "gravity_terms": o.gravity_terms,
-            "wrench_terms": o.wrench_terms,
-            "arcs_per_subsegment": o.arcs_per_subsegment,
-            "constant_curvature": o.constant_curvature,
-            "balance": o.balance,
-            "reasons": list(self.reasons),
-        }
-
 
 def _mirror(angle: float) -> float:
     return (-angle) % (2.0 * math.pi)

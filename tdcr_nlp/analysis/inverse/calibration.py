@@ -112,10 +112,6 @@ class ErrorStatistics:
     mean_m: float
     max_m: float
 
-    def to_dict(self) -> dict:
-        """JSON-ready record."""
-        return dict(self.__dict__)
-
 
 @dataclass(frozen=True)
 class CalibrationResult:
@@ -171,28 +167,6 @@ class CalibrationResult:
                                  ("Maximum", "max_pct")):
             lines.append(f"| {label} | " + " | ".join(f"{getattr(by_key[c], attribute):.3f}" for c in columns) + " |")
         return "\n".join(lines)
-
-    def to_dict(self) -> dict:
-        """JSON-ready record."""
-        return {
-            "success": self.success,
-            "message": self.message,
-            "youngs_modulus_Pa": self.youngs_modulus,
-            "angles_rad": self.angles.tolist(),
-            "angles_deg": np.degrees(self.angles).tolist(),
-            "rotation": self.rotation.tolist(),
-            "initial_youngs_modulus_Pa": self.initial_youngs_modulus,
-            "initial_angles_rad": None if self.initial_angles is None else np.asarray(self.initial_angles).tolist(),
-            "train_ids": list(self.train_ids),
-            "test_ids": list(self.test_ids),
-            "train_rms_m": self.train_rms_m,
-            "test_rms_m": self.test_rms_m,
-            "statistics": [s.to_dict() for s in self.statistics],
-            "per_configuration": self.per_configuration,
-            "fit": None if self.fit is None else self.fit.to_dict(),
-            "build_time_s": self.build_time_s,
-            "solve_time_s": self.solve_time_s,
-        }
 
 
 def _kabsch(model_points: np.ndarray, measured: np.ndarray) -> np.ndarray:

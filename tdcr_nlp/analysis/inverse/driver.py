@@ -120,18 +120,6 @@ class NlpRun:
     build_time_s: float
     max_equality_violation: float
 
-    def to_dict(self) -> dict:
-        """JSON-ready summary."""
-        return {
-            "status": self.status,
-            "success": self.success,
-            "iterations": self.iterations,
-            "objective": self.objective,
-            "solve_time_s": self.solve_time_s,
-            "build_time_s": self.build_time_s,
-            "max_equality_violation": self.max_equality_violation,
-        }
-
 
 def build_nlp(spec) -> tuple[SequenceNlp, float]:
     """The (cached) NLP of ``spec`` and the time building it took now (about 0 when cached)."""

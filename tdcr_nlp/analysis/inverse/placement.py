@@ -40,17 +40,6 @@ class PlacementCandidate:
     success: bool
     tip_position: np.ndarray = field(repr=False)
 
-    def to_dict(self) -> dict:
-        """JSON-ready record."""
-        return {
-            "shape": self.shape,
-            "configuration": self.configuration,
-            "disks": list(self.disks),
-            "cmi_m_N": self.cmi,
-            "success": self.success,
-            "tip_position_m": self.tip_position.tolist(),
-        }
-
 
 @dataclass(frozen=True)
 class PlacementResult:
@@ -89,18 +78,6 @@ class PlacementResult:
              "d": c.disks[0] if len(c.disks) == 1 else -1, "cmi_m_N": c.cmi, "success": c.success}
             for c in self.candidates
         ]
-
-    def to_dict(self) -> dict:
-        """JSON-ready record."""
-        return {
-            "success": self.success,
-            "objective": self.objective,
-            "n_locks": self.n_locks,
-            "method": self.method,
-            "optima": [c.to_dict() for c in self.optima.values()],
-            "candidates": [c.to_dict() for c in self.candidates],
-            "solve_time_s": self.solve_time_s,
-        }
 
 
 def placement_steps(configuration: int, disks: Sequence[int], n: int, tau1: tuple, tau2: tuple) -> list[Step]:
@@ -326,15 +303,6 @@ class LayoutCandidate:
                 "tensions_N": "; ".join(" ".join(f"{v:.6g}" for v in step) for step in self.tensions),
                 "reason": self.reason}
 
-    def to_dict(self) -> dict:
-        """JSON-ready record."""
-        record = self.row()
-        record.update(order=list(self.order), placed=list(self.placed), tensions_N=self.tensions.tolist(),
-                      direction_error_rad=self.direction_error_rad,
-                      disk_positions_m=None if self.disk_positions is None else self.disk_positions.tolist())
-        record.pop("direction_error_deg")
-        return record
-
 
 @dataclass(frozen=True)
 class TaskPlacementResult:
@@ -359,12 +327,6 @@ class TaskPlacementResult:
     def rows(self) -> list[dict]:
         """Tidy rows, ranked."""
         return [layout.row() for layout in self.layouts]
-
-    def to_dict(self) -> dict:
-        """JSON-ready record."""
-        return {"success": self.success, "measure": self.measure, "objective": self.objective,
-                "n_locks": self.n_locks, "feasible_layouts": sum(c.feasible for c in self.layouts),
-                "layouts": [c.to_dict() for c in self.layouts], "solve_time_s": self.solve_time_s}
 
 
 @dataclass(frozen=True)

@@ -99,24 +99,6 @@ class PlanAlternative:
     message: str
     phases: tuple = field(repr=False, default=())
 
-    def to_dict(self) -> dict:
-        """JSON-ready record."""
-        return {
-            "rank": self.rank,
-            "order": list(self.order),
-            "layouts": [list(layout) for layout in self.layouts],
-            "tensions_N": self.tensions.tolist(),
-            "feasible": self.feasible,
-            "tip_error_m": self.tip_error_m,
-            "direction_error_rad": self.direction_error_rad,
-            "shape_error_m": self.shape_error_m,
-            "cmi_m_N": self.cmi,
-            "effort": self.effort,
-            "score": self.score,
-            "message": self.message,
-            "phases": [phase.to_dict() for phase in self.phases],
-        }
-
 
 @dataclass(frozen=True)
 class PlanResult:
@@ -144,17 +126,6 @@ class PlanResult:
     def best(self) -> PlanAlternative | None:
         """The best feasible alternative (None when there is none)."""
         return self.alternatives[0] if self.success else None
-
-    def to_dict(self) -> dict:
-        """JSON-ready record."""
-        return {
-            "success": self.success,
-            "message": self.message,
-            "stiffness": self.stiffness,
-            "alternatives": [a.to_dict() for a in self.alternatives],
-            "build_time_s": self.build_time_s,
-            "solve_time_s": self.solve_time_s,
-        }
 
 
 def engagement_orders(lock_disks: Sequence[int], max_steps: int = 2) -> list[tuple[int, ...]]:

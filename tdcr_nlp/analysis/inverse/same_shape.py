@@ -80,29 +80,6 @@ class SameShapeResult:
     build_time_s: float = 0.0
     solve_time_s: float = 0.0
 
-    def to_dict(self) -> dict:
-        """JSON-ready record (SI units in the key names)."""
-        return {
-            "success": self.success,
-            "message": self.message,
-            "layouts": [list(layout) for layout in self.layouts],
-            "tensions_N": self.tensions.tolist(),
-            "initial_max_disk_error_m": self.initial_max_disk_error_m,
-            "nlp_max_disk_error_m": self.nlp_max_disk_error_m,
-            "nlp_rms_disk_error_m": self.nlp_rms_disk_error_m,
-            "verified_max_disk_error_m": self.verified_max_disk_error_m,
-            "verified_rms_disk_error_m": self.verified_rms_disk_error_m,
-            "branch_gap_m": self.branch_gap_m,
-            "cmi_m_N": self.cmi,
-            "nlp_cmi_m_N": self.nlp_cmi,
-            "cmi_objective": self.cmi_objective,
-            "shape_tolerance_m": self.shape_tolerance,
-            "disk_positions_m": self.disk_positions.tolist(),
-            "phases": [phase.to_dict() for phase in self.phases],
-            "build_time_s": self.build_time_s,
-            "solve_time_s": self.solve_time_s,
-        }
-
 
 def _weighted_stats(errors: np.ndarray, weights: np.ndarray) -> tuple[float, float]:
     active = weights > 0
