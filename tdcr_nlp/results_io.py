@@ -30,7 +30,8 @@ from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.executor import PieceOutput
 from tdcr_nlp.analysis.inverse.calibration import CalibrationResult, ErrorStatistics
 from tdcr_nlp.analysis.inverse.driver import NlpRun
-from tdcr_nlp.analysis.inverse.placement import LayoutCandidate, PlacementCandidate, PlacementResult, TaskPlacementResult
+from tdcr_nlp.analysis.inverse.placement import (LayoutCandidate, PlacementCandidate, PlacementResult,
+                                                 TaskPlacementResult)
 from tdcr_nlp.analysis.inverse.planning import PlanAlternative, PlanResult
 from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult
 from tdcr_nlp.analysis.model_selection import ModelChoice
@@ -442,12 +443,14 @@ class CheckpointStore:
 
     def finished(self) -> dict[int, PieceOutput]:
         """Every stored piece output by index."""
-        return {index: pickle.loads(blob) for index, blob in self.connection.execute("SELECT piece, output FROM pieces")}
+        return {index: pickle.loads(blob)
+                for index, blob in self.connection.execute("SELECT piece, output FROM pieces")}
 
     def store(self, index: int, output: PieceOutput) -> None:
         """Keep one finished piece (its own committed transaction)."""
         with self.connection:
-            self.connection.execute("INSERT OR REPLACE INTO pieces VALUES (?, ?)", (index, pickle.dumps(output, protocol=4)))
+            self.connection.execute("INSERT OR REPLACE INTO pieces VALUES (?, ?)",
+                                    (index, pickle.dumps(output, protocol=4)))
 
     def close(self) -> None:
         """Close the store."""

@@ -178,7 +178,8 @@ def test_file_calls_are_recognised():
     source = ("open('a')\nPath('b').write_text('x')\nfig.savefig(p)\njson.dump(d, h)\nsqlite3.connect(p)\n"
               "np.save(p, a)\nca.Function.load(p)\nout.mkdir()\nx.replace('a', 'b')\njson.dumps(d)\n")
     assert [call for _, call in file_calls(ast.parse(source))] == [
-        "open", "....write_text", "fig.savefig", "json.dump", "sqlite3.connect", "np.save", "Function.load", "out.mkdir"]
+        "open", "....write_text", "fig.savefig", "json.dump", "sqlite3.connect", "np.save", "Function.load",
+        "out.mkdir"]
 
 
 def test_only_io_modules_read_or_write_files():

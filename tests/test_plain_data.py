@@ -52,7 +52,7 @@ def test_a_step_result_is_plain_data_that_pickles_unchanged(locking):
             assert isinstance(value, PLAIN), f"{path} is a {type(value).__name__}, not plain data"
             assert not isinstance(value, (ca.Function, ca.DM, ca.SX, ca.MX, StaticsProblem, StaticsCore))
         copy = pickle.loads(pickle.dumps(step))
-        for (path, a), (_, b) in zip(_plain_values(step, "step"), _plain_values(copy, "step")):
+        for (path, a), (_, b) in zip(_plain_values(step, "step"), _plain_values(copy, "step"), strict=True):
             if isinstance(a, np.ndarray):
                 np.testing.assert_array_equal(a, b, err_msg=path)
             else:
@@ -84,7 +84,8 @@ def test_a_changed_load_in_the_step_changes_the_rebuilt_parameters():
 
 
 def _cosserat_problem():
-    return build_cosserat_problem(seed_robot(n_disks=4, lock_disks=(0, 2, 4)), CosseratOptions(intervals_per_subsegment=2))
+    return build_cosserat_problem(seed_robot(n_disks=4, lock_disks=(0, 2, 4)),
+                                  CosseratOptions(intervals_per_subsegment=2))
 
 
 def test_both_models_satisfy_the_problem_protocol():

@@ -180,7 +180,7 @@ def sequence_signature(layouts) -> tuple:
 
 
 # ------------------------------------------------------------------------------------------ tip compliance
-_TIP_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # per core while it lives (not by id())
+_TIP_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core while it lives (not by id())
 
 
 def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
@@ -218,7 +218,7 @@ def _det3(m) -> ca.MX:
 
 
 # ------------------------------------------------------------------------------------------ the NLP
-_GN_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # per NLP while it lives (not by id())
+_GN_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP while it lives (not by id())
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
 """Inverse problems on locking sequences (layer 4): same shape with other stiffness, actuation planning,
-compliance-optimal lock placement and calibration. Every driver returns a frozen result; :func:`tdcr_nlp.results_io.to_record` makes its JSON record.
+compliance-optimal lock placement and calibration. Every driver returns a frozen result;
+:func:`tdcr_nlp.results_io.to_record` makes its JSON record.
 
 One module each: :mod:`.driver` (the NLP driver the others share), :mod:`.same_shape`, :mod:`.planning`,
 :mod:`.placement`, :mod:`.calibration`; this package re-exports their public names.
