@@ -382,7 +382,7 @@ def _model_sources_digest() -> bytes:
 def core_key(robot, options, n_portions: int) -> str:
     """The entry name of a symbolic core: robot geometry, model options, portion count, the CasADi version and
     the model's sources."""
-    text = repr((robot, options, n_portions, ca.__version__)).encode() + _model_sources_digest()
+    text = repr((robot, options, n_portions, ca.__version__)).encode() + _model_sources_digest()  # type: ignore[attr-defined]
     return f"core_{hashlib.sha256(text).hexdigest()[:24]}"
 
 
