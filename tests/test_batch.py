@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from helpers import case1, chain, problem, robot
+from tdcr_nlp.analysis.sequence import step_parameters, step_problem
 from tdcr_nlp.solve.backends import SolverOptions, residual_norm
 from tdcr_nlp.solve.batch import BatchSolver, solve_batch
 
@@ -73,7 +74,8 @@ def test_the_thread_count_and_the_batch_size_do_not_change_the_answers(threads):
 def test_a_locked_layout_with_per_scene_locked_lengths_and_starts():
     """Scenes of a locked problem differ in their locked lengths too; each row starts from its own ``x0``."""
     step = case1("internal_moment").steps[1]  # locks {0, 8} holding step 1's bend, gravity
-    prob, p = step.problem, step.parameters
+    prob = step_problem(step)
+    p = step_parameters(prob, step)
     lengths = prob.layout.slices["locked_lengths"]
     shorter = p.copy()
     shorter[lengths] *= 1.0 - 1e-3

@@ -13,7 +13,7 @@ import stat
 import numpy as np
 import pytest
 
-from tdcr_nlp import cache as disk_cache
+from tdcr_nlp.solve import disk_cache
 from tdcr_nlp.model import problem as problem_module
 from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
 from tdcr_nlp.robot import seed_robot

@@ -142,7 +142,7 @@ def test_study_errors_are_distances_to_the_reference(study):
         gaps = np.linalg.norm(final.disk_positions - reference, axis=1)
         assert row["tip_error_m"] == pytest.approx(gaps[-1], rel=1e-6, abs=1e-12)
         assert row["max_disk_error_m"] == pytest.approx(gaps.max(), rel=1e-6, abs=1e-12)
-        assert row["unknowns"] == final.problem.n_x and row["iterations"] >= 1
+        assert row["unknowns"] == final.x.size and row["iterations"] >= 1
     # the PCC model is a different discretisation: millimetres off on a four-disk robot, not zero
     assert all(1e-5 < row["tip_error_m"] < 0.05 for row in rows[2:])
 
