@@ -62,6 +62,10 @@ def check_vector(problems: list[str], field: str, value, size: int, unit: str = 
         check_number(problems, f"{field}[{i}]", v, unit=unit)
 
 
+DEFAULT_TENDON_DIAMETER = 0.3e-3  # m (assumed: a 0.3 mm wire)
+DEFAULT_TENDON_MODULUS = 200.0e9  # Pa (assumed: stainless steel)
+
+
 def second_moment_of_area(diameter: float) -> float:
     """Second moment of area ``pi d^4 / 64`` [m^4] of a solid round section of diameter [m]."""
     return math.pi * diameter**4 / 64.0
@@ -169,6 +173,11 @@ class Robot:
         Mass of one locking mechanism [kg], added to its disk.
     friction_coefficient : float
         Capstan friction coefficient ``mu`` at every tendon hole [-].
+    tendon_diameter : float
+        Diameter of every tendon [m] (default 0.3 mm); with ``tendon_modulus`` its axial stiffness ``E_t A_t``,
+        used only by the stick-slip friction model (docs/model.md section 3.4).
+    tendon_modulus : float
+        Young's modulus ``E_t`` of the tendons [Pa] (default 200 GPa, a stainless-steel wire; assumed).
     """
 
     length: float
@@ -183,6 +192,8 @@ class Robot:
     lock_mass: float = 0.0
     friction_coefficient: float = 0.0
     disk_masses_override: tuple[float, ...] | None = field(default=None)
+    tendon_diameter: float = DEFAULT_TENDON_DIAMETER
+    tendon_modulus: float = DEFAULT_TENDON_MODULUS
 
     def __post_init__(self) -> None:
         for name in ("tendons", "lock_disks", "disk_masses_override"):
@@ -205,6 +216,8 @@ class Robot:
         check_number(problems, "disk_mass", self.disk_mass, low=0.0, unit="kg")
         check_number(problems, "lock_mass", self.lock_mass, low=0.0, unit="kg")
         check_number(problems, "friction_coefficient", self.friction_coefficient, low=0.0)
+        check_number(problems, "tendon_diameter", self.tendon_diameter, low=0.0, low_open=True, unit="m")
+        check_number(problems, "tendon_modulus", self.tendon_modulus, low=0.0, low_open=True, unit="Pa")
         if self.disk_masses_override is not None:
             for i, mass in enumerate(self.disk_masses_override):
                 check_number(problems, f"disk_masses_override[{i}]", mass, low=0.0, unit="kg")
@@ -266,6 +279,11 @@ class Robot:
             if lock >= 1:
                 masses[lock - 1] += self.lock_mass
         return masses
+
+    @property
+    def tendon_axial_stiffness(self) -> float:
+        """``E_t A_t = E_t pi d_t^2 / 4`` [N] of one tendon."""
+        return self.tendon_modulus * math.pi * self.tendon_diameter**2 / 4.0
 
     def ninety_degree_tension(self) -> float:
         """Tension [N] for about a 90 degree bend, ``pi E (I_c + n_b I_b) / (2 L r_d)`` (seed VI-C).

@@ -31,7 +31,8 @@ from pydantic_core import core_schema
 from tdcr_nlp.errors import InputError, ModelError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
 from tdcr_nlp.model.problem import BALANCES, LOCKING_FORMULATIONS, ModelOptions
-from tdcr_nlp.robot import RodSet, Robot, Tendon
+from tdcr_nlp.model.stick_slip import FRICTION_MODELS
+from tdcr_nlp.robot import DEFAULT_TENDON_DIAMETER, DEFAULT_TENDON_MODULUS, RodSet, Robot, Tendon
 from tdcr_nlp.solve.backends import METHODS, SolverOptions
 from tdcr_nlp.yaml_reader import ROOT, read_text, read_yaml, read_yaml_file
 
@@ -170,6 +171,7 @@ Tension = Annotated[float, Rule(f"a tension in [0, {MAX_FORCE_N:g}] N", _between
 Direction = Annotated[str, Rule("'pull' or 'release'", lambda v: v in ("pull", "release"))]
 Locking = Annotated[str, Rule(one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)]
 Balance = Annotated[str, Rule(one_of(BALANCES), lambda v: v in BALANCES)]
+FrictionModel = Annotated[str, Rule(one_of(FRICTION_MODELS), lambda v: v in FRICTION_MODELS)]
 Method = Annotated[str, Rule(one_of(METHODS), lambda v: v in METHODS)]
 Tolerance = Annotated[float, Rule("a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision "
                                   "rounding)", _between(1e-14, 1.0))]
@@ -219,6 +221,8 @@ class RobotFile(_Schema):
     lock_mass_kg: MassKg | None = None
     lock_mass_g: MassG | None = None
     friction_coefficient: Friction = 0.0
+    tendon_diameter_m: Diameter = DEFAULT_TENDON_DIAMETER
+    tendon_modulus_Pa: Modulus = DEFAULT_TENDON_MODULUS
 
 
 class ModelFile(_Schema):
@@ -226,6 +230,7 @@ class ModelFile(_Schema):
     rod_points: RodPoints | None = None
     arcs_per_subsegment: Arcs | None = None
     balance: Balance | None = None
+    friction_model: FrictionModel | None = None
     auto: bool | None = None
     tolerance_m: Annotated[float, Rule("a tolerance in [1e-12, 1] m", _between(1e-12, 1.0))] | None = None
 
@@ -459,6 +464,10 @@ def _rule_problems(raw: _Raw) -> list[str]:
         for i in range(raw.length("sequence", e, "loads") or 0):
             disk_index(("sequence", e, "loads", i, "disk"), raw.get("sequence", e, "loads", i, "disk"), 1)
 
+    if raw.get("model", "friction_model") == "stick_slip" and isinstance(robot, dict) \
+            and "friction_coefficient" not in robot:
+        problems.append("robot.friction_coefficient: expected a friction coefficient in [0, 10] "
+                        "(model.friction_model 'stick_slip' needs one); found nothing")
     locking = raw.get("model", "locking", default=ModelOptions().locking)
     if locks_a_portion and n_rods is not None:
         if locking == "internal_moment_paper" and n_rods != 3:
@@ -502,6 +511,8 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
         lock_disks=tuple(r.lock_disks),
         lock_mass=_mass(r.lock_mass_kg, r.lock_mass_g),
         friction_coefficient=r.friction_coefficient,
+        tendon_diameter=r.tendon_diameter_m,
+        tendon_modulus=r.tendon_modulus_Pa,
     )
     steps = tuple(
         Step(

@@ -145,6 +145,9 @@ def choose_model(
         # exact only for the proximal balance's rows (one balance at the base).
         reasons.append(f"balance {base.balance} kept (a discretisation choice; constant curvature not used)")
         constant = False
+    if base.friction_model == "stick_slip" and (planar or constant):
+        reasons[0] = "full 3D model: stick-slip friction is built for the full model"
+        planar = constant = False
     if constant:
         planar = False
         reasons[0] = ("constant curvature: unlocked, frictionless, no gravity or loads, every tendon ending at the "

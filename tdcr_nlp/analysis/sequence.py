@@ -25,6 +25,7 @@ import numpy as np
 
 from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, continue_along, max_norm
 from tdcr_nlp.analysis.stability import Stability, stability
+from tdcr_nlp.analysis.stick_slip import HoleState, follow_with_memory, initial_hole_state
 from tdcr_nlp.loading import Environment, LoadCase, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.layout import next_locked_lengths, span_lengths
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem, core_cache_info
@@ -92,6 +93,9 @@ class StepResult:
     loading_path : tuple of ndarray
         The unknowns ``x`` at every accepted point of the step's continuous loading (layout fade, then loads),
         in order; the last is ``x`` when the step converged. For drawing the path (``result.html``).
+    hole_state : HoleState or None
+        Stick-slip friction (``friction_model: stick_slip``): every tendon hole's mode and ``sigma*`` after the
+        step, the state the next step starts from; None for the direction rule.
     """
 
     index: int
@@ -126,6 +130,7 @@ class StepResult:
     snap_through_at: float | None = None
     linearization: Linearization | None = field(default=None, repr=False)
     loading_path: tuple[np.ndarray, ...] = field(default=(), repr=False)
+    hole_state: HoleState | None = field(default=None, repr=False)
 
     @property
     def rod_buckling(self) -> bool:
@@ -179,7 +184,8 @@ def carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> n
             for k, (a, b) in enumerate(old.portions):
                 if a <= p and r <= b:
                     new_moments[i] = moments[k]
-    return np.concatenate([np.asarray(x_old[: old.n_q]), new_moments.ravel()])
+    holes = np.asarray(x_old[old.n_x - old.n_holes :]) if old.n_holes else np.zeros(new.n_holes)
+    return np.concatenate([np.asarray(x_old[: old.n_q]), new_moments.ravel(), holes[: new.n_holes]])
 
 
 # ------------------------------------------------------------------------------------------ runner
@@ -207,11 +213,24 @@ class SequenceRunner:
             self.build_time_s += problem.build_time_s
         return problem
 
+    def _follow(self, problem: StaticsProblem, x: np.ndarray, p_start: np.ndarray, p_end: np.ndarray,
+                reuse, holes: HoleState | None) -> tuple[PathReport, HoleState | None]:
+        """Continuous loading from ``p_start`` to ``p_end``; with stick-slip holes in increments with the
+        active-set iteration (:mod:`tdcr_nlp.analysis.stick_slip`), returning the hole state at the end."""
+        if holes is None:
+            return continue_along(problem, self.chain, x, p_start, p_end, options=self.continuation,
+                                  linearization=reuse), None
+        path = follow_with_memory(problem, self.chain, x, p_start, p_end, holes, self.continuation,
+                                  self.continuation.friction_increments, reuse)
+        return path.report, path.state
+
     def _result(self, index, label, problem, *, x, p, loads, locked_lengths, report, start,
-                lyapunov=None) -> StepResult:
+                lyapunov=None, holes: HoleState | None = None) -> StepResult:
         """The step's record: every output from one buffered call, stability and the residual norm from the
         linearisation at ``(x, p)`` (the path's last one when it ended there)."""
         robot = self.robot
+        if holes is not None:
+            p = holes.apply(problem, p)
         evaluator_ = evaluator(problem, self.chain.options.compiled)
         linearization = report.linearization
         if linearization is None or not linearization.at(x, p):
@@ -261,6 +280,7 @@ class SequenceRunner:
             snap_through_at=report.snap_at,
             linearization=linearization,
             loading_path=tuple(report.path),
+            hole_state=holes,
         )
 
     def _params(self, problem: StaticsProblem, loads: LoadCase, locked: dict[Portion, np.ndarray]) -> np.ndarray:
@@ -282,14 +302,17 @@ class SequenceRunner:
         loads = LoadCase(zero.tensions, zero.wrenches, np.asarray(environment.gravity, float), zero.friction_direction)
         p0 = self._params(problem, zero, {})
         p1 = self._params(problem, loads, {})
-        report = continue_along(problem, self.chain, np.zeros(problem.n_x), p0, p1, options=self.continuation)
+        x0 = np.zeros(problem.n_x)
+        holes = initial_hole_state(problem, x0, p0) if problem.n_holes else None
+        report, holes = self._follow(problem, x0, p0, p1, None, holes)
         if report.success and report.substeps == 0:  # nothing to load: check the straight state itself
-            norm = max_norm(evaluator(problem, self.chain.options.compiled).residual(report.x, p1))
+            p_check = holes.apply(problem, p1) if holes is not None else p1
+            norm = max_norm(evaluator(problem, self.chain.options.compiled).residual(report.x, p_check))
             report.residual_norm, report.method = norm, "none"
             report.success = norm <= self.chain.tolerance
             report.message = "straight, unloaded" if report.success else "straight state is not an equilibrium"
         return self._result(0, "rest", problem, x=report.x, p=p1, loads=loads, locked_lengths=np.zeros(0),
-                            report=report, start=start)
+                            report=report, start=start, holes=holes)
 
     def step(self, previous: StepResult, step: Step, index: int, environment: Environment, first: bool) -> StepResult:
         """Solve ``step`` by continuous loading from the solved ``previous`` step."""
@@ -309,8 +332,12 @@ class SequenceRunner:
             direction,
         )
         x_init = carry_over(old_problem, previous.x, new_problem)
+        holes = previous.hole_state
         p_old = self._params(new_problem, old_loads, locked)
         p_new = self._params(new_problem, new_loads, locked)
+        if new_problem.n_holes:
+            holes = holes if holes is not None else initial_hole_state(new_problem, x_init, p_old)
+            p_old, p_new = holes.apply(new_problem, p_old), holes.apply(new_problem, p_new)
         evaluator_ = evaluator(new_problem, self.chain.options.compiled)
         offset = evaluator_.residual(x_init, p_old)
         iterations, substeps = 0, 0
@@ -322,7 +349,7 @@ class SequenceRunner:
         if max_norm(offset) > 0.1 * self.chain.tolerance:
             # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
             faded = new_problem.layout.with_block(p_old, "residual_offset", offset)
-            report = continue_along(new_problem, self.chain, x_init, faded, p_old, options=self.continuation)
+            report, holes = self._follow(new_problem, x_init, faded, p_old, None, holes)
             iterations, substeps, x = report.iterations, report.substeps, report.x
             reuse = report.linearization
             if not report.success and np.any(p_new != p_old):
@@ -330,8 +357,9 @@ class SequenceRunner:
                 settled = report.success
         if report.success and not settled:
             snap, faded_path = report.snap_at, report.path
-            report = continue_along(new_problem, self.chain, x, p_old, p_new, options=self.continuation,
-                                    linearization=reuse)
+            if holes is not None:
+                p_old, p_new = holes.apply(new_problem, p_old), holes.apply(new_problem, p_new)
+            report, holes = self._follow(new_problem, x, p_old, p_new, reuse, holes)
             report.iterations += iterations
             report.substeps += substeps
             report.path = faded_path + report.path
@@ -340,12 +368,14 @@ class SequenceRunner:
                 report.message = "snap-through while the layout change faded; then " + report.message
         if report.success and report.method == "":
             report.method = "none"
-            report.residual_norm = max_norm(evaluator_.residual(report.x, p_new))
+            report.residual_norm = max_norm(evaluator_.residual(report.x, holes.apply(new_problem, p_new)
+                                                                if holes is not None else p_new))
             report.success = report.residual_norm <= self.chain.tolerance
             report.message = "unchanged" if report.success else "carried-over state is not an equilibrium"
         lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
         return self._result(index, step.label, new_problem, x=report.x, p=p_new, loads=new_loads,
-                            locked_lengths=lengths, report=report, start=start, lyapunov=previous.stability.lyapunov)
+                            locked_lengths=lengths, report=report, start=start, lyapunov=previous.stability.lyapunov,
+                            holes=holes)
 
     def _settle_after_release(self, problem: StaticsProblem, failed: PathReport, p_new: np.ndarray) -> PathReport:
         """The release left no stable equilibrium at the old loads: the robot moves from where the fade stopped

@@ -205,7 +205,7 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
 
 def curvature_count(core: StaticsCore) -> int:
     """Number of curvature unknowns of a core (the rest of ``x`` are internal moments)."""
-    return core.n_x - core.n_moment_components * core.n_portions
+    return core.n_x - core.n_moment_components * core.n_portions - core.n_holes
 
 
 def _det3(m) -> ca.MX:

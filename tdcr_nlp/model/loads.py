@@ -138,7 +138,9 @@ class ArcBalance:
 class LoadSpec:
     """What the loads on disk ``j`` need besides the geometry (SX parameters or fresh symbols).
 
-    ``friction`` (n_tendons,) ``s_k mu`` or None without friction; ``gravity_force`` / ``wrench`` (3,) / (6,)
+    ``friction`` (n_tendons,) ``s_k mu`` or None without friction; ``hole_log_factors`` (n_tendons,): instead
+    of the capstan rule, ``log(t_out / t_in)`` at this disk's holes given directly (the stick-slip model's
+    unknowns, :mod:`tdcr_nlp.model.stick_slip`), or None; ``gravity_force`` / ``wrench`` (3,) / (6,)
     or None when the terms are not built; ``rod_pieces`` ``(pf_j, pf_{j+1})`` (n_b,) each and ``clamped``
     for ``rod_axial`` with locked portions, else None.
     """
@@ -150,6 +152,7 @@ class LoadSpec:
     rod_pieces: tuple | None = None
     clamped: ca.SX | None = None
     smoothing: float = 1e-6
+    hole_log_factors: ca.SX | None = None
 
 
 @dataclass
@@ -164,17 +167,28 @@ class DiskLoads:
     log_factors: dict = field(default_factory=dict)  # k -> -s mu beta_j (friction, tendons passing disk j)
 
 
+def hole_angle(geometry: Geometry, tendon, j: int, smoothing: float) -> ca.SX:
+    """``beta_j`` [rad], the smoothed angle between the pieces of ``tendon`` at its hole on disk ``j``
+    (``j = 0``: the base hole, entering along the base z axis)."""
+    incoming = BASE_AXIS if j == 0 else geometry.chord(j, tendon.angle, tendon.radius)
+    return smooth_angle(incoming, geometry.chord(j + 1, tendon.angle, tendon.radius), smoothing)
+
+
 def base_tensions(spec: LoadSpec, geometry: Geometry, tensions) -> tuple[list, list]:
     """Piece-1 tensions: the applied ones after the base hole's capstan friction (entering along ``z_0``),
     and the log factors ``-s mu beta_0`` (None without friction)."""
     out: list[Any] = []
     logs: list[Any] = []
     for k, tendon in enumerate(spec.robot.tendons):
+        if spec.hole_log_factors is not None:
+            out.append(tensions[k] * ca.exp(spec.hole_log_factors[k]))
+            logs.append(spec.hole_log_factors[k])
+            continue
         if spec.friction is None:
             out.append(tensions[k])
             logs.append(None)
             continue
-        beta = smooth_angle(BASE_AXIS, geometry.chord(1, tendon.angle, tendon.radius), spec.smoothing)
+        beta = hole_angle(geometry, tendon, 0, spec.smoothing)
         out.append(tensions[k] * ca.exp(-spec.friction[k] * beta))
         logs.append(-spec.friction[k] * beta)
     return out, logs
@@ -200,8 +214,11 @@ def disk_loads(spec: LoadSpec, geometry: Geometry, j: int, tensions: list) -> Di
         f = -t_j * geometry.chord(j, angle, radius)
         if j < end:
             outgoing = geometry.chord(j + 1, angle, radius)
-            if spec.friction is not None:
-                beta = smooth_angle(geometry.chord(j, angle, radius), outgoing, spec.smoothing)
+            if spec.hole_log_factors is not None:
+                t_next = t_j * ca.exp(spec.hole_log_factors[k])
+                loads.log_factors[k] = spec.hole_log_factors[k]
+            elif spec.friction is not None:
+                beta = hole_angle(geometry, tendon, j, spec.smoothing)
                 t_next = t_j * ca.exp(-spec.friction[k] * beta)
                 loads.log_factors[k] = -spec.friction[k] * beta
             else:

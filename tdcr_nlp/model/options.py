@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tdcr_nlp.errors import ModelError
+from tdcr_nlp.model.stick_slip import FRICTION_MODELS
 from tdcr_nlp.robot import Robot
 
 LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
@@ -40,6 +41,10 @@ class ModelOptions:
         ``proximal`` (default): docs/model.md's moment balance about each arc's proximal end (first order in the
         arc length); ``virtual_work``: the principle of virtual work on the same arcs
         (:mod:`tdcr_nlp.model.virtual_work`, second order).
+    friction_model : str
+        ``direction_rule`` (default): the capstan rule with one direction per tendon (docs/model.md section
+        3.2); ``stick_slip``: per-hole stick or slip with memory and elastic tendons (section 3.4,
+        :mod:`tdcr_nlp.model.stick_slip`; the hole unknowns follow the internal moments in ``x``).
     """
 
     locking: str = "internal_moment"
@@ -51,8 +56,13 @@ class ModelOptions:
     wrench_terms: bool = True
     constant_curvature: bool = False
     balance: str = "proximal"
+    friction_model: str = "direction_rule"
 
     def __post_init__(self) -> None:
+        if self.friction_model not in FRICTION_MODELS:
+            raise ModelError(f"friction_model must be one of {FRICTION_MODELS}; got {self.friction_model!r}")
+        if self.friction_model == "stick_slip" and (self.planar or self.constant_curvature):
+            raise ModelError("friction_model stick_slip is built for the full model (not planar or constant_curvature)")
         if self.balance not in BALANCES:
             raise ModelError(f"balance must be one of {BALANCES}; got {self.balance!r}")
         if self.balance != "proximal" and self.constant_curvature:

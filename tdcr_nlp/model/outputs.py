@@ -37,7 +37,7 @@ def step_outputs_function(core) -> ca.Function:
     (expanded to SX: one flat graph, cheap to evaluate and to compile)."""
 
     def build(functions, x, p):
-        n_q = core.n_x - core.n_moment_components * core.n_portions
+        n_q = core.n_x - core.n_moment_components * core.n_portions - core.n_holes
         outputs = [functions["disk_frames"](x), functions["rod_lengths"](x[:n_q]),
                    functions["tendon_piece_tensions"](x, p), functions["rod_forces"](x, p)]
         return outputs, STEP_OUTPUT_NAMES

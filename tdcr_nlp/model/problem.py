@@ -21,7 +21,8 @@ from tdcr_nlp.cache import cache_at, load_functions, store_functions
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.layout import ParameterLayout, check_engaged, layout_masks, locked_portions  # noqa: F401
 from tdcr_nlp.model.options import BALANCES, LOCKING_FORMULATIONS, ModelOptions  # noqa: F401 (part of this API)
-from tdcr_nlp.model.statics_build import FUNCTION_NAMES, StaticsCore, build_core_uncached  # noqa: F401 (this API)
+from tdcr_nlp.model.statics_build import (FUNCTION_NAMES, StaticsCore, build_core_uncached,  # noqa: F401 (this API)
+                                          function_names)
 from tdcr_nlp.robot import Robot
 
 
@@ -49,6 +50,17 @@ class LayoutView:
     def build_time_s(self) -> float:
         """Time [s] the symbolic build took (once per core)."""
         return self.core.build_time_s
+
+
+def eliminate_trailing(jacobian: np.ndarray, count: int) -> np.ndarray:
+    """The Schur complement ``J_AA - J_AB J_BB^-1 J_BA`` of the last ``count`` rows and columns: the Jacobian
+    of the other rows with respect to the other unknowns when the last rows hold the last unknowns (NaN where
+    ``J_BB`` is singular or anything is not finite)."""
+    a = jacobian.shape[0] - count
+    block = jacobian[a:, a:]
+    if not np.all(np.isfinite(jacobian)) or np.linalg.cond(block) > 1e14:
+        return np.full((a, a), np.nan)
+    return jacobian[:a, :a] - jacobian[:a, a:] @ np.linalg.solve(block, jacobian[a:, :a])
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,7 +115,12 @@ class StaticsProblem(LayoutView):
     @property
     def n_q(self) -> int:
         """Number of curvature unknowns (``3 n`` for docs/model.md's model; ``k`` arcs and planar change it)."""
-        return self.core.n_x - self.core.n_moment_components * self.core.n_portions
+        return self.core.n_x - self.core.n_moment_components * self.core.n_portions - self.core.n_holes
+
+    @property
+    def n_holes(self) -> int:
+        """Stick-slip hole unknowns (``ell``, the last ``n_holes`` entries of ``x``; 0 for the direction rule)."""
+        return self.core.n_holes
 
     @property
     def n_arcs(self) -> int:
@@ -124,6 +141,10 @@ class StaticsProblem(LayoutView):
         Dimensionless; the equilibrium is stable when every eigenvalue has a positive real part. ``jacobian``:
         the dense residual Jacobian at ``(x, p)`` when the caller has it."""
         jac = self.residual_jacobian(x, p)[0].full() if jacobian is None else np.asarray(jacobian)
+        if self.n_holes:  # stick-slip: the hole rows hold the hole unknowns (docs/model.md section 3.4)
+            jac = eliminate_trailing(jac, self.n_holes)
+            if not np.all(np.isfinite(jac)):
+                return jac[: self.n_q, : self.n_q]
         n_q = self.n_q
         dq_du = self.rotation_map()
         stiffness = jac[:n_q, :n_q] @ dq_du
@@ -196,7 +217,7 @@ class StaticsProblem(LayoutView):
             q = np.tile(np.asarray(x[:3]), (self.n_arcs, 1))
         else:
             q = np.asarray(x[: self.n_q]).reshape(self.n_arcs, 3)
-        moments = np.asarray(x[self.n_q :]).reshape(len(self.portions), self.n_moment_components)
+        moments = np.asarray(x[self.n_q : self.n_x - self.n_holes]).reshape(len(self.portions), self.n_moment_components)
         return q, moments
 
     def frames(self, x: np.ndarray) -> np.ndarray:
@@ -262,12 +283,13 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
         return build_core_uncached(robot, options, n_portions)
     start = time.perf_counter()
     cache, key = cache_at(directory), f"core_{core_cache_key(robot, options, n_portions)}"
-    functions = load_functions(cache, "functions", key, FUNCTION_NAMES, ca.Function.load)
+    names = function_names(robot, options)
+    functions = load_functions(cache, "functions", key, names, ca.Function.load)
     if functions is not None:
         core = build_core_uncached(robot, options, n_portions, functions=functions)
         return replace(core, build_time_s=time.perf_counter() - start)
     core = build_core_uncached(robot, options, n_portions)
-    store_functions(cache, "functions", key, {name: core.functions[name] for name in FUNCTION_NAMES})
+    store_functions(cache, "functions", key, {name: core.functions[name] for name in names})
     return core
 
 

@@ -66,6 +66,7 @@ from tdcr_nlp.model.layout import ParameterLayout, model_parameters, parameter_l
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
 from tdcr_nlp.model.options import ModelOptions, constant_curvature_fits
+from tdcr_nlp.model.stick_slip import hole_angles, hole_count, hole_rows, hole_symbols, material_lengths
 from tdcr_nlp.model.virtual_work import virtual_work_row
 from tdcr_nlp.robot import Robot
 
@@ -101,15 +102,27 @@ class StaticsCore:
     moment_scale: float
     functions: dict
     build_time_s: float
+    n_holes: int = 0  # stick-slip hole unknowns at the end of x (0 for the direction rule)
 
 
-def statics_parameter_layout(robot: Robot, n_portions: int, n_x: int) -> ParameterLayout:
+def uses_stick_slip(robot: Robot, options: ModelOptions) -> bool:
+    """Whether the build has stick-slip hole unknowns (``friction_model: stick_slip`` and ``mu > 0``)."""
+    return options.friction_model == "stick_slip" and robot.friction_coefficient > 0.0
+
+
+def function_names(robot: Robot, options: ModelOptions) -> tuple[str, ...]:
+    """The Functions a build keeps on disk (``hole_state`` too with stick-slip)."""
+    return FUNCTION_NAMES + (("hole_state",) if uses_stick_slip(robot, options) else ())
+
+
+def statics_parameter_layout(robot: Robot, n_portions: int, n_x: int, n_holes: int = 0) -> ParameterLayout:
     n_t, n = len(robot.tendons), robot.n_disks
+    holes = [("hole_stuck", n_holes), ("hole_direction", n_holes), ("hole_material", n_holes)] if n_holes else []
     return parameter_layout([
         ("tensions", n_t), ("friction_direction", n_t), ("friction_coefficient", 1), ("gravity", 3),
         ("disk_masses", n), ("wrenches", 6 * n), ("locked_lengths", n_portions * robot.n_rods),
         ("youngs_modulus", 1), ("portion_masks", n_portions * n), ("clamped", n + 1), ("residual_offset", n_x),
-    ])
+    ] + holes)
 
 
 CURVE_POINTS_PER_SUBSEGMENT = 8
@@ -170,17 +183,20 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         raise ModelError("constant_curvature applies to an unlocked robot whose tendons all end at the tip")
     n_qc = 1 if planar else 3
     n_q = 3 if constant else n_qc * n_arcs
-    n_x = n_q + n_m * n_portions
-    layout = statics_parameter_layout(robot, n_portions, n_x)
+    stick_slip = uses_stick_slip(robot, options)
+    n_h = hole_count(robot) if stick_slip else 0
+    n_x = n_q + n_m * n_portions + n_h
+    layout = statics_parameter_layout(robot, n_portions, n_x, n_h)
     arc_len = robot.subsegment_length / k_arcs
     total_length = robot.length
     moment_scale = robot.bending_stiffness_total / total_length
-    x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale)])
+    x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale), np.ones(n_h)])
     if functions is not None:
         functions = dict(functions)
         functions.setdefault("residual_parameter_jacobian",
                              parameter_jacobian(functions["residual_parameter_direction"]))
-        return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start)
+        return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start,
+                           n_holes=n_h)
 
     # ---- symbols
     if constant:
@@ -190,7 +206,8 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         q_unknown = ca.SX.sym("q", n_qc, n_arcs)
         q = ca.vertcat(q_unknown, ca.SX.zeros(2, n_arcs)) if planar else q_unknown
     m_int = ca.SX.sym("m_int", n_m, n_portions)
-    x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int))
+    holes = hole_symbols(robot) if stick_slip else None
+    x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int), *([holes.unknowns] if stick_slip else []))
     p = ca.SX.sym("p", layout.size)
 
     params = model_parameters(p, layout, robot, n_portions)
@@ -246,13 +263,15 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
             rod_pieces[j] = piece
 
     # ---- loads per disk (tendons with capstan friction, gravity, point wrenches, rod-axial members)
-    use_friction = robot.friction_coefficient > 0.0
+    use_friction = robot.friction_coefficient > 0.0 and not stick_slip
     base_spec = LoadSpec(robot, friction=friction_direction * mu if use_friction else None,
-                         smoothing=options.friction_smoothing)
+                         smoothing=options.friction_smoothing,
+                         hole_log_factors=holes.per_disk[0] if stick_slip else None)
     disk_specs: list[Any] = [None] * (n + 1)
     for j in range(1, n + 1):
         disk_specs[j] = replace(
             base_spec,
+            hole_log_factors=holes.per_disk[j] if stick_slip and j < n else None,
             gravity_force=disk_masses[j - 1] * gravity if options.gravity_terms else None,
             wrench=wrenches[:, j - 1] if options.wrench_terms else None,
             rod_pieces=(rod_pieces[j], rod_pieces[j + 1] if j < n else None) if rod_axial else None,
@@ -324,13 +343,19 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         return rows
 
     residual_rows += length_rows(portion_lengths)
+    if stick_slip:  # one row per hole (docs/model.md section 3.4)
+        sigma = material_lengths(robot, geometry, piece_tensions)
+        beta = hole_angles(robot, geometry, options.friction_smoothing)
+        hole_params = [p[layout.slices[name]] for name in ("hole_stuck", "hole_direction", "hole_material")]
+        residual_rows.append(hole_rows(robot, holes.unknowns, sigma, beta, mu, *hole_params))
     r = ca.vertcat(*residual_rows) - offset
 
     # ---- named Functions
     q_in = ca.vec(q_unknown)
     functions = {}
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
-    if constant or dense_reference:  # constant curvature: 3 rows and 3 unknowns, the dense AD is small
+    if constant or dense_reference or stick_slip:  # constant curvature: 3 rows and 3 unknowns, the dense AD is
+        # small; stick-slip: dense AD (the hole unknowns couple every piece tension; docs/model.md section 3.4)
         functions["residual_jacobian"] = ca.Function(
             "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
         )
@@ -369,6 +394,9 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     )
     functions["rod_forces"] = ca.Function("rod_forces", [x, p], [rod_force_out], ["x", "p"], ["f"])
     functions["backbone_curves"] = backbone_curves(robot, q_in, q, node_rot, node_pos=node_pos, arc_len=arc_len)
+    if stick_slip:
+        functions["hole_state"] = ca.Function("hole_state", [x, p], [holes.unknowns, beta, sigma], ["x", "p"],
+                                              ["log_ratio", "beta", "sigma"])
 
     return StaticsCore(
         n_x=n_x,
@@ -379,4 +407,5 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         moment_scale=moment_scale,
         functions=functions,
         build_time_s=time.perf_counter() - start,
+        n_holes=n_h,
     )

@@ -36,6 +36,9 @@ class ContinuationOptions:
         Snap-throughs allowed along one path (where the caller handles folds).
     first_substep : float
         The first substep tried (fraction of the step).
+    friction_increments : int
+        Stick-slip friction only: equal increments of each path, each with its own active-set iteration
+        (:mod:`tdcr_nlp.analysis.stick_slip`; docs/model.md section 3.4).
     """
 
     corrector_ratio: float = 0.3
@@ -43,6 +46,7 @@ class ContinuationOptions:
     absolute_move: float = 1e-7
     max_snaps: int = 3
     first_substep: float = 1.0
+    friction_increments: int = 8
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,274 @@
+"""Stick-slip friction with memory along a loading path (docs/model.md section 3.4): the hole modes, the
+active-set iteration and the state carried from step to step.
+
+The equations are :mod:`tdcr_nlp.model.stick_slip`'s: one unknown per tendon hole (the log tension ratio
+``ell`` across it) and one row per hole, stuck (``sigma = sigma*``: the tendon material distal of the hole
+does not move) or sliding in a direction ``d`` (the capstan rule at that hole). The modes and ``sigma*`` are
+parameters; this module decides them.
+
+A path from ``p_a`` to ``p_b`` (a step's layout fade or its loading) is followed in ``increments`` equal
+increments. Each increment is an implicit (backward-Euler) return mapping, as in rate-independent
+plasticity: starting from the previous increment's modes, the increment is solved by continuous loading
+(:func:`tdcr_nlp.analysis.continuation.continue_along`), then
+
+* a stuck hole outside its friction cone (``|ell| > mu beta``) slides, in the direction of its utilisation;
+* a sliding hole whose slip ``sigma - sigma*`` has the wrong sign for its direction sticks;
+
+and the increment is solved again from its start with the new modes, until no mode changes (at most
+``MAX_ACTIVE_SET_ITERATIONS``; otherwise the step fails, saying so). A mode change leaves a residual at the
+increment's start; it fades out over the increment (the ``residual_offset`` parameter), so every solve starts
+from an equilibrium. The accepted increment's ``sigma`` becomes ``sigma*``. A tendon whose tension at the
+increment's end is zero is slack: all its holes slide (pull) and its ``sigma*`` follows the geometry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from tdcr_nlp.analysis.continuation import PathReport, continue_along
+from tdcr_nlp.model.problem import StaticsProblem
+from tdcr_nlp.model.stick_slip import hole_index
+from tdcr_nlp.solve.backends import SolverChain
+from tdcr_nlp.solve.engine import Linearization, evaluator
+from tdcr_nlp.solve.path import ContinuationOptions
+
+MAX_ACTIVE_SET_ITERATIONS = 30
+SINGLE_SWITCH_AFTER = 10  # iterations after which only the worst violation switches (against cycling)
+CONE_TOLERANCE = 1e-9  # relative: |ell| <= mu beta (1 + tol) + tol counts as inside the cone
+SLIP_TOLERANCE = 1e-12  # [m per m of robot length]: a slip below this is no slip
+
+
+@dataclass(frozen=True)
+class HoleState:
+    """The stick-slip state of every hole (order of :func:`tdcr_nlp.model.stick_slip.hole_index`).
+
+    Attributes
+    ----------
+    stuck : ndarray, shape (n_h,)
+        1 where the hole sticks, 0 where it slides.
+    direction : ndarray, shape (n_h,)
+        Sliding direction ``+1`` (pull) / ``-1`` (release); kept for stuck holes (their last one).
+    material : ndarray, shape (n_h,)
+        ``sigma*`` [m]: the tendon material distal of the hole at the last accepted point.
+    """
+
+    stuck: np.ndarray = field(repr=False)
+    direction: np.ndarray = field(repr=False)
+    material: np.ndarray = field(repr=False)
+
+    def apply(self, problem: StaticsProblem, p: np.ndarray) -> np.ndarray:
+        """``p`` with this state's blocks."""
+        layout = problem.layout
+        p = layout.with_block(p, "hole_stuck", self.stuck)
+        p = layout.with_block(p, "hole_direction", self.direction)
+        return layout.with_block(p, "hole_material", self.material)
+
+    def same_modes(self, other: "HoleState") -> bool:
+        return np.array_equal(self.stuck, other.stuck) and np.array_equal(self.direction, other.direction)
+
+
+@dataclass(frozen=True)
+class HoleValues:
+    """``ell`` (log tension ratio), ``beta`` [rad] and ``sigma`` [m] of every hole at one point."""
+
+    log_ratio: np.ndarray
+    beta: np.ndarray
+    sigma: np.ndarray
+
+    def utilisation(self, mu: float) -> np.ndarray:
+        """``s = -ell / (mu beta)`` (the cone is ``|s| <= 1``; 0 at a straight hole with ``ell = 0``)."""
+        capacity = mu * self.beta
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.where(capacity > 0.0, -self.log_ratio / np.where(capacity > 0.0, capacity, 1.0), 0.0)
+        return np.where((capacity <= 0.0) & (self.log_ratio != 0.0), -np.sign(self.log_ratio) * np.inf, s)
+
+
+def hole_values(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> HoleValues:
+    ell, beta, sigma = (v.full().ravel() for v in problem.hole_state(x, p))
+    return HoleValues(ell, beta, sigma)
+
+
+def _slack(problem: StaticsProblem, p: np.ndarray) -> np.ndarray:
+    """(n_h,) True for the holes of a tendon without tension in ``p``."""
+    tensions = problem.layout.get(p, "tensions")
+    return np.array([tensions[k] <= 0.0 for k, _ in hole_index(problem.robot)], dtype=bool)
+
+
+def initial_hole_state(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> HoleState:
+    """Every hole sliding in pull, ``sigma*`` from the geometry at ``(x, p)`` (a slack robot at rest)."""
+    n_h = problem.n_holes
+    state = HoleState(np.zeros(n_h), np.ones(n_h), np.zeros(n_h))
+    return replace(state, material=hole_values(problem, x, state.apply(problem, p)).sigma)
+
+
+def initial_hole_unknowns(problem: StaticsProblem, x: np.ndarray) -> np.ndarray:
+    """``x`` with zero hole unknowns appended where ``problem`` has them and ``x`` has not."""
+    missing = problem.n_x - len(x)
+    return np.concatenate([x, np.zeros(missing)]) if missing > 0 else np.asarray(x)
+
+
+def _with_slack(problem: StaticsProblem, state: HoleState, p_end: np.ndarray) -> HoleState:
+    """Holes of tendons slack at ``p_end`` slide in pull."""
+    slack = _slack(problem, p_end)
+    if not slack.any():
+        return state
+    return replace(state, stuck=np.where(slack, 0.0, state.stuck), direction=np.where(slack, 1.0, state.direction))
+
+
+def revise_modes(problem: StaticsProblem, state: HoleState, values: HoleValues, single: bool,
+                 slack: np.ndarray) -> HoleState:
+    """The modes after one active-set pass at a solved point (see the module docstring); ``single``: switch
+    only the largest violation; ``slack`` (n_h,): holes of slack tendons, which keep sliding."""
+    mu = float(problem.robot.friction_coefficient)
+    capacity = mu * values.beta
+    outside = np.abs(values.log_ratio) - capacity * (1.0 + CONE_TOLERANCE) - CONE_TOLERANCE
+    slip = values.sigma - state.material
+    wrong = state.direction * slip - SLIP_TOLERANCE * problem.robot.length
+    stuck = state.stuck > 0.5
+    violation = np.where(stuck, outside / max(mu, 1e-300), wrong * problem.robot.tendon_axial_stiffness
+                         / (problem.robot.length * problem.robot.ninety_degree_tension()))
+    violating = np.where(stuck, outside > 0.0, wrong > 0.0) & ~slack
+    if single and violating.any():
+        worst = int(np.argmax(np.where(violating, violation, -np.inf)))
+        violating = np.zeros_like(violating)
+        violating[worst] = True
+    new_stuck = np.where(violating, np.where(stuck, 0.0, 1.0), state.stuck)
+    new_direction = np.where(violating & stuck, -np.sign(values.log_ratio), state.direction)
+    new_direction = np.where(new_direction == 0.0, 1.0, new_direction)
+    return replace(state, stuck=new_stuck, direction=new_direction)
+
+
+def commit(problem: StaticsProblem, state: HoleState, x: np.ndarray, p: np.ndarray) -> HoleState:
+    """The state after accepting ``(x, p)``: ``sigma*`` = ``sigma`` there (slack tendons included)."""
+    return replace(state, material=hole_values(problem, x, p).sigma)
+
+
+@dataclass
+class FrictionPath:
+    """A path followed with stick-slip friction: the continuation's report and the hole state at its end."""
+
+    report: PathReport
+    state: HoleState
+    active_set_iterations: int = 0
+
+
+def follow_with_memory(
+    problem: StaticsProblem,
+    chain: SolverChain,
+    x0: np.ndarray,
+    p_start: np.ndarray,
+    p_end: np.ndarray,
+    state: HoleState,
+    options: ContinuationOptions = ContinuationOptions(),
+    increments: int = 8,
+    linearization: Linearization | None = None,
+) -> FrictionPath:
+    """Follow the equilibrium from ``(x0, p_start)`` to ``p_end`` with stick-slip holes (module docstring).
+
+    ``p_start`` and ``p_end`` are interpolated linearly except for the hole blocks, which come from ``state``
+    (updated increment by increment). Returns the combined report (``success=False`` with the reason when an
+    increment's continuation or its active set fails) and the state at the last accepted point.
+    """
+    evaluator_ = evaluator(problem, chain.options.compiled)
+    p_start, p_end = np.asarray(p_start, dtype=float), np.asarray(p_end, dtype=float)
+    dp = p_end - p_start
+    x = np.asarray(x0, dtype=float)
+    total = PathReport(x=x, success=True, message="no load change")
+    here = linearization
+    active_iterations = 0
+    moved = np.any(dp != 0.0)
+    count = increments if moved else 1
+    for i in range(count):
+        p_a = p_start + (i / count) * dp
+        p_b = p_start + ((i + 1) / count) * dp if i + 1 < count else p_end
+        trial_state = _with_slack(problem, state, p_b)
+        for iteration in range(MAX_ACTIVE_SET_ITERATIONS):
+            active_iterations += 1
+            a, b = trial_state.apply(problem, p_a), trial_state.apply(problem, p_b)
+            if not trial_state.same_modes(state):
+                offset = problem.layout.get(a, "residual_offset") + evaluator_.residual(x, a)
+                a = problem.layout.with_block(a, "residual_offset", offset)
+            report = continue_along(problem, chain, x, a, b, options=options, linearization=here)
+            total.iterations += report.iterations
+            if not report.success:
+                report.iterations, report.substeps = total.iterations, total.substeps + report.substeps
+                report.path = total.path + report.path
+                report.message = f"stick-slip increment {i + 1}/{count}: {report.message}"
+                return FrictionPath(report, state, active_iterations)
+            values = hole_values(problem, report.x, b)
+            revised = revise_modes(problem, trial_state, values, iteration >= SINGLE_SWITCH_AFTER, _slack(problem, b))
+            if revised.same_modes(trial_state):
+                break
+            trial_state, here = revised, None
+        else:
+            total.success = False
+            total.x, total.last_x, total.stopped_at = x, x, i / count
+            total.message = (f"stick-slip increment {i + 1}/{count}: the hole modes did not settle in "
+                             f"{MAX_ACTIVE_SET_ITERATIONS} active-set iterations")
+            return FrictionPath(total, state, active_iterations)
+        x = report.x
+        state = commit(problem, trial_state, x, b)
+        total.substeps += report.substeps
+        total.path += report.path
+        total.snap_at = report.snap_at if total.snap_at is None else total.snap_at
+        total.message, total.method, total.residual_norm = report.message, report.method, report.residual_norm
+        here = _recommitted(evaluator_, report.linearization, state.apply(problem, p_b), problem)
+    total.x = x
+    total.linearization = here
+    if total.snap_at is None and moved:
+        total.message = f"{total.message} ({count} stick-slip increments, {active_iterations} active-set passes)"
+    return FrictionPath(total, state, active_iterations)
+
+
+def _recommitted(evaluator_, linearization: Linearization | None, p: np.ndarray, problem: StaticsProblem):
+    """The end point's linearisation at the committed ``sigma*`` (the Jacobian does not depend on it; only
+    the residual is re-evaluated)."""
+    if linearization is None:
+        return None
+    residual = evaluator_.residual(linearization.x, p)
+    return Linearization(x=linearization.x, p=np.array(p), residual=residual, jacobian=linearization.jacobian,
+                         inverse=linearization.inverse)
+
+
+@dataclass(frozen=True)
+class HysteresisLoop:
+    """Tip positions [m] (k, 3) while one tendon's tension rises through ``tensions`` [N] from rest and then
+    falls back through the same values (``unloading[i]`` at ``tensions[i]``)."""
+
+    tensions: np.ndarray
+    loading: np.ndarray
+    unloading: np.ndarray
+    success: bool
+
+    @property
+    def width(self) -> float:
+        """Largest tip distance [m] between the two branches at equal tension."""
+        return float(np.max(np.linalg.norm(self.loading - self.unloading, axis=1), initial=0.0))
+
+
+def hysteresis_loop(robot, tendon: int, tensions, environment=None, model=None) -> HysteresisLoop:
+    """Load tendon ``tendon`` of ``robot`` through ``tensions`` (rising, from rest) and unload it through the
+    same values in reverse, one sequence step each (the other tendons slack), with stick-slip friction."""
+    from tdcr_nlp.analysis.sequence import SequenceRunner  # the runner imports this module
+    from tdcr_nlp.loading import Environment, Step
+    from tdcr_nlp.model.problem import ModelOptions
+
+    environment = environment or Environment()
+    model = model or ModelOptions(friction_model="stick_slip")
+    levels = np.asarray(tensions, dtype=float)
+    profile = list(levels) + list(levels[::-1][1:])
+    steps = []
+    for value in profile:
+        values = np.zeros(len(robot.tendons))
+        values[tendon] = value
+        steps.append(Step((), tuple(float(v) for v in values)))
+    result = SequenceRunner(robot, model).run(steps, environment)
+    tips = np.array([s.tip_position for s in result.steps])
+    count = len(levels)
+    if not result.success or len(tips) != len(profile):
+        return HysteresisLoop(levels, np.zeros((count, 3)), np.zeros((count, 3)), False)
+    loading = tips[:count]
+    unloading = np.concatenate([tips[count - 1 :][::-1]])
+    return HysteresisLoop(levels, loading, unloading, True)
