@@ -30,6 +30,7 @@ from tdcr_nlp.analysis.executor import ExecutorOptions
 from tdcr_nlp.analysis.studies import same_shape_study
 from tdcr_nlp.errors import InputError, ScenarioError
 from tdcr_nlp.model.problem import LOCKING_FORMULATIONS
+from tdcr_nlp.model.stick_slip import FRICTION_MODELS
 from tdcr_nlp.plotting import plot_lock_position_study, plot_same_shape
 from tdcr_nlp.results_io import write_csv, write_json
 from tdcr_nlp.scenario import Method, Scenario, read_kinded_file, read_yaml_file, referenced_scenario
@@ -46,6 +47,8 @@ def _check(expected: str, ok):
 
 Locking = Annotated[str, _check("one of " + ", ".join(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS),
                     Field(description="one of " + ", ".join(LOCKING_FORMULATIONS))]
+FrictionModel = Annotated[str, _check("one of " + ", ".join(FRICTION_MODELS), lambda v: v in FRICTION_MODELS),
+                          Field(description="one of " + ", ".join(FRICTION_MODELS))]
 Tension3 = Annotated[
     list[Annotated[float, Field(ge=0.0, le=1e6)]],
     _check("3 tensions >= 0 N", lambda v: len(v) == 3),
@@ -113,6 +116,7 @@ class RobustnessStudyFile(BaseModel):
     methods: list[Method] = ["newton", "chord", "ipopt", "least_squares", "pseudo_transient"]
     direct_subset: Annotated[int, Field(ge=0, le=100000)] = 250
     locking: Locking = "internal_moment"
+    friction_model: FrictionModel = "direction_rule"
 
 
 StudyFile = LockPositionStudyFile | SameShapeStudyFile | SpeedAccuracyStudyFile | RobustnessStudyFile
@@ -255,7 +259,7 @@ def study_pieces(study: Study) -> tuple[Callable, list, str] | None:
         from tdcr_nlp.model.problem import ModelOptions
 
         scene_tasks = sweep_tasks(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset,
-                            ModelOptions(locking=cfg.locking))
+                                  ModelOptions(locking=cfg.locking, friction_model=cfg.friction_model))
         return solve_scene, scene_tasks, "scene"
     if isinstance(cfg, LockPositionStudyFile):
         from tdcr_nlp.analysis.studies import lock_position_tasks, solve_lock_position

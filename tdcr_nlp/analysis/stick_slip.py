@@ -17,7 +17,9 @@ plasticity: starting from the previous increment's modes, the increment is solve
 and the increment is solved again from its start with the new modes, until no mode changes (at most
 ``MAX_ACTIVE_SET_ITERATIONS``; otherwise the step fails, saying so). A mode change leaves a residual at the
 increment's start; it fades out over the increment (the ``residual_offset`` parameter), so every solve starts
-from an equilibrium. The accepted increment's ``sigma`` becomes ``sigma*``. A tendon whose tension at the
+from an equilibrium. When a mode set repeats (a cycle), only the worst violation switches from then on. When
+the continuation stops inside an increment (a stuck tendon whose tension runs out of its cone before the
+increment's end), the modes are revised at the last equilibrium it reached and the increment is solved again. The accepted increment's ``sigma`` becomes ``sigma*``. A tendon whose tension at the
 increment's end is zero is slack: all its holes slide (pull) and its ``sigma*`` follows the geometry.
 """
 
@@ -34,8 +36,7 @@ from tdcr_nlp.solve.backends import SolverChain
 from tdcr_nlp.solve.engine import Linearization, evaluator
 from tdcr_nlp.solve.path import ContinuationOptions
 
-MAX_ACTIVE_SET_ITERATIONS = 30
-SINGLE_SWITCH_AFTER = 10  # iterations after which only the worst violation switches (against cycling)
+MAX_ACTIVE_SET_ITERATIONS = 60
 CONE_TOLERANCE = 1e-9  # relative: |ell| <= mu beta (1 + tol) + tol counts as inside the cone
 SLIP_TOLERANCE = 1e-12  # [m per m of robot length]: a slip below this is no slip
 
@@ -109,9 +110,8 @@ def initial_hole_unknowns(problem: StaticsProblem, x: np.ndarray) -> np.ndarray:
     return np.concatenate([x, np.zeros(missing)]) if missing > 0 else np.asarray(x)
 
 
-def _with_slack(problem: StaticsProblem, state: HoleState, p_end: np.ndarray) -> HoleState:
-    """Holes of tendons slack at ``p_end`` slide in pull."""
-    slack = _slack(problem, p_end)
+def _with_slack(problem: StaticsProblem, state: HoleState, slack: np.ndarray) -> HoleState:
+    """The ``slack`` holes (n_h,) slide in pull."""
     if not slack.any():
         return state
     return replace(state, stuck=np.where(slack, 0.0, state.stuck), direction=np.where(slack, 1.0, state.direction))
@@ -138,6 +138,10 @@ def revise_modes(problem: StaticsProblem, state: HoleState, values: HoleValues, 
     new_direction = np.where(violating & stuck, -np.sign(values.log_ratio), state.direction)
     new_direction = np.where(new_direction == 0.0, 1.0, new_direction)
     return replace(state, stuck=new_stuck, direction=new_direction)
+
+
+def _modes_key(state: HoleState) -> bytes:
+    return state.stuck.tobytes() + state.direction.tobytes()
 
 
 def commit(problem: StaticsProblem, state: HoleState, x: np.ndarray, p: np.ndarray) -> HoleState:
@@ -183,24 +187,40 @@ def follow_with_memory(
     for i in range(count):
         p_a = p_start + (i / count) * dp
         p_b = p_start + ((i + 1) / count) * dp if i + 1 < count else p_end
-        trial_state = _with_slack(problem, state, p_b)
+        slack = _slack(problem, p_a) | _slack(problem, p_b)  # slack at either end: taken up by pulling
+        trial_state = _with_slack(problem, state, slack)
+        seen: set = set()
+        single = False
         for iteration in range(MAX_ACTIVE_SET_ITERATIONS):
             active_iterations += 1
+            seen.add(_modes_key(trial_state))
             a, b = trial_state.apply(problem, p_a), trial_state.apply(problem, p_b)
             if not trial_state.same_modes(state):
                 offset = problem.layout.get(a, "residual_offset") + evaluator_.residual(x, a)
                 a = problem.layout.with_block(a, "residual_offset", offset)
             report = continue_along(problem, chain, x, a, b, options=options, linearization=here)
             total.iterations += report.iterations
-            if not report.success:
+            if report.success:
+                values = hole_values(problem, report.x, b)
+            elif report.last_x is not None and report.stopped_at:
+                # the path stopped inside the increment (typically a stuck hole's tension running away from
+                # its cone): revise the modes where it stopped and solve the increment again
+                values = hole_values(problem, report.last_x, a + report.stopped_at * (b - a))
+            else:
+                values = None
+            revised = None if values is None else revise_modes(problem, trial_state, values, single, slack)
+            if revised is not None and not report.success and revised.same_modes(trial_state):
+                revised = None
+            if revised is None:
                 report.iterations, report.substeps = total.iterations, total.substeps + report.substeps
                 report.path = total.path + report.path
                 report.message = f"stick-slip increment {i + 1}/{count}: {report.message}"
                 return FrictionPath(report, state, active_iterations)
-            values = hole_values(problem, report.x, b)
-            revised = revise_modes(problem, trial_state, values, iteration >= SINGLE_SWITCH_AFTER, _slack(problem, b))
-            if revised.same_modes(trial_state):
+            if report.success and revised.same_modes(trial_state):
                 break
+            if _modes_key(revised) in seen:  # a cycle: from now on only the worst violation switches
+                single = True
+                revised = revise_modes(problem, trial_state, values, True, slack)
             trial_state, here = revised, None
         else:
             total.success = False

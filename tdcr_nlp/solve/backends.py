@@ -285,7 +285,10 @@ class PseudoTransientSolver(_Backend):
             if np.max(np.abs(r), initial=0.0) <= self.tolerance * 1e-2:
                 return x, iteration - 1, "converged", r
             if stiffness is not None:
-                softest = float(np.min(np.linalg.eigvals(stiffness(x, p, jac)).real, initial=np.inf))
+                stiff = stiffness(x, p, jac)
+                if not np.all(np.isfinite(stiff)):  # a singular elimination (stick-slip holes): not decidable
+                    return x, iteration - 1, "non-finite stiffness", r
+                softest = float(np.min(np.linalg.eigvals(stiff).real, initial=np.inf))
                 if softest < 0.0:
                     delta = min(delta, 0.5 / -softest)
             for _ in range(40):
