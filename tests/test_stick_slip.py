@@ -1,0 +1,174 @@
+"""Stick-slip friction at the tendon holes (docs/model.md section 3.4): equality with the direction rule where
+every hole slides one way, memory (a small drop releases only the proximal holes), hysteresis, the robustness
+scenes without an equilibrium under the direction rule, and bad input."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import pytest
+import yaml
+
+from tdcr_nlp.analysis.robustness import solve_scene, sweep_tasks
+from tdcr_nlp.analysis.sequence import run_sequence
+from tdcr_nlp.analysis.stick_slip import hole_values, hysteresis_loop
+from tdcr_nlp.errors import ModelError, ScenarioError
+from tdcr_nlp.loading import RELEASE, Environment, Step
+from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
+from tdcr_nlp.robot import seed_robot
+from tdcr_nlp.scenario import parse_scenario
+
+STICK_SLIP = ModelOptions(friction_model="stick_slip")
+GRAVITY = Environment((0.0, 0.0, -9.81))
+
+
+def robot(mu: float = 0.2, n_disks: int = 8):
+    return seed_robot(n_disks=n_disks, lock_disks=(0, 4, 8), friction_coefficient=mu)
+
+
+@lru_cache(maxsize=None)
+def pulled_then_dropped(drop: float):
+    """Tendon 0 pulled from rest in two rising steps, then dropped to ``drop`` times the 90-degree tension,
+    under both friction models (gravity on)."""
+    r = robot()
+    tau = r.ninety_degree_tension()
+    steps = [Step((), (tau, 0.0, 0.0)), Step((), (1.5 * tau, 0.0, 0.0)), Step((), (drop * tau, 0.0, 0.0))]
+    return run_sequence(r, steps, GRAVITY), run_sequence(r, steps, GRAVITY, STICK_SLIP)
+
+
+def test_monotone_pull_from_rest_equals_the_direction_rule():
+    rule, stick = pulled_then_dropped(0.3)
+    for a, b in zip(rule.steps[:2], stick.steps[:2]):
+        assert a.success and b.success and b.stability.stable
+        # every hole of the pulled tendon slides in pull: the equations of the direction rule with s = +1
+        holes = b.hole_state
+        pulled = slice(0, 8)
+        assert np.all(holes.stuck[pulled] == 0.0) and np.all(holes.direction[pulled] == 1.0)
+        assert np.max(np.abs(a.disk_positions - b.disk_positions)) < 1e-9
+        np.testing.assert_allclose(b.tendon_tensions, a.tendon_tensions, rtol=1e-9, atol=1e-12)
+
+
+def test_a_large_drop_slides_every_hole_in_release_and_equals_the_direction_rule():
+    rule, stick = pulled_then_dropped(0.3)
+    a, b = rule.steps[2], stick.steps[2]
+    assert a.success and b.success and np.all(a.friction_direction[0] == RELEASE)
+    holes = b.hole_state
+    assert np.all(holes.stuck[:8] == 0.0) and np.all(holes.direction[:8] == -1.0)
+    assert np.max(np.abs(a.disk_positions - b.disk_positions)) < 1e-9
+
+
+def test_a_small_drop_sticks_where_the_direction_rule_releases_the_whole_tendon():
+    rule, stick = pulled_then_dropped(1.47)  # 2 % below the 1.5 tau of step 2: inside every hole's cone
+    before, after = stick.steps[1], stick.steps[2]
+    assert after.success and after.stability.stable
+    assert np.all(after.hole_state.stuck[:8] == 1.0)
+    values = hole_values(after.problem, after.x, after.parameters)
+    assert np.all(np.abs(values.log_ratio[:8]) <= robot().friction_coefficient * values.beta[:8] * (1 + 1e-9))
+    np.testing.assert_allclose(values.sigma[:8], before.hole_state.material[:8], atol=1e-12)
+    assert np.max(np.abs(after.disk_positions - before.disk_positions)) < 1e-9  # static friction holds
+    assert np.max(np.abs(rule.steps[2].disk_positions - after.disk_positions)) > 0.01  # the rule releases
+
+
+def test_a_moderate_drop_releases_the_base_hole_and_the_next_one_sticks():
+    _, stick = pulled_then_dropped(1.35)
+    after = stick.steps[2]
+    assert after.success and after.stability.stable
+    holes = after.hole_state
+    assert holes.stuck[0] == 0.0 and holes.direction[0] == -1.0 and holes.stuck[1] == 1.0
+    values = hole_values(after.problem, after.x, after.parameters)
+    cone = robot().friction_coefficient * values.beta[:8] * (1 + 1e-9) + 1e-12
+    assert np.all(np.abs(values.log_ratio[:8]) <= cone)
+
+
+def test_hysteresis_loop_widens_with_friction_and_closes_without():
+    widths = {}
+    for mu in (0.0, 0.1, 0.2):
+        r = robot(mu)
+        loop = hysteresis_loop(r, 0, np.linspace(0.25, 1.5, 4) * r.ninety_degree_tension())
+        assert loop.success
+        widths[mu] = loop.width
+        # at the top of the loop both branches meet
+        np.testing.assert_allclose(loop.loading[-1], loop.unloading[-1], atol=1e-12)
+    assert widths[0.0] < 1e-9
+    assert 1e-3 < widths[0.1] < widths[0.2]
+
+
+def test_mu_zero_builds_no_hole_unknowns():
+    problem = build_statics_problem(robot(0.0), STICK_SLIP, ())
+    assert problem.n_holes == 0
+    assert build_statics_problem(robot(0.2), STICK_SLIP, ()).n_holes == 3 * 8
+
+
+def test_stiffness_eliminates_the_hole_rows():
+    _, stick = pulled_then_dropped(1.47)
+    step = stick.steps[2]
+    stiffness = step.problem.stiffness(step.x, step.parameters)
+    assert stiffness.shape == (step.problem.n_q, step.problem.n_q) and np.all(np.isfinite(stiffness))
+    assert step.stability.stable
+
+
+def _scene(index: int):
+    tasks = sweep_tasks(index + 1, 2026, direct_subset=0, model=STICK_SLIP)
+    return solve_scene(tasks[index])
+
+
+def test_robustness_scene_without_equilibrium_under_the_direction_rule_converges():
+    # scene 910 has no equilibrium at its failed step under the direction rule (README "Results")
+    rows = _scene(910).rows
+    assert all(r["continuation_success"] and r["stable"] for r in rows)
+    assert len(rows) == len(sweep_tasks(911, 2026, direct_subset=0)[910].scene.steps)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", [71, 233, 371, 660, 864, 882])
+def test_robustness_scenes_without_equilibrium_under_the_direction_rule_converge(index):
+    rows = _scene(index).rows
+    assert all(r["continuation_success"] and r["stable"] for r in rows)
+
+
+SCENARIO = """
+robot:
+  length_m: 0.24
+  n_disks: 8
+  backbone: {diameter_m: 0.7e-3, youngs_modulus_Pa: 5.3e+10, poisson_ratio: 0.3}
+  tendons:
+    - {angle_deg: 0, radius_m: 4.25e-3, end_disk: 8}
+  friction_coefficient: 0.2
+model: {friction_model: stick_slip}
+sequence:
+  - {locked: [], tensions_N: [1.0]}
+"""
+
+
+def _problems(edit) -> str:
+    data = yaml.safe_load(SCENARIO)
+    edit(data)
+    with pytest.raises(ScenarioError) as error:
+        parse_scenario(data)
+    return str(error.value)
+
+
+def test_scenario_keys_reach_the_model():
+    data = yaml.safe_load(SCENARIO)
+    data["robot"].update(tendon_diameter_m=0.5e-3, tendon_modulus_Pa=100e9)
+    scenario = parse_scenario(data)
+    assert scenario.model.friction_model == "stick_slip"
+    assert scenario.robot.tendon_diameter == 0.5e-3 and scenario.robot.tendon_modulus == 100e9
+    assert parse_scenario(yaml.safe_load(SCENARIO.replace("model: {friction_model: stick_slip}", ""))).model \
+        .friction_model == "direction_rule"
+
+
+def test_bad_friction_input_is_named_with_its_key_path():
+    message = _problems(lambda d: d["model"].update(friction_model="coulomb"))
+    assert "model.friction_model" in message and "coulomb" in message and "stick_slip" in message
+    message = _problems(lambda d: d["robot"].pop("friction_coefficient"))
+    assert "robot.friction_coefficient" in message and "stick_slip" in message
+    message = _problems(lambda d: d["robot"].update(friction_coefficient=-0.1))
+    assert "robot.friction_coefficient" in message
+    message = _problems(lambda d: d["robot"].update(tendon_modulus_Pa=-1.0, tendon_diameter_m=0.0))
+    assert "robot.tendon_modulus_Pa" in message and "robot.tendon_diameter_m" in message
+    with pytest.raises(ModelError, match="friction_model"):
+        ModelOptions(friction_model="coulomb")
+    with pytest.raises(ModelError, match="tendon_modulus"):
+        seed_robot().__class__(**{**seed_robot().__dict__, "tendon_modulus": -1.0})
