@@ -4,7 +4,7 @@ scenes without an equilibrium under the direction rule, and bad input."""
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -27,7 +27,7 @@ def robot(mu: float = 0.2, n_disks: int = 8):
     return seed_robot(n_disks=n_disks, lock_disks=(0, 4, 8), friction_coefficient=mu)
 
 
-@lru_cache(maxsize=None)
+@cache
 def pulled_then_dropped(drop: float):
     """Tendon 0 pulled from rest in two rising steps, then dropped to ``drop`` times the 90-degree tension,
     under both friction models (gravity on)."""
@@ -39,7 +39,7 @@ def pulled_then_dropped(drop: float):
 
 def test_monotone_pull_from_rest_equals_the_direction_rule():
     rule, stick = pulled_then_dropped(0.3)
-    for a, b in zip(rule.steps[:2], stick.steps[:2]):
+    for a, b in zip(rule.steps[:2], stick.steps[:2], strict=True):
         assert a.success and b.success and b.stability.stable
         # every hole of the pulled tendon slides in pull: the equations of the direction rule with s = +1
         holes = b.hole_state

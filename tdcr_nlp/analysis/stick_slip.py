@@ -19,8 +19,9 @@ and the increment is solved again from its start with the new modes, until no mo
 increment's start; it fades out over the increment (the ``residual_offset`` parameter), so every solve starts
 from an equilibrium. When a mode set repeats (a cycle), only the worst violation switches from then on. When
 the continuation stops inside an increment (a stuck tendon whose tension runs out of its cone before the
-increment's end), the modes are revised at the last equilibrium it reached and the increment is solved again. The accepted increment's ``sigma`` becomes ``sigma*``. A tendon whose tension at the
-increment's end is zero is slack: all its holes slide (pull) and its ``sigma*`` follows the geometry.
+increment's end), the modes are revised at the last equilibrium it reached and the increment is solved again.
+The accepted increment's ``sigma`` becomes ``sigma*``. A tendon whose tension at either end of the increment
+is zero is slack: all its holes slide (pull) and its ``sigma*`` follows the geometry.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ class HoleState:
         p = layout.with_block(p, "hole_direction", self.direction)
         return layout.with_block(p, "hole_material", self.material)
 
-    def same_modes(self, other: "HoleState") -> bool:
+    def same_modes(self, other: HoleState) -> bool:
         return np.array_equal(self.stuck, other.stuck) and np.array_equal(self.direction, other.direction)
 
 
@@ -191,7 +192,7 @@ def follow_with_memory(
         trial_state = _with_slack(problem, state, slack)
         seen: set = set()
         single = False
-        for iteration in range(MAX_ACTIVE_SET_ITERATIONS):
+        for _ in range(MAX_ACTIVE_SET_ITERATIONS):
             active_iterations += 1
             seen.add(_modes_key(trial_state))
             a, b = trial_state.apply(problem, p_a), trial_state.apply(problem, p_b)

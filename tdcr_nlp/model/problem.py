@@ -217,7 +217,8 @@ class StaticsProblem(LayoutView):
             q = np.tile(np.asarray(x[:3]), (self.n_arcs, 1))
         else:
             q = np.asarray(x[: self.n_q]).reshape(self.n_arcs, 3)
-        moments = np.asarray(x[self.n_q : self.n_x - self.n_holes]).reshape(len(self.portions), self.n_moment_components)
+        moments = np.asarray(x[self.n_q : self.n_x - self.n_holes])
+        moments = moments.reshape(len(self.portions), self.n_moment_components)
         return q, moments
 
     def frames(self, x: np.ndarray) -> np.ndarray:
