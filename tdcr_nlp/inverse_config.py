@@ -316,6 +316,10 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
         problems += scenario_problems
     if config is not None and scenario is not None:
         robot = scenario.robot
+        if scenario.model.friction_model != "direction_rule":
+            problems.append(f"scenario: expected a scenario with model.friction_model 'direction_rule' (the inverse "
+                            f"problems are not built for stick-slip friction); found "
+                            f"{scenario.model.friction_model!r} in {config.scenario}")
         if isinstance(config, SameShapeFile):
             problems += _step_problems(config.sequence, "sequence", robot)
             problems += _step_problems(config.target_sequence, "target_sequence", robot)
