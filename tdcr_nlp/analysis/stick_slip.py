@@ -221,6 +221,7 @@ def follow_with_memory(
                 break
             if _modes_key(revised) in seen:  # a cycle: from now on only the worst violation switches
                 single = True
+                assert values is not None  # a revision was made from them
                 revised = revise_modes(problem, trial_state, values, True, slack)
             trial_state, here = revised, None
         else:

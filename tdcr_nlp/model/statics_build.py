@@ -66,7 +66,8 @@ from tdcr_nlp.model.layout import ParameterLayout, model_parameters, parameter_l
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
 from tdcr_nlp.model.options import ModelOptions, constant_curvature_fits
-from tdcr_nlp.model.stick_slip import hole_angles, hole_count, hole_rows, hole_symbols, material_lengths
+from tdcr_nlp.model.stick_slip import (HoleSymbols, hole_angles, hole_count, hole_rows, hole_symbols,
+                                       material_lengths)
 from tdcr_nlp.model.virtual_work import virtual_work_row
 from tdcr_nlp.robot import Robot
 
@@ -206,7 +207,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         q_unknown = ca.SX.sym("q", n_qc, n_arcs)
         q = ca.vertcat(q_unknown, ca.SX.zeros(2, n_arcs)) if planar else q_unknown
     m_int = ca.SX.sym("m_int", n_m, n_portions)
-    holes = hole_symbols(robot) if stick_slip else None
+    holes = hole_symbols(robot) if stick_slip else HoleSymbols(ca.SX(0, 1), [])
     x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int), *([holes.unknowns] if stick_slip else []))
     p = ca.SX.sym("p", layout.size)
 

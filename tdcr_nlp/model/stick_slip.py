@@ -74,13 +74,13 @@ def material_lengths(robot: Robot, geometry: Geometry, piece_tensions: ca.SX) ->
         for i in range(1, tendon.end_disk + 1):
             piece = geometry.hole(i, tendon.angle, tendon.radius) - geometry.hole(i - 1, tendon.angle, tendon.radius)
             material.append(ca.norm_2(piece) / (1.0 + piece_tensions[k, i - 1] / stiffness))
-        distal = 0
+        distal: ca.SX = ca.SX(0.0)
         suffix = []
         for m in reversed(material):
             distal = distal + m
             suffix.append(distal)
         out += list(reversed(suffix))  # hole j: the pieces j+1..e_k
-    return ca.vertcat(*out)
+    return ca.SX(ca.vertcat(*out))
 
 
 def hole_angles(robot: Robot, geometry: Geometry, smoothing: float) -> ca.SX:
