@@ -170,6 +170,10 @@ def _rule_problems(raw: _Raw) -> list[str]:
         for i in range(raw.length("sequence", e, "loads") or 0):
             disk_index(("sequence", e, "loads", i, "disk"), raw.get("sequence", e, "loads", i, "disk"), 1)
 
+    if raw.get("model", "friction_model") == "stick_slip" and isinstance(robot, dict) \
+            and "friction_coefficient" not in robot:
+        problems.append("robot.friction_coefficient: expected a friction coefficient in [0, 10] "
+                        "(model.friction_model 'stick_slip' needs one); found nothing")
     locking = raw.get("model", "locking", default=ModelOptions().locking)
     if locks_a_portion and n_rods is not None:
         if locking == "internal_moment_paper" and n_rods != 3:
@@ -213,6 +217,8 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
         lock_disks=tuple(r.lock_disks),
         lock_mass=_mass(r.lock_mass_kg, r.lock_mass_g),
         friction_coefficient=r.friction_coefficient,
+        tendon_diameter=r.tendon_diameter_m,
+        tendon_modulus=r.tendon_modulus_Pa,
     )
     steps = tuple(
         Step(

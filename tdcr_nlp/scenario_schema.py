@@ -17,7 +17,9 @@ from pydantic.fields import FieldInfo
 from pydantic_core import core_schema
 
 from tdcr_nlp.errors import InputError
+from tdcr_nlp.robot import DEFAULT_TENDON_DIAMETER, DEFAULT_TENDON_MODULUS
 from tdcr_nlp.model.problem import BALANCES, LOCKING_FORMULATIONS
+from tdcr_nlp.model.stick_slip import FRICTION_MODELS
 from tdcr_nlp.solve.backends import METHODS
 from tdcr_nlp.yaml_reader import ROOT
 
@@ -122,6 +124,7 @@ Tension = Annotated[float, Rule(f"a tension in [0, {MAX_FORCE_N:g}] N", _between
 Direction = Annotated[str, Rule("'pull' or 'release'", lambda v: v in ("pull", "release"))]
 Locking = Annotated[str, Rule(one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)]
 Balance = Annotated[str, Rule(one_of(BALANCES), lambda v: v in BALANCES)]
+FrictionModel = Annotated[str, Rule(one_of(FRICTION_MODELS), lambda v: v in FRICTION_MODELS)]
 Method = Annotated[str, Rule(one_of(METHODS), lambda v: v in METHODS)]
 Tolerance = Annotated[float, Rule("a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision "
                                   "rounding)", _between(1e-14, 1.0))]
@@ -173,6 +176,8 @@ class RobotFile(FileSchema):
     lock_mass_kg: MassKg | None = None
     lock_mass_g: MassG | None = None
     friction_coefficient: Friction = 0.0
+    tendon_diameter_m: Diameter = DEFAULT_TENDON_DIAMETER
+    tendon_modulus_Pa: Modulus = DEFAULT_TENDON_MODULUS
 
 
 class ModelFile(FileSchema):
@@ -180,6 +185,7 @@ class ModelFile(FileSchema):
     rod_points: RodPoints | None = None
     arcs_per_subsegment: Arcs | None = None
     balance: Balance | None = None
+    friction_model: FrictionModel | None = None
     auto: bool | None = None
     tolerance_m: Annotated[float, Rule("a tolerance in [1e-12, 1] m", _between(1e-12, 1.0))] | None = None
 

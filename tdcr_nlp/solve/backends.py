@@ -263,6 +263,8 @@ class PseudoTransientSolver(_Backend):
                 return x, iteration - 1, "converged", r
             stiffness = problem.stiffness(x, p, jac)
             if stiffness is not None:
+                if not np.all(np.isfinite(stiffness)):  # a singular elimination (stick-slip holes): not decidable
+                    return x, iteration - 1, "non-finite stiffness", r
                 softest = float(np.min(np.linalg.eigvals(stiffness).real, initial=np.inf))
                 if softest < 0.0:
                     delta = min(delta, 0.5 / -softest)
