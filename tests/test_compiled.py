@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from tdcr_nlp.solve import disk_cache
-from tdcr_nlp.model import problem as problem_module
 from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.solve import compiled
@@ -150,16 +149,16 @@ def test_without_a_compiler_the_virtual_machine_runs_and_auto_means_not_compiled
     assert compiled.compiler_status() == "no C compiler found: CasADi virtual machine"
     result = compiled.compiled_functions(_problem())
     assert not result.compiled and "no C compiler" in result.note
-    monkeypatch.setattr(problem_module, "build_cache_directory", lambda: fresh)
+    monkeypatch.setattr(disk_cache, "build_cache_directory", lambda: fresh)
     assert compiled.resolve_compiled("auto") is False  # kept builds, but nothing to compile with
     assert compiled.resolve_compiled(True) is True and compiled.resolve_compiled(False) is False
 
 
 @needs_compiler
 def test_auto_means_compiled_only_where_built_models_are_kept(fresh, monkeypatch):
-    monkeypatch.setattr(problem_module, "build_cache_directory", lambda: None)
+    monkeypatch.setattr(disk_cache, "build_cache_directory", lambda: None)
     assert compiled.resolve_compiled("auto") is False
     assert compiled.resolve_compiled(True) is True
-    monkeypatch.setattr(problem_module, "build_cache_directory", lambda: fresh)
+    monkeypatch.setattr(disk_cache, "build_cache_directory", lambda: fresh)
     assert compiled.resolve_compiled("auto") is True
     assert compiled.resolve_compiled(False) is False

@@ -30,7 +30,8 @@ from pathlib import Path
 
 import casadi as ca
 
-from tdcr_nlp.solve.disk_cache import build_cache_directory, default_root, shared_cache
+from tdcr_nlp.solve import disk_cache
+from tdcr_nlp.solve.disk_cache import default_root, shared_cache
 
 FLAGS = ("-O1", "-fPIC", "-shared")
 LIBRARY = "library.so"
@@ -83,7 +84,7 @@ def resolve_compiled(requested: bool | str) -> bool:
     library is worth its compile time only when it is kept."""
     if requested != "auto":
         return bool(requested)
-    return build_cache_directory() is not None and find_compiler() is not None
+    return disk_cache.build_cache_directory() is not None and find_compiler() is not None
 
 
 def cache_dir() -> Path:
