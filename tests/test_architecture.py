@@ -28,6 +28,8 @@ LAYERS = {
     "study_report": 5,
     "explorer": 5,
     "cli": 5,
+    "entry": 5,
+    "__main__": 5,
     "checkpoint": 5,
     "progress": 5,
 }

@@ -27,6 +27,7 @@ import yaml
 from tdcr_nlp.solve import disk_cache
 from tdcr_nlp import errors
 from tdcr_nlp.cli import main
+from tdcr_nlp.entry import START_INTERRUPTED
 from tdcr_nlp.errors import ModelError, TdcrError
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.robot import RodSet, Robot, Tendon, seed_robot
@@ -433,16 +434,31 @@ def test_sigint_stops_a_real_run_with_one_line_and_exit_130(tmp_path):
     """A real SIGINT while the model is being built (seed robot, no cache): exit 130, one line, no traceback."""
     scenario = ROOT / "configs" / "paper_case1.yaml"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
-    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", "solve", str(scenario), "--out",
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(scenario), "--out",
                                 str(tmp_path / "out"), "--no-cache", "--no-plots"], cwd=ROOT, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)  # imports done, building (the build takes a few seconds)
+    time.sleep(1.5)  # usually building by now (a few seconds); on a loaded machine perhaps still importing
     process.send_signal(signal.SIGINT)
     out, err = process.communicate(timeout=120)
     if process.returncode == 0:
         pytest.skip("the run finished before the signal arrived")
     assert process.returncode == 130, err
     assert TRACEBACK not in err and len(err.strip().splitlines()) == 1 and err.startswith("interrupted while")
+
+
+def test_sigint_while_the_command_starts_exits_130_with_one_line(tmp_path):
+    """A Ctrl-C while numpy, CasADi and the package are still being imported: exit 130, one line, nothing
+    written (the entry point's start-up handler)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
+    process = subprocess.Popen([sys.executable, "-c", "import signal, os, tdcr_nlp.entry as e; "
+                                "signal.signal = (lambda real: (lambda s, h: (real(s, h), os.kill(os.getpid(), s))[0]"
+                                " if h is e.interrupted_while_starting else real(s, h)))(signal.signal); "
+                                "e.console_main()", "solve", "x.yaml", "--out", str(tmp_path / "out")],
+                               cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 130, err
+    assert err.strip() == START_INTERRUPTED and TRACEBACK not in err
+    assert not (tmp_path / "out").exists()
 
 
 # ------------------------------------------------------------------------------------- damaged caches

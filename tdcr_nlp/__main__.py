@@ -1,0 +1,7 @@
+"""``python -m tdcr_nlp``: the ``tdcr-nlp`` command."""
+
+import sys
+
+from tdcr_nlp.entry import console_main
+
+sys.exit(console_main())
