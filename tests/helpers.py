@@ -155,3 +155,22 @@ def page_figure(path) -> dict:
     if "addFrames(" in text[end:]:
         frames, _ = decoder.raw_decode(text, text.index("[", text.index("addFrames(", end)))
     return {"data": decode(data), "layout": decode(layout), "frames": decode(frames)}
+
+
+def tiny_scenario(name: str = "tiny", sequence: list[dict] | None = None) -> dict:
+    """The command-line tests' cheapest scene as a scenario-file mapping (a new one each call): 0.1 m, 4 disks,
+    three tendons to the tip and three rods at 4.25 mm, locks at disks 0, 2 and 4, 2 rod points; by default one
+    step locking disk 0 with 0.5 N on tendon 1."""
+    return {
+        "name": name,
+        "robot": {
+            "length_m": 0.1,
+            "n_disks": 4,
+            "backbone": {"diameter_m": 0.7e-3, "youngs_modulus_Pa": 53.0e9, "poisson_ratio": 0.3},
+            "rods": {"radius_m": 4.25e-3, "angles_deg": [60, 180, 300], "diameter_m": 0.5e-3},
+            "tendons": [{"angle_deg": a, "radius_m": 4.25e-3, "end_disk": 4} for a in (0, 120, 240)],
+            "lock_disks": [0, 2, 4],
+        },
+        "model": {"rod_points": 2},
+        "sequence": sequence if sequence is not None else [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}],
+    }

@@ -24,6 +24,8 @@ import numpy as np
 import pytest
 import yaml
 
+from helpers import tiny_scenario
+
 from tdcr_nlp.solve import disk_cache
 from tdcr_nlp import errors
 from tdcr_nlp.cli import main
@@ -35,22 +37,10 @@ from tdcr_nlp.robot import RodSet, Robot, Tendon, seed_robot
 ROOT = Path(__file__).resolve().parents[1]
 TRACEBACK = "Traceback (most recent call last)"
 
-TINY = {
-    "name": "tiny",
-    "robot": {
-        "length_m": 0.1,
-        "n_disks": 4,
-        "backbone": {"diameter_m": 0.7e-3, "youngs_modulus_Pa": 53.0e9, "poisson_ratio": 0.3},
-        "rods": {"radius_m": 4.25e-3, "angles_deg": [60, 180, 300], "diameter_m": 0.5e-3},
-        "tendons": [{"angle_deg": a, "radius_m": 4.25e-3, "end_disk": 4} for a in (0, 120, 240)],
-        "lock_disks": [0, 2, 4],
-    },
-    "model": {"rod_points": 2},
-    "sequence": [
-        {"locked": [0], "tensions_N": [0.5, 0.0, 0.0]},
-        {"locked": [0, 2], "tensions_N": [0.1, 0.4, 0.0]},
-    ],
-}
+TINY = tiny_scenario(sequence=[
+    {"locked": [0], "tensions_N": [0.5, 0.0, 0.0]},
+    {"locked": [0, 2], "tensions_N": [0.1, 0.4, 0.0]},
+])
 
 
 def edited(change) -> dict:

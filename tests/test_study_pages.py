@@ -12,22 +12,11 @@ import numpy as np
 import pytest
 import yaml
 
-from helpers import page_figure
+from helpers import page_figure, tiny_scenario
 from tdcr_nlp.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = {
-    "name": "small",
-    "robot": {
-        "length_m": 0.1, "n_disks": 4,
-        "backbone": {"diameter_m": 0.7e-3, "youngs_modulus_Pa": 53.0e9, "poisson_ratio": 0.3},
-        "rods": {"radius_m": 4.25e-3, "angles_deg": [60, 180, 300], "diameter_m": 0.5e-3},
-        "tendons": [{"angle_deg": a, "radius_m": 4.25e-3, "end_disk": 4} for a in (0, 120, 240)],
-        "lock_disks": [0, 2, 4],
-    },
-    "model": {"rod_points": 2},
-    "sequence": [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}],
-}
+SMALL = tiny_scenario("small")
 
 
 def _study(tmp_path: Path, config: dict, page: str) -> tuple[list[dict], dict]:
