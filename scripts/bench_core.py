@@ -70,7 +70,8 @@ def main() -> None:
             x0 = np.zeros(problem.n_x)
             cold = median_time(partial(newton.attempt, problem, x0, p), args.repeats)
             _, cold_attempt = newton.attempt(problem, x0, p)
-            near = problem.layout.with_block(p, "tensions", 0.95 * problem.layout.get(p, "tensions"))
+            blocks = problem.parameter_blocks
+            near = blocks.with_block(p, "tensions", 0.95 * blocks.get(p, "tensions"))
             x_near, _ = newton.attempt(problem, step_result.x, near)
             warm = median_time(partial(newton.attempt, problem, x_near, p), args.repeats)
             _, warm_attempt = newton.attempt(problem, x_near, p)

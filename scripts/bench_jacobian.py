@@ -68,22 +68,22 @@ def state(core, robot, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """A bent locked state with friction and gravity."""
     rng = np.random.default_rng(seed)
     x = rng.uniform(-3.0, 3.0, core.n_x)
-    layout = core.layout
-    p = np.zeros(layout.size)
-    p[layout.slices["tensions"]] = [2.0, 0.5, 0.5]
-    p[layout.slices["friction_direction"]] = 1.0
-    p[layout.slices["friction_coefficient"]] = 0.1
-    p[layout.slices["gravity"]] = [0.0, 0.0, -9.81]
-    p[layout.slices["disk_masses"]] = 2e-4
-    p[layout.slices["youngs_modulus"]] = robot.youngs_modulus
+    blocks = core.parameter_blocks
+    p = np.zeros(blocks.size)
+    p[blocks.slices["tensions"]] = [2.0, 0.5, 0.5]
+    p[blocks.slices["friction_direction"]] = 1.0
+    p[blocks.slices["friction_coefficient"]] = 0.1
+    p[blocks.slices["gravity"]] = [0.0, 0.0, -9.81]
+    p[blocks.slices["disk_masses"]] = 2e-4
+    p[blocks.slices["youngs_modulus"]] = robot.youngs_modulus
     n = robot.n_disks
     masks = np.zeros((2, n))
     masks[0, : n // 2], masks[1, n // 2:] = 1.0, 1.0
-    p[layout.slices["portion_masks"]] = masks.ravel()
+    p[blocks.slices["portion_masks"]] = masks.ravel()
     clamped = np.zeros(n + 1)
     clamped[[0, n // 2, n]] = 1.0
-    p[layout.slices["clamped"]] = clamped
-    p[layout.slices["locked_lengths"]] = robot.length / 2
+    p[blocks.slices["clamped"]] = clamped
+    p[blocks.slices["locked_lengths"]] = robot.length / 2
     return x, p
 
 

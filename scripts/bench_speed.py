@@ -68,11 +68,11 @@ def solve_times(problem, p, repeats: int, compiled: bool) -> dict:
     x_sol, attempt = newton.attempt(problem, x0, p)
     cold_ok = attempt.success
     if not cold_ok:  # the direct cold solve fails: reach the solution by continuous loading instead
-        report = continue_along(problem, SolverChain(), x0,
-                                problem.layout.with_block(p, "tensions", np.zeros(len(problem.robot.tendons))), p)
+        unloaded = problem.parameter_blocks.with_block(p, "tensions", np.zeros(len(problem.robot.tendons)))
+        report = continue_along(problem, SolverChain(), x0, unloaded, p)
         assert report.success, report.message
         x_sol = report.x
-    near = problem.layout.with_block(p, "tensions", 0.99 * problem.layout.get(p, "tensions"))
+    near = problem.parameter_blocks.with_block(p, "tensions", 0.99 * problem.parameter_blocks.get(p, "tensions"))
     x_near, _ = newton.attempt(problem, x_sol, near)
     cold = median_time(lambda: newton.attempt(problem, x0, p), repeats) if cold_ok else float("nan")
     warm = median_time(lambda: newton.attempt(problem, x_near, p), repeats)

@@ -41,7 +41,7 @@ def test_each_scene_gets_the_single_newton_solution():
 def test_a_failing_scene_is_reported_and_does_not_spoil_the_others():
     prob = problem("internal_moment", ())
     parameters = _scene_parameters(prob)
-    parameters[1, prob.layout.slices["tensions"].start] = np.nan
+    parameters[1, prob.parameter_blocks.slices["tensions"].start] = np.nan
     short = SolverOptions(max_iterations=1)
     far = np.array([prob.parameters(tensions=np.array([3.0 * robot().ninety_degree_tension(), 0.0, 0.0]))])
     batch = solve_batch(prob, np.zeros(prob.n_x), parameters)
@@ -76,7 +76,7 @@ def test_a_locked_layout_with_per_scene_locked_lengths_and_starts():
     step = case1("internal_moment").steps[1]  # locks {0, 8} holding step 1's bend, gravity
     prob = step_problem(step)
     p = step_parameters(prob, step)
-    lengths = prob.layout.slices["locked_lengths"]
+    lengths = prob.parameter_blocks.slices["locked_lengths"]
     shorter = p.copy()
     shorter[lengths] *= 1.0 - 1e-3
     batch = solve_batch(prob, np.array([step.x, step.x]), np.array([p, shorter]))

@@ -124,9 +124,9 @@ def solve_with_tip_wrench(step: StepResult, newton: NewtonSolver, tip_wrench: np
     problem = step_problem(step)
     p0 = step_parameters(problem, step)
     n = problem.robot.n_disks
-    wrenches = problem.layout.get(p0, "wrenches").reshape(n, 6)
+    wrenches = problem.parameter_blocks.get(p0, "wrenches").reshape(n, 6)
     wrenches[n - 1] += tip_wrench
-    p = problem.layout.with_block(p0, "wrenches", wrenches)
+    p = problem.parameter_blocks.with_block(p0, "wrenches", wrenches)
     x, attempt = newton.attempt(problem, step.x, p)
     assert attempt.success, attempt
     return problem.frames(x)

@@ -181,7 +181,7 @@ def test_nlp_cmi_matches_the_ift_compliance():
             final_p = step_parameters(prob, result.final)
             jac = prob.residual_jacobian(result.final.x, final_p)[0].full()
             n = robot.n_disks
-            col = prob.layout.slices["wrenches"].start + 6 * (n - 1)
+            col = prob.parameter_blocks.slices["wrenches"].start + 6 * (n - 1)
             jf = prob.residual_parameter_jacobian(result.final.x, final_p).full()[:, col : col + 3]
             sens = -np.linalg.solve(jac, jf)
             unit = robot.length / nlp.tension_scale

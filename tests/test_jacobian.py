@@ -29,24 +29,24 @@ def bent_state(core, robot, locks: tuple, seed: int) -> tuple[np.ndarray, np.nda
     n_mi = core.n_moment_components * core.n_portions
     if n_mi:
         x[core.n_x - n_mi:] = rng.uniform(-0.05, 0.05, n_mi)
-    layout, n = core.layout, robot.n_disks
-    p = np.zeros(layout.size)
-    p[layout.slices["tensions"]] = rng.uniform(0.5, 3.0, len(robot.tendons))
-    p[layout.slices["friction_direction"]] = rng.choice([-1.0, 1.0], len(robot.tendons))
-    p[layout.slices["friction_coefficient"]] = robot.friction_coefficient
-    p[layout.slices["gravity"]] = [1.0, -2.0, -9.81]
-    p[layout.slices["disk_masses"]] = rng.uniform(0.5e-3, 2e-3, n)
-    p[layout.slices["wrenches"]] = 0.05 * rng.standard_normal(6 * n)
-    p[layout.slices["youngs_modulus"]] = robot.youngs_modulus
+    blocks, n = core.parameter_blocks, robot.n_disks
+    p = np.zeros(blocks.size)
+    p[blocks.slices["tensions"]] = rng.uniform(0.5, 3.0, len(robot.tendons))
+    p[blocks.slices["friction_direction"]] = rng.choice([-1.0, 1.0], len(robot.tendons))
+    p[blocks.slices["friction_coefficient"]] = robot.friction_coefficient
+    p[blocks.slices["gravity"]] = [1.0, -2.0, -9.81]
+    p[blocks.slices["disk_masses"]] = rng.uniform(0.5e-3, 2e-3, n)
+    p[blocks.slices["wrenches"]] = 0.05 * rng.standard_normal(6 * n)
+    p[blocks.slices["youngs_modulus"]] = robot.youngs_modulus
     portions = list(zip(locks[:-1], locks[1:], strict=False))[: core.n_portions]
     masks = np.zeros((core.n_portions, n))
     clamped = np.zeros(n + 1)
     for i, (a, b) in enumerate(portions):
         masks[i, a:b] = 1.0
         clamped[[a, b]] = 1.0
-    p[layout.slices["portion_masks"]] = masks.ravel()
-    p[layout.slices["clamped"]] = clamped
-    p[layout.slices["locked_lengths"]] = rng.uniform(0.02, 0.05, core.n_portions * robot.n_rods)
+    p[blocks.slices["portion_masks"]] = masks.ravel()
+    p[blocks.slices["clamped"]] = clamped
+    p[blocks.slices["locked_lengths"]] = rng.uniform(0.02, 0.05, core.n_portions * robot.n_rods)
     return x, p
 
 

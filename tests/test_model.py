@@ -289,14 +289,14 @@ def test_residual_parameter_direction_matches_central_differences(locking, mu, g
     x, ell_star, tensions, direction = _random_locked_state(prob, seed=11)
     p = _parameters(prob, tensions, gravity, ell_star, friction_direction=direction)
     rng = np.random.default_rng(12)
-    layout = prob.layout
+    blocks = prob.parameter_blocks
     dp = np.zeros(prob.n_p)
     # a mixed load change, each block at its natural size: N, m/s^2, N and N m, m, Pa
-    dp[layout.slices["tensions"]] = rng.uniform(-1, 1, 3)
-    dp[layout.slices["gravity"]] = rng.uniform(-5, 5, 3)
-    dp[layout.slices["wrenches"]] = 1e-2 * rng.standard_normal(6 * rob.n_disks)
-    dp[layout.slices["locked_lengths"]] = 1e-5 * rng.standard_normal(ell_star.size)
-    dp[layout.slices["youngs_modulus"]] = 1e9
+    dp[blocks.slices["tensions"]] = rng.uniform(-1, 1, 3)
+    dp[blocks.slices["gravity"]] = rng.uniform(-5, 5, 3)
+    dp[blocks.slices["wrenches"]] = 1e-2 * rng.standard_normal(6 * rob.n_disks)
+    dp[blocks.slices["locked_lengths"]] = 1e-5 * rng.standard_normal(ell_star.size)
+    dp[blocks.slices["youngs_modulus"]] = 1e9
     directional = prob.residual_parameter_direction(x, p, dp).full().ravel()
     full = prob.residual_parameter_jacobian(x, p).full() @ dp
     # the same derivative two ways (forward mode and the full Jacobian): equal to rounding

@@ -138,5 +138,5 @@ def test_gravity_and_tip_load_parameters_follow_the_step():
     """A step under gravity: its rebuilt parameters carry gravity (what compliance and figures need)."""
     step = case1("internal_moment", GRAVITY).steps[0]
     problem = step_problem(step)
-    np.testing.assert_array_equal(problem.layout.get(step_parameters(problem, step), "gravity"), GRAVITY)
-    np.testing.assert_array_equal(problem.layout.get(step_parameters(problem, step), "tensions"), TAU1)
+    np.testing.assert_array_equal(problem.parameter_blocks.get(step_parameters(problem, step), "gravity"), GRAVITY)
+    np.testing.assert_array_equal(problem.parameter_blocks.get(step_parameters(problem, step), "tensions"), TAU1)

@@ -91,7 +91,7 @@ def test_nan_start_whole_chain_is_never_success():
 def test_nan_parameters_are_never_success():
     prob = problem("internal_moment", ())
     p = _bend_parameters(prob)
-    p[prob.layout.slices["tensions"]][0] = np.nan
+    p[prob.parameter_blocks.slices["tensions"]][0] = np.nan
     sol = chain("newton", ("least_squares", "ipopt")).solve(prob, np.zeros(prob.n_x), p)
     assert sol.success is False
 

@@ -111,7 +111,7 @@ def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.
         beyond = (f"no stable equilibrium beyond it: the overdamped motion from here does not settle, nor does "
                   f"the solver chain converge near here (best: {rescue.method}, residual {rescue.residual_norm:.1e})")
     reason = f"continuation stopped at {lam:.4f} of the step: {kind}; {beyond}"
-    tensions = problem.layout.get(p_here, "tensions")
+    tensions = problem.parameter_blocks.get(p_here, "tensions")
     if problem.robot.friction_coefficient > 0.0 and np.max(tensions, initial=0.0) > 0.0:
         pieces = problem.tendon_piece_tensions(x, p_here).full()
         amplification = float(np.max(pieces) / np.max(tensions))

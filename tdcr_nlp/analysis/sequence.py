@@ -283,7 +283,7 @@ class SequenceRunner:
         stability_ = stability(problem, x, p, linearization.jacobian, lyapunov)
         if problem.options.locking != "rod_axial":
             rod_forces = np.zeros((d, robot.n_rods))
-        euler = rod_euler_load(robot, float(problem.layout.get(p, "youngs_modulus")[0]))
+        euler = rod_euler_load(robot, float(problem.parameter_blocks.get(p, "youngs_modulus")[0]))
         compression = np.maximum(-rod_forces, 0.0) / euler if euler > 0.0 else np.zeros_like(rod_forces)
         elapsed = time.perf_counter() - start
         return StepResult(
@@ -382,7 +382,7 @@ class SequenceRunner:
         settled = False  # the release settled directly under the new loads: the step is done
         if max_norm(offset) > 0.1 * self.chain.tolerance:
             # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
-            faded = new_problem.layout.with_block(p_old, "residual_offset", offset)
+            faded = new_problem.parameter_blocks.with_block(p_old, "residual_offset", offset)
             report, holes = self._follow(new_problem, x_init, faded, p_old, None, holes)
             iterations, substeps, x = report.iterations, report.substeps, report.x
             reuse = report.linearization

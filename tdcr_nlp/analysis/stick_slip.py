@@ -62,10 +62,10 @@ class HoleState:
 
     def apply(self, problem: StaticsProblem, p: np.ndarray) -> np.ndarray:
         """``p`` with this state's blocks."""
-        layout = problem.layout
-        p = layout.with_block(p, "hole_stuck", self.stuck)
-        p = layout.with_block(p, "hole_direction", self.direction)
-        return layout.with_block(p, "hole_material", self.material)
+        blocks = problem.parameter_blocks
+        p = blocks.with_block(p, "hole_stuck", self.stuck)
+        p = blocks.with_block(p, "hole_direction", self.direction)
+        return blocks.with_block(p, "hole_material", self.material)
 
     def same_modes(self, other: HoleState) -> bool:
         return np.array_equal(self.stuck, other.stuck) and np.array_equal(self.direction, other.direction)
@@ -94,7 +94,7 @@ def hole_values(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> HoleVa
 
 def _slack(problem: StaticsProblem, p: np.ndarray) -> np.ndarray:
     """(n_h,) True for the holes of a tendon without tension in ``p``."""
-    tensions = problem.layout.get(p, "tensions")
+    tensions = problem.parameter_blocks.get(p, "tensions")
     return np.array([tensions[k] <= 0.0 for k, _ in hole_index(problem.robot)], dtype=bool)
 
 
@@ -197,8 +197,8 @@ def follow_with_memory(
             seen.add(_modes_key(trial_state))
             a, b = trial_state.apply(problem, p_a), trial_state.apply(problem, p_b)
             if not trial_state.same_modes(state):
-                offset = problem.layout.get(a, "residual_offset") + evaluator_.residual(x, a)
-                a = problem.layout.with_block(a, "residual_offset", offset)
+                offset = problem.parameter_blocks.get(a, "residual_offset") + evaluator_.residual(x, a)
+                a = problem.parameter_blocks.with_block(a, "residual_offset", offset)
             report = continue_along(problem, chain, x, a, b, options=options, linearization=here)
             total.iterations += report.iterations
             if report.success:

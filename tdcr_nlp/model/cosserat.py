@@ -14,9 +14,9 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.cosserat_build import (FUNCTION_NAMES, STATE_SIZE, CosseratCore,  # noqa: F401 (part of this API)
                                            build_cosserat_core, gauss_legendre_collocation)
-from tdcr_nlp.model.layout import (check_engaged, layout_masks, locked_portions,  # noqa: F401
-                                   pack_parameters, span_lengths)
-from tdcr_nlp.model.problem import LayoutView, geometry_key
+from tdcr_nlp.model.layout import check_engaged, layout_masks, locked_portions, span_lengths  # noqa: F401
+from tdcr_nlp.model.parameters import pack_parameters
+from tdcr_nlp.model.problem import CoreView, geometry_key
 from tdcr_nlp.robot import Robot
 
 SCHEMES = ("rk4", "collocation")
@@ -111,7 +111,7 @@ class LockedRods:
 
 
 @dataclass(frozen=True, eq=False)
-class CosseratProblem(LayoutView):
+class CosseratProblem(CoreView):
     """The Cosserat equilibrium of one robot, model setting and engaged-lock set.
 
     Unknowns ``x`` (size ``n_x``, dimensionless, ``x = y / y_scale``): the base reaction ``(n(0+), m(0+))``
@@ -120,7 +120,7 @@ class CosseratProblem(LayoutView):
     they are followed by two lifted blocks that keep the Jacobian sparse: the rod lengths per subsegment
     (``n n_b``, subsegment-major, divided by ``L``; rows: lifted minus integrated length) and the axial
     forces of the locked rods (``n_b`` per portion, portion-major, divided by ``F_s``; rows:
-    ``(f - E A_b (ell - ell*) / ell*) / F_s``). Parameters ``p``: see ``layout``.
+    ``(f - E A_b (ell - ell*) / ell*) / F_s``). Parameters ``p``: see ``parameter_blocks``.
 
     Named CasADi Functions (``x`` scaled unknowns, ``p`` parameters):
 
@@ -228,7 +228,7 @@ class CosseratProblem(LayoutView):
         locked_lengths = np.asarray(locked_lengths, dtype=float)
         if locked_lengths.size != d * robot.n_rods:
             raise ModelError(f"locked_lengths needs shape ({d}, {robot.n_rods}); got {locked_lengths.shape}")
-        return pack_parameters(self.layout, robot, portion_masks=self.portion_masks, clamped=self.clamped,
+        return pack_parameters(self.parameter_blocks, robot, portion_masks=self.portion_masks, clamped=self.clamped,
                                tensions=tensions, wrenches=wrenches, gravity=gravity, disk_masses=disk_masses,
                                locked_lengths=locked_lengths.reshape(d, robot.n_rods) if d else None)
 

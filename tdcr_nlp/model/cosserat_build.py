@@ -97,7 +97,7 @@ import numpy as np
 
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.kinematics import skew, unit
-from tdcr_nlp.model.layout import ParameterLayout, model_parameters, parameter_layout
+from tdcr_nlp.model.parameters import ParameterBlocks, model_parameters, parameter_blocks
 from tdcr_nlp.model.loads import in_plane
 from tdcr_nlp.robot import Robot
 
@@ -151,7 +151,7 @@ class CosseratCore:
     n_states: int
     force_scale: float
     n_portions: int
-    layout: ParameterLayout
+    parameter_blocks: ParameterBlocks
     y_scale: np.ndarray
     node_s: np.ndarray
     node_offsets: np.ndarray
@@ -161,9 +161,9 @@ class CosseratCore:
     build_time_s: float
 
 
-def cosserat_parameter_layout(robot: Robot, n_portions: int) -> ParameterLayout:
+def cosserat_parameter_blocks(robot: Robot, n_portions: int) -> ParameterBlocks:
     n = robot.n_disks
-    return parameter_layout([
+    return parameter_blocks([
         ("tensions", len(robot.tendons)), ("gravity", 3), ("disk_masses", n), ("wrenches", 6 * n),
         ("locked_lengths", n_portions * robot.n_rods), ("portion_masks", n_portions * n), ("clamped", n + 1),
     ])
@@ -188,7 +188,7 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     n_rods = robot.n_rods
     m_total = n * n_sub
     h = robot.length / m_total
-    layout = cosserat_parameter_layout(robot, n_portions)
+    blocks = cosserat_parameter_blocks(robot, n_portions)
     moment_scale, force_scale = stiffness_scales(robot)
     y_scale = np.concatenate([np.full(3, robot.length), np.ones(9), np.full(3, force_scale), np.full(3, moment_scale)])
     y_scale_dm = ca.DM(y_scale)
@@ -266,9 +266,9 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     rod_force_sym = ca.SX.sym("rod_force", n_forces)  # portion-major: i n_b + k
     x = ca.vertcat(*x_parts, rod_length_sym, rod_force_sym)
     n_x = n_states + n_lengths + n_forces
-    p = ca.SX.sym("p", layout.size)
+    p = ca.SX.sym("p", blocks.size)
 
-    params = model_parameters(p, layout, robot, n_portions)
+    params = model_parameters(p, blocks, robot, n_portions)
     tensions, gravity, disk_masses, wrenches = params.tensions, params.gravity, params.disk_masses, params.wrenches
     locked_lengths, masks, clamped = params.locked_lengths, params.masks, params.clamped  # masks[j-1, i]
 
@@ -394,13 +394,13 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
     functions["residual_jacobian"] = ca.Function(
         "cosserat_residual_jacobian", [x, p], [jac, r], ["x", "p"], ["J", "r"]
     )
-    dp = ca.SX.sym("dp", layout.size)
+    dp = ca.SX.sym("dp", blocks.size)
     dr = ca.jtimes(r, p, dp)
     functions["residual_parameter_direction"] = ca.Function(
         "cosserat_residual_parameter_direction", [x, p, dp], [dr], ["x", "p", "dp"], ["dr"]
     )
     # continuation tangent dx/dl = -J^-1 dr/dp dp (sparse QR), an MX Function over the SX ones
-    x_mx, p_mx, dp_mx = ca.MX.sym("x", n_x), ca.MX.sym("p", layout.size), ca.MX.sym("dp", layout.size)
+    x_mx, p_mx, dp_mx = ca.MX.sym("x", n_x), ca.MX.sym("p", blocks.size), ca.MX.sym("dp", blocks.size)
     jac_mx = functions["residual_jacobian"](x_mx, p_mx)[0]
     dr_mx = functions["residual_parameter_direction"](x_mx, p_mx, dp_mx)
     functions["tangent"] = ca.Function(
@@ -429,7 +429,7 @@ def build_cosserat_core(robot: Robot, model_key: tuple, n_portions: int) -> Coss
         n_states=n_states,
         force_scale=force_scale,
         n_portions=n_portions,
-        layout=layout,
+        parameter_blocks=blocks,
         y_scale=y_scale,
         node_s=np.arange(m_total + 1) * h,
         node_offsets=node_offsets,

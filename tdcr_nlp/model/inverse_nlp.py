@@ -37,7 +37,7 @@ Lock layouts are NLP parameters (the portion masks and clamp flags of each step,
 one build serves every sequence with the same *signature*: per step, the number of portions and the rule that
 gives each portion's locked lengths (``new``, ``sum`` of old portions, ``split`` of an old portion).
 
-Only this package creates CasADi symbols; the analysis layer gets the NLP dict, the layouts of its vectors and
+Only this package creates CasADi symbols; the analysis layer gets the NLP dict, the blocks of its vectors and
 numeric helper Functions from :class:`SequenceNlp`.
 """
 
@@ -65,9 +65,9 @@ COMPLIANCE_FORMS = ("solve", "lifted")
 CURVATURE_BOUND = 50.0  # bound on |kappa L| (keeps kappa < 1/r_b, where the rod factor is finite)
 
 
-# ------------------------------------------------------------------------------------------ vector layouts
+# ------------------------------------------------------------------------------------------- vector blocks
 @dataclass(frozen=True)
-class VectorLayout:
+class VectorBlocks:
     """Named slices of a flat vector (decision variables, NLP parameters or constraints)."""
 
     slices: dict
@@ -82,7 +82,7 @@ class VectorLayout:
         vector[self.slices[key]] = np.ravel(value)
 
     def has(self, key) -> bool:
-        """Whether ``key`` is a block of this layout."""
+        """Whether ``key`` is one of these blocks."""
         return key in self.slices
 
     def keys(self, kind: str) -> list:
@@ -91,7 +91,7 @@ class VectorLayout:
 
 
 class _Builder:
-    """Accumulates named blocks (new MX symbols or given expressions) into one vector and its layout."""
+    """Accumulates named blocks (new MX symbols or given expressions) into one vector and its :class:`VectorBlocks`."""
 
     def __init__(self, prefix: str):
         self.prefix = prefix
@@ -111,8 +111,8 @@ class _Builder:
     def vector(self) -> ca.MX:
         return ca.vertcat(*self.blocks) if self.blocks else ca.MX(0, 1)
 
-    def layout(self) -> VectorLayout:
-        return VectorLayout(slices=dict(self.slices), size=self.size)
+    def named_blocks(self) -> VectorBlocks:
+        return VectorBlocks(slices=dict(self.slices), size=self.size)
 
 
 # ------------------------------------------------------------------------------------------ rotations
@@ -191,9 +191,9 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
     """
     if core not in _TIP_CACHE:
         x = ca.SX.sym("x", core.n_x)
-        p = ca.SX.sym("p", core.layout.size)
+        p = ca.SX.sym("p", core.parameter_blocks.size)
         r = core.functions["residual"](x, p)
-        start = core.layout.slices["wrenches"].start + 6 * (n_disks - 1)
+        start = core.parameter_blocks.slices["wrenches"].start + 6 * (n_disks - 1)
         force = p[start : start + 3]
         pose = core.functions["tip_pose_jacobian"](x)[0]
         j_x, j_f, j_tip = ca.jacobian(r, x), ca.jacobian(r, force), ca.jacobian(pose[0:3], x)
@@ -280,7 +280,7 @@ class SequenceNlp:
     ----------
     nlp : dict
         ``{"x", "p", "f", "g"}`` for ``ca.nlpsol``.
-    variables, parameters, constraints : VectorLayout
+    variables, parameters, constraints : VectorBlocks
         Variables ``("x", s, e)`` (scaled), ``("tau", s, e)`` (over ``tension_scale``), ``"E"`` (over
         ``E_ref``), ``"angles"`` [rad], ``"S"``; parameters ``("tensions", s, e)`` [N] (fixed tensions),
         ``("wrenches", s, e)`` (n, 6 row-major), ``("friction_direction", s, e)``, ``("portion_masks", s, e)``,
@@ -307,9 +307,9 @@ class SequenceNlp:
 
     spec: SequenceNlpSpec
     nlp: dict
-    variables: VectorLayout
-    parameters: VectorLayout
-    constraints: VectorLayout
+    variables: VectorBlocks
+    parameters: VectorBlocks
+    constraints: VectorBlocks
     cores: dict
     steps: dict
     tension_scale: float
@@ -422,7 +422,7 @@ class SequenceNlp:
 def _assemble(core: StaticsCore, base: np.ndarray, overrides: dict) -> ca.MX:
     """A step's parameter vector: numeric ``base`` with symbolic blocks ``overrides``."""
     pieces = []
-    for name, sl in sorted(core.layout.slices.items(), key=lambda item: item[1].start):
+    for name, sl in sorted(core.parameter_blocks.slices.items(), key=lambda item: item[1].start):
         if sl.stop == sl.start:
             continue
         pieces.append(overrides[name] if name in overrides else ca.MX(ca.DM(base[sl])))
@@ -503,7 +503,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
                 locked = apply_locked_length_rules(rules, old_locked, rod_sub, masks, old_masks)
                 overrides["locked_lengths"] = ca.vertcat(*locked)
                 overrides["portion_masks"] = masks_flat
-            p_step = _assemble(core, core.layout.pack(), overrides)
+            p_step = _assemble(core, core.parameter_blocks.pack(), overrides)
             con.add(("equilibrium", s, e), core.n_x, core.functions["residual"](x, p_step))
             old_locked, old_masks, previous = locked, masks, (core, x)
         assert previous is not None  # every sequence has a step
@@ -554,9 +554,9 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     return SequenceNlp(
         spec=spec,
         nlp={"x": w_vec, "p": p_vec, "f": f, "g": g_vec},
-        variables=w.layout(),
-        parameters=par.layout(),
-        constraints=con.layout(),
+        variables=w.named_blocks(),
+        parameters=par.named_blocks(),
+        constraints=con.named_blocks(),
         cores=cores,
         steps=steps_present,
         tension_scale=tension_scale,

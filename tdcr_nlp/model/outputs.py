@@ -26,7 +26,7 @@ def _composed(core, name: str, build) -> ca.Function:
     per_core = _COMPOSED.setdefault(core, {})
     if name not in per_core:
         x = ca.MX.sym("x", core.n_x)
-        p = ca.MX.sym("p", core.layout.size)
+        p = ca.MX.sym("p", core.parameter_blocks.size)
         outputs, names = build(core.functions, x, p)
         per_core[name] = ca.Function(name, [x, p], outputs, ["x", "p"], list(names)).expand()
     return per_core[name]

@@ -14,15 +14,15 @@ from functools import lru_cache
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.layout import (ParameterLayout, check_engaged, layout_masks, locked_portions,  # noqa: F401
-                                   pack_parameters, subsegment_portions)
+from tdcr_nlp.model.layout import check_engaged, layout_masks, locked_portions, subsegment_portions  # noqa: F401
+from tdcr_nlp.model.parameters import ParameterBlocks, pack_parameters
 from tdcr_nlp.model.options import BALANCES, LOCKING_FORMULATIONS, ModelOptions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.statics_build import (FUNCTION_NAMES, StaticsCore, build_core_uncached,  # noqa: F401 (this API)
                                           function_names)
 from tdcr_nlp.robot import Robot
 
 
-class LayoutView:
+class CoreView:
     """What every problem view shares: a symbolic core (``core``, with named ``functions``) plus one lock
     layout's parameter values. Named Functions of the core are attributes of the view."""
 
@@ -38,9 +38,9 @@ class LayoutView:
         return self.core.n_x
 
     @property
-    def layout(self) -> ParameterLayout:
+    def parameter_blocks(self) -> ParameterBlocks:
         """Named slices of the parameter vector."""
-        return self.core.layout
+        return self.core.parameter_blocks
 
     @property
     def build_time_s(self) -> float:
@@ -60,12 +60,13 @@ def eliminate_trailing(jacobian: np.ndarray, count: int) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class StaticsProblem(LayoutView):
+class StaticsProblem(CoreView):
     """The equilibrium of one robot, model setting and engaged-lock set, as named CasADi Functions.
 
     Unknowns ``x`` (size ``n_x``): ``q_1..q_n`` (3 each, [1/m]) then the internal moments of the locked
-    portions (2 each, 3 for ``internal_moment_paper``, [N m]). Parameters ``p``: see ``layout``; the layout
-    blocks (``portion_masks``, ``clamped``) are filled by :meth:`parameters` from ``engaged``.
+    portions (2 each, 3 for ``internal_moment_paper``, [N m]). Parameters ``p``: see
+    ``parameter_blocks``; the lock layout's blocks (``portion_masks``, ``clamped``) are filled by
+    :meth:`parameters` from ``engaged``.
 
     Functions (all named, inputs ``x``/``p``):
 
@@ -163,7 +164,7 @@ class StaticsProblem(LayoutView):
     @property
     def n_p(self) -> int:
         """Size of the parameter vector."""
-        return self.layout.size
+        return self.parameter_blocks.size
 
     def parameters(
         self,
@@ -189,8 +190,8 @@ class StaticsProblem(LayoutView):
         locked_lengths : (d, n_b) [m], reference rod lengths ``ell*`` of each locked portion
         """
         return pack_parameters(
-            self.layout, self.robot, portion_masks=self.portion_masks, clamped=self.clamped, tensions=tensions,
-            wrenches=wrenches, gravity=gravity, friction_direction=friction_direction,
+            self.parameter_blocks, self.robot, portion_masks=self.portion_masks, clamped=self.clamped,
+            tensions=tensions, wrenches=wrenches, gravity=gravity, friction_direction=friction_direction,
             friction_coefficient=friction_coefficient, disk_masses=disk_masses, locked_lengths=locked_lengths,
             youngs_modulus=youngs_modulus, residual_offset=residual_offset,
         )

@@ -62,7 +62,7 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions
 from tdcr_nlp.model.kinematics import arc_transform
-from tdcr_nlp.model.layout import ParameterLayout, model_parameters, parameter_layout
+from tdcr_nlp.model.parameters import ParameterBlocks, model_parameters, parameter_blocks
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
 from tdcr_nlp.model.options import ModelOptions, constant_curvature_fits
@@ -98,7 +98,7 @@ class StaticsCore:
     n_x: int
     n_portions: int
     n_moment_components: int
-    layout: ParameterLayout
+    parameter_blocks: ParameterBlocks
     x_scale: np.ndarray
     moment_scale: float
     functions: dict
@@ -116,10 +116,10 @@ def function_names(robot: Robot, options: ModelOptions) -> tuple[str, ...]:
     return FUNCTION_NAMES + (("hole_state",) if uses_stick_slip(robot, options) else ())
 
 
-def statics_parameter_layout(robot: Robot, n_portions: int, n_x: int, n_holes: int = 0) -> ParameterLayout:
+def statics_parameter_blocks(robot: Robot, n_portions: int, n_x: int, n_holes: int = 0) -> ParameterBlocks:
     n_t, n = len(robot.tendons), robot.n_disks
     holes = [("hole_stuck", n_holes), ("hole_direction", n_holes), ("hole_material", n_holes)] if n_holes else []
-    return parameter_layout([
+    return parameter_blocks([
         ("tensions", n_t), ("friction_direction", n_t), ("friction_coefficient", 1), ("gravity", 3),
         ("disk_masses", n), ("wrenches", 6 * n), ("locked_lengths", n_portions * robot.n_rods),
         ("youngs_modulus", 1), ("portion_masks", n_portions * n), ("clamped", n + 1), ("residual_offset", n_x),
@@ -187,7 +187,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     stick_slip = uses_stick_slip(robot, options)
     n_h = hole_count(robot) if stick_slip else 0
     n_x = n_q + n_m * n_portions + n_h
-    layout = statics_parameter_layout(robot, n_portions, n_x, n_h)
+    blocks = statics_parameter_blocks(robot, n_portions, n_x, n_h)
     arc_len = robot.subsegment_length / k_arcs
     total_length = robot.length
     moment_scale = robot.bending_stiffness_total / total_length
@@ -196,7 +196,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         functions = dict(functions)
         functions.setdefault("residual_parameter_jacobian",
                              parameter_jacobian(functions["residual_parameter_direction"]))
-        return StaticsCore(n_x, n_portions, n_m, layout, x_scale, moment_scale, functions, time.perf_counter() - start,
+        return StaticsCore(n_x, n_portions, n_m, blocks, x_scale, moment_scale, functions, time.perf_counter() - start,
                            n_holes=n_h)
 
     # ---- symbols
@@ -209,9 +209,9 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     m_int = ca.SX.sym("m_int", n_m, n_portions)
     holes = hole_symbols(robot) if stick_slip else HoleSymbols(ca.SX(0, 1), [])
     x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int), *([holes.unknowns] if stick_slip else []))
-    p = ca.SX.sym("p", layout.size)
+    p = ca.SX.sym("p", blocks.size)
 
-    params = model_parameters(p, layout, robot, n_portions)
+    params = model_parameters(p, blocks, robot, n_portions)
     tensions, gravity, disk_masses, wrenches = params.tensions, params.gravity, params.disk_masses, params.wrenches
     friction_direction, mu = params.friction_direction, params.friction_coefficient
     locked_lengths, masks, clamped = params.locked_lengths, params.masks, params.clamped  # masks[j-1, i]
@@ -347,7 +347,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     if stick_slip:  # one row per hole (docs/model.md section 3.4)
         sigma = material_lengths(robot, geometry, piece_tensions)
         beta = hole_angles(robot, geometry, options.friction_smoothing)
-        hole_params = [p[layout.slices[name]] for name in ("hole_stuck", "hole_direction", "hole_material")]
+        hole_params = [p[blocks.slices[name]] for name in ("hole_stuck", "hole_direction", "hole_material")]
         residual_rows.append(hole_rows(robot, holes.unknowns, sigma, beta, mu, *hole_params))
     r = ca.vertcat(*residual_rows) - offset
 
@@ -372,11 +372,11 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
             rod_forces_of=rod_forces_of,
         )
         _, functions["residual_jacobian"] = jacobian_functions(setup)  # the factors are its sub-Function
-    tip_wrench = p[layout.slices["wrenches"]][6 * (n - 1) : 6 * n]
+    tip_wrench = p[blocks.slices["wrenches"]][6 * (n - 1) : 6 * n]
     functions["residual_tip_wrench_jacobian"] = ca.Function(
         "residual_tip_wrench_jacobian", [x, p], [ca.jacobian(r, tip_wrench)], ["x", "p"], ["Jw"]
     )
-    dp = ca.SX.sym("dp", layout.size)
+    dp = ca.SX.sym("dp", blocks.size)
     functions["residual_parameter_direction"] = ca.Function(
         "residual_parameter_direction", [x, p, dp], [ca.jtimes(r, p, dp)], ["x", "p", "dp"], ["dr"]
     )
@@ -403,7 +403,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         n_x=n_x,
         n_portions=n_portions,
         n_moment_components=n_m,
-        layout=layout,
+        parameter_blocks=blocks,
         x_scale=x_scale,
         moment_scale=moment_scale,
         functions=functions,
