@@ -31,18 +31,18 @@ GRAVITY = Environment((0.0, 0.0, -9.81))
 BEND = np.array([1.96, 0.49, 2.94])
 
 
-def warm_step(runner: SequenceRunner, engaged: tuple, repeats: int) -> tuple[float, float]:
+def warm_step(runner: SequenceRunner, layout: tuple, repeats: int) -> tuple[float, float]:
     """Median CPU and reported time [s] of warm steps with the tensions nudged around ``BEND``."""
     first = [Step((0,), (2.45, 1.47, 0.49))]
-    if len(engaged) > 1:
-        first.append(Step(engaged, tuple(BEND)))
+    if len(layout) > 1:
+        first.append(Step(layout, tuple(BEND)))
     previous = runner.run(first, GRAVITY).final
     assert previous.success, previous.message
     cpu, reported = [], []
     for k in range(repeats):
         tensions = BEND * (1.0 + 0.001 * ((k % 10) - 5))
         start = time.thread_time()
-        previous = runner.step(previous, Step(engaged, tuple(tensions)), len(first), GRAVITY, first=False)
+        previous = runner.step(previous, Step(layout, tuple(tensions)), len(first), GRAVITY, first=False)
         cpu.append(time.thread_time() - start)
         reported.append(previous.solve_time_s)
         assert previous.success, previous.message

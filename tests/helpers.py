@@ -2,7 +2,7 @@
 
 Symbolic builds take about a second each, so everything expensive is cached for the whole test session:
 ``build_statics_problem`` (and the symbolic core under it) is an ``lru_cache`` keyed on (robot, options,
-engaged), and the robots made here are equal frozen dataclasses, so every test module shares the same built
+layout), and the robots made here are equal frozen dataclasses, so every test module shares the same built
 problems. Solver chains (whose back-ends cache their CasADi solvers per problem) and sequences are cached by
 their (hashable) description.
 """
@@ -46,10 +46,10 @@ def robot(
 
 
 def problem(
-    locking: str = "internal_moment", engaged: tuple[int, ...] = (), robot_: Robot | None = None
+    locking: str = "internal_moment", layout: tuple[int, ...] = (), robot_: Robot | None = None
 ) -> StaticsProblem:
     """The (session-cached) statics problem of a robot, locking formulation and engaged-lock set."""
-    return build_statics_problem(robot() if robot_ is None else robot_, ModelOptions(locking=locking), engaged)
+    return build_statics_problem(robot() if robot_ is None else robot_, ModelOptions(locking=locking), layout)
 
 
 @cache

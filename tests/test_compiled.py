@@ -1,5 +1,5 @@
 """Compiled hot-path Functions (tdcr_nlp.solve.compiled): every compiled Function equals the CasADi Function it
-was generated from; libraries are kept per model layout in the build cache and loaded, not recompiled, on the
+was generated from; libraries are kept per symbolic core in the build cache and loaded, not recompiled, on the
 next use; a compiler that fails, a missing compiler and a missing cache each fall back or work around, and
 say which; ``compiled: auto`` means compiled only where a compiler exists and built models are kept.
 
@@ -45,8 +45,8 @@ def _cache_on():
         disk_cache.set_disabled(was_off)
 
 
-def _problem(engaged=(0, 1)):
-    return build_statics_problem(ROBOT, MODEL, engaged)
+def _problem(layout=(0, 1)):
+    return build_statics_problem(ROBOT, MODEL, layout)
 
 
 def _random_inputs(function, rng):
@@ -56,21 +56,21 @@ def _random_inputs(function, rng):
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
-    """Both layouts compiled once for the module into a cache of its own: (cache folder, {engaged: result})."""
+    """Both layouts compiled once for the module into a cache of its own: (cache folder, {layout: result})."""
     folder = tmp_path_factory.mktemp("compiled") / "cache"
     with pytest.MonkeyPatch.context() as patch, _cache_on():
         patch.setenv("TDCR_NLP_CACHE", str(folder))
         compiled._LOADED.clear()
-        results = {engaged: compiled.compiled_functions(_problem(engaged)) for engaged in LAYOUTS}
+        results = {layout: compiled.compiled_functions(_problem(layout)) for layout in LAYOUTS}
         yield folder, results
     compiled._LOADED.clear()
 
 
 @needs_compiler
-@pytest.mark.parametrize("engaged", LAYOUTS, ids=["unlocked", "locked"])
-def test_every_compiled_function_equals_the_function_it_was_generated_from(built, engaged):
+@pytest.mark.parametrize("layout", LAYOUTS, ids=["unlocked", "locked"])
+def test_every_compiled_function_equals_the_function_it_was_generated_from(built, layout):
     folder, results = built
-    problem, result = _problem(engaged), results[engaged]
+    problem, result = _problem(layout), results[layout]
     assert result.compiled and not result.from_cache, result.note
     assert result.library.startswith(str(folder)) and result.note.startswith("compiled")
     vm = compiled.hot_path_functions(problem)

@@ -264,7 +264,7 @@ def test_locked_two_step_converges_and_rods_act():
 
 def test_locked_solve_needs_a_start_and_valid_locks():
     with pytest.raises(ModelError, match="needs a start equilibrium"):
-        solve_cosserat(SEED, TAU1, locked=LockedRods(engaged=(0, 8), lengths=np.full((1, 3), 0.12)))
+        solve_cosserat(SEED, TAU1, locked=LockedRods(layout=(0, 8), lengths=np.full((1, 3), 0.12)))
     with pytest.raises(ModelError, match="engaged lock 5 is not one of the robot's lock disks"):
         build_cosserat_problem(SEED, CosseratOptions(), (0, 5))
     with pytest.raises(ModelError, match="scheme must be one of"):

@@ -41,10 +41,10 @@ def _parameters(prob, tensions=(0.0, 0.0, 0.0), gravity=NO_GRAVITY, locked_lengt
 
 
 # ------------------------------------------------------------------------------ 1. straight state
-@pytest.mark.parametrize("engaged", LOCK_LAYOUTS, ids=["unlocked", "locked_0_8"])
+@pytest.mark.parametrize("layout", LOCK_LAYOUTS, ids=["unlocked", "locked_0_8"])
 @pytest.mark.parametrize("locking", FORMULATIONS)
-def test_zero_load_straight_state_is_exact_equilibrium(locking, engaged):
-    prob = problem(locking, engaged)
+def test_zero_load_straight_state_is_exact_equilibrium(locking, layout):
+    prob = problem(locking, layout)
     p = _parameters(prob)
     x0 = np.zeros(prob.n_x)
     # Exactly zero: every load vanishes and ell* is computed by the very same chord sums at x = 0.
@@ -61,10 +61,10 @@ def test_zero_load_straight_state_is_exact_equilibrium(locking, engaged):
     np.testing.assert_array_equal(tip[:3, :3], np.eye(3))
 
 
-@pytest.mark.parametrize("engaged", LOCK_LAYOUTS, ids=["unlocked", "locked_0_8"])
+@pytest.mark.parametrize("layout", LOCK_LAYOUTS, ids=["unlocked", "locked_0_8"])
 @pytest.mark.parametrize("locking", FORMULATIONS)
-def test_zero_load_newton_returns_to_straight_from_perturbed_start(locking, engaged):
-    prob = problem(locking, engaged)
+def test_zero_load_newton_returns_to_straight_from_perturbed_start(locking, layout):
+    prob = problem(locking, layout)
     p = _parameters(prob)
     rng = np.random.default_rng(1)
     x0 = 0.2 * rng.standard_normal(prob.n_x) * prob.x_scale  # curvatures ~ 0.2/L, moments ~ 0.2 M_s
@@ -348,11 +348,11 @@ def _angle(a, b):
     return math.atan2(np.linalg.norm(np.cross(a, b)), float(np.dot(a, b)))
 
 
-def reference_residual(rob, locking, engaged, x, tensions, gravity, wrenches, locked_lengths, direction, w=10):
+def reference_residual(rob, locking, layout, x, tensions, gravity, wrenches, locked_lengths, direction, w=10):
     """An independent NumPy transcription of docs/model.md sections 2-6 (dimensionless residual)."""
     n, l, L = rob.n_disks, rob.subsegment_length, rob.length
     rods = rob.rods
-    locks = sorted(set(engaged))
+    locks = sorted(set(layout))
     portions = [(locks[i], locks[i + 1]) for i in range(len(locks) - 1)]
     n_m = 2 if locking == "internal_moment" else 0
     q = np.asarray(x[: 3 * n]).reshape(n, 3)
@@ -461,14 +461,14 @@ REFERENCE_CASES = [
 ]
 
 
-@pytest.mark.parametrize("locking,engaged,mu", REFERENCE_CASES,
+@pytest.mark.parametrize("locking,layout,mu", REFERENCE_CASES,
                          ids=["im_0_8", "im_0_4_12", "ra_0_4_12", "ra_0_8_friction", "unlocked_friction"])
-def test_residual_matches_independent_transcription_of_model(locking, engaged, mu):
+def test_residual_matches_independent_transcription_of_model(locking, layout, mu):
     rob = robot(friction_coefficient=mu)
     # with friction: hole-angle smoothing d = 1e-12 rad (the default 1e-6 changes each capstan factor by
     # ~mu d); without friction the default options, whose built problems are shared with the other tests
     options = ModelOptions(locking=locking, friction_smoothing=1e-12) if mu > 0 else ModelOptions(locking=locking)
-    prob = build_statics_problem(rob, options, engaged)
+    prob = build_statics_problem(rob, options, layout)
     rng = np.random.default_rng(3)
     n = rob.n_disks
     q = np.column_stack([rng.uniform(-9, 9, n), rng.uniform(-9, 9, n), rng.uniform(-1, 1, n)])
@@ -486,7 +486,7 @@ def test_residual_matches_independent_transcription_of_model(locking, engaged, m
     p = prob.parameters(tensions=tensions, gravity=gravity, wrenches=wrenches, locked_lengths=ell_star,
                         friction_direction=direction)
     r = prob.residual(x, p).full().ravel()
-    expected = reference_residual(rob, locking, engaged, x, tensions, gravity, wrenches, ell_star, direction,
+    expected = reference_residual(rob, locking, layout, x, tensions, gravity, wrenches, ell_star, direction,
                                   w=prob.options.rod_points)
     assert r.shape == expected.shape
     assert np.max(np.abs(expected)) > 1.0  # a state far from equilibrium: every term matters

@@ -67,7 +67,7 @@ def test_the_problem_and_parameters_rebuilt_from_a_step_reproduce_its_equilibriu
     for step in case1(locking).steps:
         problem = step_problem(step)
         p = step_parameters(problem, step)
-        assert problem.engaged == step.locked and problem.options == step.model
+        assert problem.layout == step.locked and problem.options == step.model
         residual = problem.residual(step.x, p).full().ravel()
         assert float(np.max(np.abs(residual))) == step.residual_norm
         np.testing.assert_array_equal(p, step.linearization.p)

@@ -242,10 +242,10 @@ class SequenceRunner:
         self.continuation = continuation
         self.build_time_s = 0.0
 
-    def problem(self, engaged: tuple[int, ...]) -> StaticsProblem:
+    def problem(self, layout: tuple[int, ...]) -> StaticsProblem:
         """The (cached) problem of a lock layout; symbolic build time is accumulated in ``build_time_s``."""
         before = core_cache_info().misses
-        problem = build_statics_problem(self.robot, self.model, tuple(sorted(set(engaged))))
+        problem = build_statics_problem(self.robot, self.model, tuple(sorted(set(layout))))
         if core_cache_info().misses > before:
             self.build_time_s += problem.build_time_s
         return problem
@@ -289,7 +289,7 @@ class SequenceRunner:
         return StepResult(
             index=index,
             label=label,
-            locked=problem.engaged,
+            locked=problem.layout,
             portions=problem.portions,
             success=report.success,
             message=report.message,

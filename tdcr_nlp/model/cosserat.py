@@ -14,7 +14,7 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.cosserat_build import (FUNCTION_NAMES, STATE_SIZE, CosseratCore,  # noqa: F401 (part of this API)
                                            build_cosserat_core, gauss_legendre_collocation)
-from tdcr_nlp.model.layout import check_engaged, layout_masks, locked_portions, span_lengths  # noqa: F401
+from tdcr_nlp.model.layout import check_layout, layout_masks, locked_portions, span_lengths  # noqa: F401
 from tdcr_nlp.model.parameters import pack_parameters
 from tdcr_nlp.model.problem import CoreView, geometry_key
 from tdcr_nlp.robot import Robot
@@ -95,19 +95,19 @@ class LockedRods:
 
     Attributes
     ----------
-    engaged : tuple of int
+    layout : tuple of int
         Engaged lock disks (sorted); consecutive pairs are the locked portions.
     lengths : ndarray, shape (d, n_b)
         ``ell*`` [m] of every rod of each portion.
     """
 
-    engaged: tuple[int, ...]
+    layout: tuple[int, ...]
     lengths: np.ndarray = field(repr=False)
 
     @property
     def portions(self) -> tuple[tuple[int, int], ...]:
-        """Consecutive pairs ``(p, q)`` of the engaged locks."""
-        return locked_portions(self.engaged)
+        """Consecutive pairs ``(first, last)`` of the lock layout."""
+        return locked_portions(self.layout)
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +144,7 @@ class CosseratProblem(CoreView):
 
     robot: Robot
     options: CosseratOptions
-    engaged: tuple[int, ...]
+    layout: tuple[int, ...]
     portions: tuple[tuple[int, int], ...]
     core: CosseratCore = field(repr=False)
     portion_masks: np.ndarray = field(repr=False)
@@ -312,20 +312,20 @@ def _check_robot(robot: Robot) -> None:
 
 
 @lru_cache(maxsize=64)
-def build_cosserat_problem(robot: Robot, options: CosseratOptions, engaged: tuple[int, ...] = ()) -> CosseratProblem:
-    """The Cosserat problem of ``robot`` with locks ``engaged`` (cached; one symbolic build per portion count).
+def build_cosserat_problem(robot: Robot, options: CosseratOptions, layout: tuple[int, ...] = ()) -> CosseratProblem:
+    """The Cosserat problem of ``robot`` with locks ``layout`` (cached; one symbolic build per portion count).
 
     Only the rods' ``rod_axial`` action is modelled for locked portions.
     """
     _check_robot(robot)
-    engaged = tuple(sorted(set(engaged)))
-    portions = check_engaged(robot, engaged)
+    layout = tuple(sorted(set(layout)))
+    portions = check_layout(robot, layout)
     core = build_cosserat_core(geometry_key(robot), options.model_key, len(portions))
-    masks, clamped = layout_masks(engaged, robot.n_disks)
+    masks, clamped = layout_masks(layout, robot.n_disks)
     return CosseratProblem(
         robot=robot,
         options=options,
-        engaged=engaged,
+        layout=layout,
         portions=portions,
         core=core,
         portion_masks=masks,

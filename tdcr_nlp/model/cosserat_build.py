@@ -39,8 +39,8 @@ Point loads at disk ``j`` (``s_j = j L / n``), all in the base frame (docs/model
   ``f = tau a(h_{j-1} - h_j) + [j < e_k] tau a(h_{j+1} - h_j)``; pass-through ``F = f - (z_j . f) z_j``,
   terminating ``F = f``, ``z_j = R(s_j) e3``, applied at ``h_j``;
 * disk weight ``m_j g`` and point wrenches at the disk centre ``p(s_j)``;
-* ``rod_axial`` (docs/model.md section 6): locked rod ``k`` of portion ``(p, q)`` carries
-  ``f = E A_b (ell - ell*) / ell*`` and acts on disks ``p..q`` like a frictionless tendon anchored at both
+* ``rod_axial`` (docs/model.md section 6): locked rod ``k`` of portion ``(first, last)`` carries
+  ``f = E A_b (ell - ell*) / ell*`` and acts on disks ``first..last`` like a frictionless tendon anchored at both
   ends (full force on engaged-lock disks, in-plane part on the others). The rod length
   ``ell = int |P'(s)| ds``, ``P(s) = p(s) + R(s) b_k``, ``|P'| = |e3 + u x b_k|``, is integrated by the same
   scheme as the rod (RK4 stages or the collocation quadrature), so it has the scheme's order.

@@ -54,13 +54,12 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
+from tdcr_nlp.model.layout import Layout
 from tdcr_nlp.model.layout import LockedLengthRule as Rule
 from tdcr_nlp.model.layout import layout_masks, locked_length_rules, locked_portions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key
 from tdcr_nlp.robot import Robot
 
-Layout = tuple[int, ...]
-Portion = tuple[int, int]
 COMPLIANCE_FORMS = ("solve", "lifted")
 CURVATURE_BOUND = 50.0  # bound on |kappa L| (keeps kappa < 1/r_b, where the rod factor is finite)
 
@@ -170,12 +169,12 @@ def sequence_signature(layouts) -> tuple:
     layouts = [tuple(sorted(set(layout))) for layout in layouts]
     needs_rest = bool(locked_portions(layouts[0]))
     steps = []
-    old_engaged: Layout = ()
+    old_layout: Layout = ()
     old_portions: tuple = ()
     for layout in layouts:
         portions = locked_portions(layout)
-        steps.append((len(portions), locked_length_rules(old_engaged, old_portions, portions)))
-        old_engaged, old_portions = layout, portions
+        steps.append((len(portions), locked_length_rules(old_layout, old_portions, portions)))
+        old_layout, old_portions = layout, portions
     return (needs_rest, tuple(steps))
 
 

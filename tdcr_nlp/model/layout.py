@@ -1,7 +1,7 @@
 """Lock layouts, shared by the PCC model, the Cosserat reference and the inverse NLPs.
 
 A lock layout (the sorted engaged lock disks, ``layout``) gives the locked portions (consecutive pairs
-``(start, end)``), the portion masks and the clamp flags that enter every model as parameters
+``(first, last)``), the portion masks and the clamp flags that enter every model as parameters
 (:mod:`tdcr_nlp.model.parameters` packs them), and the rule that carries locked lengths from step to step.
 """
 
@@ -16,18 +16,21 @@ from tdcr_nlp.errors import ModelError
 from tdcr_nlp.robot import Robot
 
 
-def locked_portions(engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
-    """Consecutive pairs ``(p, q)`` of the sorted engaged locks (subsegments ``p+1..q`` locked)."""
-    locks = sorted(set(engaged))
+Layout = tuple[int, ...]  # a lock layout: the engaged lock disks
+Portion = tuple[int, int]  # a locked portion (first, last): consecutive locks of a layout
+
+
+def locked_portions(layout: Layout) -> tuple[Portion, ...]:
+    """Consecutive pairs ``(first, last)`` of the sorted engaged locks (subsegments ``first+1..last`` locked)."""
+    locks = sorted(set(layout))
     return tuple((locks[i], locks[i + 1]) for i in range(len(locks) - 1))
 
 
-Portion = tuple[int, int]
 LockedLengthRule = tuple  # ("new",) | ("sum", (old indices...)) | ("split", old index)
 
 
 def locked_length_rules(
-    old_engaged: tuple[int, ...], old_portions: tuple[Portion, ...], new_portions: tuple[Portion, ...]
+    old_layout: Layout, old_portions: tuple[Portion, ...], new_portions: tuple[Portion, ...]
 ) -> tuple[LockedLengthRule, ...]:
     """How each portion of step e gets its locked lengths ``ell*`` from step e-1 (docs/model.md section 7).
 
@@ -38,22 +41,22 @@ def locked_length_rules(
     :func:`tdcr_nlp.model.inverse_nlp.apply_locked_length_rules` (symbolic, the inverse NLPs) apply it.
     """
     rules: list[LockedLengthRule] = []
-    for p, q in new_portions:
-        if p in old_engaged and q in old_engaged:
-            rules.append(("sum", tuple(i for i, (a, b) in enumerate(old_portions) if p <= a and b <= q)))
+    for first, last in new_portions:
+        if first in old_layout and last in old_layout:
+            rules.append(("sum", tuple(i for i, (a, b) in enumerate(old_portions) if first <= a and b <= last)))
             continue
-        parent = next((i for i, (a, b) in enumerate(old_portions) if a <= p and q <= b), None)
+        parent = next((i for i, (a, b) in enumerate(old_portions) if a <= first and last <= b), None)
         rules.append(("split", parent) if parent is not None else ("new",))
     return tuple(rules)
 
 
 def span_lengths(rod_lengths_sub: np.ndarray, portion: Portion) -> np.ndarray:
-    """Rod lengths [m] (n_b,) of ``portion``: the rows ``p..q-1`` of ``rod_lengths_sub`` (n, n_b) summed."""
+    """Rod lengths [m] (n_b,) of ``portion``: the rows ``first..last-1`` of ``rod_lengths_sub`` (n, n_b) summed."""
     return rod_lengths_sub[portion[0] : portion[1]].sum(axis=0)
 
 
 def next_locked_lengths(
-    old_engaged: tuple[int, ...],
+    old_layout: Layout,
     old_locked: dict[Portion, np.ndarray],
     rod_lengths_sub: np.ndarray,
     new_portions: tuple[Portion, ...],
@@ -62,13 +65,13 @@ def next_locked_lengths(
 
     Parameters
     ----------
-    old_engaged : engaged locks of step e-1
+    old_layout : lock layout of step e-1
     old_locked : ``ell*`` [m] (n_b,) of each portion of step e-1, in portion order
     rod_lengths_sub : (n, n_b) rod lengths [m] per subsegment of step e-1's solved shape
     new_portions : portions of step e
     """
     old_portions = tuple(old_locked)
-    rules = locked_length_rules(tuple(old_engaged), old_portions, tuple(new_portions))
+    rules = locked_length_rules(tuple(old_layout), old_portions, tuple(new_portions))
     result = {}
     for portion, rule in zip(new_portions, rules, strict=True):
         if rule[0] == "sum":
@@ -82,15 +85,15 @@ def next_locked_lengths(
     return result
 
 
-def layout_masks(engaged: tuple[int, ...], n_disks: int) -> tuple[np.ndarray, np.ndarray]:
+def layout_masks(layout: Layout, n_disks: int) -> tuple[np.ndarray, np.ndarray]:
     """Portion masks ``(d, n)`` (``masks[i, j-1] = 1`` when subsegment ``j`` is in portion ``i``) and clamp flags
     ``(n+1,)`` (1 at every engaged lock disk) of a lock layout."""
-    portions = locked_portions(engaged)
+    portions = locked_portions(layout)
     masks = np.zeros((len(portions), n_disks))
     for i, (a, b) in enumerate(portions):
         masks[i, a:b] = 1.0
     clamped = np.zeros(n_disks + 1)
-    clamped[list(engaged)] = 1.0
+    clamped[list(layout)] = 1.0
     return masks, clamped
 
 
@@ -102,13 +105,13 @@ def subsegment_portions(masks: np.ndarray) -> np.ndarray:
     return index
 
 
-def check_engaged(robot: Robot, engaged: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
-    """The locked portions of ``engaged`` after checking every lock is one of the robot's and that a locked
+def check_layout(robot: Robot, layout: Layout) -> tuple[Portion, ...]:
+    """The locked portions of ``layout`` after checking every lock is one of the robot's and that a locked
     portion has rods to lock (ModelError otherwise)."""
-    for lock in engaged:
+    for lock in layout:
         if lock not in robot.lock_disks:
             raise ModelError(f"engaged lock {lock} is not one of the robot's lock disks {list(robot.lock_disks)}")
-    portions = locked_portions(engaged)
+    portions = locked_portions(layout)
     if portions and robot.n_rods == 0:
         raise ModelError("a locked portion needs passive rods")
     return portions

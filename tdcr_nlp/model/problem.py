@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.layout import check_engaged, layout_masks, locked_portions, subsegment_portions  # noqa: F401
+from tdcr_nlp.model.layout import check_layout, layout_masks, locked_portions, subsegment_portions  # noqa: F401
 from tdcr_nlp.model.parameters import ParameterBlocks, pack_parameters
 from tdcr_nlp.model.options import BALANCES, LOCKING_FORMULATIONS, ModelOptions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.statics_build import (FUNCTION_NAMES, StaticsCore, build_core_uncached,  # noqa: F401 (this API)
@@ -66,7 +66,7 @@ class StaticsProblem(CoreView):
     Unknowns ``x`` (size ``n_x``): ``q_1..q_n`` (3 each, [1/m]) then the internal moments of the locked
     portions (2 each, 3 for ``internal_moment_paper``, [N m]). Parameters ``p``: see
     ``parameter_blocks``; the lock layout's blocks (``portion_masks``, ``clamped``) are filled by
-    :meth:`parameters` from ``engaged``.
+    :meth:`parameters` from ``layout``.
 
     Functions (all named, inputs ``x``/``p``):
 
@@ -87,7 +87,7 @@ class StaticsProblem(CoreView):
 
     robot: Robot
     options: ModelOptions
-    engaged: tuple[int, ...]
+    layout: tuple[int, ...]
     portions: tuple[tuple[int, int], ...]
     core: StaticsCore = field(repr=False)
     portion_masks: np.ndarray = field(repr=False)
@@ -284,18 +284,18 @@ def dense_reference_core(robot: Robot, options: ModelOptions, n_portions: int) -
 
 
 @lru_cache(maxsize=256)
-def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[int, ...]) -> StaticsProblem:
-    """The equilibrium Functions for ``robot`` with locks ``engaged`` in place (cached, cheap after the first).
+def build_statics_problem(robot: Robot, options: ModelOptions, layout: tuple[int, ...]) -> StaticsProblem:
+    """The equilibrium Functions for ``robot`` with locks ``layout`` in place (cached, cheap after the first).
 
     Parameters
     ----------
     robot : Robot
     options : ModelOptions
-    engaged : tuple of int
+    layout : tuple of int
         Engaged lock disks ``D``; consecutive pairs are the locked portions.
     """
-    engaged = tuple(sorted(set(engaged)))
-    portions = check_engaged(robot, engaged)
+    layout = tuple(sorted(set(layout)))
+    portions = check_layout(robot, layout)
     n = robot.n_disks
     if options.locking == "internal_moment_paper" and portions and robot.n_rods != 3:
         raise ModelError("internal_moment_paper is square only for exactly three rods")
@@ -305,12 +305,12 @@ def build_statics_problem(robot: Robot, options: ModelOptions, engaged: tuple[in
         if np.linalg.matrix_rank(directions, tol=1e-9) < 2:
             raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")
     core = build_core(geometry_key(robot), options, len(portions))
-    masks, clamped = layout_masks(engaged, n)
+    masks, clamped = layout_masks(layout, n)
     locked_sub = subsegment_portions(masks)
     return StaticsProblem(
         robot=robot,
         options=options,
-        engaged=engaged,
+        layout=layout,
         portions=portions,
         core=core,
         portion_masks=masks,

@@ -32,8 +32,8 @@ Locking (docs/model.md section 6), rod lengths by ``w`` chords per subsegment,
   ``sum_k (ell_i,k - ell*_i,k) (cos psi_b,k, sin psi_b,k) = 0``.
 * ``internal_moment_paper``: the seed's literal form, ``M_int,i = (mx, my, mz)`` and ``ell_i,k = ell*_i,k``
   for every rod (offered for comparison; singular in planar scenes, docs/model.md section 6.4).
-* ``rod_axial``: locked rod ``k`` of portion ``(p, q)`` carries ``f = E A_b (ell - ell*) / ell*`` and acts
-  on disks ``p..q`` like a frictionless tendon anchored at both ends.
+* ``rod_axial``: locked rod ``k`` of portion ``(first, last)`` carries ``f = E A_b (ell - ell*) / ell*`` and acts
+  on disks ``first..last`` like a frictionless tendon anchored at both ends.
 
 The lock layout is a parameter too: portion membership masks ``m_i,j`` (subsegment ``j`` in portion ``i``)
 and clamp flags ``c_j`` (disk ``j`` carries an engaged lock) select where the internal moments act, which rod

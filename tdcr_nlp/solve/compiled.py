@@ -7,8 +7,8 @@ so the maths stays written once. :func:`resolve_compiled` decides what ``solver.
 where a C compiler exists and built models are kept on disk (the command line's default), the CasADi virtual
 machine otherwise. Libraries are
 cached by the SHA-256 of the generated C source plus compiler and flags, as verified ``compiled/`` entries of
-:mod:`tdcr_nlp.solve.disk_cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second run with the same model
-layout does not recompile, and a damaged library is rebuilt (its checksum is checked before it is loaded, so a truncated
+:mod:`tdcr_nlp.solve.disk_cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second run with the same symbolic
+core does not recompile, and a damaged library is rebuilt (its checksum is checked before it is loaded, so a truncated
 file never reaches ``dlopen``). Without a usable cache (``--no-cache``, read-only) the library is compiled into
 a temporary folder. Without a working C compiler
 the uncompiled CasADi virtual machine is used; :func:`compiler_status` reports which.

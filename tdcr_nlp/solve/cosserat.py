@@ -213,10 +213,10 @@ def solve_cosserat(
         First a direct Newton solve from ``x0``; if it fails, continuation in load from ``start``
         (every load ramped linearly: tensions, wrenches, gravity).
     """
-    engaged = () if locked is None else locked.engaged
-    if start is None and locked_portions(engaged):
+    layout = () if locked is None else locked.layout
+    if start is None and locked_portions(layout):
         raise ModelError("a locked solve needs a start equilibrium (see cosserat_two_step)")
-    problem = build_cosserat_problem(robot, options, engaged)
+    problem = build_cosserat_problem(robot, options, layout)
     begin = time.perf_counter()
     p = problem.parameters(
         tensions=tensions,
@@ -272,7 +272,7 @@ def cosserat_steps(
     ----------
     robot : Robot
         Frictionless.
-    steps : sequence of ``(engaged, tensions (n_tendons,) [N], wrenches (n, 6) [N, N m])``
+    steps : sequence of ``(layout, tensions (n_tendons,) [N], wrenches (n, 6) [N, N m])``
     gravity : (3,) [m/s^2], base frame, in every step
 
     Returns
@@ -285,11 +285,11 @@ def cosserat_steps(
     gravity = np.asarray(gravity, dtype=float)
     solutions: list[CosseratSolution] = []
     previous: CosseratSolution | None = None
-    engaged_prev: tuple[int, ...] = ()
+    layout_prev: tuple[int, ...] = ()
     locked_prev: dict[tuple[int, int], np.ndarray] = {}
-    for index, (engaged, tensions, wrenches) in enumerate(steps):
-        engaged = tuple(sorted(set(engaged)))
-        portions = locked_portions(engaged)
+    for index, (layout, tensions, wrenches) in enumerate(steps):
+        layout = tuple(sorted(set(layout)))
+        portions = locked_portions(layout)
         if previous is None and not portions:
             solution = solve_cosserat(robot, tensions, wrenches=wrenches, gravity=gravity, options=options)
         else:
@@ -304,18 +304,18 @@ def cosserat_steps(
                 rod_sub = previous.problem.rod_lengths_per_subsegment(previous.x)
                 old_tensions, old_wrenches = steps[index - 1][1], steps[index - 1][2]
                 start_gravity = gravity
-            locked_prev = next_locked_lengths(engaged_prev, locked_prev, rod_sub, portions)
+            locked_prev = next_locked_lengths(layout_prev, locked_prev, rod_sub, portions)
             lengths = np.array([locked_prev[pq] for pq in portions]) if portions else np.zeros((0, robot.n_rods))
-            problem = build_cosserat_problem(robot, options, engaged)
+            problem = build_cosserat_problem(robot, options, layout)
             p_start = problem.parameters(old_tensions, old_wrenches, start_gravity,
                                          locked_lengths=lengths if portions else None)
             solution = solve_cosserat(robot, tensions, wrenches=wrenches, gravity=gravity, options=options,
-                                      locked=LockedRods(engaged, lengths) if portions else None,
+                                      locked=LockedRods(layout, lengths) if portions else None,
                                       x0=x_start, start=(x_start, p_start))
         solutions.append(solution)
         if not solution.success:
             break
-        previous, engaged_prev = solution, engaged
+        previous, layout_prev = solution, layout
     return solutions
 
 
@@ -346,7 +346,7 @@ def cosserat_two_step(
     two disks.
 
     Step 1 solves the unlocked robot at ``tensions_1`` (from the straight state, continuation if needed).
-    The locked lengths ``ell*`` of portion ``lock = (p, q)`` are the rod lengths of step 1's shape, so step 1's
+    The locked lengths ``ell*`` of portion ``lock = (first, last)`` are the rod lengths of step 1's shape, so step 1's
     state is an exact equilibrium of the locked system at ``tensions_1``; step 2 is warm-started from it and
     ramps the tensions to ``tensions_2`` (a direct solve first, continuation if it fails). Wrenches and
     gravity act in both steps.
@@ -355,12 +355,12 @@ def cosserat_two_step(
     -------
     (step 1, step 2) : CosseratSolution
     """
-    engaged = tuple(sorted(lock))
-    if len(engaged) != 2 or engaged[0] == engaged[1]:
+    layout = tuple(sorted(lock))
+    if len(layout) != 2 or layout[0] == layout[1]:
         raise ModelError(f"lock must be two different disks; got {lock}")
     wrenches = np.zeros((robot.n_disks, 6)) if wrenches is None else np.asarray(wrenches, dtype=float)
     solutions = cosserat_steps(robot, [((), np.asarray(tensions_1, dtype=float), wrenches),
-                                       (engaged, np.asarray(tensions_2, dtype=float), wrenches)],
+                                       (layout, np.asarray(tensions_2, dtype=float), wrenches)],
                                np.zeros(3) if gravity is None else gravity, options)
     first = solutions[0]
     if len(solutions) == 1:
