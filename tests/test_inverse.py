@@ -91,13 +91,13 @@ def test_locked_length_rules_mirror_the_sequence_runner():
         ((0, 3, 6), {(0, 3): np.array([0.12, 0.121, 0.119]), (3, 6): np.array([0.121, 0.12, 0.12])}, ((0, 6),)),  # sum
         ((0, 3), {(0, 3): np.array([0.12, 0.121, 0.119])}, ((2, 4),)),  # overlaps unlocked span: new
     ]
-    for old_layout, old_locked, new_portions in cases:
-        expected = next_locked_lengths(old_layout, old_locked, sub, new_portions)
-        old_portions = tuple(old_locked)
+    for old_layout, old_locked_lengths, new_portions in cases:
+        expected = next_locked_lengths(old_layout, old_locked_lengths, sub, new_portions)
+        old_portions = tuple(old_locked_lengths)
         rules = locked_length_rules(old_layout, old_portions, new_portions)
         masks_new = [ca.DM(layout_masks_from_portions(new_portions, n)[i]) for i in range(len(new_portions))]
         masks_old = [ca.DM(layout_masks_from_portions(old_portions, n)[i]) for i in range(len(old_portions))]
-        got = apply_locked_length_rules(rules, [ca.DM(v) for v in old_locked.values()], ca.DM(sub.T), masks_new,
+        got = apply_locked_length_rules(rules, [ca.DM(v) for v in old_locked_lengths.values()], ca.DM(sub.T), masks_new,
                                         masks_old)
         for portion, value in zip(new_portions, got, strict=True):
             np.testing.assert_allclose(np.asarray(value).ravel(), expected[portion], rtol=1e-14, atol=0)

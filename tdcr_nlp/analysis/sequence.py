@@ -27,7 +27,7 @@ from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, cont
 from tdcr_nlp.analysis.stability import Stability, stability
 from tdcr_nlp.analysis.stick_slip import HoleState, follow_with_memory, initial_hole_state
 from tdcr_nlp.loading import PULL, Environment, Step, step_friction_direction, wrench_array
-from tdcr_nlp.model.layout import next_locked_lengths, span_lengths
+from tdcr_nlp.model.layout import Portion, next_locked_lengths, span_lengths
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem, core_cache_info
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverChain, SolverOptions
@@ -37,8 +37,6 @@ from tdcr_nlp.solve.results import DiskFramesView
 __all__ = ["ContinuationOptions", "SequenceResult", "SequenceRunner", "Stability", "StepResult", "carry_over",
            "continue_along", "load_parameters", "next_locked_lengths", "rod_euler_load", "run_sequence", "stability",
            "step_parameters", "step_problem"]
-
-Portion = tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -217,9 +215,9 @@ def carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> n
     _, moments = old.split_x(x_old)
     new_moments = np.zeros((len(new.portions), new.n_moment_components))
     if new.n_moment_components and old.n_moment_components:
-        for i, (p, r) in enumerate(new.portions):
-            for k, (a, b) in enumerate(old.portions):
-                if a <= p and r <= b:
+        for i, (first, last) in enumerate(new.portions):
+            for k, (old_first, old_last) in enumerate(old.portions):
+                if old_first <= first and last <= old_last:
                     new_moments[i] = moments[k]
     holes = np.asarray(x_old[old.n_x - old.n_holes :]) if old.n_holes else np.zeros(new.n_holes)
     return np.concatenate([np.asarray(x_old[: old.n_q]), new_moments.ravel(), holes[: new.n_holes]])
@@ -353,9 +351,11 @@ class SequenceRunner:
         old_problem = step_problem(previous)
         new_problem = self.problem(step.locked)
         start = time.perf_counter()
-        old_locked = {pq: previous.locked_lengths[i] for i, pq in enumerate(previous.portions)}
-        locked = next_locked_lengths(previous.locked, old_locked, previous.subsegment_rod_lengths, new_problem.portions)
-        lengths = np.concatenate([locked[pq] for pq in new_problem.portions]) if new_problem.portions else np.zeros(0)
+        old_locked_lengths = {pq: previous.locked_lengths[i] for i, pq in enumerate(previous.portions)}
+        portions = new_problem.portions
+        locked_lengths = next_locked_lengths(previous.locked, old_locked_lengths, previous.subsegment_rod_lengths,
+                                             portions)
+        lengths = np.concatenate([locked_lengths[pq] for pq in portions]) if portions else np.zeros(0)
         direction = step_friction_direction(step, previous.tensions, previous.friction_direction, first)
         old_loads = dict(tensions=previous.tensions, wrenches=previous.wrenches, gravity=previous.gravity,
                          friction_direction=previous.friction_direction)

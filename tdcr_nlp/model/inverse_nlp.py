@@ -143,7 +143,7 @@ def rotation_angles(rotation: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------ locked lengths
-def apply_locked_length_rules(rules: tuple[Rule, ...], old_locked: list, rod_lengths_sub, new_masks: list,
+def apply_locked_length_rules(rules: tuple[Rule, ...], old_locked_lengths: list, rod_lengths_sub, new_masks: list,
                               old_masks: list) -> list:
     """Locked lengths ``(n_b, 1)`` of each new portion (MX, SX or DM), from :func:`locked_length_rules`.
 
@@ -154,11 +154,11 @@ def apply_locked_length_rules(rules: tuple[Rule, ...], old_locked: list, rod_len
     for i, rule in enumerate(rules):
         span = ca.mtimes(rod_lengths_sub, new_masks[i])
         if rule[0] == "sum":
-            terms = [old_locked[k] for k in rule[1]]
+            terms = [old_locked_lengths[k] for k in rule[1]]
             out.append(sum(terms[1:], terms[0]))
         elif rule[0] == "split":
             parent_span = ca.mtimes(rod_lengths_sub, old_masks[rule[1]])
-            out.append(old_locked[rule[1]] * span / parent_span)
+            out.append(old_locked_lengths[rule[1]] * span / parent_span)
         else:
             out.append(span)
     return out
@@ -460,7 +460,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     for s, (needs_rest, signature) in enumerate(spec.signatures):
         indices = ([0] if needs_rest else []) + list(range(1, len(signature) + 1))
         steps_present[s] = tuple(indices)
-        old_locked: list = []
+        old_locked_lengths: list = []
         old_masks: list = []
         previous: tuple[Any, Any] | None = None  # (core, x) of step e-1
         for e in indices:
@@ -494,17 +494,17 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
                 "youngs_modulus": youngs,
                 "clamped": clamped,
             }
-            locked = []
+            locked_lengths = []
             if n_portions:
                 assert previous is not None  # a locked portion needs a step before it
                 previous_core, previous_x = previous
                 rod_sub = previous_core.functions["rod_lengths"](previous_x[: curvature_count(previous_core)])
-                locked = apply_locked_length_rules(rules, old_locked, rod_sub, masks, old_masks)
-                overrides["locked_lengths"] = ca.vertcat(*locked)
+                locked_lengths = apply_locked_length_rules(rules, old_locked_lengths, rod_sub, masks, old_masks)
+                overrides["locked_lengths"] = ca.vertcat(*locked_lengths)
                 overrides["portion_masks"] = masks_flat
             p_step = _assemble(core, core.parameter_blocks.pack(), overrides)
             con.add(("equilibrium", s, e), core.n_x, core.functions["residual"](x, p_step))
-            old_locked, old_masks, previous = locked, masks, (core, x)
+            old_locked_lengths, old_masks, previous = locked_lengths, masks, (core, x)
         assert previous is not None  # every sequence has a step
         finals.append((previous[0], previous[1], p_step))
         core, x, _ = finals[-1]

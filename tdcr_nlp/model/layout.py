@@ -57,7 +57,7 @@ def span_lengths(rod_lengths_sub: np.ndarray, portion: Portion) -> np.ndarray:
 
 def next_locked_lengths(
     old_layout: Layout,
-    old_locked: dict[Portion, np.ndarray],
+    old_locked_lengths: dict[Portion, np.ndarray],
     rod_lengths_sub: np.ndarray,
     new_portions: tuple[Portion, ...],
 ) -> dict[Portion, np.ndarray]:
@@ -66,20 +66,20 @@ def next_locked_lengths(
     Parameters
     ----------
     old_layout : lock layout of step e-1
-    old_locked : ``ell*`` [m] (n_b,) of each portion of step e-1, in portion order
+    old_locked_lengths : ``ell*`` [m] (n_b,) of each portion of step e-1, in portion order
     rod_lengths_sub : (n, n_b) rod lengths [m] per subsegment of step e-1's solved shape
     new_portions : portions of step e
     """
-    old_portions = tuple(old_locked)
+    old_portions = tuple(old_locked_lengths)
     rules = locked_length_rules(tuple(old_layout), old_portions, tuple(new_portions))
     result = {}
     for portion, rule in zip(new_portions, rules, strict=True):
         if rule[0] == "sum":
-            result[portion] = reduce(operator.add, [old_locked[old_portions[k]] for k in rule[1]])
+            result[portion] = reduce(operator.add, [old_locked_lengths[old_portions[k]] for k in rule[1]])
         elif rule[0] == "split":
             parent = old_portions[rule[1]]
             ratio = span_lengths(rod_lengths_sub, portion) / span_lengths(rod_lengths_sub, parent)
-            result[portion] = old_locked[parent] * ratio
+            result[portion] = old_locked_lengths[parent] * ratio
         else:
             result[portion] = span_lengths(rod_lengths_sub, portion)
     return result

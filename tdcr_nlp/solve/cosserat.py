@@ -286,7 +286,7 @@ def cosserat_steps(
     solutions: list[CosseratSolution] = []
     previous: CosseratSolution | None = None
     layout_prev: tuple[int, ...] = ()
-    locked_prev: dict[tuple[int, int], np.ndarray] = {}
+    locked_lengths_prev: dict[tuple[int, int], np.ndarray] = {}
     for index, (layout, tensions, wrenches) in enumerate(steps):
         layout = tuple(sorted(set(layout)))
         portions = locked_portions(layout)
@@ -304,8 +304,9 @@ def cosserat_steps(
                 rod_sub = previous.problem.rod_lengths_per_subsegment(previous.x)
                 old_tensions, old_wrenches = steps[index - 1][1], steps[index - 1][2]
                 start_gravity = gravity
-            locked_prev = next_locked_lengths(layout_prev, locked_prev, rod_sub, portions)
-            lengths = np.array([locked_prev[pq] for pq in portions]) if portions else np.zeros((0, robot.n_rods))
+            locked_lengths_prev = next_locked_lengths(layout_prev, locked_lengths_prev, rod_sub, portions)
+            lengths = (np.array([locked_lengths_prev[pq] for pq in portions]) if portions
+                       else np.zeros((0, robot.n_rods)))
             problem = build_cosserat_problem(robot, options, layout)
             p_start = problem.parameters(old_tensions, old_wrenches, start_gravity,
                                          locked_lengths=lengths if portions else None)
