@@ -64,6 +64,13 @@ def key_paths(model: type[BaseModel], prefix: str = "", aliases: dict | None = N
 ALIASES = {inverse_config.InverseStepFile: "<step>", study_config.CosseratGridFile: "<grid>"}
 
 
+def _section(text: str, heading: str) -> str:
+    """The text under ``heading`` up to the next third-level heading (the heading must exist)."""
+    parts = text.split(heading, 1)
+    assert len(parts) == 2, f"docs/scenario.md has no section {heading!r}"
+    return parts[1].split("\n### ", 1)[0]
+
+
 def _documented(path: str, text: str) -> bool:
     return f"`{path}`" in text
 
@@ -84,10 +91,7 @@ def test_every_scenario_key_is_documented():
 
 @pytest.mark.parametrize("kind", sorted(study_config.SCHEMAS))
 def test_every_study_key_is_documented(kind):
-    text = _text("scenario.md")
-    section = text.split(f"### Study `kind: {kind}`", 1)
-    assert len(section) == 2, f"docs/scenario.md has no section for study kind {kind}"
-    body = section[1].split("\n### ", 1)[0]
+    body = _section(_text("scenario.md"), f"### Study `kind: {kind}`")
     missing = [p for p in key_paths(study_config.SCHEMAS[kind], aliases=ALIASES) if not _documented(p, body)]
     assert not missing, f"docs/scenario.md, study kind {kind}: undocumented keys {missing}"
 
@@ -95,10 +99,8 @@ def test_every_study_key_is_documented(kind):
 @pytest.mark.parametrize("kind", sorted(inverse_config.SCHEMAS))
 def test_every_inverse_key_is_documented(kind):
     text = _text("scenario.md")
-    section = text.split(f"### Inverse problem `kind: {kind}`", 1)
-    assert len(section) == 2, f"docs/scenario.md has no section for inverse kind {kind}"
-    body = section[1].split("\n### ", 1)[0]
-    common = "".join(text.split(heading, 1)[1].split("\n### ", 1)[0]
+    body = _section(text, f"### Inverse problem `kind: {kind}`")
+    common = "".join(_section(text, heading)
                      for heading in ("### Keys of every inverse-problem file", "### An inverse-problem step `<step>`"))
     missing = [p for p in key_paths(inverse_config.SCHEMAS[kind], aliases=ALIASES) if not _documented(p, body + common)]
     assert not missing, f"docs/scenario.md, inverse kind {kind}: undocumented keys {missing}"
