@@ -248,15 +248,15 @@ class SequenceRunner:
             self.build_time_s += problem.build_time_s
         return problem
 
-    def _follow(self, problem: StaticsProblem, x: np.ndarray, p_start: np.ndarray, p_end: np.ndarray,
-                reuse, holes: HoleState | None) -> tuple[PathReport, HoleState | None]:
+    def _follow(self, problem: StaticsProblem, x: np.ndarray, p_start: np.ndarray, p_end: np.ndarray, *,
+                reuse: Linearization | None, holes: HoleState | None) -> tuple[PathReport, HoleState | None]:
         """Continuous loading from ``p_start`` to ``p_end``; with stick-slip holes in increments with the
         active-set iteration (:mod:`tdcr_nlp.analysis.stick_slip`), returning the hole state at the end."""
         if holes is None:
             return continue_along(problem, self.chain, x, p_start, p_end, options=self.continuation,
                                   linearization=reuse), None
-        path = follow_with_memory(problem, self.chain, x, p_start, p_end, holes, self.continuation,
-                                  self.continuation.friction_increments, reuse)
+        path = follow_with_memory(problem, self.chain, x, p_start, p_end, state=holes, options=self.continuation,
+                                  increments=self.continuation.friction_increments, linearization=reuse)
         return path.report, path.state
 
     def _result(self, index: int, label: str, problem: StaticsProblem, *, x: np.ndarray, p: np.ndarray,
@@ -334,7 +334,7 @@ class SequenceRunner:
         p1 = load_parameters(problem, **loads, locked_lengths=no_lengths)
         x0 = np.zeros(problem.n_x)
         holes = initial_hole_state(problem, x0, p0) if problem.n_holes else None
-        report, holes = self._follow(problem, x0, p0, p1, None, holes)
+        report, holes = self._follow(problem, x0, p0, p1, reuse=None, holes=holes)
         if report.success and report.substeps == 0:  # nothing to load: check the straight state itself
             p_check = holes.apply(problem, p1) if holes is not None else p1
             norm = max_norm(evaluator(problem, self.chain.options.compiled).residual(report.x, p_check))
@@ -383,7 +383,7 @@ class SequenceRunner:
         if max_norm(offset) > 0.1 * self.chain.tolerance:
             # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
             faded = new_problem.parameter_blocks.with_block(p_old, "residual_offset", offset)
-            report, holes = self._follow(new_problem, x_init, faded, p_old, None, holes)
+            report, holes = self._follow(new_problem, x_init, faded, p_old, reuse=None, holes=holes)
             iterations, substeps, x = report.iterations, report.substeps, report.x
             reuse = report.linearization
             if not report.success and np.any(p_new != p_old):
@@ -393,7 +393,7 @@ class SequenceRunner:
             snap, faded_path = report.snap_at, report.path
             if holes is not None:
                 p_old, p_new = holes.apply(new_problem, p_old), holes.apply(new_problem, p_new)
-            report, holes = self._follow(new_problem, x, p_old, p_new, reuse, holes)
+            report, holes = self._follow(new_problem, x, p_old, p_new, reuse=reuse, holes=holes)
             report.iterations += iterations
             report.substeps += substeps
             report.path = faded_path + report.path

@@ -165,6 +165,7 @@ def follow_with_memory(
     x0: np.ndarray,
     p_start: np.ndarray,
     p_end: np.ndarray,
+    *,
     state: HoleState,
     options: ContinuationOptions = ContinuationOptions(),
     increments: int = 8,

@@ -347,8 +347,9 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     if stick_slip:  # one row per hole (docs/model.md section 3.4)
         sigma = material_lengths(robot, geometry, piece_tensions)
         beta = hole_angles(robot, geometry, options.friction_smoothing)
-        hole_params = [p[blocks.slices[name]] for name in ("hole_stuck", "hole_direction", "hole_material")]
-        residual_rows.append(hole_rows(robot, holes.unknowns, sigma, beta, mu, *hole_params))
+        residual_rows.append(hole_rows(robot, holes.unknowns, sigma, beta, mu, stuck=p[blocks.slices["hole_stuck"]],
+                                       direction=p[blocks.slices["hole_direction"]],
+                                       material_ref=p[blocks.slices["hole_material"]]))
     r = ca.vertcat(*residual_rows) - offset
 
     # ---- named Functions

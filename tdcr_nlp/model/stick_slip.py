@@ -88,7 +88,7 @@ def hole_angles(robot: Robot, geometry: Geometry, smoothing: float) -> ca.SX:
     return ca.vertcat(*[hole_angle(geometry, robot.tendons[k], j, smoothing) for k, j in hole_index(robot)])
 
 
-def hole_rows(robot: Robot, unknowns: ca.SX, sigma: ca.SX, beta: ca.SX, mu, stuck: ca.SX, direction: ca.SX,
+def hole_rows(robot: Robot, unknowns: ca.SX, sigma: ca.SX, beta: ca.SX, mu, *, stuck: ca.SX, direction: ca.SX,
               material_ref: ca.SX) -> ca.SX:
     """The (n_h,) dimensionless rows: ``stuck (sigma - sigma*) E_t A_t / (L tau_ref) + (1 - stuck) (ell +
     d mu beta)``, ``tau_ref`` the 90-degree tension (so a row's derivative with respect to its ``ell`` is of
