@@ -190,3 +190,34 @@ def test_only_io_modules_read_or_write_files():
     offenders = [f"{name}:{line} {call}" for name, path in modules() if name not in FILE_MODULES
                  for line, call in file_calls(ast.parse(path.read_text()))]
     assert offenders == []
+
+
+# Functions whose positional signature is fixed by a caller outside the package.
+POSITIONAL_SIGNATURES = {"tdcr_nlp.cli._show_warning"}  # warnings.showwarning's signature
+MAX_POSITIONAL = 5
+
+
+def long_positional(tree: ast.AST) -> list[tuple[str, int]]:
+    """``(name, count)`` of every function taking more than MAX_POSITIONAL positional parameters (self aside)."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            names = [a.arg for a in (*node.args.posonlyargs, *node.args.args) if a.arg not in ("self", "cls")]
+            if len(names) > MAX_POSITIONAL:
+                found.append((node.name, len(names)))
+    return found
+
+
+def test_the_positional_scan_finds_what_it_should():
+    source = ("def f(a, b, c, d, e, g): pass\ndef h(a, b, c, d, e, *, g): pass\n"
+              "class C:\n def m(self, a, b, c, d, e): pass\n")
+    assert long_positional(ast.parse(source)) == [("f", 6)]
+
+
+def test_functions_of_many_parameters_take_them_by_keyword():
+    """A call with many positional arguments breaks silently when a signature changes: past five parameters the
+    rest are keyword-only (``*``)."""
+    offenders = [f"{name}.{function} ({count})" for name, path in modules()
+                 for function, count in long_positional(ast.parse(path.read_text()))
+                 if f"{name}.{function}" not in POSITIONAL_SIGNATURES]
+    assert offenders == []
