@@ -436,15 +436,33 @@ def test_sigint_stops_a_real_run_with_one_line_and_exit_130(tmp_path):
     assert TRACEBACK not in err and len(err.strip().splitlines()) == 1 and err.startswith("interrupted while")
 
 
+# The entry point run with a Ctrl-C delivered the moment its start-up handler is installed, i.e. before the
+# command line's heavy imports: the window a real Ctrl-C hits only by timing.
+SIGINT_AT_START = """
+import os, signal
+import tdcr_nlp.entry as entry
+
+install = signal.signal
+
+
+def install_then_interrupt(signum, handler):
+    previous = install(signum, handler)
+    if handler is entry.interrupted_while_starting:
+        os.kill(os.getpid(), signal.SIGINT)
+    return previous
+
+
+signal.signal = install_then_interrupt
+entry.console_main()
+"""
+
+
 def test_sigint_while_the_command_starts_exits_130_with_one_line(tmp_path):
     """A Ctrl-C while numpy, CasADi and the package are still being imported: exit 130, one line, nothing
     written (the entry point's start-up handler)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
-    process = subprocess.Popen([sys.executable, "-c", "import signal, os, tdcr_nlp.entry as e; "
-                                "signal.signal = (lambda real: (lambda s, h: (real(s, h), os.kill(os.getpid(), s))[0]"
-                                " if h is e.interrupted_while_starting else real(s, h)))(signal.signal); "
-                                "e.console_main()", "solve", "x.yaml", "--out", str(tmp_path / "out")],
-                               cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    command = [sys.executable, "-c", SIGINT_AT_START, "solve", "x.yaml", "--out", str(tmp_path / "out")]
+    process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     out, err = process.communicate(timeout=120)
     assert process.returncode == 130, err
     assert err.strip() == START_INTERRUPTED and TRACEBACK not in err
