@@ -102,6 +102,7 @@ def _settings(scenario) -> dict:
     return {
         "locking": scenario.model.locking,
         "rod_points": scenario.model.rod_points,
+        "rod_length": scenario.model.rod_length,
         "balance": scenario.model.balance,
         "solver": {
             "method": scenario.solver.method,
@@ -147,6 +148,7 @@ def solve_command(args: argparse.Namespace) -> int:
     if choice is not None:
         settings["model_choice"] = to_record(choice)
         settings["rod_points"] = model.rod_points
+        settings["rod_length"] = model.rod_length
     requested = [s.locked for s in scenario.steps]
     runner = SequenceRunner(scenario.robot, model, scenario.solver)
     solved: list[StepResult] = []

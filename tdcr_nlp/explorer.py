@@ -147,6 +147,8 @@ class ExplorerSession:
                              "arcs_per_subsegment": options.arcs_per_subsegment}
             if options.balance != "proximal":
                 data["model"]["balance"] = options.balance
+            if options.rod_length != "chords":
+                data["model"]["rod_length"] = options.rod_length
         sequence = list(data["sequence"][: len(self.steps) - self.moves])
         for step in self.steps[len(self.steps) - self.moves :]:
             record = {"locked": list(step.locked), "tensions_N": [float(t) for t in step.tensions], "label": step.label}

@@ -259,6 +259,7 @@ def _(choice: ModelChoice) -> dict[str, Any]:
     return {
         "locking": o.locking,
         "rod_points": o.rod_points,
+        "rod_length": o.rod_length,
         "planar": o.planar,
         "gravity_terms": o.gravity_terms,
         "wrench_terms": o.wrench_terms,

@@ -18,7 +18,7 @@ from pydantic_core import core_schema
 
 from tdcr_nlp.errors import InputError
 from tdcr_nlp.robot import DEFAULT_TENDON_DIAMETER, DEFAULT_TENDON_MODULUS
-from tdcr_nlp.model.problem import BALANCES, LOCKING_FORMULATIONS
+from tdcr_nlp.model.problem import BALANCES, LOCKING_FORMULATIONS, ROD_LENGTHS
 from tdcr_nlp.model.stick_slip import FRICTION_MODELS
 from tdcr_nlp.solve.backends import METHODS
 from tdcr_nlp.yaml_reader import ROOT
@@ -124,6 +124,7 @@ Tension = Annotated[float, Rule(f"a tension in [0, {MAX_FORCE_N:g}] N", _between
 Direction = Annotated[str, Rule("'pull' or 'release'", lambda v: v in ("pull", "release"))]
 Locking = Annotated[str, Rule(one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)]
 Balance = Annotated[str, Rule(one_of(BALANCES), lambda v: v in BALANCES)]
+RodLength = Annotated[str, Rule(one_of(ROD_LENGTHS), lambda v: v in ROD_LENGTHS)]
 FrictionModel = Annotated[str, Rule(one_of(FRICTION_MODELS), lambda v: v in FRICTION_MODELS)]
 Method = Annotated[str, Rule(one_of(METHODS), lambda v: v in METHODS)]
 Tolerance = Annotated[float, Rule("a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision "
@@ -183,6 +184,7 @@ class RobotFile(FileSchema):
 class ModelFile(FileSchema):
     locking: Locking | None = None
     rod_points: RodPoints | None = None
+    rod_length: RodLength | None = None
     arcs_per_subsegment: Arcs | None = None
     balance: Balance | None = None
     friction_model: FrictionModel | None = None

@@ -63,13 +63,23 @@ CASES = [  # (locking, planar, arcs per subsegment, gravity/wrench terms, portio
     ("internal_moment_paper", False, 1, True, 1, 0.2),
     ("internal_moment_paper", False, 2, True, 3, 0.0),
 ]
+EXACT_CASES = [  # the same with rod_length: exact (docs/model.md section 6.1)
+    ("internal_moment", False, 1, True, 3, 0.2),
+    ("internal_moment", False, 2, True, 2, 0.2),
+    ("internal_moment", True, 1, True, 2, 0.2),
+    ("rod_axial", False, 1, True, 3, 0.2),
+    ("rod_axial", False, 2, True, 2, 0.2),
+    ("rod_axial", True, 2, False, 3, 0.0),
+    ("internal_moment_paper", False, 1, True, 1, 0.2),
+]
 
 
-@pytest.mark.parametrize("locking,planar,arcs,terms,portions,friction", CASES)
-def test_structured_jacobian_equals_the_dense_one(locking, planar, arcs, terms, portions, friction):
+@pytest.mark.parametrize("locking,planar,arcs,terms,portions,friction,rod_length",
+                         [case + ("chords",) for case in CASES] + [case + ("exact",) for case in EXACT_CASES])
+def test_structured_jacobian_equals_the_dense_one(locking, planar, arcs, terms, portions, friction, rod_length):
     rob = small_robot(friction)
     options = ModelOptions(locking=locking, planar=planar, arcs_per_subsegment=arcs, gravity_terms=terms,
-                           wrench_terms=terms, rod_points=3)
+                           wrench_terms=terms, rod_points=3, rod_length=rod_length)
     core = build_core(geometry_key(rob), options, portions)
     dense = dense_reference_core(geometry_key(rob), options, portions)
     assert core.functions["residual_jacobian"].name() == "residual_jacobian"
@@ -97,11 +107,12 @@ def test_constant_curvature_keeps_its_small_dense_jacobian():
     np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-6 * np.max(np.abs(jac)))
 
 
-@pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
-def test_jacobian_matches_central_differences_at_a_locked_bent_state(locking):
+@pytest.mark.parametrize("locking,rod_length", [("internal_moment", "chords"), ("rod_axial", "chords"),
+                                                ("internal_moment", "exact"), ("rod_axial", "exact")])
+def test_jacobian_matches_central_differences_at_a_locked_bent_state(locking, rod_length):
     """Friction 0.3 (pull and release), gravity and point wrenches, locks (0, 4, 8) on an 8-disk robot."""
     rob = seed_robot(n_disks=8, lock_disks=(0, 4, 8), friction_coefficient=0.3)
-    core = build_core(geometry_key(rob), ModelOptions(locking=locking), 2)
+    core = build_core(geometry_key(rob), ModelOptions(locking=locking, rod_length=rod_length), 2)
     x, p = bent_state(core, rob, (0, 4, 8), seed=7)
     residual = core.functions["residual"]
     jac = core.functions["residual_jacobian"](x, p)[0].full()

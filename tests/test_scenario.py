@@ -252,6 +252,9 @@ CASES = [
     ("zero rod points",
      [("rod_points: 10", "rod_points: 0")],
      ["model.rod_points: expected an integer in 1..100; found 0"]),
+    ("unknown rod length rule",
+     [("rod_points: 10", "rod_points: 10\n  rod_length: exakt")],
+     ["model.rod_length: expected one of 'chords', 'exact'; found 'exakt'"]),
     ("paper formulation with two rods",
      [("locking: internal_moment ", "locking: internal_moment_paper "), ("[60, 180, 300]", "[60, 300]")],
      ["model.locking: expected a formulation for 2 rods ('internal_moment_paper' needs exactly 3); "

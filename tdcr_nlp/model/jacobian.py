@@ -67,7 +67,7 @@ class JacobianSetup:
     n_moment_rows: int
     rod_force: ca.SX | None  # (n_b, d) for rod_axial with portions
     masks: ca.SX | None  # (n, d)
-    rod_chords: int  # chords per arc of the rod lengths
+    rod_chords: int | None  # chords per arc of the rod lengths (None: the exact length)
     portion_lengths: list  # [i] (n_b,) rod lengths of portion i
     length_rows: Callable[[list], list]  # lengths -> the locked-length rows (list of SX)
     rod_forces_of: Callable[[list], ca.SX] | None  # lengths -> rod forces (n_b, d), rod_axial only

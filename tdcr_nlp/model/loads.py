@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from tdcr_nlp.model.kinematics import arc_transform, smooth_angle, unit
 from tdcr_nlp.robot import Robot
@@ -81,9 +82,13 @@ def node_frames(rotation: ca.SX, origin: ca.SX, arcs: list, arc_length: float) -
     return frames, relative
 
 
-def subsegment_rod_lengths(robot: Robot, arcs: list, arc_length: float, chords_per_arc: int) -> ca.SX:
-    """Rod lengths (n_b,) [m] of one subsegment made of ``arcs`` (curvature 3-vectors): the sum of
-    ``chords_per_arc`` equal-``s`` chords per arc of each rod's curve ``P(s) = p(s) + R(s) c_k``."""
+def subsegment_rod_lengths(robot: Robot, arcs: list, arc_length: float, chords_per_arc: int | None) -> ca.SX:
+    """Rod lengths (n_b,) [m] of one subsegment made of ``arcs`` (curvature 3-vectors) of ``arc_length`` [m] each:
+    the sum of ``chords_per_arc`` equal-``s`` chords per arc of each rod's curve ``P(s) = p(s) + R(s) c_k``, or
+    with ``chords_per_arc = None`` the arc length of that curve (:func:`exact_rod_lengths`; docs/model.md
+    section 6.1)."""
+    if chords_per_arc is None:
+        return exact_rod_lengths(robot, arcs, arc_length)
     rods = robot.rods
     assert rods is not None  # rod lengths exist only for a robot with rods
     rod_local = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
@@ -97,6 +102,38 @@ def subsegment_rod_lengths(robot: Robot, arcs: list, arc_length: float, chords_p
         for kk in range(len(rod_local)):
             lengths[kk] = lengths[kk] + sum(
                 ca.norm_2(points[kk][m] - points[kk][m - 1]) for m in range(1, chords_per_arc + 1))
+    return ca.vertcat(*lengths)
+
+
+# Gauss-Legendre nodes and weights on [-1, 1] for the twist dependence of the exact rod length
+ROD_LENGTH_NODES, ROD_LENGTH_WEIGHTS = (tuple(float(v) for v in a) for a in np.polynomial.legendre.leggauss(4))
+
+
+def exact_rod_lengths(robot: Robot, arcs: list, arc_length: float) -> ca.SX:
+    """Arc lengths (n_b,) [m] of each rod's curve ``P(s) = p(s) + R(s) c_k`` over ``arcs`` (curvature 3-vectors
+    ``(kx, ky, eps)``) of ``arc_length`` [m] each (docs/model.md section 6.1, ``rod_length: exact``).
+
+    ``|P'(s)|^2 = (eps r_b)^2 + (1 - r_b (a cos(eps s) + b sin(eps s)))^2`` with ``a = kx cos psi + ky sin psi``,
+    ``b = ky cos psi - kx sin psi``: constant (the length is ``l |1 - r_b a|``) without twist; with twist the
+    integral over ``s`` is elliptic and is taken by 4-point Gauss-Legendre (exact at ``eps = 0``, relative error
+    below 1e-14 for a twist ``|eps| l <= 0.3`` rad and ``r_b |k| <= 0.2``).
+    """
+    rods = robot.rods
+    assert rods is not None  # rod lengths exist only for a robot with rods
+    radius = rods.radius
+    half = 0.5 * arc_length
+    lengths: list[Any] = [0] * len(rods.angles)
+    for q in arcs:
+        kx, ky, eps = q[0], q[1], q[2]
+        turns = [eps * (half * (1.0 + x)) for x in ROD_LENGTH_NODES]
+        cosines, sines = [ca.cos(t) for t in turns], [ca.sin(t) for t in turns]
+        twist_squared = (eps * radius) ** 2
+        for kk, angle in enumerate(rods.angles):
+            a = kx * math.cos(angle) + ky * math.sin(angle)
+            b = ky * math.cos(angle) - kx * math.sin(angle)
+            lengths[kk] = lengths[kk] + sum(
+                half * w * ca.sqrt(twist_squared + (1.0 - radius * (a * c + b * s_)) ** 2)
+                for w, c, s_ in zip(ROD_LENGTH_WEIGHTS, cosines, sines, strict=True))
     return ca.vertcat(*lengths)
 
 

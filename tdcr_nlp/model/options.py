@@ -13,6 +13,7 @@ from tdcr_nlp.robot import Robot
 
 LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
 BALANCES = ("proximal", "virtual_work")
+ROD_LENGTHS = ("chords", "exact")
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,11 @@ class ModelOptions:
     locking : str
         ``internal_moment`` (default), ``rod_axial`` or ``internal_moment_paper``.
     rod_points : int
-        ``w``: chords per subsegment for rod lengths (>= 1).
+        ``w``: chords per subsegment for rod lengths (>= 1; used by ``rod_length = chords`` only).
+    rod_length : str
+        ``chords`` (default): each rod length is a sum of ``w`` chords (docs/model.md section 6.1);
+        ``exact``: the arc length of the rod's curve, integrated in closed form per arc up to a 4-point
+        Gauss-Legendre rule in the twist (section 6.1; the limit of the chord sum as ``w`` grows).
     friction_smoothing : float
         Smoothing ``d`` [rad] of the hole angle in the capstan rule.
     arcs_per_subsegment : int
@@ -49,6 +54,7 @@ class ModelOptions:
 
     locking: str = "internal_moment"
     rod_points: int = 10
+    rod_length: str = "chords"
     friction_smoothing: float = 1e-6
     arcs_per_subsegment: int = 1
     planar: bool = False
@@ -69,6 +75,8 @@ class ModelOptions:
             raise ModelError("constant_curvature uses the proximal balance")
         if self.locking not in LOCKING_FORMULATIONS:
             raise ModelError(f"locking must be one of {LOCKING_FORMULATIONS}; got {self.locking!r}")
+        if self.rod_length not in ROD_LENGTHS:
+            raise ModelError(f"rod_length must be one of {ROD_LENGTHS}; got {self.rod_length!r}")
         if self.rod_points < 1:
             raise ModelError(f"rod_points must be >= 1; got {self.rod_points}")
         if self.arcs_per_subsegment < 1:

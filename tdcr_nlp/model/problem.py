@@ -16,7 +16,8 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.layout import check_layout, layout_masks, locked_portions, subsegment_portions  # noqa: F401
 from tdcr_nlp.model.parameters import ParameterBlocks, pack_parameters
-from tdcr_nlp.model.options import BALANCES, LOCKING_FORMULATIONS, ModelOptions  # noqa: F401 (part of this API)
+from tdcr_nlp.model.options import (BALANCES, LOCKING_FORMULATIONS, ROD_LENGTHS,  # noqa: F401 (part of this API)
+                                    ModelOptions)
 from tdcr_nlp.model.statics_build import (FUNCTION_NAMES, StaticsCore, build_core_uncached,  # noqa: F401 (this API)
                                           function_names)
 from tdcr_nlp.robot import Robot

@@ -26,7 +26,8 @@ frame ``j-1``):
     M_el,j + g(j) R_j M_int,i - M_net,j = 0
 
 Locking (docs/model.md section 6), rod lengths by ``w`` chords per subsegment,
-``ell_j,k = sum_m |P(s_m) - P(s_{m-1})|`` with ``P(s) = p(s) + R(s) c_k``:
+``ell_j,k = sum_m |P(s_m) - P(s_{m-1})|`` with ``P(s) = p(s) + R(s) c_k`` (or, with ``rod_length: exact``,
+the arc length of ``P``: :func:`tdcr_nlp.model.loads.exact_rod_lengths`):
 
 * ``internal_moment``: unknown ``M_int,i = (mx, my, 0)`` per locked portion and the two constraints
   ``sum_k (ell_i,k - ell*_i,k) (cos psi_b,k, sin psi_b,k) = 0``.
@@ -231,8 +232,8 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     pos = [node_pos[j * k_arcs] for j in range(n + 1)]
     geometry = Geometry({j: (rot[j], pos[j]) for j in range(n + 1)})
 
-    # ---- rod lengths per subsegment (chord sums: w chords per subsegment, split evenly over its arcs)
-    chords_per_arc = max(1, math.ceil(options.rod_points / k_arcs))
+    # ---- rod lengths per subsegment (chord sums: w chords per subsegment, split evenly over its arcs; or exact)
+    chords_per_arc = None if options.rod_length == "exact" else max(1, math.ceil(options.rod_points / k_arcs))
     rod_length = ca.SX.zeros(max(n_rods, 1), n)
     if n_rods:
         for j in range(n):
