@@ -7,7 +7,7 @@ the CasADi VM and compiled
 (``ca.CodeGenerator`` + gcc -O1, as tdcr_nlp.solve.compiled). Robot: the seed geometry with n disks, locks
 (0, n/2, n) engaged (two portions, internal_moment), friction 0.1 and gravity: the largest graph the runner uses.
 
-    python scripts/bench_jacobian.py [--n 16 32 64 128] [--dense-max 64] [--compiled-max 32]
+    python scripts/bench_jacobian.py [--n 16 32 64 128] [--dense-max 64] [--compiled-max 32] [--rod-length exact]
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tdcr_nlp.model.problem import (  # noqa: E402
-    FUNCTION_NAMES, ModelOptions, build_core_uncached, dense_reference_core, geometry_key,
+    FUNCTION_NAMES, ROD_LENGTHS, ModelOptions, build_core_uncached, dense_reference_core, geometry_key,
 )
 from tdcr_nlp.model.jacobian import total_instructions  # noqa: E402
 from tdcr_nlp.robot import seed_robot  # noqa: E402
@@ -93,13 +93,15 @@ def main() -> None:
     parser.add_argument("--dense-max", type=int, default=64, help="largest n for the dense reference")
     parser.add_argument("--compiled-max", type=int, default=32, help="largest n compiled (structured)")
     parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--rod-length", choices=ROD_LENGTHS, default="chords", help="model.rod_length")
     args = parser.parse_args()
     print(f"# bench_jacobian: {platform.node()} {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, casadi {ca.__version__}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+          f"{os.cpu_count()} cores, casadi {ca.__version__}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+          f"rod_length {args.rod_length}")
     print("| n | n_x | Jacobian | first build s | instructions J (r) | cache entry MB (zlib) | load s | "
           "VM r / J us | compiled r / J us (compile s) |")
     print("|---|---|---|---|---|---|---|---|---|")
-    options = ModelOptions()
+    options = ModelOptions(rod_length=args.rod_length)
     rows = {}
     for n in args.n:
         robot = seed_robot(n_disks=n, lock_disks=(0, n // 2, n), friction_coefficient=0.1)

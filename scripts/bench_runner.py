@@ -1,6 +1,6 @@
 """The speed targets of the runner, each printed with its measured figure and whether it is met.
 
-Run: python scripts/bench_runner.py [--compiled] [--repeats 40] [--skip-scaling]
+Run: python scripts/bench_runner.py [--compiled] [--repeats 40] [--skip-scaling] [--rod-length exact] [--warm-only]
 
 Figures are medians of ``solve_time_s`` as the runner reports it in result.json (stability included), and of
 ``time.thread_time`` (CPU time of the calling thread: less sensitive to other processes on a shared machine).
@@ -65,10 +65,11 @@ def tdcr_modeling_robot() -> Robot:
                  tendons=tendons)
 
 
-def warm_steps(robot: Robot, solver: SolverOptions, repeats: int) -> tuple[float, float, SequenceRunner, object]:
+def warm_steps(robot: Robot, solver: SolverOptions, repeats: int,
+               rod_length: str = "chords") -> tuple[float, float, SequenceRunner, object]:
     """Median reported and CPU time [s] of warm small-change steps (rod_axial, gravity, locks {0, n/2})."""
     environment = Environment(GRAVITY)
-    runner = SequenceRunner(robot, ModelOptions(locking="rod_axial"), solver)
+    runner = SequenceRunner(robot, ModelOptions(locking="rod_axial", rod_length=rod_length), solver)
     middle = robot.n_disks // 2
     base = np.array([0.49, 2.45, 0.49])
     previous = runner.run([Step((0,), (2.94, 0.49, 0.49)), Step((0, middle), tuple(base))], environment).final
@@ -89,6 +90,9 @@ def main() -> None:
     parser.add_argument("--compiled", action="store_true", help="solver.compiled: true")
     parser.add_argument("--repeats", type=int, default=40)
     parser.add_argument("--skip-scaling", action="store_true", help="leave out the n = 128 rows (slow builds)")
+    parser.add_argument("--rod-length", choices=("chords", "exact"), default="chords",
+                        help="model.rod_length of the seed robot's warm step")
+    parser.add_argument("--warm-only", action="store_true", help="only the seed robot's warm step and compliance")
     args = parser.parse_args()
     solver = SolverOptions(compiled=args.compiled)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, casadi "
@@ -98,8 +102,8 @@ def main() -> None:
 
     # ---- seed robot warm step
     seed = seed_robot(lock_disks=(0, 8, 16))
-    warm, warm_cpu, runner, last = warm_steps(seed, solver, args.repeats)
-    report("seed robot warm small-change step, median solve_time_s",
+    warm, warm_cpu, runner, last = warm_steps(seed, solver, args.repeats, args.rod_length)
+    report(f"seed robot warm small-change step (rod_length {args.rod_length}), median solve_time_s",
            f"{warm * 1e6:.0f} us (CPU {warm_cpu * 1e6:.0f} us)",
            "<= 50 us", warm <= 50e-6)
 
@@ -113,6 +117,8 @@ def main() -> None:
     one = statistics.median(samples)
     report("one exact 6x6 compliance / one warm step", f"{one * 1e6:.0f} us / {warm * 1e6:.0f} us = {one / warm:.2f}",
            "<= 1", one <= warm)
+    if args.warm_only:
+        return
 
     # ---- tdcr-modeling robot
     robot = tdcr_modeling_robot()
