@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import hashlib
 import json
 import math
 import os
@@ -18,6 +19,7 @@ import stat
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -476,20 +478,35 @@ def _first_run(tmp_path, extra=()) -> tuple[int, str]:
     return code, err
 
 
-@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "no-manifest"])
+def _resign(entry: Path, name: str) -> None:
+    """Make the manifest match a replaced file (damage the checksum cannot see)."""
+    manifest = json.loads((entry / "MANIFEST.json").read_text())
+    data = (entry / name).read_bytes()
+    manifest["files"][name] = {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    (entry / "MANIFEST.json").write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "no-manifest", "signed-truncated",
+                                    "signed-garbage", "signed-not-a-function"])
 def test_damaged_function_entry_is_rebuilt_with_one_warning(tmp_path, damage):
     assert _first_run(tmp_path)[0] == 0
     entries = sorted((tmp_path / "cache" / "functions").iterdir())
     assert entries and all((e / "MANIFEST.json").exists() for e in entries)
-    target = entries[0] / "residual.casadi"
-    if damage == "truncated":
-        target.write_bytes(target.read_bytes()[:100])
-    elif damage == "garbage":
+    target = entries[0] / f"residual{disk_cache.FUNCTION_SUFFIX}"
+    stored = target.read_bytes()
+    assert zlib.decompress(stored)[:1] == b"P"  # compressed, packed from CasADi's nibble text
+    if damage.endswith("truncated"):
+        target.write_bytes(stored[: len(stored) // 2])
+    elif damage.endswith("garbage"):
         target.write_bytes(b"\x7fELF not a function" * 100)
     elif damage == "empty":
         target.write_bytes(b"")
+    elif damage == "signed-not-a-function":  # decompresses, but CasADi cannot read it
+        target.write_bytes(zlib.compress(b"P" + bytes(range(256)) * 10))
     else:
         (entries[0] / "MANIFEST.json").unlink()
+    if damage.startswith("signed"):
+        _resign(entries[0], target.name)
     forget_builds()
     code, err = _first_run(tmp_path)
     assert code == 0 and TRACEBACK not in err
@@ -499,6 +516,35 @@ def test_damaged_function_entry_is_rebuilt_with_one_warning(tmp_path, damage):
     disk_cache._WARNED.clear()
     code, err = _first_run(tmp_path)
     assert code == 0 and "warning" not in err  # healed
+
+
+def test_stored_functions_round_trip_compressed():
+    """Packed and compressed, a Function comes back equal; a serialisation that is not nibble text is kept as
+    text; a payload of an unknown kind is refused."""
+    import casadi as ca
+
+    x = ca.SX.sym("x", 4)
+    y = ca.vertcat(*[ca.sin(x[i % 4] * (i + 1)) * x[(i + 1) % 4] for i in range(400)])
+    function = ca.Function("f", [x], [y, ca.jacobian(y, x)])
+    data = disk_cache.function_bytes(function)
+    assert len(data) < len(function.serialize()) / 4
+    back = disk_cache.function_from_bytes(data)
+    value = np.array([0.3, -1.2, 2.0, 0.7])
+    for a, b in zip(back(value), function(value), strict=True):
+        np.testing.assert_array_equal(a.full(), b.full())
+
+    class Text:
+        def __init__(self, text: str):
+            self.text = text
+
+        def serialize(self) -> str:
+            return self.text
+
+    assert zlib.decompress(disk_cache.function_bytes(Text("abc q"))) == b"Tabc q"  # not nibbles: kept as text
+    assert zlib.decompress(disk_cache.function_bytes(Text("ab cd"))) == b"Tab cd"  # a space is no nibble
+    assert zlib.decompress(disk_cache.function_bytes(Text(function.serialize())))[:1] == b"P"
+    with pytest.raises(ValueError, match="unknown payload kind"):
+        disk_cache.function_from_bytes(zlib.compress(b"Zjunk"))
 
 
 def test_cache_path_that_is_a_file_means_running_without_it(tmp_path, monkeypatch):

@@ -5,12 +5,12 @@ Everything that keeps built things on disk goes through this module: the model's
 files) and the compiled libraries of :mod:`tdcr_nlp.solve.compiled`; ``tdcr-nlp cache info|clear`` reads and
 empties it through :class:`DiskCache`.
 
-An entry is a folder ``ROOT/<namespace>/<key>/`` holding files (serialised CasADi Functions, compiled
-libraries) and ``MANIFEST.json``, written last, with each file's size and SHA-256. An entry is used only when
-its manifest is present and every file matches it; a damaged, truncated or half-written entry is removed and
-rebuilt, with one warning line (:class:`CacheWarning`). Entries are written into ``<key>.<pid>.tmp`` and renamed
-into place, so a reader never sees half an entry; a ``*.tmp`` folder whose process is gone (``kill -9`` while
-saving) is removed by the next store.
+An entry is a folder ``ROOT/<namespace>/<key>/`` holding files (serialised CasADi Functions, compressed:
+:func:`function_bytes`; compiled libraries) and ``MANIFEST.json``, written last, with each file's size and
+SHA-256. An entry is used only when its manifest is present and every file matches it; a damaged, truncated or
+half-written entry is removed and rebuilt, with one warning line (:class:`CacheWarning`). Entries are written
+into ``<key>.<pid>.tmp`` and renamed into place, so a reader never sees half an entry; a ``*.tmp`` folder whose
+process is gone (``kill -9`` while saving) is removed by the next store.
 
 The cache is bounded: after every store the least recently used entries (the manifest's modification time,
 refreshed on each use) are evicted until the total size is at most :func:`max_bytes` (``TDCR_NLP_CACHE_MAX_MB``,
@@ -28,11 +28,13 @@ import os
 import shutil
 import time
 import warnings
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from collections.abc import Callable
 
 import casadi as ca
+import numpy as np
 
 from tdcr_nlp.errors import OptionsError
 
@@ -320,30 +322,88 @@ def usable_root(root: str | os.PathLike) -> Path | None:
     return root
 
 
-def load_functions(cache: DiskCache, namespace: str, key: str, names: tuple[str, ...], load: Callable[[str], object]):
-    """``{name: load(path)}`` from an intact entry, or None (missing or damaged: rebuild and :func:`store_functions`).
+# ------------------------------------------------------------------------- compressed Functions
+FUNCTION_SUFFIX = ".casadi.z"  # a stored Function: function_bytes(f)
+FUNCTION_FORMAT = "zlib-packed-1"  # part of core_key: an entry of another format is never looked up
+# zlib level: seed robot, one portion: 30.8 MB of text -> 3.4 MB (lzma: 2.1 MB, but +0.2 s to every load;
+# docs/benchmarks.md "Compressed cache entries")
+ZLIB_LEVEL = 2
+_PACKED, _TEXT = b"P", b"T"
+_NIBBLE_BASE = ord("a")
 
-    ``load`` is e.g. ``casadi.Function.load``; an entry that passes its checksum but still fails to load
-    (RuntimeError) is discarded with a warning.
+
+def _pack(text: bytes) -> bytes | None:
+    """CasADi's serialisation writes byte ``b`` as the letters ``a + b // 16``, ``a + b % 16``: those bytes, or
+    None for a text of another form."""
+    letters = np.frombuffer(text, dtype=np.uint8)
+    if letters.size % 2 or letters.size == 0:
+        return None
+    nibbles = letters - np.uint8(_NIBBLE_BASE)  # wraps below "a": caught by the range test
+    if int(nibbles.max()) > 15:
+        return None
+    return ((nibbles[0::2] << 4) | nibbles[1::2]).tobytes()
+
+
+def _unpack(packed: bytes) -> str:
+    """The text of :func:`_pack`'s bytes."""
+    data = np.frombuffer(packed, dtype=np.uint8)
+    letters = np.empty(2 * data.size, dtype=np.uint8)
+    np.right_shift(data, 4, out=letters[0::2])
+    np.bitwise_and(data, 15, out=letters[1::2])
+    letters += np.uint8(_NIBBLE_BASE)
+    return letters.tobytes().decode("ascii")
+
+
+def function_bytes(function) -> bytes:
+    """A CasADi Function as stored: its serialisation, packed and zlib-compressed (level :data:`ZLIB_LEVEL`).
+
+    ``Function.serialize`` writes every byte as two letters ``a..p`` (one per nibble), so the text is first packed
+    back into those bytes (half the size, so compression takes half the time); a text that is not of that form
+    is kept as it is. The first byte of the compressed payload says which (:func:`function_from_bytes` reverses
+    both).
     """
-    folder = cache.lookup(namespace, key, tuple(f"{name}.casadi" for name in names))
+    text = function.serialize().encode()
+    packed = _pack(text)
+    return zlib.compress(_TEXT + text if packed is None else _PACKED + packed, ZLIB_LEVEL)
+
+
+def function_from_bytes(data: bytes):
+    """The CasADi Function of :func:`function_bytes` ``data``; raises ``ValueError`` (or ``zlib.error``, CasADi's
+    ``RuntimeError``) on data that is not one."""
+    payload = zlib.decompress(data)
+    kind, body = payload[:1], payload[1:]
+    if kind == _PACKED:
+        text = _unpack(body)
+    elif kind == _TEXT:
+        text = body.decode()
+    else:
+        raise ValueError("not a stored Function (unknown payload kind)")
+    return ca.Function.deserialize(text)
+
+
+def load_functions(cache: DiskCache, namespace: str, key: str, names: tuple[str, ...]) -> dict | None:
+    """``{name: Function}`` from an intact entry of :func:`store_functions`, or None (missing or damaged:
+    rebuild and store). An entry that passes its checksum but still fails to decompress or deserialise is
+    discarded with a warning."""
+    folder = cache.lookup(namespace, key, tuple(f"{name}{FUNCTION_SUFFIX}" for name in names))
     if folder is None:
         return None
     try:
-        return {name: load(str(folder / f"{name}.casadi")) for name in names}
-    except RuntimeError as error:
+        return {name: function_from_bytes((folder / f"{name}{FUNCTION_SUFFIX}").read_bytes()) for name in names}
+    except (RuntimeError, ValueError, zlib.error, OSError) as error:
         if "KeyboardInterrupt" in str(error):
             raise KeyboardInterrupt from None
-        cache.discard(namespace, key, f"does not load: {str(error).strip().splitlines()[-1][:200]}")
+        lines = str(error).strip().splitlines() or [type(error).__name__]
+        cache.discard(namespace, key, f"does not load: {lines[-1][:200]}")
         return None
 
 
 def store_functions(cache: DiskCache, namespace: str, key: str, functions: dict) -> Path | None:
-    """Store named objects with a ``save(path)`` method (CasADi Functions) as ``<name>.casadi``."""
+    """Store named CasADi Functions as ``<name>.casadi.z`` (:func:`function_bytes`) in one entry."""
 
     def write(folder: Path) -> None:
         for name, function in functions.items():
-            function.save(str(folder / f"{name}.casadi"))
+            (folder / f"{name}{FUNCTION_SUFFIX}").write_bytes(function_bytes(function))
 
     return cache.store(namespace, key, write)
 
@@ -380,9 +440,10 @@ def _model_sources_digest() -> bytes:
 
 
 def core_key(robot, options, n_portions: int) -> str:
-    """The entry name of a symbolic core: robot geometry, model options, portion count, the CasADi version and
-    the model's sources."""
-    text = repr((robot, options, n_portions, ca.__version__)).encode() + _model_sources_digest()  # type: ignore[attr-defined]
+    """The entry name of a symbolic core: robot geometry, model options, portion count, the CasADi version, the
+    stored format and the model's sources."""
+    text = (repr((robot, options, n_portions, ca.__version__, FUNCTION_FORMAT)).encode()  # type: ignore[attr-defined]
+            + _model_sources_digest())
     return f"core_{hashlib.sha256(text).hexdigest()[:24]}"
 
 
@@ -395,7 +456,7 @@ class FunctionStore:
 
     def load(self, robot, options, n_portions: int, names: tuple[str, ...]) -> dict | None:
         """``{name: Function}`` of an intact entry, or None (missing or damaged: the caller builds and saves)."""
-        return load_functions(self.cache, "functions", core_key(robot, options, n_portions), names, ca.Function.load)
+        return load_functions(self.cache, "functions", core_key(robot, options, n_portions), names)
 
     def save(self, robot, options, n_portions: int, functions: dict) -> None:
         """Keep ``functions`` (name -> Function) as the core's entry."""
