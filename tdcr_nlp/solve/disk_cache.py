@@ -36,7 +36,7 @@ from collections.abc import Callable
 import casadi as ca
 import numpy as np
 
-from tdcr_nlp.errors import OptionsError
+from tdcr_nlp.errors import InputError, OptionsError
 
 MANIFEST = "MANIFEST.json"
 NAMESPACES = ("functions", "compiled")  # serialised CasADi Functions, compiled libraries
@@ -368,8 +368,8 @@ def function_bytes(function) -> bytes:
 
 
 def function_from_bytes(data: bytes):
-    """The CasADi Function of :func:`function_bytes` ``data``; raises ``ValueError`` (or ``zlib.error``, CasADi's
-    ``RuntimeError``) on data that is not one."""
+    """The CasADi Function of :func:`function_bytes` ``data``; raises :class:`~tdcr_nlp.errors.InputError` (a
+    ``ValueError``; or ``zlib.error``, CasADi's ``RuntimeError``) on data that is not one."""
     payload = zlib.decompress(data)
     kind, body = payload[:1], payload[1:]
     if kind == _PACKED:
@@ -377,7 +377,7 @@ def function_from_bytes(data: bytes):
     elif kind == _TEXT:
         text = body.decode()
     else:
-        raise ValueError("not a stored Function (unknown payload kind)")
+        raise InputError("not a stored Function (unknown payload kind)")
     return ca.Function.deserialize(text)
 
 
