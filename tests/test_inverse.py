@@ -120,15 +120,18 @@ def test_layout_masks_match_the_forward_problem():
     assert sequence_signature([(0, 3)])[0] is True  # a first step with a portion needs the rest state
 
 
-@pytest.mark.parametrize("locking, friction", [("internal_moment", 0.0), ("rod_axial", 0.0), ("internal_moment", 0.15)])
-def test_nlp_equilibria_vanish_at_the_forward_solution(locking, friction):
+@pytest.mark.parametrize("locking, friction, rod_length", [
+    ("internal_moment", 0.0, "chords"), ("rod_axial", 0.0, "chords"), ("internal_moment", 0.15, "chords"),
+    ("rod_axial", 0.0, "exact"),
+])
+def test_nlp_equilibria_vanish_at_the_forward_solution(locking, friction, rod_length):
     """The NLP's constraints (parameter assembly, symbolic locked lengths) are zero at the forward solution.
 
     A three-step sequence with a split, a kept portion and gravity, plus a first step with a portion (rest state
     as an unknown) in a second sequence.
     """
     robot = small_robot(disk_mass=0.5e-3, friction=friction)
-    model = ModelOptions(locking=locking)
+    model = ModelOptions(locking=locking, rod_length=rod_length)
     seq_a = [Step((0,), (1.2, 0.2, 0.0)), Step((0, 6), (0.2, 1.0, 0.3)),
              Step((0, 3, 6), (0.0, 0.4, 1.5), loads=(PointWrench(6, (0.01, 0.0, -0.02)),))]
     seq_b = [Step((0, 3), (0.8, 0.0, 0.3)), Step((0, 3, 6), (0.1, 1.1, 0.2))]

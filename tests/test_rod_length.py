@@ -67,6 +67,15 @@ def test_exact_rod_lengths_are_cheaper_than_ten_chords():
     assert counts["exact"] < counts["chords"] / 3, counts
 
 
+def test_a_scenario_file_selects_exact_rod_lengths(tmp_path):
+    text = (CONFIGS / "paper_case1.yaml").read_text()
+    assert "  rod_points: 10\n" in text
+    path = tmp_path / "exact.yaml"
+    path.write_text(text.replace("  rod_points: 10\n", "  rod_points: 10\n  rod_length: exact\n"))
+    assert load_scenario(path).model.rod_length == "exact"
+    assert load_scenario(CONFIGS / "paper_case1.yaml").model.rod_length == "chords"  # the default
+
+
 def test_unknown_rule_is_refused():
     with pytest.raises(ModelError, match="rod_length must be one of"):
         ModelOptions(rod_length="exakt")
