@@ -48,8 +48,7 @@ def main() -> None:
             gap = max(float(np.max(np.linalg.norm(a.disk_positions - b.disk_positions, axis=1)))
                       for a, b in zip(full.steps, auto.steps, strict=True))
             o = choice.options
-            rods = "exact rod lengths" if o.rod_length == "exact" else f"w={o.rod_points}"
-            chosen = (f"{'planar' if o.planar else '3D'}, {rods}, gravity "
+            chosen = (f"{'planar' if o.planar else '3D'}, w={o.rod_points}, gravity "
                       f"{'on' if o.gravity_terms else 'off'}, "
                       f"loads {'on' if o.wrench_terms else 'off'}")
             print(f"| {name} | {tolerance:.0e} | {chosen} | {full_time * 1e3:.2f} | {auto_time * 1e3:.2f} | "

@@ -52,18 +52,6 @@ def test_auto_picks_planar_and_meets_the_tolerance(tolerance):
     assert max_disk_gap(full, auto) <= tolerance
 
 
-@pytest.mark.parametrize("tolerance,rod_length,rod_points", [(1e-5, "exact", 10), (1e-6, "exact", 10),
-                                                             (5e-7, "chords", 20)])
-def test_auto_uses_exact_rod_lengths_within_the_tolerance(tolerance, rod_length, rod_points):
-    """2 x 3.74e-7 m (exact against w = 20) fits 1e-6 m but not 5e-7 m, where no w below 20 fits either."""
-    choice = choose_model(ROBOT, S_SHAPE, Environment(), ModelOptions(), tolerance)
-    assert (choice.options.rod_length, choice.options.rod_points) == (rod_length, rod_points)
-    assert any(reason.startswith(f"rod_{'length' if rod_length == 'exact' else 'points'} =")
-               for reason in choice.reasons)
-    kept = choose_model(ROBOT, S_SHAPE, Environment(), ModelOptions(rod_length="exact"), tolerance)
-    assert kept.options.rod_length == "exact"
-
-
 def test_auto_keeps_the_full_model_for_3d_scenes():
     case1 = load_scenario(ROOT / "configs" / "paper_case1.yaml")
     choice = choose_model(case1.robot, case1.steps, case1.environment, case1.model, 1e-6)

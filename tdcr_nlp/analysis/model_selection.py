@@ -14,10 +14,6 @@ Rules, each exact or backed by a measurement:
 * **Rod points** ``w``: the smallest value whose measured disk-position deviation from ``w = 20`` stays
   within half the tolerance (``ROD_POINTS_TIP_DEVIATION_M``, measured by ``scripts/measure_rod_points.py`` over
   every shipped locked scenario in both formulations; it falls like ``1/w^2``).
-* **Exact rod lengths** (``rod_length: exact``, docs/model.md section 6.1) instead of chords when a portion
-  is locked and their measured deviation from ``w = 20`` (``EXACT_TIP_DEVIATION_M``, the same measurement: it is
-  ``w = 20``'s own chord error) stays within half the tolerance: fewer instructions than even ``w = 1``
-  (docs/benchmarks.md "Exact rod lengths"). A base model with ``rod_length: exact`` keeps it.
 * **Balance**: kept from the base options. The planar reduction, the dropped terms and ``w`` are exact (or
   measured) for ``virtual_work`` too; constant curvature is used only with the proximal balance.
 """
@@ -37,8 +33,6 @@ from tdcr_nlp.robot import Robot
 # formulations: output of scripts/measure_rod_points.py (2026-12-13), recorded in docs/benchmarks.md.
 ROD_POINTS_TIP_DEVIATION_M = {1: 1.49e-4, 2: 3.70e-5, 3: 1.63e-5, 4: 8.98e-6, 6: 3.78e-6, 8: 1.96e-6, 10: 1.12e-6,
                               15: 2.91e-7, 20: 0.0}
-# The same for rod_length: exact (scripts/measure_rod_points.py --points exact, 2026-12-18, docs/benchmarks.md).
-EXACT_TIP_DEVIATION_M = 3.74e-7
 SAFETY_FACTOR = 2.0
 
 
@@ -118,16 +112,8 @@ def choose_model(
     loads = any(step.loads for step in steps)
     reasons.append("point-wrench terms built" if loads else "no point-wrench terms: no step has a load")
     locks = any(len(set(step.locked)) >= 2 for step in steps)
-    rod_points, rod_length = base.rod_points, base.rod_length
-    if rod_length == "exact":
-        reasons.append("rod_length = exact kept (the chords' limit, cheaper than any rod_points)")
-    elif locks and SAFETY_FACTOR * EXACT_TIP_DEVIATION_M <= tolerance_m:
-        rod_length = "exact"
-        reasons.append(
-            f"rod_length = exact: measured tip deviation {EXACT_TIP_DEVIATION_M:.1e} m from rod_points = 20 "
-            f"(x{SAFETY_FACTOR:g}) within {tolerance_m:.1e} m, cheaper than any rod_points"
-        )
-    elif locks:
+    rod_points = base.rod_points
+    if locks:
         adequate = [w for w, dev in sorted(ROD_POINTS_TIP_DEVIATION_M.items()) if SAFETY_FACTOR * dev <= tolerance_m]
         rod_points = adequate[0] if adequate else max(ROD_POINTS_TIP_DEVIATION_M)
         reasons.append(
@@ -152,5 +138,5 @@ def choose_model(
         reasons[0] = ("constant curvature: unlocked, frictionless, no gravity or loads, every tendon ending at the "
                       "tip, so every subsegment carries the same moment (exact)")
     options = replace(base, planar=planar, gravity_terms=gravity, wrench_terms=loads, rod_points=rod_points,
-                      rod_length=rod_length, constant_curvature=constant)
+                      constant_curvature=constant)
     return ModelChoice(options=options, reasons=tuple(reasons))
