@@ -34,7 +34,7 @@ import numpy as np
 from tdcr_nlp.analysis.sequence import run_sequence
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.cosserat import CosseratOptions, build_cosserat_problem
-from tdcr_nlp.solve.cosserat import cosserat_two_step, solve_cosserat
+from tdcr_nlp.solve.cosserat import cosserat_two_step, solution_parameters, solution_problem, solve_cosserat
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import seed_robot
 
@@ -78,7 +78,8 @@ def solve_on_grids(robot, grids, tensions, wrenches, gravity):
         x0 = None
         if key in previous:
             coarse = previous[key]
-            x0 = problem.resample_from(coarse.problem, coarse.x, coarse.parameters)
+            coarse_problem = solution_problem(coarse)
+            x0 = problem.resample_from(coarse_problem, coarse.x, solution_parameters(coarse_problem, coarse))
         sol = solve_cosserat(robot, tensions, wrenches=wrenches, gravity=gravity, options=options, x0=x0)
         if not sol.success:
             raise RuntimeError(f"{label}: {sol.message}")

@@ -17,7 +17,8 @@ from tdcr_nlp.analysis.sequence import run_sequence
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Step
 from tdcr_nlp.model.cosserat import CosseratOptions, LockedRods, build_cosserat_problem, gauss_legendre_collocation
-from tdcr_nlp.solve.cosserat import cosserat_two_step, solve_cosserat
+from tdcr_nlp.solve.cosserat import (cosserat_two_step, node_states, solution_parameters, solution_problem,
+                                     solve_cosserat)
 from tdcr_nlp.robot import seed_robot
 
 SEED = seed_robot()
@@ -101,7 +102,7 @@ def test_pure_tip_moment_gives_constant_curvature(grid, factor, phi_deg):
     exact = np.column_stack([radial * math.cos(phi), radial * math.sin(phi), np.sin(kappa_target * s) / kappa_target])
     assert np.max(np.abs(sol.disk_positions - exact)) < bound
     # the internal moment is constant: n = 0 and m = M at every grid node (before the tip's jump to zero)
-    _, pre = sol.node_states()
+    _, pre = node_states(sol)
     assert np.allclose(pre[15:18].T, wrenches[-1, 3:], rtol=0, atol=1e-12 * moment)
     assert np.max(np.abs(pre[12:15])) < 1e-12
     tip_angle = math.acos(np.clip(sol.disk_frames[-1, 2, 2], -1, 1))
@@ -126,7 +127,7 @@ def test_jacobian_matches_finite_differences_on_a_locked_bent_state(scheme):
     bent = solve_cosserat(robot, (2.0, 0.3, 0.0), options=options)
     assert bent.success
     problem = build_cosserat_problem(robot, options, (0, 2))
-    lengths = bent.problem.portion_lengths(bent.x, ((0, 2),)) * (1.0 - 1e-4)  # rods in tension
+    lengths = solution_problem(bent).portion_lengths(bent.x, ((0, 2),)) * (1.0 - 1e-4)  # rods in tension
     p = problem.parameters((2.0, 0.3, 0.0), gravity=(0.0, 0.0, -9.81), locked_lengths=lengths)
     x = problem.complete(bent.x, p)
     rng = np.random.default_rng(1)
@@ -193,7 +194,8 @@ def test_resampled_warm_start_converges_fast():
     coarse = solve_cosserat(robot, tensions, options=coarse_options)
     fine_options = CosseratOptions(scheme="collocation", collocation_degree=2, intervals_per_subsegment=2)
     fine_problem = build_cosserat_problem(robot, fine_options)
-    x0 = fine_problem.resample_from(coarse.problem, coarse.x, coarse.parameters)
+    coarse_problem = solution_problem(coarse)
+    x0 = fine_problem.resample_from(coarse_problem, coarse.x, solution_parameters(coarse_problem, coarse))
     fine = solve_cosserat(robot, tensions, options=fine_options, x0=x0)
     assert fine.success and fine.method == "direct"
     assert fine.iterations <= 5
@@ -244,7 +246,7 @@ def test_locked_two_step_converges_and_rods_act():
     assert second.rod_forces.shape == (1, robot.n_rods)
     assert np.all(np.isfinite(second.rod_forces)) and np.max(np.abs(second.rod_forces)) > 1e-3
     # locked lengths come from step 1's shape: at step 1's tensions the locked system is at rest there
-    problem = second.problem
+    problem = solution_problem(second)
     p1 = problem.parameters(TAU1, locked_lengths=second.locked.lengths)
     x1 = problem.complete(first.x, p1)  # step 1's states plus the lifted rod lengths and (zero) forces
     assert x1.size == problem.n_x > first.x.size

@@ -24,6 +24,7 @@ from tdcr_nlp.model.cosserat import CosseratOptions, build_cosserat_problem
 from tdcr_nlp.model.problem import ModelOptions, StaticsCore, StaticsProblem, build_statics_problem
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.solve.backends import ChordNewtonSolver, LeastSquaresSolver, NewtonSolver
+from tdcr_nlp.solve.cosserat import CosseratSolution, cosserat_two_step, solution_parameters, solution_problem
 from tdcr_nlp.solve.protocol import Problem
 
 PLAIN = (bool, int, float, str, type(None), np.ndarray, np.integer, np.floating, np.bool_)
@@ -81,6 +82,36 @@ def test_a_changed_load_in_the_step_changes_the_rebuilt_parameters():
     moved = dataclasses.replace(step, tensions=step.tensions * 1.1)
     residual = problem.residual(step.x, step_parameters(problem, moved)).full()
     assert np.max(np.abs(residual)) > 1e-6
+
+
+def test_a_cosserat_solution_is_plain_data_whose_problem_and_parameters_rebuild_its_equilibrium():
+    """The Cosserat results are plain, frozen data too (no problem, no parameter vector): they pickle unchanged,
+    and the problem and parameters rebuilt from their description give back the reported residual, bit for bit."""
+    options = CosseratOptions(intervals_per_subsegment=2)
+    wrenches = np.zeros((4, 6))
+    wrenches[-1, :3] = (0.0, 0.01, 0.0)
+    solutions = cosserat_two_step(seed_robot(n_disks=4, lock_disks=(0, 2, 4)), (0.6, 0.0, 0.0), (0.3, 0.5, 0.0),
+                                  (0, 2), wrenches=wrenches, gravity=GRAVITY, options=options)
+    assert {f.name for f in dataclasses.fields(CosseratSolution)}.isdisjoint({"problem", "parameters"})
+    for solution in solutions:
+        assert solution.success, solution.message
+        for path, value in _plain_values(solution, "solution"):
+            assert isinstance(value, PLAIN), f"{path} is a {type(value).__name__}, not plain data"
+        copy = pickle.loads(pickle.dumps(solution))
+        for (path, a), (_, b) in zip(_plain_values(solution, "s"), _plain_values(copy, "s"), strict=True):
+            if isinstance(a, np.ndarray):
+                np.testing.assert_array_equal(a, b, err_msg=path)
+            else:
+                assert a == b, path
+        problem = solution_problem(solution)
+        assert problem.layout == (() if solution.locked is None else solution.locked.layout)
+        p = solution_parameters(problem, solution)
+        np.testing.assert_array_equal(problem.parameter_blocks.get(p, "wrenches"), wrenches.ravel())
+        np.testing.assert_array_equal(problem.parameter_blocks.get(p, "gravity"), GRAVITY)
+        assert float(np.max(np.abs(problem.residual(solution.x, p).full()))) == solution.residual_norm
+        np.testing.assert_array_equal(problem.frames(solution.x), solution.disk_frames)
+    moved = dataclasses.replace(solutions[1], tensions=solutions[1].tensions * 1.1)
+    assert np.max(np.abs(problem.residual(moved.x, solution_parameters(problem, moved)).full())) > 1e-6
 
 
 def _cosserat_problem():

@@ -18,7 +18,7 @@ from tdcr_nlp.model.cosserat import CosseratOptions
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.solve.cosserat import cosserat_sequence, solve_cosserat
+from tdcr_nlp.solve.cosserat import cosserat_sequence, solution_problem, solve_cosserat
 
 ROBOT = seed_robot(n_disks=4, lock_disks=(0, 2, 4))
 TAU = ROBOT.ninety_degree_tension()
@@ -31,7 +31,7 @@ THREE_STEPS = (Step((0,), (0.8 * TAU, 0.0, 0.0)), Step((0, 2), (0.4 * TAU, 0.8 *
 
 def _rod_strain_ok(solution) -> float:
     """Largest |ell - ell*| - |f| / (E A) over the locked rods: rod_axial rods stretch only elastically."""
-    problem, locked = solution.problem, solution.locked
+    problem, locked = solution_problem(solution), solution.locked
     lengths = problem.portion_lengths(solution.x, locked.portions)
     elastic = solution.rod_forces / (ROBOT.youngs_modulus * ROBOT.rods.area) * locked.lengths
     return float(np.max(np.abs(lengths - locked.lengths - elastic)))

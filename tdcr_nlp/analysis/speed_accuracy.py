@@ -102,7 +102,7 @@ def speed_accuracy_study(
             rows.append({**base, "model": label, "family": "cosserat", "locking": "rod_axial", "solver": "newton",
                          "compiled": False, "success": ok, "iterations": sum(s.iterations for s in solutions),
                          "time_per_step_s": statistics.median(times) / len(scene.steps),
-                         "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": solutions[-1].problem.n_x})
+                         "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": solutions[-1].x.size})
             tick(f"{scene.name}: {label} tip error {tip:.2e} m")
         for variant in variants:
             chosen = solvers if variant.label in all_solvers_for else solvers[:1]

@@ -54,8 +54,21 @@ class CosseratSolution(DiskFramesView):
     rod_forces : ndarray, shape (d, n_b)
         Axial forces [N] of the locked rods (tension positive).
     locked : LockedRods or None
-    problem : CosseratProblem
-    parameters : ndarray
+        Engaged locks and their locked lengths ``ell*`` (None: unlocked).
+    robot : Robot
+        The robot solved.
+    options : CosseratOptions
+        The grid and solver settings the problem was built and solved with.
+    tensions : ndarray, shape (n_tendons,)
+        Actuator tensions [N].
+    wrenches : ndarray, shape (n, 6)
+        Point wrenches [N, N m], base frame, row ``j-1`` for disk ``j``.
+    gravity : ndarray, shape (3,)
+        [m/s^2], base frame.
+
+    Plain, frozen data like :class:`tdcr_nlp.analysis.sequence.StepResult` (NumPy arrays and frozen
+    descriptions, no CasADi object): the problem is :func:`solution_problem` and its parameter vector
+    :func:`solution_parameters`, rebuilt from these fields for whoever evaluates the model again.
     """
 
     success: bool
@@ -64,8 +77,11 @@ class CosseratSolution(DiskFramesView):
     x: np.ndarray = field(repr=False)
     rod_lengths: np.ndarray = field(repr=False)
     rod_forces: np.ndarray = field(repr=False)
-    problem: CosseratProblem = field(repr=False)
-    parameters: np.ndarray = field(repr=False)
+    robot: Robot = field(repr=False)
+    options: CosseratOptions = field(repr=False)
+    tensions: np.ndarray = field(repr=False)
+    wrenches: np.ndarray = field(repr=False)
+    gravity: np.ndarray = field(repr=False)
     iterations: int = 0
     solve_time_s: float = 0.0
     message: str = ""
@@ -73,10 +89,26 @@ class CosseratSolution(DiskFramesView):
     substeps: int = 0
     locked: LockedRods | None = field(default=None, repr=False)
 
-    def node_states(self) -> tuple[np.ndarray, np.ndarray]:
-        """SI states (18, M+1) along the grid after and before the disk jumps (``p, vec R, n, m``)."""
-        post, pre = self.problem.states(self.x, self.parameters)
-        return post.full(), pre.full()
+
+def solution_problem(solution: CosseratSolution) -> CosseratProblem:
+    """The problem ``solution`` was solved with, rebuilt from its description (robot, options, engaged locks):
+    a cached build, cheap after the first."""
+    layout = () if solution.locked is None else solution.locked.layout
+    return build_cosserat_problem(solution.robot, solution.options, layout)
+
+
+def solution_parameters(problem: CosseratProblem, solution: CosseratSolution) -> np.ndarray:
+    """The parameter vector of ``solution``'s equilibrium (its loads and locked lengths) in ``problem``: its own
+    :func:`solution_problem` or another grid of the same robot and lock layout."""
+    return problem.parameters(solution.tensions, solution.wrenches, solution.gravity,
+                              locked_lengths=None if solution.locked is None else solution.locked.lengths)
+
+
+def node_states(solution: CosseratSolution) -> tuple[np.ndarray, np.ndarray]:
+    """SI states (18, M+1) of ``solution`` along its grid after and before the disk jumps (``p, vec R, n, m``)."""
+    problem = solution_problem(solution)
+    post, pre = problem.states(solution.x, solution_parameters(problem, solution))
+    return post.full(), pre.full()
 
 
 class PlainNewtonSolver(NewtonSolver):
@@ -218,6 +250,9 @@ def solve_cosserat(
         raise ModelError("a locked solve needs a start equilibrium (see cosserat_two_step)")
     problem = build_cosserat_problem(robot, options, layout)
     begin = time.perf_counter()
+    tensions = np.array(tensions, dtype=float)
+    wrenches = np.zeros((robot.n_disks, 6)) if wrenches is None else np.array(wrenches, dtype=float)
+    gravity = np.zeros(3) if gravity is None else np.array(gravity, dtype=float)
     p = problem.parameters(
         tensions=tensions,
         wrenches=wrenches,
@@ -253,8 +288,11 @@ def solve_cosserat(
         rod_lengths=problem.rod_lengths_per_subsegment(x),
         rod_forces=forces,
         locked=locked,
-        problem=problem,
-        parameters=p,
+        robot=robot,
+        options=options,
+        tensions=tensions,
+        wrenches=wrenches,
+        gravity=gravity,
     )
 
 
@@ -301,7 +339,7 @@ def cosserat_steps(
                 start_gravity = None
             else:
                 x_start = previous.x
-                rod_sub = previous.problem.rod_lengths_per_subsegment(previous.x)
+                rod_sub = previous.rod_lengths
                 old_tensions, old_wrenches = steps[index - 1][1], steps[index - 1][2]
                 start_gravity = gravity
             locked_lengths_prev = next_locked_lengths(layout_prev, locked_lengths_prev, rod_sub, portions)
