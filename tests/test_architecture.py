@@ -143,11 +143,10 @@ def test_errors_raised_on_purpose_are_one_family():
 
 
 # Modules that read or write files (issue 12): results, scenario and config files, the command line, and the one
-# disk cache. ``solve.compiled`` drives the C compiler, which works on files (the generated source and the
-# library, in a temporary folder or in a disk-cache entry).
+# disk cache (which also keeps the compiled libraries: the generated C source, the compiler's output).
 FILE_MODULES = {
     "tdcr_nlp.results_io", "tdcr_nlp.scenario", "tdcr_nlp.yaml_reader", "tdcr_nlp.study_config",
-    "tdcr_nlp.inverse_config", "tdcr_nlp.cli", "tdcr_nlp.solve.disk_cache", "tdcr_nlp.solve.compiled",
+    "tdcr_nlp.inverse_config", "tdcr_nlp.cli", "tdcr_nlp.solve.disk_cache",
 }
 FILE_METHODS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "savefig", "write_html", "write_image",
                 "to_csv", "mkdir", "makedirs", "unlink", "rmdir", "rmtree", "touch", "rename", "fdopen", "mkstemp",

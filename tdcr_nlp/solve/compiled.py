@@ -5,44 +5,41 @@ residual, its Jacobian, its parameter-direction derivative, the step outputs and
 from one shared library per symbolic core (``ca.external``), built from the problem's own CasADi Functions,
 so the maths stays written once. :func:`resolve_compiled` decides what ``solver.compiled: auto`` means: compiled
 where a C compiler exists and built models are kept on disk (the command line's default), the CasADi virtual
-machine otherwise. Libraries are
-cached by the SHA-256 of the generated C source plus compiler and flags, as verified ``compiled/`` entries of
-:mod:`tdcr_nlp.solve.disk_cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second run with the same symbolic
-core does not recompile, and a damaged library is rebuilt (its checksum is checked before it is loaded, so a truncated
-file never reaches ``dlopen``). Without a usable cache (``--no-cache``, read-only) the library is compiled into
-a temporary folder. Without a working C compiler
-the uncompiled CasADi virtual machine is used; :func:`compiler_status` reports which.
+machine otherwise.
+
+This module touches no file: the generated C source, the compiler's output and the cache entries are
+:func:`tdcr_nlp.solve.disk_cache.compiled_library`'s, which hands :func:`compile_library` the two paths. Libraries
+are cached by the SHA-256 of the generated C source plus compiler, flags and CasADi version, as verified
+``compiled/`` entries of :mod:`tdcr_nlp.solve.disk_cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second
+run with the same symbolic core does not recompile, and a damaged library is rebuilt (its checksum is checked before
+it is loaded, so a truncated file never reaches ``dlopen``). Without a usable cache (``--no-cache``, read-only) the
+library is compiled into a temporary folder. Without a working C compiler the uncompiled CasADi virtual machine is
+used; :func:`compiler_status` reports which.
 
 Compile flags are ``-O1`` (measured: ``-O2``/``-O3`` take 4-5x longer to compile for little gain here).
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import subprocess
-import tempfile
 import threading
 import weakref
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import casadi as ca
 
 from tdcr_nlp.solve import disk_cache
-from tdcr_nlp.solve.disk_cache import default_root, shared_cache
+from tdcr_nlp.solve.disk_cache import default_root
 
 FLAGS = ("-O1", "-fPIC", "-shared")
-LIBRARY = "library.so"
 _LOCK = threading.Lock()
 # per symbolic core, and only as long as it lives (keyed by the object, not by id(): a collected core's address
 # can be reused by another model's core)
 _LOADED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-class _CompilerFailed(Exception):
-    """The C compiler returned an error (the VM is used instead)."""
 
 
 COMPILED_NAMES = ("residual", "residual_jacobian", "residual_parameter_direction", "step_outputs", "compliance_terms")
@@ -108,11 +105,19 @@ def compiler_status() -> str:
     return f"compiled with {compiler} {' '.join(FLAGS[:1])}"
 
 
+def compile_library(compiler: str, source: Path, library: Path) -> str | None:
+    """Compile the C file ``source`` into the shared library ``library`` (both paths given by
+    :func:`tdcr_nlp.solve.disk_cache.compiled_library`); None, or the start of the compiler's complaint."""
+    proc = subprocess.run([compiler, *FLAGS, "-o", str(library), str(source), "-lm"], capture_output=True, text=True)
+    return None if proc.returncode == 0 else proc.stderr.strip()[:200]
+
+
 def compiled_functions(problem) -> CompiledFunctions:
     """The compiled hot-path Functions of ``problem`` (cached in memory and on disk).
 
     Falls back to the problem's own (uncompiled) Functions when no compiler works; ``compiled`` and
-    ``note`` say which happened.
+    ``note`` say which happened. The C source, the library and its cache entry are
+    :func:`tdcr_nlp.solve.disk_cache.compiled_library`'s.
     """
     import time
 
@@ -127,56 +132,29 @@ def compiled_functions(problem) -> CompiledFunctions:
             _LOADED[key] = result
             return result
         hot_path = hot_path_functions(problem)
-        with tempfile.TemporaryDirectory() as tmp:
-            generator = ca.CodeGenerator("tdcr_nlp_core.c", {"with_header": False})
-            for name in COMPILED_NAMES:
-                generator.add(hot_path[name])
-            generator.generate(tmp + os.sep)
-            source_path = Path(tmp, "tdcr_nlp_core.c")
-            source = source_path.read_bytes()
-            digest = hashlib.sha256(source + compiler.encode() + " ".join(FLAGS).encode()
-                                    + ca.__version__.encode()).hexdigest()[:20]  # type: ignore[attr-defined]
-            cache = shared_cache()
-            folder = None if cache is None else cache.lookup("compiled", digest, (LIBRARY,))
-            from_cache = folder is not None
-            failure: list[str] = []
-
-            def compile_into(target: Path) -> None:
-                proc = subprocess.run([compiler, *FLAGS, "-o", str(target / LIBRARY), str(source_path), "-lm"],
-                                      capture_output=True, text=True)
-                if proc.returncode != 0:
-                    failure.append(proc.stderr.strip()[:200])
-                    raise _CompilerFailed(failure[0])
-
-            try:
-                if folder is None and cache is not None:
-                    folder = cache.store("compiled", digest, compile_into)
-                if folder is None:  # no usable cache: compile next to the source, load, let the file go
-                    compile_into(Path(tmp))
-                    folder = Path(tmp)
-            except _CompilerFailed:
-                folder = None
-            if folder is None:
+        generator = ca.CodeGenerator("tdcr_nlp_core.c", {"with_header": False})
+        for name in COMPILED_NAMES:
+            generator.add(hot_path[name])
+        salt = compiler.encode() + " ".join(FLAGS).encode() + ca.__version__.encode()  # type: ignore[attr-defined]
+        with disk_cache.compiled_library(generator, salt, partial(compile_library, compiler)) as built:
+            if built.path is None:
                 result = _virtual_machine(problem, time.perf_counter() - start,
-                                          f"compiler failed ({failure[0] if failure else 'no library'}): CasADi "
-                                          "virtual machine")
+                                          f"compiler failed ({built.failure or 'no library'}): CasADi virtual machine")
                 _LOADED[key] = result
                 return result
-            library = folder / LIBRARY
-            note = f"loaded {library}" if from_cache else f"compiled {library}"
+            library = built.path
+            note = f"loaded {library}" if built.from_cache else f"compiled {library}"
             try:
                 functions = {name: ca.external(hot_path[name].name(), str(library)) for name in COMPILED_NAMES}
             except RuntimeError as error:
                 if "KeyboardInterrupt" in str(error):
                     raise KeyboardInterrupt from None
-                if cache is not None and from_cache:
-                    cache.discard("compiled", digest, "does not load")
+                built.discard("does not load")
                 result = _virtual_machine(problem, time.perf_counter() - start,
                                           "compiled library does not load: CasADi virtual machine")
                 _LOADED[key] = result
                 return result
         result = CompiledFunctions(functions["residual"], functions["residual_jacobian"], True, str(library),
-                                   from_cache,
-                                   time.perf_counter() - start, note, functions)
+                                   built.from_cache, time.perf_counter() - start, note, functions)
         _LOADED[key] = result
         return result

@@ -2,8 +2,9 @@
 
 Everything that keeps built things on disk goes through this module: the model's serialised Functions
 (:func:`set_build_cache` hands the model layer a :class:`FunctionStore`; :mod:`tdcr_nlp.model` itself knows no
-files) and the compiled libraries of :mod:`tdcr_nlp.solve.compiled`; ``tdcr-nlp cache info|clear`` reads and
-empties it through :class:`DiskCache`.
+files) and the compiled libraries of :mod:`tdcr_nlp.solve.compiled` (:func:`compiled_library`: the generated C
+source, the compiler's output and the entries; :mod:`tdcr_nlp.solve.compiled` knows no files either);
+``tdcr-nlp cache info|clear`` reads and empties it through :class:`DiskCache`.
 
 An entry is a folder ``ROOT/<namespace>/<key>/`` holding files (serialised CasADi Functions, compiled
 libraries) and ``MANIFEST.json``, written last, with each file's size and SHA-256. An entry is used only when
@@ -31,6 +32,9 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from collections.abc import Callable
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import casadi as ca
 
@@ -420,3 +424,76 @@ def set_build_cache(directory: str | os.PathLike | None) -> None:
 def build_cache_directory() -> Path | None:
     """Where built model Functions are kept on disk (None: not kept; see :func:`set_build_cache`)."""
     return _BUILD_DIRECTORY[0]
+
+
+# ------------------------------------------------------------------------------ compiled libraries
+LIBRARY = "library.so"
+
+
+class _BuildFailed(Exception):
+    """The library's build reported an error (control flow of :func:`compiled_library`)."""
+
+
+@dataclass(frozen=True)
+class Library:
+    """A shared library compiled from generated C code (:func:`compiled_library`).
+
+    Attributes
+    ----------
+    path : Path or None
+        The library file; None when the build failed.
+    from_cache : bool
+        Loaded from an intact ``compiled/`` entry (nothing compiled).
+    key : str
+        The entry name: SHA-256 of the C source and the build's salt.
+    failure : str
+        What the build reported when it failed ("" otherwise).
+    """
+
+    path: Path | None
+    from_cache: bool
+    key: str
+    failure: str = ""
+
+    def discard(self, reason: str) -> None:
+        """Remove the cache entry this library came from (it passed its checksum but does not load), with one
+        warning line; the next use rebuilds it."""
+        cache = shared_cache()
+        if self.from_cache and cache is not None:
+            cache.discard("compiled", self.key, reason)
+
+
+@contextmanager
+def compiled_library(generator: ca.CodeGenerator, salt: bytes,
+                     build: Callable[[Path, Path], str | None]) -> Iterator[Library]:
+    """The shared library of ``generator``'s C code, valid inside the ``with`` block (load it there).
+
+    The C source is generated into a temporary folder; its SHA-256 with ``salt`` (compiler, flags, CasADi version)
+    names a ``compiled/`` entry of :func:`shared_cache`. An intact entry is used as it is; otherwise
+    ``build(source, library)`` (the compiler: it writes ``library`` from ``source`` and returns None, or the error
+    it reports) fills a new entry, or, without a usable cache, a library in the temporary folder that is removed
+    when the block ends (a library loaded by then stays mapped). A failed build keeps nothing.
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        source = Path(generator.generate(tmp + os.sep))
+        key = hashlib.sha256(source.read_bytes() + salt).hexdigest()[:20]
+        cache = shared_cache()
+        folder = None if cache is None else cache.lookup("compiled", key, (LIBRARY,))
+        from_cache = folder is not None
+        failure: list[str] = []
+
+        def write(target: Path) -> None:
+            error = build(source, target / LIBRARY)
+            if error is not None:
+                failure.append(error)
+                raise _BuildFailed(error)
+
+        try:
+            if folder is None and cache is not None:
+                folder = cache.store("compiled", key, write)
+            if folder is None:  # no usable cache: build next to the source, for this block only
+                write(Path(tmp))
+                folder = Path(tmp)
+        except _BuildFailed:
+            folder = None
+        yield Library(None if folder is None else folder / LIBRARY, from_cache, key, failure[0] if failure else "")
