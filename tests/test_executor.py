@@ -10,10 +10,12 @@ import sqlite3
 import subprocess
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import pytest
 
+from tdcr_nlp.analysis import executor
 from tdcr_nlp.analysis.executor import ExecutorOptions, PieceOutput, execute
 from tdcr_nlp.cli import main
 
@@ -137,8 +139,9 @@ def test_ctrl_c_stops_with_exit_130_keeping_the_finished_rows(reference, tmp_pat
     assert set(partial) <= expected_lines
 
 
-def test_bad_execution_options_are_input_errors_with_nothing_written(reference, tmp_path, capsys):
-    config, _ = reference
+def test_bad_execution_options_are_input_errors_with_nothing_written(tmp_path, capsys, monkeypatch):
+    # nothing listens on port 9: the refused connection is retried until the timeout (5 s by default; 0.5 s here)
+    monkeypatch.setattr(executor, "connect", partial(executor.connect, timeout_s=0.5))
     bad = tmp_path / "bad.yaml"
     bad.write_text(SMALL_STUDY.format(scenes=0))
     out = tmp_path / "out"
@@ -176,9 +179,12 @@ sequence: {sequence}
 """
 
 
+@pytest.mark.slow
 def test_speed_accuracy_scenes_run_as_pieces_with_only_their_times_depending_on_where(tmp_path):
     """Two four-disk scenes with every default variant: the rows do not depend on the worker count, except
-    their timing column. (What the rows hold, locked scenes included: test_speed_accuracy.)"""
+    their timing column. (What the rows hold, locked scenes included: test_speed_accuracy; a speed-accuracy study
+    through the command line: test_study_pages; pieces on two workers writing one worker's bytes: above. Slow: two
+    study runs, one of them in three processes, for what those tests check separately.)"""
     import csv
 
     scenes = {"bend_3d": "[{locked: [0], tensions_N: [0.5, 0.2, 0.0]}]",

@@ -4,6 +4,7 @@ scenes without an equilibrium under the direction rule, and bad input."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import cache
 
 import numpy as np
@@ -28,13 +29,18 @@ def robot(mu: float = 0.2, n_disks: int = 8):
 
 
 @cache
-def pulled_then_dropped(drop: float):
-    """Tendon 0 pulled from rest in two rising steps, then dropped to ``drop`` times the 90-degree tension,
-    under both friction models (gravity on)."""
+def dropped(drop: float, model: ModelOptions):
+    """Tendon 0 pulled from rest in two rising steps, then dropped to ``drop`` times the 90-degree tension, under
+    the friction model of ``model`` (gravity on)."""
     r = robot()
     tau = r.ninety_degree_tension()
     steps = [Step((), (tau, 0.0, 0.0)), Step((), (1.5 * tau, 0.0, 0.0)), Step((), (drop * tau, 0.0, 0.0))]
-    return run_sequence(r, steps, GRAVITY), run_sequence(r, steps, GRAVITY, STICK_SLIP)
+    return run_sequence(r, steps, GRAVITY, model)
+
+
+def pulled_then_dropped(drop: float):
+    """:func:`dropped` under both friction models: (direction rule, stick-slip)."""
+    return dropped(drop, ModelOptions()), dropped(drop, STICK_SLIP)
 
 
 def test_monotone_pull_from_rest_equals_the_direction_rule():
@@ -59,7 +65,7 @@ def test_a_large_drop_slides_every_hole_in_release_and_equals_the_direction_rule
 
 
 def test_a_small_drop_sticks_where_the_direction_rule_releases_the_whole_tendon():
-    rule, stick = pulled_then_dropped(1.47)  # 2 % below the 1.5 tau of step 2: inside every hole's cone
+    stick = dropped(1.47, STICK_SLIP)  # 2 % below the 1.5 tau of step 2: inside every hole's cone
     before, after = stick.steps[1], stick.steps[2]
     assert after.success and after.stability.stable
     assert np.all(after.hole_state.stuck[:8] == 1.0)
@@ -67,11 +73,26 @@ def test_a_small_drop_sticks_where_the_direction_rule_releases_the_whole_tendon(
     assert np.all(np.abs(values.log_ratio[:8]) <= robot().friction_coefficient * values.beta[:8] * (1 + 1e-9))
     np.testing.assert_allclose(values.sigma[:8], before.hole_state.material[:8], atol=1e-12)
     assert np.max(np.abs(after.disk_positions - before.disk_positions)) < 1e-9  # static friction holds
-    assert np.max(np.abs(rule.steps[2].disk_positions - after.disk_positions)) > 0.01  # the rule releases
+    # the direction rule cannot hold that shape: its step 2 (the same two pulls) is far from an equilibrium at the
+    # dropped tension with tendon 0 released (where the rule's own step 3 ends: the slow test below)
+    held = dropped(0.3, ModelOptions()).steps[1]
+    problem = step_problem(held)
+    np.testing.assert_allclose(held.disk_positions, before.disk_positions, rtol=0, atol=1e-9)
+    rule_step_3 = replace(held, tensions=after.tensions, friction_direction=np.array([RELEASE, 1.0, 1.0]))
+    assert np.max(np.abs(problem.residual(held.x, step_parameters(problem, rule_step_3)).full())) > 0.5  # ~2
+
+
+@pytest.mark.slow
+def test_after_a_small_drop_the_direction_rule_moves_the_robot():
+    """The direction rule's own step 3 after the small drop: every hole of tendon 0 released, the robot moves by
+    more than a centimetre (slow: the released path meets a fold and ends in the pseudo-transient fallback)."""
+    rule, stick = pulled_then_dropped(1.47)
+    assert np.all(rule.steps[2].friction_direction[0] == RELEASE)
+    assert np.max(np.abs(rule.steps[2].disk_positions - stick.steps[2].disk_positions)) > 0.01
 
 
 def test_a_moderate_drop_releases_the_base_hole_and_the_next_one_sticks():
-    _, stick = pulled_then_dropped(1.35)
+    stick = dropped(1.35, STICK_SLIP)
     after = stick.steps[2]
     assert after.success and after.stability.stable
     holes = after.hole_state
@@ -101,7 +122,7 @@ def test_mu_zero_builds_no_hole_unknowns():
 
 
 def test_stiffness_eliminates_the_hole_rows():
-    _, stick = pulled_then_dropped(1.47)
+    stick = dropped(1.47, STICK_SLIP)
     step = stick.steps[2]
     problem = step_problem(step)
     stiffness = problem.stiffness(step.x, step_parameters(problem, step))
