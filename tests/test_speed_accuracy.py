@@ -14,11 +14,11 @@ import pytest
 from tdcr_nlp.analysis.sequence import run_sequence
 from tdcr_nlp.analysis.speed_accuracy import Scene, Variant, default_variants, pareto_front, speed_accuracy_study
 from tdcr_nlp.loading import Environment, Step
-from tdcr_nlp.model.cosserat import CosseratOptions
+from tdcr_nlp.model.cosserat import CosseratOptions, build_cosserat_problem
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.solve.cosserat import cosserat_sequence, solution_problem, solve_cosserat
+from tdcr_nlp.solve.cosserat import cosserat_sequence, layout_change_wrenches, solution_problem, solve_cosserat
 
 ROBOT = seed_robot(n_disks=4, lock_disks=(0, 2, 4))
 TAU = ROBOT.ninety_degree_tension()
@@ -76,15 +76,23 @@ def test_cosserat_sequence_locked_from_the_start_keeps_the_straight_rod_lengths(
     assert np.linalg.norm(second.tip_position - first.tip_position) > 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="cosserat_steps continues a released step from the locked state, which is "
-                   "no equilibrium of the unlocked robot once the locked rods carry load: the step fails")
 def test_cosserat_sequence_releasing_loaded_locks_reaches_the_unlocked_equilibrium():
+    """Released locks: the locked state is no equilibrium of the unlocked robot (the rods' forces are gone), but
+    with the disk loads the release takes away as point wrenches it is one, and the load ramp that removes them
+    ends at the unlocked equilibrium."""
     steps = (Step((0, 2), (0.0, TAU, 0.0)), Step((), (0.0, TAU, 0.0)))
     locked, released = cosserat_sequence(ROBOT, steps, Environment(), GRID)
     assert np.max(np.abs(locked.rod_forces)) > 1e-3  # the rods held the bend
     assert released.success and released.locked is None
     direct = solve_cosserat(ROBOT, (0.0, TAU, 0.0), options=GRID)
     np.testing.assert_allclose(released.disk_positions, direct.disk_positions, rtol=0, atol=1e-9)
+    unlocked = build_cosserat_problem(ROBOT, GRID, ())
+    p = unlocked.parameters(locked.tensions, locked.wrenches, locked.gravity)
+    start = unlocked.complete(locked.x, p)
+    assert np.max(np.abs(unlocked.residual(start, p).full())) > 0.1
+    held = unlocked.parameters(locked.tensions, locked.wrenches + layout_change_wrenches(locked, unlocked, p),
+                               locked.gravity)
+    assert np.max(np.abs(unlocked.residual(start, held).full())) < 10 * GRID.tolerance
 
 
 def test_cosserat_sequence_stops_at_the_first_failed_step():

@@ -296,6 +296,22 @@ def solve_cosserat(
     )
 
 
+def layout_change_wrenches(previous: CosseratSolution, problem: CosseratProblem, p: np.ndarray) -> np.ndarray:
+    """Point wrenches (n, 6) [N, N m] (base frame, at disk centres 1..n, row ``j-1`` for disk ``j``) that keep
+    ``previous``'s equilibrium one of ``problem`` (another lock layout of the same grid) at parameters ``p``:
+    each disk's resultant under ``previous``'s own layout and parameters minus its resultant under ``problem``'s
+    (docs/model.md section 9: a released portion's rod forces, whatever a layout change takes away).
+
+    The state part of ``previous.x`` gives the same integrated rod between the disks in both layouts, and the
+    disk jumps are the only rows that differ, so with these wrenches added to ``p`` the previous state (completed
+    for ``problem``) is an equilibrium of ``problem``: the start a load ramp that removes them continues from.
+    """
+    old = solution_problem(previous)
+    force_old, moment_old = old.disk_loads(previous.x, solution_parameters(old, previous))
+    force_new, moment_new = problem.disk_loads(problem.complete(previous.x, p), p)
+    return np.vstack([(force_old - force_new).full(), (moment_old - moment_new).full()]).T
+
+
 def cosserat_steps(
     robot: Robot,
     steps: Sequence[tuple[tuple[int, ...], np.ndarray, np.ndarray]],
@@ -348,6 +364,12 @@ def cosserat_steps(
             problem = build_cosserat_problem(robot, options, layout)
             p_start = problem.parameters(old_tensions, old_wrenches, start_gravity,
                                          locked_lengths=lengths if portions else None)
+            if previous is not None and layout != layout_prev:
+                # the previous equilibrium stays one of the new layout at the old loads, held by the disk loads the
+                # layout change takes away (a released portion's rod forces); they fade out with the load ramp
+                held = np.zeros((robot.n_disks, 6)) if old_wrenches is None else np.asarray(old_wrenches, float)
+                p_start = problem.parameters(old_tensions, held + layout_change_wrenches(previous, problem, p_start),
+                                             start_gravity, locked_lengths=lengths if portions else None)
             solution = solve_cosserat(robot, tensions, wrenches=wrenches, gravity=gravity, options=options,
                                       locked=LockedRods(layout, lengths) if portions else None,
                                       x0=x_start, start=(x_start, p_start))
