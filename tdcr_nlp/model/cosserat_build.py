@@ -97,7 +97,7 @@ import numpy as np
 
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.kinematics import skew, unit
-from tdcr_nlp.model.parameters import ParameterBlocks, model_parameters, parameter_blocks
+from tdcr_nlp.model.parameters import VectorBlocks, model_parameters, parameter_blocks
 from tdcr_nlp.model.loads import in_plane
 from tdcr_nlp.robot import Robot
 
@@ -151,7 +151,7 @@ class CosseratCore:
     n_states: int
     force_scale: float
     n_portions: int
-    parameter_blocks: ParameterBlocks
+    parameter_blocks: VectorBlocks
     y_scale: np.ndarray
     node_s: np.ndarray
     node_offsets: np.ndarray
@@ -161,7 +161,7 @@ class CosseratCore:
     build_time_s: float
 
 
-def cosserat_parameter_blocks(robot: Robot, n_portions: int) -> ParameterBlocks:
+def cosserat_parameter_blocks(robot: Robot, n_portions: int) -> VectorBlocks:
     n = robot.n_disks
     return parameter_blocks([
         ("tensions", len(robot.tendons)), ("gravity", 3), ("disk_masses", n), ("wrenches", 6 * n),

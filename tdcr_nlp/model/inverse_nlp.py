@@ -57,6 +57,7 @@ from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.layout import Layout
 from tdcr_nlp.model.layout import LockedLengthRule as Rule
 from tdcr_nlp.model.layout import layout_masks, locked_length_rules, locked_portions  # noqa: F401 (part of this API)
+from tdcr_nlp.model.parameters import VectorBlocks
 from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key
 from tdcr_nlp.robot import Robot
 
@@ -65,30 +66,6 @@ CURVATURE_BOUND = 50.0  # bound on |kappa L| (keeps kappa < 1/r_b, where the rod
 
 
 # ------------------------------------------------------------------------------------------- vector blocks
-@dataclass(frozen=True)
-class VectorBlocks:
-    """Named slices of a flat vector (decision variables, NLP parameters or constraints)."""
-
-    slices: dict
-    size: int
-
-    def get(self, vector: np.ndarray, key) -> np.ndarray:
-        """Block ``key`` of ``vector`` (a copy)."""
-        return np.array(np.asarray(vector, dtype=float).ravel()[self.slices[key]])
-
-    def set(self, vector: np.ndarray, key, value) -> None:
-        """Write ``value`` into block ``key`` of ``vector`` (in place)."""
-        vector[self.slices[key]] = np.ravel(value)
-
-    def has(self, key) -> bool:
-        """Whether ``key`` is one of these blocks."""
-        return key in self.slices
-
-    def keys(self, kind: str) -> list:
-        """Tuple keys whose first entry is ``kind``, in vector order."""
-        return [k for k in self.slices if isinstance(k, tuple) and k[0] == kind]
-
-
 class _Builder:
     """Accumulates named blocks (new MX symbols or given expressions) into one vector and its :class:`VectorBlocks`."""
 

@@ -1,6 +1,7 @@
 """Parameter blocks: the named slices of a model's parameter vector ``p``, shared by the PCC model, the Cosserat
-reference and the inverse NLPs. :class:`ParameterBlocks` names the slices, :func:`pack_parameters` fills them for
-one lock layout and :func:`model_parameters` unpacks the blocks a model's equations use.
+reference and the inverse NLPs. :class:`VectorBlocks` names the slices of any flat vector (the inverse NLPs' vectors
+too), :func:`pack_parameters` fills a model's for one lock layout and :func:`model_parameters` unpacks the blocks a
+model's equations use.
 """
 
 from __future__ import annotations
@@ -15,32 +16,46 @@ from tdcr_nlp.robot import Robot
 
 
 @dataclass(frozen=True)
-class ParameterBlocks:
-    """Named slices of the parameter vector ``p`` (the only place that knows the offsets)."""
+class VectorBlocks:
+    """Named slices of a flat vector (the only place that knows the offsets): a model's parameter vector ``p``
+    (its ``parameter_blocks``, keyed by name) and an inverse NLP's decision variables, parameters and constraints
+    (keyed by name or by a tuple such as ``("x", s, e)``)."""
 
-    slices: dict[str, slice]
+    slices: dict
     size: int
 
     def pack(self, **blocks: npt.ArrayLike) -> np.ndarray:
-        """Assemble ``p`` from named blocks; missing blocks are zero."""
-        p = np.zeros(self.size)
+        """Assemble a vector from named blocks; missing blocks are zero."""
+        vector = np.zeros(self.size)
         for name, value in blocks.items():
-            p[self.slices[name]] = np.ravel(value)
-        return p
+            vector[self.slices[name]] = np.ravel(value)
+        return vector
 
-    def get(self, p: np.ndarray, name: str) -> np.ndarray:
-        """The block ``name`` of ``p`` (a copy)."""
-        return np.array(p[self.slices[name]])
+    def get(self, vector: np.ndarray, key) -> np.ndarray:
+        """Block ``key`` of ``vector`` (a copy)."""
+        return np.array(np.asarray(vector, dtype=float).ravel()[self.slices[key]])
 
-    def with_block(self, p: np.ndarray, name: str, value: np.ndarray) -> np.ndarray:
-        """A copy of ``p`` with block ``name`` replaced."""
-        out = np.array(p, dtype=float)
-        out[self.slices[name]] = np.ravel(value)
+    def set(self, vector: np.ndarray, key, value) -> None:
+        """Write ``value`` into block ``key`` of ``vector`` (in place)."""
+        vector[self.slices[key]] = np.ravel(value)
+
+    def with_block(self, vector: np.ndarray, key, value) -> np.ndarray:
+        """A copy of ``vector`` with block ``key`` replaced."""
+        out = np.array(vector, dtype=float)
+        out[self.slices[key]] = np.ravel(value)
         return out
+
+    def has(self, key) -> bool:
+        """Whether ``key`` is one of these blocks."""
+        return key in self.slices
+
+    def keys(self, kind: str) -> list:
+        """Tuple keys whose first entry is ``kind``, in vector order."""
+        return [k for k in self.slices if isinstance(k, tuple) and k[0] == kind]
 
 
 def pack_parameters(
-    blocks: ParameterBlocks,
+    blocks: VectorBlocks,
     robot: Robot,
     *,
     portion_masks: np.ndarray,
@@ -83,13 +98,13 @@ def pack_parameters(
                           for name, value in values.items() if name in blocks.slices})
 
 
-def parameter_blocks(sizes: list[tuple[str, int]]) -> ParameterBlocks:
+def parameter_blocks(sizes: list[tuple[str, int]]) -> VectorBlocks:
     """Consecutive named blocks of the given sizes."""
     slices, offset = {}, 0
     for name, size in sizes:
         slices[name] = slice(offset, offset + size)
         offset += size
-    return ParameterBlocks(slices=slices, size=offset)
+    return VectorBlocks(slices=slices, size=offset)
 
 
 @dataclass(frozen=True)
@@ -109,7 +124,7 @@ class ModelParameters:
     residual_offset: ca.SX | None = None
 
 
-def model_parameters(p: ca.SX, blocks: ParameterBlocks, robot: Robot, n_portions: int) -> ModelParameters:
+def model_parameters(p: ca.SX, blocks: VectorBlocks, robot: Robot, n_portions: int) -> ModelParameters:
     """Unpack the named blocks of ``p`` (reshaped: wrenches (6, n), locked lengths (n_b, d), masks (n, d))."""
 
     def block(name: str) -> ca.SX | None:

@@ -15,7 +15,7 @@ import numpy as np
 
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.layout import check_layout, layout_masks, locked_portions, subsegment_portions  # noqa: F401
-from tdcr_nlp.model.parameters import ParameterBlocks, pack_parameters
+from tdcr_nlp.model.parameters import VectorBlocks, pack_parameters
 from tdcr_nlp.model.options import BALANCES, LOCKING_FORMULATIONS, ModelOptions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.statics_build import (FUNCTION_NAMES, StaticsCore, build_core_uncached,  # noqa: F401 (this API)
                                           function_names)
@@ -38,7 +38,7 @@ class CoreView:
         return self.core.n_x
 
     @property
-    def parameter_blocks(self) -> ParameterBlocks:
+    def parameter_blocks(self) -> VectorBlocks:
         """Named slices of the parameter vector."""
         return self.core.parameter_blocks
 

@@ -62,7 +62,7 @@ import numpy as np
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions
 from tdcr_nlp.model.kinematics import arc_transform
-from tdcr_nlp.model.parameters import ParameterBlocks, model_parameters, parameter_blocks
+from tdcr_nlp.model.parameters import VectorBlocks, model_parameters, parameter_blocks
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
 from tdcr_nlp.model.options import ModelOptions, constant_curvature_fits
@@ -98,7 +98,7 @@ class StaticsCore:
     n_x: int
     n_portions: int
     n_moment_components: int
-    parameter_blocks: ParameterBlocks
+    parameter_blocks: VectorBlocks
     x_scale: np.ndarray
     moment_scale: float
     functions: dict
@@ -116,7 +116,7 @@ def function_names(robot: Robot, options: ModelOptions) -> tuple[str, ...]:
     return FUNCTION_NAMES + (("hole_state",) if uses_stick_slip(robot, options) else ())
 
 
-def statics_parameter_blocks(robot: Robot, n_portions: int, n_x: int, n_holes: int = 0) -> ParameterBlocks:
+def statics_parameter_blocks(robot: Robot, n_portions: int, n_x: int, n_holes: int = 0) -> VectorBlocks:
     n_t, n = len(robot.tendons), robot.n_disks
     holes = [("hole_stuck", n_holes), ("hole_direction", n_holes), ("hole_material", n_holes)] if n_holes else []
     return parameter_blocks([
