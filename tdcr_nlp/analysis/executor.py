@@ -75,6 +75,11 @@ class ExecutorOptions:
         return "this process" if workers == 1 else f"{workers} local worker processes"
 
 
+# ``progress(done, total, message)``: how every study and inverse search reports its pieces (the command line's
+# tdcr_nlp.progress.Progress is one)
+Progress = Callable[[int, int, str], None]
+
+
 @dataclass(frozen=True)
 class PieceOutput:
     """What one piece produced: tidy rows (location-independent) and its timings [s] (kept apart)."""

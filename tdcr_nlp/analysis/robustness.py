@@ -16,18 +16,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from collections.abc import Callable
 
 import numpy as np
 
-from tdcr_nlp.analysis.executor import PieceOutput
+from tdcr_nlp.analysis.executor import PieceOutput, Progress
 from tdcr_nlp.analysis.sequence import SequenceRunner, carry_over, stability, step_parameters
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem
 from tdcr_nlp.robot import Robot, seed_robot
 from tdcr_nlp.solve.backends import BACKENDS, SolverChain, SolverOptions
 
-Progress = Callable[[int, int, str], None]
 LOCK_DISKS = (0, 4, 8, 12, 16)
 
 

@@ -16,11 +16,10 @@ import statistics
 import time
 from dataclasses import dataclass, replace
 from typing import Any
-from collections.abc import Callable
 
 import numpy as np
 
-from tdcr_nlp.analysis.executor import PieceOutput
+from tdcr_nlp.analysis.executor import PieceOutput, Progress
 from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.cosserat import CosseratOptions
@@ -29,7 +28,6 @@ from tdcr_nlp.solve.cosserat import CosseratSolution, cosserat_sequence
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 
-Progress = Callable[[int, int, str], None]
 
 
 @dataclass(frozen=True)

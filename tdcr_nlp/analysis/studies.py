@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from tdcr_nlp.analysis.compliance import ComplianceResult, compliance
-from tdcr_nlp.analysis.executor import PieceOutput
+from tdcr_nlp.analysis.executor import PieceOutput, Progress
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
 from tdcr_nlp.errors import ModelError, OptionsError
 from tdcr_nlp.loading import Environment, Step
@@ -27,7 +27,6 @@ from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 
-Progress = Callable[[int, int, str], None]
 
 
 def _study_robot(robot: Robot, lock_disks: tuple[int, ...]) -> Robot:

@@ -291,11 +291,6 @@ class CosseratProblem(CoreView):
         return self.x_from_state_function(state_at)
 
     # ------------------------------------------------------------------ outputs
-    def frames(self, x: np.ndarray) -> np.ndarray:
-        """Disk frames ``T_base_disk`` [m], shape (n+1, 4, 4), base first."""
-        flat = self.disk_frames(x).full()
-        return flat.reshape(4, self.robot.n_disks + 1, 4).transpose(1, 0, 2)
-
     def rod_lengths_per_subsegment(self, x: np.ndarray) -> np.ndarray:
         """Rod lengths [m], shape (n, n_b): row ``j-1`` is subsegment ``j``."""
         return self.rod_lengths(x).full().T[:, : self.robot.n_rods]

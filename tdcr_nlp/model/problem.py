@@ -47,6 +47,12 @@ class CoreView:
         """Time [s] the symbolic build took (once per core)."""
         return self.core.build_time_s
 
+    def frames(self, x: np.ndarray) -> np.ndarray:
+        """Disk frames ``T_base_disk`` [m], shape (n+1, 4, 4), base first (the core's ``disk_frames`` side by side,
+        reshaped)."""
+        flat = self.disk_frames(x).full()
+        return flat.reshape(4, self.robot.n_disks + 1, 4).transpose(1, 0, 2)
+
 
 def eliminate_trailing(jacobian: np.ndarray, count: int) -> np.ndarray:
     """The Schur complement ``J_AA - J_AB J_BB^-1 J_BA`` of the last ``count`` rows and columns: the Jacobian
@@ -208,11 +214,6 @@ class StaticsProblem(CoreView):
         moments = np.asarray(x[self.n_q : self.n_x - self.n_holes])
         moments = moments.reshape(len(self.portions), self.n_moment_components)
         return q, moments
-
-    def frames(self, x: np.ndarray) -> np.ndarray:
-        """Disk frames ``T_base_disk`` [m], shape (n+1, 4, 4), base first."""
-        flat = self.disk_frames(x).full()
-        return flat.reshape(4, self.robot.n_disks + 1, 4).transpose(1, 0, 2)
 
     def rod_lengths_per_subsegment(self, x: np.ndarray) -> np.ndarray:
         """Rod lengths [m], shape (n, n_b): row ``j-1`` is subsegment ``j``."""

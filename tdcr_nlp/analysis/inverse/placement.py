@@ -6,12 +6,12 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field, replace
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from tdcr_nlp.analysis.compliance import compliance
-from tdcr_nlp.analysis.executor import ExecutorOptions, execute
+from tdcr_nlp.analysis.executor import ExecutorOptions, Progress, execute
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
 from tdcr_nlp.analysis.studies import configuration_steps, shape_tensions
 from tdcr_nlp.errors import ModelError
@@ -25,7 +25,6 @@ from tdcr_nlp.analysis.inverse.driver import (
 from tdcr_nlp.analysis.inverse.planning import PlanTarget, PlanTask, plan_inputs, plan_order
 
 
-Progress = Callable[[int, int, str], None]
 
 
 # ====================================================================================== 3. lock placement

@@ -6,12 +6,12 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field, replace
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from tdcr_nlp.analysis.compliance import compliance
-from tdcr_nlp.analysis.executor import ExecutorOptions, execute
+from tdcr_nlp.analysis.executor import ExecutorOptions, Progress, execute
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.inverse_nlp import SequenceNlp, nlp_spec
@@ -25,7 +25,6 @@ from tdcr_nlp.analysis.inverse.driver import (
 )
 
 
-Progress = Callable[[int, int, str], None]
 
 
 # ====================================================================================== 2. actuation planning
