@@ -24,7 +24,7 @@ from tdcr_nlp.analysis.sequence import SequenceRunner, carry_over, stability, st
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem
 from tdcr_nlp.robot import Robot, seed_robot
-from tdcr_nlp.solve.backends import BACKENDS, SolverChain, SolverOptions
+from tdcr_nlp.solve.backends import BACKENDS, METHODS, SolverChain, SolverOptions
 
 LOCK_DISKS = (0, 4, 8, 12, 16)
 
@@ -150,7 +150,7 @@ class SceneTask:
 def sweep_tasks(
     n_scenes: int = 1000,
     seed: int = 2026,
-    methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient"),
+    methods: tuple[str, ...] = METHODS,
     direct_subset: int = 250,
     model: ModelOptions = ModelOptions(),
 ) -> list[SceneTask]:
@@ -218,7 +218,7 @@ def robustness_sweep(
     n_scenes: int = 1000,
     seed: int = 2026,
     *,
-    methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient"),
+    methods: tuple[str, ...] = METHODS,
     direct_subset: int = 250,
     model: ModelOptions = ModelOptions(),
     progress: Progress | None = None,
