@@ -35,7 +35,10 @@ def test_census_finds_the_single_stable_ninety_degree_bend():
     assert abs(census.stable_bends_deg[0] - 90.0) < 1.0  # the seed's 90-degree tension (89.88 degrees at the tip)
 
 
+@pytest.mark.slow
 def test_census_finds_no_stable_equilibrium_where_release_friction_cannot_hold_the_bend():
+    """The 16-disk robot (slow: twenty starts on its problem; the default suite checks the same finding on a
+    six-disk robot, the failed scene's census in test_sweep_summary_names_the_failed_scene_with_its_census)."""
     rough = robot(friction_coefficient=0.4)
     prob = problem("internal_moment", (), rough)
     p = prob.parameters(
