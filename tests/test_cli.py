@@ -123,24 +123,24 @@ NOT_CONVERGING = """
 name: paper_form_3d
 robot:
   length_m: 0.24
-  n_disks: 16
+  n_disks: 8
   backbone: {diameter_m: 0.7e-3, youngs_modulus_Pa: 53.0e9, poisson_ratio: 0.3}
   rods: {radius_m: 4.25e-3, angles_deg: [60, 180, 300], diameter_m: 0.5e-3}
   tendons:
-    - {angle_deg: 0,   radius_m: 4.25e-3, end_disk: 16}
-    - {angle_deg: 120, radius_m: 4.25e-3, end_disk: 16}
-    - {angle_deg: 240, radius_m: 4.25e-3, end_disk: 16}
+    - {angle_deg: 0,   radius_m: 4.25e-3, end_disk: 8}
+    - {angle_deg: 120, radius_m: 4.25e-3, end_disk: 8}
+    - {angle_deg: 240, radius_m: 4.25e-3, end_disk: 8}
   disk_mass_kg: 0.2e-3
-  lock_disks: [0, 8, 16]
+  lock_disks: [0, 4, 8]
 gravity_m_s2: [0.0, 0.0, -9.81]
 model: {locking: internal_moment_paper}
 solver: {method: newton, max_iterations: 15, fallback: []}
 sequence:
   - locked: [0]
     tensions_N: [2.94, 0.49, 0.49]
-  - locked: [0, 8]
+  - locked: [0, 4]
     tensions_N: [0.49, 2.45, 0.49]
-  - locked: [0, 8, 16]
+  - locked: [0, 4, 8]
     tensions_N: [0.49, 0.49, 2.45]
 """
 
@@ -206,7 +206,10 @@ def test_every_inverse_config_validates():
         assert config.scenario.robot.n_disks >= 1 and config.scenario.steps
 
 
+@pytest.mark.slow
 def test_place_locks_cli(tmp_path):
+    """The shipped seed study (60 forward runs of the 16-disk robot on the available cores; slow). The command on
+    a small robot, with its result.json and result.html: test_inverse_report."""
     path = ROOT / "configs" / "inverse" / "place_locks.yaml"
     assert main(["place-locks", str(path), "--out", str(tmp_path), "--quiet"]) == 0
     doc = json.loads((tmp_path / "result.json").read_text())
