@@ -16,18 +16,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from collections.abc import Callable
 
 import numpy as np
 
-from tdcr_nlp.analysis.executor import PieceOutput
+from tdcr_nlp.analysis.executor import PieceOutput, Progress
 from tdcr_nlp.analysis.sequence import SequenceRunner, carry_over, stability, step_parameters
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem
 from tdcr_nlp.robot import Robot, seed_robot
-from tdcr_nlp.solve.backends import BACKENDS, SolverChain, SolverOptions
+from tdcr_nlp.solve.backends import BACKENDS, METHODS, SolverChain, SolverOptions
 
-Progress = Callable[[int, int, str], None]
 LOCK_DISKS = (0, 4, 8, 12, 16)
 
 
@@ -152,7 +150,7 @@ class SceneTask:
 def sweep_tasks(
     n_scenes: int = 1000,
     seed: int = 2026,
-    methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient"),
+    methods: tuple[str, ...] = METHODS,
     direct_subset: int = 250,
     model: ModelOptions = ModelOptions(),
 ) -> list[SceneTask]:
@@ -220,7 +218,7 @@ def robustness_sweep(
     n_scenes: int = 1000,
     seed: int = 2026,
     *,
-    methods: tuple[str, ...] = ("newton", "chord", "ipopt", "least_squares", "pseudo_transient"),
+    methods: tuple[str, ...] = METHODS,
     direct_subset: int = 250,
     model: ModelOptions = ModelOptions(),
     progress: Progress | None = None,

@@ -16,11 +16,10 @@ import statistics
 import time
 from dataclasses import dataclass, replace
 from typing import Any
-from collections.abc import Callable
 
 import numpy as np
 
-from tdcr_nlp.analysis.executor import PieceOutput
+from tdcr_nlp.analysis.executor import PieceOutput, Progress
 from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.cosserat import CosseratOptions
@@ -29,7 +28,6 @@ from tdcr_nlp.solve.cosserat import CosseratSolution, cosserat_sequence
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 
-Progress = Callable[[int, int, str], None]
 
 
 @dataclass(frozen=True)
@@ -102,7 +100,7 @@ def speed_accuracy_study(
             rows.append({**base, "model": label, "family": "cosserat", "locking": "rod_axial", "solver": "newton",
                          "compiled": False, "success": ok, "iterations": sum(s.iterations for s in solutions),
                          "time_per_step_s": statistics.median(times) / len(scene.steps),
-                         "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": solutions[-1].problem.n_x})
+                         "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": solutions[-1].x.size})
             tick(f"{scene.name}: {label} tip error {tip:.2e} m")
         for variant in variants:
             chosen = solvers if variant.label in all_solvers_for else solvers[:1]

@@ -15,7 +15,7 @@ import numpy as np
 
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.layout import check_layout, layout_masks, locked_portions, subsegment_portions  # noqa: F401
-from tdcr_nlp.model.parameters import ParameterBlocks, pack_parameters
+from tdcr_nlp.model.parameters import VectorBlocks, pack_parameters
 from tdcr_nlp.model.options import (BALANCES, LOCKING_FORMULATIONS, ROD_LENGTHS,  # noqa: F401 (part of this API)
                                     ModelOptions)
 from tdcr_nlp.model.statics_build import (FUNCTION_NAMES, StaticsCore, build_core_uncached,  # noqa: F401 (this API)
@@ -39,7 +39,7 @@ class CoreView:
         return self.core.n_x
 
     @property
-    def parameter_blocks(self) -> ParameterBlocks:
+    def parameter_blocks(self) -> VectorBlocks:
         """Named slices of the parameter vector."""
         return self.core.parameter_blocks
 
@@ -47,6 +47,12 @@ class CoreView:
     def build_time_s(self) -> float:
         """Time [s] the symbolic build took (once per core)."""
         return self.core.build_time_s
+
+    def frames(self, x: np.ndarray) -> np.ndarray:
+        """Disk frames ``T_base_disk`` [m], shape (n+1, 4, 4), base first (the core's ``disk_frames`` side by side,
+        reshaped)."""
+        flat = self.disk_frames(x).full()
+        return flat.reshape(4, self.robot.n_disks + 1, 4).transpose(1, 0, 2)
 
 
 def eliminate_trailing(jacobian: np.ndarray, count: int) -> np.ndarray:
@@ -209,11 +215,6 @@ class StaticsProblem(CoreView):
         moments = np.asarray(x[self.n_q : self.n_x - self.n_holes])
         moments = moments.reshape(len(self.portions), self.n_moment_components)
         return q, moments
-
-    def frames(self, x: np.ndarray) -> np.ndarray:
-        """Disk frames ``T_base_disk`` [m], shape (n+1, 4, 4), base first."""
-        flat = self.disk_frames(x).full()
-        return flat.reshape(4, self.robot.n_disks + 1, 4).transpose(1, 0, 2)
 
     def rod_lengths_per_subsegment(self, x: np.ndarray) -> np.ndarray:
         """Rod lengths [m], shape (n, n_b): row ``j-1`` is subsegment ``j``."""
