@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 import time
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 from functools import lru_cache
 
@@ -264,6 +264,18 @@ class SequenceNlpSpec:
         if self.compliance_form not in COMPLIANCE_FORMS:
             raise ModelError(f"compliance_form must be one of {COMPLIANCE_FORMS}; got {self.compliance_form!r}")
 
+    def constraint_spec(self) -> SequenceNlpSpec:
+        """The spec of the NLP with the same unknowns, parameters and constraints ``g`` as this one's.
+
+        With ``compliance_form="solve"`` the CMI enters the objective only, so the NLP without it has the same
+        ``w``, ``p`` and ``g`` (built by the same code, expanded to the same SX): their IPOPT solvers can share
+        the constraint Jacobian (:func:`tdcr_nlp.analysis.inverse.driver.ipopt_solver`). The lifted form adds
+        unknowns and constraints: its own spec.
+        """
+        if self.compliance and self.compliance_form == "lifted":
+            return self
+        return replace(self, compliance=False, compliance_form="solve")
+
 
 def nlp_spec(robot: Robot, model: ModelOptions, sequences, **flags) -> SequenceNlpSpec:
     """The :class:`SequenceNlpSpec` of lock-layout ``sequences`` (one tuple of layouts per sequence)."""
@@ -323,11 +335,20 @@ class SequenceNlp:
         """Number of decision variables."""
         return self.variables.size
 
+    def equilibrium_rows(self) -> np.ndarray:
+        """Indices (int, in constraint order) of the equilibrium constraints ``("equilibrium", s, e)`` in ``g``."""
+        return np.concatenate([np.arange(self.constraints.slices[key].start, self.constraints.slices[key].stop)
+                               for key in self.constraints.keys("equilibrium")]).astype(int)
+
     def gauss_newton_function(self) -> ca.Function:
-        """``(w, p) -> (g, dg/dw, e, de/dw)``: constraints, least-squares residuals and their exact Jacobians.
+        """``(w, p) -> (g_eq, dg_eq/dw, e, de/dw)``: the equilibrium constraints (rows :meth:`equilibrium_rows` of
+        ``g``), the least-squares residuals and their exact Jacobians.
 
         ``e = vec(sqrt(W_s) (R^T m_s - O_s)) / L`` over every sequence (so ``sum e^2`` is the ``w_shape`` term).
-        Expanded to SX once per NLP (cached); for Gauss-Newton with implicit-function sensitivities.
+        Expanded to SX once per NLP (cached); for Gauss-Newton with implicit-function sensitivities. Only the
+        equilibrium rows are differentiated (the distance and direction rows are not used there): the same
+        values as those rows of the full ``jacobian(g, w)``, about a third less to build
+        (docs/benchmarks.md, "Inverse commands: where the time goes").
         """
         if self not in _GN_CACHE:
             assert self.shape_residuals is not None  # set by build_sequence_nlp
@@ -336,9 +357,10 @@ class SequenceNlp:
             w = ca.SX.sym("w", self.n_w)
             p = ca.SX.sym("p", self.parameters.size)
             g, e = outer(w, p)
+            g_eq = g[[int(i) for i in self.equilibrium_rows()]]
             function = ca.Function(
-                "gauss_newton", [w, p], [g, ca.jacobian(g, w), e, ca.jacobian(e, w)], ["w", "p"],
-                ["g", "J_g", "e", "J_e"]
+                "gauss_newton", [w, p], [g_eq, ca.jacobian(g_eq, w), e, ca.jacobian(e, w)], ["w", "p"],
+                ["g_eq", "J_eq", "e", "J_e"]
             )
             _GN_CACHE[self] = function
         return _GN_CACHE[self]

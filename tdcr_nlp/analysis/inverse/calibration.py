@@ -380,7 +380,8 @@ class GaussNewtonState:
     nlp : SequenceNlp
         The configuration's full-space NLP (fixed tensions; E and angles as variables).
     function : casadi.Function
-        ``(w, p) -> (g, dg/dw, e, de/dw)``: equilibria, their Jacobian, residuals of the fit and their Jacobian.
+        ``(w, p) -> (g_eq, dg_eq/dw, e, de/dw)``: equilibria, their Jacobian, residuals of the fit and their
+        Jacobian (:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.gauss_newton_function`).
     p : ndarray, shape (n_p,)
         Its parameter vector (tensions, loads, measured positions).
     w : ndarray, shape (n_w,)
@@ -389,8 +390,6 @@ class GaussNewtonState:
         Positions of theta (E scale, angles) in ``w``.
     x_index : ndarray of int
         Positions of the states (everything else) in ``w``.
-    eq_rows : ndarray of int
-        Rows of the equilibrium constraints in ``g``.
     """
 
     nlp: SequenceNlp
@@ -399,7 +398,6 @@ class GaussNewtonState:
     w: np.ndarray
     theta_index: np.ndarray
     x_index: np.ndarray
-    eq_rows: np.ndarray
 
 
 def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, environment, gravity_in_measurement_frame,
@@ -435,9 +433,7 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
         theta_index = np.concatenate([np.arange(nlp.n_w)[nlp.variables.slices[k]] for k in ("E", "angles")
                                       if nlp.variables.has(k)])
         x_index = np.setdiff1d(np.arange(nlp.n_w), theta_index)
-        eq_rows = np.concatenate([np.arange(nlp.constraints.size)[nlp.constraints.slices[k]]
-                                  for k in nlp.constraints.keys("equilibrium")])
-        states.append(GaussNewtonState(nlp, function, p, w, theta_index, x_index, eq_rows))
+        states.append(GaussNewtonState(nlp, function, p, w, theta_index, x_index))
     theta = np.concatenate(([np.ones(1)] if fit_e else [])
                            + ([np.asarray(initial_angles, dtype=float)] if fit_r else []))
 
@@ -447,16 +443,16 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
         return w
 
     def restore(state: GaussNewtonState, w) -> tuple[np.ndarray, bool]:
-        function, p, x_index, eq_rows = state.function, state.p, state.x_index, state.eq_rows
+        function, p, x_index = state.function, state.p, state.x_index
         for _ in range(40):
             g, jac_g, _, _ = function(w, p)
-            g = g.full().ravel()[eq_rows]
+            g = g.full().ravel()
             norm = float(np.max(np.abs(g), initial=0.0))
             if not np.isfinite(norm):
                 return w, False
             if norm <= 1e-12:
                 return w, True
-            jac = jac_g.full()[np.ix_(eq_rows, x_index)]
+            jac = jac_g.full()[:, x_index]
             try:
                 step = -np.linalg.solve(jac, g)
             except np.linalg.LinAlgError:
@@ -465,12 +461,12 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
             for _ in range(30):
                 trial = np.array(w)
                 trial[x_index] += alpha * step
-                g_trial = function(trial, p)[0].full().ravel()[eq_rows]
+                g_trial = function(trial, p)[0].full().ravel()
                 if np.all(np.isfinite(g_trial)) and np.max(np.abs(g_trial)) < (1 - 0.5 * alpha) * norm:
                     break
                 alpha *= 0.5
             w = trial
-        g = function(w, p)[0].full().ravel()[eq_rows]
+        g = function(w, p)[0].full().ravel()
         return w, bool(np.max(np.abs(g), initial=0.0) <= 1e-10)
 
     def linearise(th):
@@ -478,13 +474,13 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
         residuals, jacobians, tangents = [], [], []
         for state in states:
             function, p, theta_index = state.function, state.p, state.theta_index
-            x_index, eq_rows = state.x_index, state.eq_rows
+            x_index = state.x_index
             w, ok = restore(state, with_theta(state, state.w, th))
             if not ok:
                 return None
             state.w = w
             _, jac_g, e, jac_e = function(w, p)
-            jac_g, jac_e = jac_g.full()[eq_rows], jac_e.full()
+            jac_g, jac_e = jac_g.full(), jac_e.full()
             sensitivity = -np.linalg.solve(jac_g[:, x_index], jac_g[:, theta_index])
             residuals.append(e.full().ravel())
             jacobians.append(jac_e[:, theta_index] + jac_e[:, x_index] @ sensitivity)

@@ -80,14 +80,25 @@ class InverseOptions:
 
 
 _SOLVERS: dict = {}
+# (constraint spec, expand) -> (variables, parameters, constraints, nlp_jac_g Function) of a built solver
+_CONSTRAINT_JACOBIANS: dict = {}
 
 
 def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact") -> tuple[ca.Function, float]:
-    """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached)."""
+    """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached).
+
+    NLPs with the same constraints (:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlpSpec.constraint_spec`: the
+    shape-fit phase and the CMI phase of same-shape and planning) share one constraint Jacobian: the second
+    solver gets the first one's ``nlp_jac_g`` Function (the same SX, so the same values and iterates) instead of
+    differentiating ``g`` again (docs/benchmarks.md, "Inverse commands: where the time goes").
+    """
     key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand)
     if key in _SOLVERS:
         return _SOLVERS[key][1], 0.0
     start = time.perf_counter()
+    blocks = (nlp.variables, nlp.parameters, nlp.constraints)
+    jacobian_key = (nlp.spec.constraint_spec(), options.expand)
+    shared = _CONSTRAINT_JACOBIANS.get(jacobian_key)
     opts = {
         "expand": options.expand,
         "print_time": False,
@@ -100,7 +111,11 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
         "ipopt.max_iter": options.max_iterations,
         "ipopt.hessian_approximation": hessian,
     }
+    if shared is not None and shared[:3] == blocks:
+        opts["jac_g"] = shared[3]
     solver = ca.nlpsol(f"inverse_{len(_SOLVERS)}", "ipopt", nlp.nlp, opts)
+    if shared is None:
+        _CONSTRAINT_JACOBIANS[jacobian_key] = (*blocks, solver.get_function("nlp_jac_g"))
     _SOLVERS[key] = (nlp, solver)
     return solver, time.perf_counter() - start
 
