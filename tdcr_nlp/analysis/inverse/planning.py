@@ -11,10 +11,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from tdcr_nlp.analysis.compliance import compliance
-from tdcr_nlp.analysis.executor import ExecutorOptions, execute
+from tdcr_nlp.analysis.executor import ExecutorOptions, available_cores, execute
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, Step
-from tdcr_nlp.model.inverse_nlp import SequenceNlp, nlp_spec
+from tdcr_nlp.model.inverse_nlp import SequenceNlp, nlp_spec, sequence_signature
 from tdcr_nlp.model.problem import ModelOptions, locked_portions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
@@ -253,6 +253,37 @@ def plan_order(task: PlanTask) -> tuple[PlanAlternative, float]:
                      solver=task.solver, options=task.options)
 
 
+def plan_orders(tasks: Sequence[PlanTask]) -> list[tuple[PlanAlternative, float]]:
+    """:func:`plan_order` of each task, in this process (one executor piece of :func:`plan_actuation`: orders
+    whose NLPs have one signature, so that its two NLPs and IPOPT solvers are built once for all of them)."""
+    return [plan_order(task) for task in tasks]
+
+
+ORDERS_PER_BUILD = 4  # a plan NLP's two builds cost about the CPU time of this many orders' solves
+
+
+def order_pieces(orders: Sequence[Sequence[int]], workers: int | None) -> list[list[int]]:
+    """Indices of the lock orders each executor piece plans (:func:`plan_actuation`).
+
+    Orders with the same :func:`~tdcr_nlp.model.inverse_nlp.sequence_signature` share their NLPs (lock layouts
+    are NLP parameters), which cost more to build than to solve (docs/benchmarks.md, "Inverse commands: where
+    the time goes"); a worker process builds them once per piece. So the orders of one signature go together,
+    split over at most ``workers`` pieces (``None``: unbounded, a cluster) of at least :data:`ORDERS_PER_BUILD`
+    orders each. Pieces are in the order of their first order; each piece keeps its orders' order.
+    """
+    groups: dict[tuple, list[int]] = {}
+    for index, order in enumerate(orders):
+        groups.setdefault(sequence_signature(engagement_layouts(tuple(order))), []).append(index)
+    pieces = []
+    for members in groups.values():
+        count = max(1, len(members) // ORDERS_PER_BUILD)
+        if workers is not None:
+            count = min(count, workers)
+        size = -(-len(members) // count)
+        pieces += [members[k : k + size] for k in range(0, len(members), size)]
+    return sorted(pieces, key=lambda piece: piece[0])
+
+
 def plan_actuation(
     robot: Robot,
     target: PlanTarget,
@@ -298,15 +329,18 @@ def plan_actuation(
     tasks = [PlanTask(robot, order, target, stiffness, effort_weight, environment, model, solver, options, guess)
              for order in orders]
     found: dict[int, tuple] = {}
+    execution = execution or ExecutorOptions(workers=1)
+    pieces = order_pieces(orders, None if execution.scheduler else (execution.workers or available_cores()))
 
-    def done(index: int, output: tuple) -> None:
-        found[index] = output
-        if progress:
-            alternative = output[0]
-            progress(len(found), len(orders), f"order {list(alternative.order)}: "
-                     f"{'feasible' if alternative.feasible else 'infeasible'}, {alternative.message}")
+    def done(piece: int, outputs: list) -> None:
+        for index, output in zip(pieces[piece], outputs, strict=True):
+            found[index] = output
+            if progress:
+                alternative = output[0]
+                progress(len(found), len(orders), f"order {list(alternative.order)}: "
+                         f"{'feasible' if alternative.feasible else 'infeasible'}, {alternative.message}")
 
-    execute(plan_order, tasks, options=execution or ExecutorOptions(workers=1), on_done=done)
+    execute(plan_orders, [tuple(tasks[i] for i in piece) for piece in pieces], options=execution, on_done=done)
     alternatives = [found[i][0] for i in range(len(tasks))]
     build += sum(found[i][1] for i in range(len(tasks)))
     if reach_point is not None and np.linalg.norm(reach_point) > robot.length:
