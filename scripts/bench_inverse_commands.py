@@ -47,7 +47,7 @@ def _numbers(a, b, path=""):
     elif isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             yield path, math.inf, math.inf
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=False)):  # a length difference is reported above
             yield from _numbers(x, y, f"{path}[{i}]")
     elif isinstance(a, bool) or isinstance(b, bool) or isinstance(a, str) or a is None:
         if a != b:

@@ -56,6 +56,9 @@ class InverseOptions:
         tensions that do not affect the CMI, such as an unlocked step's common mode, from drifting).
     verbose : bool
         IPOPT output on (print_level 5).
+    share_constraint_jacobian : bool
+        Solvers of NLPs with the same constraints reuse one constraint Jacobian Function (:func:`ipopt_solver`;
+        the same values). False: every solver differentiates its own (for tests that compare the two).
     """
 
     max_tension: float = 10.0
@@ -68,6 +71,7 @@ class InverseOptions:
     cmi_effort_weight: float = 1e-4
     expand: bool = True
     verbose: bool = False
+    share_constraint_jacobian: bool = True
 
     def __post_init__(self) -> None:
         if not self.max_tension > 0:
@@ -92,13 +96,14 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     solver gets the first one's ``nlp_jac_g`` Function (the same SX, so the same values and iterates) instead of
     differentiating ``g`` again (docs/benchmarks.md, "Inverse commands: where the time goes").
     """
-    key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand)
+    key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand,
+           options.share_constraint_jacobian)
     if key in _SOLVERS:
         return _SOLVERS[key][1], 0.0
     start = time.perf_counter()
     blocks = (nlp.variables, nlp.parameters, nlp.constraints)
     jacobian_key = (nlp.spec.constraint_spec(), options.expand)
-    shared = _CONSTRAINT_JACOBIANS.get(jacobian_key)
+    shared = _CONSTRAINT_JACOBIANS.get(jacobian_key) if options.share_constraint_jacobian else None
     opts = {
         "expand": options.expand,
         "print_time": False,
@@ -114,10 +119,16 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     if shared is not None and shared[:3] == blocks:
         opts["jac_g"] = shared[3]
     solver = ca.nlpsol(f"inverse_{len(_SOLVERS)}", "ipopt", nlp.nlp, opts)
-    if shared is None:
+    if options.share_constraint_jacobian and shared is None:
         _CONSTRAINT_JACOBIANS[jacobian_key] = (*blocks, solver.get_function("nlp_jac_g"))
     _SOLVERS[key] = (nlp, solver)
     return solver, time.perf_counter() - start
+
+
+def clear_solver_cache() -> None:
+    """Forget this process's IPOPT solvers and shared constraint Jacobians (they are rebuilt when next asked for)."""
+    _SOLVERS.clear()
+    _CONSTRAINT_JACOBIANS.clear()
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,129 @@
+"""Tests of what the inverse commands share between NLP builds (docs/benchmarks.md, "Inverse commands: where the
+time goes"): the CMI phase's solver reuses the shape-fit phase's constraint Jacobian, the Gauss-Newton
+Function differentiates only the equilibrium rows, and plan orders with one NLP signature are one executor
+piece. Each shortcut must give exactly the values (and so the iterates and answers) of the build it replaces.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tdcr_nlp.analysis.inverse import InverseOptions, engagement_orders, find_same_shape, target_from_sequence
+from tdcr_nlp.analysis.inverse import driver
+from tdcr_nlp.analysis.inverse.planning import ORDERS_PER_BUILD, order_pieces
+from tdcr_nlp.loading import Step
+from tdcr_nlp.model.inverse_nlp import build_sequence_nlp, nlp_spec
+from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.robot import seed_robot
+
+LAYOUTS = ((6,), (3, 6))
+TARGET = [Step((0,), (1.0, 0.0, 0.0)), Step((0, 3), (0.0, 2.0, 2.0))]
+START = [Step((6,), (0.0, 2.0, 2.0)), Step((3, 6), (1.0, 0.0, 0.0))]
+
+
+def _robot():
+    return seed_robot(n_disks=6, lock_disks=(0, 2, 3, 4, 6), disk_mass=0.0)
+
+
+def _points(nlp, count: int = 3):
+    rng = np.random.default_rng(7)
+    robot = _robot()
+    for _ in range(count):
+        w = 0.2 * rng.standard_normal(nlp.n_w)
+        p = nlp.base_parameters(robot) + 0.1 * rng.standard_normal(nlp.parameters.size)
+        yield w, p
+
+
+def test_constraint_spec_drops_only_an_objective_term():
+    robot, model = _robot(), ModelOptions()
+    plain = nlp_spec(robot, model, (LAYOUTS,))
+    solve = nlp_spec(robot, model, (LAYOUTS,), compliance=True, compliance_form="solve")
+    lifted = nlp_spec(robot, model, (LAYOUTS,), compliance=True, compliance_form="lifted")
+    assert plain.constraint_spec() == plain
+    assert solve.constraint_spec() == plain
+    assert lifted.constraint_spec() == lifted  # adds unknowns and sensitivity constraints: shares nothing
+
+
+def test_cmi_phase_solver_reuses_the_shape_phase_constraint_jacobian():
+    driver.clear_solver_cache()
+    robot, model, options = _robot(), ModelOptions(), InverseOptions()
+    fit = build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,)))
+    cmi = build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,), compliance=True))
+    fit_solver, _ = driver.ipopt_solver(fit, options, "exact")
+    cmi_solver, _ = driver.ipopt_solver(cmi, options, "limited-memory")
+    shared = fit_solver.get_function("nlp_jac_g")
+    assert hash(cmi_solver.get_function("nlp_jac_g")) == hash(shared)  # the same Function object
+    # the Jacobian the CMI solver would have made itself has exactly the same values
+    own = ca.nlpsol("own", "ipopt", cmi.nlp, {"expand": True, "print_time": False, "ipopt.print_level": 0,
+                                               "ipopt.hessian_approximation": "limited-memory"})
+    own_jacobian, own_g = own.get_function("nlp_jac_g"), own.get_function("nlp_g")
+    fit_g = fit_solver.get_function("nlp_g")
+    for w, p in _points(cmi):
+        g_shared, j_shared = (v.full() for v in shared(w, p))
+        g_own, j_own = (v.full() for v in own_jacobian(w, p))
+        assert np.array_equal(j_shared, j_own) and np.array_equal(g_shared, g_own)
+        assert np.array_equal(own_g(w, p).full(), fit_g(w, p).full())
+        assert np.all(np.isfinite(j_own)) and np.count_nonzero(j_own) > cmi.n_w
+
+
+def test_same_shape_with_a_shared_jacobian_is_identical_to_separate_builds():
+    """The whole two-phase answer, bit for bit: with the shared Jacobian and with each solver building its own."""
+    robot = _robot()
+    target = target_from_sequence(robot, TARGET)
+
+    def run(share: bool):
+        driver.clear_solver_cache()
+        return find_same_shape(robot, target, START, cmi_objective="max", shape_tolerance=1e-3,
+                               options=InverseOptions(share_constraint_jacobian=share))
+
+    shared, separate = run(True), run(False)
+    assert shared.success and separate.success, (shared.message, separate.message)
+    assert len(shared.phases) == len(separate.phases) == 2
+    assert [p.iterations for p in shared.phases] == [p.iterations for p in separate.phases]
+    for a, b in zip(shared.phases, separate.phases, strict=True):
+        assert np.array_equal(a.w, b.w)
+    assert np.array_equal(shared.tensions, separate.tensions)
+    assert np.array_equal(shared.disk_positions, separate.disk_positions)
+    assert shared.cmi == separate.cmi and shared.nlp_cmi == separate.nlp_cmi
+
+
+def test_gauss_newton_function_equals_the_equilibrium_rows_of_the_full_jacobian():
+    robot, model = _robot(), ModelOptions()
+    nlp = build_sequence_nlp(nlp_spec(robot, model, (((0,), (0, 3)),), free_tensions=False,
+                                      fit_youngs_modulus=True, fit_rotation=True))
+    function = nlp.gauss_newton_function()
+    rows = nlp.equilibrium_rows()
+    assert len(rows) == sum(nlp.cores[(0, e)].n_x for e in nlp.steps[0]) < nlp.constraints.size
+    w_sx, p_sx = ca.SX.sym("w", nlp.n_w), ca.SX.sym("p", nlp.parameters.size)
+    g = ca.Function("g", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["g"]]).expand()(w_sx, p_sx)
+    full = ca.Function("full", [w_sx, p_sx], [g, ca.jacobian(g, w_sx)])
+    for w, p in _points(nlp):
+        g_eq, j_eq, _, _ = (v.full() for v in function(w, p))
+        g_all, j_all = (v.full() for v in full(w, p))
+        assert np.array_equal(g_eq.ravel(), g_all.ravel()[rows])
+        assert np.array_equal(j_eq, j_all[rows])
+
+
+def test_plan_orders_of_one_signature_are_one_piece():
+    orders = engagement_orders((0, 8, 16), 2)  # (0,) alone, then three two-step orders of one signature
+    assert orders == [(0,), (0, 8), (0, 16), (8, 16)]
+    assert order_pieces(orders, 2) == [[0], [1, 2, 3]]
+    assert order_pieces(orders, 1) == [[0], [1, 2, 3]]
+    many = [(0, d) for d in range(1, 10)]  # nine orders of one signature
+    assert order_pieces(many, 1) == [list(range(9))]
+    two = order_pieces(many, 2)
+    assert len(two) == 2 and sorted(i for piece in two for i in piece) == list(range(9))
+    assert all(len(piece) >= ORDERS_PER_BUILD for piece in two)
+    assert len(order_pieces(many, None)) == 9 // ORDERS_PER_BUILD
+    three_steps = [(0, 2, 4), (0, 2), (0, 3, 4), (0, 4, 2)]  # the last one splits a portion: its own NLP
+    assert order_pieces(three_steps, 2) == [[0, 2], [1], [3]]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_plan_pieces_cover_every_order_once(workers):
+    orders = engagement_orders((0, 2, 3, 4, 6), 3)
+    pieces = order_pieces(orders, workers)
+    assert sorted(i for piece in pieces for i in piece) == list(range(len(orders)))
+    assert all(piece == sorted(piece) for piece in pieces)
