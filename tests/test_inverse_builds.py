@@ -10,13 +10,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tdcr_nlp.analysis.inverse import InverseOptions, engagement_orders, find_same_shape, target_from_sequence
+from tdcr_nlp.analysis.inverse import (InverseOptions, calibrate, engagement_orders, find_same_shape,
+                                       synthetic_measurements, target_from_sequence)
 from tdcr_nlp.analysis.inverse import driver
 from tdcr_nlp.analysis.inverse.planning import ORDERS_PER_BUILD, order_pieces
-from tdcr_nlp.loading import Step
-from tdcr_nlp.model.inverse_nlp import build_sequence_nlp, nlp_spec
+from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import seed_robot
+from tdcr_nlp.solve.disk_cache import CacheWarning, set_build_cache
 
 LAYOUTS = ((6,), (3, 6))
 TARGET = [Step((0,), (1.0, 0.0, 0.0)), Step((0, 3), (0.0, 2.0, 2.0))]
@@ -127,3 +129,55 @@ def test_plan_pieces_cover_every_order_once(workers):
     pieces = order_pieces(orders, workers)
     assert sorted(i for piece in pieces for i in piece) == list(range(len(orders)))
     assert all(piece == sorted(piece) for piece in pieces)
+
+
+def test_gauss_newton_functions_from_the_disk_cache_give_the_same_calibration(tmp_path, monkeypatch):
+    """Uncached, first cached run (builds and stores), second (loads; building is made impossible) and a run
+    after damaging an entry (warns, rebuilds, stores again): the same fit, bit for bit."""
+    robot = seed_robot(n_disks=6, lock_disks=(0, 2, 3, 4, 6), disk_mass=0.5e-3)
+    gravity = Environment((0.0, 0.0, -9.81))
+    configs = {
+        "a": [Step((0,), (1.2, 0.2, 0.2)), Step((0, 3), (0.2, 1.0, 0.2))],
+        "b": [Step((6,), (0.2, 1.3, 0.2)), Step((3, 6), (0.2, 0.2, 1.1))],
+        "c": [Step((0,), (0.2, 0.2, 1.4))],
+    }
+    data = synthetic_measurements(robot, configs, 50e9, np.radians([1.5, -2.0, 3.0]), noise_std=2e-4, seed=3,
+                                  environment=gravity)
+
+    def run():
+        driver.clear_solver_cache()
+        return calibrate(robot, configs, data, environment=gravity)
+
+    set_build_cache(None)
+    uncached = run()
+    folder = tmp_path / "cache"
+    try:
+        set_build_cache(folder)
+        first = run()
+        entries = sorted((folder / "functions").glob("gauss_newton_*"))
+        assert len(entries) == 2  # the two signatures: one step, two steps
+        sizes = {entry: (entry / "gauss_newton.casadi").stat().st_size for entry in entries}
+        with monkeypatch.context() as patch:
+            def no_build(self):
+                raise AssertionError("built although the cache holds it")
+
+            patch.setattr(SequenceNlp, "gauss_newton_function", no_build)
+            second = run()
+        damaged = entries[0] / "gauss_newton.casadi"
+        damaged.write_bytes(damaged.read_bytes()[:1000])
+        with pytest.warns(CacheWarning, match="damaged"):
+            third = run()
+        assert (entries[0] / "gauss_newton.casadi").stat().st_size == sizes[entries[0]]  # rebuilt and stored
+        with monkeypatch.context() as patch:
+            patch.setattr(SequenceNlp, "gauss_newton_function", no_build)
+            fourth = run()
+    finally:
+        set_build_cache(None)
+    assert uncached.success, uncached.message
+    for result in (first, second, third, fourth):
+        assert result.success, result.message
+        assert result.youngs_modulus == uncached.youngs_modulus
+        assert np.array_equal(result.angles, uncached.angles)
+        assert result.fit is not None and uncached.fit is not None
+        assert result.fit.iterations == uncached.fit.iterations
+        assert result.train_rms_m == uncached.train_rms_m

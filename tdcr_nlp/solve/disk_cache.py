@@ -447,6 +447,13 @@ def core_key(robot, options, n_portions: int) -> str:
     return f"core_{hashlib.sha256(text).hexdigest()[:24]}"
 
 
+def function_key(kind: str, description) -> str:
+    """The entry name of other Functions built from the model (e.g. ``kind="gauss_newton"`` with an inverse
+    NLP's spec as ``description``): the description's repr, the CasADi version and the model's sources."""
+    text = repr((kind, description, ca.__version__)).encode() + _model_sources_digest()  # type: ignore[attr-defined]
+    return f"{kind}_{hashlib.sha256(text).hexdigest()[:24]}"
+
+
 class FunctionStore:
     """Built model cores as serialised CasADi Functions in a :class:`DiskCache` (``functions/`` entries): the
     store :func:`tdcr_nlp.model.problem.set_core_store` takes."""

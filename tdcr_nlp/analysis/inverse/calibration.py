@@ -17,8 +17,8 @@ from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.least_squares import LevenbergMarquardtOptions, levenberg_marquardt
 from tdcr_nlp.analysis.inverse.driver import (
-    InverseOptions, NlpRun, build_nlp, check_model_terms, ipopt_solver, is_complete, run_ipopt, set_step_parameters,
-    step_layouts, verify_forward, warm_start, with_lock_disks,
+    InverseOptions, NlpRun, build_nlp, check_model_terms, gauss_newton_function, ipopt_solver, is_complete, run_ipopt,
+    set_step_parameters, step_layouts, verify_forward, warm_start, with_lock_disks,
 )
 
 
@@ -422,7 +422,7 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
                         gravity_in_measurement_frame=gravity_in_measurement_frame)
         t0 = time.perf_counter()
         nlp = build_sequence_nlp(spec)
-        function = nlp.gauss_newton_function()
+        function = gauss_newton_function(nlp)
         build += time.perf_counter() - t0
         p = _calibration_parameters(nlp, robot, 0, steps, measured=measurements[key], gravity=gravity)
         nlp.set_layouts(p, (layouts,))

@@ -23,6 +23,7 @@ from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
+from tdcr_nlp.solve.disk_cache import build_cache_directory, cache_at, function_key, load_functions, store_functions
 
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -125,10 +126,42 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     return solver, time.perf_counter() - start
 
 
+_GAUSS_NEWTON: dict = {}  # spec -> Gauss-Newton Function (built or loaded) in this process
+
+
+def gauss_newton_function(nlp: SequenceNlp) -> ca.Function:
+    """:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.gauss_newton_function` of ``nlp``, kept on disk when the
+    build cache is on (:func:`tdcr_nlp.solve.disk_cache.set_build_cache`; a ``functions/gauss_newton_*`` entry
+    keyed by the NLP's spec, the CasADi version and the model's sources).
+
+    The loaded Function is the serialised SX of the built one, so it gives the same values; it loads in about
+    half the time it takes to build (docs/benchmarks.md, "Inverse commands: where the time goes"). A damaged
+    entry is removed with a warning and rebuilt (:mod:`tdcr_nlp.solve.disk_cache`).
+    """
+    if nlp.spec in _GAUSS_NEWTON:
+        return _GAUSS_NEWTON[nlp.spec]
+    directory = build_cache_directory()
+    function = None
+    if directory is not None:
+        cache, key = cache_at(directory), function_key("gauss_newton", nlp.spec)
+        loaded = load_functions(cache, "functions", key, ("gauss_newton",), ca.Function.load)
+        if loaded is not None:
+            function = loaded["gauss_newton"]
+        else:
+            function = nlp.gauss_newton_function()
+            store_functions(cache, "functions", key, {"gauss_newton": function})
+    else:
+        function = nlp.gauss_newton_function()
+    _GAUSS_NEWTON[nlp.spec] = function
+    return function
+
+
 def clear_solver_cache() -> None:
-    """Forget this process's IPOPT solvers and shared constraint Jacobians (they are rebuilt when next asked for)."""
+    """Forget this process's IPOPT solvers, shared constraint Jacobians and Gauss-Newton Functions (they are
+    rebuilt, or loaded from the build cache, when next asked for)."""
     _SOLVERS.clear()
     _CONSTRAINT_JACOBIANS.clear()
+    _GAUSS_NEWTON.clear()
 
 
 @dataclass(frozen=True)
