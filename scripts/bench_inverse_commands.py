@@ -36,13 +36,14 @@ COMMANDS = {
 
 
 def _numbers(a, b, path=""):
-    """Yield ``(path, |a - b|, relative difference)`` of every number of two result documents (timings aside);
+    """Yield ``(path, |a - b|, relative difference)`` of every number of two result documents (timings aside:
+    ``*time_s*`` and ``elapsed_s``);
     a structural difference yields ``(path, inf, inf)``."""
     if isinstance(a, dict) and isinstance(b, dict):
         if set(a) != set(b):
             yield path, math.inf, math.inf
         for key in a.keys() & b.keys():
-            if "time_s" not in key:
+            if "time_s" not in key and key != "elapsed_s":  # timings
                 yield from _numbers(a[key], b[key], f"{path}.{key}")
     elif isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
