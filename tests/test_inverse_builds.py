@@ -18,7 +18,7 @@ from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import seed_robot
-from tdcr_nlp.solve.disk_cache import CacheWarning, set_build_cache
+from tdcr_nlp.solve.disk_cache import FUNCTION_SUFFIX, CacheWarning, set_build_cache
 
 LAYOUTS = ((6,), (3, 6))
 TARGET = [Step((0,), (1.0, 0.0, 0.0)), Step((0, 3), (0.0, 2.0, 2.0))]
@@ -156,18 +156,18 @@ def test_gauss_newton_functions_from_the_disk_cache_give_the_same_calibration(tm
         first = run()
         entries = sorted((folder / "functions").glob("gauss_newton_*"))
         assert len(entries) == 2  # the two signatures: one step, two steps
-        sizes = {entry: (entry / "gauss_newton.casadi").stat().st_size for entry in entries}
+        sizes = {entry: (entry / f"gauss_newton{FUNCTION_SUFFIX}").stat().st_size for entry in entries}
         with monkeypatch.context() as patch:
             def no_build(self):
                 raise AssertionError("built although the cache holds it")
 
             patch.setattr(SequenceNlp, "gauss_newton_function", no_build)
             second = run()
-        damaged = entries[0] / "gauss_newton.casadi"
+        damaged = entries[0] / f"gauss_newton{FUNCTION_SUFFIX}"
         damaged.write_bytes(damaged.read_bytes()[:1000])
         with pytest.warns(CacheWarning, match="damaged"):
             third = run()
-        assert (entries[0] / "gauss_newton.casadi").stat().st_size == sizes[entries[0]]  # rebuilt and stored
+        assert (entries[0] / f"gauss_newton{FUNCTION_SUFFIX}").stat().st_size == sizes[entries[0]]  # rebuilt and stored
         with monkeypatch.context() as patch:
             patch.setattr(SequenceNlp, "gauss_newton_function", no_build)
             fourth = run()

@@ -449,8 +449,10 @@ def core_key(robot, options, n_portions: int) -> str:
 
 def function_key(kind: str, description) -> str:
     """The entry name of other Functions built from the model (e.g. ``kind="gauss_newton"`` with an inverse
-    NLP's spec as ``description``): the description's repr, the CasADi version and the model's sources."""
-    text = repr((kind, description, ca.__version__)).encode() + _model_sources_digest()  # type: ignore[attr-defined]
+    NLP's spec as ``description``): the description's repr, the CasADi version, the stored format and the
+    model's sources."""
+    text = (repr((kind, description, ca.__version__, FUNCTION_FORMAT)).encode()  # type: ignore[attr-defined]
+            + _model_sources_digest())
     return f"{kind}_{hashlib.sha256(text).hexdigest()[:24]}"
 
 

@@ -144,7 +144,7 @@ def gauss_newton_function(nlp: SequenceNlp) -> ca.Function:
     function = None
     if directory is not None:
         cache, key = cache_at(directory), function_key("gauss_newton", nlp.spec)
-        loaded = load_functions(cache, "functions", key, ("gauss_newton",), ca.Function.load)
+        loaded = load_functions(cache, "functions", key, ("gauss_newton",))
         if loaded is not None:
             function = loaded["gauss_newton"]
         else:
