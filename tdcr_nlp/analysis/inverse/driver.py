@@ -23,6 +23,7 @@ from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
+from tdcr_nlp.solve.disk_cache import build_cache_directory, cache_at, function_key, load_functions, store_functions
 
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -56,6 +57,9 @@ class InverseOptions:
         tensions that do not affect the CMI, such as an unlocked step's common mode, from drifting).
     verbose : bool
         IPOPT output on (print_level 5).
+    share_constraint_jacobian : bool
+        Solvers of NLPs with the same constraints reuse one constraint Jacobian Function (:func:`ipopt_solver`;
+        the same values). False: every solver differentiates its own (for tests that compare the two).
     """
 
     max_tension: float = 10.0
@@ -68,6 +72,7 @@ class InverseOptions:
     cmi_effort_weight: float = 1e-4
     expand: bool = True
     verbose: bool = False
+    share_constraint_jacobian: bool = True
 
     def __post_init__(self) -> None:
         if not self.max_tension > 0:
@@ -80,14 +85,26 @@ class InverseOptions:
 
 
 _SOLVERS: dict = {}
+# (constraint spec, expand) -> (variables, parameters, constraints, nlp_jac_g Function) of a built solver
+_CONSTRAINT_JACOBIANS: dict = {}
 
 
 def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact") -> tuple[ca.Function, float]:
-    """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached)."""
-    key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand)
+    """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached).
+
+    NLPs with the same constraints (:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlpSpec.constraint_spec`: the
+    shape-fit phase and the CMI phase of same-shape and planning) share one constraint Jacobian: the second
+    solver gets the first one's ``nlp_jac_g`` Function (the same SX, so the same values and iterates) instead of
+    differentiating ``g`` again (docs/benchmarks.md, "Inverse commands: where the time goes").
+    """
+    key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand,
+           options.share_constraint_jacobian)
     if key in _SOLVERS:
         return _SOLVERS[key][1], 0.0
     start = time.perf_counter()
+    blocks = (nlp.variables, nlp.parameters, nlp.constraints)
+    jacobian_key = (nlp.spec.constraint_spec(), options.expand)
+    shared = _CONSTRAINT_JACOBIANS.get(jacobian_key) if options.share_constraint_jacobian else None
     opts = {
         "expand": options.expand,
         "print_time": False,
@@ -100,9 +117,51 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
         "ipopt.max_iter": options.max_iterations,
         "ipopt.hessian_approximation": hessian,
     }
+    if shared is not None and shared[:3] == blocks:
+        opts["jac_g"] = shared[3]
     solver = ca.nlpsol(f"inverse_{len(_SOLVERS)}", "ipopt", nlp.nlp, opts)
+    if options.share_constraint_jacobian and shared is None:
+        _CONSTRAINT_JACOBIANS[jacobian_key] = (*blocks, solver.get_function("nlp_jac_g"))
     _SOLVERS[key] = (nlp, solver)
     return solver, time.perf_counter() - start
+
+
+_GAUSS_NEWTON: dict = {}  # spec -> Gauss-Newton Function (built or loaded) in this process
+
+
+def gauss_newton_function(nlp: SequenceNlp) -> ca.Function:
+    """:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.gauss_newton_function` of ``nlp``, kept on disk when the
+    build cache is on (:func:`tdcr_nlp.solve.disk_cache.set_build_cache`; a ``functions/gauss_newton_*`` entry
+    keyed by the NLP's spec, the CasADi version and the model's sources).
+
+    The loaded Function is the serialised SX of the built one, so it gives the same values; it loads in about
+    half the time it takes to build (docs/benchmarks.md, "Inverse commands: where the time goes"). A damaged
+    entry is removed with a warning and rebuilt (:mod:`tdcr_nlp.solve.disk_cache`).
+    """
+    if nlp.spec in _GAUSS_NEWTON:
+        return _GAUSS_NEWTON[nlp.spec]
+    directory = build_cache_directory()
+    function = None
+    if directory is not None:
+        cache, key = cache_at(directory), function_key("gauss_newton", nlp.spec)
+        loaded = load_functions(cache, "functions", key, ("gauss_newton",))
+        if loaded is not None:
+            function = loaded["gauss_newton"]
+        else:
+            function = nlp.gauss_newton_function()
+            store_functions(cache, "functions", key, {"gauss_newton": function})
+    else:
+        function = nlp.gauss_newton_function()
+    _GAUSS_NEWTON[nlp.spec] = function
+    return function
+
+
+def clear_solver_cache() -> None:
+    """Forget this process's IPOPT solvers, shared constraint Jacobians and Gauss-Newton Functions (they are
+    rebuilt, or loaded from the build cache, when next asked for)."""
+    _SOLVERS.clear()
+    _CONSTRAINT_JACOBIANS.clear()
+    _GAUSS_NEWTON.clear()
 
 
 @dataclass(frozen=True)
