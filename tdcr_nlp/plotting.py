@@ -4,22 +4,20 @@ Every ``plot_*`` returns its figure (matplotlib, with its resolution as the figu
 interactive twin return the plotly twin too); :func:`tdcr_nlp.results_io.save_figure` writes them. Nothing here
 touches files.
 
-Backbone and rod curves come from the problem's ``backbone_curves`` CasADi Function (the model's own arc
-kinematics); disks and tendon holes are placed by applying the solved disk frames. Nothing is re-solved.
+What a shape figure draws (backbone, rods, disks, tendons, ellipsoids) is :mod:`tdcr_nlp.scene_geometry`, the
+same data as the HTML report's; nothing is re-solved.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 import matplotlib
 
 matplotlib.use("Agg")
 from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no GUI state, a faster import)
 import numpy as np  # noqa: E402
 
-from tdcr_nlp.analysis.sequence import StepResult, step_problem  # noqa: E402
-
-MM = 1e3
+from tdcr_nlp.analysis.sequence import StepResult  # noqa: E402
+from tdcr_nlp.scene_geometry import MM, StepGeometry, ellipsoid_points, step_geometry  # noqa: E402, F401 (API)
 
 
 def _set_equal_3d(ax, points: np.ndarray) -> None:
@@ -28,72 +26,6 @@ def _set_equal_3d(ax, points: np.ndarray) -> None:
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_zlim(max(centre[2] - half, points[:, 2].min() - 5.0), centre[2] + half)
-
-
-@dataclass(frozen=True)
-class StepGeometry:
-    """What a figure of one solved step draws, in mm, base frame (shared by the PNGs and the HTML report).
-
-    Attributes
-    ----------
-    backbone : ndarray, shape (m, 3)
-        Points along the backbone (the model's ``backbone_curves``).
-    rods : ndarray, shape (n_rods, m, 3)
-        Points along each passive rod.
-    rod_locked : ndarray of bool, shape (m - 1,)
-        Whether the curve piece from point i to i+1 lies in a locked portion (its rods are locked).
-    disk_rings : ndarray, shape (n+1, k, 3)
-        A circle per disk (base first), radius 1.25 times the outermost hole radius.
-    locked_disks : tuple of int
-        Engaged lock disks.
-    lock_disks : tuple of int
-        Disks carrying a lock mechanism (engaged or not).
-    tendon_holes : list of ndarray, shape (end_disk + 1, 3)
-        Hole positions of each tendon on the disks it passes, base first.
-    tip : ndarray, shape (3,)
-    """
-
-    backbone: np.ndarray
-    rods: np.ndarray
-    rod_locked: np.ndarray
-    disk_rings: np.ndarray
-    locked_disks: tuple[int, ...]
-    lock_disks: tuple[int, ...]
-    tendon_holes: list
-    tip: np.ndarray
-
-    @property
-    def points(self) -> np.ndarray:
-        """Every point drawn, shape (p, 3) (for equal axis limits)."""
-        return np.vstack([self.backbone, self.disk_rings.reshape(-1, 3)])
-
-
-def step_geometry(step: StepResult, ring_points: int = 40) -> StepGeometry:
-    """Backbone, rod, disk and tendon points of a solved step [mm] (nothing is re-solved; the curves are the
-    step's own problem's, :func:`~tdcr_nlp.analysis.sequence.step_problem`)."""
-    problem = step_problem(step)
-    robot = step.robot
-    backbone, rods = problem.backbone_curves(step.x[: problem.n_q])
-    backbone, rods = backbone.full().T * MM, rods.full().T * MM
-    rods = (np.stack([rods[:, 3 * k : 3 * k + 3] for k in range(robot.n_rods)]) if robot.n_rods
-            else np.zeros((0, len(backbone), 3)))
-    per_arc = (len(backbone) - 1) // robot.n_disks
-    piece_subsegment = np.minimum(np.arange(len(backbone) - 1) // per_arc, robot.n_disks - 1)
-    rod_locked = np.asarray(problem.locked_subsegments)[piece_subsegment] >= 0
-    frames = step.disk_frames
-    disk_radius = 1.25 * max([t.radius for t in robot.tendons] + ([robot.rods.radius] if robot.rods else []))
-    angles = np.linspace(0, 2 * np.pi, ring_points)
-    circle = np.stack([disk_radius * np.cos(angles), disk_radius * np.sin(angles), 0 * angles, 1 + 0 * angles], axis=1)
-    rings = np.einsum("dij,kj->dki", frames, circle)[:, :, :3] * MM
-    holes = []
-    for tendon in robot.tendons:
-        local = np.array([tendon.radius * np.cos(tendon.angle), tendon.radius * np.sin(tendon.angle), 0.0, 1.0])
-        holes.append(np.array([(frames[j] @ local)[:3] for j in range(tendon.end_disk + 1)]) * MM)
-    return StepGeometry(
-        backbone=backbone, rods=rods, rod_locked=rod_locked, disk_rings=rings,
-        locked_disks=tuple(int(d) for d in step.locked), lock_disks=tuple(int(d) for d in robot.lock_disks),
-        tendon_holes=holes, tip=step.tip_position * MM,
-    )
 
 
 def draw_step(ax, step: StepResult, colour: str = "C0", label: str | None = None) -> np.ndarray:
@@ -166,15 +98,6 @@ def plot_lock_position_study(rows: list[dict]):
     from tdcr_nlp.study_report import lock_position_figure
 
     return fig, lock_position_figure(rows, PAPER_UNLOCKED_C_CMI)
-
-
-def ellipsoid_points(centre_mm: np.ndarray, translational: np.ndarray, force_N: float) -> np.ndarray:
-    """Surface grid (12, 24, 3) [mm] of the tip displacements under a force of ``force_N`` [N] in every
-    direction: the image of a sphere by the translational compliance ``translational`` (3, 3) [m/N]."""
-    u, s, _ = np.linalg.svd(translational)
-    a, b = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
-    sphere = np.stack([np.cos(a) * np.sin(b), np.sin(a) * np.sin(b), np.cos(b)], axis=-1)
-    return (sphere @ (u @ np.diag(s * force_N * MM)).T) + centre_mm
 
 
 def _ellipsoid(ax, centre_mm: np.ndarray, translational: np.ndarray, force_N: float, colour: str) -> None:

@@ -1,6 +1,6 @@
 """Interactive HTML report of solved sequences (layer 5): ``result.html`` beside ``result.json``.
 
-One self-contained page (plotly, its JavaScript embedded, so it works offline): a 3D scene of the robot that
+One self-contained page (plotly.js embedded, so it works offline): a 3D scene of the robot that
 the user can turn and zoom, with equal axis scales, and a slider with one position per solved step (the rest
 state first); "play" animates the sequence through the continuous loading path of every step (up to 12
 accepted points of the runner's path per step, ``StepResult.loading_path``). Each frame draws backbone, disks
@@ -10,18 +10,28 @@ force in every direction; a table beside it lists the step's tensions, piece ten
 forces, stability and solver figures. A page can hold several sequences (:class:`ReportRun`, one after the
 other on the slider, e.g. every configuration of a calibration, with its measured disks).
 
-The geometry is :func:`tdcr_nlp.plotting.step_geometry` (the same data as the PNG figures); nothing is re-solved."""
+The figure is built as plain plotly JSON (dicts and numpy arrays, in the form plotly's own validation gives it:
+tests/test_report.py checks that plotly leaves it unchanged) and written into the page the way plotly's
+``to_html`` writes one (:func:`figure_page`), without importing plotly's Python package, which costs about half
+a second per ``tdcr-nlp solve`` process (docs/benchmarks.md, "Start-up of tdcr-nlp solve"). :func:`runs_figure`
+gives the same figure as a ``plotly.graph_objects.Figure`` for callers that want one.
+
+The geometry is :func:`tdcr_nlp.scene_geometry.step_geometry` (the same data as the PNG figures); nothing is
+re-solved."""
 
 from __future__ import annotations
 
+import base64
+import json
+import uuid
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
-import plotly.graph_objects as go
-from plotly.subplots import make_subplots
 
 from tdcr_nlp.analysis.sequence import StepResult, step_problem
-from tdcr_nlp.plotting import ellipsoid_points, step_geometry
+from tdcr_nlp.errors import OutputError
+from tdcr_nlp.scene_geometry import ellipsoid_points, step_geometry
 
 ELLIPSOID_FORCE_N = 0.01
 TRACE_NAMES = (
@@ -146,12 +156,17 @@ def step_table_rows(step: StepResult, cmi: float | None = None) -> list[tuple[st
     return rows
 
 
-def _table(rows: list[tuple[str, str]]) -> go.Table:
-    return go.Table(
-        columnwidth=[0.38, 0.62],
-        header=dict(values=["quantity", "value"], align="left", fill_color="#dde4ee"),
-        cells=dict(values=[[r[0] for r in rows], [r[1] for r in rows]], align="left", height=22),
-    )
+# The grid of make_subplots(rows=1, cols=2, column_widths=[0.62, 0.38], specs=[[scene, table]]) (plotly's default
+# spacing), written out so that the page needs no plotly import; tests/test_report.py checks it against plotly.
+SCENE_DOMAIN = {"x": [0.0, 0.558], "y": [0.0, 1.0]}
+TABLE_DOMAIN = {"x": [0.658, 1.0], "y": [0.0, 1.0]}
+
+
+def _table(rows: list[tuple[str, str]]) -> dict:
+    """The table trace (plain plotly JSON) of (quantity, value) rows."""
+    return {"type": "table", "columnwidth": [0.38, 0.62],
+            "header": {"align": "left", "fill": {"color": "#dde4ee"}, "values": ["quantity", "value"]},
+            "cells": {"align": "left", "height": 22, "values": [[r[0] for r in rows], [r[1] for r in rows]]}}
 
 
 def _cube(points: np.ndarray) -> dict:
@@ -159,7 +174,8 @@ def _cube(points: np.ndarray) -> dict:
     points = points[np.all(np.isfinite(points), axis=1)]
     low, high = points.min(axis=0), points.max(axis=0)
     centre, half = 0.5 * (low + high), 0.5 * np.max(high - low) + 5.0
-    axes = {f"{a}axis": dict(range=[c - half, c + half], title=f"{a} [mm]", autorange=False)
+    axes = {f"{a}axis": {"range": [float(c - half), float(c + half)], "title": {"text": f"{a} [mm]"},
+                         "autorange": False}
             for a, c in zip("xyz", centre, strict=True)}
     return dict(aspectmode="cube", **axes)
 
@@ -199,8 +215,9 @@ def _measured(points_m: np.ndarray | None, text, shown: bool) -> dict:
     return dict(trace, showlegend=shown)
 
 
-def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None = None) -> go.Figure:
-    """The report figure of one sequence: 3D scene plus table, one slider position per step.
+def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None = None):
+    """The report figure of one sequence (a ``plotly.graph_objects.Figure``): 3D scene plus table, one slider
+    position per step.
 
     ``compliance`` is a ``compliance_record`` (its ``matrix`` [m/N, rad/N...] and ``step`` index): the
     ellipsoid and CMI are shown on that step.
@@ -208,11 +225,19 @@ def sequence_figure(steps: list[StepResult], title: str, compliance: dict | None
     return runs_figure([ReportRun("", steps, compliance)], title)
 
 
-def runs_figure(runs: list[ReportRun], title: str) -> go.Figure:
-    """The report figure of one or more sequences: 3D scene plus table, one animation frame and slider
-    position per step (frames ``"<index>"``, or ``"<label>: <index>"`` when a run has a label), and before
-    each step's frame the accepted points of its continuous loading path (``"<index>.<k>"``), which "play"
-    runs through."""
+def runs_figure(runs: list[ReportRun], title: str):
+    """:func:`runs_figure_dict` as a ``plotly.graph_objects.Figure`` (imports plotly; the pages do not need it)."""
+    import plotly.graph_objects as go
+
+    return go.Figure(runs_figure_dict(runs, title))
+
+
+def runs_figure_dict(runs: list[ReportRun], title: str) -> dict:
+    """The report figure of one or more sequences as plain plotly JSON ``{"data", "layout", "frames"}`` (numeric
+    arrays as numpy arrays [mm]): 3D scene plus table, one animation frame and slider position per step (frames
+    ``"<index>"``, or ``"<label>: <index>"`` when a run has a label), and before each step's frame the accepted
+    points of its continuous loading path (``"<index>.<k>"``), which "play" runs through. The layout has no
+    ``template``: :func:`figure_page` adds plotly's default one, as plotly does."""
     frames, extents, slider_steps = [], [], []
     shown = any(run.measured_m is not None for run in runs)
     empty = _measured(None, (), shown)
@@ -228,20 +253,18 @@ def runs_figure(runs: list[ReportRun], title: str) -> go.Figure:
                 rows.insert(1, ("sequence", run.label))
             table = _table(rows + list(run.notes))
             for k, state in enumerate(path_states(step)[:-1]):  # the continuous loading path, for "play"
-                frames.append(go.Frame(name=f"{prefix}{step.index}.{k}", data=scene_traces(state) + [empty, table]))
+                frames.append({"data": scene_traces(state) + [empty, table], "name": f"{prefix}{step.index}.{k}"})
             measured = _measured(run.measured_m, run.measured_text, shown) if step.index == last else empty
-            frames.append(go.Frame(name=f"{prefix}{step.index}", data=scene_traces(step, matrix) + [measured, table]))
-            extents.append(step_geometry(step).points)
+            traces = scene_traces(step, matrix)
+            frames.append({"data": traces + [measured, table], "name": f"{prefix}{step.index}"})
+            extents.append(_extent(traces))
             label = str(step.index) if step.index else "rest"
-            slider_steps.append((frames[-1].name, f"{run.label} {label}" if run.label else label))
+            slider_steps.append((frames[-1]["name"], f"{run.label} {label}" if run.label else label))
         if run.measured_m is not None and len(run.measured_m):
             extents.append(np.asarray(run.measured_m, dtype=float) * 1e3)
-    figure = make_subplots(rows=1, cols=2, column_widths=[0.62, 0.38], specs=[[{"type": "scene"}, {"type": "table"}]])
-    opening = next(f for f in frames if f.name == slider_steps[-1][0])  # the page opens on the last step
-    for trace in opening.data[:-1]:
-        figure.add_trace(trace, row=1, col=1)
-    figure.add_trace(opening.data[-1], row=1, col=2)
-    figure.frames = frames
+    opening = next(f for f in frames if f["name"] == slider_steps[-1][0])  # the page opens on the last step
+    data = [dict(trace, scene="scene") for trace in opening["data"][:-1]]
+    data.append(dict(opening["data"][-1], domain=TABLE_DOMAIN))
     animate = dict(mode="immediate", frame=dict(duration=0, redraw=True), transition=dict(duration=0))
     slider = dict(
         active=len(slider_steps) - 1, currentvalue=dict(prefix="step: "), pad=dict(t=20), x=0.08, len=0.92,
@@ -251,12 +274,19 @@ def runs_figure(runs: list[ReportRun], title: str) -> go.Figure:
                 buttons=[dict(label="play", method="animate",
                               args=[None,
                                     dict(mode="immediate", frame=dict(duration=150, redraw=True), fromcurrent=True)])])
-    figure.update_layout(
-        title=title, height=720, sliders=[slider], updatemenus=[play], scene=_cube(np.vstack(extents)),
-        legend=dict(x=0.0, y=1.0), margin=dict(l=10, r=10, t=50, b=10),
+    layout = dict(
+        scene=dict(domain=SCENE_DOMAIN, **_cube(np.vstack(extents))), title={"text": title}, height=720,
+        sliders=[slider], updatemenus=[play], legend=dict(x=0.0, y=1.0), margin=dict(l=10, r=10, t=50, b=10),
         meta=dict(n_disks=int(runs[0].steps[0].robot.n_disks), steps=[name for name, _ in slider_steps]),
     )
-    return figure
+    return {"data": data, "layout": layout, "frames": frames}
+
+
+def _extent(traces: list[dict]) -> np.ndarray:
+    """The points of a step's backbone and disk traces (3, as drawn): what the equal axis ranges must hold
+    (``StepGeometry.points``, without computing the geometry again)."""
+    chosen = [t for t in traces if t["name"] in ("backbone", "disks", "locked disks")]
+    return np.vstack([np.column_stack([t["x"], t["y"], t["z"]]) for t in chosen])
 
 
 def path_states(step: StepResult, most: int = 12) -> list[StepResult]:
@@ -281,6 +311,87 @@ def result_page(title: str, steps: list[StepResult], compliance: dict | None = N
 
 
 def runs_page(title: str, runs: list[ReportRun]) -> str:
-    """The self-contained report page of one or more sequences (:func:`runs_figure`) as HTML text (the inverse
-    commands' pages, :mod:`tdcr_nlp.inverse_report`)."""
-    return runs_figure(runs, title).to_html(include_plotlyjs=True, full_html=True, auto_play=False)
+    """The self-contained report page of one or more sequences (:func:`runs_figure_dict`) as HTML text (the
+    inverse commands' pages, :mod:`tdcr_nlp.inverse_report`)."""
+    return figure_page(runs_figure_dict(runs, title))
+
+
+# ---------------------------------------------------------------- the page, as plotly.io.to_html writes one
+_SHORT_TYPES = {"int8": "i1", "uint8": "u1", "int16": "i2", "uint16": "u2", "int32": "i4", "uint32": "u4",
+                "float32": "f4", "float64": "f8"}
+_UNSAFE = (("<", "\\u003c"), (">", "\\u003e"), ("/", "\\u002f"))
+
+
+def _typed_array(value: np.ndarray):
+    """A numpy array as plotly.js's typed-array spec ``{"dtype", "bdata"(, "shape")}`` (base64 of the raw
+    values), as plotly's ``to_typed_array_spec`` gives it; an empty or non-numeric array as a list."""
+    if value.size == 0:
+        return []
+    if value.dtype == np.int64:
+        for narrow in (np.int8, np.int16, np.int32):
+            info = np.iinfo(narrow)
+            if info.min <= value.min() and value.max() <= info.max:
+                value = value.astype(narrow)
+                break
+    if str(value.dtype) not in _SHORT_TYPES:
+        return value.tolist()
+    spec = {"dtype": _SHORT_TYPES[str(value.dtype)], "bdata": base64.b64encode(value.tobytes()).decode()}
+    if value.ndim > 1:
+        spec["shape"] = str(value.shape)[1:-1]
+    return spec
+
+
+def _json_value(value):
+    if isinstance(value, np.ndarray):
+        return _typed_array(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    raise OutputError(f"a report figure holds a {type(value).__name__}, which has no JSON form")
+
+
+def to_json(value) -> str:
+    """Compact JSON of plain plotly JSON with numpy arrays as typed arrays, with ``<``, ``>`` and ``/`` escaped
+    (safe inside a ``<script>`` element), as plotly's ``to_json_plotly`` writes it."""
+    text = json.dumps(value, default=_json_value, separators=(",", ":"))
+    for unsafe, safe in _UNSAFE:
+        text = text.replace(unsafe, safe)
+    return text
+
+
+@lru_cache(maxsize=1)
+def _default_template() -> str:
+    """plotly's default template ("plotly") as JSON text (what plotly puts in ``layout.template``)."""
+    from tdcr_nlp.results_io import plotly_package_file
+
+    return to_json(json.loads(plotly_package_file("package_data/templates/plotly.json")))
+
+
+def figure_page(figure: dict) -> str:
+    """A self-contained HTML page of a plain plotly JSON figure ``{"data", "layout"(, "frames")}``, as plotly's
+    ``to_html(include_plotlyjs=True, full_html=True, auto_play=False)`` writes it (plotly.js embedded; the
+    default template unless the layout has one)."""
+    from tdcr_nlp.results_io import plotly_package_file
+
+    layout = figure.get("layout", {})
+    layout_json = to_json(layout)
+    if "template" not in layout:
+        layout_json = '{"template":' + _default_template() + ("," + layout_json[1:] if len(layout_json) > 2 else "}")
+    div = str(uuid.uuid4())
+    add_frames = ""
+    if figure.get("frames"):
+        add_frames = (".then(function(){\n                            Plotly.addFrames('" + div + "', "
+                      + to_json(figure["frames"]) + ");\n                        })")
+    height = layout.get("height", "100%")
+    height = f"{height}px" if isinstance(height, (int, float)) else height
+    script = (f'                if (document.getElementById("{div}")) {{                    Plotly.newPlot('
+              f'                        "{div}",                        {to_json(figure.get("data", []))},'
+              f'                        {layout_json},                        {{"responsive": true}}'
+              f"                    ){add_frames}                }}")
+    return ("<!doctype html>\n<html>\n<head>\n    <meta charset=\"utf-8\" />\n"
+            "    <style>html, body {height: 100%;}</style>\n</head>\n<body>\n    "
+            f'<div style="height:{height}; width:100%;">                '
+            "        <script>window.PlotlyConfig = {MathJaxConfig: 'local'};</script>\n"
+            f"        <script>{plotly_package_file('package_data/plotly.min.js')}</script>                "
+            f'<div id="{div}" class="plotly-graph-div" style="height:100%; width:100%;"></div>'
+            "            <script>                window.PLOTLYENV=window.PLOTLYENV || {};"
+            f"                {script};            </script>        </div>\n</body>\n</html>")

@@ -13,12 +13,13 @@ A step after a failed one is listed with ``solved: false`` and no frames. Files 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import pickle
 import sqlite3
 import tempfile
-from functools import singledispatch
+from functools import lru_cache, singledispatch
 from pathlib import Path
 from typing import Any
 
@@ -207,6 +208,16 @@ def write_page(path: str | os.PathLike, page) -> Path:
     if not isinstance(page, str):
         page = page.to_html(include_plotlyjs=True, full_html=True)
     return write_text(path, page)
+
+
+@lru_cache(maxsize=4)
+def plotly_package_file(relative: str) -> str:
+    """A text file of the installed plotly package (``package_data/plotly.min.js``, its templates), found without
+    importing plotly (:func:`tdcr_nlp.report.figure_page` embeds plotly.js the way plotly's ``to_html`` does)."""
+    spec = importlib.util.find_spec("plotly")
+    if spec is None or not spec.submodule_search_locations:
+        raise ModuleNotFoundError("the HTML pages need the plotly package (its plotly.js): pip install plotly")
+    return (Path(next(iter(spec.submodule_search_locations))) / relative).read_text(encoding="utf-8")
 
 
 def write_result_html(path: str | os.PathLike, title: str, steps: list[StepResult],

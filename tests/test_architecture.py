@@ -24,6 +24,7 @@ LAYERS = {
     "inverse_schema": 5,
     "results_io": 5,
     "plotting": 5,
+    "scene_geometry": 5,
     "report": 5,
     "study_report": 5,
     "explorer": 5,

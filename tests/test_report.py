@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import case1
+from helpers import case1, page_figure
 from tdcr_nlp.analysis.sequence import step_problem
 from tdcr_nlp.cli import main
-from tdcr_nlp.plotting import step_geometry
+from tdcr_nlp.scene_geometry import step_geometry
 from tdcr_nlp.results_io import compliance_record
-from tdcr_nlp.report import TRACE_NAMES, scene_traces, sequence_figure, step_table_rows
+from tdcr_nlp.report import (SCENE_DOMAIN, TABLE_DOMAIN, TRACE_NAMES, ReportRun, figure_page, runs_figure_dict,
+                             scene_traces, sequence_figure, step_table_rows)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -109,6 +110,32 @@ def test_solve_writes_a_self_contained_result_html(tmp_path):
     assert "Plotly.newPlot" in page and "paper_case1" in page
     doc = json.loads((tmp_path / "result.json").read_text())
     assert f"{doc['compliance']['cmi']:.4g}" in page
+
+
+def test_the_page_embeds_the_figure_plotly_would_write(tmp_path):
+    """The report is built as plain JSON and written without plotly: plotly's validation and its own to_html give
+    the same figure (every key, value and typed array, the default template), and the grid is make_subplots's."""
+    import plotly.graph_objects as go
+    import plotly.io as pio
+    from plotly.subplots import make_subplots
+
+    result = case1("internal_moment")
+    runs = [ReportRun("", [result.rest, *result.steps], compliance_record(result.final)),
+            ReportRun("measured", [result.rest, result.steps[0]], None, result.steps[0].disk_positions[::4],
+                      ("a", "b", "c", "d", "e"), (("note", "value"),))]
+    plain = runs_figure_dict(runs, "case 1 </script>")
+    (tmp_path / "ours.html").write_text(figure_page(plain))
+    (tmp_path / "plotly.html").write_text(pio.to_html(go.Figure(plain), include_plotlyjs=True, full_html=True,
+                                                       auto_play=False))
+    ours, theirs = page_figure(tmp_path / "ours.html"), page_figure(tmp_path / "plotly.html")
+    assert json.dumps(ours, sort_keys=True) == json.dumps(theirs, sort_keys=True)
+    assert len(ours["frames"]) > 5 and ours["layout"]["template"]["layout"]
+    page = (tmp_path / "ours.html").read_text()
+    assert page.count("</script>") == 3 and not re.search(r"<script[^>]+src=", page)  # the title is escaped
+    grid = make_subplots(rows=1, cols=2, column_widths=[0.62, 0.38], specs=[[{"type": "scene"}, {"type": "table"}]])
+    grid.add_trace(go.Table(), row=1, col=2)
+    assert grid.layout.scene.domain.to_plotly_json() == SCENE_DOMAIN
+    assert grid.data[0].domain.to_plotly_json() == TABLE_DOMAIN
 
 
 # ------------------------------------------------------------------------- study figures' interactive twins
