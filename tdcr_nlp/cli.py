@@ -126,10 +126,22 @@ def solve_command(args: argparse.Namespace) -> int:
         print(str(error), file=sys.stderr)
         return EXIT_INVALID
 
+    from tdcr_nlp.results_io import ShapeFigures
+
+    _use_build_cache(args)
+    figures = None if args.no_plots else ShapeFigures()  # drawn beside the solve (matplotlib is imported there)
+    try:
+        return _solve(args, scenario, out, figures)
+    finally:
+        if figures is not None:
+            figures.close()
+
+
+def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
+    """:func:`solve_command` once the scenario is read and the output folder checked."""
     from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner, StepResult
     from tdcr_nlp.results_io import compliance_record, result_document, to_record
 
-    _use_build_cache(args)
     model, choice = scenario.model, None
     if scenario.model_auto:
         from tdcr_nlp.analysis.model_selection import choose_model
@@ -176,6 +188,8 @@ def solve_command(args: argparse.Namespace) -> int:
             SESSION.where = f"solving step {index} of {len(scenario.steps)}"
             step_result = runner.step(previous, scenario_step, index, scenario.environment, first=index == 1)
             solved.append(step_result)
+            if figures is not None:
+                figures.add(f"shape_step{index}.png", step_result, scenario.name)
             if not step_result.success:
                 break
             previous = step_result
@@ -211,18 +225,14 @@ def solve_command(args: argparse.Namespace) -> int:
     SESSION.kept = f"results kept in {written}"
     if not in_place:
         return EXIT_INVALID
-    from tdcr_nlp.results_io import save_figure, write_result_html
+    from tdcr_nlp.results_io import write_result_html
 
     SESSION.where = f"writing {out / 'result.html'}"
     write_result_html(out / "result.html", scenario.name, [result.rest, *result.steps], compliance)
-    figures = {f"shape_step{step.index}.png" for step in result.steps} if not args.no_plots else set()
-    _remove_stale_figures(out, figures)
-    if not args.no_plots:
-        from tdcr_nlp.plotting import plot_step
-
-        for step in result.steps:
-            SESSION.where = f"drawing the figure of step {step.index}"
-            save_figure(out / f"shape_step{step.index}.png", plot_step(step, title=scenario.name))
+    _remove_stale_figures(out, figures.names if figures is not None else set())
+    if figures is not None:
+        SESSION.where = f"drawing the shape figures of {len(figures.names)} steps"
+        figures.write(out)
     if not args.quiet:
         print(f"wrote {out / 'result.json'} and {out / 'result.html'}")
     return EXIT_OK if complete else EXIT_NOT_CONVERGED

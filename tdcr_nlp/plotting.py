@@ -17,7 +17,8 @@ from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no GUI state, a 
 import numpy as np  # noqa: E402
 
 from tdcr_nlp.analysis.sequence import StepResult  # noqa: E402
-from tdcr_nlp.scene_geometry import MM, StepGeometry, ellipsoid_points, step_geometry  # noqa: E402, F401 (API)
+from tdcr_nlp.scene_geometry import (MM, StepGeometry, ellipsoid_points, shape_heading,  # noqa: E402, F401 (API)
+                                     step_geometry)
 
 
 def _set_equal_3d(ax, points: np.ndarray) -> None:
@@ -28,9 +29,9 @@ def _set_equal_3d(ax, points: np.ndarray) -> None:
     ax.set_zlim(max(centre[2] - half, points[:, 2].min() - 5.0), centre[2] + half)
 
 
-def draw_step(ax, step: StepResult, colour: str = "C0", label: str | None = None) -> np.ndarray:
-    """Draw backbone, disks, rods and tendons of ``step`` into a 3D axis (mm); return the points drawn."""
-    geometry = step_geometry(step)
+def draw_geometry(ax, geometry: StepGeometry, colour: str = "C0", label: str | None = None) -> np.ndarray:
+    """Draw backbone, disks (locks in red), rods and tendons of a step's geometry into a 3D axis (mm); return
+    the points drawn."""
     ax.plot(*geometry.backbone.T, color=colour, lw=2.0, label=label)
     locked_disks = set(geometry.locked_disks)
     for j, ring in enumerate(geometry.disk_rings):
@@ -42,24 +43,29 @@ def draw_step(ax, step: StepResult, colour: str = "C0", label: str | None = None
     return geometry.points
 
 
-def plot_step(step: StepResult, title: str = "") -> Figure:
-    """The 3D figure of one solved step: backbone, disks (locks in red), rods, tendons (110 dpi)."""
+def draw_step(ax, step: StepResult, colour: str = "C0", label: str | None = None) -> np.ndarray:
+    """Draw backbone, disks, rods and tendons of ``step`` into a 3D axis (mm); return the points drawn."""
+    return draw_geometry(ax, step_geometry(step), colour, label)
+
+
+def shape_figure(geometry: StepGeometry, heading: str) -> Figure:
+    """The 3D figure of one step's geometry with ``heading`` (:func:`~tdcr_nlp.scene_geometry.shape_heading`)
+    as its title (110 dpi)."""
     fig = Figure(figsize=(6.0, 6.0), dpi=110)
     ax = fig.add_subplot(111, projection="3d")
-    points = draw_step(ax, step)
+    points = draw_geometry(ax, geometry)
     _set_equal_3d(ax, points)
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
     ax.set_zlabel("z [mm]")
-    tip = step.tip_position * MM
-    status = "converged" if step.success else "NOT CONVERGED"
-    ax.set_title(
-        f"{title}\nstep {step.index}: locked {list(step.locked)}, {status}\n"
-        f"tip ({tip[0]:.1f}, {tip[1]:.1f}, {tip[2]:.1f}) mm",
-        fontsize=9,
-    )
+    ax.set_title(heading, fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def plot_step(step: StepResult, title: str = "") -> Figure:
+    """The 3D figure of one solved step: backbone, disks (locks in red), rods, tendons (110 dpi)."""
+    return shape_figure(step_geometry(step), shape_heading(step, title))
 
 
 PAPER_UNLOCKED_C_CMI = 1.36  # seed section VI-C

@@ -92,3 +92,11 @@ def ellipsoid_points(centre_mm: np.ndarray, translational: np.ndarray, force_N: 
     a, b = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
     sphere = np.stack([np.cos(a) * np.sin(b), np.sin(a) * np.sin(b), np.cos(b)], axis=-1)
     return (sphere @ (u @ np.diag(s * force_N * MM)).T) + centre_mm
+
+
+def shape_heading(step: StepResult, title: str = "") -> str:
+    """The title of a step's shape figure: ``title``, the step and its locks, whether it converged, the tip."""
+    tip = step.tip_position * MM
+    status = "converged" if step.success else "NOT CONVERGED"
+    return (f"{title}\nstep {step.index}: locked {list(step.locked)}, {status}\n"
+            f"tip ({tip[0]:.1f}, {tip[1]:.1f}, {tip[2]:.1f}) mm")

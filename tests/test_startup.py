@@ -1,0 +1,93 @@
+"""Start-up of ``tdcr-nlp solve`` (issue 10, item 7): the command line imports no plotting package; result.html
+is written without plotly's Python package; the shape figures are drawn in a child process beside the solve,
+byte for byte the figures drawn in-process, and in-process when that child fails.
+
+Timings are not asserted here: ``scripts/bench_startup.py`` measures them (docs/benchmarks.md)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from helpers import tiny_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PLOTTING = {"matplotlib", "mpl_toolkits", "plotly", "_plotly_utils", "PIL"}
+REPORT_MODULES = "import sys, json; print(json.dumps(sorted({name.split('.')[0] for name in sys.modules})))"
+
+
+def _python(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    environment = dict(os.environ, PYTHONPATH=str(ROOT), **(env or {}))
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=environment, capture_output=True, text=True,
+                          timeout=300)
+
+
+def _loaded(code: str, env: dict | None = None) -> set[str]:
+    """The top-level packages in ``sys.modules`` after running ``code`` in a fresh interpreter."""
+    done = _python(code + "\n" + REPORT_MODULES, env)
+    assert done.returncode == 0, done.stderr
+    return set(json.loads(done.stdout.splitlines()[-1]))
+
+
+def test_the_command_line_and_the_report_import_no_plotting_package():
+    loaded = _loaded("import tdcr_nlp.cli, tdcr_nlp.entry, tdcr_nlp.report, tdcr_nlp.scene_geometry")
+    assert "casadi" in loaded and "numpy" in loaded  # the scan sees what is imported
+    assert not loaded & PLOTTING
+
+
+def _solve(tmp_path: Path, out: str, *flags: str, env: dict | None = None) -> set[str]:
+    scenario = tmp_path / "tiny.yaml"
+    if not scenario.exists():
+        scenario.write_text(yaml.safe_dump(tiny_scenario(sequence=[
+            {"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}, {"locked": [0, 2], "tensions_N": [0.0, 0.5, 0.0]}])))
+    run = (f"from tdcr_nlp.cli import main\ncode = main(['solve', {str(scenario)!r}, '--out', {str(tmp_path / out)!r},"
+           f" '--quiet', '--no-cache', *{list(flags)!r}])\nassert code == 0, code")
+    return _loaded(run, env)
+
+
+def test_solve_draws_its_figures_beside_the_solve_and_never_imports_plotly(tmp_path):
+    beside = _solve(tmp_path, "beside")
+    here = _solve(tmp_path, "here", env={"TDCR_NLP_FIGURE_PROCESS": "0"})
+    bare = _solve(tmp_path, "bare", "--no-plots")
+    assert not beside & PLOTTING  # matplotlib was imported in the figure process only
+    assert "matplotlib" in here and not here & {"plotly", "_plotly_utils"}
+    assert not bare & PLOTTING
+    for name in ("shape_step1.png", "shape_step2.png"):
+        drawn = (tmp_path / "beside" / name).read_bytes()
+        assert drawn[:8] == b"\x89PNG\r\n\x1a\n" and drawn == (tmp_path / "here" / name).read_bytes()
+    assert not list((tmp_path / "bare").glob("*.png"))
+    for out in ("beside", "here", "bare"):
+        assert "Plotly.newPlot" in (tmp_path / out / "result.html").read_text()
+
+
+def test_figures_the_child_process_did_not_deliver_are_drawn_here(tmp_path):
+    """The figure process killed before it drew anything: every figure is still written, the same bytes."""
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text(yaml.safe_dump(tiny_scenario()))
+    code = f"""
+import os, signal
+from pathlib import Path
+from tdcr_nlp.analysis.sequence import SequenceRunner
+from tdcr_nlp.plotting import plot_step
+from tdcr_nlp.results_io import ShapeFigures, save_figure
+from tdcr_nlp.scenario import load_scenario
+
+scenario = load_scenario({str(scenario)!r})
+figures = ShapeFigures()
+assert figures.child_pid is not None
+os.kill(figures.child_pid, signal.{signal.SIGKILL.name})
+result = SequenceRunner(scenario.robot, scenario.model, scenario.solver).run(scenario.steps, scenario.environment)
+figures.add("shape_step1.png", result.steps[0], "tiny")
+written = figures.write(Path({str(tmp_path)!r}))
+save_figure(Path({str(tmp_path)!r}) / "reference.png", plot_step(result.steps[0], title="tiny"))
+print([str(p) for p in written])
+"""
+    done = _python(code)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "shape_step1.png").read_bytes() == (tmp_path / "reference.png").read_bytes()
