@@ -28,7 +28,7 @@ import threading
 import time
 from functools import lru_cache, singledispatch
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -36,15 +36,17 @@ import numpy as np
 from tdcr_nlp import __version__
 from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.executor import PieceOutput
-from tdcr_nlp.analysis.inverse.calibration import CalibrationResult, ErrorStatistics
-from tdcr_nlp.analysis.inverse.driver import NlpRun
-from tdcr_nlp.analysis.inverse.placement import (LayoutCandidate, PlacementCandidate, PlacementResult,
-                                                 TaskPlacementResult)
-from tdcr_nlp.analysis.inverse.planning import PlanAlternative, PlanResult
-from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult
 from tdcr_nlp.analysis.model_selection import ModelChoice
 from tdcr_nlp.analysis.sequence import SequenceResult, StepResult
 from tdcr_nlp.errors import OutputError
+
+if TYPE_CHECKING:  # imported on the first record of one (tdcr-nlp solve never needs them)
+    from tdcr_nlp.analysis.inverse.calibration import CalibrationResult, ErrorStatistics
+    from tdcr_nlp.analysis.inverse.driver import NlpRun
+    from tdcr_nlp.analysis.inverse.placement import (LayoutCandidate, PlacementCandidate, PlacementResult,
+                                                     TaskPlacementResult)
+    from tdcr_nlp.analysis.inverse.planning import PlanAlternative, PlanResult
+    from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult
 
 CHECKPOINT_FILE = "checkpoint.sqlite"
 
@@ -405,7 +407,33 @@ def check_output_dir(out: str | os.PathLike, files: tuple[str, ...] = ()) -> Pat
 def to_record(result) -> dict[str, Any]:
     """The JSON-ready record (SI units in the key names) of a result of the analysis layer: a model choice or
     an inverse problem's result (same shape, plan, lock placement, calibration) and their parts."""
+    if not _INVERSE_RECORDS[0]:  # the inverse results' records are registered on first use
+        _register_inverse_records()
+        return to_record(result)
     raise OutputError(f"no result record for {type(result).__name__}")
+
+
+_INVERSE_RECORDS = [False]
+
+
+def _register_inverse_records() -> None:
+    """Register the records of the inverse problems' results (their modules are imported only here: importing
+    them costs a ``tdcr-nlp solve`` process about 30 ms, docs/benchmarks.md)."""
+    from tdcr_nlp.analysis.inverse.calibration import CalibrationResult, ErrorStatistics
+    from tdcr_nlp.analysis.inverse.driver import NlpRun
+    from tdcr_nlp.analysis.inverse.placement import (LayoutCandidate, PlacementCandidate, PlacementResult,
+                                                     TaskPlacementResult)
+    from tdcr_nlp.analysis.inverse.planning import PlanAlternative, PlanResult
+    from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult
+
+    _INVERSE_RECORDS[0] = True
+    for kind, record in ((NlpRun, _nlp_run_record), (SameShapeResult, _same_shape_result_record),
+                         (PlanAlternative, _plan_alternative_record), (PlanResult, _plan_result_record),
+                         (PlacementCandidate, _placement_candidate_record),
+                         (PlacementResult, _placement_result_record), (LayoutCandidate, _layout_candidate_record),
+                         (TaskPlacementResult, _task_placement_result_record),
+                         (ErrorStatistics, _error_statistics_record), (CalibrationResult, _calibration_result_record)):
+        to_record.register(kind, record)
 
 
 @to_record.register
@@ -424,8 +452,7 @@ def _(choice: ModelChoice) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(run: NlpRun) -> dict[str, Any]:
+def _nlp_run_record(run: NlpRun) -> dict[str, Any]:
     return {
         "status": run.status,
         "success": run.success,
@@ -437,8 +464,7 @@ def _(run: NlpRun) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(result: SameShapeResult) -> dict[str, Any]:
+def _same_shape_result_record(result: SameShapeResult) -> dict[str, Any]:
     return {
         "success": result.success,
         "message": result.message,
@@ -461,8 +487,7 @@ def _(result: SameShapeResult) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(alternative: PlanAlternative) -> dict[str, Any]:
+def _plan_alternative_record(alternative: PlanAlternative) -> dict[str, Any]:
     return {
         "rank": alternative.rank,
         "order": list(alternative.order),
@@ -480,8 +505,7 @@ def _(alternative: PlanAlternative) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(plan: PlanResult) -> dict[str, Any]:
+def _plan_result_record(plan: PlanResult) -> dict[str, Any]:
     return {
         "success": plan.success,
         "message": plan.message,
@@ -492,8 +516,7 @@ def _(plan: PlanResult) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(candidate: PlacementCandidate) -> dict[str, Any]:
+def _placement_candidate_record(candidate: PlacementCandidate) -> dict[str, Any]:
     return {
         "shape": candidate.shape,
         "configuration": candidate.configuration,
@@ -504,8 +527,7 @@ def _(candidate: PlacementCandidate) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(result: PlacementResult) -> dict[str, Any]:
+def _placement_result_record(result: PlacementResult) -> dict[str, Any]:
     return {
         "success": result.success,
         "objective": result.objective,
@@ -517,8 +539,7 @@ def _(result: PlacementResult) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(candidate: LayoutCandidate) -> dict[str, Any]:
+def _layout_candidate_record(candidate: LayoutCandidate) -> dict[str, Any]:
     entry = candidate.row()
     entry.update(order=list(candidate.order), placed=list(candidate.placed), tensions_N=candidate.tensions.tolist(),
                  direction_error_rad=candidate.direction_error_rad,
@@ -527,20 +548,17 @@ def _(candidate: LayoutCandidate) -> dict[str, Any]:
     return entry
 
 
-@to_record.register
-def _(result: TaskPlacementResult) -> dict[str, Any]:
+def _task_placement_result_record(result: TaskPlacementResult) -> dict[str, Any]:
     return {"success": result.success, "measure": result.measure, "objective": result.objective,
             "n_locks": result.n_locks, "feasible_layouts": sum(c.feasible for c in result.layouts),
             "layouts": [to_record(c) for c in result.layouts], "solve_time_s": result.solve_time_s}
 
 
-@to_record.register
-def _(statistics: ErrorStatistics) -> dict[str, Any]:
+def _error_statistics_record(statistics: ErrorStatistics) -> dict[str, Any]:
     return dict(statistics.__dict__)
 
 
-@to_record.register
-def _(result: CalibrationResult) -> dict[str, Any]:
+def _calibration_result_record(result: CalibrationResult) -> dict[str, Any]:
     return {
         "success": result.success,
         "message": result.message,

@@ -19,7 +19,7 @@ from helpers import tiny_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PLOTTING = {"matplotlib", "mpl_toolkits", "plotly", "_plotly_utils", "PIL"}
-REPORT_MODULES = "import sys, json; print(json.dumps(sorted({name.split('.')[0] for name in sys.modules})))"
+REPORT_MODULES = "import sys, json; print(json.dumps(sorted(sys.modules)))"
 
 
 def _python(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -29,16 +29,19 @@ def _python(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
 
 
 def _loaded(code: str, env: dict | None = None) -> set[str]:
-    """The top-level packages in ``sys.modules`` after running ``code`` in a fresh interpreter."""
+    """The modules in ``sys.modules`` after running ``code`` in a fresh interpreter, and their top-level
+    packages."""
     done = _python(code + "\n" + REPORT_MODULES, env)
     assert done.returncode == 0, done.stderr
-    return set(json.loads(done.stdout.splitlines()[-1]))
+    modules = set(json.loads(done.stdout.splitlines()[-1]))
+    return modules | {name.split(".")[0] for name in modules}
 
 
 def test_the_command_line_and_the_report_import_no_plotting_package():
     loaded = _loaded("import tdcr_nlp.cli, tdcr_nlp.entry, tdcr_nlp.report, tdcr_nlp.scene_geometry")
-    assert "casadi" in loaded and "numpy" in loaded  # the scan sees what is imported
+    assert "casadi" in loaded and "tdcr_nlp.results_io" in loaded  # the scan sees what is imported
     assert not loaded & PLOTTING
+    assert not {name for name in loaded if name.startswith("tdcr_nlp.analysis.inverse")}  # on first use only
 
 
 def _solve(tmp_path: Path, out: str, *flags: str, env: dict | None = None) -> set[str]:
