@@ -37,8 +37,9 @@ def _loaded(code: str, env: dict | None = None) -> set[str]:
     return modules | {name.split(".")[0] for name in modules}
 
 
-def test_the_command_line_and_the_report_import_no_plotting_package():
-    loaded = _loaded("import tdcr_nlp.cli, tdcr_nlp.entry, tdcr_nlp.report, tdcr_nlp.scene_geometry")
+def test_the_command_line_results_io_and_the_report_import_no_plotting_package():
+    loaded = _loaded("import tdcr_nlp.cli, tdcr_nlp.entry, tdcr_nlp.results_io, tdcr_nlp.report, "
+                     "tdcr_nlp.scene_geometry")
     assert "casadi" in loaded and "tdcr_nlp.results_io" in loaded  # the scan sees what is imported
     assert not loaded & PLOTTING
     assert not {name for name in loaded if name.startswith("tdcr_nlp.analysis.inverse")}  # on first use only
