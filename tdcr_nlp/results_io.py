@@ -341,8 +341,8 @@ class ShapeFigures:
             with contextlib.suppress(OSError):
                 connection.send(None)
             connection.close()
-        if process is not None:
-            process.join(timeout=1.0)
+        if process is not None:  # idle after a collect, it ends at once; a figure it is drawing is not wanted
+            process.join(timeout=0.5)
             if process.is_alive():
                 process.terminate()
                 process.join(timeout=1.0)
