@@ -74,7 +74,7 @@ for step in steps:
     save_figure(os.path.join(out, f"shape_step{step.index}.png"), plot_step(step, title=scenario.name))
 mark("draw and write the PNGs")
 phases = [(name, t - marks[k][1], c - marks[k][2]) for k, (name, t, c) in enumerate(marks[1:])]
-print(json.dumps({"phases": phases, "build_time_s": runner.build_time_s,
+print(json.dumps({"phases": phases, "build_time_s": runner.build_time_s, "package": tdcr_nlp.__file__,
                   "solve_time_s": sum(s.solve_time_s for s in [rest, *steps])}))
 """
 
@@ -88,10 +88,11 @@ def _environment(pythonpath: Path, cache: str, pycache: str, extra: dict | None 
 
 
 def _timed(command: list[str], env: dict) -> tuple[float, float]:
-    """``(wall [s], CPU [s] of the process and its children)`` of one run (it must succeed)."""
+    """``(wall [s], CPU [s] of the process and its children)`` of one run (it must succeed), in the folder of
+    the checkout on its ``PYTHONPATH`` (``-m`` and ``-c`` put the current folder first on ``sys.path``)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    done = subprocess.run(command, env=env, cwd=ROOT, capture_output=True, text=True)
+    done = subprocess.run(command, env=env, cwd=env["PYTHONPATH"], capture_output=True, text=True)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
@@ -105,6 +106,7 @@ def main() -> None:
     parser.add_argument("--baseline", type=Path, default=None, help="another checkout to measure alongside")
     parser.add_argument("--scenario", type=Path, default=ROOT / "configs" / "paper_case1.yaml")
     args = parser.parse_args()
+    args.scenario = args.scenario.resolve()
     own_cache = tempfile.TemporaryDirectory()
     cache = os.environ.get("TDCR_NLP_CACHE") or own_cache.name
     checkouts = {"this checkout": ROOT} | ({"baseline": args.baseline.resolve()} if args.baseline else {})
@@ -142,12 +144,12 @@ def main() -> None:
             os.makedirs(out, exist_ok=True)
             rows = []
             for _ in range(3):
-                done = subprocess.run([sys.executable, "-c", BREAKDOWN, str(args.scenario), out], cwd=ROOT,
+                done = subprocess.run([sys.executable, "-c", BREAKDOWN, str(args.scenario), out], cwd=path,
                                       env=_environment(path, cache, pycache), capture_output=True, text=True)
                 if done.returncode != 0:
                     raise SystemExit(done.stderr)
                 rows.append(json.loads(done.stdout.splitlines()[-1]))
-            print(f"\nbreakdown, {label} (one process, median of 3 runs; wall / CPU):")
+            print(f"\nbreakdown, {label} ({rows[0]['package']}; one process, median of 3 runs; wall / CPU):")
             for k, (name, _, _) in enumerate(rows[0]["phases"]):
                 wall = statistics.median(r["phases"][k][1] for r in rows)
                 cpu = statistics.median(r["phases"][k][2] for r in rows)

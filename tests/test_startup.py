@@ -95,3 +95,40 @@ print([str(p) for p in written])
     done = _python(code)
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "shape_step1.png").read_bytes() == (tmp_path / "reference.png").read_bytes()
+
+
+def test_cores_loaded_from_the_store_share_the_functions_of_the_curvatures_alone(tmp_path):
+    """A second core of one robot and model takes ``rod_lengths`` and ``backbone_curves`` from the first instead of
+    loading them again; they are the Functions a fresh build makes."""
+    import numpy as np
+
+    from tdcr_nlp.model.problem import (PORTION_FREE_FUNCTIONS, ModelOptions, build_core, build_core_uncached,
+                                        geometry_key, set_core_store)
+    from tdcr_nlp.robot import seed_robot
+    from tdcr_nlp.solve.disk_cache import FunctionStore, build_cache_directory, cache_at, set_build_cache
+
+    class Spy(FunctionStore):
+        asked: list = []
+
+        def load(self, robot, options, n_portions, names):
+            self.asked.append((n_portions, set(names)))
+            return super().load(robot, options, n_portions, names)
+
+    robot, options = geometry_key(seed_robot(n_disks=4, lock_disks=(0, 2, 4))), ModelOptions(rod_points=2)
+    previous = build_cache_directory()
+    try:
+        set_core_store(Spy(cache_at(tmp_path)))
+        build_core(robot, options, 0), build_core(robot, options, 1)  # built and stored
+        build_core.cache_clear()
+        Spy.asked.clear()
+        zero, one = build_core(robot, options, 0), build_core(robot, options, 1)  # loaded
+        assert [n for n, _ in Spy.asked] == [0, 1]
+        assert set(PORTION_FREE_FUNCTIONS) <= Spy.asked[0][1] and not set(PORTION_FREE_FUNCTIONS) & Spy.asked[1][1]
+        fresh = build_core_uncached(robot, options, 1)
+        q = np.random.default_rng(3).normal(scale=2.0, size=fresh.functions["rod_lengths"].size1_in(0))
+        for name in PORTION_FREE_FUNCTIONS:
+            assert one.functions[name] is zero.functions[name]
+            for ours, built in zip(one.functions[name].call([q]), fresh.functions[name].call([q]), strict=True):
+                np.testing.assert_array_equal(ours.full(), built.full())
+    finally:
+        set_build_cache(previous)

@@ -240,7 +240,7 @@ def set_core_store(store) -> None:
     ``save(robot, options, n_portions, functions)``. The model layer knows no files;
     :func:`tdcr_nlp.solve.disk_cache.set_build_cache` installs the on-disk one."""
     _CORE_STORE[0] = store
-    _build_core_cached.cache_clear()
+    _clear_core_caches()
 
 
 def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
@@ -251,6 +251,20 @@ def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsC
     return _build_core_cached(robot, options, n_portions)
 
 
+# Functions of the curvatures alone, built the same for every number of locked portions (the cores of one robot
+# and model store byte-identical copies): a core loaded from the store takes them from a core of the same robot
+# and options already in memory instead of deserialising them again (about 70 ms per core on the seed robot,
+# docs/benchmarks.md "Start-up of tdcr-nlp solve").
+PORTION_FREE_FUNCTIONS = ("rod_lengths", "backbone_curves")
+_PORTION_FREE: dict = {}  # (robot, options) -> {name: Function} of the cores in memory
+
+
+def _remember_portion_free(robot: Robot, options: ModelOptions, functions: dict) -> None:
+    if len(_PORTION_FREE) >= 32:
+        _PORTION_FREE.pop(next(iter(_PORTION_FREE)))
+    _PORTION_FREE[(robot, options)] = {name: functions[name] for name in PORTION_FREE_FUNCTIONS}
+
+
 @lru_cache(maxsize=32)
 def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
     store = _CORE_STORE[0]
@@ -258,16 +272,24 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
         return build_core_uncached(robot, options, n_portions)
     start = time.perf_counter()
     names = function_names(robot, options)
-    functions = store.load(robot, options, n_portions, names)
+    shared = _PORTION_FREE.get((robot, options), {})
+    functions = store.load(robot, options, n_portions, tuple(name for name in names if name not in shared))
     if functions is not None:
-        core = build_core_uncached(robot, options, n_portions, functions=functions)
+        core = build_core_uncached(robot, options, n_portions, functions={**functions, **shared})
+        _remember_portion_free(robot, options, core.functions)
         return replace(core, build_time_s=time.perf_counter() - start)
     core = build_core_uncached(robot, options, n_portions)
     store.save(robot, options, n_portions, {name: core.functions[name] for name in names})
+    _remember_portion_free(robot, options, core.functions)
     return core
 
 
-build_core.cache_clear = _build_core_cached.cache_clear  # type: ignore[attr-defined]
+def _clear_core_caches() -> None:
+    _build_core_cached.cache_clear()
+    _PORTION_FREE.clear()
+
+
+build_core.cache_clear = _clear_core_caches  # type: ignore[attr-defined]
 build_core.cache_info = _build_core_cached.cache_info  # type: ignore[attr-defined]
 
 
