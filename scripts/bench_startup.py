@@ -10,7 +10,9 @@ Every figure is measured in fresh interpreters (``python -m tdcr_nlp solve ... -
   solve), with ``TDCR_NLP_FIGURE_PROCESS=0`` (figures drawn in the process) and with ``--no-plots``;
 * ``python -c "import tdcr_nlp.cli"`` (the command line's imports) and ``python -c pass`` (the interpreter);
 * a breakdown of one run in one process (imports, reading the scenario, loading the cached model Functions,
-  solving, result.json, result.html, importing matplotlib, drawing the PNGs), wall and CPU per phase.
+  solving, result.json, result.html, importing matplotlib, drawing the PNGs), wall and CPU per phase; and of
+  one with the figures drawn beside the solve (:class:`tdcr_nlp.results_io.ShapeFigures`), where the last phase
+  is the time this process waits for the figure process.
 
 ``--baseline DIR`` runs the same commands with ``PYTHONPATH=DIR`` too (e.g. a checkout of main), interleaved with
 this checkout's runs, so that both see the same machine load. The build cache is ``$TDCR_NLP_CACHE`` (or a
@@ -37,6 +39,7 @@ TARGET_S = 0.6
 
 BREAKDOWN = r"""
 import json, os, sys, time
+from pathlib import Path
 marks = [("start", time.perf_counter(), time.process_time())]
 def mark(name):
     marks.append((name, time.perf_counter(), time.process_time()))
@@ -48,16 +51,22 @@ from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
 from tdcr_nlp.results_io import compliance_record, result_document, write_json, write_result_html
 from tdcr_nlp.solve.disk_cache import set_build_cache
 mark("import tdcr_nlp (cli, scenario, runner, results_io)")
-out = sys.argv[2]
+out, beside = sys.argv[2], sys.argv[3] == "beside"
 set_build_cache(os.environ["TDCR_NLP_CACHE"])
 scenario = load_scenario(sys.argv[1])
 mark("read the scenario")
+if beside:
+    from tdcr_nlp.results_io import ShapeFigures
+    figures = ShapeFigures()
+    mark("start the figure process")
 runner = SequenceRunner(scenario.robot, scenario.model, scenario.solver)
 previous = rest = runner.rest_state(scenario.environment)
 steps = []
 for index, step in enumerate(scenario.steps, start=1):
     previous = runner.step(previous, step, index, scenario.environment, first=index == 1)
     steps.append(previous)
+    if beside:
+        figures.add(f"shape_step{index}.png", previous, scenario.name)
 result = SequenceResult(rest=rest, steps=tuple(steps), build_time_s=runner.build_time_s)
 compliance = compliance_record(result.final) if scenario.compliance else None
 mark("load the cached Functions and solve")
@@ -66,13 +75,17 @@ write_json(os.path.join(out, "result.json"), result_document(scenario.name, resu
 mark("result.json")
 write_result_html(os.path.join(out, "result.html"), scenario.name, [rest, *steps], compliance)
 mark("result.html")
-import tdcr_nlp.plotting
-mark("import matplotlib (tdcr_nlp.plotting)")
-from tdcr_nlp.plotting import plot_step
-from tdcr_nlp.results_io import save_figure
-for step in steps:
-    save_figure(os.path.join(out, f"shape_step{step.index}.png"), plot_step(step, title=scenario.name))
-mark("draw and write the PNGs")
+if beside:
+    figures.write(Path(out))
+    mark("wait for the figure process, write the PNGs")
+else:
+    import tdcr_nlp.plotting
+    mark("import matplotlib (tdcr_nlp.plotting)")
+    from tdcr_nlp.plotting import plot_step
+    from tdcr_nlp.results_io import save_figure
+    for step in steps:
+        save_figure(os.path.join(out, f"shape_step{step.index}.png"), plot_step(step, title=scenario.name))
+    mark("draw and write the PNGs")
 phases = [(name, t - marks[k][1], c - marks[k][2]) for k, (name, t, c) in enumerate(marks[1:])]
 print(json.dumps({"phases": phases, "build_time_s": runner.build_time_s, "package": tdcr_nlp.__file__,
                   "solve_time_s": sum(s.solve_time_s for s in [rest, *steps])}))
@@ -139,17 +152,19 @@ def main() -> None:
             walls, cpus = [w for w, _ in runs], [c for _, c in runs]
             print(f"| {variant} | {label} | {statistics.median(walls):.2f} s ({min(walls):.2f}-{max(walls):.2f}) "
                   f"| {statistics.median(cpus):.2f} s |")
-        for number, (label, path) in enumerate(checkouts.items()):
+        breakdowns = [(label, path, "here") for label, path in checkouts.items()] + [("this checkout", ROOT, "beside")]
+        for number, (label, path, where) in enumerate(breakdowns):
             out = os.path.join(work, f"breakdown-{number}")
             os.makedirs(out, exist_ok=True)
             rows = []
             for _ in range(3):
-                done = subprocess.run([sys.executable, "-c", BREAKDOWN, str(args.scenario), out], cwd=path,
+                done = subprocess.run([sys.executable, "-c", BREAKDOWN, str(args.scenario), out, where], cwd=path,
                                       env=_environment(path, cache, pycache), capture_output=True, text=True)
                 if done.returncode != 0:
                     raise SystemExit(done.stderr)
                 rows.append(json.loads(done.stdout.splitlines()[-1]))
-            print(f"\nbreakdown, {label} ({rows[0]['package']}; one process, median of 3 runs; wall / CPU):")
+            print(f"\nbreakdown, {label} ({rows[0]['package']}), figures drawn {where}; one process, median of 3 "
+                  "runs; wall / CPU of this process):")
             for k, (name, _, _) in enumerate(rows[0]["phases"]):
                 wall = statistics.median(r["phases"][k][1] for r in rows)
                 cpu = statistics.median(r["phases"][k][2] for r in rows)
