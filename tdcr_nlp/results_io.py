@@ -256,8 +256,9 @@ class ShapeFigures:
     are); :meth:`write` writes every figure added as ``out/<name>``, atomically, and returns the paths. When this
     process runs one thread and the system can ``fork`` (and ``TDCR_NLP_FIGURE_PROCESS`` is not ``0``), the
     constructor starts a child process that imports matplotlib meanwhile and draws each figure when it is
-    added, so that both overlap the solve (about 0.5 s and 0.15 s per figure; docs/benchmarks.md, "Start-up
-    of tdcr-nlp solve"). Otherwise, or for any figure the child did not deliver, :meth:`write` draws it here.
+    added, so that both overlap the solve where a core is free (about 0.4 s and 0.2 s of CPU per figure on a
+    shared 2-core machine; docs/benchmarks.md, "Start-up of tdcr-nlp solve"). Otherwise, or for any figure the
+    child did not deliver, :meth:`write` draws it here.
     Either way the bytes are those of ``save_figure(path, plot_step(step, title))``. :meth:`close` ends the
     child (also done by :meth:`write`).
     """
