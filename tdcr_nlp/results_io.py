@@ -229,24 +229,24 @@ def _draw_shapes(connection, parent_end) -> None:
     is sent as None (the parent draws it itself, so an error is reported there)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the parent's to handle; it ends this process
     parent_end.close()  # so that the parent's end closing (it exits, however) ends this process
-    from tdcr_nlp.plotting import shape_figure
+    try:
+        from tdcr_nlp.plotting import shape_figure
 
-    drawn: dict[str, bytes | None] = {}
-    while True:
-        try:
+        drawn: dict[str, bytes | None] = {}
+        while True:
             message = connection.recv()
-        except (EOFError, OSError):
-            return
-        if message is None:
-            return
-        if message == "collect":
-            connection.send(drawn)
-            continue
-        name, geometry, heading = message
-        try:
-            drawn[name] = _png(shape_figure(geometry, heading))
-        except Exception:  # noqa: BLE001 - drawn again in the parent, where the error is reported
-            drawn[name] = None
+            if message is None:
+                return
+            if message == "collect":
+                connection.send(drawn)
+                continue
+            name, geometry, heading = message
+            try:
+                drawn[name] = _png(shape_figure(geometry, heading))
+            except Exception:  # noqa: BLE001 - drawn again in the parent, where the error is reported
+                drawn[name] = None
+    except BaseException:  # noqa: BLE001 - the parent gone or stopping (EOF, broken pipe, a signal): end quietly;
+        return  # whatever was not delivered is drawn by the parent
 
 
 class ShapeFigures:

@@ -132,3 +132,31 @@ def test_cores_loaded_from_the_store_share_the_functions_of_the_curvatures_alone
                 np.testing.assert_array_equal(ours.full(), built.full())
     finally:
         set_build_cache(previous)
+
+
+def test_ctrl_c_with_the_figure_process_running_exits_130_and_leaves_no_process(tmp_path):
+    """A real Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the model is built and the
+    figure process is up: exit 130 with one line, and no process of the group is left behind."""
+    import time
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(ROOT / "configs" / "paper_case1.yaml"),
+                                "--out", str(tmp_path / "out"), "--no-cache"], cwd=ROOT, env=env,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(2.0)  # usually building by now (a few seconds without the cache)
+    os.killpg(process.pid, signal.SIGINT)
+    _, err = process.communicate(timeout=120)
+    if process.returncode == 0:
+        import pytest
+
+        pytest.skip("the run finished before the signal arrived")
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and err.startswith("interrupted while")
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(process.pid, 0)  # is any process of the group (the figure process) still there?
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    raise AssertionError("a process of the command's group outlived it")
