@@ -62,14 +62,23 @@ class CompiledFunctions:
     functions: dict = field(default_factory=dict, repr=False)
 
 
-def hot_path_functions(problem) -> dict:
-    """The problem's own (VM) Functions by ``COMPILED_NAMES``."""
+def hot_path_function(core, name: str) -> ca.Function:
+    """A symbolic core's own (VM) Function ``name`` of ``COMPILED_NAMES`` (the composed ones built once per
+    core)."""
     from tdcr_nlp.model.outputs import compliance_terms_function, step_outputs_function
 
-    core = problem.core
-    return {"residual": problem.residual, "residual_jacobian": problem.residual_jacobian,
-            "residual_parameter_direction": problem.residual_parameter_direction,
-            "step_outputs": step_outputs_function(core), "compliance_terms": compliance_terms_function(core)}
+    if name == "step_outputs":
+        return step_outputs_function(core)
+    if name == "compliance_terms":
+        return compliance_terms_function(core)
+    if name not in COMPILED_NAMES:
+        raise KeyError(name)
+    return core.functions[name]
+
+
+def hot_path_functions(problem) -> dict:
+    """The problem's own (VM) Functions by ``COMPILED_NAMES``."""
+    return {name: hot_path_function(problem.core, name) for name in COMPILED_NAMES}
 
 
 def _virtual_machine(problem, build_time: float, note: str) -> CompiledFunctions:

@@ -20,6 +20,7 @@ evaluates it once per accepted point and uses it for
 from __future__ import annotations
 
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -119,13 +120,14 @@ class ProblemEvaluator:
     enters through ``p``, so one evaluator serves every layout of a core.
     """
 
-    def __init__(self, functions: dict, compiled: bool):
+    def __init__(self, functions: Mapping[str, ca.Function], compiled: bool):
         self.compiled = compiled
+        self._functions = functions
         self._residual = FunctionBuffers(functions["residual"])
         self._jacobian = FunctionBuffers(functions["residual_jacobian"])
         self._direction = FunctionBuffers(functions["residual_parameter_direction"])
         self._outputs = FunctionBuffers(functions["step_outputs"])
-        self._compliance_terms = FunctionBuffers(functions["compliance_terms"])
+        self._compliance_terms: FunctionBuffers | None = None  # on the first compliance (most cores never need it)
 
     def residual(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """``r(x, p)`` (n_x,), a copy."""
@@ -159,8 +161,39 @@ class ProblemEvaluator:
 
     def compliance_terms(self, x: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
         """``Jw`` (n_x, 6), ``pose`` (12, 1) and ``J_pose`` (12, n_x) at ``(x, p)``."""
-        self._compliance_terms(x, p)
-        return {name: self._compliance_terms.dense(i) for i, name in enumerate(COMPLIANCE_TERM_NAMES)}
+        if self._compliance_terms is None:
+            self._compliance_terms = FunctionBuffers(self._functions["compliance_terms"])
+        terms = self._compliance_terms
+        terms(x, p)
+        return {name: terms.dense(i) for i, name in enumerate(COMPLIANCE_TERM_NAMES)}
+
+
+class _VirtualMachineFunctions(Mapping):
+    """A core's own (VM) hot-path Functions by name, each composed on first use
+    (:func:`tdcr_nlp.solve.compiled.hot_path_function`): ``compliance_terms`` (about 20 ms to expand on the seed
+    robot) only for a core whose compliance is computed. It refers to the core weakly, as the evaluators'
+    cache does (an evaluator lives as long as its core)."""
+
+    def __init__(self, core):
+        self._core = weakref.ref(core)
+
+    def __getitem__(self, name: str) -> ca.Function:
+        from tdcr_nlp.solve.compiled import hot_path_function
+
+        core = self._core()
+        if core is None:
+            raise ModelError("the symbolic core of this evaluator is gone")
+        return hot_path_function(core, name)
+
+    def __iter__(self):
+        from tdcr_nlp.solve.compiled import COMPILED_NAMES
+
+        return iter(COMPILED_NAMES)
+
+    def __len__(self) -> int:
+        from tdcr_nlp.solve.compiled import COMPILED_NAMES
+
+        return len(COMPILED_NAMES)
 
 
 _EVALUATORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -171,7 +204,7 @@ def evaluator(problem, compiled: bool | str = False) -> ProblemEvaluator:
     :func:`tdcr_nlp.solve.compiled.resolve_compiled`): the Functions through generated C where a compiler works
     (:func:`tdcr_nlp.solve.compiled.compiled_functions`), the VM otherwise (``evaluator(...).compiled`` says
     which ran)."""
-    from tdcr_nlp.solve.compiled import compiled_functions, hot_path_functions, resolve_compiled
+    from tdcr_nlp.solve.compiled import compiled_functions, resolve_compiled
 
     wanted = resolve_compiled(compiled)
     per_core = _EVALUATORS.setdefault(problem.core, {})
@@ -180,7 +213,7 @@ def evaluator(problem, compiled: bool | str = False) -> ProblemEvaluator:
             built = compiled_functions(problem)
             per_core[wanted] = ProblemEvaluator(built.functions, built.compiled)
         else:
-            per_core[wanted] = ProblemEvaluator(hot_path_functions(problem), False)
+            per_core[wanted] = ProblemEvaluator(_VirtualMachineFunctions(problem.core), False)
     return per_core[wanted]
 
 
