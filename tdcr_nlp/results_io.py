@@ -13,14 +13,22 @@ A step after a failed one is listed with ``solved: false`` and no frames. Files 
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
+import io
 import json
+import multiprocessing
 import os
 import pickle
+import signal
 import sqlite3
+import sys
 import tempfile
-from functools import singledispatch
+import threading
+import time
+from functools import lru_cache, singledispatch
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -28,15 +36,17 @@ import numpy as np
 from tdcr_nlp import __version__
 from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.executor import PieceOutput
-from tdcr_nlp.analysis.inverse.calibration import CalibrationResult, ErrorStatistics
-from tdcr_nlp.analysis.inverse.driver import NlpRun
-from tdcr_nlp.analysis.inverse.placement import (LayoutCandidate, PlacementCandidate, PlacementResult,
-                                                 TaskPlacementResult)
-from tdcr_nlp.analysis.inverse.planning import PlanAlternative, PlanResult
-from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult
 from tdcr_nlp.analysis.model_selection import ModelChoice
 from tdcr_nlp.analysis.sequence import SequenceResult, StepResult
 from tdcr_nlp.errors import OutputError
+
+if TYPE_CHECKING:  # imported on the first record of one (tdcr-nlp solve never needs them)
+    from tdcr_nlp.analysis.inverse.calibration import CalibrationResult, ErrorStatistics
+    from tdcr_nlp.analysis.inverse.driver import NlpRun
+    from tdcr_nlp.analysis.inverse.placement import (LayoutCandidate, PlacementCandidate, PlacementResult,
+                                                     TaskPlacementResult)
+    from tdcr_nlp.analysis.inverse.planning import PlanAlternative, PlanResult
+    from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult
 
 CHECKPOINT_FILE = "checkpoint.sqlite"
 
@@ -201,12 +211,160 @@ def save_figure(path: str | os.PathLike, figure, twin=None) -> Path:
     return path
 
 
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    return _write_atomically(path, Path(path).suffix, lambda handle: handle.write(data), binary=True)
+
+
+def _png(figure) -> bytes:
+    """A matplotlib figure as PNG bytes (at its own dpi), exactly what :func:`save_figure` writes."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi="figure")
+    return buffer.getvalue()
+
+
+def _draw_shapes(connection, parent_end) -> None:
+    """The figure process: import matplotlib (while the parent solves), then draw every ``(name, geometry,
+    heading)`` it is sent into PNG bytes, and send them all back when asked (``"collect"``); a figure that fails
+    is sent as None (the parent draws it itself, so an error is reported there)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the parent's to handle; it ends this process
+    parent_end.close()  # so that the parent's end closing (it exits, however) ends this process
+    try:
+        from tdcr_nlp.plotting import shape_figure
+
+        drawn: dict[str, bytes | None] = {}
+        while True:
+            message = connection.recv()
+            if message is None:
+                return
+            if message == "collect":
+                connection.send(drawn)
+                continue
+            name, geometry, heading = message
+            try:
+                drawn[name] = _png(shape_figure(geometry, heading))
+            except Exception:  # noqa: BLE001 - drawn again in the parent, where the error is reported
+                drawn[name] = None
+    except BaseException:  # noqa: BLE001 - the parent gone or stopping (EOF, broken pipe, a signal): end quietly;
+        return  # whatever was not delivered is drawn by the parent
+
+
+class ShapeFigures:
+    """The shape figures of a solve (:func:`tdcr_nlp.plotting.plot_step`, PNG), drawn while the command goes on.
+
+    :meth:`add` hands over a solved step (its geometry and heading are computed here, where the model's Functions
+    are); :meth:`write` writes every figure added as ``out/<name>``, atomically, and returns the paths. When this
+    process runs one thread and the system can ``fork`` (and ``TDCR_NLP_FIGURE_PROCESS`` is not ``0``), the
+    constructor starts a child process that imports matplotlib meanwhile and draws each figure when it is
+    added, so that both overlap the solve where a core is free (about 0.4 s and 0.2 s of CPU per figure on a
+    shared 2-core machine; docs/benchmarks.md, "Start-up of tdcr-nlp solve"). Otherwise, or for any figure the
+    child did not deliver, :meth:`write` draws it here.
+    Either way the bytes are those of ``save_figure(path, plot_step(step, title))``. :meth:`close` ends the
+    child (also done by :meth:`write`).
+    """
+
+    def __init__(self) -> None:
+        self._added: dict[str, tuple] = {}
+        self._process = self._connection = None
+        if (os.environ.get("TDCR_NLP_FIGURE_PROCESS", "1") != "0" and threading.active_count() == 1
+                and "fork" in multiprocessing.get_all_start_methods()):
+            context = multiprocessing.get_context("fork")
+            parent, child = context.Pipe()
+            sys.stdout.flush()
+            sys.stderr.flush()  # the child must not write the parent's buffered output again
+            try:
+                process = context.Process(target=_draw_shapes, args=(child, parent), daemon=True,
+                                          name="tdcr-nlp figures")
+                process.start()
+            except OSError:  # no process to be had: draw here
+                parent.close()
+            else:
+                self._process, self._connection = process, parent
+            child.close()
+
+    @property
+    def child_pid(self) -> int | None:
+        """The process id of the figure process, None when the figures are drawn in this one."""
+        return None if self._process is None else self._process.pid
+
+    @property
+    def names(self) -> set[str]:
+        """The file names of the figures added so far."""
+        return set(self._added)
+
+    def add(self, name: str, step: StepResult, title: str) -> None:
+        """The figure ``name`` (e.g. ``shape_step1.png``) of a solved step, titled ``title``."""
+        from tdcr_nlp.scene_geometry import shape_heading, step_geometry
+
+        figure = (step_geometry(step), shape_heading(step, title))
+        self._added[name] = figure
+        if self._connection is not None:
+            try:
+                self._connection.send((name, *figure))
+            except OSError:  # the child is gone: write() draws here
+                self.close()
+
+    def _collect(self) -> dict:
+        """What the child drew (name -> PNG bytes or None), {} when it is gone; then the child is ended."""
+        drawn: dict = {}
+        if self._connection is not None and self._process is not None:
+            try:
+                self._connection.send("collect")
+                deadline = time.monotonic() + 60.0 + 10.0 * len(self._added)  # a child that hangs is left
+                while not self._connection.poll(0.2):
+                    if not self._process.is_alive() or time.monotonic() > deadline:
+                        break
+                else:
+                    drawn = self._connection.recv()
+            except (OSError, EOFError):
+                drawn = {}
+        self.close()
+        return drawn
+
+    def write(self, out: Path) -> list[Path]:
+        """Write every figure added as ``out/<name>`` (atomically); returns the paths."""
+        drawn = self._collect()
+        written = []
+        for name, (geometry, heading) in self._added.items():
+            data = drawn.get(name)
+            if data is None:
+                from tdcr_nlp.plotting import shape_figure
+
+                data = _png(shape_figure(geometry, heading))
+            written.append(write_bytes(out / name, data))
+        return written
+
+    def close(self) -> None:
+        """End the figure process (nothing more is drawn there)."""
+        connection, process = self._connection, self._process
+        self._connection = self._process = None
+        if connection is not None:
+            with contextlib.suppress(OSError):
+                connection.send(None)
+            connection.close()
+        if process is not None:  # idle after a collect, it ends at once; a figure it is drawing is not wanted
+            process.join(timeout=0.5)
+            if process.is_alive():
+                process.terminate()
+                process.join(timeout=1.0)
+
+
 def write_page(path: str | os.PathLike, page) -> Path:
     """Write a self-contained HTML page: ``page`` is HTML text or a plotly figure (its JavaScript embedded, so
     the page works offline)."""
     if not isinstance(page, str):
         page = page.to_html(include_plotlyjs=True, full_html=True)
     return write_text(path, page)
+
+
+@lru_cache(maxsize=4)
+def plotly_package_file(relative: str) -> str:
+    """A text file of the installed plotly package (``package_data/plotly.min.js``, its templates), found without
+    importing plotly (:func:`tdcr_nlp.report.figure_page` embeds plotly.js the way plotly's ``to_html`` does)."""
+    spec = importlib.util.find_spec("plotly")
+    if spec is None or not spec.submodule_search_locations:
+        raise ModuleNotFoundError("the HTML pages need the plotly package (its plotly.js): pip install plotly")
+    return (Path(next(iter(spec.submodule_search_locations))) / relative).read_text(encoding="utf-8")
 
 
 def write_result_html(path: str | os.PathLike, title: str, steps: list[StepResult],
@@ -250,7 +408,33 @@ def check_output_dir(out: str | os.PathLike, files: tuple[str, ...] = ()) -> Pat
 def to_record(result) -> dict[str, Any]:
     """The JSON-ready record (SI units in the key names) of a result of the analysis layer: a model choice or
     an inverse problem's result (same shape, plan, lock placement, calibration) and their parts."""
+    if not _INVERSE_RECORDS[0]:  # the inverse results' records are registered on first use
+        _register_inverse_records()
+        return to_record(result)
     raise OutputError(f"no result record for {type(result).__name__}")
+
+
+_INVERSE_RECORDS = [False]
+
+
+def _register_inverse_records() -> None:
+    """Register the records of the inverse problems' results (their modules are imported only here: importing
+    them costs a ``tdcr-nlp solve`` process about 30 ms, docs/benchmarks.md)."""
+    from tdcr_nlp.analysis.inverse.calibration import CalibrationResult, ErrorStatistics
+    from tdcr_nlp.analysis.inverse.driver import NlpRun
+    from tdcr_nlp.analysis.inverse.placement import (LayoutCandidate, PlacementCandidate, PlacementResult,
+                                                     TaskPlacementResult)
+    from tdcr_nlp.analysis.inverse.planning import PlanAlternative, PlanResult
+    from tdcr_nlp.analysis.inverse.same_shape import SameShapeResult
+
+    _INVERSE_RECORDS[0] = True
+    for kind, record in ((NlpRun, _nlp_run_record), (SameShapeResult, _same_shape_result_record),
+                         (PlanAlternative, _plan_alternative_record), (PlanResult, _plan_result_record),
+                         (PlacementCandidate, _placement_candidate_record),
+                         (PlacementResult, _placement_result_record), (LayoutCandidate, _layout_candidate_record),
+                         (TaskPlacementResult, _task_placement_result_record),
+                         (ErrorStatistics, _error_statistics_record), (CalibrationResult, _calibration_result_record)):
+        to_record.register(kind, record)
 
 
 @to_record.register
@@ -270,8 +454,7 @@ def _(choice: ModelChoice) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(run: NlpRun) -> dict[str, Any]:
+def _nlp_run_record(run: NlpRun) -> dict[str, Any]:
     return {
         "status": run.status,
         "success": run.success,
@@ -283,8 +466,7 @@ def _(run: NlpRun) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(result: SameShapeResult) -> dict[str, Any]:
+def _same_shape_result_record(result: SameShapeResult) -> dict[str, Any]:
     return {
         "success": result.success,
         "message": result.message,
@@ -307,8 +489,7 @@ def _(result: SameShapeResult) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(alternative: PlanAlternative) -> dict[str, Any]:
+def _plan_alternative_record(alternative: PlanAlternative) -> dict[str, Any]:
     return {
         "rank": alternative.rank,
         "order": list(alternative.order),
@@ -326,8 +507,7 @@ def _(alternative: PlanAlternative) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(plan: PlanResult) -> dict[str, Any]:
+def _plan_result_record(plan: PlanResult) -> dict[str, Any]:
     return {
         "success": plan.success,
         "message": plan.message,
@@ -338,8 +518,7 @@ def _(plan: PlanResult) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(candidate: PlacementCandidate) -> dict[str, Any]:
+def _placement_candidate_record(candidate: PlacementCandidate) -> dict[str, Any]:
     return {
         "shape": candidate.shape,
         "configuration": candidate.configuration,
@@ -350,8 +529,7 @@ def _(candidate: PlacementCandidate) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(result: PlacementResult) -> dict[str, Any]:
+def _placement_result_record(result: PlacementResult) -> dict[str, Any]:
     return {
         "success": result.success,
         "objective": result.objective,
@@ -363,8 +541,7 @@ def _(result: PlacementResult) -> dict[str, Any]:
     }
 
 
-@to_record.register
-def _(candidate: LayoutCandidate) -> dict[str, Any]:
+def _layout_candidate_record(candidate: LayoutCandidate) -> dict[str, Any]:
     entry = candidate.row()
     entry.update(order=list(candidate.order), placed=list(candidate.placed), tensions_N=candidate.tensions.tolist(),
                  direction_error_rad=candidate.direction_error_rad,
@@ -373,20 +550,17 @@ def _(candidate: LayoutCandidate) -> dict[str, Any]:
     return entry
 
 
-@to_record.register
-def _(result: TaskPlacementResult) -> dict[str, Any]:
+def _task_placement_result_record(result: TaskPlacementResult) -> dict[str, Any]:
     return {"success": result.success, "measure": result.measure, "objective": result.objective,
             "n_locks": result.n_locks, "feasible_layouts": sum(c.feasible for c in result.layouts),
             "layouts": [to_record(c) for c in result.layouts], "solve_time_s": result.solve_time_s}
 
 
-@to_record.register
-def _(statistics: ErrorStatistics) -> dict[str, Any]:
+def _error_statistics_record(statistics: ErrorStatistics) -> dict[str, Any]:
     return dict(statistics.__dict__)
 
 
-@to_record.register
-def _(result: CalibrationResult) -> dict[str, Any]:
+def _calibration_result_record(result: CalibrationResult) -> dict[str, Any]:
     return {
         "success": result.success,
         "message": result.message,

@@ -1,0 +1,162 @@
+"""Start-up of ``tdcr-nlp solve`` (issue 10, item 7): the command line imports no plotting package; result.html
+is written without plotly's Python package; the shape figures are drawn in a child process beside the solve,
+byte for byte the figures drawn in-process, and in-process when that child fails.
+
+Timings are not asserted here: ``scripts/bench_startup.py`` measures them (docs/benchmarks.md)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from helpers import tiny_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PLOTTING = {"matplotlib", "mpl_toolkits", "plotly", "_plotly_utils", "PIL"}
+REPORT_MODULES = "import sys, json; print(json.dumps(sorted(sys.modules)))"
+
+
+def _python(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    environment = dict(os.environ, PYTHONPATH=str(ROOT), **(env or {}))
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=environment, capture_output=True, text=True,
+                          timeout=300)
+
+
+def _loaded(code: str, env: dict | None = None) -> set[str]:
+    """The modules in ``sys.modules`` after running ``code`` in a fresh interpreter, and their top-level
+    packages."""
+    done = _python(code + "\n" + REPORT_MODULES, env)
+    assert done.returncode == 0, done.stderr
+    modules = set(json.loads(done.stdout.splitlines()[-1]))
+    return modules | {name.split(".")[0] for name in modules}
+
+
+def test_the_command_line_results_io_and_the_report_import_no_plotting_package():
+    loaded = _loaded("import tdcr_nlp.cli, tdcr_nlp.entry, tdcr_nlp.results_io, tdcr_nlp.report, "
+                     "tdcr_nlp.scene_geometry")
+    assert "casadi" in loaded and "tdcr_nlp.results_io" in loaded  # the scan sees what is imported
+    assert not loaded & PLOTTING
+    assert not {name for name in loaded if name.startswith("tdcr_nlp.analysis.inverse")}  # on first use only
+
+
+def _solve(tmp_path: Path, out: str, *flags: str, env: dict | None = None) -> set[str]:
+    scenario = tmp_path / "tiny.yaml"
+    if not scenario.exists():
+        scenario.write_text(yaml.safe_dump(tiny_scenario(sequence=[
+            {"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}, {"locked": [0, 2], "tensions_N": [0.0, 0.5, 0.0]}])))
+    run = (f"from tdcr_nlp.cli import main\ncode = main(['solve', {str(scenario)!r}, '--out', {str(tmp_path / out)!r},"
+           f" '--quiet', '--no-cache', *{list(flags)!r}])\nassert code == 0, code")
+    return _loaded(run, env)
+
+
+def test_solve_draws_its_figures_beside_the_solve_and_never_imports_plotly(tmp_path):
+    beside = _solve(tmp_path, "beside")
+    here = _solve(tmp_path, "here", env={"TDCR_NLP_FIGURE_PROCESS": "0"})
+    bare = _solve(tmp_path, "bare", "--no-plots")
+    assert not beside & PLOTTING  # matplotlib was imported in the figure process only
+    assert "matplotlib" in here and not here & {"plotly", "_plotly_utils"}
+    assert not bare & PLOTTING
+    for name in ("shape_step1.png", "shape_step2.png"):
+        drawn = (tmp_path / "beside" / name).read_bytes()
+        assert drawn[:8] == b"\x89PNG\r\n\x1a\n" and drawn == (tmp_path / "here" / name).read_bytes()
+    assert not list((tmp_path / "bare").glob("*.png"))
+    for out in ("beside", "here", "bare"):
+        assert "Plotly.newPlot" in (tmp_path / out / "result.html").read_text()
+
+
+def test_figures_the_child_process_did_not_deliver_are_drawn_here(tmp_path):
+    """The figure process killed before it drew anything: every figure is still written, the same bytes."""
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text(yaml.safe_dump(tiny_scenario()))
+    code = f"""
+import os, signal
+from pathlib import Path
+from tdcr_nlp.analysis.sequence import SequenceRunner
+from tdcr_nlp.plotting import plot_step
+from tdcr_nlp.results_io import ShapeFigures, save_figure
+from tdcr_nlp.scenario import load_scenario
+
+scenario = load_scenario({str(scenario)!r})
+figures = ShapeFigures()
+assert figures.child_pid is not None
+os.kill(figures.child_pid, signal.{signal.SIGKILL.name})
+result = SequenceRunner(scenario.robot, scenario.model, scenario.solver).run(scenario.steps, scenario.environment)
+figures.add("shape_step1.png", result.steps[0], "tiny")
+written = figures.write(Path({str(tmp_path)!r}))
+save_figure(Path({str(tmp_path)!r}) / "reference.png", plot_step(result.steps[0], title="tiny"))
+print([str(p) for p in written])
+"""
+    done = _python(code)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "shape_step1.png").read_bytes() == (tmp_path / "reference.png").read_bytes()
+
+
+def test_cores_loaded_from_the_store_share_the_functions_of_the_curvatures_alone(tmp_path):
+    """A second core of one robot and model takes ``rod_lengths`` and ``backbone_curves`` from the first instead of
+    loading them again; they are the Functions a fresh build makes."""
+    import numpy as np
+
+    from tdcr_nlp.model.problem import (PORTION_FREE_FUNCTIONS, ModelOptions, build_core, build_core_uncached,
+                                        geometry_key, set_core_store)
+    from tdcr_nlp.robot import seed_robot
+    from tdcr_nlp.solve.disk_cache import FunctionStore, build_cache_directory, cache_at, set_build_cache
+
+    class Spy(FunctionStore):
+        asked: list = []
+
+        def load(self, robot, options, n_portions, names):
+            self.asked.append((n_portions, set(names)))
+            return super().load(robot, options, n_portions, names)
+
+    robot, options = geometry_key(seed_robot(n_disks=4, lock_disks=(0, 2, 4))), ModelOptions(rod_points=2)
+    previous = build_cache_directory()
+    try:
+        set_core_store(Spy(cache_at(tmp_path)))
+        build_core(robot, options, 0), build_core(robot, options, 1)  # built and stored
+        build_core.cache_clear()
+        Spy.asked.clear()
+        zero, one = build_core(robot, options, 0), build_core(robot, options, 1)  # loaded
+        assert [n for n, _ in Spy.asked] == [0, 1]
+        assert set(PORTION_FREE_FUNCTIONS) <= Spy.asked[0][1] and not set(PORTION_FREE_FUNCTIONS) & Spy.asked[1][1]
+        fresh = build_core_uncached(robot, options, 1)
+        q = np.random.default_rng(3).normal(scale=2.0, size=fresh.functions["rod_lengths"].size1_in(0))
+        for name in PORTION_FREE_FUNCTIONS:
+            assert one.functions[name] is zero.functions[name]
+            for ours, built in zip(one.functions[name].call([q]), fresh.functions[name].call([q]), strict=True):
+                np.testing.assert_array_equal(ours.full(), built.full())
+    finally:
+        set_build_cache(previous)
+
+
+def test_ctrl_c_with_the_figure_process_running_exits_130_and_leaves_no_process(tmp_path):
+    """A real Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the model is built and the
+    figure process is up: exit 130 with one line, and no process of the group is left behind."""
+    import time
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(ROOT / "configs" / "paper_case1.yaml"),
+                                "--out", str(tmp_path / "out"), "--no-cache"], cwd=ROOT, env=env,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(2.0)  # usually building by now (a few seconds without the cache)
+    os.killpg(process.pid, signal.SIGINT)
+    _, err = process.communicate(timeout=120)
+    if process.returncode == 0:
+        import pytest
+
+        pytest.skip("the run finished before the signal arrived")
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and err.startswith("interrupted while")
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(process.pid, 0)  # is any process of the group (the figure process) still there?
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    raise AssertionError("a process of the command's group outlived it")
