@@ -177,9 +177,16 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
     def salvage(message: str) -> str:
         if rest is None:
             return ""
-        where, _ = _write_or_rescue(out / "result.json", document_so_far(message))
+        where, in_place = _write_or_rescue(out / "result.json", document_so_far(message))
         count = len(solved)
-        return f"{count} finished step{'s' if count != 1 else ''} kept in {where}"
+        kept = f"{count} finished step{'s' if count != 1 else ''} kept in {where}"
+        if in_place:  # the page of what finished, beside it (the figures are not drawn)
+            from tdcr_nlp.results_io import write_result_html
+
+            with contextlib.suppress(OSError, ValueError):
+                write_result_html(out / "result.html", scenario.name, [rest, *solved], None)
+                kept += " and result.html"
+        return kept
 
     SESSION.where = "building the model and solving the rest state"
     rest = runner.rest_state(scenario.environment)

@@ -386,6 +386,9 @@ def test_interrupt_in_a_step_exits_130_and_keeps_the_finished_steps(tmp_path, mo
     document = json.loads((tmp_path / "out" / "result.json").read_text())
     assert document["steps"][0]["success"] and document["steps"][1]["solved"] is False
     assert document["steps"][1]["message"] == "not solved: interrupted"
+    page = (tmp_path / "out" / "result.html").read_text()  # the finished steps' page, beside result.json
+    assert err.strip().endswith("result.json and result.html")
+    assert '"name":"1"' in page and '"name":"2"' not in page  # the slider's frames: the rest state and step 1
 
 
 def test_interrupt_that_casadi_turns_into_an_error_is_raised_again(monkeypatch):
@@ -423,8 +426,14 @@ def test_interrupt_that_ipopt_absorbs_is_raised_again(monkeypatch):
 
 
 def test_sigint_stops_a_real_run_with_one_line_and_exit_130(tmp_path):
-    """A real SIGINT while the model is being built (seed robot, no cache): exit 130, one line, no traceback."""
-    scenario = ROOT / "configs" / "paper_case1.yaml"
+    """A real SIGINT while the model is being built or solved (seed case 1 on 64 disks, no cache: several
+    seconds, so the signal lands in the run rather than after it): exit 130, one line, no traceback."""
+    document = yaml.safe_load((ROOT / "configs" / "paper_case1.yaml").read_text())
+    document["robot"].update(n_disks=64, lock_disks=[0, 32, 64])
+    for tendon in document["robot"]["tendons"]:
+        tendon["end_disk"] = 64
+    document["sequence"][1]["locked"] = [0, 32]
+    scenario = write_yaml(tmp_path / "case1_64.yaml", document)
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
     process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(scenario), "--out",
                                 str(tmp_path / "out"), "--no-cache", "--no-plots"], cwd=ROOT, env=env,
@@ -435,7 +444,9 @@ def test_sigint_stops_a_real_run_with_one_line_and_exit_130(tmp_path):
     if process.returncode == 0:
         pytest.skip("the run finished before the signal arrived")
     assert process.returncode == 130, err
-    assert TRACEBACK not in err and len(err.strip().splitlines()) == 1 and err.startswith("interrupted while")
+    lines = err.strip().splitlines()  # the one line, after the notice that a large robot's first build is slow
+    assert TRACEBACK not in err and lines[-1].startswith("interrupted while"), err
+    assert all(line.startswith("building the model for 64 disks") for line in lines[:-1]), err
 
 
 # The entry point run with a Ctrl-C delivered the moment its start-up handler is installed, i.e. before the
