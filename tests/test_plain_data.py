@@ -45,19 +45,25 @@ def _plain_values(value, path: str):
         yield path, value
 
 
+def assert_plain_and_pickles_unchanged(value, name: str) -> None:
+    """Every field of ``value`` (recursively) is plain data, no CasADi object or problem, and a pickled copy
+    holds the same values."""
+    for path, item in _plain_values(value, name):
+        assert isinstance(item, PLAIN), f"{path} is a {type(item).__name__}, not plain data"
+        assert not isinstance(item, (ca.Function, ca.DM, ca.SX, ca.MX, StaticsProblem, StaticsCore))
+    copy = pickle.loads(pickle.dumps(value))
+    for (path, a), (_, b) in zip(_plain_values(value, name), _plain_values(copy, name), strict=True):
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=path)
+        else:
+            assert a == b, path
+
+
 @pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
 def test_a_step_result_is_plain_data_that_pickles_unchanged(locking):
     result = case3(locking)
     for step in (result.rest, *result.steps):
-        for path, value in _plain_values(step, "step"):
-            assert isinstance(value, PLAIN), f"{path} is a {type(value).__name__}, not plain data"
-            assert not isinstance(value, (ca.Function, ca.DM, ca.SX, ca.MX, StaticsProblem, StaticsCore))
-        copy = pickle.loads(pickle.dumps(step))
-        for (path, a), (_, b) in zip(_plain_values(step, "step"), _plain_values(copy, "step"), strict=True):
-            if isinstance(a, np.ndarray):
-                np.testing.assert_array_equal(a, b, err_msg=path)
-            else:
-                assert a == b, path
+        assert_plain_and_pickles_unchanged(step, "step")
     assert {f.name for f in dataclasses.fields(StepResult)}.isdisjoint({"problem", "parameters"})
 
 
@@ -95,14 +101,7 @@ def test_a_cosserat_solution_is_plain_data_whose_problem_and_parameters_rebuild_
     assert {f.name for f in dataclasses.fields(CosseratSolution)}.isdisjoint({"problem", "parameters"})
     for solution in solutions:
         assert solution.success, solution.message
-        for path, value in _plain_values(solution, "solution"):
-            assert isinstance(value, PLAIN), f"{path} is a {type(value).__name__}, not plain data"
-        copy = pickle.loads(pickle.dumps(solution))
-        for (path, a), (_, b) in zip(_plain_values(solution, "s"), _plain_values(copy, "s"), strict=True):
-            if isinstance(a, np.ndarray):
-                np.testing.assert_array_equal(a, b, err_msg=path)
-            else:
-                assert a == b, path
+        assert_plain_and_pickles_unchanged(solution, "solution")
         problem = solution_problem(solution)
         assert problem.layout == (() if solution.locked is None else solution.locked.layout)
         p = solution_parameters(problem, solution)
