@@ -426,27 +426,23 @@ def test_interrupt_that_ipopt_absorbs_is_raised_again(monkeypatch):
 
 
 def test_sigint_stops_a_real_run_with_one_line_and_exit_130(tmp_path):
-    """A real SIGINT while the model is being built or solved (seed case 1 on 64 disks, no cache: several
-    seconds, so the signal lands in the run rather than after it): exit 130, one line, no traceback."""
-    document = yaml.safe_load((ROOT / "configs" / "paper_case1.yaml").read_text())
-    document["robot"].update(n_disks=64, lock_disks=[0, 32, 64])
-    for tendon in document["robot"]["tendons"]:
-        tendon["end_disk"] = 64
-    document["sequence"][1]["locked"] = [0, 32]
-    scenario = write_yaml(tmp_path / "case1_64.yaml", document)
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
-    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(scenario), "--out",
-                                str(tmp_path / "out"), "--no-cache", "--no-plots"], cwd=ROOT, env=env,
+    """A real SIGINT in the middle of a run (seed case 1, empty build cache): sent when the first built model
+    appears in the cache, so it lands while the run goes on (the rest state, step 2's model), not by timing:
+    exit 130, one line, no traceback."""
+    cache = tmp_path / "c"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(cache)}
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(ROOT / "configs" / "paper_case1.yaml"),
+                                "--out", str(tmp_path / "out"), "--no-plots"], cwd=ROOT, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)  # usually building by now (a few seconds); on a loaded machine perhaps still importing
+    deadline = time.monotonic() + 120.0
+    while not (cache / "functions").exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
     process.send_signal(signal.SIGINT)
     out, err = process.communicate(timeout=120)
     if process.returncode == 0:
         pytest.skip("the run finished before the signal arrived")
     assert process.returncode == 130, err
-    lines = err.strip().splitlines()  # the one line, after the notice that a large robot's first build is slow
-    assert TRACEBACK not in err and lines[-1].startswith("interrupted while"), err
-    assert all(line.startswith("building the model for 64 disks") for line in lines[:-1]), err
+    assert TRACEBACK not in err and len(err.strip().splitlines()) == 1 and err.startswith("interrupted while"), err
 
 
 # The entry point run with a Ctrl-C delivered the moment its start-up handler is installed, i.e. before the
