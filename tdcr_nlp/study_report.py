@@ -2,15 +2,19 @@
 
 Same rows as :mod:`tdcr_nlp.plotting`'s PNGs (the Fig. 7 curves, the speed-accuracy chart, the robustness
 map; the same-shape pairs as :mod:`tdcr_nlp.report` pages); plotly's JavaScript is embedded so the pages work
-offline. ``*_figure`` builds the figure and ``same_shape_page`` the page; :func:`tdcr_nlp.results_io.write_page`
-writes them.
+offline. ``*_figure`` builds the figure (``plotly.graph_objects``, imported there) and ``same_shape_page`` the
+page (plain plotly JSON, :func:`tdcr_nlp.report.runs_page`, without importing plotly's package);
+:func:`tdcr_nlp.results_io.write_page` writes them.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import plotly.graph_objects as go
-from plotly.subplots import make_subplots
+
+if TYPE_CHECKING:
+    import plotly.graph_objects as go
 
 CONFIGURATIONS = {1: ("#1f77b4", "proximal locked (configuration 1)"),
                   2: ("#d62728", "distal locked (configuration 2)")}
@@ -19,6 +23,9 @@ CONFIGURATIONS = {1: ("#1f77b4", "proximal locked (configuration 1)"),
 def lock_position_figure(rows: list[dict], paper_unlocked_cmi: float) -> go.Figure:
     """Fig. 7: CMI against the middle lock disk ``d``, C- and S-shape panels, one curve per configuration and
     locking formulation; hover gives d, CMI and the run."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
     figure = make_subplots(rows=1, cols=2, subplot_titles=("(a) C-shape", "(b) S-shape"))
     for column, shape in enumerate(("C", "S"), start=1):
         for locking in sorted({r["locking"] for r in rows}):
@@ -53,6 +60,8 @@ def speed_accuracy_figure(rows: list[dict], reference: str, floor: float, front:
                           summary: list[tuple[float, float, str, str]]) -> go.Figure:
     """Time per step against disk-position error: every scene's point (small) and each model/solver's median
     over scenes (large), the Pareto front of the medians; hover gives model, solver, scene and both values."""
+    import plotly.graph_objects as go
+
     figure = go.Figure()
     good = [r for r in rows if r["success"] and np.isfinite(r["max_disk_error_m"])]
     for index, (t, e, model, solver) in enumerate(summary):
@@ -84,6 +93,9 @@ def robustness_figure(rows: list[dict], panels: list[tuple[str, str, str | None]
     """Where each method fails: one panel per method of (tension ratio, tip bending angle) per step, green
     converged on the continuation's branch, orange elsewhere, red failed; hover gives scene, step, friction
     and the failure message."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
     columns = 3
     n_rows = -(-len(panels) // columns)
     figure = make_subplots(rows=n_rows, cols=columns, subplot_titles=[p[0] for p in panels],

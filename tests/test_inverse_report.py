@@ -1,11 +1,15 @@
 """``result.html`` beside the result.json of every inverse command (tdcr_nlp.inverse_report), on a 4-disk robot:
-the page exists, embeds its library, and draws the answer's sequence with the answer's numbers."""
+the page exists, embeds its library, draws the answer's sequence with the answer's numbers, and is the page
+plotly would write of the same figure (the page is written as plain plotly JSON, without plotly's package)."""
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,9 +17,11 @@ import pytest
 import yaml
 
 from helpers import page_figure, tiny_scenario
+from tdcr_nlp import report
 from tdcr_nlp.cli import main
 
 TINY = tiny_scenario()
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run(tmp_path: Path, command: str, config: dict, code: int = 0) -> tuple[dict, dict]:
@@ -25,10 +31,51 @@ def _run(tmp_path: Path, command: str, config: dict, code: int = 0) -> tuple[dic
     path = tmp_path / "inverse.yaml"
     path.write_text(yaml.safe_dump({"scenario": "s.yaml", "name": "tiny_inverse", **config}))
     out = tmp_path / "out"
-    assert main([command, str(path), "--out", str(out), "--quiet", "--workers", "1", "--no-cache"]) == code
+    written = []  # the plain figures the command's page was written from
+
+    def recording(figure: dict) -> str:
+        written.append(figure)
+        return page_of(figure)
+
+    page_of = report.figure_page
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(report, "figure_page", recording)
+        assert main([command, str(path), "--out", str(out), "--quiet", "--workers", "1", "--no-cache"]) == code
     page = (out / "result.html").read_text()
     assert "Plotly.newPlot" in page and not re.search(r"<script[^>]+src=", page)  # self-contained: works offline
-    return json.loads((out / "result.json").read_text()), page_figure(out / "result.html")
+    figure = page_figure(out / "result.html")
+    assert len(written) == 1
+    _assert_plotly_writes(written[0], figure, tmp_path)
+    return json.loads((out / "result.json").read_text()), figure
+
+
+def _assert_plotly_writes(plain: dict, figure: dict, tmp_path: Path) -> None:
+    """plotly's validation and its own ``to_html`` of the plain figure ``plain`` embed ``figure`` (the page's,
+    decoded): every key, value, typed array and frame, the default template."""
+    import plotly.graph_objects as go
+    import plotly.io as pio
+
+    (tmp_path / "plotly.html").write_text(pio.to_html(go.Figure(plain), include_plotlyjs=True, full_html=True,
+                                                       auto_play=False))
+    theirs = page_figure(tmp_path / "plotly.html")
+    assert json.dumps(figure, sort_keys=True) == json.dumps(theirs, sort_keys=True)
+    assert figure["frames"] and figure["layout"]["template"]["layout"]
+    # and as written: the same typed arrays (dtype, bytes, shape), the same escaping
+    ours_raw, theirs_raw = (_embedded(tmp_path / "out" / "result.html"), _embedded(tmp_path / "plotly.html"))
+    assert ours_raw == theirs_raw
+
+
+def _embedded(path: Path) -> list:
+    """The JSON arguments of a page's ``Plotly.newPlot`` (data, layout, config) and ``Plotly.addFrames`` (frames),
+    as written (typed arrays not decoded)."""
+    text = path.read_text()
+    decoder = json.JSONDecoder()
+    found, end = [], text.rindex("Plotly.newPlot(")
+    for opening in "[{{":
+        value, end = decoder.raw_decode(text, text.index(opening, end))
+        found.append(value)
+    value, _ = decoder.raw_decode(text, text.index("[", text.index("addFrames(", end)))
+    return [*found, value]
 
 
 def _frame(figure: dict, name: str) -> dict:
@@ -136,3 +183,34 @@ def test_plan_without_a_feasible_order_shows_the_closest_one_marked(tmp_path):
     traces = _frame(figure, _slider(figure)[-1])
     assert traces["table"]["answer"] == f"NONE FEASIBLE: the closest candidate is shown ({result['message']})"
     assert traces["table"]["tensions [N]"] == ", ".join(f"{max(v, 0.0):.4g}" for v in closest["tensions_N"][-1])
+
+
+def test_calibrate_and_same_shape_write_their_pages_without_a_plotting_package(tmp_path):
+    """In a fresh interpreter, ``calibrate`` and ``same-shape`` write result.html without importing plotly's or
+    matplotlib's package (their figure validation and imports were most of these commands' page time,
+    docs/benchmarks.md)."""
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(TINY))
+    configs = {
+        "calibrate": {"kind": "calibrate", "report_disks": [2, 4],
+                      "configurations": {"a": {"sequence": [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}]},
+                                         "b": {"sequence": [{"locked": [0], "tensions_N": [0.0, 0.5, 0.0]}]}},
+                      "synthetic": {"youngs_modulus_Pa": 50.0e9, "angles_deg": [1.0, -2.0, 3.0], "noise_m": 0.0}},
+        "same-shape": {"kind": "same_shape", "shape_tolerance_m": 1e-4,
+                       "target_sequence": [{"locked": [0], "tensions_N": [0.4, 0.0, 0.0]}],
+                       "sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.0]}]},
+    }
+    calls = []
+    for command, config in configs.items():
+        (tmp_path / f"{command}.yaml").write_text(yaml.safe_dump({"scenario": "s.yaml", "name": command, **config}))
+        calls.append(f"assert main([{command!r}, {str(tmp_path / f'{command}.yaml')!r}, '--out', "
+                     f"{str(tmp_path / command)!r}, '--quiet', '--workers', '1', '--no-cache']) == 0")
+    code = "\n".join(["import sys, json", "from tdcr_nlp.cli import main", *calls,
+                      "print(json.dumps(sorted(sys.modules)))"])
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    loaded = {name.split(".")[0] for name in json.loads(done.stdout.splitlines()[-1])}
+    assert "casadi" in loaded and "tdcr_nlp" in loaded  # the scan sees what is imported
+    assert not loaded & {"matplotlib", "mpl_toolkits", "plotly", "_plotly_utils", "PIL"}
+    for command in configs:
+        assert "Plotly.newPlot" in (tmp_path / command / "result.html").read_text()
