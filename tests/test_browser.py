@@ -116,6 +116,50 @@ def test_report_page_shows_every_disk_and_its_slider_reaches_every_step(browser,
             browser.save_screenshot(str(readme_figures / "report_page.png"))
 
 
+CALIBRATE_STATE = """
+const gd = document.querySelector('.js-plotly-plot');
+const points = name => Array.from(gd._fullData.find(t => t.name === name).x).filter(Number.isFinite).length;
+const values = gd.data[gd.data.length - 1].cells.values[1];
+return {active: gd._fullLayout.sliders[0].active, names: gd.layout.sliders[0].steps.map(s => s.args[0][0]),
+        measured: points('measured disks'), table: [values[0].split(' ')[0], values[1]]};
+"""
+
+
+def test_calibrate_page_draws_every_configuration_and_its_measured_disks(browser, screenshots, tmp_path):
+    """An inverse command's page (written as plain plotly JSON, without plotly's package) in plotly.js: every
+    configuration's frames play, the measured disks on each configuration's last step only."""
+    from helpers import tiny_scenario
+
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(tiny_scenario()))
+    configurations = {"a": {"sequence": [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}]},
+                      "b": {"sequence": [{"locked": [0], "tensions_N": [0.3, 0.0, 0.3]},
+                                         {"locked": [0, 2], "tensions_N": [0.0, 0.4, 0.0]}]}}
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump({
+        "scenario": "s.yaml", "name": "tiny_calibrate", "kind": "calibrate", "configurations": configurations,
+        "report_disks": [2, 4], "synthetic": {"youngs_modulus_Pa": 50.0e9, "angles_deg": [1.0, -2.0, 3.0]}}))
+    assert main(["calibrate", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "out"), "--quiet",
+                 "--workers", "1"]) == 0
+    browser.get((tmp_path / "out" / "result.html").as_uri())
+    _wait(browser, lambda d: d.execute_script("return !!document.querySelector('.js-plotly-plot .main-svg')"),
+          "plot drawn")
+    state = browser.execute_script(CALIBRATE_STATE)
+    assert state["names"] == ["a (fitted): 0", "a (fitted): 1", "b (fitted): 0", "b (fitted): 1", "b (fitted): 2"]
+    rows = (tmp_path / "out" / "measurements.csv").read_text().splitlines()[1:]
+    measured = {key: sum(row.startswith(f"{key},") for row in rows) for key in configurations}
+    assert measured == {"a": 4, "b": 4}  # every disk measured (the report disks are what the fit reports)
+    assert state["active"] == 4 and state["measured"] == measured["b"]  # opens on the last step, its measured disks
+    for index, name in enumerate(state["names"]):
+        browser.execute_script("const gd = document.querySelector('.js-plotly-plot'); Plotly.animate(gd, "
+                               "[arguments[0]], {mode: 'immediate', frame: {duration: 0, redraw: true}, "
+                               "transition: {duration: 0}});", name)
+        last = index + 1 == len(state["names"]) or state["names"][index + 1].endswith(": 0")
+        sequence, step = name.split(": ")
+        drawn = _wait(browser, lambda d, t=[step, sequence]: (s := d.execute_script(CALIBRATE_STATE))["table"]
+                      == t and s, f"frame {name} drawn")  # the table's step (index first) and sequence rows
+        assert drawn["measured"] == (measured[name[0]] if last else 0), name
+        browser.save_screenshot(str(screenshots / f"calibrate_{index}.png"))
+
+
 # ----------------------------------------------------------------------------------------- explorer
 @pytest.fixture(scope="module")
 def explorer():
