@@ -143,8 +143,19 @@ def test_robustness_scene_without_equilibrium_under_the_direction_rule_converges
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("index", [71, 233, 371, 660, 864, 882])
+@pytest.mark.parametrize("index", [233, 660, 864, 882])
 def test_robustness_scenes_without_equilibrium_under_the_direction_rule_converge(index):
+    rows = _scene(index).rows
+    assert all(r["continuation_success"] and r["stable"] for r in rows)
+
+
+@pytest.mark.stress
+@pytest.mark.parametrize("index", [71, 371])
+def test_the_longest_robustness_scenes_without_equilibrium_under_the_direction_rule_converge(index):
+    """The same check on the two scenes that take minutes each (about 210 s and 85 s on a quiet 2-core machine,
+    2026-12-18): the active set needs tens of passes per increment there (docs/benchmarks.md, "Stick-slip
+    friction"). Marked ``stress``, which `.ci/run` leaves out to stay within its 10 minutes:
+    ``python -m pytest -q -m stress``."""
     rows = _scene(index).rows
     assert all(r["continuation_success"] and r["stable"] for r in rows)
 
