@@ -11,7 +11,7 @@ Every figure is measured in fresh interpreters (``python -m tdcr_nlp solve ... -
 * ``python -c "import tdcr_nlp.cli"`` (the command line's imports) and ``python -c pass`` (the interpreter);
 * a breakdown of one run in one process (imports, reading the scenario, loading the cached model Functions,
   solving, result.json, result.html, importing matplotlib, drawing the PNGs), wall and CPU per phase; and of
-  one with the figures drawn beside the solve (:class:`tdcr_nlp.results_io.ShapeFigures`), where the last phase
+  one with the figures drawn beside the solve (:class:`tdcr_nlp.figure_files.ShapeFigures`), where the last phase
   is the time this process waits for the figure process.
 
 ``--baseline DIR`` runs the same commands with ``PYTHONPATH=DIR`` too (e.g. a checkout of main), interleaved with
@@ -56,7 +56,7 @@ set_build_cache(os.environ["TDCR_NLP_CACHE"])
 scenario = load_scenario(sys.argv[1])
 mark("read the scenario")
 if beside:
-    from tdcr_nlp.results_io import ShapeFigures
+    from tdcr_nlp.figure_files import ShapeFigures
     figures = ShapeFigures()
     mark("start the figure process")
 runner = SequenceRunner(scenario.robot, scenario.model, scenario.solver)

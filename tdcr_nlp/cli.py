@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr_nlp.solve.disk_cache import CacheWarning
-from tdcr_nlp.errors import OutputError, ScenarioError, count_interrupt, interrupt_count
+from tdcr_nlp.errors import OutputError, ScenarioError, counted_interrupts, interrupt_count
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -127,7 +127,7 @@ def solve_command(args: argparse.Namespace) -> int:
         print(str(error), file=sys.stderr)
         return EXIT_INVALID
 
-    from tdcr_nlp.results_io import ShapeFigures
+    from tdcr_nlp.figure_files import ShapeFigures
 
     _use_build_cache(args)
     figures = None if args.no_plots else ShapeFigures()  # drawn beside the solve (matplotlib is imported there)
@@ -523,26 +523,8 @@ def main(argv: list[str] | None = None) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("default", CacheWarning)  # shown as one line each, never raised
         warnings.showwarning = _show_warning
-        with _counted_interrupts():
+        with counted_interrupts():
             return _run(args, debug)
-
-
-@contextlib.contextmanager
-def _counted_interrupts():
-    """SIGINT counted (so solvers can re-raise one CasADi absorbed) while the command runs."""
-    previous = signal.getsignal(signal.SIGINT)
-    installed = False
-    if previous is signal.default_int_handler:
-        try:
-            signal.signal(signal.SIGINT, count_interrupt)
-            installed = True
-        except ValueError:  # not the main thread: leave the handler alone
-            pass
-    try:
-        yield
-    finally:
-        if installed:
-            signal.signal(signal.SIGINT, previous)
 
 
 def _run(args: argparse.Namespace, debug: bool) -> int:

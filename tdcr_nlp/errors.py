@@ -14,6 +14,9 @@ is an internal error (exit 3, like any other exception). Library callers catch `
 
 from __future__ import annotations
 
+import contextlib
+import signal
+
 
 class TdcrError(Exception):
     """Base class of every error raised on purpose by tdcr_nlp."""
@@ -67,6 +70,24 @@ def count_interrupt(signum=None, frame=None) -> None:
     """SIGINT handler: count the interrupt, then raise KeyboardInterrupt as Python's default handler does."""
     _INTERRUPTS[0] += 1
     raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def counted_interrupts():
+    """SIGINT counted (so solvers can re-raise one CasADi absorbed) while the command runs."""
+    previous = signal.getsignal(signal.SIGINT)
+    installed = False
+    if previous is signal.default_int_handler:
+        try:
+            signal.signal(signal.SIGINT, count_interrupt)
+            installed = True
+        except ValueError:  # not the main thread: leave the handler alone
+            pass
+    try:
+        yield
+    finally:
+        if installed:
+            signal.signal(signal.SIGINT, previous)
 
 
 def is_interrupt(error: BaseException) -> bool:

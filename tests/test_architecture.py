@@ -25,6 +25,7 @@ LAYERS = {
     "results_io": 5,
     "plotting": 5,
     "scene_geometry": 5,
+    "figure_files": 5,
     "report": 5,
     "study_report": 5,
     "explorer": 5,
@@ -143,11 +144,12 @@ def test_errors_raised_on_purpose_are_one_family():
     assert issubclass(errors.ModelError, ValueError) and issubclass(errors.OptionsError, errors.InputError)
 
 
-# Modules that read or write files (issue 12): results, scenario and config files, the command line, and the one
-# disk cache (which also keeps the compiled libraries: the generated C source, the compiler's output).
+# Modules that read or write files (issue 12): results (with solve's shape figures, drawn beside the solve),
+# scenario and config files, the command line, and the one disk cache (which also keeps the compiled libraries:
+# the generated C source, the compiler's output).
 FILE_MODULES = {
-    "tdcr_nlp.results_io", "tdcr_nlp.scenario", "tdcr_nlp.yaml_reader", "tdcr_nlp.study_config",
-    "tdcr_nlp.inverse_config", "tdcr_nlp.cli", "tdcr_nlp.solve.disk_cache",
+    "tdcr_nlp.results_io", "tdcr_nlp.figure_files", "tdcr_nlp.scenario", "tdcr_nlp.yaml_reader",
+    "tdcr_nlp.study_config", "tdcr_nlp.inverse_config", "tdcr_nlp.cli", "tdcr_nlp.solve.disk_cache",
 }
 FILE_METHODS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "savefig", "write_html", "write_image",
                 "to_csv", "mkdir", "makedirs", "unlink", "rmdir", "rmtree", "touch", "rename", "fdopen", "mkstemp",

@@ -38,8 +38,8 @@ def _loaded(code: str, env: dict | None = None) -> set[str]:
 
 
 def test_the_command_line_results_io_and_the_report_import_no_plotting_package():
-    loaded = _loaded("import tdcr_nlp.cli, tdcr_nlp.entry, tdcr_nlp.results_io, tdcr_nlp.report, "
-                     "tdcr_nlp.scene_geometry")
+    loaded = _loaded("import tdcr_nlp.cli, tdcr_nlp.entry, tdcr_nlp.results_io, tdcr_nlp.figure_files, "
+                     "tdcr_nlp.report, tdcr_nlp.scene_geometry")
     assert "casadi" in loaded and "tdcr_nlp.results_io" in loaded  # the scan sees what is imported
     assert not loaded & PLOTTING
     assert not {name for name in loaded if name.startswith("tdcr_nlp.analysis.inverse")}  # on first use only
@@ -79,7 +79,8 @@ import os, signal
 from pathlib import Path
 from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.plotting import plot_step
-from tdcr_nlp.results_io import ShapeFigures, save_figure
+from tdcr_nlp.figure_files import ShapeFigures
+from tdcr_nlp.results_io import save_figure
 from tdcr_nlp.scenario import load_scenario
 
 scenario = load_scenario({str(scenario)!r})

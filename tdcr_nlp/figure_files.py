@@ -1,0 +1,158 @@
+"""The shape figures of ``tdcr-nlp solve``, drawn while the command goes on (layer 5, beside
+:mod:`tdcr_nlp.results_io`, whose atomic :func:`~tdcr_nlp.results_io.write_bytes` writes them).
+
+:class:`ShapeFigures` hands each solved step's geometry to a forked child process that imports matplotlib and
+draws the PNG meanwhile, where the system allows it; otherwise, or for any figure the child did not deliver, it
+draws here. The bytes are those of ``save_figure(path, plot_step(step, title))`` either way.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import multiprocessing
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from tdcr_nlp.results_io import write_bytes
+
+if TYPE_CHECKING:
+    from tdcr_nlp.analysis.sequence import StepResult
+
+
+def _png(figure) -> bytes:
+    """A matplotlib figure as PNG bytes (at its own dpi), exactly what :func:`save_figure` writes."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi="figure")
+    return buffer.getvalue()
+
+
+def _draw_shapes(connection, parent_end) -> None:
+    """The figure process: import matplotlib (while the parent solves), then draw every ``(name, geometry,
+    heading)`` it is sent into PNG bytes, and send them all back when asked (``"collect"``); a figure that fails
+    is sent as None (the parent draws it itself, so an error is reported there)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the parent's to handle; it ends this process
+    parent_end.close()  # so that the parent's end closing (it exits, however) ends this process
+    try:
+        from tdcr_nlp.plotting import shape_figure
+
+        drawn: dict[str, bytes | None] = {}
+        while True:
+            message = connection.recv()
+            if message is None:
+                return
+            if message == "collect":
+                connection.send(drawn)
+                continue
+            name, geometry, heading = message
+            try:
+                drawn[name] = _png(shape_figure(geometry, heading))
+            except Exception:  # noqa: BLE001 - drawn again in the parent, where the error is reported
+                drawn[name] = None
+    except BaseException:  # noqa: BLE001 - the parent gone or stopping (EOF, broken pipe, a signal): end quietly;
+        return  # whatever was not delivered is drawn by the parent
+
+
+class ShapeFigures:
+    """The shape figures of a solve (:func:`tdcr_nlp.plotting.plot_step`, PNG), drawn while the command goes on.
+
+    :meth:`add` hands over a solved step (its geometry and heading are computed here, where the model's Functions
+    are); :meth:`write` writes every figure added as ``out/<name>``, atomically, and returns the paths. When this
+    process runs one thread and the system can ``fork`` (and ``TDCR_NLP_FIGURE_PROCESS`` is not ``0``), the
+    constructor starts a child process that imports matplotlib meanwhile and draws each figure when it is
+    added, so that both overlap the solve where a core is free (about 0.4 s and 0.2 s of CPU per figure on a
+    shared 2-core machine; docs/benchmarks.md, "Start-up of tdcr-nlp solve"). Otherwise, or for any figure the
+    child did not deliver, :meth:`write` draws it here.
+    Either way the bytes are those of ``save_figure(path, plot_step(step, title))``. :meth:`close` ends the
+    child (also done by :meth:`write`).
+    """
+
+    def __init__(self) -> None:
+        self._added: dict[str, tuple] = {}
+        self._process = self._connection = None
+        if (os.environ.get("TDCR_NLP_FIGURE_PROCESS", "1") != "0" and threading.active_count() == 1
+                and "fork" in multiprocessing.get_all_start_methods()):
+            context = multiprocessing.get_context("fork")
+            parent, child = context.Pipe()
+            sys.stdout.flush()
+            sys.stderr.flush()  # the child must not write the parent's buffered output again
+            try:
+                process = context.Process(target=_draw_shapes, args=(child, parent), daemon=True,
+                                          name="tdcr-nlp figures")
+                process.start()
+            except OSError:  # no process to be had: draw here
+                parent.close()
+            else:
+                self._process, self._connection = process, parent
+            child.close()
+
+    @property
+    def child_pid(self) -> int | None:
+        """The process id of the figure process, None when the figures are drawn in this one."""
+        return None if self._process is None else self._process.pid
+
+    @property
+    def names(self) -> set[str]:
+        """The file names of the figures added so far."""
+        return set(self._added)
+
+    def add(self, name: str, step: StepResult, title: str) -> None:
+        """The figure ``name`` (e.g. ``shape_step1.png``) of a solved step, titled ``title``."""
+        from tdcr_nlp.scene_geometry import shape_heading, step_geometry
+
+        figure = (step_geometry(step), shape_heading(step, title))
+        self._added[name] = figure
+        if self._connection is not None:
+            try:
+                self._connection.send((name, *figure))
+            except OSError:  # the child is gone: write() draws here
+                self.close()
+
+    def _collect(self) -> dict:
+        """What the child drew (name -> PNG bytes or None), {} when it is gone; then the child is ended."""
+        drawn: dict = {}
+        if self._connection is not None and self._process is not None:
+            try:
+                self._connection.send("collect")
+                deadline = time.monotonic() + 60.0 + 10.0 * len(self._added)  # a child that hangs is left
+                while not self._connection.poll(0.2):
+                    if not self._process.is_alive() or time.monotonic() > deadline:
+                        break
+                else:
+                    drawn = self._connection.recv()
+            except (OSError, EOFError):
+                drawn = {}
+        self.close()
+        return drawn
+
+    def write(self, out: Path) -> list[Path]:
+        """Write every figure added as ``out/<name>`` (atomically); returns the paths."""
+        drawn = self._collect()
+        written = []
+        for name, (geometry, heading) in self._added.items():
+            data = drawn.get(name)
+            if data is None:
+                from tdcr_nlp.plotting import shape_figure
+
+                data = _png(shape_figure(geometry, heading))
+            written.append(write_bytes(out / name, data))
+        return written
+
+    def close(self) -> None:
+        """End the figure process (nothing more is drawn there)."""
+        connection, process = self._connection, self._process
+        self._connection = self._process = None
+        if connection is not None:
+            with contextlib.suppress(OSError):
+                connection.send(None)
+            connection.close()
+        if process is not None:  # idle after a collect, it ends at once; a figure it is drawing is not wanted
+            process.join(timeout=0.5)
+            if process.is_alive():
+                process.terminate()
+                process.join(timeout=1.0)
