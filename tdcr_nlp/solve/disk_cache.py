@@ -446,9 +446,7 @@ def _model_sources_digest() -> bytes:
 def core_key(robot, options, n_portions: int) -> str:
     """The entry name of a symbolic core: robot geometry, model options, portion count, the CasADi version, the
     stored format and the model's sources."""
-    text = (repr((robot, options, n_portions, ca.__version__, FUNCTION_FORMAT)).encode()  # type: ignore[attr-defined]
-            + _model_sources_digest())
-    return f"core_{hashlib.sha256(text).hexdigest()[:24]}"
+    return function_key("core", (robot, options, n_portions))
 
 
 def function_key(kind: str, description) -> str:
