@@ -10,6 +10,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "tdcr_nlp"
 LAYERS = {
     "errors": 0,
+    "bounded_cache": 0,
     "robot": 1,
     "loading": 1,
     "model": 2,

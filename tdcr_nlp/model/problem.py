@@ -13,6 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from tdcr_nlp.bounded_cache import BoundedCache
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.layout import check_layout, layout_masks, locked_portions, subsegment_portions  # noqa: F401
 from tdcr_nlp.model.parameters import VectorBlocks, pack_parameters
@@ -258,13 +259,11 @@ def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsC
 # and options already in memory instead of deserialising them again (about 70 ms per core on the seed robot,
 # docs/benchmarks.md "Start-up of tdcr-nlp solve").
 PORTION_FREE_FUNCTIONS = ("rod_lengths", "backbone_curves")
-_PORTION_FREE: dict = {}  # (robot, options) -> {name: Function} of the cores in memory
+_PORTION_FREE: BoundedCache[dict] = BoundedCache(32)  # (robot, options) -> {name: Function} of cores in memory
 
 
 def _remember_portion_free(robot: Robot, options: ModelOptions, functions: dict) -> None:
-    if len(_PORTION_FREE) >= 32:
-        _PORTION_FREE.pop(next(iter(_PORTION_FREE)))
-    _PORTION_FREE[(robot, options)] = {name: functions[name] for name in PORTION_FREE_FUNCTIONS}
+    _PORTION_FREE.put((robot, options), {name: functions[name] for name in PORTION_FREE_FUNCTIONS})
 
 
 @lru_cache(maxsize=32)
@@ -274,7 +273,7 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
         return build_core_uncached(robot, options, n_portions)
     start = time.perf_counter()
     names = function_names(robot, options)
-    shared = _PORTION_FREE.get((robot, options), {})
+    shared = _PORTION_FREE.get((robot, options)) or {}
     functions = store.load(robot, options, n_portions, tuple(name for name in names if name not in shared))
     if functions is not None:
         core = build_core_uncached(robot, options, n_portions, functions={**functions, **shared})

@@ -9,6 +9,7 @@ constraint, started from the first phase's solution (:func:`transfer_solution`, 
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field, replace
 from collections.abc import Iterable, Sequence
@@ -17,6 +18,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
+from tdcr_nlp.bounded_cache import BoundedCache
 from tdcr_nlp.errors import ModelError, OptionsError
 from tdcr_nlp.loading import Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
@@ -84,9 +86,15 @@ class InverseOptions:
             raise OptionsError(f"effort_weight must be >= 0; got {self.effort_weight}")
 
 
-_SOLVERS: dict = {}
+# The process's built NLP objects, bounded (least recently used forgotten first; keys are NLP specs and
+# settings, i.e. values): a command needs a few, a worker placing locks over hundreds of layouts or the explorer
+# would otherwise keep every one it ever built. A forgotten one is rebuilt (or loaded) when asked for again.
+SOLVER_CACHE_SIZE = 16
+# (spec, hessian, IPOPT settings) -> (nlp, IPOPT solver)
+_SOLVERS: BoundedCache[tuple] = BoundedCache(SOLVER_CACHE_SIZE)
 # (constraint spec, expand) -> (variables, parameters, constraints, nlp_jac_g Function) of a built solver
-_CONSTRAINT_JACOBIANS: dict = {}
+_CONSTRAINT_JACOBIANS: BoundedCache[tuple] = BoundedCache(SOLVER_CACHE_SIZE)
+_SOLVER_NUMBERS = itertools.count()  # names of the built solvers: inverse_0, inverse_1, ...
 
 
 def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact") -> tuple[ca.Function, float]:
@@ -99,8 +107,9 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     """
     key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand,
            options.share_constraint_jacobian)
-    if key in _SOLVERS:
-        return _SOLVERS[key][1], 0.0
+    cached = _SOLVERS.get(key)
+    if cached is not None:
+        return cached[1], 0.0
     start = time.perf_counter()
     blocks = (nlp.variables, nlp.parameters, nlp.constraints)
     jacobian_key = (nlp.spec.constraint_spec(), options.expand)
@@ -119,14 +128,15 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     }
     if shared is not None and shared[:3] == blocks:
         opts["jac_g"] = shared[3]
-    solver = ca.nlpsol(f"inverse_{len(_SOLVERS)}", "ipopt", nlp.nlp, opts)
+    solver = ca.nlpsol(f"inverse_{next(_SOLVER_NUMBERS)}", "ipopt", nlp.nlp, opts)
     if options.share_constraint_jacobian and shared is None:
-        _CONSTRAINT_JACOBIANS[jacobian_key] = (*blocks, solver.get_function("nlp_jac_g"))
-    _SOLVERS[key] = (nlp, solver)
+        _CONSTRAINT_JACOBIANS.put(jacobian_key, (*blocks, solver.get_function("nlp_jac_g")))
+    _SOLVERS.put(key, (nlp, solver))
     return solver, time.perf_counter() - start
 
 
-_GAUSS_NEWTON: dict = {}  # spec -> Gauss-Newton Function (built or loaded) in this process
+# spec -> Gauss-Newton Function (built or loaded) in this process, bounded like the solvers
+_GAUSS_NEWTON: BoundedCache[ca.Function] = BoundedCache(SOLVER_CACHE_SIZE)
 
 
 def gauss_newton_function(nlp: SequenceNlp) -> ca.Function:
@@ -138,8 +148,9 @@ def gauss_newton_function(nlp: SequenceNlp) -> ca.Function:
     half the time it takes to build (docs/benchmarks.md, "Inverse commands: where the time goes"). A damaged
     entry is removed with a warning and rebuilt (:mod:`tdcr_nlp.solve.disk_cache`).
     """
-    if nlp.spec in _GAUSS_NEWTON:
-        return _GAUSS_NEWTON[nlp.spec]
+    remembered = _GAUSS_NEWTON.get(nlp.spec)
+    if remembered is not None:
+        return remembered
     directory = build_cache_directory()
     function = None
     if directory is not None:
@@ -152,7 +163,7 @@ def gauss_newton_function(nlp: SequenceNlp) -> ca.Function:
             store_functions(cache, "functions", key, {"gauss_newton": function})
     else:
         function = nlp.gauss_newton_function()
-    _GAUSS_NEWTON[nlp.spec] = function
+    _GAUSS_NEWTON.put(nlp.spec, function)
     return function
 
 
