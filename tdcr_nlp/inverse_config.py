@@ -190,6 +190,10 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
             problems.append(f"scenario: expected a scenario with model.friction_model 'direction_rule' (the inverse "
                             f"problems are not built for stick-slip friction); found "
                             f"{scenario.model.friction_model!r} in {config.scenario}")
+        if robot.rod_friction_coefficient > 0.0:
+            problems.append(f"scenario: expected a scenario with robot.rod_friction_coefficient 0 (the inverse "
+                            f"problems are not built for rod friction); found {robot.rod_friction_coefficient} "
+                            f"in {config.scenario}")
         if isinstance(config, SameShapeFile):
             problems += _step_problems(config.sequence, "sequence", robot)
             problems += _step_problems(config.target_sequence, "target_sequence", robot)

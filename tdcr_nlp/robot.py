@@ -178,6 +178,9 @@ class Robot:
         used only by the stick-slip friction model (docs/model.md section 3.4).
     tendon_modulus : float
         Young's modulus ``E_t`` of the tendons [Pa] (default 200 GPa, a stainless-steel wire; assumed).
+    rod_friction_coefficient : float
+        Coulomb friction coefficient ``mu_rod`` of the passive rods at the disk holes they slide through [-]
+        (default 0: frictionless); used only with ``rod_axial`` locking (docs/model.md section 3.5).
     """
 
     length: float
@@ -194,6 +197,7 @@ class Robot:
     disk_masses_override: tuple[float, ...] | None = field(default=None)
     tendon_diameter: float = DEFAULT_TENDON_DIAMETER
     tendon_modulus: float = DEFAULT_TENDON_MODULUS
+    rod_friction_coefficient: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("tendons", "lock_disks", "disk_masses_override"):
@@ -218,6 +222,7 @@ class Robot:
         check_number(problems, "friction_coefficient", self.friction_coefficient, low=0.0)
         check_number(problems, "tendon_diameter", self.tendon_diameter, low=0.0, low_open=True, unit="m")
         check_number(problems, "tendon_modulus", self.tendon_modulus, low=0.0, low_open=True, unit="Pa")
+        check_number(problems, "rod_friction_coefficient", self.rod_friction_coefficient, low=0.0)
         if self.disk_masses_override is not None:
             for i, mass in enumerate(self.disk_masses_override):
                 check_number(problems, f"disk_masses_override[{i}]", mass, low=0.0, unit="kg")

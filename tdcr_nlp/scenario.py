@@ -175,6 +175,10 @@ def _rule_problems(raw: _Raw) -> list[str]:
         problems.append("robot.friction_coefficient: expected a friction coefficient in [0, 10] "
                         "(model.friction_model 'stick_slip' needs one); found nothing")
     locking = raw.get("model", "locking", default=ModelOptions().locking)
+    rod_mu = raw.get("robot", "rod_friction_coefficient", default=0.0)
+    if isinstance(rod_mu, (int, float)) and not isinstance(rod_mu, bool) and rod_mu > 0.0 and locking != "rod_axial":
+        problems.append(f"robot.rod_friction_coefficient: expected 0 (rod friction needs model.locking 'rod_axial': "
+                        f"the rods must be axial springs; model.locking is {locking!r}); found {rod_mu}")
     if locks_a_portion and n_rods is not None:
         if locking == "internal_moment_paper" and n_rods != 3:
             problems.append(
@@ -219,6 +223,7 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
         friction_coefficient=r.friction_coefficient,
         tendon_diameter=r.tendon_diameter_m,
         tendon_modulus=r.tendon_modulus_Pa,
+        rod_friction_coefficient=r.rod_friction_coefficient,
     )
     steps = tuple(
         Step(

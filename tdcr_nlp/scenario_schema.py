@@ -179,6 +179,7 @@ class RobotFile(FileSchema):
     friction_coefficient: Friction = 0.0
     tendon_diameter_m: Diameter = DEFAULT_TENDON_DIAMETER
     tendon_modulus_Pa: Modulus = DEFAULT_TENDON_MODULUS
+    rod_friction_coefficient: Friction = 0.0
 
 
 class ModelFile(FileSchema):

@@ -133,6 +133,9 @@ def choose_model(
     if base.friction_model == "stick_slip" and (planar or constant):
         reasons[0] = "full 3D model: stick-slip friction is built for the full model"
         planar = constant = False
+    if robot.rod_friction_coefficient > 0.0 and planar and any(len(set(s.locked)) >= 2 for s in steps):
+        reasons[0] = "full 3D model: rod friction is built for the full model"
+        planar = False
     if constant:
         planar = False
         reasons[0] = ("constant curvature: unlocked, frictionless, no gravity or loads, every tendon ending at the "

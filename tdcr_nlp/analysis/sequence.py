@@ -25,6 +25,7 @@ import numpy as np
 
 from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, continue_along, max_norm
 from tdcr_nlp.analysis.stability import Stability, stability
+from tdcr_nlp.analysis.rod_friction import carried_hole_state, carried_rod_forces
 from tdcr_nlp.analysis.stick_slip import HoleState, follow_with_memory, initial_hole_state
 from tdcr_nlp.loading import PULL, Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.layout import Portion, next_locked_lengths, span_lengths
@@ -220,6 +221,9 @@ def carry_over(old: StaticsProblem, x_old: np.ndarray, new: StaticsProblem) -> n
                 if old_first <= first and last <= old_last:
                     new_moments[i] = moments[k]
     holes = np.asarray(x_old[old.n_x - old.n_holes :]) if old.n_holes else np.zeros(new.n_holes)
+    if old.n_rod_holes or new.n_rod_holes:  # rod friction (docs/model.md section 3.5): tendon holes, then rods
+        tendon = holes[: len(holes) - old.n_rod_holes][: new.n_holes - new.n_rod_holes]
+        holes = np.concatenate([tendon, carried_rod_forces(old, x_old, new)])
     return np.concatenate([np.asarray(x_old[: old.n_q]), new_moments.ravel(), holes[: new.n_holes]])
 
 
@@ -369,8 +373,10 @@ class SequenceRunner:
         holes = previous.hole_state
         p_old = load_parameters(new_problem, **old_loads, locked_lengths=lengths)
         p_new = load_parameters(new_problem, **new_loads, locked_lengths=lengths)
-        if new_problem.n_holes:
-            holes = holes if holes is not None else initial_hole_state(new_problem, x_init, p_old)
+        if new_problem.n_holes or holes is not None:
+            holes = carried_hole_state(new_problem, holes, x_init, p_old,
+                                       relayout=old_problem.layout != new_problem.layout)
+        if holes is not None:
             p_old, p_new = holes.apply(new_problem, p_old), holes.apply(new_problem, p_new)
         evaluator_ = evaluator(new_problem, self.chain.options.compiled)
         offset = evaluator_.residual(x_init, p_old)

@@ -73,35 +73,54 @@ class HoleState:
 
 @dataclass(frozen=True)
 class HoleValues:
-    """``ell`` (log tension ratio), ``beta`` [rad] and ``sigma`` [m] of every hole at one point."""
+    """``ell`` (log tension ratio), ``beta`` [rad] and ``sigma`` [m] of every hole at one point; with rod
+    friction (docs/model.md section 3.5) the rod entries follow, ``capacity`` is every hole's cone
+    (``mu beta`` for a tendon hole; ``|ell| <= capacity``) and a rod entry's ``ell`` is its force change."""
 
     log_ratio: np.ndarray
     beta: np.ndarray
     sigma: np.ndarray
+    capacity: np.ndarray | None = None
 
     def utilisation(self, mu: float) -> np.ndarray:
         """``s = -ell / (mu beta)`` (the cone is ``|s| <= 1``; 0 at a straight hole with ``ell = 0``)."""
-        capacity = mu * self.beta
+        capacity = mu * self.beta if self.capacity is None else self.capacity
         with np.errstate(divide="ignore", invalid="ignore"):
             s = np.where(capacity > 0.0, -self.log_ratio / np.where(capacity > 0.0, capacity, 1.0), 0.0)
         return np.where((capacity <= 0.0) & (self.log_ratio != 0.0), -np.sign(self.log_ratio) * np.inf, s)
 
 
 def hole_values(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> HoleValues:
+    if problem.n_rod_holes:
+        return _with_rod_values(problem, x, p)
     ell, beta, sigma = (v.full().ravel() for v in problem.hole_state(x, p))
     return HoleValues(ell, beta, sigma)
+
+
+def _with_rod_values(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> HoleValues:
+    """The tendon holes' values (if any) followed by the rod entries' (docs/model.md section 3.5)."""
+    change, capacity, sigma = (v.full().ravel() for v in problem.rod_hole_state(x, p))
+    if problem.n_holes == problem.n_rod_holes:
+        return HoleValues(change, np.zeros_like(change), sigma, capacity)
+    ell, beta, tendon_sigma = (v.full().ravel() for v in problem.hole_state(x, p))
+    mu = float(problem.robot.friction_coefficient)
+    return HoleValues(np.concatenate([ell, change]), np.concatenate([beta, np.zeros_like(change)]),
+                      np.concatenate([tendon_sigma, sigma]), np.concatenate([mu * beta, capacity]))
 
 
 def _slack(problem: StaticsProblem, p: np.ndarray) -> np.ndarray:
     """(n_h,) True for the holes of a tendon without tension in ``p``."""
     tensions = problem.parameter_blocks.get(p, "tensions")
-    return np.array([tensions[k] <= 0.0 for k, _ in hole_index(problem.robot)], dtype=bool)
+    tendon = [tensions[k] <= 0.0 for k, _ in hole_index(problem.robot)] if problem.n_holes > problem.n_rod_holes else []
+    return np.array(tendon + [False] * problem.n_rod_holes, dtype=bool)
 
 
 def initial_hole_state(problem: StaticsProblem, x: np.ndarray, p: np.ndarray) -> HoleState:
     """Every hole sliding in pull, ``sigma*`` from the geometry at ``(x, p)`` (a slack robot at rest)."""
     n_h = problem.n_holes
-    state = HoleState(np.zeros(n_h), np.ones(n_h), np.zeros(n_h))
+    stuck = np.zeros(n_h)
+    stuck[n_h - problem.n_rod_holes :] = 1.0  # rod holes stick until the active set slides them (section 3.5)
+    state = HoleState(stuck, np.ones(n_h), np.zeros(n_h))
     return replace(state, material=hole_values(problem, x, state.apply(problem, p)).sigma)
 
 
@@ -123,7 +142,7 @@ def revise_modes(problem: StaticsProblem, state: HoleState, values: HoleValues, 
     """The modes after one active-set pass at a solved point (see the module docstring); ``single``: switch
     only the largest violation; ``slack`` (n_h,): holes of slack tendons, which keep sliding."""
     mu = float(problem.robot.friction_coefficient)
-    capacity = mu * values.beta
+    capacity = mu * values.beta if values.capacity is None else values.capacity
     outside = np.abs(values.log_ratio) - capacity * (1.0 + CONE_TOLERANCE) - CONE_TOLERANCE
     slip = values.sigma - state.material
     wrong = state.direction * slip - SLIP_TOLERANCE * problem.robot.length

@@ -179,7 +179,8 @@ class LoadSpec:
     of the capstan rule, ``log(t_out / t_in)`` at this disk's holes given directly (the stick-slip model's
     unknowns, :mod:`tdcr_nlp.model.stick_slip`), or None; ``gravity_force`` / ``wrench`` (3,) / (6,)
     or None when the terms are not built; ``rod_pieces`` ``(pf_j, pf_{j+1})`` (n_b,) each and ``clamped``
-    for ``rod_axial`` with locked portions, else None.
+    for ``rod_axial`` with locked portions, else None; ``rod_friction``: the rod pieces' forces differ across a
+    pass-through hole (docs/model.md section 3.5), whose disk takes the difference along ``-z_j``.
     """
 
     robot: Robot
@@ -190,6 +191,7 @@ class LoadSpec:
     clamped: ca.SX | None = None
     smoothing: float = 1e-6
     hole_log_factors: ca.SX | None = None
+    rod_friction: bool = False
 
 
 @dataclass
@@ -288,7 +290,10 @@ def disk_loads(spec: LoadSpec, geometry: Geometry, j: int, tensions: list) -> Di
             if j < n:
                 force = force + piece_next[kk] * unit(
                     geometry.hole(j + 1, angle, rods.radius) - geometry.hole(j, angle, rods.radius))
-            force = spec.clamped * force + (1 - spec.clamped) * in_plane(force, axis)
+            free = in_plane(force, axis)
+            if spec.rod_friction and j < n:  # the friction difference across the hole (section 3.5)
+                free = free - (piece[kk] - piece_next[kk]) * axis
+            force = spec.clamped * force + (1 - spec.clamped) * free
             w = add(force, geometry.hole(j, angle, rods.radius))
             rod_sum = rod_sum + w
             force_sum, moment_sum = force_sum + w[:3], moment_sum + w[3:]

@@ -123,8 +123,14 @@ class StaticsProblem(CoreView):
 
     @property
     def n_holes(self) -> int:
-        """Stick-slip hole unknowns (``ell``, the last ``n_holes`` entries of ``x``; 0 for the direction rule)."""
+        """Stick-slip hole unknowns (``ell``, the last ``n_holes`` entries of ``x``; 0 for the direction rule),
+        the rod-friction piece forces included (the last ``n_rod_holes``)."""
         return self.core.n_holes
+
+    @property
+    def n_rod_holes(self) -> int:
+        """Rod-friction piece forces (docs/model.md section 3.5), the last entries of ``x`` (0 without)."""
+        return self.core.n_rod_holes
 
     @property
     def n_arcs(self) -> int:
@@ -273,7 +279,7 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
     if store is None:
         return build_core_uncached(robot, options, n_portions)
     start = time.perf_counter()
-    names = function_names(robot, options)
+    names = function_names(robot, options, n_portions)
     shared = _PORTION_FREE.get((robot, options), {})
     functions = store.load(robot, options, n_portions, tuple(name for name in names if name not in shared))
     if functions is not None:
@@ -328,6 +334,9 @@ def build_statics_problem(robot: Robot, options: ModelOptions, layout: tuple[int
         directions = np.column_stack([np.cos(angles), np.sin(angles)])
         if np.linalg.matrix_rank(directions, tol=1e-9) < 2:
             raise ModelError("internal_moment needs two or more rods not all on one line through the backbone")
+    if robot.rod_friction_coefficient > 0.0 and options.locking != "rod_axial":
+        raise ModelError("rod friction (rod_friction_coefficient > 0) needs rod_axial locking: the rods must be "
+                         "axial springs for a stuck hole to be determinate (docs/model.md section 3.5)")
     core = build_core(geometry_key(robot), options, len(portions))
     masks, clamped = layout_masks(layout, n)
     locked_sub = subsegment_portions(masks)

@@ -67,6 +67,8 @@ from tdcr_nlp.model.parameters import VectorBlocks, model_parameters, parameter_
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
 from tdcr_nlp.model.options import ModelOptions, constant_curvature_fits
+from tdcr_nlp.model.rod_friction import (portion_extreme_forces, rod_force_scale, rod_friction_symbols,
+                                         rod_hole_count, rod_hole_rows, uses_rod_friction)
 from tdcr_nlp.model.stick_slip import (HoleSymbols, hole_angles, hole_count, hole_rows, hole_symbols,
                                        material_lengths)
 from tdcr_nlp.model.virtual_work import virtual_work_row
@@ -104,7 +106,8 @@ class StaticsCore:
     moment_scale: float
     functions: dict
     build_time_s: float
-    n_holes: int = 0  # stick-slip hole unknowns at the end of x (0 for the direction rule)
+    n_holes: int = 0  # stick-slip hole unknowns at the end of x (0 for the direction rule), rod entries included
+    n_rod_holes: int = 0  # of which rod-friction piece forces (docs/model.md section 3.5), the last ones
 
 
 def uses_stick_slip(robot: Robot, options: ModelOptions) -> bool:
@@ -112,9 +115,11 @@ def uses_stick_slip(robot: Robot, options: ModelOptions) -> bool:
     return options.friction_model == "stick_slip" and robot.friction_coefficient > 0.0
 
 
-def function_names(robot: Robot, options: ModelOptions) -> tuple[str, ...]:
-    """The Functions a build keeps on disk (``hole_state`` too with stick-slip)."""
-    return FUNCTION_NAMES + (("hole_state",) if uses_stick_slip(robot, options) else ())
+def function_names(robot: Robot, options: ModelOptions, n_portions: int = 0) -> tuple[str, ...]:
+    """The Functions a build keeps on disk (``hole_state`` too with stick-slip, ``rod_hole_state`` and
+    ``rod_piece_forces`` with rod friction)."""
+    rods = ("rod_hole_state", "rod_piece_forces") if uses_rod_friction(robot, options.locking, n_portions) else ()
+    return FUNCTION_NAMES + (("hole_state",) if uses_stick_slip(robot, options) else ()) + rods
 
 
 def statics_parameter_blocks(robot: Robot, n_portions: int, n_x: int, n_holes: int = 0) -> VectorBlocks:
@@ -187,18 +192,23 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     n_q = 3 if constant else n_qc * n_arcs
     stick_slip = uses_stick_slip(robot, options)
     n_h = hole_count(robot) if stick_slip else 0
-    n_x = n_q + n_m * n_portions + n_h
-    blocks = statics_parameter_blocks(robot, n_portions, n_x, n_h)
+    rod_friction = uses_rod_friction(robot, locking, n_portions)
+    if rod_friction and planar:
+        raise ModelError("rod friction is built for the full model (not planar)")
+    n_r = rod_hole_count(robot) if rod_friction else 0
+    n_x = n_q + n_m * n_portions + n_h + n_r
+    blocks = statics_parameter_blocks(robot, n_portions, n_x, n_h + n_r)
     arc_len = robot.subsegment_length / k_arcs
     total_length = robot.length
     moment_scale = robot.bending_stiffness_total / total_length
-    x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale), np.ones(n_h)])
+    x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale), np.ones(n_h)]
+                             + ([np.full(n_r, rod_force_scale(robot))] if n_r else []))
     if functions is not None:
         functions = dict(functions)
         functions.setdefault("residual_parameter_jacobian",
                              parameter_jacobian(functions["residual_parameter_direction"]))
         return StaticsCore(n_x, n_portions, n_m, blocks, x_scale, moment_scale, functions, time.perf_counter() - start,
-                           n_holes=n_h)
+                           n_holes=n_h + n_r, n_rod_holes=n_r)
 
     # ---- symbols
     if constant:
@@ -209,7 +219,9 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         q = ca.vertcat(q_unknown, ca.SX.zeros(2, n_arcs)) if planar else q_unknown
     m_int = ca.SX.sym("m_int", n_m, n_portions)
     holes = hole_symbols(robot) if stick_slip else HoleSymbols(ca.SX(0, 1), [])
-    x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int), *([holes.unknowns] if stick_slip else []))
+    rod_unknowns = rod_friction_symbols(robot) if rod_friction else None
+    x = ca.vertcat(ca.vec(q_unknown), ca.vec(m_int), *([holes.unknowns] if stick_slip else []),
+                   *([rod_unknowns.unknowns] if rod_unknowns is not None else []))
     p = ca.SX.sym("p", blocks.size)
 
     params = model_parameters(p, blocks, robot, n_portions)
@@ -258,7 +270,12 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
 
         rod_forces_of = axial_forces
         rod_force_out[:n_rods, :n_portions] = axial_forces(portion_lengths)
+        if rod_unknowns is not None:  # with rod friction every piece has its own force (section 3.5)
+            rod_force_out[:n_rods, :n_portions] = portion_extreme_forces(robot, rod_unknowns, mask_matrix)
         for j in range(1, n + 1):
+            if rod_unknowns is not None:
+                rod_pieces[j] = rod_unknowns.pieces[j]
+                continue
             piece = ca.SX.zeros(n_rods)
             for i in range(n_portions):
                 piece = piece + mask_matrix[j - 1, i] * rod_force_out[:n_rods, i]
@@ -278,6 +295,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
             wrench=wrenches[:, j - 1] if options.wrench_terms else None,
             rod_pieces=(rod_pieces[j], rod_pieces[j + 1] if j < n else None) if rod_axial else None,
             clamped=clamped[j] if rod_axial else None,
+            rod_friction=rod_friction,
         )
     piece_tensions = ca.SX.zeros(len(robot.tendons), n)
     t_piece, _ = base_tensions(base_spec, geometry, tensions)
@@ -348,17 +366,28 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     if stick_slip:  # one row per hole (docs/model.md section 3.4)
         sigma = material_lengths(robot, geometry, piece_tensions)
         beta = hole_angles(robot, geometry, options.friction_smoothing)
-        residual_rows.append(hole_rows(robot, holes.unknowns, sigma, beta, mu, stuck=p[blocks.slices["hole_stuck"]],
-                                       direction=p[blocks.slices["hole_direction"]],
-                                       material_ref=p[blocks.slices["hole_material"]]))
+        hole_params = [p[blocks.slices[name]] for name in ("hole_stuck", "hole_direction", "hole_material")]
+        if n_r:
+            hole_params = [block[:n_h] for block in hole_params]
+        residual_rows.append(hole_rows(robot, holes.unknowns, sigma, beta, mu, stuck=hole_params[0],
+                                       direction=hole_params[1], material_ref=hole_params[2]))
+    rod_holes = None
+    if rod_unknowns is not None:  # one row per rod and subsegment (docs/model.md section 3.5)
+        rod_params = [p[blocks.slices[name]][n_h:] for name in ("hole_stuck", "hole_direction", "hole_material")]
+        rod_holes = rod_hole_rows(robot, geometry, rod_unknowns, rod_length=rod_length[:n_rods, :], masks=mask_matrix,
+                                  rest_lengths=rest_lengths[:n_rods, :], youngs=youngs, stuck=rod_params[0],
+                                  direction=rod_params[1], material_ref=rod_params[2],
+                                  smoothing=options.friction_smoothing)
+        residual_rows.append(rod_holes.rows)
     r = ca.vertcat(*residual_rows) - offset
 
     # ---- named Functions
     q_in = ca.vec(q_unknown)
     functions = {}
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
-    if constant or dense_reference or stick_slip:  # constant curvature: 3 rows and 3 unknowns, the dense AD is
-        # small; stick-slip: dense AD (the hole unknowns couple every piece tension; docs/model.md section 3.4)
+    if constant or dense_reference or stick_slip or rod_friction:  # constant curvature: 3 rows and 3 unknowns,
+        # the dense AD is small; stick-slip and rod friction: dense AD (the hole unknowns couple every piece tension,
+        # the rod forces are unknowns; docs/model.md sections 3.4, 3.5)
         functions["residual_jacobian"] = ca.Function(
             "residual_jacobian", [x, p], [ca.jacobian(r, x), r], ["x", "p"], ["J", "r"]
         )
@@ -400,6 +429,11 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     if stick_slip:
         functions["hole_state"] = ca.Function("hole_state", [x, p], [holes.unknowns, beta, sigma], ["x", "p"],
                                               ["log_ratio", "beta", "sigma"])
+    if rod_holes is not None and rod_unknowns is not None:
+        functions["rod_hole_state"] = ca.Function("rod_hole_state", [x, p], [rod_holes.change, rod_holes.capacity,
+                                                  rod_holes.sigma], ["x", "p"], ["change", "capacity", "sigma"])
+        functions["rod_piece_forces"] = ca.Function(
+            "rod_piece_forces", [x], [ca.reshape(rod_unknowns.unknowns, n, n_rods).T], ["x"], ["f"])
 
     return StaticsCore(
         n_x=n_x,
@@ -410,5 +444,6 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         moment_scale=moment_scale,
         functions=functions,
         build_time_s=time.perf_counter() - start,
-        n_holes=n_h,
+        n_holes=n_h + n_r,
+        n_rod_holes=n_r,
     )
