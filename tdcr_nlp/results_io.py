@@ -74,6 +74,7 @@ def _step_record(step: StepResult) -> dict[str, Any]:
         "rod_buckling": bool(step.rod_buckling),
         "stability_decided_by": step.stability.decided_by,
         "tendon_piece_tensions_N": step.tendon_tensions.tolist(),
+        **({"rod_piece_forces_N": step.rod_piece_forces.tolist()} if step.rod_piece_forces is not None else {}),
     }
 
 

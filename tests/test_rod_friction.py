@@ -342,3 +342,25 @@ def test_scenario_key_reaches_the_robot_and_bad_input_is_named(tmp_path):
         robot(-0.5)
     with pytest.raises(ModelError, match="rod_axial"):
         build_statics_problem(robot(0.3), ModelOptions(), LAYOUT)
+
+
+def test_a_lock_engaging_inside_a_locked_portion_splits_the_rod_material():
+    """Rule 2 of docs/model.md section 7 with rod friction: each split portion's ``ell*`` is the material of its
+    own pieces in the previous state (their stretch differs piece by piece), not the old ``ell*`` in proportion
+    to the rod lengths."""
+    r = robot(0.3)
+    tau = r.ninety_degree_tension()
+    steps = [Step((), (0.3 * tau, 1.2 * tau, 0.3 * tau)), Step((0, 8), (1.2 * tau, 0.3 * tau, 0.3 * tau)),
+             Step(LAYOUT, (1.2 * tau, 0.3 * tau, 0.3 * tau))]
+    result = run_sequence(r, steps, GRAVITY, ROD_AXIAL)
+    assert result.success
+    before, after = result.steps[-2], result.steps[-1]
+    forces = before.rod_piece_forces
+    assert forces is not None and np.ptp(forces, axis=1).max() > 5e-3  # friction: the stretch varies
+    pieces = material(r, before.subsegment_rod_lengths, forces.T)  # (n, n_b)
+    assert after.portions == ((0, 4), (4, 8))
+    np.testing.assert_allclose(after.locked_lengths, [pieces[:4].sum(axis=0), pieces[4:].sum(axis=0)], rtol=1e-14)
+    np.testing.assert_allclose(after.locked_lengths.sum(axis=0), before.locked_lengths[0], rtol=1e-9)
+    proportional = before.locked_lengths[0] * before.subsegment_rod_lengths[:4].sum(axis=0) / \
+        before.subsegment_rod_lengths.sum(axis=0)
+    assert np.max(np.abs(proportional - after.locked_lengths[0])) > 1e-10  # the rule that is not used differs

@@ -7,16 +7,25 @@ and its portion's distal lock. So when a step changes the layout, every rod hole
 state (nothing moves at the instant a lock engages or releases): it sticks, with ``sigma*`` the material
 it has there under the new layout; the active set then slides the holes that must slide. Without a layout
 change the rod holes keep their modes and ``sigma*`` (memory), as the tendon holes always do.
+
+A new lock inside a locked portion (rule 2 of docs/model.md section 7) splits the rod material the portion
+holds: with friction the stretch differs from piece to piece, so each new portion's ``ell*`` is the material
+of its own pieces (``m_j = l_j / (1 + f_j / (E A_b))``), not the old ``ell*`` in proportion to the lengths.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from tdcr_nlp.analysis.stick_slip import HoleState, hole_values, initial_hole_state
+from tdcr_nlp.model.layout import locked_length_rules, span_lengths
 from tdcr_nlp.model.problem import StaticsProblem
+
+if TYPE_CHECKING:  # the sequence runner imports this module
+    from tdcr_nlp.analysis.sequence import StepResult
 
 
 def carried_hole_state(problem: StaticsProblem, state: HoleState | None, x: np.ndarray, p: np.ndarray, *,
@@ -55,3 +64,21 @@ def carried_rod_forces(old: StaticsProblem, x_old: np.ndarray, new: StaticsProbl
     if old.n_rod_holes:
         return np.asarray(x_old[old.n_x - old.n_rod_holes :], dtype=float)
     return np.zeros(new.n_rod_holes)
+
+
+def split_by_material(previous: StepResult, locked_lengths: dict, portions) -> dict:
+    """``locked_lengths`` (portion -> (n_b,) ``ell*`` [m], by section 7's rules) with every portion that splits
+    an old one (rule 2) given the rod material of its pieces in ``previous``'s solved state; unchanged without
+    rod friction."""
+    forces = previous.rod_piece_forces
+    if forces is None or not portions:
+        return locked_lengths
+    robot = previous.robot
+    assert robot.rods is not None  # rod forces come with rods
+    materials = previous.subsegment_rod_lengths / (1.0 + forces.T / (robot.youngs_modulus * robot.rods.area))
+    rules = locked_length_rules(tuple(previous.locked), tuple(previous.portions), tuple(portions))
+    out = dict(locked_lengths)
+    for portion, rule in zip(portions, rules, strict=True):
+        if rule[0] == "split":
+            out[portion] = span_lengths(materials, portion)
+    return out

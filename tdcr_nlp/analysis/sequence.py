@@ -25,7 +25,7 @@ import numpy as np
 
 from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, continue_along, max_norm
 from tdcr_nlp.analysis.stability import Stability, stability
-from tdcr_nlp.analysis.rod_friction import carried_hole_state, carried_rod_forces
+from tdcr_nlp.analysis.rod_friction import carried_hole_state, carried_rod_forces, split_by_material
 from tdcr_nlp.analysis.stick_slip import HoleState, follow_with_memory, initial_hole_state
 from tdcr_nlp.loading import PULL, Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.layout import Portion, next_locked_lengths, span_lengths
@@ -104,7 +104,11 @@ class StepResult(DiskFramesView):
         in order; the last is ``x`` when the step converged. For drawing the path (``result.html``).
     hole_state : HoleState or None
         Stick-slip friction (``friction_model: stick_slip``): every tendon hole's mode and ``sigma*`` after the
-        step, the state the next step starts from; None for the direction rule.
+        step, the state the next step starts from; None for the direction rule. With rod friction
+        (docs/model.md section 3.5) the rod holes' entries follow the tendon holes'.
+    rod_piece_forces : ndarray, shape (n_b, n), or None
+        With rod friction: the axial force [N] of every rod in every subsegment (zero outside the locked
+        portions); ``rod_forces`` then holds each portion's smallest. None without rod friction.
     """
 
     index: int
@@ -140,6 +144,7 @@ class StepResult(DiskFramesView):
     linearization: Linearization | None = field(default=None, repr=False)
     loading_path: tuple[np.ndarray, ...] = field(default=(), repr=False)
     hole_state: HoleState | None = field(default=None, repr=False)
+    rod_piece_forces: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def rod_buckling(self) -> bool:
@@ -322,6 +327,7 @@ class SequenceRunner:
             linearization=linearization,
             loading_path=tuple(report.path),
             hole_state=holes,
+            rod_piece_forces=problem.rod_piece_forces(x).full() if problem.n_rod_holes else None,
         )
 
     def rest_state(self, environment: Environment = Environment()) -> StepResult:
@@ -359,6 +365,7 @@ class SequenceRunner:
         portions = new_problem.portions
         locked_lengths = next_locked_lengths(previous.locked, old_locked_lengths, previous.subsegment_rod_lengths,
                                              portions)
+        locked_lengths = split_by_material(previous, locked_lengths, portions)
         lengths = np.concatenate([locked_lengths[pq] for pq in portions]) if portions else np.zeros(0)
         direction = step_friction_direction(step, previous.tensions, previous.friction_direction, first)
         old_loads = dict(tensions=previous.tensions, wrenches=previous.wrenches, gravity=previous.gravity,
