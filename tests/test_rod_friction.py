@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from test_model import _arc, reference_residual
+from test_model import reference_residual
 from tdcr_nlp.analysis.sequence import run_sequence, step_parameters, step_problem
 from tdcr_nlp.cli import main
 from tdcr_nlp.errors import ModelError, ScenarioError
@@ -47,11 +47,23 @@ def sequence(mu_rod: float):
 
 
 # ------------------------------------------------------------------ the documented formulas, in NumPy
+def arc(q, s):
+    """docs/model.md section 2: ``R = exp(s [(-ky, kx, 0)]x) Rz(eps s)``, ``p = (kx s^2 f2, ky s^2 f2, s f1)``."""
+    kx, ky, eps = q
+    w = s * np.array([-ky, kx, 0.0])
+    theta = float(np.linalg.norm(w))
+    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / theta
+    bend = np.eye(3) + math.sin(theta) * k + (1 - math.cos(theta)) * k @ k
+    twist = np.array([[math.cos(eps * s), -math.sin(eps * s), 0], [math.sin(eps * s), math.cos(eps * s), 0], [0, 0, 1]])
+    f1, f2 = math.sin(theta) / theta, (1 - math.cos(theta)) / theta**2
+    return bend @ twist, np.array([kx * s * s * f2, ky * s * s * f2, s * f1])
+
+
 def frames_of(rob, q):
     """Disk rotations and origins (docs/model.md section 2) of the curvatures ``q`` (n, 3)."""
     rotations, origins = [np.eye(3)], [np.zeros(3)]
     for j in range(rob.n_disks):
-        r_j, p_j = _arc(q[j], rob.subsegment_length)
+        r_j, p_j = arc(q[j], rob.subsegment_length)
         origins.append(origins[j] + rotations[j] @ p_j)
         rotations.append(rotations[j] @ r_j)
     return rotations, origins
