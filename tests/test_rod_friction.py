@@ -376,3 +376,10 @@ def test_a_lock_engaging_inside_a_locked_portion_splits_the_rod_material():
     proportional = before.locked_lengths[0] * before.subsegment_rod_lengths[:4].sum(axis=0) / \
         before.subsegment_rod_lengths.sum(axis=0)
     assert np.max(np.abs(proportional - after.locked_lengths[0])) > 1e-10  # the rule that is not used differs
+
+
+def test_the_inverse_nlps_refuse_rod_friction():
+    from tdcr_nlp.model.inverse_nlp import SequenceNlpSpec
+
+    with pytest.raises(ModelError, match="rod friction"):
+        SequenceNlpSpec(robot=robot(0.3), model=ROD_AXIAL, signatures=((True, ((0, ()),)),))

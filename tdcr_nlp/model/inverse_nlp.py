@@ -240,6 +240,8 @@ class SequenceNlpSpec:
                              "do not keep")
         if self.compliance_form not in COMPLIANCE_FORMS:
             raise ModelError(f"compliance_form must be one of {COMPLIANCE_FORMS}; got {self.compliance_form!r}")
+        if self.robot.rod_friction_coefficient > 0.0:
+            raise ModelError("the inverse NLPs are not built for rod friction (docs/model.md section 3.5)")
 
     def constraint_spec(self) -> SequenceNlpSpec:
         """The spec of the NLP with the same unknowns, parameters and constraints ``g`` as this one's.
