@@ -383,3 +383,18 @@ def test_the_inverse_nlps_refuse_rod_friction():
 
     with pytest.raises(ModelError, match="rod friction"):
         SequenceNlpSpec(robot=robot(0.3), model=ROD_AXIAL, signatures=((True, ((0, ()),)),))
+
+
+def test_solve_writes_the_rod_piece_forces(tmp_path):
+    import json
+
+    path = tmp_path / "rods.yaml"
+    path.write_text(SCENARIO + "gravity_m_s2: [0.0, 0.0, -9.81]\ncompliance: true\n")
+    assert main(["solve", str(path), "--out", str(tmp_path / "out"), "--no-plots", "--quiet"]) == 0
+    doc = json.loads((tmp_path / "out" / "result.json").read_text())
+    unlocked, locked = doc["steps"]  # the rest state is "rest_state"
+    assert "rod_piece_forces_N" not in unlocked and locked["success"] and locked["stable"]
+    forces = np.array(locked["rod_piece_forces_N"])
+    assert forces.shape == (3, 8) and np.abs(forces).max() > 0.0
+    np.testing.assert_allclose(locked["rod_forces_N"], [forces[:, :4].min(axis=1), forces[:, 4:].min(axis=1)])
+    assert math.isfinite(doc["compliance"]["cmi"]) and doc["compliance"]["cmi"] > 0.0
