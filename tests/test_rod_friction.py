@@ -398,3 +398,20 @@ def test_solve_writes_the_rod_piece_forces(tmp_path):
     assert forces.shape == (3, 8) and np.abs(forces).max() > 0.0
     np.testing.assert_allclose(locked["rod_forces_N"], [forces[:, :4].min(axis=1), forces[:, 4:].min(axis=1)])
     assert math.isfinite(doc["compliance"]["cmi"]) and doc["compliance"]["cmi"] > 0.0
+
+
+def test_a_tip_load_cycle_on_prestressed_locked_rods_leaves_a_residual_that_grows_with_mu_rod():
+    """Memory: locked, then re-tensioned (the rods carry about 1.6 N), a tip force applied and removed. Without
+    friction the tip returns; with it the holes that slid under the load stick on the way back."""
+    offsets = []
+    for mu in (0.0, 0.1, 0.3):
+        r = robot(mu)
+        tau = r.ninety_degree_tension()
+        turned = (1.2 * tau, 0.3 * tau, 0.3 * tau)
+        steps = [Step((), (0.3 * tau, 1.2 * tau, 0.3 * tau)), Step(LAYOUT, turned),
+                 Step(LAYOUT, turned, loads=(PointWrench(8, (0.1, 0.0, 0.0)),)), Step(LAYOUT, turned)]
+        result = run_sequence(r, steps, GRAVITY, ROD_AXIAL)
+        assert result.success and np.abs(result.steps[1].rod_forces).max() > 1.0
+        assert np.linalg.norm(result.steps[2].tip_position - result.steps[1].tip_position) > 0.05  # the load moves it
+        offsets.append(float(np.linalg.norm(result.steps[3].tip_position - result.steps[1].tip_position)))
+    assert offsets[0] <= 1e-9 and 1e-4 < offsets[1] < offsets[2]
