@@ -415,3 +415,22 @@ def test_a_tip_load_cycle_on_prestressed_locked_rods_leaves_a_residual_that_grow
         assert np.linalg.norm(result.steps[2].tip_position - result.steps[1].tip_position) > 0.05  # the load moves it
         offsets.append(float(np.linalg.norm(result.steps[3].tip_position - result.steps[1].tip_position)))
     assert offsets[0] <= 1e-9 and 1e-4 < offsets[1] < offsets[2]
+
+
+@pytest.mark.slow  # about 6 s on the shared 2-core machine
+def test_rod_friction_with_stick_slip_tendons_settles_every_step():
+    """Both kinds of holes in one active set (24 tendon holes, 24 rod entries), through a lock, a split, a release
+    and a re-lock: every step converges, stable, with its hole state sized for its layout. Without switching only
+    the worst violation after a few passes the last step's modes wandered for 60 passes without repeating."""
+    r = replace(seed_robot(n_disks=8, lock_disks=LAYOUT, friction_coefficient=0.2), rod_friction_coefficient=0.3)
+    tau = r.ninety_degree_tension()
+    steps = [Step((), (0.3 * tau, 1.2 * tau, 0.3 * tau)), Step((0, 8), (0.3 * tau, 1.2 * tau, 0.3 * tau)),
+             Step(LAYOUT, (1.2 * tau, 0.3 * tau, 0.3 * tau), loads=(PointWrench(8, (0.0, 0.1, 0.0)),)),
+             Step((), (1.0 * tau, 0.3 * tau, 0.3 * tau)), Step(LAYOUT, (1.0 * tau, 0.8 * tau, 0.3 * tau))]
+    result = run_sequence(r, steps, GRAVITY, ModelOptions(locking="rod_axial", friction_model="stick_slip"))
+    assert result.success, [s.message for s in result.steps]
+    assert [len(s.hole_state.stuck) for s in result.steps] == [24, 48, 48, 24, 48]
+    for step in result.steps:
+        problem = step_problem(step)
+        assert step.stability.stable
+        assert np.max(np.abs(problem.residual(step.x, step_parameters(problem, step)).full())) <= 1e-10

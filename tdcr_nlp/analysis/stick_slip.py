@@ -40,6 +40,7 @@ from tdcr_nlp.solve.path import ContinuationOptions
 MAX_ACTIVE_SET_ITERATIONS = 60
 CONE_TOLERANCE = 1e-9  # relative: |ell| <= mu beta (1 + tol) + tol counts as inside the cone
 SLIP_TOLERANCE = 1e-12  # [m per m of robot length]: a slip below this is no slip
+WANDERING_PASSES = 8  # with rod friction: passes of one increment after which only the worst violation switches
 
 
 @dataclass(frozen=True)
@@ -239,7 +240,9 @@ def follow_with_memory(
                 return FrictionPath(report, state, active_iterations)
             if report.success and revised.same_modes(trial_state):
                 break
-            if _modes_key(revised) in seen:  # a cycle: from now on only the worst violation switches
+            wandering = problem.n_rod_holes > 0 and len(seen) >= WANDERING_PASSES  # rod friction (section 3.5)
+            if _modes_key(revised) in seen or (wandering and not single):  # a cycle: from now on only the worst
+                # violation switches
                 single = True
                 assert values is not None  # a revision was made from them
                 revised = revise_modes(problem, trial_state, values, True, slack)
