@@ -7,6 +7,7 @@ every run builds its cores: no disk cache); prints the process CPU time (user + 
 symbolic build time the runner counts, the tip and the active-set passes of each step.
 
     python scripts/bench_rod_friction.py [--mu-rod 0 0.3] [--repeats 2]
+    python scripts/bench_rod_friction.py --jacobian [--mu-rod 0 0.3]   (one residual Jacobian, 8 and 16 disks)
 """
 
 from __future__ import annotations
@@ -44,12 +45,42 @@ def one_run(mu_rod: float) -> None:
           f"tip ({tip}) mm, active-set passes per step {passes}")
 
 
+def jacobian_times(mu_values: list[float]) -> None:
+    """CPU time of one ``residual_jacobian`` call (mean of 20) at a random state, locks (0, n/2, n), n = 8, 16."""
+    import time
+
+    import numpy as np
+
+    from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
+    from tdcr_nlp.robot import seed_robot
+
+    for n in (8, 16):
+        for mu in mu_values:
+            robot = replace(seed_robot(n_disks=n, lock_disks=(0, n // 2, n)), rod_friction_coefficient=mu)
+            problem = build_statics_problem(robot, ModelOptions(locking="rod_axial"), (0, n // 2, n))
+            x = np.random.default_rng(0).uniform(-1, 1, problem.n_x) * 0.1
+            sub = problem.rod_lengths_per_subsegment(x)
+            p = problem.parameters(tensions=np.ones(3),
+                                   locked_lengths=np.array([sub[: n // 2].sum(0), sub[n // 2 :].sum(0)]))
+            problem.residual_jacobian(x, p)
+            start = time.process_time()
+            for _ in range(20):
+                problem.residual_jacobian(x, p)
+            print(f"n = {n}, mu_rod = {mu:g}: n_x = {problem.n_x}, residual_jacobian "
+                  f"{(time.process_time() - start) / 20 * 1e3:.2f} ms CPU")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mu-rod", type=float, nargs="+", default=[0.0, 0.3])
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--jacobian", action="store_true", help="time one residual Jacobian instead")
     parser.add_argument("--one", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.jacobian:
+        print("load average", os.getloadavg())
+        jacobian_times(args.mu_rod)
+        return
     if args.one is not None:
         one_run(args.one)
         return
