@@ -34,7 +34,7 @@ import casadi as ca
 from tdcr_nlp.model.kinematics import arc_transform, skew
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
                                   subsegment_rod_lengths)
-from tdcr_nlp.model.virtual_work import virtual_work_row
+from tdcr_nlp.model.virtual_work import length_multiplier, virtual_work_row
 from tdcr_nlp.robot import Robot
 
 if TYPE_CHECKING:
@@ -184,7 +184,9 @@ class _LocalPieces:
             row = virtual_work_row(robot, self.setup.arc_length, rotated, moved, q_arc=q_a, rel_rotation=rel_rotation,
                                    force=force, moment=moment,
                                    youngs=youngs, shear=youngs / (2.0 * (1.0 + robot.poisson_ratio)),
-                                   moment_terms=terms)
+                                   moment_terms=terms,
+                                   multiplier=length_multiplier(robot, self.setup.options, self.setup.arc_length,
+                                                                self.setup.rod_chords))
         else:
             row = balance.row(rotated, moved, q_a, rel_rotation, force=force, moment=moment, moment_terms=terms)
         derivative = ca.Function("d", [r_prev, o_prev, q_a, force, moment, youngs, masks, m_vecs, motion],

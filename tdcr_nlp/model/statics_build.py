@@ -69,7 +69,7 @@ from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions,
 from tdcr_nlp.model.options import ModelOptions, constant_curvature_fits
 from tdcr_nlp.model.stick_slip import (HoleSymbols, hole_angles, hole_count, hole_rows, hole_symbols,
                                        material_lengths)
-from tdcr_nlp.model.virtual_work import virtual_work_row
+from tdcr_nlp.model.virtual_work import length_multiplier, virtual_work_row
 from tdcr_nlp.robot import Robot
 
 
@@ -300,6 +300,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         suffix_moment[j] = suffix_moment[j + 1] + all_loads[j].total[3:]
     balance = ArcBalance.of(robot, youngs, shear)
     virtual_work = options.balance == "virtual_work"
+    multiplier = length_multiplier(robot, options, arc_len, chords_per_arc) if virtual_work and n_portions else None
     moment_terms = []
     residual_rows = []
     for a in range(1, n_arcs + 1):
@@ -319,7 +320,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
             row = virtual_work_row(robot, arc_len, node_rot[a - 1], node_pos[a - 1], q_arc=q[:, a - 1],
                                    rel_rotation=rel_rot[a - 1],
                                    force=suffix_force[first_disk], moment=suffix_moment[first_disk], youngs=youngs,
-                                   shear=shear, moment_terms=terms)
+                                   shear=shear, moment_terms=terms, multiplier=multiplier)
         else:
             row = balance.row(node_rot[a - 1], node_pos[a - 1], q[:, a - 1], rel_rot[a - 1],
                               force=suffix_force[first_disk], moment=suffix_moment[first_disk], moment_terms=terms)

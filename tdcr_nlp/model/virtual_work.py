@@ -1,4 +1,4 @@
-"""The virtual-work balance of one PCC arc (``balance: virtual_work``; docs/model.md section 4b).
+"""The virtual-work balance of one PCC arc (``balance: virtual_work``; docs/model.md section 4.1).
 
 docs/model.md's balance (``proximal``) equates the elastic moment of arc ``a`` with the moment of the loads beyond
 it about the arc's proximal end: first order in the arc length. This variant applies the principle of virtual
@@ -21,17 +21,32 @@ with ``(F, M)`` the loads beyond the arc in frame ``a-1`` about ``O_{a-1}`` (wha
 and ``(R_a, p_a)`` the arc's own transform. The row is written conjugate to ``u = (-ky, kx, eps)`` (like the
 proximal row) and divided by ``l_a``, so it is a moment [N m] that equals the proximal row to first order.
 Where the loads are conservative the stiffness ``dr/du`` is a Hessian: symmetric.
+
+With ``internal_moment`` locking the internal moment ``m = (mx, my)`` of a locked portion is the multiplier of its
+locked-length rows ``c = N^T (ell - ell*) / L`` (``N`` (n_b, 2) the rods' ``(cos psi_b, sin psi_b)``), rescaled:
+``lambda = -(L / r_b) S^-1 P^T m`` with ``S = N^T N`` and ``P (a, b) = (-b, a)``, i.e. the locked rods carry the
+first-harmonic axial forces ``f = N lambda / L = K m``, ``K = -(1 / r_b) N S^-1 P^T`` [1/m]. Arc ``a``'s row gets
+``(1 / l_a) (dc/dq_a)^T lambda = (1 / l_a) (d ell_a/dq_a)^T f`` (conjugate to ``u``): the rows are the stationarity
+of ``W_el - W_loads + lambda . c``, a constrained energy minimum, and at the straight state the term is exactly
+``m`` (the proximal row's ``R_a M_int``, to first order). ``internal_moment_paper`` keeps ``R_a M_int``.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import casadi as ca
+import numpy as np
 
 from tdcr_nlp.model.kinematics import TAYLOR_SWITCH, arc_transform, sinc_terms, skew
+from tdcr_nlp.model.loads import subsegment_rod_lengths
 from tdcr_nlp.robot import Robot
+
+if TYPE_CHECKING:
+    from tdcr_nlp.model.options import ModelOptions
 
 
 def _vee(skew_matrix: ca.SX) -> ca.SX:
@@ -118,14 +133,78 @@ def arc_virtual_work(robot: Robot, arc_length: float) -> ca.Function:
                        ["q", "F", "M", "E", "G"], ["r"])
 
 
+def rod_force_pattern(robot: Robot, planar: bool) -> np.ndarray:
+    """``K`` (n_b, 2) [1/m]: the locked rods' axial forces ``f = K (mx, my)`` [N] (tension positive) that an
+    internal moment ``(mx, my)`` [N m] stands for in ``balance: virtual_work`` (docs/model.md section 4.1):
+    ``K = -(1 / r_b) N S^-1 P^T``, ``N`` the rods' ``(cos psi_b, sin psi_b)``, ``S = N^T N``, ``P (a, b) = (-b, a)``.
+    Planar: only ``my`` and the cosine row exist, ``K[:, 1] = -N[:, 0] / (r_b S_11)``, ``K[:, 0] = 0``."""
+    rods = robot.rods
+    assert rods is not None and rods.radius > 0.0  # locked portions need rods (validated upstream)
+    n = np.array([[math.cos(a), math.sin(a)] for a in rods.angles])
+    s = n.T @ n
+    if planar:
+        pattern = np.zeros((len(rods.angles), 2))
+        pattern[:, 1] = -n[:, 0] / (rods.radius * s[0, 0])
+        return pattern
+    p_transpose = np.array([[0.0, 1.0], [-1.0, 0.0]])
+    return -(n @ np.linalg.solve(s, p_transpose)) / rods.radius
+
+
+@lru_cache(maxsize=64)
+def arc_length_work(robot: Robot, arc_length: float, rod_chords: int | None) -> ca.Function:
+    """``arc_length_work(q, f) -> r`` (3,) [N m]: ``(1 / l) (d ell/dq)^T f`` written conjugate to ``u``, with
+    ``ell(q)`` (n_b,) the arc's rod lengths (``rod_chords`` chords per arc, or exact with None; docs/model.md
+    section 6.1) and ``f`` (n_b,) [N] the locked rods' axial forces: the virtual work of the rod forces per unit
+    arc length."""
+    q = ca.SX.sym("q", 3)
+    force = ca.SX.sym("f", robot.n_rods)
+    lengths = subsegment_rod_lengths(robot, [q], arc_length, rod_chords)
+    row_q = ca.gradient(ca.dot(force, lengths), q) / arc_length
+    row_u = ca.vertcat(-row_q[1], row_q[0], row_q[2])
+    return ca.Function("arc_length_work", [q, force], [row_u], ["q", "f"], ["r"])
+
+
+@dataclass(frozen=True)
+class LengthMultiplier:
+    """The energy-consistent locking term of ``balance: virtual_work`` with ``internal_moment`` (docs/model.md
+    section 4.1): each locked portion's internal moment acts through the rod forces ``K m`` on the arc's rod
+    lengths instead of as ``R_a M_int``."""
+
+    work: ca.Function  # arc_length_work
+    pattern: np.ndarray  # K (n_b, 2)
+
+    def term(self, q_arc: ca.SX, moment_terms: list) -> ca.SX:
+        """The (3,) term [N m] of one arc; ``moment_terms``: its ``(mask, M_int)`` pairs (``M_int`` (3,): the
+        bending components first)."""
+        pattern = ca.DM(self.pattern)
+        force = 0
+        for mask, m_vec in moment_terms:
+            force = force + mask * ca.mtimes(pattern, m_vec[:2])
+        return self.work.call([q_arc, force])[0]
+
+
+def length_multiplier(robot: Robot, options: ModelOptions, arc_length: float,
+                      rod_chords: int | None) -> LengthMultiplier | None:
+    """The energy-consistent locking term where it applies (``balance: virtual_work``, ``locking:
+    internal_moment``, a robot with rods), else None (the rotated ``R_a M_int``)."""
+    if options.balance != "virtual_work" or options.locking != "internal_moment" or not robot.n_rods:
+        return None
+    return LengthMultiplier(arc_length_work(robot, float(arc_length), rod_chords),
+                            rod_force_pattern(robot, options.planar))
+
+
 def virtual_work_row(robot: Robot, arc_length: float, rotation_prev, origin_prev, *, q_arc, rel_rotation,
-                     force, moment, youngs, shear, moment_terms) -> ca.SX:
+                     force, moment, youngs, shear, moment_terms,
+                     multiplier: LengthMultiplier | None = None) -> ca.SX:
     """The (3,) virtual-work row of one arc [N m]; arguments as :meth:`tdcr_nlp.model.loads.ArcBalance.row`
     (``force``, ``moment``: the loads beyond the arc, base frame about the base origin). The locked portions'
-    internal moments ``moment_terms`` act as in the proximal balance."""
+    internal moments ``moment_terms`` act through ``multiplier`` (:func:`length_multiplier`) or, without one, as
+    in the proximal balance (``R_a M_int``)."""
     force_local = ca.mtimes(rotation_prev.T, force)
     moment_local = ca.mtimes(rotation_prev.T, moment - ca.cross(origin_prev, force))
     row = arc_virtual_work(robot, float(arc_length)).call([q_arc, force_local, moment_local, youngs, shear])[0]
+    if multiplier is not None:
+        return row + multiplier.term(q_arc, moment_terms) if moment_terms else row
     for mask, m_vec in moment_terms:
         row = row + mask * ca.mtimes(rel_rotation, m_vec)
     return row
