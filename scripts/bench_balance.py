@@ -4,8 +4,10 @@ Run: python scripts/bench_balance.py [--repeats 40] [--arcs 1,2]
 
 Per balance and arcs per disk spacing, on the seed robot (16 disks, gravity): the symbolic build (no disk
 cache), one ``residual_jacobian`` evaluation, a warm small-change step of the unlocked 3D bend (tensions
-(1.96, 0.49, 2.94) N nudged by up to 0.5 %, internal_moment) and the same with locks {0, 8} (rod_axial);
-medians of ``time.thread_time`` (CPU time of this thread) and of the runner's reported ``solve_time_s``.
+(1.96, 0.49, 2.94) N nudged by up to 0.5 %, internal_moment) and the same with locks {0, 8} (rod_axial, and
+internal_moment: the virtual-work rows' locked-length multiplier term, docs/model.md section 4.1); medians of
+``time.thread_time`` (CPU time of this thread) and of the runner's reported ``solve_time_s``. The SX instruction
+counts are those of the locked internal_moment build (one portion): residual and structured Jacobian.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import numpy as np  # noqa: E402
 
 from tdcr_nlp.analysis.sequence import SequenceRunner  # noqa: E402
 from tdcr_nlp.loading import Environment, Step  # noqa: E402
+from tdcr_nlp.model.jacobian import total_instructions  # noqa: E402
 from tdcr_nlp.model.problem import ModelOptions, build_statics_problem  # noqa: E402
 from tdcr_nlp.robot import seed_robot  # noqa: E402
 
@@ -58,8 +61,9 @@ def main() -> None:
     print(f"machine: {platform.machine()}, Python {platform.python_version()}, casadi {ca.__version__}, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {os.getloadavg()[0]:.2f}")
     print("| balance | arcs | build [s] | residual_jacobian [us] | warm step unlocked [us] (reported) "
-          "| warm step locked rod_axial [us] (reported) |")
-    print("|---|---|---|---|---|---|")
+          "| warm step locked rod_axial [us] (reported) | warm step locked internal_moment [us] (reported) "
+          "| locked IM residual / Jacobian [SX instructions] |")
+    print("|---|---|---|---|---|---|---|---|")
     for arcs in (int(a) for a in args.arcs.split(",")):
         for balance in ("proximal", "virtual_work"):
             options = ModelOptions(balance=balance, arcs_per_subsegment=arcs)
@@ -78,9 +82,13 @@ def main() -> None:
             unlocked = warm_step(SequenceRunner(robot, options), (0,), args.repeats)
             locked = warm_step(SequenceRunner(robot, ModelOptions(locking="rod_axial", balance=balance,
                                                                   arcs_per_subsegment=arcs)), (0, 8), args.repeats)
+            moment = warm_step(SequenceRunner(robot, options), (0, 8), args.repeats)
+            locked_im = build_statics_problem(robot, options, (0, 8)).core.functions
+            sizes = (locked_im["residual"].n_instructions(), total_instructions(locked_im["residual_jacobian"]))
             print(f"| {balance} | {arcs} | {build:.2f} | {1e6 * statistics.median(samples):.0f} "
                   f"| {1e6 * unlocked[0]:.0f} ({1e6 * unlocked[1]:.0f}) | {1e6 * locked[0]:.0f} "
-                  f"({1e6 * locked[1]:.0f}) |",
+                  f"({1e6 * locked[1]:.0f}) | {1e6 * moment[0]:.0f} ({1e6 * moment[1]:.0f}) "
+                  f"| {sizes[0] / 1e3:.1f}k / {sizes[1] / 1e3:.0f}k |",
                   flush=True)
 
 
