@@ -1,6 +1,6 @@
 """Cost of the virtual-work balance against docs/model.md's proximal one (docs/benchmarks.md "Second-order PCC").
 
-Run: python scripts/bench_balance.py [--repeats 40] [--arcs 1,2]
+Run: python scripts/bench_balance.py [--repeats 40] [--arcs 1,2] [--rod-length chords|exact]
 
 Per balance and arcs per disk spacing, on the seed robot (16 disks, gravity): the symbolic build (no disk
 cache), one ``residual_jacobian`` evaluation, a warm small-change step of the unlocked 3D bend (tensions
@@ -18,6 +18,7 @@ import platform
 import statistics
 import tempfile
 import time
+from dataclasses import replace
 
 os.environ["TDCR_NLP_CACHE"] = tempfile.mkdtemp(prefix="bench_balance_")  # a cold build every run
 
@@ -56,17 +57,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=40)
     parser.add_argument("--arcs", default="1,2")
+    parser.add_argument("--rod-length", default="chords", choices=("chords", "exact"),
+                        help="docs/model.md section 6.1, for every model of the run")
     args = parser.parse_args()
     robot = seed_robot()
     print(f"machine: {platform.machine()}, Python {platform.python_version()}, casadi {ca.__version__}, "
-          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {os.getloadavg()[0]:.2f}")
+          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {os.getloadavg()[0]:.2f}, "
+          f"rod_length {args.rod_length}")
     print("| balance | arcs | build [s] | residual_jacobian [us] | warm step unlocked [us] (reported) "
           "| warm step locked rod_axial [us] (reported) | warm step locked internal_moment [us] (reported) "
           "| locked IM residual / Jacobian [SX instructions] |")
     print("|---|---|---|---|---|---|---|---|")
     for arcs in (int(a) for a in args.arcs.split(",")):
         for balance in ("proximal", "virtual_work"):
-            options = ModelOptions(balance=balance, arcs_per_subsegment=arcs)
+            options = ModelOptions(balance=balance, arcs_per_subsegment=arcs, rod_length=args.rod_length)
             start = time.perf_counter()
             problem = build_statics_problem(robot, options, (0,))
             build = time.perf_counter() - start
@@ -80,8 +84,7 @@ def main() -> None:
                 jacobian(x, p)
                 samples.append(time.thread_time() - start)
             unlocked = warm_step(SequenceRunner(robot, options), (0,), args.repeats)
-            locked = warm_step(SequenceRunner(robot, ModelOptions(locking="rod_axial", balance=balance,
-                                                                  arcs_per_subsegment=arcs)), (0, 8), args.repeats)
+            locked = warm_step(SequenceRunner(robot, replace(options, locking="rod_axial")), (0, 8), args.repeats)
             moment = warm_step(SequenceRunner(robot, options), (0, 8), args.repeats)
             locked_im = build_statics_problem(robot, options, (0, 8)).core.functions
             sizes = (locked_im["residual"].n_instructions(), total_instructions(locked_im["residual_jacobian"]))

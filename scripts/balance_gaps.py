@@ -1,0 +1,103 @@
+"""Gap to the Cosserat reference of both balances on the speed-accuracy study's scenes (docs/benchmarks.md "Second-order
+PCC with the locked-length multiplier").
+
+Run: python scripts/balance_gaps.py [--scenes paper_case1,...] [--references FILE.npz] [--arcs 1,2,4,8 --locking L]
+
+Per scene of configs/studies/speed_accuracy.yaml (16 disks, one arc per spacing): the final step's tip gap and
+largest disk gap to the study's reference (Cosserat rod, Gauss-Legendre degree 3, 4 intervals per spacing,
+locked rods as ``rod_axial``) of ``proximal`` (MODEL.md PCC) and ``virtual_work``, with both lockings, and of
+``virtual_work`` with ``rod_length: exact``; Newton iterations of the whole sequence and its CPU time
+(``time.process_time``, after a warm-up run that builds). ``--references`` keeps the reference disk positions
+between runs (they take 0.2-33 s per scene). With ``--arcs``: instead, per scene, both balances with that many arcs
+per disk spacing (``--locking``, chords), the gaps to the reference and the successive tip differences (the
+self-convergence that needs no reference) with their observed orders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from tdcr_nlp.analysis.sequence import run_sequence
+from tdcr_nlp.model.cosserat import CosseratOptions
+from tdcr_nlp.scenario import load_scenario
+from tdcr_nlp.solve.cosserat import cosserat_sequence
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+SCENES = ("bend_90", "unlocked_3d_bend", "bend_tip_load", "paper_case1", "paper_case2", "paper_case3")
+REFERENCE = CosseratOptions(scheme="collocation", collocation_degree=3, intervals_per_subsegment=4)
+VARIANTS = (("PCC", "proximal", "chords"), ("PCC VW", "virtual_work", "chords"),
+            ("PCC VW exact", "virtual_work", "exact"))
+
+
+def convergence(scenario, reference: np.ndarray, arcs: list, locking: str) -> None:
+    """Print the convergence rows of one scene (see the module docstring)."""
+    for balance in ("proximal", "virtual_work"):
+        tips, gaps = [], []
+        for k in arcs:
+            options = replace(scenario.model, locking=locking, balance=balance, arcs_per_subsegment=k)
+            result = run_sequence(scenario.robot, scenario.steps, scenario.environment, options)
+            tips.append(result.final.disk_positions[-1])
+            gaps.append(float(np.linalg.norm(tips[-1] - reference[-1])))
+            change = float(np.linalg.norm(tips[-1] - tips[-2])) if len(tips) > 1 else float("nan")
+            previous = float(np.linalg.norm(tips[-2] - tips[-3])) if len(tips) > 2 else float("nan")
+            gap_order = np.log2(gaps[-2] / gaps[-1]) if len(gaps) > 1 else float("nan")
+            print(f"| {scenario.name} | {locking} | {balance} | {k} | {1e3 * gaps[-1]:.3f} | {gap_order:.2f} "
+                  f"| {1e3 * change:.3f} | {np.log2(previous / change):.2f} |"
+                  + ("" if result.success else " FAILED"), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", default=",".join(SCENES))
+    parser.add_argument("--references", default=None, help="an .npz file to read and extend")
+    parser.add_argument("--arcs", default=None, help="arcs per disk spacing, e.g. 1,2,4,8: the convergence table")
+    parser.add_argument("--locking", default="internal_moment")
+    args = parser.parse_args()
+    references = dict(np.load(args.references)) if args.references and os.path.exists(args.references) else {}
+    print(f"machine: {platform.machine()}, Python {platform.python_version()}, casadi {ca.__version__}, "
+          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {os.getloadavg()[0]:.2f}")
+    if args.arcs:
+        print("| scene | locking | balance | arcs | tip gap [mm] | gap order | tip change [mm] | change order |")
+        print("|---|---|---|---|---|---|---|---|")
+    else:
+        print("| scene | locking | model | tip gap [mm] | max disk gap [mm] | gap / PCC's | Newton iterations "
+              "| CPU per step [ms] |")
+        print("|---|---|---|---|---|---|---|---|")
+    for name in args.scenes.split(","):
+        scenario = load_scenario(CONFIGS / f"{name}.yaml")
+        if name not in references:
+            reference = cosserat_sequence(scenario.robot, scenario.steps, scenario.environment, REFERENCE)
+            if not all(step.success for step in reference):
+                print(f"| {name} | reference failed |")
+                continue
+            references[name] = reference[-1].disk_positions
+            if args.references:
+                np.savez(args.references, **references)
+        if args.arcs:
+            convergence(scenario, references[name], [int(a) for a in args.arcs.split(",")], args.locking)
+            continue
+        for locking in ("internal_moment", "rod_axial"):
+            base = None
+            for label, balance, rod_length in VARIANTS:
+                options = replace(scenario.model, locking=locking, balance=balance, rod_length=rod_length)
+                run_sequence(scenario.robot, scenario.steps, scenario.environment, options)  # builds
+                start = time.process_time()
+                result = run_sequence(scenario.robot, scenario.steps, scenario.environment, options)
+                cpu = (time.process_time() - start) / len(scenario.steps)
+                gaps = np.linalg.norm(result.final.disk_positions - references[name], axis=1)
+                base = gaps[-1] if base is None else base
+                print(f"| {name} | {locking} | {label} | {1e3 * gaps[-1]:.3f} | {1e3 * gaps.max():.3f} "
+                      f"| {gaps[-1] / base:.2f} | {sum(s.iterations for s in result.steps)} | {1e3 * cpu:.1f} |"
+                      + ("" if result.success else " FAILED"), flush=True)
+
+
+if __name__ == "__main__":
+    main()
