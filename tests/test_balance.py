@@ -171,7 +171,9 @@ def test_planar_reduction_is_exact_for_virtual_work():
 
 @pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
 def test_locked_sequence_solves_close_to_proximal(locking):
-    """Locking works unchanged; the two balances differ by their discretisation error (a few mm)."""
+    """Both lockings solve; the two balances differ by their discretisation error (a few mm: 3.9 mm with
+    internal_moment since its internal moments act as the locked-length rows' multipliers, 7.2 mm before with
+    ``R_a M_int``; 3.2 mm with rod_axial)."""
     robot = seed_robot()
     steps = [Step((0,), (1.5, 0.0, 0.3)), Step((0, 8), (0.3, 1.2, 0.0))]
     tips = {}
