@@ -45,7 +45,8 @@ class ModelOptions:
     balance : str
         ``proximal`` (default): docs/model.md's moment balance about each arc's proximal end (first order in the
         arc length); ``virtual_work``: the principle of virtual work on the same arcs
-        (:mod:`tdcr_nlp.model.virtual_work`, second order).
+        (:mod:`tdcr_nlp.model.virtual_work`, second order; with ``internal_moment`` the internal moments act as
+        the multipliers of the locked-length rows, docs/model.md section 4.1).
     friction_model : str
         ``direction_rule`` (default): the capstan rule with one direction per tendon (docs/model.md section
         3.2); ``stick_slip``: per-hole stick or slip with memory and elastic tendons (section 3.4,
