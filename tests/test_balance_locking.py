@@ -65,6 +65,28 @@ def test_term_is_the_internal_moment_at_the_straight_state(rod_length, planar, u
         assert 0.1 * turn < np.linalg.norm(bent - moment) / np.linalg.norm(moment) < turn
 
 
+@pytest.mark.parametrize("q", [(0.0, 0.0, 0.0), (1e-3, 2e-3, 0.3), (6.0, -3.0, 1.5), (40.0, 25.0, -8.0),
+                               (-90.0, 10.0, 20.0)])
+@pytest.mark.parametrize("chords", [1, 3, 10])
+def test_one_transform_chord_sums_equal_the_constraint_rows_lengths(q, chords):
+    """The term differentiates ``arc_chord_lengths`` (one arc transform per arc), the length rows use
+    ``subsegment_rod_lengths`` (one per chord point): the same sums, gradients and Hessians to rounding, so the
+    multiplier form stays exactly the Lagrangian's (docs/model.md section 4.1)."""
+    from tdcr_nlp.model.loads import subsegment_rod_lengths
+    from tdcr_nlp.model.virtual_work import arc_chord_lengths
+
+    robot = uneven_robot()
+    q_sym, f = ca.SX.sym("q", 3), ca.SX.sym("f", robot.n_rods)
+    values = []
+    for lengths in (subsegment_rod_lengths(robot, [q_sym], 0.015, chords),
+                    arc_chord_lengths(robot, q_sym, 0.015, chords)):
+        gradient = ca.gradient(ca.dot(f, lengths), q_sym)
+        function = ca.Function("l", [q_sym, f], [lengths, gradient, ca.jacobian(gradient, q_sym)])
+        values.append([v.full() for v in function(np.array(q), np.array([1.0, -2.0, 0.5, 0.7]))])
+    for ours, theirs in zip(values[1], values[0], strict=True):
+        np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-13 * max(np.abs(theirs).max(), 1e-3))
+
+
 def test_rod_forces_of_a_moment_are_first_harmonic_and_balance():
     """``K m``: no net axial force on three rods 120 degrees apart, and the rods' moment about the backbone
     (``sum c_k x f_k e3`` with the sign of the virtual-work row) is ``m`` for any rod layout of rank 2."""
