@@ -187,8 +187,8 @@ def conservative_locked_steps(robot, layout: tuple) -> list:
 
 @pytest.mark.parametrize("layout", [(0, 8), (0, 8, 16)])
 def test_locked_compliance_is_symmetric_under_conservative_loads(layout):
-    """A constrained energy minimum: Maxwell-Betti holds on the locked robot too (measured 2026-12-18: 8.9e-17
-    and 4.3e-17; proximal 2.5e-2 and 4.5e-2; the former ``R_a M_int`` term 7.1e-2 and 1.4e-1)."""
+    """A constrained energy minimum: Maxwell-Betti holds on the locked robot too (measured 2026-12-18: 1.4e-16
+    and 3.9e-16; proximal 2.5e-2 and 4.5e-2; the former ``R_a M_int`` term 7.1e-2 and 1.4e-1)."""
     robot = seed_robot()
     steps = conservative_locked_steps(robot, layout)
     measured = {}
