@@ -4,6 +4,8 @@ bit-identical (a different OpenBLAS thread count changes the last bits of matrix
 
 import os
 
+import pytest
+
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 README_FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "figures")
@@ -15,3 +17,18 @@ def pytest_addoption(parser):
         help="the browser tests (tests/test_browser.py) also write the README's screenshots "
              f"{README_FIGURES}/report_page.png and explorer_page.png",
     )
+
+
+@pytest.fixture(autouse=True)
+def no_build_store_left_behind():
+    """Undo, after each test, the process-wide build-cache settings that ``tdcr_nlp.cli.main`` makes when a test
+    runs a command in this process (``set_build_cache`` of ``$TDCR_NLP_CACHE``, ``--no-cache``'s
+    ``set_disabled``): otherwise every later test on that worker saves each model it builds to that folder
+    (compressed, about 0.4 s per 16-disk core: 10 s of one measured run, docs/benchmarks.md "Default test suite
+    time, session 2"), and what a test does depends on which tests ran before it."""
+    yield
+    from tdcr_nlp.solve import disk_cache
+
+    if disk_cache.build_cache_directory() is not None:
+        disk_cache.set_build_cache(None)
+    disk_cache.set_disabled(False)
