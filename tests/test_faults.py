@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import signal
 import stat
 import subprocess
@@ -493,10 +494,27 @@ def _resign(entry: Path, name: str) -> None:
     (entry / "MANIFEST.json").write_text(json.dumps(manifest))
 
 
+@pytest.fixture(scope="module")
+def first_run_cache(tmp_path_factory) -> Path:
+    """The cache folder one first run of TINY leaves behind (built once: every damage case starts from a copy)."""
+    folder = tmp_path_factory.mktemp("first_run")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("TDCR_NLP_CACHE", str(folder / "cache"))
+        try:
+            assert _first_run(folder)[0] == 0
+        finally:
+            disk_cache.set_build_cache(None)
+            disk_cache.set_disabled(False)
+            disk_cache._CACHES.clear()
+            disk_cache._WARNED.clear()
+            forget_builds()
+    return folder / "cache"
+
+
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "no-manifest", "signed-truncated",
                                     "signed-garbage", "signed-not-a-function"])
-def test_damaged_function_entry_is_rebuilt_with_one_warning(tmp_path, damage):
-    assert _first_run(tmp_path)[0] == 0
+def test_damaged_function_entry_is_rebuilt_with_one_warning(tmp_path, damage, first_run_cache):
+    shutil.copytree(first_run_cache, tmp_path / "cache")  # what a first run in tmp_path leaves
     entries = sorted((tmp_path / "cache" / "functions").iterdir())
     assert entries and all((e / "MANIFEST.json").exists() for e in entries)
     target = entries[0] / f"residual{disk_cache.FUNCTION_SUFFIX}"
