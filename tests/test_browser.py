@@ -7,7 +7,13 @@ the folder is printed with ``-s``): they are for a person to look at, not compar
 ``docs/figures/report_page.png`` (the report of configs/paper_case1.yaml at step 2) and
 ``docs/figures/explorer_page.png`` (the explorer after three moves):
 
-    python -m pytest -q tests/test_browser.py --readme-screenshots
+    python -m pytest -q -m slow tests/test_browser.py --readme-screenshots
+
+Slow (every test here): starting Chromium and rendering each page with its software GL takes 25-40 s of one
+test worker, much of it in the browser's own processes (docs/benchmarks.md "Default test suite time, session
+2"). The default run checks what the pages hold without a browser: the figure each page embeds is what plotly
+writes (test_report.py, test_inverse_report.py, test_study_pages.py) and the explorer's moves, bad input and
+export through its callbacks and a served page (test_explorer.py).
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+
+pytestmark = pytest.mark.slow
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")

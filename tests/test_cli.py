@@ -28,9 +28,13 @@ def test_configs_are_shipped():
         assert required in names
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
 @pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
 def test_every_shipped_scenario_converges_in_both_formulations(path, locking):
+    """Slow (26 sequences, most of them building their own 16-disk models): the default run solves every shipped
+    scenario in its own formulation through the command line (test_solve_writes_contract_result, below), and
+    the paper's cases in both formulations (test_sequence.py)."""
     scenario = load_scenario(path)
     model = replace(scenario.model, locking=locking)
     result = run_sequence(scenario.robot, scenario.steps, scenario.environment, model, scenario.solver)

@@ -83,7 +83,11 @@ def test_local_workers_return_every_piece_once():
     assert all(seen[i].rows[0]["square"] == i * i for i in seen)
 
 
+@pytest.mark.slow
 def test_two_workers_write_the_same_bytes_as_one(reference, tmp_path):
+    """Slow (a second whole study, in two spawned worker processes that import and build everything again): the
+    default run checks that local workers return every piece once (above) and that the rows two workers wrote
+    before Ctrl-C are rows of the one-process run (below)."""
     config, expected = reference
     assert main(["study", str(config), "--out", str(tmp_path), "--workers", "2", "--quiet"]) == 0
     for name in OUTPUTS:
@@ -93,7 +97,8 @@ def test_two_workers_write_the_same_bytes_as_one(reference, tmp_path):
 
 @pytest.mark.slow
 def test_a_dask_cluster_writes_the_same_bytes_as_one_process(reference, tmp_path):
-    """Starting a two-process cluster costs more than the study (the default run checks two local workers)."""
+    """Starting a two-process cluster costs more than the study (two local workers: above; the default run checks
+    the rows two local workers write before Ctrl-C, below)."""
     distributed = pytest.importorskip("distributed")
     config, expected = reference
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",

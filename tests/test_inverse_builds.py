@@ -70,8 +70,11 @@ def test_cmi_phase_solver_reuses_the_shape_phase_constraint_jacobian():
         assert np.all(np.isfinite(j_own)) and np.count_nonzero(j_own) > cmi.n_w
 
 
+@pytest.mark.slow
 def test_same_shape_with_a_shared_jacobian_is_identical_to_separate_builds():
-    """The whole two-phase answer, bit for bit: with the shared Jacobian and with each solver building its own."""
+    """The whole two-phase answer, bit for bit: with the shared Jacobian and with each solver building its own.
+    Slow (two same-shape runs, four IPOPT builds): the default run checks that the shared Jacobian is the very
+    Function and has exactly the values of the one the CMI solver would build (above)."""
     robot = _robot()
     target = target_from_sequence(robot, TARGET)
 
@@ -131,9 +134,12 @@ def test_plan_pieces_cover_every_order_once(workers):
     assert all(piece == sorted(piece) for piece in pieces)
 
 
+@pytest.mark.slow
 def test_gauss_newton_functions_from_the_disk_cache_give_the_same_calibration(tmp_path, monkeypatch):
     """Uncached, first cached run (builds and stores), second (loads; building is made impossible) and a run
-    after damaging an entry (warns, rebuilds, stores again): the same fit, bit for bit."""
+    after damaging an entry (warns, rebuilds, stores again): the same fit, bit for bit. Slow (five calibrations):
+    the default run checks the Gauss-Newton Function's values (above), the exact recovery of a calibration
+    (test_inverse.py) and the rebuild of damaged cache entries (test_faults.py)."""
     robot = seed_robot(n_disks=6, lock_disks=(0, 2, 3, 4, 6), disk_mass=0.5e-3)
     gravity = Environment((0.0, 0.0, -9.81))
     configs = {

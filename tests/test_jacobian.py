@@ -65,17 +65,23 @@ CASES = [  # (locking, planar, arcs per subsegment, gravity/wrench terms, portio
 ]
 EXACT_CASES = [  # the same with rod_length: exact (docs/model.md section 6.1)
     ("internal_moment", False, 1, True, 3, 0.2),
+    ("rod_axial", True, 2, False, 3, 0.0),
+]
+# Slow (two core builds each, a dense and a structured one): the default run keeps the two exact cases above, one
+# per formulation (3D with every load term and friction; planar with two arcs), and checks the exact lengths'
+# Jacobian against central differences at a locked bent state below.
+SLOW_EXACT_CASES = [
     ("internal_moment", False, 2, True, 2, 0.2),
     ("internal_moment", True, 1, True, 2, 0.2),
     ("rod_axial", False, 1, True, 3, 0.2),
     ("rod_axial", False, 2, True, 2, 0.2),
-    ("rod_axial", True, 2, False, 3, 0.0),
     ("internal_moment_paper", False, 1, True, 1, 0.2),
 ]
 
 
 @pytest.mark.parametrize("locking,planar,arcs,terms,portions,friction,rod_length",
-                         [case + ("chords",) for case in CASES] + [case + ("exact",) for case in EXACT_CASES])
+                         [case + ("chords",) for case in CASES] + [case + ("exact",) for case in EXACT_CASES]
+                         + [pytest.param(*case, "exact", marks=pytest.mark.slow) for case in SLOW_EXACT_CASES])
 def test_structured_jacobian_equals_the_dense_one(locking, planar, arcs, terms, portions, friction, rod_length):
     rob = small_robot(friction)
     options = ModelOptions(locking=locking, planar=planar, arcs_per_subsegment=arcs, gravity_terms=terms,

@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from helpers import tiny_scenario
@@ -55,7 +56,11 @@ def _solve(tmp_path: Path, out: str, *flags: str, env: dict | None = None) -> se
     return _loaded(run, env)
 
 
+@pytest.mark.slow
 def test_solve_draws_its_figures_beside_the_solve_and_never_imports_plotly(tmp_path):
+    """Slow (three solves, each in a fresh interpreter): the default run checks that the command line imports no
+    plotting package (above), that the figure process's figures are the bytes drawn in-process and are drawn
+    here when it fails (below), and a real solve with the figure process under Ctrl-C (below)."""
     beside = _solve(tmp_path, "beside")
     here = _solve(tmp_path, "here", env={"TDCR_NLP_FIGURE_PROCESS": "0"})
     bare = _solve(tmp_path, "bare", "--no-plots")
@@ -148,8 +153,6 @@ def test_ctrl_c_with_the_figure_process_running_exits_130_and_leaves_no_process(
     os.killpg(process.pid, signal.SIGINT)
     _, err = process.communicate(timeout=120)
     if process.returncode == 0:
-        import pytest
-
         pytest.skip("the run finished before the signal arrived")
     assert process.returncode == 130, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and err.startswith("interrupted while")

@@ -73,9 +73,13 @@ def test_least_effort_ranking_is_the_brute_force_ranking():
         np.testing.assert_allclose(c.tensions[:, 0], small_robot().ninety_degree_tension(), rtol=1e-2)
 
 
-def test_stiffest_tensions_are_never_more_compliant_than_the_forward_recipe():
+@pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
+def test_stiffest_tensions_are_never_more_compliant_than_the_forward_recipe(workers):
+    """In this process, and (slow: two worker processes that import and build everything again) on two local
+    workers."""
     target = PlanTarget(disk_positions=c_shape_target(), position_tolerance=1e-4)
-    result = place_locks_for_task(small_robot(), target, CANDIDATES, n_locks=1, execution=ExecutorOptions(workers=2))
+    result = place_locks_for_task(small_robot(), target, CANDIDATES, n_locks=1,
+                                  execution=ExecutorOptions(workers=workers))
     brute = brute_force_cmi()
     assert result.success and all(c.feasible for c in result.layouts)
     for c in result.layouts:  # the recipe's tensions are feasible for the NLP, so its optimum is as stiff or stiffer
