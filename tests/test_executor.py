@@ -111,7 +111,11 @@ def test_a_dask_cluster_writes_the_same_bytes_as_one_process(reference, tmp_path
         assert (tmp_path / name).read_bytes() == (expected / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_gives_the_uninterrupted_outputs(reference, tmp_path):
+    """Slow (a study in a fresh interpreter, killed, then resumed here): the default run checks that Ctrl-C keeps
+    the finished pieces in the checkpoint with rows of the uninterrupted run and that --resume refuses another
+    configuration's checkpoint (below)."""
     config, expected = reference
     proc = _cli("study", str(config), "--out", str(tmp_path), "--workers", "1", "--quiet")
     _wait_for_pieces(proc, tmp_path, 1)

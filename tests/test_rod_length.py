@@ -94,7 +94,11 @@ def _solved(points: int, rule: str):
     return result
 
 
+@pytest.mark.slow
 def test_a_locked_scene_with_exact_lengths_is_the_limit_of_many_chords():
+    """Slow (three 16-disk sequences, one with 40 rod points): the default run checks that the chord sums
+    converge to the exact length like 1/w^2 (above) and the exact lengths' Jacobian against central differences
+    and the dense one (test_jacobian.py)."""
     exact, w10, w40 = _solved(10, "exact"), _solved(10, "chords"), _solved(40, "chords")
     gap10, gap40 = _disk_gap(w10, exact), _disk_gap(w40, exact)
     assert 1e-7 < gap10 < 1e-5  # w = 10 (the default) is visibly off (1.5e-6 m)
