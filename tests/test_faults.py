@@ -833,3 +833,26 @@ def test_a_found_plan_is_written_as_an_interactive_page_too(tmp_path):
     assert document["result"]["success"] and document["result"]["alternatives"][0]["feasible"]
     page = (tmp_path / "out" / "result.html").read_text()
     assert "plotly" in page.lower() and len(page) > 1e6  # the embedded library: the page works offline
+
+
+def test_asking_for_the_build_cache_in_use_keeps_the_models_in_memory(tmp_path):
+    """``set_build_cache`` with the folder (or None) already in use changes nothing: a ``--no-cache`` command in a
+    process without a cache does not rebuild the models it has; switching folders (or off) forgets them, so the
+    next ones are loaded from, or saved to, the new place."""
+    from tdcr_nlp.model.problem import build_core, core_cache_info, geometry_key
+    from tdcr_nlp.model.options import ModelOptions
+
+    robot = geometry_key(Robot(length=0.1, n_disks=4, backbone_diameter=1e-3, youngs_modulus=60e9, poisson_ratio=0.3,
+                               tendons=(Tendon(0.0, 5e-3, 4),)))
+    disk_cache.set_build_cache(None)
+    first = build_core(robot, ModelOptions(), 0)
+    disk_cache.set_build_cache(None)
+    assert build_core(robot, ModelOptions(), 0) is first
+    disk_cache.set_build_cache(tmp_path / "a")
+    stored = build_core(robot, ModelOptions(), 0)
+    assert stored is not first and core_cache_info().currsize == 1
+    assert list((tmp_path / "a").rglob("*.casadi.z"))  # saved to the new folder
+    disk_cache.set_build_cache(tmp_path / "a")
+    assert build_core(robot, ModelOptions(), 0) is stored
+    disk_cache.set_build_cache(tmp_path / "b")
+    assert build_core(robot, ModelOptions(), 0) is not stored

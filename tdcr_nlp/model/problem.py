@@ -252,6 +252,11 @@ def set_core_store(store) -> None:
     _clear_core_caches()
 
 
+def core_store():
+    """The store :func:`set_core_store` installed (None: off)."""
+    return _CORE_STORE[0]
+
+
 def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
     """The symbolic equilibrium for ``n_portions`` locked portions, built once (memory and optional disk cache).
 

@@ -481,11 +481,19 @@ def set_build_cache(directory: str | os.PathLike | None) -> None:
     """Keep built model Functions on disk in ``directory`` (None: off, the default for the library).
 
     A cached core loads in a fraction of its build time; the key (:func:`core_key`) covers everything the build
-    depends on.
+    depends on. Switching to another folder (or on, or off) forgets the models in memory, so that the next ones
+    are loaded from, or saved to, the new place; asking for the folder already in use changes nothing (a
+    ``--no-cache`` command in a process without a cache keeps its models).
     """
-    from tdcr_nlp.model.problem import set_core_store
+    from tdcr_nlp.model.problem import core_store, set_core_store
 
-    _BUILD_DIRECTORY[0] = None if directory is None else Path(directory)
+    wanted = None if directory is None else Path(directory)
+    current = core_store()
+    if (current is None and wanted is None) or (isinstance(current, FunctionStore) and wanted is not None
+                                                and current.cache is cache_at(wanted)):
+        _BUILD_DIRECTORY[0] = wanted
+        return
+    _BUILD_DIRECTORY[0] = wanted
     set_core_store(None if directory is None else FunctionStore(cache_at(directory)))
 
 
