@@ -174,3 +174,27 @@ def tiny_scenario(name: str = "tiny", sequence: list[dict] | None = None) -> dic
         "model": {"rod_points": 2},
         "sequence": sequence if sequence is not None else [{"locked": [0], "tensions_N": [0.5, 0.0, 0.0]}],
     }
+
+
+def long_case1(folder: Path) -> Path:
+    """Seed case 1 with three more steps (locks {0, 8, 16}, then {0, 16}): with an empty build cache the run goes
+    on for seconds after its first model is built (two more cores to build), so that a signal sent when the
+    first one appears lands in the middle of the run, not after it. Returns the scenario file's path."""
+    import yaml
+
+    scenario = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "paper_case1.yaml").read_text())
+    scenario["sequence"] += [{"locked": [0, 8, 16], "tensions_N": [0.49, 0.49, 2.45]},
+                             {"locked": [0, 8, 16], "tensions_N": [1.47, 0.49, 2.45]},
+                             {"locked": [0, 16], "tensions_N": [1.47, 1.47, 0.49]}]
+    scenario["compliance"] = False
+    path = folder / "long_case1.yaml"
+    path.write_text(yaml.safe_dump(scenario))
+    return path
+
+
+def child_pids(pid: int) -> list[int]:
+    """The process ids of ``pid``'s children (Linux ``/proc``; empty where it cannot be read)."""
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []

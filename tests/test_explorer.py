@@ -92,7 +92,8 @@ def test_explore_command_serves_on_localhost_prints_its_url_and_stops_on_ctrl_c(
     import sys
     import urllib.request
 
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    # PYTHONFAULTHANDLER: a process that does not stop is sent SIGABRT below, and then prints every thread's stack
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONFAULTHANDLER="1")
     process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", "explore", str(CASE1), "--port", "0",
                                 "--no-cache"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -104,10 +105,14 @@ def test_explore_command_serves_on_localhost_prints_its_url_and_stops_on_ctrl_c(
             assert response.status == 200 and "explore paper_case1" in response.read().decode()
     finally:
         process.send_signal(signal.SIGINT)
-        code = process.wait(timeout=30)
-        process.stdout.close()
-        process.stderr.close()
-    assert code == 130
+        try:
+            _, err = process.communicate(timeout=30)  # reads both pipes, so a chatty process cannot block on them
+        except subprocess.TimeoutExpired:
+            process.send_signal(signal.SIGABRT)
+            _, err = process.communicate(timeout=30)
+            raise AssertionError(f"explore did not stop within 30 s of SIGINT; its threads:\n{err}") from None
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and err.strip().startswith("interrupted while serving"), err
 
 
 def test_a_step_that_does_not_converge_is_refused_and_the_state_kept():

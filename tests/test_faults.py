@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import yaml
 
-from helpers import tiny_scenario
+from helpers import long_case1, tiny_scenario
 
 from tdcr_nlp.solve import disk_cache
 from tdcr_nlp import errors
@@ -427,12 +427,12 @@ def test_interrupt_that_ipopt_absorbs_is_raised_again(monkeypatch):
 
 
 def test_sigint_stops_a_real_run_with_one_line_and_exit_130(tmp_path):
-    """A real SIGINT in the middle of a run (seed case 1, empty build cache): sent when the first built model
-    appears in the cache, so it lands while the run goes on (the rest state, step 2's model), not by timing:
-    exit 130, one line, no traceback."""
+    """A real SIGINT in the middle of a run (seed case 1 with three more steps, empty build cache): sent when the
+    first built model appears in the cache, so it lands while the run goes on (two more models to build), not by
+    timing: exit 130, one line, no traceback."""
     cache = tmp_path / "c"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(cache)}
-    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(ROOT / "configs" / "paper_case1.yaml"),
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(long_case1(tmp_path)),
                                 "--out", str(tmp_path / "out"), "--no-plots"], cwd=ROOT, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120.0

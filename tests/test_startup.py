@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from helpers import tiny_scenario
+from helpers import child_pids, long_case1, tiny_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PLOTTING = {"matplotlib", "mpl_toolkits", "plotly", "_plotly_utils", "PIL"}
@@ -141,15 +141,19 @@ def test_cores_loaded_from_the_store_share_the_functions_of_the_curvatures_alone
 
 
 def test_ctrl_c_with_the_figure_process_running_exits_130_and_leaves_no_process(tmp_path):
-    """A real Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the model is built and the
-    figure process is up: exit 130 with one line, and no process of the group is left behind."""
+    """A real Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the models are built and
+    the figure process is up (sent when that child process appears; seed case 1 with three more steps, so three
+    models are still to be built): exit 130 with one line, and no process of the group is left behind."""
     import time
 
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
-    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(ROOT / "configs" / "paper_case1.yaml"),
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(long_case1(tmp_path)),
                                 "--out", str(tmp_path / "out"), "--no-cache"], cwd=ROOT, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    time.sleep(2.0)  # usually building by now (a few seconds without the cache)
+    deadline = time.monotonic() + 120.0
+    while not child_pids(process.pid) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    time.sleep(0.05)  # the child's first lines (its own SIGINT handling) run
     os.killpg(process.pid, signal.SIGINT)
     _, err = process.communicate(timeout=120)
     if process.returncode == 0:
