@@ -14,6 +14,7 @@ is reached the path fails with the reason.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -133,6 +134,7 @@ class _PathState:
     lam_before: float = 0.0
     snaps: int = 0
     rescue: EquilibriumSolution | None = None  # the last snap attempt
+    stopped_for_caller: bool = False  # the caller's stop_before_snap ended the path
 
 
 def continue_along(
@@ -144,6 +146,7 @@ def continue_along(
     *,
     options: ContinuationOptions = ContinuationOptions(),
     linearization: Linearization | None = None,
+    stop_before_snap: Callable[[np.ndarray, float, np.ndarray], bool] | None = None,
 ) -> PathReport:
     """Follow the equilibrium from ``(x0, p_start)`` to ``p_end`` along ``p(l) = p_start + l (p_end - p_start)``.
 
@@ -158,6 +161,11 @@ def continue_along(
     One Jacobian is evaluated per accepted point (``linearization``: pass the one at ``(x0, p_start)`` when the
     caller has it). It gives the next tangent and the chord corrector (:func:`_correct`); the report carries
     the last one, at the path's end point.
+
+    ``stop_before_snap(x, lam, p)``, asked at the last equilibrium ``x`` (at ``lam``, load ``p``) where the path
+    stalls, before any snap is tried: True ends the path there (``success=False``, ``last_x`` and
+    ``stopped_at`` set) without a snap, for a caller that changes the equations at that point (the stick-slip
+    active set, :mod:`tdcr_nlp.analysis.stick_slip`).
     """
     evaluator_ = evaluator(problem, chain.options.compiled)
     dp = np.asarray(p_end) - np.asarray(p_start)
@@ -189,6 +197,9 @@ def continue_along(
 
     def stalled(x: np.ndarray, lam: float, h: float, sol: EquilibriumSolution):
         # the path cannot be continued from here: a fold (snap-through) or a failing method
+        if stop_before_snap is not None and stop_before_snap(x, lam, p_start + lam * dp):
+            state.stopped_for_caller = True
+            return None
         rescue, found, at_end = _snap(problem, chain, x, p_start + lam * dp, p_next=p_at(lam, h),
                                       p_end=np.asarray(p_end))
         report.iterations += rescue.iterations
@@ -207,6 +218,13 @@ def continue_along(
     report.iterations += outcome.iterations
     report.substeps += outcome.substeps
     x, lam, last, snaps = outcome.x, outcome.lam, state.last, state.snaps
+    if not outcome.success and state.stopped_for_caller:
+        assert outcome.failed is not None  # the path stalled at a failed corrector
+        report.x, report.last_x, report.stopped_at = x, x, lam
+        report.success, report.residual_norm = False, outcome.failed.residual_norm
+        report.method = outcome.failed.method
+        report.message = f"continuation stopped at {lam:.4f} of the step, where the caller changes the equations"
+        return report
     if not outcome.success:
         rescue, sol = state.rescue, outcome.failed
         assert rescue is not None and sol is not None  # a path fails only where stalled tried a snap

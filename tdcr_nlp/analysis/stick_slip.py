@@ -200,7 +200,8 @@ def follow_with_memory(
             if not trial_state.same_modes(state):
                 offset = problem.parameter_blocks.get(a, "residual_offset") + evaluator_.residual(x, a)
                 a = problem.parameter_blocks.with_block(a, "residual_offset", offset)
-            report = continue_along(problem, chain, x, a, b, options=options, linearization=here)
+            report = continue_along(problem, chain, x, a, b, options=options, linearization=here,
+                                    stop_before_snap=_modes_change_at(problem, trial_state, single, slack))
             total.iterations += report.iterations
             if report.success:
                 values = hole_values(problem, report.x, b)
@@ -243,6 +244,22 @@ def follow_with_memory(
     if total.snap_at is None and moved:
         total.message = f"{total.message} ({count} stick-slip increments, {active_iterations} active-set passes)"
     return FrictionPath(total, state, active_iterations)
+
+
+def _modes_change_at(problem: StaticsProblem, state: HoleState, single: bool, slack: np.ndarray):
+    """``stop_before_snap`` of an increment's path (:func:`tdcr_nlp.analysis.continuation.continue_along`): where
+    the path stalls inside the increment (``lam > 0``) at an equilibrium whose modes the active set would
+    revise, the stall is a mode change (a stuck hole whose tension leaves its cone), not a fold: the path
+    stops there without trying a snap, and the increment is solved again with the revised modes (which is what
+    follows a failed snap anyway; docs/model.md section 3.4)."""
+
+    def stop(x: np.ndarray, lam: float, p: np.ndarray) -> bool:
+        if lam <= 0.0:
+            return False
+        revised = revise_modes(problem, state, hole_values(problem, x, p), single, slack)
+        return not revised.same_modes(state)
+
+    return stop
 
 
 def _recommitted(evaluator_, linearization: Linearization | None, p: np.ndarray, problem: StaticsProblem):
