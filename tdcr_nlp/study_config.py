@@ -118,6 +118,7 @@ class RobustnessStudyFile(BaseModel):
     direct_subset: Annotated[int, Field(ge=0, le=100000)] = 250
     locking: Locking = "internal_moment"
     friction_model: FrictionModel = "direction_rule"
+    compiled: bool = False
 
 
 StudyFile = LockPositionStudyFile | SameShapeStudyFile | SpeedAccuracyStudyFile | RobustnessStudyFile
@@ -258,9 +259,11 @@ def study_pieces(study: Study) -> tuple[Callable, list, str] | None:
     if isinstance(cfg, RobustnessStudyFile):
         from tdcr_nlp.analysis.robustness import solve_scene, sweep_tasks
         from tdcr_nlp.model.problem import ModelOptions
+        from tdcr_nlp.solve.backends import SolverOptions
 
         scene_tasks = sweep_tasks(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset,
-                                  ModelOptions(locking=cfg.locking, friction_model=cfg.friction_model))
+                                  ModelOptions(locking=cfg.locking, friction_model=cfg.friction_model),
+                                  SolverOptions(compiled=cfg.compiled))
         return solve_scene, scene_tasks, "scene"
     if isinstance(cfg, LockPositionStudyFile):
         from tdcr_nlp.analysis.studies import lock_position_tasks, solve_lock_position

@@ -145,6 +145,7 @@ class SceneTask:
     scene: RandomScene
     methods: tuple[str, ...]
     model: ModelOptions
+    solver: SolverOptions = SolverOptions()  # of the continuation (compiled or not: the same answers)
 
 
 def sweep_tasks(
@@ -153,12 +154,13 @@ def sweep_tasks(
     methods: tuple[str, ...] = METHODS,
     direct_subset: int = 250,
     model: ModelOptions = ModelOptions(),
+    solver: SolverOptions = SolverOptions(),
 ) -> list[SceneTask]:
     """The sweep's pieces, one per scene, drawn in order from one seeded generator (so they do not depend on
-    where or in which order they are solved)."""
+    where or in which order they are solved); ``solver``: the continuation's settings."""
     rng = np.random.default_rng(seed)
     base = seed_robot(lock_disks=LOCK_DISKS)
-    return [SceneTask(random_scene(rng, index, base), tuple(methods) if index < direct_subset else (), model)
+    return [SceneTask(random_scene(rng, index, base), tuple(methods) if index < direct_subset else (), model, solver)
             for index in range(n_scenes)]
 
 
@@ -174,7 +176,7 @@ def solve_scene(task: SceneTask) -> PieceOutput:
     index = scene.index
     backends = {name: BACKENDS[name](1e-10, 100) if name in STATEFUL_METHODS else _direct_backend(name)
                 for name in task.methods}
-    runner = SequenceRunner(scene.robot, task.model, SolverOptions())
+    runner = SequenceRunner(scene.robot, task.model, task.solver)
     start = time.perf_counter()
     result = runner.run(scene.steps, scene.environment)
     elapsed = time.perf_counter() - start
