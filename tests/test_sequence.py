@@ -7,6 +7,8 @@ other test modules through ``build_statics_problem``'s cache).
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import pytest
 
@@ -21,6 +23,7 @@ from helpers import (
     robot,
     sequence,
 )
+from tdcr_nlp.analysis import continuation, sequence as sequence_module
 from tdcr_nlp.analysis.robustness import total_bend_deg, equilibrium_census
 from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths, step_parameters, step_problem
 from tdcr_nlp.loading import Environment, PointWrench, Step
@@ -299,6 +302,32 @@ def test_release_that_folds_snaps_to_the_stable_unlocked_equilibrium():
     assert released.stability.stable
     # it did move: the snap carries the tip far from where the locks held it
     assert np.linalg.norm(released.tip_position - result.steps[-2].tip_position) > 0.02
+
+
+def test_stop_before_snap_ends_a_stalled_path_where_it_stalls_without_a_snap(monkeypatch):
+    """The same fold with a ``stop_before_snap`` hook that says stop (as the stick-slip active set does where
+    the hole modes change): the fade's path ends at the fold's last equilibrium, and no snap is tried."""
+    asked: list[float] = []
+
+    def stop(x: np.ndarray, lam: float, p: np.ndarray) -> bool:
+        asked.append(lam)
+        return True
+
+    def no_snap(*args, **kwargs):
+        raise AssertionError("a snap was tried")
+
+    monkeypatch.setattr(sequence_module, "continue_along", partial(continuation.continue_along, stop_before_snap=stop))
+    monkeypatch.setattr(continuation, "_snap", no_snap)
+    load = (PointWrench(16, force=(-0.01928, 0.00084, -0.01727)),)
+    steps = (
+        Step((), (0.7929, 0.0, 0.0)),
+        Step((0, 8, 16), (0.6973, 2.9029, 2.2961), loads=load),
+        Step((), (0.0, 0.0, 1.1033)),
+    )
+    result = sequence(steps, "internal_moment", GRAVITY)
+    assert asked and 0.0 < asked[0] < 0.05, asked  # first asked at the fold's last equilibrium
+    released = result.steps[-1]
+    assert "snap-through while the layout change faded" not in released.message
 
 
 @pytest.mark.slow
