@@ -82,3 +82,37 @@ def test_sweep_summary_names_the_failed_scene_with_its_census(monkeypatch):
     assert summary["failed_scenes_without_any_stable_equilibrium"] == [2]
     assert summary["converged_share_of_scenes_with_a_stable_equilibrium"] == 1.0
     assert summary["largest_residual_of_converged_steps"] == max(r["residual_norm"] for r in rows + [failing.rows[0]])
+
+
+def test_stick_slip_study_draws_the_scenes_of_the_direction_rule_study_and_runs_them_compiled():
+    """configs/studies/robustness_stick_slip.yaml: the scenes of robustness.yaml (seed and ranges unchanged),
+    under stick-slip, with the continuation compiled."""
+    from tdcr_nlp.study_config import load_study, study_pieces
+
+    plans = [study_pieces(load_study(f"configs/studies/{name}.yaml"))
+             for name in ("robustness", "robustness_stick_slip")]
+    assert all(plan is not None for plan in plans)
+    (_, rule, _), (_, stick_slip, _) = plans  # type: ignore[misc]
+    assert len(stick_slip) == 1000 and [t.scene for t in stick_slip] == [t.scene for t in rule]
+    assert all(t.model.friction_model == "stick_slip" and t.solver.compiled is True for t in stick_slip)
+    assert all(t.model.friction_model == "direction_rule" and t.solver.compiled is False for t in rule)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(__import__("tdcr_nlp.solve.compiled", fromlist=["x"]).find_compiler() is None,
+                    reason="no C compiler on this machine")
+def test_a_compiled_stick_slip_scene_gives_the_rows_of_the_virtual_machine_bit_for_bit():
+    """A small stick-slip scene (a 4-disk robot, two cores to compile) solved through the CasADi virtual machine
+    and through compiled C: the same rows, every float equal (slow: the compiles)."""
+    from tdcr_nlp.solve.backends import SolverOptions
+
+    rough = seed_robot(n_disks=4, lock_disks=(0, 2, 4), friction_coefficient=0.2)
+    tau = rough.ninety_degree_tension()
+    steps = (Step((), (1.5 * tau, 0.0, 0.0)), Step((0, 2), (1.4 * tau, 0.5 * tau, 0.0)),
+             Step((), (0.8 * tau, 0.5 * tau, 0.0)))
+    scene = RandomScene(0, rough, steps, Environment((0.0, 0.0, -9.81)), 1.5)
+    model = ModelOptions(friction_model="stick_slip")
+    virtual_machine = solve_scene(SceneTask(scene, (), model)).rows
+    compiled = solve_scene(SceneTask(scene, (), model, SolverOptions(compiled=True))).rows
+    assert all(r["continuation_success"] and r["stable"] for r in virtual_machine)
+    assert compiled == virtual_machine
