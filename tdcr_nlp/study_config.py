@@ -263,7 +263,7 @@ def study_pieces(study: Study) -> tuple[Callable, list, str] | None:
 
         scene_tasks = sweep_tasks(cfg.scenes, cfg.seed, tuple(cfg.methods), cfg.direct_subset,
                                   ModelOptions(locking=cfg.locking, friction_model=cfg.friction_model),
-                                  SolverOptions(compiled=cfg.compiled))
+                                  solver=SolverOptions(compiled=cfg.compiled))
         return solve_scene, scene_tasks, "scene"
     if isinstance(cfg, LockPositionStudyFile):
         from tdcr_nlp.analysis.studies import lock_position_tasks, solve_lock_position

@@ -306,7 +306,8 @@ def test_release_that_folds_snaps_to_the_stable_unlocked_equilibrium():
 
 def test_stop_before_snap_ends_a_stalled_path_where_it_stalls_without_a_snap(monkeypatch):
     """The same fold with a ``stop_before_snap`` hook that says stop (as the stick-slip active set does where
-    the hole modes change): the fade's path ends at the fold's last equilibrium, and no snap is tried."""
+    the hole modes change): the fade's path ends at the fold's last equilibrium, and no snap is tried (a runner of
+    its own: the session-cached ``sequence`` would hand back the other test's result)."""
     asked: list[float] = []
 
     def stop(x: np.ndarray, lam: float, p: np.ndarray) -> bool:
@@ -324,7 +325,7 @@ def test_stop_before_snap_ends_a_stalled_path_where_it_stalls_without_a_snap(mon
         Step((0, 8, 16), (0.6973, 2.9029, 2.2961), loads=load),
         Step((), (0.0, 0.0, 1.1033)),
     )
-    result = sequence(steps, "internal_moment", GRAVITY)
+    result = SequenceRunner(robot(), ModelOptions(locking="internal_moment")).run(steps, Environment(GRAVITY))
     assert asked and 0.0 < asked[0] < 0.05, asked  # first asked at the fold's last equilibrium
     released = result.steps[-1]
     assert "snap-through while the layout change faded" not in released.message

@@ -154,6 +154,7 @@ def sweep_tasks(
     methods: tuple[str, ...] = METHODS,
     direct_subset: int = 250,
     model: ModelOptions = ModelOptions(),
+    *,
     solver: SolverOptions = SolverOptions(),
 ) -> list[SceneTask]:
     """The sweep's pieces, one per scene, drawn in order from one seeded generator (so they do not depend on
