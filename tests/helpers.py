@@ -198,3 +198,13 @@ def child_pids(pid: int) -> list[int]:
         return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     except OSError:
         return []
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` of a child that a test sends SIGINT: the default disposition, as a terminal's foreground
+    process has it. (A test run started in the background inherits SIGINT ignored, as POSIX shells set it for
+    background jobs, and tdcr-nlp, like any program, keeps an ignored SIGINT ignored: the signal would never
+    arrive, and the test would wait for nothing.)"""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers import default_sigint
+
 from tdcr_nlp.analysis import executor
 from tdcr_nlp.analysis.executor import ExecutorOptions, PieceOutput, execute
 from tdcr_nlp.cli import main
@@ -48,7 +50,7 @@ def _env() -> dict:
 
 def _cli(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", *args], env=_env(), text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=default_sigint)
 
 
 def _finished_pieces(out: Path) -> int:

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import default_sigint
+
 from tdcr_nlp.analysis.sequence import run_sequence
 from tdcr_nlp.cli import main
 from tdcr_nlp.explorer import ExplorerSession, parse_tension, readouts
@@ -96,7 +98,8 @@ def test_explore_command_serves_on_localhost_prints_its_url_and_stops_on_ctrl_c(
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONFAULTHANDLER="1")
     process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.cli", "explore", str(CASE1), "--port", "0",
                                 "--no-cache"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                               preexec_fn=default_sigint)
     try:
         line = process.stdout.readline()
         match = re.search(r"http://(127\.0\.0\.1):(\d+)/", line)

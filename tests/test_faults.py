@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import yaml
 
-from helpers import long_case1, tiny_scenario
+from helpers import default_sigint, long_case1, tiny_scenario
 
 from tdcr_nlp.solve import disk_cache
 from tdcr_nlp import errors
@@ -434,7 +434,7 @@ def test_sigint_stops_a_real_run_with_one_line_and_exit_130(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(cache)}
     process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(long_case1(tmp_path)),
                                 "--out", str(tmp_path / "out"), "--no-plots"], cwd=ROOT, env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
     deadline = time.monotonic() + 120.0
     while not (cache / "functions").exists() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.005)

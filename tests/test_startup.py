@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from helpers import child_pids, long_case1, tiny_scenario
+from helpers import child_pids, default_sigint, long_case1, tiny_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PLOTTING = {"matplotlib", "mpl_toolkits", "plotly", "_plotly_utils", "PIL"}
@@ -149,7 +149,8 @@ def test_ctrl_c_with_the_figure_process_running_exits_130_and_leaves_no_process(
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
     process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(long_case1(tmp_path)),
                                 "--out", str(tmp_path / "out"), "--no-cache"], cwd=ROOT, env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                               preexec_fn=default_sigint)
     deadline = time.monotonic() + 120.0
     while not child_pids(process.pid) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.005)
