@@ -169,6 +169,7 @@ def test_structured_jacobian_matches_dense_and_central_differences(rod_length, p
     np.testing.assert_allclose(jac, np.column_stack(columns), rtol=0, atol=1e-6 * np.abs(jac).max())
 
 
+@pytest.mark.slow  # two builds per size; the default run keeps tests/test_jacobian.py's linear-growth checks
 def test_term_keeps_the_jacobian_linear_in_size():
     instructions = []
     for n in (8, 16, 32):
@@ -185,7 +186,8 @@ def conservative_locked_steps(robot, layout: tuple) -> list:
             Step(layout, (0.0, 0.0, 0.0), loads=(PointWrench(n, force=(-0.05, 0.12, 0.0)),))]
 
 
-@pytest.mark.parametrize("layout", [(0, 8), (0, 8, 16)])
+# (0, 8) is slow: the default run keeps the two-portion layout, which has the one-portion layout's terms and more
+@pytest.mark.parametrize("layout", [pytest.param((0, 8), marks=pytest.mark.slow), (0, 8, 16)])
 def test_locked_compliance_is_symmetric_under_conservative_loads(layout):
     """A constrained energy minimum: Maxwell-Betti holds on the locked robot too (measured 2026-12-18: 1.4e-16
     and 3.9e-16; proximal 2.5e-2 and 4.5e-2; the former ``R_a M_int`` term 7.1e-2 and 1.4e-1)."""

@@ -121,6 +121,7 @@ def test_a_warm_small_change_step_evaluates_one_jacobian(monkeypatch):
     np.testing.assert_allclose(step.disk_frames, newton.disk_frames, atol=1e-11)
 
 
+@pytest.mark.slow  # 12 random scenes; the default run keeps the engine's unit checks of the stability test
 def test_the_symmetric_part_test_never_contradicts_the_eigenvalues():
     """Over seeded random scenes of the robustness sweep (locks, friction, point loads, gravity) and the
     paper's cases: wherever the cheap test decides, the full eigenvalue test agrees; both are also checked on

@@ -130,6 +130,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_outputs(reference, tmp_path
         assert (tmp_path / name).read_bytes() == (expected / name).read_bytes(), name
 
 
+@pytest.mark.slow  # a whole study in a subprocess; the default run keeps tests/test_faults.py's real SIGINT of solve
 def test_ctrl_c_stops_with_exit_130_keeping_the_finished_rows(reference, tmp_path):
     config, expected = reference
     proc = _cli("study", str(config), "--out", str(tmp_path), "--workers", "2")
@@ -164,8 +165,11 @@ def test_bad_execution_options_are_input_errors_with_nothing_written(tmp_path, c
     assert not out.exists()
 
 
-def test_a_checkpoint_of_another_config_is_an_input_error(reference, tmp_path, capsys):
-    config, expected = reference
+def test_a_checkpoint_of_another_config_is_an_input_error(tmp_path, capsys):
+    one = tmp_path / "one"
+    one.mkdir()
+    expected = one / "out"
+    assert main(["study", str(_study(one, scenes=1)), "--out", str(expected), "--workers", "1", "--quiet"]) == 0
     other = _study(tmp_path, scenes=3)
     before = {p.name: p.read_bytes() for p in expected.iterdir()}
     assert main(["study", str(other), "--out", str(expected), "--resume", "--quiet"]) == 2

@@ -56,6 +56,7 @@ def test_total_bend_of_a_constant_curvature_shape():
     assert abs(total_bend_deg(prob, x) - 90.0) < 1e-12
 
 
+@pytest.mark.slow  # a scene without equilibrium and its census; the default run keeps the census of the 90-degree bend
 def test_sweep_summary_names_the_failed_scene_with_its_census(monkeypatch):
     """Two seeded random scenes (seed 7: both converge) and a scene that cannot converge: capstan friction in
     the release direction (mu = 0.4) leaves no equilibrium at step 2. The summary counts it, names it with its
