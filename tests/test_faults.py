@@ -762,6 +762,7 @@ def test_damaged_compiled_library_is_rebuilt_never_loaded(tmp_path):
     compiled._LOADED.clear()
 
 
+@pytest.mark.slow  # a solve in a subprocess killed mid-save; the default run keeps the damaged-entry cases above
 def test_kill_9_while_an_entry_is_saved_leaves_nothing_that_breaks_the_next_run(tmp_path):
     """SIGKILL while the build cache writes its entry: the half-written ``.tmp`` folder is never read, the next
     run rebuilds and stores the entry and removes the dead process's folder."""

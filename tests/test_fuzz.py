@@ -97,6 +97,7 @@ def _solve_never_crashes(tmp_path_factory, path, value) -> None:
         assert json.loads((folder / "out" / "result.json").read_text())["success"] == (code == 0)
 
 
+@pytest.mark.slow  # ten solves; the default run keeps the validation fuzz below and the fault corpus
 @settings(max_examples=10, **SETTINGS)
 @given(path=st.sampled_from(NUMERIC_PATHS), value=MAGNITUDES)
 def test_solve_never_crashes_on_mutated_values(tmp_path_factory, path, value):
