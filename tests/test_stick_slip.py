@@ -149,13 +149,13 @@ def test_robustness_scenes_without_equilibrium_under_the_direction_rule_converge
     assert all(r["continuation_success"] and r["stable"] for r in rows)
 
 
-@pytest.mark.stress
+@pytest.mark.slow
 @pytest.mark.parametrize("index", [71, 371])
 def test_the_longest_robustness_scenes_without_equilibrium_under_the_direction_rule_converge(index):
     """The same check on the two longest scenes (about 54 s and 14 s of CPU, 2026-12-18, branch sweep; 210 s and
     85 s before a stall where the hole modes change stopped trying snaps): the active set needs tens of passes per
-    increment there (docs/benchmarks.md, "Stick-slip robustness sweep"). Marked ``stress``, which `.ci/run` leaves
-    out to stay within its 10 minutes: ``python -m pytest -q -m stress``."""
+    increment there (docs/benchmarks.md, "Stick-slip robustness sweep"). Slow, in `.ci/run` again since that cut
+    (they had a ``stress`` mark outside it while they took minutes)."""
     rows = _scene(index).rows
     assert all(r["continuation_success"] and r["stable"] for r in rows)
 
