@@ -208,3 +208,18 @@ def default_sigint() -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def scenario_problems(text: str, edit) -> str:
+    """The ScenarioError message of the scenario YAML ``text`` after ``edit(data)`` changed its parsed dict."""
+    import pytest
+    import yaml
+
+    from tdcr_nlp.errors import ScenarioError
+    from tdcr_nlp.scenario import parse_scenario
+
+    data = yaml.safe_load(text)
+    edit(data)
+    with pytest.raises(ScenarioError) as error:
+        parse_scenario(data)
+    return str(error.value)

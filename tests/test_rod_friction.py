@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 import yaml
 
+from helpers import scenario_problems
 from test_model import reference_residual
 from tdcr_nlp.analysis.sequence import run_sequence, step_parameters, step_problem
 from tdcr_nlp.cli import main
-from tdcr_nlp.errors import ModelError, ScenarioError
+from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
 from tdcr_nlp.robot import seed_robot
@@ -330,11 +331,7 @@ sequence:
 
 
 def _problems(edit) -> str:
-    data = yaml.safe_load(SCENARIO)
-    edit(data)
-    with pytest.raises(ScenarioError) as error:
-        parse_scenario(data)
-    return str(error.value)
+    return scenario_problems(SCENARIO, edit)
 
 
 def test_scenario_key_reaches_the_robot_and_bad_input_is_named(tmp_path):

@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 import yaml
 
+from helpers import scenario_problems
+
 from tdcr_nlp.analysis.robustness import solve_scene, sweep_tasks
 from tdcr_nlp.analysis.sequence import run_sequence, step_parameters, step_problem
 from tdcr_nlp.analysis.stick_slip import hole_values, hysteresis_loop
-from tdcr_nlp.errors import ModelError, ScenarioError
+from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import RELEASE, Environment, Step
 from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
 from tdcr_nlp.robot import seed_robot
@@ -175,11 +177,7 @@ sequence:
 
 
 def _problems(edit) -> str:
-    data = yaml.safe_load(SCENARIO)
-    edit(data)
-    with pytest.raises(ScenarioError) as error:
-        parse_scenario(data)
-    return str(error.value)
+    return scenario_problems(SCENARIO, edit)
 
 
 def test_scenario_keys_reach_the_model():
