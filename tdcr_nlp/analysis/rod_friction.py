@@ -22,6 +22,7 @@ import numpy as np
 
 from tdcr_nlp.analysis.stick_slip import HoleState, hole_values, initial_hole_state
 from tdcr_nlp.model.layout import locked_length_rules, span_lengths
+from tdcr_nlp.model.loads import material_length
 from tdcr_nlp.model.problem import StaticsProblem
 
 if TYPE_CHECKING:  # the sequence runner imports this module
@@ -75,7 +76,7 @@ def split_by_material(previous: StepResult, locked_lengths: dict, portions) -> d
         return locked_lengths
     robot = previous.robot
     assert robot.rods is not None  # rod forces come with rods
-    materials = previous.subsegment_rod_lengths / (1.0 + forces.T / (robot.youngs_modulus * robot.rods.area))
+    materials = material_length(previous.subsegment_rod_lengths, forces.T, robot.youngs_modulus * robot.rods.area)
     rules = locked_length_rules(tuple(previous.locked), tuple(previous.portions), tuple(portions))
     out = dict(locked_lengths)
     for portion, rule in zip(portions, rules, strict=True):

@@ -82,6 +82,13 @@ def node_frames(rotation: ca.SX, origin: ca.SX, arcs: list, arc_length: float) -
     return frames, relative
 
 
+def material_length(length, force, axial_stiffness):
+    """The unstretched (material) length [m] of a straight elastic piece of ``length`` [m] under axial ``force``
+    [N], tension positive: ``l / (1 + f / (E A))``, ``axial_stiffness`` ``E A`` [N]. Works on CasADi symbols and
+    numpy arrays alike (the tendon pieces of docs/model.md section 3.4, the rod pieces of section 3.5)."""
+    return length / (1.0 + force / axial_stiffness)
+
+
 def subsegment_rod_lengths(robot: Robot, arcs: list, arc_length: float, chords_per_arc: int | None) -> ca.SX:
     """Rod lengths (n_b,) [m] of one subsegment made of ``arcs`` (curvature 3-vectors) of ``arc_length`` [m] each:
     the sum of ``chords_per_arc`` equal-``s`` chords per arc of each rod's curve ``P(s) = p(s) + R(s) c_k``, or

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import casadi as ca
 
 from tdcr_nlp.model.kinematics import unit
-from tdcr_nlp.model.loads import Geometry, in_plane
+from tdcr_nlp.model.loads import Geometry, in_plane, material_length
 from tdcr_nlp.robot import Robot
 
 
@@ -103,7 +103,7 @@ def rod_hole_rows(robot: Robot, geometry: Geometry, friction: RodFriction, *, ro
     rows, change, capacity, sigma_out = [], [], [], []
     for k, angle in enumerate(rods.angles):
         force = [ca.SX(0.0)] + [friction.pieces[j][k] for j in range(1, n + 1)]
-        material = [ca.SX(0.0)] + [rod_length[k, j - 1] / (1.0 + force[j] / (youngs * rods.area))
+        material = [ca.SX(0.0)] + [material_length(rod_length[k, j - 1], force[j], youngs * rods.area)
                                    for j in range(1, n + 1)]
         sigma = [ca.SX(0.0)] * (n + 1)  # sigma[d]: the portion's material distal of disk d
         sigma[n - 1] = material[n]

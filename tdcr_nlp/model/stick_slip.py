@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from tdcr_nlp.model.loads import Geometry, hole_angle
+from tdcr_nlp.model.loads import Geometry, hole_angle, material_length
 from tdcr_nlp.robot import Robot
 
 FRICTION_MODELS = ("direction_rule", "stick_slip")
@@ -73,7 +73,7 @@ def material_lengths(robot: Robot, geometry: Geometry, piece_tensions: ca.SX) ->
         material = []
         for i in range(1, tendon.end_disk + 1):
             piece = geometry.hole(i, tendon.angle, tendon.radius) - geometry.hole(i - 1, tendon.angle, tendon.radius)
-            material.append(ca.norm_2(piece) / (1.0 + piece_tensions[k, i - 1] / stiffness))
+            material.append(material_length(ca.norm_2(piece), piece_tensions[k, i - 1], stiffness))
         distal: ca.SX = ca.SX(0.0)
         suffix = []
         for m in reversed(material):
