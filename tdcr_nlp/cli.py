@@ -14,7 +14,6 @@ import argparse
 import contextlib
 import json
 import os
-import signal
 import sys
 import tempfile
 import warnings
@@ -24,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr_nlp.solve.disk_cache import CacheWarning
+from tdcr_nlp.entry import START_INTERRUPTED
 from tdcr_nlp.errors import OutputError, ScenarioError, counted_interrupts, interrupt_count
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INVALID, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -513,18 +513,26 @@ def _stopped(kind: str) -> str:
     return kept or "nothing was written"
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``tdcr-nlp`` console script; returns the exit code (see the module docstring)."""
+def main(argv: list[str] | None = None, *, console: bool = False) -> int:
+    """Entry point of the ``tdcr-nlp`` console script; returns the exit code (see the module docstring).
+
+    ``console``: called by the console script (:func:`console_main`), which owns the process: the counting
+    SIGINT handler replaces the start-up one before the parser is built, and SIGINT is ignored once the command
+    has returned, so no Ctrl-C at any moment ends the process with a traceback.
+    """
     global SESSION
     SESSION = _Session()
     np.set_printoptions(precision=4)
-    args = build_parser().parse_args(argv)
-    debug = bool(getattr(args, "debug", False))
     with warnings.catch_warnings():
         warnings.simplefilter("default", CacheWarning)  # shown as one line each, never raised
         warnings.showwarning = _show_warning
-        with counted_interrupts():
-            return _run(args, debug)
+        with counted_interrupts(take_over=console, then_ignore=console):
+            try:
+                args = build_parser().parse_args(argv)
+            except KeyboardInterrupt:
+                print(START_INTERRUPTED, file=sys.stderr)
+                return EXIT_INTERRUPTED
+            return _run(args, bool(getattr(args, "debug", False)))
 
 
 def _run(args: argparse.Namespace, debug: bool) -> int:
@@ -579,13 +587,10 @@ def _internal(error: Exception, debug: bool) -> int:
     return EXIT_INTERNAL
 
 def console_main() -> int:
-    """The ``tdcr-nlp`` console script: :func:`main`, then a Ctrl-C during interpreter shutdown is ignored (the
-    command has finished and written everything; without this it would kill the process by the signal instead
-    of returning the command's exit code)."""
-    code = main()
-    with contextlib.suppress(ValueError):  # not the main thread
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return code
+    """The ``tdcr-nlp`` console script: :func:`main` owning the process's SIGINT handling (a Ctrl-C while the
+    parser is built exits 130 with one line; one during interpreter shutdown, after the command has finished and
+    written everything, is ignored instead of killing the process by the signal)."""
+    return main(console=True)
 
 
 if __name__ == "__main__":

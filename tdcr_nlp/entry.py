@@ -10,6 +10,8 @@ import signal
 import sys
 
 START_INTERRUPTED = "interrupted while starting: nothing was solved or written"
+INTERRUPTED_BETWEEN = ("interrupted between the command line's steps (while starting, or while keeping what had "
+                       "finished): what was written is kept")
 
 
 def interrupted_while_starting(signum, frame) -> None:
@@ -19,9 +21,13 @@ def interrupted_while_starting(signum, frame) -> None:
 
 
 def console_main() -> int:
-    """Install the start-up Ctrl-C handler, import the command line, restore the handler, run it."""
-    previous = signal.signal(signal.SIGINT, interrupted_while_starting)
+    """Install the start-up Ctrl-C handler, import the command line and run it; the command line replaces the
+    handler with its own before it parses the arguments (:func:`tdcr_nlp.cli.main`)."""
+    signal.signal(signal.SIGINT, interrupted_while_starting)
     from tdcr_nlp.cli import console_main as run_command  # the heavy imports
 
-    signal.signal(signal.SIGINT, previous)
-    return run_command()
+    try:
+        return run_command()
+    except KeyboardInterrupt:  # in the instant before the command line's handler takes over, or a second Ctrl-C
+        sys.stderr.write(f"{INTERRUPTED_BETWEEN}\n")  # while the first one's results were being kept
+        return 130

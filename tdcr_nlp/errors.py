@@ -73,11 +73,17 @@ def count_interrupt(signum=None, frame=None) -> None:
 
 
 @contextlib.contextmanager
-def counted_interrupts():
-    """SIGINT counted (so solvers can re-raise one CasADi absorbed) while the command runs."""
+def counted_interrupts(take_over: bool = False, then_ignore: bool = False):
+    """SIGINT counted (so solvers can re-raise one CasADi absorbed) while the command runs.
+
+    The handler is installed over Python's default one, or over any handler with ``take_over`` (the console
+    entry point's start-up handler). With ``then_ignore`` it is replaced by ``SIG_IGN`` on the way out, in one
+    swap: a Ctrl-C just after the command has finished then cannot end the process by a traceback (the console
+    script; in-process callers keep their own handler).
+    """
     previous = signal.getsignal(signal.SIGINT)
     installed = False
-    if previous is signal.default_int_handler:
+    if take_over or previous is signal.default_int_handler:
         try:
             signal.signal(signal.SIGINT, count_interrupt)
             installed = True
@@ -87,7 +93,7 @@ def counted_interrupts():
         yield
     finally:
         if installed:
-            signal.signal(signal.SIGINT, previous)
+            signal.signal(signal.SIGINT, signal.SIG_IGN if then_ignore else previous)
 
 
 def is_interrupt(error: BaseException) -> bool:

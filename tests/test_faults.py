@@ -479,6 +479,54 @@ def test_sigint_while_the_command_starts_exits_130_with_one_line(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+
+# A Ctrl-C delivered while the command line builds its parser (after the heavy imports, before any command runs),
+# and one delivered during interpreter shutdown after a command returned: the two windows between the entry
+# point's start-up handler and the command's own (measured: 1 in 40 random Ctrl-Cs into `solve` hit the first and
+# ended the process by the signal with a traceback before they were closed).
+SIGINT_AT_PARSE = """
+import argparse, os, signal
+import tdcr_nlp.entry as entry
+
+parse = argparse.ArgumentParser.parse_args
+
+
+def interrupt_then_parse(self, *args, **kwargs):
+    os.kill(os.getpid(), signal.SIGINT)
+    return parse(self, *args, **kwargs)
+
+
+argparse.ArgumentParser.parse_args = interrupt_then_parse
+raise SystemExit(entry.console_main())
+"""
+
+SIGINT_AT_EXIT = """
+import atexit, os, signal
+import tdcr_nlp.entry as entry
+
+atexit.register(lambda: os.kill(os.getpid(), signal.SIGINT))
+raise SystemExit(entry.console_main())
+"""
+
+
+@pytest.mark.parametrize("script, code, message", [(SIGINT_AT_PARSE, 130, START_INTERRUPTED),
+                                                   (SIGINT_AT_EXIT, 2, "")], ids=["at_parse", "at_exit"])
+def test_sigint_between_start_up_and_the_command_never_ends_by_the_signal(tmp_path, script, code, message):
+    """Exit 130 with the start-up line when the parser is being built; the command's own exit code (2 here, a
+    missing scenario file) when the Ctrl-C comes after it returned. No traceback either way."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "TDCR_NLP_CACHE": str(tmp_path / "c")}
+    command = [sys.executable, "-c", script, "solve", "missing.yaml", "--out", str(tmp_path / "out")]
+    process = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+                             preexec_fn=default_sigint)
+    assert process.returncode == code, process.stderr
+    assert TRACEBACK not in process.stderr
+    if message:
+        assert process.stderr.strip() == message
+    else:
+        assert "missing.yaml" in process.stderr
+    assert not (tmp_path / "out").exists()
+
+
 # ------------------------------------------------------------------------------------- damaged caches
 def _first_run(tmp_path, extra=()) -> tuple[int, str]:
     args = ["solve", str(write_yaml(tmp_path / "s.yaml", TINY)), "--out", str(tmp_path / "out"), "--no-plots", *extra]
