@@ -344,6 +344,7 @@ def _same_shape_result_record(result: SameShapeResult) -> dict[str, Any]:
         "cmi_objective": result.cmi_objective,
         "shape_tolerance_m": result.shape_tolerance,
         "disk_positions_m": result.disk_positions.tolist(),
+        "mirrored": result.mirrored,
         "phases": [to_record(phase) for phase in result.phases],
         "build_time_s": result.build_time_s,
         "solve_time_s": result.solve_time_s,

@@ -53,6 +53,18 @@ def _same_angle(a: float, b: float, tol: float = 1e-9) -> bool:
     return d < tol or 2.0 * math.pi - d < tol
 
 
+def tendon_mirrors(robot: Robot) -> dict[int, int]:
+    """``{k: m}``: tendon ``m`` is tendon ``k``'s mirror image about the base x-z plane (angle ``-psi``, same radius
+    and end disk); a tendon without a mirror is absent, one at ``psi = 0`` or ``pi`` is its own mirror."""
+    mirror_of: dict[int, int] = {}
+    for k, tendon in enumerate(robot.tendons):
+        for m, other in enumerate(robot.tendons):
+            if (_same_angle(_mirror(tendon.angle), other.angle) and other.radius == tendon.radius
+                    and other.end_disk == tendon.end_disk):
+                mirror_of[k] = m
+    return mirror_of
+
+
 def planar_symmetry_problems(robot: Robot, steps: tuple[Step, ...], environment: Environment) -> list[str]:
     """Why the scene is not symmetric about the base x-z plane (empty: it is)."""
     problems = []
@@ -60,12 +72,7 @@ def planar_symmetry_problems(robot: Robot, steps: tuple[Step, ...], environment:
         for angle in robot.rods.angles:
             if not any(_same_angle(_mirror(angle), other) for other in robot.rods.angles):
                 problems.append(f"rod at {math.degrees(angle):.1f} deg has no mirror rod")
-    mirror_of: dict[int, int] = {}
-    for k, tendon in enumerate(robot.tendons):
-        for m, other in enumerate(robot.tendons):
-            if (_same_angle(_mirror(tendon.angle), other.angle) and other.radius == tendon.radius
-                    and other.end_disk == tendon.end_disk):
-                mirror_of[k] = m
+    mirror_of = tendon_mirrors(robot)
     if abs(environment.gravity[1]) > 0.0:
         problems.append("gravity has a y component")
     for index, step in enumerate(steps, start=1):

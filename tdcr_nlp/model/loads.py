@@ -91,24 +91,37 @@ def material_length(length, force, axial_stiffness):
 
 def subsegment_rod_lengths(robot: Robot, arcs: list, arc_length: float, chords_per_arc: int | None) -> ca.SX:
     """Rod lengths (n_b,) [m] of one subsegment made of ``arcs`` (curvature 3-vectors) of ``arc_length`` [m] each:
-    the sum of ``chords_per_arc`` equal-``s`` chords per arc of each rod's curve ``P(s) = p(s) + R(s) c_k``, or
-    with ``chords_per_arc = None`` the arc length of that curve (:func:`exact_rod_lengths`; docs/model.md
-    section 6.1)."""
+    the sum over its arcs of :func:`arc_chord_lengths` (``chords_per_arc`` equal-``s`` chords per arc of each
+    rod's curve ``P(s) = p(s) + R(s) c_k``), or with ``chords_per_arc = None`` the arc length of that curve
+    (:func:`exact_rod_lengths`; docs/model.md section 6.1)."""
     if chords_per_arc is None:
         return exact_rod_lengths(robot, arcs, arc_length)
+    lengths: Any = 0
+    for q in arcs:
+        lengths = lengths + arc_chord_lengths(robot, q, arc_length, chords_per_arc)
+    return lengths
+
+
+def arc_chord_lengths(robot: Robot, q: ca.SX, arc_length: float, chords: int) -> ca.SX:
+    """The rod lengths (n_b,) [m] of one arc (curvature 3-vector ``q`` = ``(kx, ky, eps)``, ``arc_length`` [m])
+    as the sum of ``chords`` equal-``s`` chords of each rod's curve ``P(s) = p(s) + R(s) c_k``, written with one
+    arc transform per arc (docs/model.md section 6.1). With ``B(s)``, ``p_B(s)`` the arc without its twist
+    (docs/model.md section 2: ``R(s) = B(s) Rz(eps s)``, ``p(s) = p_B(s)``), ``B(s + h) = B(s) B(h)`` and
+    ``p_B(s + h) = p_B(s) + B(s) p_B(h)``, so chord ``m`` of rod ``k`` is ``B(s_{m-1}) (p_B(h) + B(h) c_m -
+    c_{m-1})``, ``c_m = Rz(eps s_m) c_k``, ``h = l / chords``, of the length of the bracket (``B(s_{m-1})`` is a
+    rotation). The one chord rule of the project: the residual's, the Jacobian's and ``balance: virtual_work``'s
+    rod lengths."""
     rods = robot.rods
     assert rods is not None  # rod lengths exist only for a robot with rods
-    rod_local = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
-    lengths: list[Any] = [0] * len(rod_local)
-    for q in arcs:
-        points: list[list[Any]] = [[c] for c in rod_local]
-        for m in range(1, chords_per_arc + 1):
-            r_s, p_s = arc_transform(q, m * arc_length / chords_per_arc)
-            for kk, c in enumerate(rod_local):
-                points[kk].append(p_s + ca.mtimes(r_s, c))
-        for kk in range(len(rod_local)):
-            lengths[kk] = lengths[kk] + sum(
-                ca.norm_2(points[kk][m] - points[kk][m - 1]) for m in range(1, chords_per_arc + 1))
+    h = arc_length / chords
+    bend, offset = arc_transform(ca.vertcat(q[0], q[1], 0), h)
+    turns = [(ca.cos(q[2] * (m * h)), ca.sin(q[2] * (m * h))) for m in range(chords + 1)]
+    lengths = []
+    for angle in rods.angles:
+        x0, y0 = rods.radius * math.cos(angle), rods.radius * math.sin(angle)
+        holes = [ca.vertcat(x0 * c - y0 * s_, y0 * c + x0 * s_) for c, s_ in turns]
+        lengths.append(sum(ca.norm_2(offset + ca.mtimes(bend[:, :2], holes[m]) - ca.vertcat(holes[m - 1], 0))
+                           for m in range(1, chords + 1)))
     return ca.vertcat(*lengths)
 
 

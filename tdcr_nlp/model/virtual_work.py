@@ -42,7 +42,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.model.kinematics import TAYLOR_SWITCH, arc_transform, sinc_terms, skew
-from tdcr_nlp.model.loads import exact_rod_lengths
+from tdcr_nlp.model.loads import arc_chord_lengths, exact_rod_lengths
 from tdcr_nlp.robot import Robot
 
 if TYPE_CHECKING:
@@ -148,27 +148,6 @@ def rod_force_pattern(robot: Robot, planar: bool) -> np.ndarray:
         return pattern
     p_transpose = np.array([[0.0, 1.0], [-1.0, 0.0]])
     return -(n @ np.linalg.solve(s, p_transpose)) / rods.radius
-
-
-def arc_chord_lengths(robot: Robot, q: ca.SX, arc_length: float, chords: int) -> ca.SX:
-    """The rod lengths (n_b,) [m] of one arc as ``chords`` chords each: the same sums as
-    :func:`tdcr_nlp.model.loads.subsegment_rod_lengths` of one arc (equal to rounding), written with one arc
-    transform instead of ``chords``. With ``B(s)``, ``p_B(s)`` the arc without its twist (docs/model.md section 2:
-    ``R(s) = B(s) Rz(eps s)``, ``p(s) = p_B(s)``), ``B(s + h) = B(s) B(h)`` and ``p_B(s + h) = p_B(s) + B(s) p_B(h)``,
-    so chord ``m`` of rod ``k`` is ``B(s_{m-1}) (p_B(h) + B(h) c_m - c_{m-1})``, ``c_m = Rz(eps s_m) c_k``, ``h = l /
-    chords``, of the length of the bracket."""
-    rods = robot.rods
-    assert rods is not None  # rod lengths exist only for a robot with rods
-    h = arc_length / chords
-    bend, offset = arc_transform(ca.vertcat(q[0], q[1], 0), h)
-    turns = [(ca.cos(q[2] * (m * h)), ca.sin(q[2] * (m * h))) for m in range(chords + 1)]
-    lengths = []
-    for angle in rods.angles:
-        x0, y0 = rods.radius * math.cos(angle), rods.radius * math.sin(angle)
-        holes = [ca.vertcat(x0 * c - y0 * s_, y0 * c + x0 * s_) for c, s_ in turns]
-        lengths.append(sum(ca.norm_2(offset + ca.mtimes(bend[:, :2], holes[m]) - ca.vertcat(holes[m - 1], 0))
-                           for m in range(1, chords + 1)))
-    return ca.vertcat(*lengths)
 
 
 @lru_cache(maxsize=64)

@@ -1,4 +1,10 @@
-"""Same shape, other stiffness (seed VI-B as an NLP; layer 4): :func:`find_same_shape`."""
+"""Same shape, other stiffness (seed VI-B as an NLP; layer 4): :func:`find_same_shape`.
+
+A problem symmetric about the base x-z plane (:func:`mirror_permutation`) has every answer's mirror image as an
+equally good answer; where the optimum is not itself symmetric (a CMI objective can push the shape out of the
+plane) IPOPT's pick between the two is decided by rounding noise. :func:`find_same_shape` returns the canonical one
+of the pair (:func:`is_canonical`; docs/scenario.md, "Inverse problem ``kind: same_shape``").
+"""
 
 from __future__ import annotations
 
@@ -9,6 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from tdcr_nlp.analysis.compliance import compliance
+from tdcr_nlp.analysis.model_selection import planar_symmetry_problems, tendon_mirrors
 from tdcr_nlp.analysis.sequence import SequenceResult
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, Step
@@ -22,7 +29,11 @@ from tdcr_nlp.analysis.inverse.driver import (
     shape_parameters, step_layouts, transfer_solution, verify_forward, with_lock_disks,
 )
 
-
+# A target is mirror symmetric when every weighted disk lies this close to the base x-z plane [m]
+MIRROR_TARGET_TOLERANCE_M = 1e-12
+# Tensions [N] closer than this to their mirror's count as equal in the canonical order (the NLP's answers agree to
+# a few 1e-9 N across rounding; a genuinely mirror-asymmetric pair differs by far more)
+MIRROR_TENSION_TOLERANCE_N = 1e-6
 
 
 # ====================================================================================== 1. same shape
@@ -39,7 +50,8 @@ class SameShapeResult:
     layouts : tuple of tuple of int
         Engaged locks of each step.
     tensions : ndarray, shape (T, n_tendons)
-        Found actuator tensions [N].
+        Found actuator tensions [N]; of a mirror-symmetric problem the canonical one of the answer and its mirror
+        (:func:`is_canonical`).
     initial_max_disk_error_m : float
         Largest disk distance to the target of the warm start (the initial tensions, forward-solved).
     nlp_max_disk_error_m, nlp_rms_disk_error_m : float
@@ -57,7 +69,11 @@ class SameShapeResult:
     disk_positions : ndarray, shape (n+1, 3)
         Verified final disk positions [m].
     phases : tuple of NlpRun
+        As solved (``w`` is the NLP's own optimum, before any mirroring).
     verification : SequenceResult
+    mirrored : bool
+        The NLP's optimum was not canonical: ``tensions``, the NLP disk positions (``y -> -y``) and everything
+        derived from them are its mirror image, verified by the forward run like every answer.
     """
 
     success: bool
@@ -79,6 +95,38 @@ class SameShapeResult:
     verification: SequenceResult | None = field(repr=False)
     build_time_s: float = 0.0
     solve_time_s: float = 0.0
+    mirrored: bool = False
+
+
+def mirror_permutation(robot: Robot, steps: Sequence[Step], environment: Environment, target: np.ndarray,
+                       weights: np.ndarray) -> np.ndarray | None:
+    """The tendon permutation (n_tendons,) of the mirror about the base x-z plane when the same-shape problem is
+    mirror symmetric, else None.
+
+    Symmetric: the robot, the environment and the steps' loads and given friction directions pass
+    :func:`tdcr_nlp.analysis.model_selection.planar_symmetry_problems` with every tendon tensioned alike (the
+    tensions are the unknowns: every tendon needs a mirror), and every disk of positive weight of ``target``
+    (n+1, 3) [m] lies within ``MIRROR_TARGET_TOLERANCE_M`` of the x-z plane. Then tensions ``T`` and
+    ``T[:, perm]`` reach mirror-image shapes (``y -> -y``) equally close to the target, of equal CMI.
+    """
+    if np.any(np.abs(target[weights > 0, 1]) > MIRROR_TARGET_TOLERANCE_M):
+        return None
+    alike = replace_tensions(steps, np.ones((len(steps), len(robot.tendons))))
+    if planar_symmetry_problems(robot, tuple(alike), environment):
+        return None
+    mirrors = tendon_mirrors(robot)
+    return np.array([mirrors[k] for k in range(len(robot.tendons))])
+
+
+def is_canonical(tensions: np.ndarray, permutation: np.ndarray) -> bool:
+    """Whether ``tensions`` (T, n_tendons) [N] is the canonical one of itself and its mirror ``tensions[:,
+    permutation]``: at the first step and tendon (step by step, tendons in order) where the two differ by more than
+    ``MIRROR_TENSION_TOLERANCE_N``, its own tension is the larger (the lower-numbered tendon of the first unequal
+    mirror pair pulls harder). A mirror-symmetric answer is canonical."""
+    for difference in (tensions - tensions[:, permutation]).ravel():
+        if abs(difference) > MIRROR_TENSION_TOLERANCE_N:
+            return bool(difference > 0.0)
+    return True
 
 
 def _weighted_stats(errors: np.ndarray, weights: np.ndarray) -> tuple[float, float]:
@@ -102,6 +150,9 @@ def find_same_shape(
     options: InverseOptions = InverseOptions(),
 ) -> SameShapeResult:
     """Tensions of the lock sequence ``initial_steps`` that reproduce ``target_positions`` (seed VI-B as an NLP).
+
+    Of a mirror-symmetric problem (:func:`mirror_permutation`) the canonical one of the optimum and its mirror is
+    returned (:func:`is_canonical`), so the answer does not depend on which of the two rounding led IPOPT to.
 
     Parameters
     ----------
@@ -187,6 +238,12 @@ def find_same_shape(
 
     tensions = nlp_tensions(active_nlp, best.w)
     nlp_positions = nlp_disk_positions(active_nlp, best.w, p)
+    # a symmetric problem's answer and its mirror are both optima: return the canonical one (verified below)
+    permutation = mirror_permutation(robot, steps, environment, target, weights)
+    mirrored = permutation is not None and not is_canonical(tensions, permutation)
+    if mirrored:
+        assert permutation is not None  # mirrored only with a permutation
+        tensions, nlp_positions = tensions[:, permutation], nlp_positions * np.array([1.0, -1.0, 1.0])
     nlp_max, nlp_rms = _weighted_stats(disk_errors(nlp_positions, target), weights)
     verification = verify_forward(robot, replace_tensions(steps, tensions), environment, model, solver)
     ok_forward = is_complete(verification, steps)
@@ -230,6 +287,7 @@ def find_same_shape(
         verification=verification,
         build_time_s=build,
         solve_time_s=time.perf_counter() - start - build,
+        mirrored=mirrored,
     )
 
 
