@@ -68,23 +68,31 @@ def test_term_is_the_internal_moment_at_the_straight_state(rod_length, planar, u
 @pytest.mark.parametrize("q", [(0.0, 0.0, 0.0), (1e-3, 2e-3, 0.3), (6.0, -3.0, 1.5), (40.0, 25.0, -8.0),
                                (-90.0, 10.0, 20.0)])
 @pytest.mark.parametrize("chords", [1, 3, 10])
-def test_one_transform_chord_sums_equal_the_constraint_rows_lengths(q, chords):
-    """The term differentiates ``arc_chord_lengths`` (one arc transform per arc), the length rows use
-    ``subsegment_rod_lengths`` (one per chord point): the same sums, gradients and Hessians to rounding, so the
-    multiplier form stays exactly the Lagrangian's (docs/model.md section 4.1)."""
-    from tdcr_nlp.model.loads import subsegment_rod_lengths
-    from tdcr_nlp.model.virtual_work import arc_chord_lengths
+def test_one_transform_chord_sums_equal_the_chord_points_definition(q, chords):
+    """The one chord rule (``arc_chord_lengths``, one arc transform per arc; the length rows, the Jacobian and the
+    multiplier term all use it through ``subsegment_rod_lengths``) against its definition written here with one
+    arc transform per chord point, ``sum_m |P(s_m) - P(s_{m-1})|``, ``P(s) = p(s) + R(s) c_k``: the same sums,
+    gradients and Hessians to rounding (docs/model.md sections 4.1 and 6.1)."""
+    from tdcr_nlp.model.kinematics import arc_transform
+    from tdcr_nlp.model.loads import arc_chord_lengths, subsegment_rod_lengths
 
     robot = uneven_robot()
+    rods = robot.rods
+    assert rods is not None
     q_sym, f = ca.SX.sym("q", 3), ca.SX.sym("f", robot.n_rods)
+    holes = [ca.DM([rods.radius * math.cos(a), rods.radius * math.sin(a), 0.0]) for a in rods.angles]
+    frames = [arc_transform(q_sym, m * 0.015 / chords) for m in range(chords + 1)]
+    points = [[p_s + ca.mtimes(r_s, c) for r_s, p_s in frames] for c in holes]
+    definition = ca.vertcat(*[sum(ca.norm_2(pts[m] - pts[m - 1]) for m in range(1, chords + 1)) for pts in points])
     values = []
-    for lengths in (subsegment_rod_lengths(robot, [q_sym], 0.015, chords),
-                    arc_chord_lengths(robot, q_sym, 0.015, chords)):
+    for lengths in (definition, arc_chord_lengths(robot, q_sym, 0.015, chords),
+                    subsegment_rod_lengths(robot, [q_sym], 0.015, chords)):
         gradient = ca.gradient(ca.dot(f, lengths), q_sym)
         function = ca.Function("l", [q_sym, f], [lengths, gradient, ca.jacobian(gradient, q_sym)])
         values.append([v.full() for v in function(np.array(q), np.array([1.0, -2.0, 0.5, 0.7]))])
-    for ours, theirs in zip(values[1], values[0], strict=True):
-        np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-13 * max(np.abs(theirs).max(), 1e-3))
+    for form in values[1:]:
+        for ours, theirs in zip(form, values[0], strict=True):
+            np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-13 * max(np.abs(theirs).max(), 1e-3))
 
 
 def test_rod_forces_of_a_moment_are_first_harmonic_and_balance():
