@@ -13,6 +13,7 @@ import pytest
 from tdcr_nlp.analysis.inverse import find_same_shape, target_from_sequence
 from tdcr_nlp.analysis.inverse.same_shape import MIRROR_TENSION_TOLERANCE_N, is_canonical, mirror_permutation
 from tdcr_nlp.loading import Environment, PointWrench, Step
+from tdcr_nlp.results_io import to_record
 from tdcr_nlp.robot import seed_robot
 
 # a proximal-lock S-shape, symmetric about the x-z plane (tendons 1 and 2 mirror each other)
@@ -71,6 +72,7 @@ def test_mirrored_starts_get_the_one_canonical_answer():
         np.testing.assert_allclose(result.disk_positions, first.disk_positions, rtol=0, atol=1e-9)
         np.testing.assert_allclose(result.tensions, first.tensions, rtol=0, atol=1e-8)
         assert result.cmi == pytest.approx(first.cmi, rel=1e-10)
+        assert to_record(result)["mirrored"] is result.mirrored
     # the optimum is genuinely not symmetric: its mirror is another shape, millimetres away
     assert np.max(np.abs(first.disk_positions[:, 1])) > 1e-3
     assert abs(first.tensions[0, 1] - first.tensions[0, 2]) > 0.1
