@@ -37,20 +37,26 @@ VARIANTS = (("PCC", "proximal", "chords"), ("PCC VW", "virtual_work", "chords"),
             ("PCC VW exact", "virtual_work", "exact"))
 
 
-def convergence(scenario, reference: np.ndarray, arcs: list, locking: str) -> None:
+def convergence(scenario, reference: np.ndarray, arcs: list, locking: str, vw_rod_length: str) -> None:
     """Print the convergence rows of one scene (see the module docstring)."""
     for balance in ("proximal", "virtual_work"):
         tips, gaps = [], []
+        rod_length = vw_rod_length if balance == "virtual_work" else "chords"
         for k in arcs:
-            options = replace(scenario.model, locking=locking, balance=balance, arcs_per_subsegment=k)
+            options = replace(scenario.model, locking=locking, balance=balance, arcs_per_subsegment=k,
+                              rod_length=rod_length)
+            start = time.process_time()
             result = run_sequence(scenario.robot, scenario.steps, scenario.environment, options)
+            cpu = time.process_time() - start
             tips.append(result.final.disk_positions[-1])
             gaps.append(float(np.linalg.norm(tips[-1] - reference[-1])))
+            disk_gap = float(np.max(np.linalg.norm(result.final.disk_positions - reference, axis=1)))
             change = float(np.linalg.norm(tips[-1] - tips[-2])) if len(tips) > 1 else float("nan")
             previous = float(np.linalg.norm(tips[-2] - tips[-3])) if len(tips) > 2 else float("nan")
             gap_order = np.log2(gaps[-2] / gaps[-1]) if len(gaps) > 1 else float("nan")
-            print(f"| {scenario.name} | {locking} | {balance} | {k} | {1e3 * gaps[-1]:.3f} | {gap_order:.2f} "
-                  f"| {1e3 * change:.3f} | {np.log2(previous / change):.2f} |"
+            print(f"| {scenario.name} | {locking} | {balance} | {rod_length} | {k} | {1e3 * gaps[-1]:.3f} "
+                  f"| {1e3 * disk_gap:.3f} | {gap_order:.2f} | {1e3 * change:.3f} | {np.log2(previous / change):.2f} "
+                  f"| {cpu:.2f} |"
                   + ("" if result.success else " FAILED"), flush=True)
 
 
@@ -59,14 +65,17 @@ def main() -> None:
     parser.add_argument("--scenes", default=",".join(SCENES))
     parser.add_argument("--references", default=None, help="an .npz file to read and extend")
     parser.add_argument("--arcs", default=None, help="arcs per disk spacing, e.g. 1,2,4,8: the convergence table")
-    parser.add_argument("--locking", default="internal_moment")
+    parser.add_argument("--locking", default="internal_moment", help="with --arcs: one locking or a comma list")
+    parser.add_argument("--vw-rod-length", default="exact", choices=("chords", "exact"),
+                        help="with --arcs: virtual_work's rod lengths (proximal: chords)")
     args = parser.parse_args()
     references = dict(np.load(args.references)) if args.references and os.path.exists(args.references) else {}
     print(f"machine: {platform.machine()}, Python {platform.python_version()}, casadi {ca.__version__}, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {os.getloadavg()[0]:.2f}")
     if args.arcs:
-        print("| scene | locking | balance | arcs | tip gap [mm] | gap order | tip change [mm] | change order |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| scene | locking | balance | rod lengths | arcs | tip gap [mm] | max disk gap [mm] | gap order "
+              "| tip change [mm] | change order | CPU, first run (builds) [s] |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
     else:
         print("| scene | locking | model | tip gap [mm] | max disk gap [mm] | gap / PCC's | Newton iterations "
               "| CPU per step [ms] |")
@@ -82,7 +91,9 @@ def main() -> None:
             if args.references:
                 np.savez(args.references, **references)
         if args.arcs:
-            convergence(scenario, references[name], [int(a) for a in args.arcs.split(",")], args.locking)
+            for locking in args.locking.split(","):
+                convergence(scenario, references[name], [int(a) for a in args.arcs.split(",")], locking,
+                            args.vw_rod_length)
             continue
         for locking in ("internal_moment", "rod_axial"):
             base = None

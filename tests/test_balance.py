@@ -236,6 +236,30 @@ def test_arc_spin_is_the_derivative_of_the_arc_rotation(q):
     np.testing.assert_allclose(ours, expected, rtol=0, atol=1e-14 * s)
 
 
+@pytest.mark.parametrize("q", [(0.0, 0.0, 0.7), (1e-3, -2e-3, 0.5), (4.0, 5.0, -1.0), (6.6, 0.2, 0.0), (6.7, 0.1, 2.0),
+                               (9.0, -14.0, 3.0), (40.0, 25.0, 0.0)])
+def test_closed_form_load_work_is_the_arc_transforms_derivative(q):
+    """``arc_load_work`` (closed form) against CasADi's derivatives of the arc transform, ``dp/dq^T F + spin^T
+    (M - p x F)``, and its ``q``-Jacobian (the Jacobian's local block), on both sides of the series switch
+    (``theta^2 = 1e-2`` at |k| = 6.67 1/m here)."""
+    from tdcr_nlp.model.kinematics import arc_transform
+    from tdcr_nlp.model.virtual_work import arc_load_work, arc_spin
+
+    s = 0.015
+    q_sym, f_sym, m_sym = ca.SX.sym("q", 3), ca.SX.sym("F", 3), ca.SX.sym("M", 3)
+    rotation, position = arc_transform(q_sym, s)
+    by_ad = (ca.mtimes(ca.jacobian(position, q_sym).T, f_sym)
+             + ca.mtimes(arc_spin(q_sym, rotation, s).T, m_sym - ca.cross(position, f_sym)))
+    ours = arc_load_work(q_sym, f_sym, m_sym, s)
+    both = ca.Function("w", [q_sym, f_sym, m_sym], [ours, by_ad, ca.jacobian(ours, q_sym), ca.jacobian(by_ad, q_sym)])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        force, moment = rng.normal(size=3), 0.02 * rng.normal(size=3)
+        value, expected, jac, expected_jac = (v.full() for v in both(np.array(q), force, moment))
+        np.testing.assert_allclose(value, expected, rtol=0, atol=1e-14 * np.abs(expected).max())
+        np.testing.assert_allclose(jac, expected_jac, rtol=0, atol=1e-12 * np.abs(expected_jac).max())
+
+
 def test_model_auto_keeps_the_balance_and_its_reductions_stay_exact():
     """``model: auto`` with ``balance: virtual_work``: the planar reduction, the dropped terms and ``w`` are
     chosen as for the proximal balance and meet the tolerance against the full virtual-work model; constant

@@ -13,7 +13,7 @@ unknowns and every load beyond the arc held fixed,
 not exactly a gradient (its curl is of third order in ``r_b |k|`` for three rods 120 degrees apart), so
 ``dW_el/dq`` equals it up to that non-conservative part and is hyperelastic. Varying only ``q_a`` moves every disk
 beyond the arc rigidly
-with the arc's distal frame, so the load term is
+with the arc's distal frame, so the load term (:func:`arc_load_work`, in closed form) is
 
     F . dp_a/dq_a + (M - p_a x F) . vee(dR_a/dq_a R_a^T)
 
@@ -47,10 +47,6 @@ from tdcr_nlp.robot import Robot
 
 if TYPE_CHECKING:
     from tdcr_nlp.model.options import ModelOptions
-
-
-def _vee(skew_matrix: ca.SX) -> ca.SX:
-    return ca.vertcat(skew_matrix[2, 1], skew_matrix[0, 2], skew_matrix[1, 0])
 
 
 _SERIES_SWITCH = 0.05  # |x| below which radial_weight uses its series (truncation < 1e-15)
@@ -98,6 +94,48 @@ def arc_spin(q: ca.SX, rotation: ca.SX, arc_length: float) -> ca.SX:
     return ca.horzcat(s * left[:, 1], -s * left[:, 0], s * rotation[:, 2])
 
 
+def arc_series_terms(x: ca.SX) -> tuple[ca.SX, ...]:
+    """``(f1, f2, f3, f1', f2')`` of ``x = theta^2``: ``f1 = sin t / t``, ``f2 = (1 - cos t) / t^2``,
+    ``f3 = (t - sin t) / t^3`` (``t^2 = x``) and the ``x``-derivatives ``f1' = (f3 - f2) / 2`` and
+    ``f2' = (f1 - 2 f2) / (2 x)``; series below :data:`~tdcr_nlp.model.kinematics.TAYLOR_SWITCH` (truncation
+    < 1e-15), a safe argument in the exact branch (as :func:`~tdcr_nlp.model.kinematics.sinc_terms`, whose
+    ``f1``, ``f2`` these are)."""
+    f1, f2 = sinc_terms(x)
+    small = x < TAYLOR_SWITCH
+    x_safe = ca.if_else(small, 1.0, x)
+    t = ca.sqrt(x_safe)
+    f3_exact = (t - ca.sin(t)) / (t * x_safe)
+    f3_series = 1 / 6 - x / 120 + x**2 / 5040 - x**3 / 362880 + x**4 / 39916800
+    f3 = ca.if_else(small, f3_series, f3_exact)
+    d2_exact = (f1 - 2 * f2) / (2 * x_safe)
+    d2_series = -1 / 24 + x / 360 - x**2 / 13440 + x**3 / 907200 - x**4 / 95800320
+    return f1, f2, f3, (f3 - f2) / 2, ca.if_else(small, d2_series, d2_exact)
+
+
+def arc_load_work(q: ca.SX, force: ca.SX, moment: ca.SX, arc_length: float) -> ca.SX:
+    """``dp/dq^T F + spin^T (M - p x F)`` (3,) [N m^2 per unit of q]: the virtual work of a wrench ``(F, M)`` (arc's
+    proximal frame, moment about its proximal end) carried by the arc's distal frame, per unknown ``q = (kx, ky,
+    eps)``, in closed form. With ``theta = s (-ky, kx, 0)``, ``x = |theta|^2`` and :func:`arc_series_terms`:
+    ``p = (kx s^2 f2, ky s^2 f2, s f1)``; the spin columns (:func:`arc_spin`) are ``s J e2``, ``-s J e1`` and ``s R e3``
+    with the left Jacobian ``J = I + f2 [theta] + f3 [theta]^2``, ``J e2 = (-f3 s^2 kx ky, 1 - f3 s^2 ky^2, -f2 s ky)``,
+    ``J e1 = (1 - f3 s^2 kx^2, -f3 s^2 kx ky, -f2 s kx)``, ``R e3 = (f1 s kx, f1 s ky, 1 - f2 x)``; ``dp/d eps = 0``.
+    Equal to the derivatives of :func:`~tdcr_nlp.model.kinematics.arc_transform` to rounding (tested), with half
+    its instructions and half those of its Jacobian (docs/benchmarks.md "Second-order PCC: the cost per step")."""
+    s = arc_length
+    a, b = q[0], q[1]
+    x = s * s * (a * a + b * b)
+    f1, f2, f3, d1, d2 = arc_series_terms(x)
+    position = ca.vertcat(a * s * s * f2, b * s * s * f2, s * f1)
+    m = moment - ca.cross(position, force)
+    g = s * s * f3
+    along_kx = s * (-g * a * b * m[0] + (1 - g * b * b) * m[1] - f2 * s * b * m[2])
+    along_ky = -s * ((1 - g * a * a) * m[0] - g * a * b * m[1] - f2 * s * a * m[2])
+    along_eps = s * (f1 * s * (a * m[0] + b * m[1]) + (1 - f2 * x) * m[2])
+    common = 2 * s * s * (s * s * d2 * (a * force[0] + b * force[1]) + s * d1 * force[2])
+    return ca.vertcat(along_kx + s * s * f2 * force[0] + a * common,
+                      along_ky + s * s * f2 * force[1] + b * common, along_eps)
+
+
 @lru_cache(maxsize=64)
 def arc_virtual_work(robot: Robot, arc_length: float) -> ca.Function:
     """``arc_virtual_work(q, F, M, E, G) -> r`` (3,): the arc's virtual-work row conjugate to ``u`` [N m].
@@ -122,11 +160,8 @@ def arc_virtual_work(robot: Robot, arc_length: float) -> ca.Function:
         bending = bending + i_b * (2 * g * ca.vertcat(kx, ky) + bend_squared * radius * dg * direction)
     j_total = 2.0 * robot.backbone_second_moment + robot.n_rods * 2.0 * i_b
     elastic = ca.vertcat(youngs * bending, shear * j_total * eps)
-    rotation, position = arc_transform(q, arc_length)
-    moment_distal = moment - ca.cross(position, force)
     # the loads' virtual work, loads held fixed: F . dp/dq_i + M_distal . vee(dR/dq_i R^T)
-    spin = arc_spin(q, rotation, arc_length)
-    load_work = ca.mtimes(ca.jacobian(position, q).T, force) + ca.mtimes(spin.T, moment_distal)
+    load_work = arc_load_work(q, force, moment, arc_length)
     row_q = elastic - load_work / arc_length  # d/dq (kx, ky, eps)
     row_u = ca.vertcat(-row_q[1], row_q[0], row_q[2])  # d/du, u = (-ky, kx, eps)
     return ca.Function("arc_virtual_work", [q, force, moment, youngs, shear], [row_u],
