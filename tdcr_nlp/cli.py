@@ -149,10 +149,11 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
 
         SESSION.where = "choosing the model"
         choice = choose_model(scenario.robot, scenario.steps, scenario.environment, scenario.model,
-                              scenario.model_tolerance_m)
+                              scenario.model_tolerance_m, reference=scenario.model_tolerance_reference)
         model = choice.options
         if not args.quiet:
-            print(f"model: auto (tolerance {scenario.model_tolerance_m:.1e} m): " + "; ".join(choice.reasons))
+            against = " against the rod" if scenario.model_tolerance_reference == "rod" else ""
+            print(f"model: auto (tolerance {scenario.model_tolerance_m:.1e} m{against}): " + "; ".join(choice.reasons))
     if scenario.robot.n_disks > 32 and not args.quiet:
         print(f"building the model for {scenario.robot.n_disks} disks (the first build of a large robot takes a while)",
               file=sys.stderr, flush=True)
@@ -161,6 +162,7 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
         settings["model_choice"] = to_record(choice)
         settings["rod_points"] = model.rod_points
         settings["rod_length"] = model.rod_length
+        settings["balance"] = model.balance
     requested = [s.locked for s in scenario.steps]
     runner = SequenceRunner(scenario.robot, model, scenario.solver)
     solved: list[StepResult] = []

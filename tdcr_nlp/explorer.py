@@ -26,6 +26,7 @@ import yaml
 from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.sequence import SequenceRunner, StepResult
 from tdcr_nlp.loading import Step
+from tdcr_nlp.model.options import default_rod_length
 from tdcr_nlp.scenario import Scenario, read_yaml_file
 
 HOST = "127.0.0.1"
@@ -147,7 +148,7 @@ class ExplorerSession:
                              "arcs_per_subsegment": options.arcs_per_subsegment}
             if options.balance != "proximal":
                 data["model"]["balance"] = options.balance
-            if options.rod_length != "chords":
+            if options.rod_length != default_rod_length(options.balance):
                 data["model"]["rod_length"] = options.rod_length
         sequence = list(data["sequence"][: len(self.steps) - self.moves])
         for step in self.steps[len(self.steps) - self.moves :]:

@@ -65,6 +65,7 @@ class Scenario:
     source: str
     model_auto: bool = False
     model_tolerance_m: float = 1e-6
+    model_tolerance_reference: str = "discretisation"  # what model_tolerance_m is against (model_selection)
 
 
 # --------------------------------------------------------------------------------- cross-field rules
@@ -242,6 +243,7 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
     model = cfg.model.model_dump(exclude_none=True) if cfg.model else {}
     model_auto = bool(model.pop("auto", False))
     model_tolerance = float(model.pop("tolerance_m", 1e-6))
+    model_reference = str(model.pop("tolerance_reference", "discretisation"))
     solver = cfg.solver.model_dump(exclude_none=True) if cfg.solver else {}
     if "fallback" in solver:
         solver["fallback"] = tuple(solver["fallback"])
@@ -252,6 +254,7 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
         model=ModelOptions(**model),
         model_auto=model_auto,
         model_tolerance_m=model_tolerance,
+        model_tolerance_reference=model_reference,
         steps=steps,
         compliance=cfg.compliance,
         solver=SolverOptions(**solver),

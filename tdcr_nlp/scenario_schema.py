@@ -19,6 +19,7 @@ from pydantic_core import core_schema
 from tdcr_nlp.errors import InputError
 from tdcr_nlp.robot import DEFAULT_TENDON_DIAMETER, DEFAULT_TENDON_MODULUS
 from tdcr_nlp.model.problem import BALANCES, LOCKING_FORMULATIONS, ROD_LENGTHS
+from tdcr_nlp.model.options import TOLERANCE_REFERENCES
 from tdcr_nlp.model.stick_slip import FRICTION_MODELS
 from tdcr_nlp.solve.backends import METHODS
 from tdcr_nlp.yaml_reader import ROOT
@@ -125,6 +126,7 @@ Direction = Annotated[str, Rule("'pull' or 'release'", lambda v: v in ("pull", "
 Locking = Annotated[str, Rule(one_of(LOCKING_FORMULATIONS), lambda v: v in LOCKING_FORMULATIONS)]
 Balance = Annotated[str, Rule(one_of(BALANCES), lambda v: v in BALANCES)]
 RodLength = Annotated[str, Rule(one_of(ROD_LENGTHS), lambda v: v in ROD_LENGTHS)]
+ToleranceReference = Annotated[str, Rule(one_of(TOLERANCE_REFERENCES), lambda v: v in TOLERANCE_REFERENCES)]
 FrictionModel = Annotated[str, Rule(one_of(FRICTION_MODELS), lambda v: v in FRICTION_MODELS)]
 Method = Annotated[str, Rule(one_of(METHODS), lambda v: v in METHODS)]
 Tolerance = Annotated[float, Rule("a tolerance in [1e-14, 1] (a smaller residual norm is below double-precision "
@@ -191,6 +193,7 @@ class ModelFile(FileSchema):
     friction_model: FrictionModel | None = None
     auto: bool | None = None
     tolerance_m: Annotated[float, Rule("a tolerance in [1e-12, 1] m", _between(1e-12, 1.0))] | None = None
+    tolerance_reference: ToleranceReference | None = None
 
 
 class SolverFile(FileSchema):

@@ -41,6 +41,22 @@ def test_default_balance_is_proximal_and_unknown_is_rejected():
         ModelOptions(balance="virtual_work", constant_curvature=True)
 
 
+def test_virtual_work_defaults_to_exact_rod_lengths_and_keeps_explicit_chords(tmp_path):
+    """``rod_length`` unset is the balance's own (docs/model.md section 6.1): chords for proximal (unchanged),
+    exact for virtual_work; an explicit value is kept, in the API and in a scenario file."""
+    assert ModelOptions().rod_length == "chords" and ModelOptions() == ModelOptions(rod_length="chords")
+    assert VIRTUAL_WORK.rod_length == "exact"
+    assert ModelOptions(balance="virtual_work", rod_length="chords").rod_length == "chords"
+    assert replace(ModelOptions(), balance="virtual_work", rod_length=None).rod_length == "exact"
+    text = (CONFIGS / "paper_case3.yaml").read_text()
+    assert "balance" not in text and "rod_length" not in text
+    for extra, expected in (("", "exact"), ("  rod_length: chords\n", "chords")):
+        path = tmp_path / f"vw_{expected}.yaml"
+        path.write_text(text.replace("model:\n", "model:\n  balance: virtual_work\n" + extra, 1))
+        assert load_scenario(path).model.rod_length == expected
+    assert load_scenario(CONFIGS / "paper_case3.yaml").model.rod_length == "chords"
+
+
 def test_unknown_balance_in_a_scenario_is_named_with_its_key_path(tmp_path, capsys):
     text = (CONFIGS / "bend_90.yaml").read_text().replace("  rod_points: 10\n",
                                                           "  rod_points: 10\n  balance: midpoint\n")

@@ -106,3 +106,79 @@ def test_constant_curvature_does_not_apply_with_friction_gravity_locks_or_mid_te
                             ModelOptions()).options.constant_curvature
     with pytest.raises(ModelError, match="constant_curvature applies to an unlocked robot"):
         run_sequence(ROBOT, (Step((0, 8), (1.0, 0.0, 0.0)),), Environment(), ModelOptions(constant_curvature=True))
+
+
+def test_rod_reference_picks_the_cheapest_measured_discretisation():
+    """``reference="rod"``: the cheapest (balance, arcs per spacing) of ``ROD_GAP_M`` whose measured gap to the
+    Cosserat rod, x2, meets the tolerance; virtual_work with exact rod lengths; the default reference keeps the
+    balance and arcs as given."""
+    from tdcr_nlp.analysis.model_selection import ROD_GAP_M, SAFETY_FACTOR
+
+    case = load_scenario(ROOT / "configs" / "unlocked_3d_bend.yaml")
+    pick = {}
+    for tolerance in (0.1, 1e-2, 3e-3, 1e-3, 1e-5):
+        choice = choose_model(case.robot, case.steps, case.environment, case.model, tolerance, reference="rod")
+        pick[tolerance] = (choice.options.balance, choice.options.arcs_per_subsegment, choice.options.rod_length)
+        assert "disk gap to the rod" in choice.reasons[-1]
+        gap = ROD_GAP_M["unlocked"][pick[tolerance][:2]]
+        assert (SAFETY_FACTOR * gap <= tolerance) == ("NOT within" not in choice.reasons[-1])
+    assert pick[0.1] == ("proximal", 1, "chords")  # 24.3 mm x2 is within 0.1 m: MODEL.md PCC is the cheapest
+    assert pick[1e-2] == ("virtual_work", 1, "exact")  # 2.7 mm
+    assert pick[3e-3] == ("virtual_work", 2, "exact")  # 1.0 mm
+    assert pick[1e-3] == ("virtual_work", 4, "exact")  # 0.28 mm
+    assert pick[1e-5] == ("virtual_work", 8, "exact")  # the most accurate measured, and not within
+    default = choose_model(case.robot, case.steps, case.environment, case.model, 1e-2)
+    assert (default.options.balance, default.options.arcs_per_subsegment) == ("proximal", 1)
+    with pytest.raises(ModelError, match="reference must be one of"):
+        choose_model(case.robot, case.steps, case.environment, case.model, 1e-2, reference="cosserat")
+
+
+def test_rod_reference_with_locks_uses_the_lockings_own_gaps():
+    case = load_scenario(ROOT / "configs" / "paper_case2.yaml")
+    moment = choose_model(case.robot, case.steps, case.environment, case.model, 5e-3, reference="rod")
+    # internal_moment: 4.3 mm at best on paper_case2 (its formulation difference), so 5 mm is not met x2
+    assert moment.options.balance == "virtual_work" and moment.options.arcs_per_subsegment == 8
+    assert "NOT within" in moment.reasons[-1] and "rod_axial gets closer" in moment.reasons[-1]
+    axial = replace(case.model, locking="rod_axial")
+    for tolerance, arcs in ((6e-3, 1), (5e-3, 2)):  # rod_axial: 2.7 mm x2 = 5.4 mm at one arc, 1.0 mm at two
+        choice = choose_model(case.robot, case.steps, case.environment, axial, tolerance, reference="rod")
+        assert (choice.options.balance, choice.options.arcs_per_subsegment) == ("virtual_work", arcs)
+    paper = choose_model(case.robot, case.steps, case.environment,
+                         replace(case.model, locking="internal_moment_paper"), 5e-3, reference="rod")
+    assert paper.options.balance == "proximal" and "no measured gap" in paper.reasons[-1]
+
+
+def test_tolerance_reference_key_is_validated_and_read(tmp_path, capsys):
+    from tdcr_nlp.cli import main
+
+    text = (ROOT / "configs" / "auto_planar_s_shape.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("tolerance_m: 1.0e-5,", "tolerance_m: 1.0e-5, tolerance_reference: cosserat,"))
+    assert main(["validate", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "model.tolerance_reference" in err and "discretisation" in err and "cosserat" in err
+    good = tmp_path / "good.yaml"
+    good.write_text(text.replace("tolerance_m: 1.0e-5,", "tolerance_m: 3.0e-3, tolerance_reference: rod,"))
+    assert load_scenario(good).model_tolerance_reference == "rod"
+    assert load_scenario(ROOT / "configs" / "auto_planar_s_shape.yaml").model_tolerance_reference == "discretisation"
+
+
+@pytest.mark.slow
+def test_rod_reference_choice_meets_its_tolerance_against_the_cosserat_rod():
+    """The chosen model's disk gap to the speed-accuracy study's Cosserat reference is within the tolerance on a
+    scene of the measurement (bend_tip_load: virtual_work at 2 arcs, measured 0.34 mm there, 1.0 mm at most)."""
+    from tdcr_nlp.model.cosserat import CosseratOptions
+    from tdcr_nlp.solve.cosserat import cosserat_sequence
+
+    case = load_scenario(ROOT / "configs" / "bend_tip_load.yaml")
+    choice = choose_model(case.robot, case.steps, case.environment, case.model, 3e-3, reference="rod")
+    assert (choice.options.balance, choice.options.arcs_per_subsegment) == ("virtual_work", 2)
+    finest = CosseratOptions(scheme="collocation", collocation_degree=3, intervals_per_subsegment=4)
+    reference = cosserat_sequence(case.robot, case.steps, case.environment, finest)
+    chosen = run_sequence(case.robot, case.steps, case.environment, choice.options)
+    modelmd = run_sequence(case.robot, case.steps, case.environment, case.model)
+    assert reference[-1].success and chosen.success and modelmd.success
+    gap = float(np.max(np.linalg.norm(chosen.final.disk_positions - reference[-1].disk_positions, axis=1)))
+    modelmd_gap = float(np.max(np.linalg.norm(modelmd.final.disk_positions - reference[-1].disk_positions, axis=1)))
+    assert gap <= 3e-3 and gap < 0.5e-3  # measured 0.34 mm
+    assert gap < 0.25 * modelmd_gap  # MODEL.md PCC: 2.9 mm here, and up to 24 mm on the measured scenes

@@ -184,8 +184,9 @@ def test_default_variants_are_labelled_by_their_options():
             assert options.arcs_per_subsegment == arcs
             points = int(label.split("w=")[1].split()[0]) if "w=" in label else ModelOptions().rod_points
             assert options.rod_points == points
-            assert options.rod_length == ("exact" if " exact " in label else "chords")
+            vw_chords = " VW chords " in label
+            assert options.rod_length == ("exact" if " VW " in label and not vw_chords else "chords")
     assert locked[0].label == "CC" and all(v.label != "CC" for v in unlocked)
     assert {v.options.rod_points for v in locked} >= {2, 5, 20} and all("w=" not in v.label for v in unlocked)
-    assert {v.label for v in locked} >= {"PCC VW exact IM", "PCC VW exact RA"}
-    assert all(" exact " not in v.label for v in unlocked)  # unlocked rods carry nothing: the length is moot
+    assert {v.label for v in locked} >= {"PCC VW chords IM", "PCC VW chords RA"}
+    assert all(" chords " not in v.label for v in unlocked)  # unlocked rods carry nothing: the length is moot

@@ -164,10 +164,10 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
 
 
 def default_variants(locked: bool, constant_curvature_applies: bool = False) -> list[Variant]:
-    """PCC variants: arcs 1/2/4, the virtual-work balance (``VW``; on locked scenes also with the exact rod
-    lengths, ``VW exact``, the second-order variant at its lowest cost: docs/benchmarks.md "Second-order PCC:
-    internal moments as multipliers"), rod points 2..20 (locked scenes), both formulations; constant curvature
-    where it applies (unlocked, frictionless, no gravity or loads, tendons ending at the tip)."""
+    """PCC variants: arcs 1/2/4, the virtual-work balance (``VW``, with its default exact rod lengths; on locked
+    scenes also with chords, ``VW chords``, w = 10: docs/benchmarks.md "Second-order PCC: the cost per step"),
+    rod points 2..20 (locked scenes), both formulations; constant curvature where it applies (unlocked,
+    frictionless, no gravity or loads, tendons ending at the tip)."""
     variants = [Variant("CC", ModelOptions(constant_curvature=True))] if constant_curvature_applies else []
     for locking in ("internal_moment", "rod_axial"):
         short = "IM" if locking == "internal_moment" else "RA"
@@ -177,8 +177,8 @@ def default_variants(locked: bool, constant_curvature_applies: bool = False) -> 
                                     ModelOptions(locking=locking, arcs_per_subsegment=arcs)))
         variants.append(Variant(f"PCC VW {short}", ModelOptions(locking=locking, balance="virtual_work")))
         if locked:
-            variants.append(Variant(f"PCC VW exact {short}",
-                                    ModelOptions(locking=locking, balance="virtual_work", rod_length="exact")))
+            variants.append(Variant(f"PCC VW chords {short}",
+                                    ModelOptions(locking=locking, balance="virtual_work", rod_length="chords")))
             for w in (2, 5, 20):
                 variants.append(Variant(f"PCC w={w} {short}", ModelOptions(locking=locking, rod_points=w)))
     return variants

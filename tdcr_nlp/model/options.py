@@ -14,6 +14,15 @@ from tdcr_nlp.robot import Robot
 LOCKING_FORMULATIONS = ("internal_moment", "rod_axial", "internal_moment_paper")
 BALANCES = ("proximal", "virtual_work")
 ROD_LENGTHS = ("chords", "exact")
+TOLERANCE_REFERENCES = ("discretisation", "rod")  # what model: auto's tolerance is against (analysis/model_selection)
+
+
+def default_rod_length(balance: str) -> str:
+    """The rod lengths a balance uses unless told (docs/model.md section 6.1): ``chords`` for ``proximal``
+    (docs/model.md's seed (15)), ``exact`` for ``virtual_work`` (new with it; its gaps to the Cosserat rod move by
+    at most 1 um with chords, at 0.4x the cost of its locked steps: docs/benchmarks.md "Second-order PCC: the
+    cost per step")."""
+    return "exact" if balance == "virtual_work" else "chords"
 
 
 @dataclass(frozen=True)
@@ -26,10 +35,13 @@ class ModelOptions:
         ``internal_moment`` (default), ``rod_axial`` or ``internal_moment_paper``.
     rod_points : int
         ``w``: chords per subsegment for rod lengths (>= 1; used by ``rod_length = chords`` only).
-    rod_length : str
-        ``chords`` (default): each rod length is a sum of ``w`` chords (docs/model.md section 6.1);
-        ``exact``: the arc length of the rod's curve, integrated in closed form per arc up to a 4-point
-        Gauss-Legendre rule in the twist (section 6.1; the limit of the chord sum as ``w`` grows).
+    rod_length : str or None
+        ``chords``: each rod length is a sum of ``w`` chords (docs/model.md section 6.1); ``exact``: the arc length
+        of the rod's curve, integrated in closed form per arc up to a 4-point Gauss-Legendre rule in the twist
+        (section 6.1; the limit of the chord sum as ``w`` grows). None (default): the balance's own,
+        :func:`default_rod_length` (``chords`` for ``proximal``, ``exact`` for ``virtual_work``), resolved on
+        construction (so the stored value is always one of the two; ``dataclasses.replace`` keeps it: pass
+        ``rod_length=None`` with a new ``balance`` to take that balance's default).
     friction_smoothing : float
         Smoothing ``d`` [rad] of the hole angle in the capstan rule.
     arcs_per_subsegment : int
@@ -55,7 +67,7 @@ class ModelOptions:
 
     locking: str = "internal_moment"
     rod_points: int = 10
-    rod_length: str = "chords"
+    rod_length: str | None = None
     friction_smoothing: float = 1e-6
     arcs_per_subsegment: int = 1
     planar: bool = False
@@ -66,6 +78,8 @@ class ModelOptions:
     friction_model: str = "direction_rule"
 
     def __post_init__(self) -> None:
+        if self.rod_length is None:
+            object.__setattr__(self, "rod_length", default_rod_length(self.balance))
         if self.friction_model not in FRICTION_MODELS:
             raise ModelError(f"friction_model must be one of {FRICTION_MODELS}; got {self.friction_model!r}")
         if self.friction_model == "stick_slip" and (self.planar or self.constant_curvature):
