@@ -261,3 +261,40 @@ def test_locked_scene_gap_is_at_most_half_of_modelmd_pcc(name):
         gaps[balance] = float(np.linalg.norm(result.final.disk_positions[-1] - reference[-1].disk_positions[-1]))
     print(f"\n{name}: tip gap [mm] {', '.join(f'{k} {1e3 * v:.3f}' for k, v in gaps.items())}")
     assert gaps["virtual_work"] <= 0.5 * gaps["proximal"]
+
+
+def test_step_reports_the_rod_forces_its_multipliers_stand_for():
+    """A locked ``virtual_work`` / ``internal_moment`` step reports ``K M_int`` as its rod forces, so the buckling
+    ratio sees them (planar S-shape: ``my`` only); the proximal balance still reports none."""
+    robot = seed_robot()
+    tau = robot.ninety_degree_tension()
+    s_shape = (Step((0,), (tau, 0.0, 0.0)), Step((0, 8), (0.0, 2 * tau, 2 * tau)))
+    planar = run_sequence(robot, s_shape, Environment(), replace(VW_IM, planar=True)).final
+    assert planar.internal_moments.shape == (1, 1)
+    my = planar.internal_moments[0, 0]
+    np.testing.assert_allclose(planar.rod_forces[0], rod_force_pattern(robot, planar=True)[:, 1] * my, rtol=1e-14)
+    assert np.abs(planar.rod_forces).max() > 0.1 and abs(planar.rod_forces.sum()) < 1e-12
+    compressed = np.maximum(-planar.rod_forces, 0.0) / planar.rod_euler_load
+    np.testing.assert_allclose(planar.rod_compression_ratio, compressed)
+    assert planar.rod_compression_ratio.max() > 0.0
+    proximal = run_sequence(robot, s_shape, Environment(), ModelOptions(planar=True)).final
+    assert proximal.internal_moments.size and not np.any(proximal.rod_forces)
+
+
+@pytest.mark.slow
+def test_multiplier_rod_forces_are_the_first_harmonic_of_rod_axial_forces():
+    """On paper_case1 the multipliers' rod forces are the first harmonic of the ``rod_axial`` model's rod forces
+    to within 0.05 N (measured 0.003 N, forces of 2.2 N; the two formulations differ in the third, uniform
+    component only to first order), in the full model: ``K M_int`` of its two components."""
+    case = load_scenario(CONFIGS / "paper_case1.yaml")
+    vw = replace(case.model, balance="virtual_work")
+    moment = run_sequence(case.robot, case.steps, case.environment, vw).final
+    axial = run_sequence(case.robot, case.steps, case.environment, replace(vw, locking="rod_axial")).final
+    assert moment.portions and moment.internal_moments.shape == (1, 2)
+    np.testing.assert_allclose(moment.rod_forces, moment.internal_moments @ rod_force_pattern(case.robot, False).T,
+                               rtol=1e-14)
+    n = np.array([[math.cos(a), math.sin(a)] for a in case.robot.rods.angles])
+    harmonic = axial.rod_forces @ (n @ np.linalg.solve(n.T @ n, n.T)).T
+    assert np.abs(moment.rod_forces).max() > 1.0
+    np.testing.assert_allclose(moment.rod_forces, harmonic, atol=0.05)
+    assert abs(moment.rod_forces.sum()) < 1e-12 and moment.rod_compression_ratio.max() > 0.1

@@ -30,6 +30,7 @@ from tdcr_nlp.analysis.stick_slip import HoleState, follow_with_memory, initial_
 from tdcr_nlp.loading import PULL, Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.layout import Portion, next_locked_lengths, span_lengths
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem, core_cache_info
+from tdcr_nlp.model.virtual_work import multiplier_rod_forces
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverChain, SolverOptions
 from tdcr_nlp.solve.engine import Linearization, evaluator
@@ -70,13 +71,15 @@ class StepResult(DiskFramesView):
     subsegment_rod_lengths : ndarray, shape (n, n_b)
         Rod lengths [m] per subsegment (row ``j-1``: subsegment ``j``) at the solution.
     rod_forces : ndarray, shape (d, n_b)
-        Axial rod forces [N] (``rod_axial``; zeros otherwise), tension positive.
+        Axial rod forces [N], tension positive: ``rod_axial``'s, or with ``balance: virtual_work`` and
+        ``internal_moment`` the forces the internal moments stand for as multipliers (first harmonic, summing to
+        zero; docs/model.md section 4.1); zeros otherwise.
     rod_euler_load : float
         Euler buckling load [N] of one rod over one disk spacing ``l``, pinned at both disks (the holes hold the
         rod laterally but let it turn): ``pi^2 E I_b / l^2`` (0 without rods).
     rod_compression_ratio : ndarray, shape (d, n_b)
-        Each locked rod's compression over ``rod_euler_load`` (``rod_axial``; 0 in tension or without rod
-        forces). Above 1 the rod is past its buckling load (``rod_buckling``).
+        Each locked rod's compression over ``rod_euler_load`` (where ``rod_forces`` has forces; 0 in tension or
+        without them). Above 1 the rod is past its buckling load (``rod_buckling``).
     tendon_tensions : ndarray, shape (n_tendons, n)
         Piece tensions [N] (friction makes them differ from the actuator tensions).
     tensions : ndarray, shape (n_tendons,)
@@ -289,7 +292,8 @@ class SequenceRunner:
         rod_forces = outputs["f"].T[:d, : robot.n_rods] if d else np.zeros((0, robot.n_rods))
         stability_ = stability(problem, x, p, linearization.jacobian, lyapunov)
         if problem.options.locking != "rod_axial":
-            rod_forces = np.zeros((d, robot.n_rods))
+            multipliers = multiplier_rod_forces(robot, problem.options, moments) if d else None
+            rod_forces = np.zeros((d, robot.n_rods)) if multipliers is None else multipliers
         euler = rod_euler_load(robot, float(problem.parameter_blocks.get(p, "youngs_modulus")[0]))
         compression = np.maximum(-rod_forces, 0.0) / euler if euler > 0.0 else np.zeros_like(rod_forces)
         elapsed = time.perf_counter() - start

@@ -185,6 +185,18 @@ def rod_force_pattern(robot: Robot, planar: bool) -> np.ndarray:
     return -(n @ np.linalg.solve(s, p_transpose)) / rods.radius
 
 
+def multiplier_rod_forces(robot: Robot, options: ModelOptions, moments: np.ndarray) -> np.ndarray | None:
+    """The locked rods' axial forces ``f_i = K M_int,i`` (d, n_b) [N] (tension positive) that the internal moments
+    ``moments`` (d, m) [N m] (``m = 2``: ``(mx, my)``; planar ``m = 1``: ``my``) stand for where they are the
+    multipliers of the locked-length rows (``balance: virtual_work`` with ``internal_moment``; docs/model.md
+    section 4.1), else None (the rotated ``R_a M_int`` of the other formulations is no rod force)."""
+    if options.balance != "virtual_work" or options.locking != "internal_moment" or not robot.n_rods:
+        return None
+    moments = np.asarray(moments, dtype=float)
+    bending = moments[:, :2] if moments.shape[1] >= 2 else np.column_stack([np.zeros(len(moments)), moments[:, 0]])
+    return bending @ rod_force_pattern(robot, options.planar).T
+
+
 def arc_chord_lengths(robot: Robot, q: ca.SX, arc_length: float, chords: int) -> ca.SX:
     """The rod lengths (n_b,) [m] of one arc as ``chords`` chords each: the same sums as
     :func:`tdcr_nlp.model.loads.subsegment_rod_lengths` of one arc (equal to rounding), written with one arc
