@@ -61,8 +61,9 @@ def _horner(x: ca.SX, coefficients: list) -> ca.SX:
 
 def radial_weight(x: ca.SX) -> tuple[ca.SX, ca.SX]:
     """``g(x) = int_0^1 t / (1 - x t) dt = (-ln(1 - x) - x) / x^2`` (``g(0) = 1/2``) and ``g'(x) =
-    (1 / (1 - x) - 2 g) / x`` for ``x < 1``, smooth through ``x = 0``: the series ``sum_m x^m / (m + 2)``
-    (and its derivative) below ``|x| = 0.05``, a safe argument in the exact branch."""
+    (1 / (1 - x) - 2 g) / x`` for ``x < 1``, smooth through ``x = 0``: ``g'`` by its series ``sum_m (m + 1) x^m /
+    (m + 3)`` below ``|x| = 0.05`` (a safe argument in the exact branch), and ``g = (1 / (1 - x) - x g') / 2`` from it
+    in both branches (no cancellation: ``x g'`` is ``x / 3`` against 1), one branch fewer than two series."""
     small = ca.fabs(x) < _SERIES_SWITCH
     x_safe = ca.if_else(small, 0.5, x)
     # 1 - x > 0 on every physical state (a rod's curvature |k| / (1 - r_b k_b)); the floor keeps a solver's
@@ -70,9 +71,9 @@ def radial_weight(x: ca.SX) -> tuple[ca.SX, ca.SX]:
     rest = ca.fmax(1 - x_safe, 1e-9)
     g_exact = (-ca.log(rest) - x_safe) / (x_safe * x_safe)
     dg_exact = (1 / rest - 2 * g_exact) / x_safe
-    g_series = _horner(x, [1.0 / (m + 2) for m in range(11)])
     dg_series = _horner(x, [(m + 1.0) / (m + 3) for m in range(10)])
-    return ca.if_else(small, g_series, g_exact), ca.if_else(small, dg_series, dg_exact)
+    dg = ca.if_else(small, dg_series, dg_exact)
+    return (1 / ca.fmax(1 - x, 1e-9) - x * dg) / 2, dg
 
 
 def arc_spin(q: ca.SX, rotation: ca.SX, arc_length: float) -> ca.SX:
