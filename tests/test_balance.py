@@ -41,6 +41,22 @@ def test_default_balance_is_proximal_and_unknown_is_rejected():
         ModelOptions(balance="virtual_work", constant_curvature=True)
 
 
+def test_virtual_work_defaults_to_exact_rod_lengths_and_keeps_explicit_chords(tmp_path):
+    """``rod_length`` unset is the balance's own (docs/model.md section 6.1): chords for proximal (unchanged),
+    exact for virtual_work; an explicit value is kept, in the API and in a scenario file."""
+    assert ModelOptions().rod_length == "chords" and ModelOptions() == ModelOptions(rod_length="chords")
+    assert VIRTUAL_WORK.rod_length == "exact"
+    assert ModelOptions(balance="virtual_work", rod_length="chords").rod_length == "chords"
+    assert replace(ModelOptions(), balance="virtual_work", rod_length=None).rod_length == "exact"
+    text = (CONFIGS / "paper_case3.yaml").read_text()
+    assert "balance" not in text and "rod_length" not in text
+    for extra, expected in (("", "exact"), ("  rod_length: chords\n", "chords")):
+        path = tmp_path / f"vw_{expected}.yaml"
+        path.write_text(text.replace("model:\n", "model:\n  balance: virtual_work\n" + extra, 1))
+        assert load_scenario(path).model.rod_length == expected
+    assert load_scenario(CONFIGS / "paper_case3.yaml").model.rod_length == "chords"
+
+
 def test_unknown_balance_in_a_scenario_is_named_with_its_key_path(tmp_path, capsys):
     text = (CONFIGS / "bend_90.yaml").read_text().replace("  rod_points: 10\n",
                                                           "  rod_points: 10\n  balance: midpoint\n")
@@ -234,6 +250,30 @@ def test_arc_spin_is_the_derivative_of_the_arc_rotation(q):
     spins = ca.Function("spins", [q_sym], [arc_spin(q_sym, rotation, s), by_ad])
     ours, expected = (v.full() for v in spins(np.array(q)))
     np.testing.assert_allclose(ours, expected, rtol=0, atol=1e-14 * s)
+
+
+@pytest.mark.parametrize("q", [(0.0, 0.0, 0.7), (1e-3, -2e-3, 0.5), (4.0, 5.0, -1.0), (6.6, 0.2, 0.0), (6.7, 0.1, 2.0),
+                               (9.0, -14.0, 3.0), (40.0, 25.0, 0.0)])
+def test_closed_form_load_work_is_the_arc_transforms_derivative(q):
+    """``arc_load_work`` (closed form) against CasADi's derivatives of the arc transform, ``dp/dq^T F + spin^T
+    (M - p x F)``, and its ``q``-Jacobian (the Jacobian's local block), on both sides of the series switch
+    (``theta^2 = 1e-2`` at |k| = 6.67 1/m here)."""
+    from tdcr_nlp.model.kinematics import arc_transform
+    from tdcr_nlp.model.virtual_work import arc_load_work, arc_spin
+
+    s = 0.015
+    q_sym, f_sym, m_sym = ca.SX.sym("q", 3), ca.SX.sym("F", 3), ca.SX.sym("M", 3)
+    rotation, position = arc_transform(q_sym, s)
+    by_ad = (ca.mtimes(ca.jacobian(position, q_sym).T, f_sym)
+             + ca.mtimes(arc_spin(q_sym, rotation, s).T, m_sym - ca.cross(position, f_sym)))
+    ours = arc_load_work(q_sym, f_sym, m_sym, s)
+    both = ca.Function("w", [q_sym, f_sym, m_sym], [ours, by_ad, ca.jacobian(ours, q_sym), ca.jacobian(by_ad, q_sym)])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        force, moment = rng.normal(size=3), 0.02 * rng.normal(size=3)
+        value, expected, jac, expected_jac = (v.full() for v in both(np.array(q), force, moment))
+        np.testing.assert_allclose(value, expected, rtol=0, atol=1e-14 * np.abs(expected).max())
+        np.testing.assert_allclose(jac, expected_jac, rtol=0, atol=1e-12 * np.abs(expected_jac).max())
 
 
 def test_model_auto_keeps_the_balance_and_its_reductions_stay_exact():
