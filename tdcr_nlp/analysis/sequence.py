@@ -26,7 +26,7 @@ import numpy as np
 from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, continue_along, max_norm
 from tdcr_nlp.analysis.stability import Stability, stability
 from tdcr_nlp.analysis.rod_friction import carried_hole_state, carried_rod_forces, split_by_material
-from tdcr_nlp.analysis.stick_slip import HoleState, follow_with_memory, initial_hole_state
+from tdcr_nlp.analysis.stick_slip import HoleState, follow_with_memory, initial_hole_state, rescue_release
 from tdcr_nlp.loading import PULL, Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.layout import Portion, next_locked_lengths, span_lengths
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem, core_cache_info
@@ -258,14 +258,17 @@ class SequenceRunner:
         return problem
 
     def _follow(self, problem: StaticsProblem, x: np.ndarray, p_start: np.ndarray, p_end: np.ndarray, *,
-                reuse: Linearization | None, holes: HoleState | None) -> tuple[PathReport, HoleState | None]:
+                reuse: Linearization | None, holes: HoleState | None,
+                rescue: bool = True) -> tuple[PathReport, HoleState | None]:
         """Continuous loading from ``p_start`` to ``p_end``; with stick-slip holes in increments with the
-        active-set iteration (:mod:`tdcr_nlp.analysis.stick_slip`), returning the hole state at the end."""
+        active-set iteration (:mod:`tdcr_nlp.analysis.stick_slip`; ``rescue``: its complementarity rescue of a
+        failed increment), returning the hole state at the end."""
         if holes is None:
             return continue_along(problem, self.chain, x, p_start, p_end, options=self.continuation,
                                   linearization=reuse), None
         path = follow_with_memory(problem, self.chain, x, p_start, p_end, state=holes, options=self.continuation,
-                                  increments=self.continuation.friction_increments, linearization=reuse)
+                                  increments=self.continuation.friction_increments, linearization=reuse,
+                                  rescue=rescue)
         return path.report, path.state
 
     def _result(self, index: int, label: str, problem: StaticsProblem, *, x: np.ndarray, p: np.ndarray,
@@ -396,12 +399,19 @@ class SequenceRunner:
         if max_norm(offset) > 0.1 * self.chain.tolerance:
             # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
             faded = new_problem.parameter_blocks.with_block(p_old, "residual_offset", offset)
-            report, holes = self._follow(new_problem, x_init, faded, p_old, reuse=None, holes=holes)
-            iterations, substeps, x = report.iterations, report.substeps, report.x
-            reuse = report.linearization
+            carried = holes
+            report, holes = self._follow(new_problem, x_init, faded, p_old, reuse=None, holes=holes, rescue=False)
             if not report.success and np.any(p_new != p_old):
                 report = self._settle_after_release(new_problem, report, p_new)
                 settled = report.success
+            if not report.success and carried is not None:
+                # stick-slip: the release at the old loads as one complementarity problem (docs/model.md section
+                # 3.4, "Rescue"; only where the fade and the settling above both fail)
+                rescued = rescue_release(new_problem, self.chain, x_init, p_old, state=carried)
+                if rescued is not None:
+                    report, holes = rescued
+            iterations, substeps, x = report.iterations, report.substeps, report.x
+            reuse = report.linearization
         if report.success and not settled:
             snap, faded_path = report.snap_at, report.path
             if holes is not None:

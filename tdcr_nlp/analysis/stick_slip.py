@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from tdcr_nlp.analysis.continuation import PathReport, continue_along
+from tdcr_nlp.analysis.stability import stability
 from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.model.stick_slip import hole_index
 from tdcr_nlp.solve.backends import SolverChain
@@ -41,6 +42,7 @@ MAX_ACTIVE_SET_ITERATIONS = 60
 CONE_TOLERANCE = 1e-9  # relative: |ell| <= mu beta (1 + tol) + tol counts as inside the cone
 SLIP_TOLERANCE = 1e-12  # [m per m of robot length]: a slip below this is no slip
 WANDERING_PASSES = 8  # with rod friction: passes of one increment after which only the worst violation switches
+COMPLEMENTARITY_STEPS = 500  # pseudo-time steps of the complementarity rescue (overdamped motion, modes updated)
 
 
 @dataclass(frozen=True)
@@ -190,12 +192,18 @@ def follow_with_memory(
     options: ContinuationOptions = ContinuationOptions(),
     increments: int = 8,
     linearization: Linearization | None = None,
+    rescue: bool = True,
 ) -> FrictionPath:
     """Follow the equilibrium from ``(x0, p_start)`` to ``p_end`` with stick-slip holes (module docstring).
 
     ``p_start`` and ``p_end`` are interpolated linearly except for the hole blocks, which come from ``state``
     (updated increment by increment). Returns the combined report (``success=False`` with the reason when an
     increment's continuation or its active set fails) and the state at the last accepted point.
+
+    ``rescue``: where an increment fails (its one-at-a-time active set does not settle, or its path stops at a
+    fold with consistent modes and no snap target), its end state is sought as the complementarity problem of
+    the increment (:func:`settle_complementarity`) before the path is given up. It acts only where the path
+    would otherwise fail.
     """
     evaluator_ = evaluator(problem, chain.options.compiled)
     p_start, p_end = np.asarray(p_start, dtype=float), np.asarray(p_end, dtype=float)
@@ -235,10 +243,16 @@ def follow_with_memory(
             if revised is not None and not report.success and revised.same_modes(trial_state):
                 revised = None
             if revised is None:
-                report.iterations, report.substeps = total.iterations, total.substeps + report.substeps
-                report.path = total.path + report.path
-                report.message = f"stick-slip increment {i + 1}/{count}: {report.message}"
-                return FrictionPath(report, state, active_iterations)
+                starts = [y for y in (report.last_x, x) if y is not None]
+                rescued = rescue_increment(problem, chain, starts, p_b, state=state, slack=slack,
+                                  at=(i + (report.stopped_at or 0.0)) / count) if rescue else None
+                if rescued is None:
+                    report.iterations, report.substeps = total.iterations, total.substeps + report.substeps
+                    report.path = total.path + report.path
+                    report.message = f"stick-slip increment {i + 1}/{count}: {report.message}"
+                    return FrictionPath(report, state, active_iterations)
+                report, trial_state = rescued
+                break
             if report.success and revised.same_modes(trial_state):
                 break
             wandering = problem.n_rod_holes > 0 and len(seen) >= WANDERING_PASSES  # rod friction (section 3.5)
@@ -249,16 +263,21 @@ def follow_with_memory(
                 revised = revise_modes(problem, trial_state, values, True, slack)
             trial_state, here = revised, None
         else:
-            total.success = False
-            total.x, total.last_x, total.stopped_at = x, x, i / count
-            total.message = (f"stick-slip increment {i + 1}/{count}: the hole modes did not settle in "
-                             f"{MAX_ACTIVE_SET_ITERATIONS} active-set iterations")
-            return FrictionPath(total, state, active_iterations)
+            rescued = rescue_increment(problem, chain, [x], p_b, state=state, slack=slack,
+                              at=i / count) if rescue else None
+            if rescued is None:
+                total.success = False
+                total.x, total.last_x, total.stopped_at = x, x, i / count
+                total.message = (f"stick-slip increment {i + 1}/{count}: the hole modes did not settle in "
+                                 f"{MAX_ACTIVE_SET_ITERATIONS} active-set iterations")
+                return FrictionPath(total, state, active_iterations)
+            report, trial_state = rescued
         x = report.x
         state = commit(problem, trial_state, x, b)
         total.substeps += report.substeps
         total.path += report.path
         total.snap_at = report.snap_at if total.snap_at is None else total.snap_at
+        total.iterations += report.iterations if report.method == COMPLEMENTARITY else 0
         total.message, total.method, total.residual_norm = report.message, report.method, report.residual_norm
         here = _recommitted(evaluator_, report.linearization, state.apply(problem, p_b), problem)
     total.x = x
@@ -266,6 +285,157 @@ def follow_with_memory(
     if total.snap_at is None and moved:
         total.message = f"{total.message} ({count} stick-slip increments, {active_iterations} active-set passes)"
     return FrictionPath(total, state, active_iterations)
+
+
+COMPLEMENTARITY = "complementarity"  # the method name of an increment the rescue solved
+NATURAL_MAP_RATIOS = (0.1, 0.01)  # rho / (the stuck row's scale) tried in turn (docs/model.md section 3.4, "Rescue")
+
+
+def _stuck_row_scale(problem: StaticsProblem) -> float:
+    """``E_t A_t / (L tau_90)`` [1/m], the stuck row's scale (:func:`tdcr_nlp.model.stick_slip.hole_rows`)."""
+    robot = problem.robot
+    return robot.tendon_axial_stiffness / (robot.length * robot.ninety_degree_tension())
+
+
+def natural_modes(problem: StaticsProblem, state: HoleState, values: HoleValues, slack: np.ndarray, *,
+                  rho: float) -> HoleState:
+    """The modes the natural map of the cone conditions picks at a point (docs/model.md section 3.4, "Rescue"):
+    with the slip ``s = sigma - sigma*`` [m] and ``z = ell + rho s`` (``rho`` [1/m] > 0), a hole sticks where
+    ``|z| <= mu beta``, slides in release where ``z > mu beta`` and in pull where ``z < -mu beta``; ``slack``
+    (n_h,) holes slide in pull. Tendon holes only (no rod friction)."""
+    mu = float(problem.robot.friction_coefficient)
+    z = values.log_ratio + rho * (values.sigma - state.material)
+    stuck = np.abs(z) <= mu * values.beta
+    direction = np.where(stuck, state.direction, np.where(z > 0.0, -1.0, 1.0))
+    return _with_slack(problem, replace(state, stuck=stuck.astype(float), direction=direction), slack)
+
+
+def settle_complementarity(problem: StaticsProblem, chain: SolverChain, x0: np.ndarray, p: np.ndarray, *,
+                           state: HoleState, slack: np.ndarray):
+    """An equilibrium at the loads ``p`` (n_p,) whose hole modes are part of the solution (docs/model.md section
+    3.4, "Rescue"), reached by the overdamped motion from ``x0`` with every hole's mode following the motion.
+
+    The unknown is ``x`` alone; the hole conditions are the natural-map equations ``F_j = ell_j - mid(-mu beta_j,
+    ell_j + rho s_j, mu beta_j) = 0`` (:func:`natural_modes` picks the piece at ``x``; on it ``F_j`` is the model's
+    hole row of that mode, the stuck row scaled by ``rho`` over its own scale and negated), the other rows the
+    model's. ``F`` is continuous and piecewise smooth; implicit-Euler pseudo-time steps ``(V / delta + J) dx =
+    -F`` (``J`` the Jacobian of the piece at ``x``, a generalised Jacobian, so large ``delta`` is the semismooth
+    Newton method) with the time-step rule of :class:`tdcr_nlp.solve.backends.PseudoTransientSolver`. ``rho`` is
+    ``NATURAL_MAP_RATIOS`` times the stuck row's scale, in turn. ``state``: ``sigma*`` (the increment's start).
+
+    Returns ``(x, modes, linearisation, steps)`` at a point whose model residual with its own modes is within
+    the chain's tolerance, whose modes :func:`revise_modes` keeps (every stuck hole inside its cone, every sliding
+    hole slipping its way) and which is stable; None otherwise.
+    """
+    total = 0
+    for ratio in NATURAL_MAP_RATIOS:
+        found, steps = _natural_map_motion(problem, chain, x0, p, state=state, slack=slack, ratio=ratio)
+        total += steps
+        if found is not None:
+            x, modes, here, values = found
+            consistent = revise_modes(problem, modes, values, False, slack).same_modes(modes)
+            if (consistent and here.residual_norm <= chain.tolerance
+                    and stability(problem, x, here.p, here.jacobian).stable):
+                return x, modes, here, total
+    return None
+
+
+def _natural_map_motion(problem: StaticsProblem, chain: SolverChain, x0: np.ndarray, p: np.ndarray, *,
+                        state: HoleState, slack: np.ndarray, ratio: float):
+    """:func:`settle_complementarity`'s motion for one ``rho = ratio E_t A_t / (L tau_90)``: ``((x, modes,
+    model linearisation, hole values), steps)``, or ``(None, steps)`` where it does not settle."""
+    evaluator_ = evaluator(problem, chain.options.compiled)
+    mass = problem.pseudo_time_matrix()
+    moving = np.any(mass != 0.0, axis=0)
+    scale = problem.x_scale
+    rows = slice(problem.n_x - problem.n_holes, problem.n_x)
+    rho = ratio * _stuck_row_scale(problem)
+
+    def at(x: np.ndarray):
+        values = hole_values(problem, x, state.apply(problem, p))  # ell, beta, sigma: independent of the modes
+        modes = natural_modes(problem, state, values, slack, rho=rho)
+        here = evaluator_.linearize(x, modes.apply(problem, p))
+        weight = np.ones(problem.n_x)
+        weight[rows] = np.where(modes.stuck > 0.5, -ratio, 1.0)  # F: the natural map's pieces
+        return values, modes, here, here.residual * weight, here.jacobian * weight[:, None]
+
+    x = np.asarray(x0, dtype=float)
+    point = at(x)
+    norm, delta = float(np.linalg.norm(point[3])), 1.0
+    for step_count in range(1, COMPLEMENTARITY_STEPS + 1):
+        values, modes, here, f, jac = point
+        if not (np.isfinite(norm) and np.all(np.isfinite(jac))):
+            return None, step_count
+        if here.residual_norm <= 1e-2 * chain.tolerance:
+            return (x, modes, here, values), step_count
+        stiffness = problem.stiffness(x, here.p, here.jacobian)
+        if np.all(np.isfinite(stiffness)):
+            softest = float(np.min(np.linalg.eigvals(stiffness).real, initial=np.inf))
+            if softest < 0.0:
+                delta = min(delta, 0.5 / -softest)
+        damping = 1.0  # the algebraic unknowns' step too (their rows change pieces along it)
+        for _ in range(40):
+            try:
+                dx = -damping * np.linalg.solve(mass / delta + jac, f)
+            except np.linalg.LinAlgError:
+                delta *= 0.25
+                continue
+            if np.max(np.abs(dx / scale)[moving], initial=0.0) > 0.5:
+                delta *= 0.25
+                continue
+            trial = at(x + dx)
+            trial_norm = float(np.linalg.norm(trial[3]))
+            if np.isfinite(trial_norm) and trial_norm <= 2.0 * norm:
+                break
+            delta, damping = 0.25 * delta, 0.5 * damping
+        else:
+            return None, step_count
+        delta = min(delta * max(norm / max(trial_norm, 1e-300), 1.0), 1e12)
+        x, point, norm = x + dx, trial, trial_norm
+    return None, COMPLEMENTARITY_STEPS
+
+
+def rescue_increment(problem: StaticsProblem, chain: SolverChain, starts: list, p_b: np.ndarray, *,
+                     state: HoleState, slack: np.ndarray, at: float) -> tuple[PathReport, HoleState] | None:
+    """A failed increment's (or release's) end state by :func:`settle_complementarity` from each of ``starts`` in
+    turn (the path's last equilibrium, the increment's start) under the end loads ``p_b``: the report of the
+    increment (one substep, a snap at ``at``, the fraction of the path where it failed) and the state with the
+    modes found and ``sigma*`` committed there; None where none is found or with rod friction (section 3.5)."""
+    if problem.n_rod_holes:
+        return None
+    for x0 in starts:
+        found = settle_complementarity(problem, chain, x0, p_b, state=state, slack=slack)
+        if found is None:
+            continue
+        x, modes, here, steps = found
+        report = PathReport(
+            x=x, success=True, iterations=steps, substeps=1, residual_norm=here.residual_norm, method=COMPLEMENTARITY,
+            snap_at=at, path=[x], linearization=here,
+            message=(f"converged ({COMPLEMENTARITY}: the end state with every hole's mode following the motion, "
+                     f"{steps} pseudo-time steps)"),
+        )
+        return report, modes
+    return None
+
+
+def rescue_release(problem: StaticsProblem, chain: SolverChain, x0: np.ndarray, p: np.ndarray, *,
+                   state: HoleState) -> tuple[PathReport, HoleState] | None:
+    """A layout change whose fade failed (docs/model.md section 3.4, "Rescue"): the release at the loads ``p``
+    (n_p, no residual offset) as one complementarity problem from the carried state ``x0`` with the carried hole
+    ``state`` (:func:`settle_complementarity`). Returns the fade's report (one substep, a snap at 0) and the hole
+    state with ``sigma*`` committed at the end, or None."""
+    slack = _slack(problem, p)
+    rescued = rescue_increment(problem, chain, [x0], p, state=_with_slack(problem, state, slack), slack=slack,
+                               at=0.0)
+    if rescued is None:
+        return None
+    report, modes = rescued
+    committed = commit(problem, modes, report.x, modes.apply(problem, p))
+    report.linearization = _recommitted(evaluator(problem, chain.options.compiled), report.linearization,
+                                        committed.apply(problem, p), problem)
+    report.message = ("the release has no path of consistent hole modes; the robot moves to the equilibrium of the "
+                      "new layout where every hole's mode follows its motion: " + report.message)
+    return report, committed
 
 
 def _modes_change_at(problem: StaticsProblem, state: HoleState, single: bool, slack: np.ndarray):
