@@ -13,14 +13,16 @@ import yaml
 
 from helpers import scenario_problems
 
+from tdcr_nlp.analysis import stick_slip
 from tdcr_nlp.analysis.robustness import solve_scene, sweep_tasks
-from tdcr_nlp.analysis.sequence import run_sequence, step_parameters, step_problem
+from tdcr_nlp.analysis.sequence import SequenceRunner, run_sequence, step_parameters, step_problem
 from tdcr_nlp.analysis.stick_slip import hole_values, hysteresis_loop
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import RELEASE, Environment, Step
 from tdcr_nlp.model.problem import ModelOptions, build_statics_problem
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.scenario import parse_scenario
+from tdcr_nlp.solve.backends import SolverOptions
 
 STICK_SLIP = ModelOptions(friction_model="stick_slip")
 GRAVITY = Environment((0.0, 0.0, -9.81))
@@ -160,6 +162,76 @@ def test_the_longest_robustness_scenes_without_equilibrium_under_the_direction_r
     (they had a ``stress`` mark outside it while they took minutes)."""
     rows = _scene(index).rows
     assert all(r["continuation_success"] and r["stable"] for r in rows)
+
+
+def _rescued_scene(index: int, monkeypatch, solver=None):
+    """Scene ``index`` of the stick-slip sweep solved by the runner (``solver``: its SolverOptions), with every
+    answer of the complementarity rescue (docs/model.md section 3.4, "Rescue") recorded as ``(problem, state, x,
+    modes, p, slack)``."""
+    found = []
+    original = stick_slip.settle_complementarity
+
+    def recorded(problem, chain, x0, p, *, state, slack):
+        answer = original(problem, chain, x0, p, state=state, slack=slack)
+        if answer is not None:
+            found.append((problem, state, answer[0], answer[1], p, slack))
+        return answer
+
+    monkeypatch.setattr(stick_slip, "settle_complementarity", recorded)
+    scene = sweep_tasks(index + 1, 2026, direct_subset=0, model=STICK_SLIP)[index].scene
+    return SequenceRunner(scene.robot, STICK_SLIP, solver).run(scene.steps, scene.environment), found
+
+
+def _assert_physical(result, found):
+    """Every step converged to a stable equilibrium whose residual, re-evaluated at the returned point with its
+    hole modes, is within the tolerance, every hole inside its friction cone and every sliding hole on its cone's
+    edge in its direction; at every rescued point the slips from the increment's start agree with the modes
+    (except on slack tendons, whose holes take up slack in pull)."""
+    assert result.success and found
+    for step in result.steps:
+        assert step.success and step.stability.stable
+        problem = step_problem(step)
+        p = step_parameters(problem, step)
+        assert np.max(np.abs(problem.residual(step.x, p).full())) <= 1e-10
+        mu = step.robot.friction_coefficient
+        values = hole_values(problem, step.x, p)
+        assert np.all(np.abs(values.log_ratio) <= mu * values.beta * (1 + 1e-9) + 1e-12)
+        sliding = step.hole_state.stuck < 0.5
+        edge = values.log_ratio + step.hole_state.direction * mu * values.beta
+        assert np.all(np.abs(edge[sliding]) <= 1e-9)
+    for problem, state, x, modes, p, slack in found:
+        mu = problem.robot.friction_coefficient
+        values = hole_values(problem, x, modes.apply(problem, p))
+        slip = values.sigma - state.material
+        stuck, sliding = modes.stuck > 0.5, (modes.stuck < 0.5) & ~slack
+        assert np.all(np.abs(slip[stuck]) <= 1e-12 * problem.robot.length)  # a stuck hole does not move
+        assert np.all(modes.direction[sliding] * slip[sliding] <= 1e-12 * problem.robot.length)  # slips its way
+        assert np.all(np.abs(values.log_ratio) <= mu * values.beta * (1 + 1e-9) + 1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:overflow encountered in dot:RuntimeWarning")  # the settling tried before
+def test_a_lock_release_whose_active_set_cycles_is_rescued_as_a_complementarity_problem(monkeypatch):
+    """Scene 885 (mu 0.23): step 2 releases locks 0 and 16; the one-at-a-time active set of the fade's first
+    increment cycles, and the overdamped motion with the modes fixed diverges (the step failed until 2026-12-18,
+    docs/benchmarks.md). The release, solved as one complementarity problem, converges (about 6 s of CPU)."""
+    result, found = _rescued_scene(885, monkeypatch)
+    _assert_physical(result, found)
+    assert result.steps[1].snap_through_at == 0.0  # the release, as one move
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(__import__("tdcr_nlp.solve.compiled", fromlist=["x"]).find_compiler() is None,
+                    reason="no C compiler on this machine")
+def test_a_fold_without_snap_target_is_rescued_as_a_complementarity_problem(monkeypatch):
+    """Scene 670 (mu 0.25): step 2's loading meets a fold in increment 5/8 with consistent modes, and the
+    overdamped motion with the modes fixed does not settle (the step failed until 2026-12-18). The motion with
+    every hole's mode following it settles in a stable equilibrium. Compiled, as the sweep runs it (about 45 s of
+    CPU once the unlocked stick-slip core is compiled, about 70 s of compiler CPU once per build cache; through
+    the virtual machine it takes minutes)."""
+    result, found = _rescued_scene(670, monkeypatch, SolverOptions(compiled=True))
+    _assert_physical(result, found)
+    assert result.steps[1].snap_through_at is not None
 
 
 SCENARIO = """

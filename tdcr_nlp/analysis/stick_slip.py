@@ -22,6 +22,12 @@ the continuation stops inside an increment (a stuck tendon whose tension runs ou
 increment's end), the modes are revised at the last equilibrium it reached and the increment is solved again.
 The accepted increment's ``sigma`` becomes ``sigma*``. A tendon whose tension at either end of the increment
 is zero is slack: all its holes slide (pull) and its ``sigma*`` follows the geometry.
+
+Where that fails (the modes do not settle, or the path stops at a fold with consistent modes and no snap
+target), the increment's end state is solved as the complementarity problem of the increment
+(:func:`settle_complementarity`: the natural-map residual of the cone conditions, followed by the overdamped
+motion with every hole's mode picked at the current point); a layout change whose fade and settling fail is
+solved the same way at its own loads (:func:`rescue_release`). docs/model.md section 3.4, "Rescue".
 """
 
 from __future__ import annotations
