@@ -26,7 +26,8 @@ import numpy as np
 from tdcr_nlp.analysis.continuation import ContinuationOptions, PathReport, continue_along, max_norm
 from tdcr_nlp.analysis.stability import Stability, stability
 from tdcr_nlp.analysis.rod_friction import carried_hole_state, carried_rod_forces, split_by_material
-from tdcr_nlp.analysis.stick_slip import HoleState, follow_with_memory, initial_hole_state, rescue_release
+from tdcr_nlp.analysis.stick_slip import (COMPLEMENTARITY, HoleState, follow_with_memory, initial_hole_state,
+                                          rescue_release)
 from tdcr_nlp.loading import PULL, Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.layout import Portion, next_locked_lengths, span_lengths
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem, build_statics_problem, core_cache_info
@@ -414,6 +415,9 @@ class SequenceRunner:
             reuse = report.linearization
         if report.success and not settled:
             snap, faded_path = report.snap_at, report.path
+            prefix = ("the release has no path of consistent hole modes and was solved as one complementarity problem "
+                      "(docs/model.md section 3.4); then " if report.method == COMPLEMENTARITY
+                      else "snap-through while the layout change faded; then ")
             if holes is not None:
                 p_old, p_new = holes.apply(new_problem, p_old), holes.apply(new_problem, p_new)
             report, holes = self._follow(new_problem, x, p_old, p_new, reuse=reuse, holes=holes)
@@ -422,7 +426,7 @@ class SequenceRunner:
             report.path = faded_path + report.path
             if snap is not None and report.snap_at is None:
                 report.snap_at = snap
-                report.message = "snap-through while the layout change faded; then " + report.message
+                report.message = prefix + report.message
         if report.success and report.method == "":
             report.method = "none"
             report.residual_norm = max_norm(evaluator_.residual(report.x, holes.apply(new_problem, p_new)

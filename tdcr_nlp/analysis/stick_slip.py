@@ -220,6 +220,7 @@ def follow_with_memory(
     active_iterations = 0
     moved = np.any(dp != 0.0)
     count = increments if moved else 1
+    rescued_increments: list[int] = []
     for i in range(count):
         p_a = p_start + (i / count) * dp
         p_b = p_start + ((i + 1) / count) * dp if i + 1 < count else p_end
@@ -258,6 +259,7 @@ def follow_with_memory(
                     report.message = f"stick-slip increment {i + 1}/{count}: {report.message}"
                     return FrictionPath(report, state, active_iterations)
                 report, trial_state = rescued
+                rescued_increments.append(i + 1)
                 break
             if report.success and revised.same_modes(trial_state):
                 break
@@ -278,6 +280,7 @@ def follow_with_memory(
                                  f"{MAX_ACTIVE_SET_ITERATIONS} active-set iterations")
                 return FrictionPath(total, state, active_iterations)
             report, trial_state = rescued
+            rescued_increments.append(i + 1)
         x = report.x
         state = commit(problem, trial_state, x, b)
         total.substeps += report.substeps
@@ -288,7 +291,11 @@ def follow_with_memory(
         here = _recommitted(evaluator_, report.linearization, state.apply(problem, p_b), problem)
     total.x = x
     total.linearization = here
-    if total.snap_at is None and moved:
+    if rescued_increments:
+        total.message = (f"snap-through: stick-slip increment {', '.join(map(str, rescued_increments))} of {count} "
+                         f"solved as the complementarity problem of the increment (docs/model.md section 3.4); then "
+                         f"{total.message} ({count} stick-slip increments, {active_iterations} active-set passes)")
+    elif total.snap_at is None and moved:
         total.message = f"{total.message} ({count} stick-slip increments, {active_iterations} active-set passes)"
     return FrictionPath(total, state, active_iterations)
 
