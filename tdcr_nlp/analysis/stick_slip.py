@@ -251,8 +251,9 @@ def follow_with_memory(
                 revised = None
             if revised is None:
                 starts = [y for y in (report.last_x, x) if y is not None]
+                at = (i + (report.stopped_at or 0.0)) / count
                 rescued = rescue_increment(problem, chain, starts, p_b, state=state, slack=slack,
-                                  at=(i + (report.stopped_at or 0.0)) / count) if rescue else None
+                                           at=at) if rescue else None
                 if rescued is None:
                     report.iterations, report.substeps = total.iterations, total.substeps + report.substeps
                     report.path = total.path + report.path
@@ -272,7 +273,7 @@ def follow_with_memory(
             trial_state, here = revised, None
         else:
             rescued = rescue_increment(problem, chain, [x], p_b, state=state, slack=slack,
-                              at=i / count) if rescue else None
+                                       at=i / count) if rescue else None
             if rescued is None:
                 total.success = False
                 total.x, total.last_x, total.stopped_at = x, x, i / count
@@ -413,7 +414,8 @@ def rescue_increment(problem: StaticsProblem, chain: SolverChain, starts: list, 
     """A failed increment's (or release's) end state by :func:`settle_complementarity` from each of ``starts`` in
     turn (the path's last equilibrium, the increment's start) under the end loads ``p_b``: the report of the
     increment (one substep, a snap at ``at``, the fraction of the path where it failed) and the state with the
-    modes found and ``sigma*`` committed there; None where none is found or with rod friction (section 3.5)."""
+    modes found (``sigma*`` still the start's: the caller commits); None where none is found or with rod friction
+    (section 3.5)."""
     if problem.n_rod_holes:
         return None
     for x0 in starts:
