@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from tdcr_nlp.model.kinematics import TAYLOR_SWITCH, arc_transform, sinc_terms, skew
+from tdcr_nlp.model.kinematics import TAYLOR_SWITCH, sinc_terms, skew
 from tdcr_nlp.model.loads import arc_chord_lengths, exact_rod_lengths
 from tdcr_nlp.robot import Robot
 
