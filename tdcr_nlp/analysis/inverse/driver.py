@@ -97,8 +97,12 @@ _CONSTRAINT_JACOBIANS: BoundedCache[tuple] = BoundedCache(SOLVER_CACHE_SIZE)
 _SOLVER_NUMBERS = itertools.count()  # names of the built solvers: inverse_0, inverse_1, ...
 
 
-def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact") -> tuple[ca.Function, float]:
+def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact", *,
+                 ipopt_settings: tuple[tuple[str, int | float | str], ...] = ()) -> tuple[ca.Function, float]:
     """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached).
+
+    ``ipopt_settings``: ``(name, value)`` pairs of IPOPT options that replace the defaults below for this solver
+    (planning's stiffness phase: :data:`tdcr_nlp.analysis.inverse.planning.STIFFNESS_IPOPT_SETTINGS`).
 
     NLPs with the same constraints (:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlpSpec.constraint_spec`: the
     shape-fit phase and the CMI phase of same-shape and planning) share one constraint Jacobian: the second
@@ -106,7 +110,7 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     differentiating ``g`` again (docs/benchmarks.md, "Inverse commands: where the time goes").
     """
     key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand,
-           options.share_constraint_jacobian)
+           options.share_constraint_jacobian, tuple(ipopt_settings))
     cached = _SOLVERS.get(key)
     if cached is not None:
         return cached[1], 0.0
@@ -126,6 +130,7 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
         "ipopt.max_iter": options.max_iterations,
         "ipopt.hessian_approximation": hessian,
     }
+    opts.update({f"ipopt.{name}": value for name, value in ipopt_settings})
     if shared is not None and shared[:3] == blocks:
         opts["jac_g"] = shared[3]
     solver = ca.nlpsol(f"inverse_{next(_SOLVER_NUMBERS)}", "ipopt", nlp.nlp, opts)

@@ -258,6 +258,26 @@ def plan_orders(tasks: Sequence[PlanTask]) -> list[tuple[PlanAlternative, float]
     return [plan_order(task) for task in tasks]
 
 
+# The stiffness phase's IPOPT settings (docs/benchmarks.md, "The plan's stiffness phase converged"): its CMI
+# objective has several local optima (plan_tip.yaml's order [0, 8]: log CMI + effort -3.285 and -3.815), and with
+# IPOPT's defaults the limited-memory Hessian (6 pairs for about 100 unknowns) wandered between them for hundreds of
+# iterations, so that a rounding-level change of the start decided the answer and how the run ended (an
+# acceptable-level stop, the iteration cap, or either optimum). A longer memory converges in about half the
+# iterations to one optimum from every start tried; no acceptable-level stop (only ``tol`` ends a run
+# successfully) and a higher cap let every run end at a KKT point to ``tol``.
+STIFFNESS_HISTORY = 100  # limited_memory_max_history
+STIFFNESS_ITERATIONS_FACTOR = 6  # max_iter = this times InverseOptions.max_iterations
+
+
+def stiffness_ipopt_settings(options: InverseOptions) -> tuple[tuple[str, int], ...]:
+    """IPOPT settings of the plan's stiffness phase (``(name, value)`` pairs for
+    :func:`~tdcr_nlp.analysis.inverse.driver.ipopt_solver`): ``acceptable_iter = 0`` (no acceptable-level stop),
+    ``limited_memory_max_history`` = :data:`STIFFNESS_HISTORY`, ``max_iter`` = :data:`STIFFNESS_ITERATIONS_FACTOR`
+    times ``options.max_iterations``."""
+    return (("acceptable_iter", 0), ("limited_memory_max_history", STIFFNESS_HISTORY),
+            ("max_iter", STIFFNESS_ITERATIONS_FACTOR * options.max_iterations))
+
+
 ORDERS_PER_BUILD = 4  # a plan NLP's two builds cost about the CPU time of this many orders' solves
 
 
@@ -408,7 +428,8 @@ def _plan_one(robot, order, steps, *, target, target_positions, weights, directi
         else:
             snlp, s_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                           compliance_form=options.compliance_form))
-            s_ipopt, s_build = ipopt_solver(snlp, options, options.compliance_hessian)
+            s_ipopt, s_build = ipopt_solver(snlp, options, options.compliance_hessian,
+                                            ipopt_settings=stiffness_ipopt_settings(options))
             build += s_nlp + s_build
             sp = _plan_parameters(snlp, robot, environment, steps, target_positions=target_positions, weights=weights,
                                   direction=direction)
