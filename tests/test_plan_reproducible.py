@@ -3,7 +3,8 @@
 ``configs/inverse/plan_tip.yaml``'s order [0, 8] has (at least) two local optima of ``log CMI + effort``
 (-3.285 and -3.815); with IPOPT's default limited-memory settings, which one a run reached, and whether it ended
 at the acceptable level or the iteration cap, was decided by rounding (docs/benchmarks.md, "The plan's stiffness
-phase converged"). With planning's stiffness settings (``stiffness_ipopt_settings``) every start converges to one.
+phase converged"). With the CMI phases' settings (``driver.cmi_phase_ipopt_settings``) every start converges to one;
+with IPOPT's defaults the start scaled by 1 + 1e-12 ended at the iteration cap (the slow test fails).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import tdcr_nlp.analysis.inverse.driver as driver
 import tdcr_nlp.analysis.inverse.planning as planning
 from tdcr_nlp.analysis.inverse import PlanTarget, plan_actuation
 from tdcr_nlp.inverse_config import load_inverse
@@ -40,15 +42,15 @@ def _plan_with_start_scaled(monkeypatch, factor: float):
     return plan
 
 
-def test_stiffness_settings_disable_the_acceptable_stop():
-    settings = dict(planning.stiffness_ipopt_settings(planning.InverseOptions(max_iterations=100)))
-    assert settings == {"acceptable_iter": 0, "limited_memory_max_history": planning.STIFFNESS_HISTORY,
-                        "max_iter": 100 * planning.STIFFNESS_ITERATIONS_FACTOR}
+def test_cmi_phase_settings_disable_the_acceptable_stop():
+    settings = dict(driver.cmi_phase_ipopt_settings(driver.InverseOptions(max_iterations=100)))
+    assert settings == {"acceptable_iter": 0, "limited_memory_max_history": driver.CMI_PHASE_HISTORY,
+                        "max_iter": 100 * driver.CMI_PHASE_ITERATIONS_FACTOR}
 
 
 @pytest.mark.slow
 def test_plan_stiffness_phase_is_independent_of_rounding_in_its_start(monkeypatch):
-    plans = [_plan_with_start_scaled(monkeypatch, factor) for factor in (1.0, 1.0 + 1e-15, 1.0 - 1e-12)]
+    plans = [_plan_with_start_scaled(monkeypatch, factor) for factor in (1.0, 1.0 + 1e-15, 1.0 + 1e-12, 1.0 - 1e-12)]
     reference = plans[0].alternatives[0]
     for plan in plans:
         assert plan.success, plan.message

@@ -102,7 +102,7 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached).
 
     ``ipopt_settings``: ``(name, value)`` pairs of IPOPT options that replace the defaults below for this solver
-    (planning's stiffness phase: :data:`tdcr_nlp.analysis.inverse.planning.STIFFNESS_IPOPT_SETTINGS`).
+    (the CMI phases: :func:`cmi_phase_ipopt_settings`).
 
     NLPs with the same constraints (:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlpSpec.constraint_spec`: the
     shape-fit phase and the CMI phase of same-shape and planning) share one constraint Jacobian: the second
@@ -138,6 +138,26 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
         _CONSTRAINT_JACOBIANS.put(jacobian_key, (*blocks, solver.get_function("nlp_jac_g")))
     _SOLVERS.put(key, (nlp, solver))
     return solver, time.perf_counter() - start
+
+
+# The CMI phases' IPOPT settings (planning's stiffness phase and same-shape's CMI phase; docs/benchmarks.md, "The
+# plan's stiffness phase converged"): a CMI objective can have several local optima (plan_tip.yaml's order
+# [0, 8]: log CMI + effort -3.285 and -3.815), and with IPOPT's defaults the limited-memory Hessian (6 pairs for
+# about 100 unknowns) wandered between them for hundreds of iterations, so that a rounding-level change of the
+# start decided the answer and how the run ended (an acceptable-level stop, the iteration cap, or either
+# optimum). A longer memory converged to one optimum from every start tried, in fewer iterations; no
+# acceptable-level stop (only ``tol`` ends a run as converged) and a higher cap let every run end at a KKT point.
+CMI_PHASE_HISTORY = 100  # limited_memory_max_history
+CMI_PHASE_ITERATIONS_FACTOR = 6  # max_iter = this times InverseOptions.max_iterations
+
+
+def cmi_phase_ipopt_settings(options: InverseOptions) -> tuple[tuple[str, int], ...]:
+    """IPOPT settings (``(name, value)`` pairs for :func:`ipopt_solver`) of a CMI phase, the second phase of
+    planning and same-shape: ``acceptable_iter = 0`` (no acceptable-level stop), ``limited_memory_max_history`` =
+    :data:`CMI_PHASE_HISTORY`, ``max_iter`` = :data:`CMI_PHASE_ITERATIONS_FACTOR` times
+    ``options.max_iterations``."""
+    return (("acceptable_iter", 0), ("limited_memory_max_history", CMI_PHASE_HISTORY),
+            ("max_iter", CMI_PHASE_ITERATIONS_FACTOR * options.max_iterations))
 
 
 # spec -> Gauss-Newton Function (built or loaded) in this process, bounded like the solvers

@@ -19,7 +19,8 @@ from tdcr_nlp.model.problem import ModelOptions, locked_portions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.analysis.inverse.driver import (
-    InverseOptions, NlpRun, as_disk_array, build_nlp, check_model_terms, copy_friction_directions, disk_errors,
+    InverseOptions, NlpRun, as_disk_array, build_nlp, check_model_terms, cmi_phase_ipopt_settings,
+    copy_friction_directions, disk_errors,
     ipopt_solver, is_complete, nlp_disk_positions, nlp_tensions, replace_tensions, run_first_phase, run_ipopt,
     shape_parameters, step_layouts, transfer_solution, verify_forward, with_lock_disks,
 )
@@ -258,26 +259,6 @@ def plan_orders(tasks: Sequence[PlanTask]) -> list[tuple[PlanAlternative, float]
     return [plan_order(task) for task in tasks]
 
 
-# The stiffness phase's IPOPT settings (docs/benchmarks.md, "The plan's stiffness phase converged"): its CMI
-# objective has several local optima (plan_tip.yaml's order [0, 8]: log CMI + effort -3.285 and -3.815), and with
-# IPOPT's defaults the limited-memory Hessian (6 pairs for about 100 unknowns) wandered between them for hundreds of
-# iterations, so that a rounding-level change of the start decided the answer and how the run ended (an
-# acceptable-level stop, the iteration cap, or either optimum). A longer memory converges in about half the
-# iterations to one optimum from every start tried; no acceptable-level stop (only ``tol`` ends a run
-# successfully) and a higher cap let every run end at a KKT point to ``tol``.
-STIFFNESS_HISTORY = 100  # limited_memory_max_history
-STIFFNESS_ITERATIONS_FACTOR = 6  # max_iter = this times InverseOptions.max_iterations
-
-
-def stiffness_ipopt_settings(options: InverseOptions) -> tuple[tuple[str, int], ...]:
-    """IPOPT settings of the plan's stiffness phase (``(name, value)`` pairs for
-    :func:`~tdcr_nlp.analysis.inverse.driver.ipopt_solver`): ``acceptable_iter = 0`` (no acceptable-level stop),
-    ``limited_memory_max_history`` = :data:`STIFFNESS_HISTORY`, ``max_iter`` = :data:`STIFFNESS_ITERATIONS_FACTOR`
-    times ``options.max_iterations``."""
-    return (("acceptable_iter", 0), ("limited_memory_max_history", STIFFNESS_HISTORY),
-            ("max_iter", STIFFNESS_ITERATIONS_FACTOR * options.max_iterations))
-
-
 ORDERS_PER_BUILD = 4  # a plan NLP's two builds cost about the CPU time of this many orders' solves
 
 
@@ -325,7 +306,9 @@ def plan_actuation(
     ``D_e`` = the first ``e`` locks. Phase A minimises the tip (or shape) and direction errors (exact Hessian);
     when they meet the tolerances, phase B minimises ``+-log CMI + effort_weight sum (tau/tau_s)^2``
     (``stiffness="max"``: ``+``, the stiffest; ``"min"``: ``-``; ``"none"``: effort only) with the tolerances as
-    constraints. Each alternative is verified by the forward sequence. Targets no order reaches end with
+    constraints (limited-memory Hessian with
+    :func:`~tdcr_nlp.analysis.inverse.driver.cmi_phase_ipopt_settings`, docs/scenario.md "Stiffness phase").
+    Each alternative is verified by the forward sequence. Targets no order reaches end with
     ``success=False`` and the reason of the closest one (out of reach, negative or too much tension).
     The orders are independent pieces for :func:`~tdcr_nlp.analysis.executor.execute` (``execution``; default
     this process); the answer does not depend on where they ran.
@@ -429,7 +412,7 @@ def _plan_one(robot, order, steps, *, target, target_positions, weights, directi
             snlp, s_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                           compliance_form=options.compliance_form))
             s_ipopt, s_build = ipopt_solver(snlp, options, options.compliance_hessian,
-                                            ipopt_settings=stiffness_ipopt_settings(options))
+                                            ipopt_settings=cmi_phase_ipopt_settings(options))
             build += s_nlp + s_build
             sp = _plan_parameters(snlp, robot, environment, steps, target_positions=target_positions, weights=weights,
                                   direction=direction)

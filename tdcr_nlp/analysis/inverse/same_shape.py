@@ -24,7 +24,8 @@ from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.analysis.inverse.driver import (
-    InverseOptions, as_disk_array, build_nlp, check_model_terms, copy_friction_directions, disk_errors,
+    InverseOptions, as_disk_array, build_nlp, check_model_terms, cmi_phase_ipopt_settings, copy_friction_directions,
+    disk_errors,
     ipopt_solver, is_complete, nlp_disk_positions, nlp_tensions, replace_tensions, run_first_phase, run_ipopt,
     shape_parameters, step_layouts, transfer_solution, verify_forward, with_lock_disks,
 )
@@ -210,7 +211,8 @@ def find_same_shape(
         assert shape_tolerance is not None  # checked above: the CMI objective needs it
         cnlp, c_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                       compliance_form=options.compliance_form))
-        c_ipopt, c_build = ipopt_solver(cnlp, options, options.compliance_hessian)
+        c_ipopt, c_build = ipopt_solver(cnlp, options, options.compliance_hessian,
+                                        ipopt_settings=cmi_phase_ipopt_settings(options))
         build += c_nlp + c_build
         cp = shape_parameters(cnlp, robot, environment, steps, target=target, weights=weights)
         copy_friction_directions(nlp, p, cnlp, cp)
