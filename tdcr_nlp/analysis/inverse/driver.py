@@ -46,10 +46,12 @@ class InverseOptions:
     tolerance : float
         IPOPT ``tol`` (and ``constr_viol_tol``); the constraints are dimensionless residuals.
     max_iterations : int
-        IPOPT ``max_iter`` per phase.
+        IPOPT ``max_iter`` per phase (the CMI phases: :data:`CMI_PHASE_ITERATIONS_FACTOR` times this).
     compliance_hessian : str
         ``limited-memory`` (default) or ``exact`` for the CMI phase (exact needs third derivatives of the
-        residual: minutes to build at n = 16, see scripts/bench_inverse.py).
+        residual: minutes to build at n = 16, see scripts/bench_inverse.py; with ``compliance_form="lifted"`` the
+        plan's two-step stiffness phase took 94 s and 4.8 GB, docs/benchmarks.md "The plan's stiffness phase
+        converged"). The limited-memory phase runs with :func:`cmi_phase_ipopt_settings`.
     compliance_form : str
         ``solve`` or ``lifted`` (see :mod:`tdcr_nlp.model.inverse_nlp`).
     branch_tolerance : float
