@@ -19,7 +19,8 @@ from tdcr_nlp.model.problem import ModelOptions, locked_portions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.analysis.inverse.driver import (
-    InverseOptions, NlpRun, as_disk_array, build_nlp, check_model_terms, copy_friction_directions, disk_errors,
+    InverseOptions, NlpRun, as_disk_array, build_nlp, check_model_terms, cmi_phase_ipopt_settings,
+    copy_friction_directions, disk_errors,
     ipopt_solver, is_complete, nlp_disk_positions, nlp_tensions, replace_tensions, run_first_phase, run_ipopt,
     shape_parameters, step_layouts, transfer_solution, verify_forward, with_lock_disks,
 )
@@ -305,7 +306,9 @@ def plan_actuation(
     ``D_e`` = the first ``e`` locks. Phase A minimises the tip (or shape) and direction errors (exact Hessian);
     when they meet the tolerances, phase B minimises ``+-log CMI + effort_weight sum (tau/tau_s)^2``
     (``stiffness="max"``: ``+``, the stiffest; ``"min"``: ``-``; ``"none"``: effort only) with the tolerances as
-    constraints. Each alternative is verified by the forward sequence. Targets no order reaches end with
+    constraints (limited-memory Hessian with
+    :func:`~tdcr_nlp.analysis.inverse.driver.cmi_phase_ipopt_settings`, docs/scenario.md "Stiffness phase").
+    Each alternative is verified by the forward sequence. Targets no order reaches end with
     ``success=False`` and the reason of the closest one (out of reach, negative or too much tension).
     The orders are independent pieces for :func:`~tdcr_nlp.analysis.executor.execute` (``execution``; default
     this process); the answer does not depend on where they ran.
@@ -408,7 +411,8 @@ def _plan_one(robot, order, steps, *, target, target_positions, weights, directi
         else:
             snlp, s_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                           compliance_form=options.compliance_form))
-            s_ipopt, s_build = ipopt_solver(snlp, options, options.compliance_hessian)
+            s_ipopt, s_build = ipopt_solver(snlp, options, options.compliance_hessian,
+                                            ipopt_settings=cmi_phase_ipopt_settings(options))
             build += s_nlp + s_build
             sp = _plan_parameters(snlp, robot, environment, steps, target_positions=target_positions, weights=weights,
                                   direction=direction)
