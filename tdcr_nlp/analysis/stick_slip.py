@@ -40,7 +40,7 @@ from tdcr_nlp.analysis.continuation import PathReport, continue_along
 from tdcr_nlp.analysis.stability import stability
 from tdcr_nlp.model.problem import StaticsProblem
 from tdcr_nlp.model.stick_slip import hole_index
-from tdcr_nlp.solve.backends import SolverChain
+from tdcr_nlp.solve.backends import PseudoTransientSolver, SolverChain, implicit_euler_step, unstable_time_step
 from tdcr_nlp.solve.engine import Linearization, evaluator
 from tdcr_nlp.solve.path import ContinuationOptions
 
@@ -373,6 +373,10 @@ def _natural_map_motion(problem: StaticsProblem, chain: SolverChain, x0: np.ndar
         weight[rows] = np.where(modes.stuck > 0.5, -ratio, 1.0)  # F: the natural map's pieces
         return values, modes, here, here.residual * weight, here.jacobian * weight[:, None]
 
+    def evaluate(y: np.ndarray):
+        trial = at(y)
+        return trial, trial[3]
+
     x = np.asarray(x0, dtype=float)
     point = at(x)
     norm, delta = float(np.linalg.norm(point[3])), 1.0
@@ -384,28 +388,16 @@ def _natural_map_motion(problem: StaticsProblem, chain: SolverChain, x0: np.ndar
             return (x, modes, here, values), step_count
         stiffness = problem.stiffness(x, here.p, here.jacobian)
         if np.all(np.isfinite(stiffness)):
-            softest = float(np.min(np.linalg.eigvals(stiffness).real, initial=np.inf))
-            if softest < 0.0:
-                delta = min(delta, 0.5 / -softest)
-        damping = 1.0  # the algebraic unknowns' step too (their rows change pieces along it)
-        for _ in range(40):
-            try:
-                dx = -damping * np.linalg.solve(mass / delta + jac, f)
-            except np.linalg.LinAlgError:
-                delta *= 0.25
-                continue
-            if np.max(np.abs(dx / scale)[moving], initial=0.0) > 0.5:
-                delta *= 0.25
-                continue
-            trial = at(x + dx)
-            trial_norm = float(np.linalg.norm(trial[3]))
-            if np.isfinite(trial_norm) and trial_norm <= 2.0 * norm:
-                break
-            delta, damping = 0.25 * delta, 0.5 * damping
-        else:
+            delta = unstable_time_step(delta, stiffness)
+        # the pseudo-transient solver's step rule; the algebraic unknowns' step is damped too (their rows change
+        # pieces along it)
+        accepted = implicit_euler_step(evaluate, x, f, jac, norm, delta, mass=mass, scale=scale, moving=moving,
+                                       largest_move=PseudoTransientSolver.largest_move,
+                                       largest_time_step=PseudoTransientSolver.largest_time_step, damping_cut=0.5)
+        if accepted is None:
             return None, step_count
-        delta = min(delta * max(norm / max(trial_norm, 1e-300), 1.0), 1e12)
-        x, point, norm = x + dx, trial, trial_norm
+        dx, point, norm, delta = accepted
+        x = x + dx
     return None, COMPLEMENTARITY_STEPS
 
 

@@ -224,6 +224,41 @@ class LeastSquaresSolver(_Backend):
         return result.x, result.iterations, result.message
 
 
+def unstable_time_step(delta: float, stiffness: np.ndarray) -> float:
+    """The pseudo-time step ``delta`` kept below ``1 / (2 a)`` where the stiffness (finite) has an eigenvalue of
+    real part ``-a < 0`` (:class:`PseudoTransientSolver`: the motion then leaves an unstable equilibrium)."""
+    softest = float(np.min(np.linalg.eigvals(stiffness).real, initial=np.inf))
+    return min(delta, 0.5 / -softest) if softest < 0.0 else delta
+
+
+def implicit_euler_step(evaluate, x: np.ndarray, r: np.ndarray, jac: np.ndarray, norm: float, delta: float, *,
+                        mass: np.ndarray, scale: np.ndarray, moving: np.ndarray, largest_move: float,
+                        largest_time_step: float, damping_cut: float = 1.0):
+    """One accepted implicit-Euler step of the overdamped motion ``V dx/dt = -r`` (:class:`PseudoTransientSolver`):
+    ``(V / delta + J) dx = -damping r`` at ``x`` (n_x,) with ``r`` (n_x,), ``J = jac`` (n_x, n_x), ``norm = |r|_2``;
+    a step that moves an unknown of ``moving`` by more than ``largest_move`` (scaled by ``scale``) or more than
+    doubles the residual's 2-norm is retried with a quarter of the time step (and ``damping_cut`` times the
+    damping), 40 times at most. ``evaluate(x) -> (point, r)`` at a trial point. Returns ``(dx, point, |r_trial|,
+    next delta)`` (switched evolution relaxation, ``delta |r| / |r_trial|``, never shrinking, at most
+    ``largest_time_step``), or None when the time step collapsed."""
+    damping = 1.0
+    for _ in range(40):
+        try:
+            step = -damping * np.linalg.solve(mass / delta + jac, r)
+        except np.linalg.LinAlgError:
+            delta *= 0.25
+            continue
+        if np.max(np.abs(step / scale)[moving], initial=0.0) > largest_move:
+            delta *= 0.25
+            continue
+        point, r_trial = evaluate(x + step)
+        trial_norm = float(np.linalg.norm(r_trial))
+        if np.isfinite(trial_norm) and trial_norm <= 2.0 * norm:
+            return step, point, trial_norm, min(delta * max(norm / max(trial_norm, 1e-300), 1.0), largest_time_step)
+        delta, damping = 0.25 * delta, damping_cut * damping
+    return None
+
+
 class PseudoTransientSolver(_Backend):
     """Pseudo-transient continuation (Kelley and Keyes, SIAM J. Numer. Anal. 35, 1998): implicit-Euler steps of
     the overdamped motion ``V dx/dt = -r(x, p)``,
@@ -256,6 +291,12 @@ class PseudoTransientSolver(_Backend):
         x, jac, r = self._consistent_start(residual_jacobian, np.array(x0, dtype=float), p, mass, moving)
         norm, delta = float(np.linalg.norm(r)), self.initial_time_step
         start_norm = norm
+
+        def evaluate(x_trial):
+            jac_trial, r_trial = residual_jacobian(x_trial, p)
+            r_trial = r_trial.full().ravel()
+            return (jac_trial, r_trial), r_trial
+
         for iteration in range(1, 5 * self.max_iterations + 1):
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
                 return x, iteration - 1, "non-finite residual or Jacobian", r
@@ -265,28 +306,13 @@ class PseudoTransientSolver(_Backend):
             if stiffness is not None:
                 if not np.all(np.isfinite(stiffness)):  # a singular elimination (stick-slip holes): not decidable
                     return x, iteration - 1, "non-finite stiffness", r
-                softest = float(np.min(np.linalg.eigvals(stiffness).real, initial=np.inf))
-                if softest < 0.0:
-                    delta = min(delta, 0.5 / -softest)
-            for _ in range(40):
-                try:
-                    step = -np.linalg.solve(mass / delta + jac, r)
-                except np.linalg.LinAlgError:
-                    delta *= 0.25
-                    continue
-                if np.max(np.abs(step / scale)[moving], initial=0.0) > self.largest_move:
-                    delta *= 0.25
-                    continue
-                jac_trial, r_trial = residual_jacobian(x + step, p)
-                r_trial = r_trial.full().ravel()
-                trial_norm = float(np.linalg.norm(r_trial))
-                if np.isfinite(trial_norm) and trial_norm <= 2.0 * norm:
-                    break
-                delta *= 0.25
-            else:
+                delta = unstable_time_step(delta, stiffness)
+            accepted = implicit_euler_step(evaluate, x, r, jac, norm, delta, mass=mass, scale=scale, moving=moving,
+                                           largest_move=self.largest_move, largest_time_step=self.largest_time_step)
+            if accepted is None:
                 return x, iteration, "time step collapsed", r
-            delta = min(delta * max(norm / max(trial_norm, 1e-300), 1.0), self.largest_time_step)
-            x, jac, r, norm = x + step, jac_trial.full(), r_trial, trial_norm
+            step, (jac_trial, r_trial), norm, delta = accepted
+            x, jac, r = x + step, jac_trial.full(), r_trial
             if norm > 1e6 * max(start_norm, 1e-12):
                 return x, iteration, "diverged (the motion does not settle)", r
         return x, 5 * self.max_iterations, "max_iterations", r
