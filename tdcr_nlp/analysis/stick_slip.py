@@ -391,8 +391,8 @@ def _natural_map_motion(problem: StaticsProblem, chain: SolverChain, x0: np.ndar
             delta = unstable_time_step(delta, stiffness)
         # the pseudo-transient solver's step rule; the algebraic unknowns' step is damped too (their rows change
         # pieces along it)
-        accepted = implicit_euler_step(evaluate, x, f, jac, norm, delta, mass=mass, scale=scale, moving=moving,
-                                       largest_move=PseudoTransientSolver.largest_move,
+        accepted = implicit_euler_step(evaluate, x, f, jac, norm=norm, delta=delta, mass=mass, scale=scale,
+                                       moving=moving, largest_move=PseudoTransientSolver.largest_move,
                                        largest_time_step=PseudoTransientSolver.largest_time_step, damping_cut=0.5)
         if accepted is None:
             return None, step_count

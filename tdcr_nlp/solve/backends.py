@@ -231,7 +231,7 @@ def unstable_time_step(delta: float, stiffness: np.ndarray) -> float:
     return min(delta, 0.5 / -softest) if softest < 0.0 else delta
 
 
-def implicit_euler_step(evaluate, x: np.ndarray, r: np.ndarray, jac: np.ndarray, norm: float, delta: float, *,
+def implicit_euler_step(evaluate, x: np.ndarray, r: np.ndarray, jac: np.ndarray, *, norm: float, delta: float,
                         mass: np.ndarray, scale: np.ndarray, moving: np.ndarray, largest_move: float,
                         largest_time_step: float, damping_cut: float = 1.0):
     """One accepted implicit-Euler step of the overdamped motion ``V dx/dt = -r`` (:class:`PseudoTransientSolver`):
@@ -307,8 +307,9 @@ class PseudoTransientSolver(_Backend):
                 if not np.all(np.isfinite(stiffness)):  # a singular elimination (stick-slip holes): not decidable
                     return x, iteration - 1, "non-finite stiffness", r
                 delta = unstable_time_step(delta, stiffness)
-            accepted = implicit_euler_step(evaluate, x, r, jac, norm, delta, mass=mass, scale=scale, moving=moving,
-                                           largest_move=self.largest_move, largest_time_step=self.largest_time_step)
+            accepted = implicit_euler_step(evaluate, x, r, jac, norm=norm, delta=delta, mass=mass, scale=scale,
+                                           moving=moving, largest_move=self.largest_move,
+                                           largest_time_step=self.largest_time_step)
             if accepted is None:
                 return x, iteration, "time step collapsed", r
             step, (jac_trial, r_trial), norm, delta = accepted
