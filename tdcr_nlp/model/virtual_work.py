@@ -84,12 +84,7 @@ def arc_spin(q: ca.SX, rotation: ca.SX, arc_length: float) -> ca.SX:
     s = arc_length
     theta = s * ca.vertcat(-q[1], q[0], 0)
     x = ca.dot(theta, theta)
-    _, f2 = sinc_terms(x)
-    small = x < TAYLOR_SWITCH
-    x_safe = ca.if_else(small, 1.0, x)
-    t = ca.sqrt(x_safe)
-    f3 = ca.if_else(small, 1 / 6 - x / 120 + x**2 / 5040 - x**3 / 362880 + x**4 / 39916800,
-                    (t - ca.sin(t)) / (t * x_safe))
+    _, f2, f3, _, _ = arc_series_terms(x)
     w = skew(theta)
     left = ca.SX.eye(3) + f2 * w + f3 * ca.mtimes(w, w)
     return ca.horzcat(s * left[:, 1], -s * left[:, 0], s * rotation[:, 2])
