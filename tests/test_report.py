@@ -9,10 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import case1, page_figure
-from tdcr_nlp.analysis.sequence import step_problem
+from helpers import GRAVITY, TAU1, TAU2, case1, page_figure, robot
+from tdcr_nlp.analysis.sequence import SequenceRunner, step_problem
 from tdcr_nlp.cli import main
+from tdcr_nlp.loading import Environment, Step
+from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.scene_geometry import step_geometry
+from tdcr_nlp.solve.path import ContinuationOptions
 from tdcr_nlp.results_io import compliance_record
 from tdcr_nlp.report import (SCENE_DOMAIN, TABLE_DOMAIN, TRACE_NAMES, ReportRun, figure_page, runs_figure_dict,
                              scene_traces, sequence_figure, step_table_rows)
@@ -49,8 +52,15 @@ def test_locked_rods_are_exactly_the_locked_portion():
     np.testing.assert_allclose(geometry.backbone[::per_arc], step.disk_positions * 1e3, atol=1e-9)
 
 
+def _case1_with_loading_paths():
+    """Case 1 under a strict acceptance ratio, so that both steps' loading paths have points between their ends
+    (the shipped ratio takes each in one substep)."""
+    return SequenceRunner(robot(), ModelOptions(), continuation=ContinuationOptions(corrector_ratio=0.05)).run(
+        (Step((0,), TAU1), Step((0, 8), TAU2)), Environment(GRAVITY))
+
+
 def test_figure_has_a_frame_and_slider_position_per_step_and_equal_axes():
-    result = case1("internal_moment")
+    result = _case1_with_loading_paths()
     steps = [result.rest, *result.steps]
     record = compliance_record(result.final)
     figure = sequence_figure(steps, "case 1", record)
@@ -119,7 +129,7 @@ def test_the_page_embeds_the_figure_plotly_would_write(tmp_path):
     import plotly.io as pio
     from plotly.subplots import make_subplots
 
-    result = case1("internal_moment")
+    result = _case1_with_loading_paths()
     runs = [ReportRun("", [result.rest, *result.steps], compliance_record(result.final)),
             ReportRun("measured", [result.rest, result.steps[0]], None, result.steps[0].disk_positions[::4],
                       ("a", "b", "c", "d", "e"), (("note", "value"),))]

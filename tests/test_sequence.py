@@ -26,6 +26,7 @@ from helpers import (
 from tdcr_nlp.analysis import continuation, sequence as sequence_module
 from tdcr_nlp.analysis.robustness import total_bend_deg, equilibrium_census
 from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths, step_parameters, step_problem
+from tdcr_nlp.solve.path import ContinuationOptions
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions
 
@@ -284,6 +285,24 @@ def test_runner_is_deterministic():
 
 
 # ------------------------------------------------------------------------------ 10. snap-through
+@pytest.mark.parametrize("locking", FORMULATIONS)
+def test_larger_accepted_substeps_land_on_the_small_substeps_equilibrium(locking):
+    """The shipped acceptance rule (corrector move within ``corrector_ratio`` = 0.5 of the predicted step) takes
+    the seed's case 2 in fewer substeps than a rule ten times stricter, and every step lands on the same
+    equilibrium (the branch reached by continuous loading) with the same stability verdict."""
+    steps = (Step((16,), TAU1), Step((8, 16), TAU2))
+    env = Environment(GRAVITY)
+    shipped = SequenceRunner(robot(), ModelOptions(locking=locking)).run(steps, env)
+    strict = SequenceRunner(robot(), ModelOptions(locking=locking),
+                            continuation=ContinuationOptions(corrector_ratio=0.05)).run(steps, env)
+    assert ContinuationOptions().corrector_ratio == 0.5
+    for a, b in zip(_all_steps(shipped), _all_steps(strict), strict=True):
+        assert a.success and b.success, (a.message, b.message)
+        assert a.stability.stable == b.stability.stable
+        np.testing.assert_allclose(a.disk_frames[:, :3, 3], b.disk_frames[:, :3, 3], rtol=0.0, atol=1e-9)
+    assert sum(s.substeps for s in shipped.steps) < sum(s.substeps for s in strict.steps)
+
+
 def test_release_that_folds_snaps_to_the_stable_unlocked_equilibrium():
     """Robustness scene 791 (frictionless): three locks hold a high-tension shape; releasing them all folds the
     fade within its first 2 %, and the robot snaps to the stable equilibrium its overdamped motion settles in."""

@@ -41,7 +41,7 @@ class ContinuationOptions:
         (:mod:`tdcr_nlp.analysis.stick_slip`; docs/model.md section 3.4).
     """
 
-    corrector_ratio: float = 0.3
+    corrector_ratio: float = 0.5
     min_substep: float = 1.0 / 4096
     absolute_move: float = 1e-7
     max_snaps: int = 3
