@@ -172,7 +172,7 @@ def main() -> None:
 
     # ---- whole process
     with tempfile.TemporaryDirectory() as out:
-        command = [sys.executable, "-m", "tdcr_nlp.cli", "solve", str(ROOT / "configs/paper_case1.yaml"), "--out", out,
+        command = [sys.executable, "-m", "tdcr_nlp", "solve", str(ROOT / "configs/paper_case1.yaml"), "--out", out,
                    "--quiet"]
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         subprocess.run(command, check=True, env=env)  # warm the cache
