@@ -17,6 +17,10 @@ first disk beyond it ``d(a)``):
 
 Every factor is built from small local pieces differentiated by CasADi (one disk window, one arc balance,
 one arc twist) plus suffix sums, so the SX Function ``residual_jacobian_factors`` has ``O(n)`` instructions.
+Each local piece's outputs pass through ``ca.cse`` (the repeated subexpressions of its derivatives evaluated
+once). That costs milliseconds per piece and changes no value, bit for bit. The same pass over the whole factor
+Function would cost about 0.8 s per build and changes values by rounding (docs/benchmarks.md, "Common
+subexpressions of the Jacobian's local pieces").
 ``residual_jacobian`` is an MX Function that calls it and forms ``J = D + M_l * (U V) + M_u * (RW Z)``
 (``M_l``, ``M_u`` block-triangular 0/1 masks), plus, for ``rod_axial``, the rank-``n_b d`` term of the rod
 forces, ``(dr/df) (df/dq)``; internal-moment columns and locked-length rows come from direct SX AD (they
@@ -132,7 +136,7 @@ class _LocalPieces:
             outputs.append(ca.jacobian(logs, q_vec))
         if pieces is not None:
             outputs.append(ca.jacobian(loads.total, ca.vertcat(*pieces)))
-        function = ca.Function(f"disk_window_{len(self._windows)}", inputs, outputs)
+        function = ca.Function(f"disk_window_{len(self._windows)}", inputs, ca.cse(outputs))
         self._windows[signature] = function
         return function
 
@@ -145,14 +149,14 @@ class _LocalPieces:
         geometry = Geometry({0: frames[0], 1: frames[k]})
         spec = LoadSpec(robot, friction=friction, smoothing=self.setup.base_spec.smoothing)
         _, logs = base_tensions(spec, geometry, [ca.SX(1.0)] * self.n_t)
-        return ca.Function("base_window", [q_loc, friction], [ca.jacobian(ca.vertcat(*logs), ca.vec(q_loc))])
+        return ca.Function("base_window", [q_loc, friction], ca.cse([ca.jacobian(ca.vertcat(*logs), ca.vec(q_loc))]))
 
     def rod_lengths(self) -> ca.Function:
         """``q of one subsegment (3, k) -> d(rod lengths)/dq (n_b, 3k)``."""
         q_loc = ca.SX.sym("q_loc", 3, self.k)
         lengths = subsegment_rod_lengths(self.robot, [q_loc[:, i] for i in range(self.k)], self.setup.arc_length,
                                          self.setup.rod_chords)
-        return ca.Function("rod_length_jacobian", [q_loc], [ca.jacobian(lengths, ca.vec(q_loc))])
+        return ca.Function("rod_length_jacobian", [q_loc], ca.cse([ca.jacobian(lengths, ca.vec(q_loc))]))
 
     def twist(self) -> ca.Function:
         """``q -> (omega, dp)``: an arc's ``vee(dR R^T)`` and ``dp`` per curvature component (3 x 3 each)."""
@@ -160,7 +164,7 @@ class _LocalPieces:
             q = ca.SX.sym("q", 3)
             r_a, p_a = arc_transform(q, self.setup.arc_length)
             omega = _vee_columns(ca.jacobian(ca.vec(r_a), q), r_a)
-            self._twist = ca.Function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
+            self._twist = ca.Function("arc_twist", [q], ca.cse([omega, ca.jacobian(p_a, q)]))
         return self._twist
 
     def balance(self, n_terms: int, m_size: int) -> ca.Function:
@@ -194,7 +198,7 @@ class _LocalPieces:
                                   ca.jacobian(row, q_a)])
         ins = [r_prev, o_prev, q_a, force, moment, youngs, masks, m_vecs]
         out = derivative(*ins, ca.DM.zeros(6))
-        function = ca.Function(f"arc_balance_derivative_{len(self._balance)}", ins, list(out))
+        function = ca.Function(f"arc_balance_derivative_{len(self._balance)}", ins, ca.cse(list(out)))
         self._balance[key] = function
         return function
 
