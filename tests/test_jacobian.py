@@ -113,6 +113,27 @@ def test_constant_curvature_keeps_its_small_dense_jacobian():
     np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-6 * np.max(np.abs(jac)))
 
 
+def test_local_pieces_lose_their_repeated_subexpressions_and_keep_every_value_bit_for_bit():
+    """The structured Jacobian's local pieces go through ``ca.cse`` (``local_piece_function``): fewer instructions, and
+    the same values bit for bit as the plain Function of the same outputs (what lets the change keep every result
+    exactly). Checked on the piece with the most repetition, one subsegment's rod-length derivative (chords)."""
+    import casadi as ca
+
+    from tdcr_nlp.model.jacobian import local_piece_function
+    from tdcr_nlp.model.loads import subsegment_rod_lengths
+
+    rob = seed_robot(lock_disks=LOCKS, friction_coefficient=0.0)
+    q = ca.SX.sym("q", 3, 2)
+    lengths = subsegment_rod_lengths(rob, [q[:, 0], q[:, 1]], rob.length / rob.n_disks / 2, 10)
+    derivative = [ca.jacobian(lengths, ca.vec(q))]
+    plain, local = ca.Function("plain", [q], derivative), local_piece_function("local", [q], derivative)
+    assert local.n_instructions() < plain.n_instructions()
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        value = rng.normal(scale=[[8.0, 8.0], [8.0, 8.0], [2.0, 2.0]])  # curvatures [1/m], twist [rad/m]
+        np.testing.assert_array_equal(local(value).full(), plain(value).full())
+
+
 @pytest.mark.parametrize("locking,rod_length", [("internal_moment", "chords"), ("rod_axial", "chords"),
                                                 ("internal_moment", "exact"), ("rod_axial", "exact")])
 def test_jacobian_matches_central_differences_at_a_locked_bent_state(locking, rod_length):

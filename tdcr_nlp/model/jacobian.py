@@ -46,7 +46,7 @@ if TYPE_CHECKING:
 
 
 
-def _local_function(name: str, inputs: list, outputs: list) -> ca.Function:
+def local_piece_function(name: str, inputs: list, outputs: list) -> ca.Function:
     """One local piece of the structured Jacobian, its outputs' common subexpressions eliminated (``ca.cse``: the
     same values bit for bit; see the module docstring)."""
     return ca.Function(name, inputs, ca.cse(outputs))
@@ -143,7 +143,7 @@ class _LocalPieces:
             outputs.append(ca.jacobian(logs, q_vec))
         if pieces is not None:
             outputs.append(ca.jacobian(loads.total, ca.vertcat(*pieces)))
-        function = _local_function(f"disk_window_{len(self._windows)}", inputs, outputs)
+        function = local_piece_function(f"disk_window_{len(self._windows)}", inputs, outputs)
         self._windows[signature] = function
         return function
 
@@ -156,14 +156,14 @@ class _LocalPieces:
         geometry = Geometry({0: frames[0], 1: frames[k]})
         spec = LoadSpec(robot, friction=friction, smoothing=self.setup.base_spec.smoothing)
         _, logs = base_tensions(spec, geometry, [ca.SX(1.0)] * self.n_t)
-        return _local_function("base_window", [q_loc, friction], [ca.jacobian(ca.vertcat(*logs), ca.vec(q_loc))])
+        return local_piece_function("base_window", [q_loc, friction], [ca.jacobian(ca.vertcat(*logs), ca.vec(q_loc))])
 
     def rod_lengths(self) -> ca.Function:
         """``q of one subsegment (3, k) -> d(rod lengths)/dq (n_b, 3k)``."""
         q_loc = ca.SX.sym("q_loc", 3, self.k)
         lengths = subsegment_rod_lengths(self.robot, [q_loc[:, i] for i in range(self.k)], self.setup.arc_length,
                                          self.setup.rod_chords)
-        return _local_function("rod_length_jacobian", [q_loc], [ca.jacobian(lengths, ca.vec(q_loc))])
+        return local_piece_function("rod_length_jacobian", [q_loc], [ca.jacobian(lengths, ca.vec(q_loc))])
 
     def twist(self) -> ca.Function:
         """``q -> (omega, dp)``: an arc's ``vee(dR R^T)`` and ``dp`` per curvature component (3 x 3 each)."""
@@ -171,7 +171,7 @@ class _LocalPieces:
             q = ca.SX.sym("q", 3)
             r_a, p_a = arc_transform(q, self.setup.arc_length)
             omega = _vee_columns(ca.jacobian(ca.vec(r_a), q), r_a)
-            self._twist = _local_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
+            self._twist = local_piece_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
         return self._twist
 
     def balance(self, n_terms: int, m_size: int) -> ca.Function:
@@ -205,7 +205,7 @@ class _LocalPieces:
                                   ca.jacobian(row, q_a)])
         ins = [r_prev, o_prev, q_a, force, moment, youngs, masks, m_vecs]
         out = derivative(*ins, ca.DM.zeros(6))
-        function = _local_function(f"arc_balance_derivative_{len(self._balance)}", ins, list(out))
+        function = local_piece_function(f"arc_balance_derivative_{len(self._balance)}", ins, list(out))
         self._balance[key] = function
         return function
 
