@@ -169,3 +169,25 @@ def test_pseudo_transient_from_straight_reaches_a_locked_bent_step():
     result = chain("pseudo_transient").solve(problem, np.zeros(problem.n_x), step_parameters(problem, step))
     assert result.success, result.message
     assert problem.scaled_norm(result.x - step.x) < 1e-8
+
+
+def test_a_chord_runner_gives_the_same_answer_whatever_other_runners_solved_before():
+    """The chord back-end keeps its Jacobian from call to call. Every chain (every runner) has its own, so a
+    runner's results do not depend on what other runners in the process solved before: here a case-1 run, then a
+    case-3 run on the same cores, then case 1 again in a new runner, bit for bit the first."""
+    from helpers import GRAVITY, TAU1, TAU2, TAU3
+    from tdcr_nlp.analysis.sequence import SequenceRunner
+    from tdcr_nlp.loading import Environment, Step
+    from tdcr_nlp.model.problem import ModelOptions
+
+    chord = SolverOptions(method="chord")
+    case_1 = (Step((0,), TAU1), Step((0, 8), TAU2))
+    case_3 = (Step((0,), TAU2), Step((0, 8), TAU3))
+    env = Environment(GRAVITY)
+    first = SequenceRunner(robot(), ModelOptions(), chord).run(case_1, env)
+    SequenceRunner(robot(), ModelOptions(), chord).run(case_3, env)
+    again = SequenceRunner(robot(), ModelOptions(), chord).run(case_1, env)
+    for a, b in zip(first.steps, again.steps, strict=True):
+        assert a.success and b.success
+        np.testing.assert_array_equal(a.x, b.x)
+        assert a.iterations == b.iterations

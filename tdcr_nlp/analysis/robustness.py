@@ -129,8 +129,6 @@ def equilibrium_census(
     return Census(len(bends_deg) * len(directions_deg), len(found), len(stable_bends), tuple(stable_bends))
 
 
-STATEFUL_METHODS = ("chord",)  # back-ends that carry state from one call to the next
-
 
 @lru_cache(maxsize=16)
 def _direct_backend(name: str):
@@ -175,7 +173,7 @@ def solve_scene(task: SceneTask) -> PieceOutput:
     """
     scene = task.scene
     index = scene.index
-    backends = {name: BACKENDS[name](1e-10, 100) if name in STATEFUL_METHODS else _direct_backend(name)
+    backends = {name: BACKENDS[name](1e-10, 100) if BACKENDS[name].stateful else _direct_backend(name)
                 for name in task.methods}
     runner = SequenceRunner(scene.robot, task.model, task.solver)
     start = time.perf_counter()

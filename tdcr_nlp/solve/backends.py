@@ -92,6 +92,7 @@ def residual_norm(problem: Problem, x: np.ndarray, p: np.ndarray) -> float:
 
 class _Backend:
     name = "backend"
+    stateful = False  # True: the object carries solver state from one call to the next (a chain gets its own)
 
     def __init__(self, tolerance: float = 1e-10, max_iterations: int = 100, compiled: bool | str = False):
         self.tolerance = tolerance
@@ -352,6 +353,7 @@ class ChordNewtonSolver(_Backend):
     """
 
     name = "chord"
+    stateful = True
 
     def _build(self, problem: Problem):
         residual, jacobian = self.functions(problem)
@@ -432,6 +434,16 @@ def shared_backend(name: str, tolerance: float, max_iterations: int, compiled: b
     return BACKENDS[name](tolerance, max_iterations, compiled)
 
 
+def chain_backend(name: str, tolerance: float, max_iterations: int, compiled: bool | str) -> _Backend:
+    """The back-end a new :class:`SolverChain` calls: the shared one of its settings (:func:`shared_backend`),
+    or for a stateful one (``chord``, whose stored Jacobian carries over from call to call) an object of the
+    chain's own, so that what a chain returns depends only on the calls made through it, not on what other
+    chains (other runners, other pieces of a study in the same worker) solved before."""
+    if BACKENDS[name].stateful:
+        return BACKENDS[name](tolerance, max_iterations, compiled)
+    return shared_backend(name, tolerance, max_iterations, compiled)
+
+
 class SolverChain:
     """The primary back-end, then each fallback in turn until one succeeds.
 
@@ -442,7 +454,7 @@ class SolverChain:
         self.options = options or SolverOptions()
         names = [self.options.method] + [m for m in self.options.fallback if m != self.options.method]
         self.backends = [
-            shared_backend(name, self.options.tolerance, self.options.max_iterations, self.options.compiled)
+            chain_backend(name, self.options.tolerance, self.options.max_iterations, self.options.compiled)
             for name in names
         ]
 
