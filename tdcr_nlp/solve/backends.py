@@ -349,7 +349,8 @@ class ChordNewtonSolver(_Backend):
     An iteration is one residual evaluation and one matrix-vector product with the stored inverse Jacobian.
     The Jacobian is re-evaluated when a step fails to halve the residual's max-norm; a step from a fresh
     Jacobian is damped (halved up to 20 times) until the residual decreases. The stored Jacobian is per
-    problem core and is kept between calls, so consecutive warm solves usually evaluate none.
+    problem core and is kept between calls, so consecutive warm solves usually evaluate none. Stateful: every
+    :class:`SolverChain` has its own (:func:`chain_backend`).
     """
 
     name = "chord"
