@@ -26,9 +26,9 @@ from helpers import (
 from tdcr_nlp.analysis import continuation, sequence as sequence_module
 from tdcr_nlp.analysis.robustness import total_bend_deg, equilibrium_census
 from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths, step_parameters, step_problem
-from tdcr_nlp.solve.path import ContinuationOptions
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.solve.path import ContinuationOptions
 
 
 def _all_steps(result):

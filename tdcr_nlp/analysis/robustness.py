@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from functools import lru_cache
 
 import numpy as np
 
@@ -24,7 +23,7 @@ from tdcr_nlp.analysis.sequence import SequenceRunner, carry_over, stability, st
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions, StaticsProblem
 from tdcr_nlp.robot import Robot, seed_robot
-from tdcr_nlp.solve.backends import BACKENDS, METHODS, SolverChain, SolverOptions
+from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, chain_backend
 
 LOCK_DISKS = (0, 4, 8, 12, 16)
 
@@ -129,11 +128,7 @@ def equilibrium_census(
     return Census(len(bends_deg) * len(directions_deg), len(found), len(stable_bends), tuple(stable_bends))
 
 
-
-@lru_cache(maxsize=16)
-def _direct_backend(name: str):
-    """One stateless back-end per method and process for the direct solves."""
-    return BACKENDS[name](1e-10, 100)
+DIRECT_TOLERANCE, DIRECT_MAX_ITERATIONS = 1e-10, 100  # the direct solves' back-end settings
 
 
 @dataclass(frozen=True)
@@ -168,13 +163,14 @@ def solve_scene(task: SceneTask) -> PieceOutput:
     each method's direct warm and cold solve of every step; a failed step gets an equilibrium census.
 
     No solver state passes from one scene to the next, so a row does not depend on the scenes solved before
-    it in the same process: the chord back-end (which keeps its Jacobian between calls) is made per scene, the
-    stateless ones are built once per process (:func:`_direct_backend`; their solver objects are costly).
+    it in the same process: the direct solves' back-ends come from
+    :func:`~tdcr_nlp.solve.backends.chain_backend`, which makes the stateful one (chord, which keeps its
+    Jacobian between calls) per scene and shares the stateless ones within the process (their solver objects
+    are costly; the runner's chain shares the same ones).
     """
     scene = task.scene
     index = scene.index
-    backends = {name: BACKENDS[name](1e-10, 100) if BACKENDS[name].stateful else _direct_backend(name)
-                for name in task.methods}
+    backends = {name: chain_backend(name, DIRECT_TOLERANCE, DIRECT_MAX_ITERATIONS, False) for name in task.methods}
     runner = SequenceRunner(scene.robot, task.model, task.solver)
     start = time.perf_counter()
     result = runner.run(scene.steps, scene.environment)

@@ -45,7 +45,6 @@ if TYPE_CHECKING:
     from tdcr_nlp.model.problem import ModelOptions
 
 
-
 def local_piece_function(name: str, inputs: list, outputs: list) -> ca.Function:
     """One local piece of the structured Jacobian, its outputs' common subexpressions eliminated (``ca.cse``: the
     same values bit for bit; see the module docstring)."""
