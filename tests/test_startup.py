@@ -104,8 +104,9 @@ print([str(p) for p in written])
 
 
 def test_cores_loaded_from_the_store_share_the_functions_of_the_curvatures_alone(tmp_path):
-    """A second core of one robot and model takes ``rod_lengths`` and ``backbone_curves`` from the first instead of
-    loading them again; they are the Functions a fresh build makes."""
+    """The Functions of the curvatures alone (``rod_lengths``, ``backbone_curves``, the disk frames and the tip
+    pose) are stored once per robot and model, in an entry of their own, and loaded once: the cores' entries do
+    not hold them, a second core takes them from the first, and they are the Functions a fresh build makes."""
     import numpy as np
 
     from tdcr_nlp.model.problem import (PORTION_FREE_FUNCTIONS, ModelOptions, build_core, build_core_uncached,
@@ -128,8 +129,12 @@ def test_cores_loaded_from_the_store_share_the_functions_of_the_curvatures_alone
         build_core.cache_clear()
         Spy.asked.clear()
         zero, one = build_core(robot, options, 0), build_core(robot, options, 1)  # loaded
-        assert [n for n, _ in Spy.asked] == [0, 1]
-        assert set(PORTION_FREE_FUNCTIONS) <= Spy.asked[0][1] and not set(PORTION_FREE_FUNCTIONS) & Spy.asked[1][1]
+        assert [n for n, _ in Spy.asked] == [None, 0, 1]
+        assert Spy.asked[0][1] == set(PORTION_FREE_FUNCTIONS)
+        assert not set(PORTION_FREE_FUNCTIONS) & (Spy.asked[1][1] | Spy.asked[2][1])
+        stored = sorted(path.name for path in tmp_path.rglob("*.casadi.z"))
+        for name in PORTION_FREE_FUNCTIONS:
+            assert stored.count(f"{name}.casadi.z") == 1, stored
         fresh = build_core_uncached(robot, options, 1)
         q = np.random.default_rng(3).normal(scale=2.0, size=fresh.functions["rod_lengths"].size1_in(0))
         for name in PORTION_FREE_FUNCTIONS:

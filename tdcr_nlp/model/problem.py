@@ -85,7 +85,9 @@ class StaticsProblem(CoreView):
     * ``residual_parameter_direction(x, p, dp) -> dr``;
     * ``residual_tip_wrench_jacobian(x, p) -> Jw`` (n_x, 6): derivative with respect to the tip wrench;
     * ``disk_frames(x) -> T`` (4, 4 (n+1)), ``T_base_disk`` side by side, base first;
-    * ``tip_pose_jacobian(x) -> (pose, J_pose)``: ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian;
+    * ``tip_pose_jacobian(x) -> (pose, J_pose)``: ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian (both thin MX
+      Functions over ``disk_frames_of_curvatures(q)`` and ``tip_pose_jacobian_of_curvatures(q)``, which every
+      portion count shares);
     * ``rod_lengths(q) -> ell`` (n_b, n) [m] per rod and subsegment;
     * ``tendon_piece_tensions(x, p) -> t`` (n_tendons, n) [N] (zero past the end disk);
     * ``rod_forces(x, p) -> f`` (n_b, d) [N] (``rod_axial``; zeros otherwise);
@@ -246,7 +248,8 @@ _CORE_STORE: list = [None]  # where built cores are kept (a FunctionStore of tdc
 def set_core_store(store) -> None:
     """Keep built cores in ``store`` (None: off, the default for the library): an object with
     ``load(robot, options, n_portions, names) -> {name: Function} | None`` and
-    ``save(robot, options, n_portions, functions)``. The model layer knows no files;
+    ``save(robot, options, n_portions, functions)``, where ``n_portions=None`` names the entry of
+    :data:`PORTION_FREE_FUNCTIONS`, shared by every portion count. The model layer knows no files;
     :func:`tdcr_nlp.solve.disk_cache.set_build_cache` installs the on-disk one."""
     _CORE_STORE[0] = store
     _clear_core_caches()
@@ -265,16 +268,22 @@ def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsC
     return _build_core_cached(robot, options, n_portions)
 
 
-# Functions of the curvatures alone, built the same for every number of locked portions (the cores of one robot
-# and model store byte-identical copies): a core loaded from the store takes them from a core of the same robot
-# and options already in memory instead of deserialising them again (about 70 ms per core on the seed robot,
-# docs/benchmarks.md "Start-up of tdcr-nlp solve").
-PORTION_FREE_FUNCTIONS = ("rod_lengths", "backbone_curves")
+# Functions of the curvatures alone, built the same for every number of locked portions: one entry of the store
+# per robot and model (``n_portions=None``) holds them, and a core loaded from the store takes them from a core
+# of the same robot and options already in memory instead of deserialising them again (docs/benchmarks.md
+# "Start-up of tdcr-nlp solve", "Cache entries without the kinematics")
+PORTION_FREE_FUNCTIONS = ("rod_lengths", "backbone_curves", "disk_frames_of_curvatures",
+                          "tip_pose_jacobian_of_curvatures")
 _PORTION_FREE: BoundedCache[dict] = BoundedCache(32)  # (robot, options) -> {name: Function} of cores in memory
 
 
 def _remember_portion_free(robot: Robot, options: ModelOptions, functions: dict) -> None:
     _PORTION_FREE.put((robot, options), {name: functions[name] for name in PORTION_FREE_FUNCTIONS})
+
+
+def _portion_free_functions(store, robot: Robot, options: ModelOptions) -> dict | None:
+    shared = _PORTION_FREE.get((robot, options))
+    return shared if shared is not None else store.load(robot, options, None, PORTION_FREE_FUNCTIONS)
 
 
 @lru_cache(maxsize=32)
@@ -283,15 +292,18 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
     if store is None:
         return build_core_uncached(robot, options, n_portions)
     start = time.perf_counter()
-    names = function_names(robot, options, n_portions)
-    shared = _PORTION_FREE.get((robot, options)) or {}
-    functions = store.load(robot, options, n_portions, tuple(name for name in names if name not in shared))
-    if functions is not None:
+    own_names = tuple(name for name in function_names(robot, options, n_portions)
+                      if name not in PORTION_FREE_FUNCTIONS)
+    shared = _portion_free_functions(store, robot, options)
+    functions = None if shared is None else store.load(robot, options, n_portions, own_names)
+    if shared is not None and functions is not None:
         core = build_core_uncached(robot, options, n_portions, functions={**functions, **shared})
         _remember_portion_free(robot, options, core.functions)
         return replace(core, build_time_s=time.perf_counter() - start)
     core = build_core_uncached(robot, options, n_portions)
-    store.save(robot, options, n_portions, {name: core.functions[name] for name in names})
+    store.save(robot, options, n_portions, {name: core.functions[name] for name in own_names})
+    if shared is None:
+        store.save(robot, options, None, {name: core.functions[name] for name in PORTION_FREE_FUNCTIONS})
     _remember_portion_free(robot, options, core.functions)
     return core
 

@@ -76,14 +76,15 @@ from tdcr_nlp.robot import Robot
 
 
 # the Functions a build keeps on disk; ``residual_parameter_jacobian`` is derived from
-# ``residual_parameter_direction`` on load (its serialised form grows as n^2)
+# ``residual_parameter_direction`` on load (its serialised form grows as n^2), and ``disk_frames`` and
+# ``tip_pose_jacobian`` of x from their Functions of the curvatures (:func:`curvature_wrappers`)
 FUNCTION_NAMES = (
     "residual",
     "residual_jacobian",
     "residual_parameter_direction",
     "residual_tip_wrench_jacobian",
-    "disk_frames",
-    "tip_pose_jacobian",
+    "disk_frames_of_curvatures",
+    "tip_pose_jacobian_of_curvatures",
     "rod_lengths",
     "tendon_piece_tensions",
     "rod_forces",
@@ -166,6 +167,24 @@ def backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, *, node
     )
 
 
+def curvature_wrappers(functions: dict, n_x: int) -> dict:
+    """``disk_frames(x) -> T_base_disk`` (4, 4 (n+1)) and ``tip_pose_jacobian(x) -> (pose, J_pose)`` ((12,),
+    (12, n_x)) as thin MX Functions of the whole unknown vector over the stored Functions of the curvatures
+    ``q = x[:n_q]`` (``*_of_curvatures``): the kinematics depends on the curvatures alone, so every portion count
+    of one robot and model shares those (:data:`tdcr_nlp.model.problem.PORTION_FREE_FUNCTIONS`), and ``J_pose``
+    is zero in the other columns."""
+    frames_of_q, pose_of_q = functions["disk_frames_of_curvatures"], functions["tip_pose_jacobian_of_curvatures"]
+    n_q = frames_of_q.size1_in(0)
+    x = ca.MX.sym("x", n_x)
+    pose, pose_jacobian_q = pose_of_q(x[:n_q])
+    pose_jacobian = ca.horzcat(pose_jacobian_q, ca.MX(pose_jacobian_q.size1(), n_x - n_q))
+    return {
+        "disk_frames": ca.Function("disk_frames", [x], [frames_of_q(x[:n_q])], ["x"], ["T_base_disk"]),
+        "tip_pose_jacobian": ca.Function("tip_pose_jacobian", [x], [pose, pose_jacobian], ["x"],
+                                         ["pose", "J_pose"]),
+    }
+
+
 def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None,
                 dense_reference: bool = False) -> StaticsCore:
     """Build the symbolic equilibrium; with ``functions`` given, only the numeric metadata is assembled.
@@ -207,6 +226,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         functions = dict(functions)
         functions.setdefault("residual_parameter_jacobian",
                              parameter_jacobian(functions["residual_parameter_direction"]))
+        functions.update(curvature_wrappers(functions, n_x))
         return StaticsCore(n_x, n_portions, n_m, blocks, x_scale, moment_scale, functions, time.perf_counter() - start,
                            n_holes=n_h + n_r, n_rod_holes=n_r)
 
@@ -416,11 +436,14 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     frames = ca.horzcat(
         *[ca.vertcat(ca.horzcat(rot[j], pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
     )
-    functions["disk_frames"] = ca.Function("disk_frames", [x], [frames], ["x"], ["T_base_disk"])
+    functions["disk_frames_of_curvatures"] = ca.Function("disk_frames_of_curvatures", [q_in], [frames], ["q"],
+                                                         ["T_base_disk"])
     tip_pose = ca.vertcat(pos[n], ca.vec(rot[n]))
-    functions["tip_pose_jacobian"] = ca.Function(
-        "tip_pose_jacobian", [x], [tip_pose, ca.jacobian(tip_pose, x)], ["x"], ["pose", "J_pose"]
+    functions["tip_pose_jacobian_of_curvatures"] = ca.Function(
+        "tip_pose_jacobian_of_curvatures", [q_in], [tip_pose, ca.jacobian(tip_pose, q_in)], ["q"],
+        ["pose", "J_pose_q"]
     )
+    functions.update(curvature_wrappers(functions, n_x))
     functions["rod_lengths"] = ca.Function("rod_lengths", [q_in], [rod_length], ["q"], ["ell"])
     functions["tendon_piece_tensions"] = ca.Function(
         "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]

@@ -443,9 +443,12 @@ def _model_sources_digest() -> bytes:
     return b"".join(path.read_bytes() for path in sorted(_MODEL_SOURCES.glob("*.py")))
 
 
-def core_key(robot, options, n_portions: int) -> str:
+def core_key(robot, options, n_portions: int | None) -> str:
     """The entry name of a symbolic core: robot geometry, model options, portion count, the CasADi version, the
-    stored format and the model's sources."""
+    stored format and the model's sources; ``n_portions=None``: the entry of the Functions every portion count
+    shares (:data:`tdcr_nlp.model.problem.PORTION_FREE_FUNCTIONS`)."""
+    if n_portions is None:
+        return function_key("curvatures", (robot, options))
     return function_key("core", (robot, options, n_portions))
 
 
@@ -465,11 +468,11 @@ class FunctionStore:
     def __init__(self, cache: DiskCache):
         self.cache = cache
 
-    def load(self, robot, options, n_portions: int, names: tuple[str, ...]) -> dict | None:
+    def load(self, robot, options, n_portions: int | None, names: tuple[str, ...]) -> dict | None:
         """``{name: Function}`` of an intact entry, or None (missing or damaged: the caller builds and saves)."""
         return load_functions(self.cache, "functions", core_key(robot, options, n_portions), names)
 
-    def save(self, robot, options, n_portions: int, functions: dict) -> None:
+    def save(self, robot, options, n_portions: int | None, functions: dict) -> None:
         """Keep ``functions`` (name -> Function) as the core's entry."""
         store_functions(self.cache, "functions", core_key(robot, options, n_portions), functions)
 
