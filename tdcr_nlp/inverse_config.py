@@ -30,6 +30,7 @@ Problems are reported like scenario problems (every one, with key path, expectat
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import sys
@@ -58,6 +59,7 @@ from tdcr_nlp.errors import ModelError, OutputError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
 from tdcr_nlp.results_io import check_output_dir, save_figure, to_record, write_csv, write_json, write_text
 from tdcr_nlp.scenario import Scenario, read_kinded_file, referenced_scenario
+from tdcr_nlp.yaml_reader import read_at_most
 from tdcr_nlp.inverse_schema import (COMMAND_KIND, SCHEMAS, CalibrateFile, InverseFile, InverseStepFile, PlaceLocksFile,
                                      PlanFile, SameShapeFile)
 
@@ -254,12 +256,20 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
     return InverseConfig(name=config.name or path.stem, kind=kind, config=config, scenario=scenario, source=str(path))
 
 
-def _read_csv(path: Path) -> list[dict]:
-    with path.open(newline="") as handle:
-        return list(csv.DictReader(handle))
-
-
 MAX_CSV_ROWS = 100_000
+MAX_CSV_BYTES = 64 * 2**20  # far above MAX_CSV_ROWS rows of disk positions; a device such as /dev/zero stops here
+
+
+def _csv_text(path: Path) -> str:
+    """The CSV file's text; raises ``OSError``, ``UnicodeDecodeError`` or ``csv.Error`` (too long)."""
+    data = read_at_most(path, MAX_CSV_BYTES)
+    if data is None:
+        raise csv.Error(f"more than {MAX_CSV_BYTES // 2**20} MB")
+    return data.decode("utf-8")
+
+
+def _read_csv(path: Path) -> list[dict]:
+    return list(csv.DictReader(io.StringIO(_csv_text(path), newline="")))
 
 
 def csv_problems(path: Path, key: str, n_disks: int, config_ids: set[str] | None = None) -> list[str]:
@@ -272,14 +282,13 @@ def csv_problems(path: Path, key: str, n_disks: int, config_ids: set[str] | None
     """
     where = f"{key} ({path})"
     try:
-        with path.open(newline="", encoding="utf-8") as handle:
-            reader = csv.DictReader(handle)
-            header = reader.fieldnames or []
-            rows = []
-            for row in reader:
-                rows.append(row)
-                if len(rows) > MAX_CSV_ROWS:
-                    return [f"{where}: expected at most {MAX_CSV_ROWS} rows; found more"]
+        reader = csv.DictReader(io.StringIO(_csv_text(path), newline=""))
+        header = reader.fieldnames or []
+        rows = []
+        for row in reader:
+            rows.append(row)
+            if len(rows) > MAX_CSV_ROWS:
+                return [f"{where}: expected at most {MAX_CSV_ROWS} rows; found more"]
     except FileNotFoundError:
         return [f"{key}: expected an existing CSV file; found no file {path}"]
     except (OSError, UnicodeDecodeError, csv.Error) as error:

@@ -96,10 +96,25 @@ def read_yaml(text: str, source: str) -> tuple[Any, list[str]]:
             loader.dispose()
 
 
+MAX_INPUT_BYTES = 10 * 2**20  # a scenario, study or inverse file is a few kB; stops /dev/zero or a stray dump
+
+
+def read_at_most(path: Path, limit: int) -> bytes | None:
+    """A file's first bytes, or None when it holds more than ``limit`` (read no further: a device such as
+    /dev/zero never ends); raises ``OSError``."""
+    with path.open("rb") as handle:
+        data = handle.read(limit + 1)
+    return None if len(data) > limit else data
+
+
 def read_text(path: Path) -> str:
-    """A file's UTF-8 text, or a ScenarioError saying why it cannot be read."""
+    """A file's UTF-8 text (at most :data:`MAX_INPUT_BYTES`), or a ScenarioError saying why it cannot be read."""
     try:
-        return path.read_text(encoding="utf-8")
+        data = read_at_most(path, MAX_INPUT_BYTES)
+        if data is None:
+            raise ScenarioError(str(path), [f"(file): expected at most {MAX_INPUT_BYTES // 2**20} MB of YAML text; "
+                                            "found more"])
+        return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ScenarioError(str(path), [f"(file): expected UTF-8 text; found {exc.reason}"]) from None
     except OSError as exc:

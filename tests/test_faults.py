@@ -160,6 +160,20 @@ def _inverse(command: str, data: dict, csv_text: str | None = None):
     return setup
 
 
+def _endless(command: str):
+    def setup(tmp: Path) -> list[str]:
+        (tmp / "s.yaml").symlink_to("/dev/zero")
+        return [command, str(tmp / "s.yaml"), *(["--out", str(tmp / "out")] if command == "solve" else [])]
+
+    return setup
+
+
+def _endless_csv(tmp: Path) -> list[str]:
+    setup = _inverse("same-shape", SAME_SHAPE)
+    (tmp / "data.csv").symlink_to("/dev/zero")
+    return setup(tmp)
+
+
 CALIBRATE = {"kind": "calibrate", "configurations": {"a": {"sequence": [{"locked": [0], "tensions_N": [0.5, 0, 0]}]},
                                                      "b": {"sequence": [{"locked": [0], "tensions_N": [0, 0.5, 0]}]}},
              "holdout": ["b"]}
@@ -231,6 +245,10 @@ CORPUS = [
     ("calibrate-report-disks", _inverse("calibrate", {**CALIBRATE, "measurements_csv": "data.csv",
                                                       "report_disks": [99, -3]}, CSV_HEADER + GOOD_ROWS), 2,
      ["report_disks[0]", "report_disks[1]", "1..4"], ["out", "out/measurements.csv"]),
+    # 9. inputs that never end (a device such as /dev/zero): read up to a cap, never into all memory
+    ("scenario-is-dev-zero", _endless("validate"), 2, ["at most 10 MB"], []),
+    ("solve-scenario-is-dev-zero", _endless("solve"), 2, ["at most 10 MB"], ["out"]),
+    ("target-csv-is-dev-zero", _endless_csv, 2, ["target_csv", "more than 64 MB"], ["out"]),
     # the rest of the contract
     ("missing-file", lambda tmp: ["solve", str(tmp / "nope.yaml"), "--out", str(tmp / "out")], 2,
      ["expected a readable file"], ["out"]),
@@ -672,6 +690,16 @@ def test_disk_cache_is_bounded_least_recently_used_first(tmp_path):
     names = [e.name for e in cache.entries()]
     assert "functions/b" not in names and {"functions/a", "functions/c", "functions/d"} <= set(names)
     assert cache.info()["size_bytes"] <= 3500
+
+
+@pytest.mark.parametrize("text", ["abc", "nan", "inf", "-5", "1e400"])
+def test_a_cache_cap_that_is_no_size_warns_and_means_the_default(monkeypatch, text):
+    monkeypatch.setenv("TDCR_NLP_CACHE_MAX_MB", text)
+    disk_cache._WARNED.clear()
+    with pytest.warns(disk_cache.CacheWarning, match="TDCR_NLP_CACHE_MAX_MB"):
+        assert disk_cache.max_bytes() == int(disk_cache.DEFAULT_MAX_MB * 1e6)
+    monkeypatch.setenv("TDCR_NLP_CACHE_MAX_MB", "0.5")
+    assert disk_cache.max_bytes() == 500_000
 
 
 def test_cache_info_and_clear_commands(tmp_path):

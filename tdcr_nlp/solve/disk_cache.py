@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import time
@@ -66,14 +67,18 @@ def default_root() -> Path:
 
 
 def max_bytes() -> int:
-    """The size cap [bytes]: ``$TDCR_NLP_CACHE_MAX_MB`` megabytes (default 2000)."""
+    """The size cap [bytes]: ``$TDCR_NLP_CACHE_MAX_MB`` megabytes (default 2000; anything but a finite number
+    >= 0 warns once and means the default)."""
     text = os.environ.get("TDCR_NLP_CACHE_MAX_MB", "")
     try:
         megabytes = float(text) if text else DEFAULT_MAX_MB
     except ValueError:
-        _warn_once(f"TDCR_NLP_CACHE_MAX_MB={text!r} is not a number; using {DEFAULT_MAX_MB:g} MB")
+        megabytes = math.nan
+    if not (math.isfinite(megabytes) and megabytes >= 0.0):
+        _warn_once(f"TDCR_NLP_CACHE_MAX_MB={text!r} is not a finite number of megabytes >= 0; "
+                   f"using {DEFAULT_MAX_MB:g} MB")
         megabytes = DEFAULT_MAX_MB
-    return int(max(megabytes, 0.0) * 1e6)
+    return int(megabytes * 1e6)
 
 
 def _digest(path: Path) -> str:
