@@ -56,6 +56,16 @@ class CoreView:
         return flat.reshape(4, self.robot.n_disks + 1, 4).transpose(1, 0, 2)
 
 
+@lru_cache(maxsize=64)
+def _rotation_columns(n_q: int) -> tuple[np.ndarray, np.ndarray]:
+    """Column order and signs of :meth:`StaticsProblem.times_rotation_map` for ``n_q`` curvature unknowns."""
+    columns = (3 * np.arange(n_q // 3)[:, None] + np.array([1, 0, 2])).ravel()
+    signs = np.tile(np.array([-1.0, 1.0, 1.0]), n_q // 3)
+    columns.setflags(write=False)
+    signs.setflags(write=False)
+    return columns, signs
+
+
 def eliminate_trailing(jacobian: np.ndarray, count: int) -> np.ndarray:
     """The Schur complement ``J_AA - J_AB J_BB^-1 J_BA`` of the last ``count`` rows and columns: the Jacobian
     of the other rows with respect to the other unknowns when the last rows hold the last unknowns (NaN where
@@ -147,6 +157,15 @@ class StaticsProblem(CoreView):
         block = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
         return np.kron(np.eye(self.n_q // 3), block)
 
+    def times_rotation_map(self, matrix: np.ndarray) -> np.ndarray:
+        """``matrix @ rotation_map()`` (rows, n_q) without the product: the map only moves and negates columns
+        (per arc, ``-ky`` is column 1 negated and ``kx`` column 0), so the values are the same, and at 128 disks
+        it saves a 384 x 384 product per stability test."""
+        if self.options.planar:
+            return np.array(matrix, dtype=float)
+        columns, signs = _rotation_columns(self.n_q)
+        return matrix[:, columns] * signs
+
     def stiffness(self, x: np.ndarray, p: np.ndarray, jacobian: np.ndarray | None = None) -> np.ndarray:
         """The stiffness ``K = dr/du`` at fixed loads (docs/model.md section 10), ``u = (-ky, kx, eps)`` the rotation
         conjugate to each subsegment's moment balance; with internal moments, projected onto the null space of
@@ -159,10 +178,9 @@ class StaticsProblem(CoreView):
             if not np.all(np.isfinite(jac)):
                 return jac[: self.n_q, : self.n_q]
         n_q = self.n_q
-        dq_du = self.rotation_map()
-        stiffness = jac[:n_q, :n_q] @ dq_du
+        stiffness = self.times_rotation_map(jac[:n_q, :n_q])
         if self.n_moment_components and self.portions:
-            constraints = jac[n_q:, :n_q] @ dq_du
+            constraints = self.times_rotation_map(jac[n_q:, :n_q])
             _, singular, vt = np.linalg.svd(constraints)
             rank = int(np.sum(singular > 1e-12 * max(singular.max(initial=0.0), 1e-300)))
             basis = vt[rank:].T
