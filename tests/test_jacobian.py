@@ -113,6 +113,26 @@ def test_constant_curvature_keeps_its_small_dense_jacobian():
     np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-6 * np.max(np.abs(jac)))
 
 
+@pytest.mark.parametrize("planar, arcs, constant", [(False, 1, False), (True, 1, False), (False, 2, False),
+                                                     (True, 2, False), (False, 1, True)])
+def test_tip_pose_jacobian_from_the_arc_twists_equals_automatic_differentiation(planar, arcs, constant):
+    """The tip pose's curvature Jacobian built from the arc twists (``model/jacobian.py``) is the AD Jacobian of the
+    same pose (to rounding), at a random strongly bent state, and has a fraction of its instructions."""
+    import casadi as ca
+
+    rob = seed_robot(n_disks=8, lock_disks=(0, 4, 8))
+    options = ModelOptions(planar=planar, arcs_per_subsegment=arcs, constant_curvature=constant)
+    function = build_core(geometry_key(rob), options, 0).functions["tip_pose_jacobian_of_curvatures"]
+    q = ca.SX.sym("q", function.size1_in(0))
+    automatic = ca.Function("ad", [q], [ca.jacobian(function(q)[0], q)])
+    values = np.random.default_rng(5).normal(scale=8.0, size=q.shape[0])  # curvatures up to ~20/m: a strong bend
+    ours, reference = function(values)[1].full(), automatic(values).full()
+    assert np.max(np.abs(reference)) > 0.01  # d(tip)/d(kappa) is of the order of L^2 / 2 = 0.029 m^2
+    np.testing.assert_allclose(ours, reference, rtol=0, atol=1e-13 * np.max(np.abs(reference)))
+    if not constant:  # the pose and its Jacobian together, against the AD Jacobian alone
+        assert function.n_instructions() < automatic.n_instructions()
+
+
 def test_local_pieces_lose_their_repeated_subexpressions_and_keep_every_value_bit_for_bit():
     """The structured Jacobian's local pieces go through ``ca.cse`` (``local_piece_function``): fewer instructions, and
     the same values bit for bit as the plain Function of the same outputs (what lets the change keep every result

@@ -165,12 +165,9 @@ class _LocalPieces:
         return local_piece_function("rod_length_jacobian", [q_loc], [ca.jacobian(lengths, ca.vec(q_loc))])
 
     def twist(self) -> ca.Function:
-        """``q -> (omega, dp)``: an arc's ``vee(dR R^T)`` and ``dp`` per curvature component (3 x 3 each)."""
+        """:func:`arc_twist_function` of this build's arc length."""
         if self._twist is None:
-            q = ca.SX.sym("q", 3)
-            r_a, p_a = arc_transform(q, self.setup.arc_length)
-            omega = _vee_columns(ca.jacobian(ca.vec(r_a), q), r_a)
-            self._twist = local_piece_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
+            self._twist = arc_twist_function(self.setup.arc_length)
         return self._twist
 
     def balance(self, n_terms: int, m_size: int) -> ca.Function:
@@ -234,6 +231,44 @@ def _to_base(frame: tuple, local: ca.SX) -> ca.SX:
     return ca.vertcat(force, moment)
 
 
+def arc_twist_function(arc_length: float) -> ca.Function:
+    """``q -> (omega, dp)``: an arc's ``vee(dR R^T)`` and ``dp`` per curvature component (3 x 3 each)."""
+    q = ca.SX.sym("q", 3)
+    r_a, p_a = arc_transform(q, arc_length)
+    omega = _vee_columns(ca.jacobian(ca.vec(r_a), q), r_a)
+    return local_piece_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
+
+
+def arc_twists(twist: ca.Function, q: ca.SX, node_rot: list, node_pos: list) -> list:
+    """Per arc ``b = 1..n_arcs`` (``q`` (3, n_arcs)): the base-frame twist ``xi_b = (phi; u)`` (6 x 3) that a change
+    of ``q_b`` gives everything beyond the arc: a point ``P`` there moves by ``phi dq x P + u dq`` and a frame
+    turns by ``phi dq`` (``phi = R_{b-1} omega_b``, ``u = R_{b-1} dp_b - phi x O_b``; ``twist``:
+    :func:`arc_twist_function`)."""
+    twists = []
+    for b in range(1, q.shape[1] + 1):
+        omega, dp = twist(q[:, b - 1])
+        rot_prev = node_rot[b - 1]
+        phi = ca.mtimes(rot_prev, omega)
+        origin = node_pos[b]
+        translation = ca.mtimes(rot_prev, dp) - ca.horzcat(*[ca.cross(phi[:, c], origin) for c in range(3)])
+        twists.append(ca.vertcat(phi, translation))
+    return twists
+
+
+def tip_pose_jacobian(q: ca.SX, node_rot: list, node_pos: list, *, arc_length: float, planar: bool) -> ca.SX:
+    """``d[O_n; vec(R_n)]/dq`` (12, n_q) of the last frame from the arc twists (:func:`arc_twists`): column
+    ``(b, c)`` is ``(phi x O_n + u; vec(skew(phi) R_n))`` of twist column ``c`` (``kx`` only when ``planar``), in
+    the order of ``vec(q_unknown)``. About 40 instructions per column, against a reverse sweep through every frame
+    per output for ``ca.jacobian``."""
+    rot_tip, pos_tip = node_rot[-1], node_pos[-1]
+    columns = []
+    for xi in arc_twists(arc_twist_function(arc_length), q, node_rot, node_pos):
+        for c in [0] if planar else [0, 1, 2]:
+            phi = xi[:3, c]
+            columns.append(ca.vertcat(ca.cross(phi, pos_tip) + xi[3:, c], ca.vec(ca.mtimes(skew(phi), rot_tip))))
+    return ca.horzcat(*columns)
+
+
 def _coadjoint(wrench: ca.SX) -> ca.SX:
     """d(wrench)/d(rigid motion (dphi, du)) of a body-attached wrench ``(F, M about the base origin)``: 6 x 6."""
     f, m = skew(wrench[:3]), skew(wrench[3:])
@@ -257,15 +292,7 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
     n_f = n_b * rod_force.shape[1] if rod_force is not None else 0
 
     # ---- per arc b: the base-frame twist xi_b (6 x 3) of everything beyond the arc
-    twist = pieces.twist()
-    twists = []
-    for b in range(1, n_arcs + 1):
-        omega, dp = twist(setup.q[:, b - 1])
-        rot_prev = setup.node_rot[b - 1]
-        phi = ca.mtimes(rot_prev, omega)
-        origin = setup.node_pos[b]
-        translation = ca.mtimes(rot_prev, dp) - ca.horzcat(*[ca.cross(phi[:, c], origin) for c in range(3)])
-        twists.append(ca.vertcat(phi, translation))
+    twists = arc_twists(pieces.twist(), setup.q, setup.node_rot, setup.node_pos)
 
     # ---- disk windows: local derivatives of each disk's loads, mapped to the base frame
     dw_own: list[Any] = [None] * (n + 1)  # [j] (filled for j = 1..n)

@@ -61,7 +61,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions
+from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions, tip_pose_jacobian
 from tdcr_nlp.model.kinematics import arc_transform
 from tdcr_nlp.model.parameters import VectorBlocks, model_parameters, parameter_blocks
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
@@ -439,9 +439,10 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     functions["disk_frames_of_curvatures"] = ca.Function("disk_frames_of_curvatures", [q_in], [frames], ["q"],
                                                          ["T_base_disk"])
     tip_pose = ca.vertcat(pos[n], ca.vec(rot[n]))
+    pose_jacobian = (ca.jacobian(tip_pose, q_in) if constant  # 3 unknowns shared by every arc
+                     else tip_pose_jacobian(q, node_rot, node_pos, arc_length=arc_len, planar=planar))
     functions["tip_pose_jacobian_of_curvatures"] = ca.Function(
-        "tip_pose_jacobian_of_curvatures", [q_in], [tip_pose, ca.jacobian(tip_pose, q_in)], ["q"],
-        ["pose", "J_pose_q"]
+        "tip_pose_jacobian_of_curvatures", [q_in], [tip_pose, pose_jacobian], ["q"], ["pose", "J_pose_q"]
     )
     functions.update(curvature_wrappers(functions, n_x))
     functions["rod_lengths"] = ca.Function("rod_lengths", [q_in], [rod_length], ["q"], ["ell"])
