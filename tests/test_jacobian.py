@@ -203,3 +203,23 @@ def test_instructions_and_cache_entry_grow_linearly_up_to_128_disks():
     instructions, sizes = _sizes((16, 32, 64, 128))
     _assert_linear(instructions)
     _assert_linear(sizes)
+
+
+@pytest.mark.parametrize("arcs", [1, 2])
+def test_backbone_curves_pass_through_every_disk_and_carry_the_rods_at_their_radius(arcs):
+    """``backbone_curves`` (one arc's points mapped over the arcs) meets each disk frame's origin at the end of its
+    subsegment, and every rod point lies at the rod radius from the backbone in its disk plane at the disks."""
+    rob = seed_robot(n_disks=6, lock_disks=(0, 3, 6))
+    core = build_core(geometry_key(rob), ModelOptions(arcs_per_subsegment=arcs), 0)
+    q = np.random.default_rng(2).normal(scale=6.0, size=core.functions["rod_lengths"].size1_in(0))
+    backbone, rods = (out.full() for out in core.functions["backbone_curves"](q))
+    frames = core.functions["disk_frames_of_curvatures"](q).full().reshape(4, rob.n_disks + 1, 4).transpose(1, 0, 2)
+    per_subsegment = (backbone.shape[1] - 1) // rob.n_disks
+    assert rob.rods is not None
+    for j in range(rob.n_disks + 1):
+        column = j * per_subsegment
+        np.testing.assert_allclose(backbone[:, column], frames[j, :3, 3], rtol=0, atol=1e-15)
+        for b, angle in enumerate(rob.rods.angles):
+            local = rob.rods.radius * np.array([np.cos(angle), np.sin(angle), 0.0])
+            np.testing.assert_allclose(rods[3 * b : 3 * b + 3, column], frames[j, :3, 3] + frames[j, :3, :3] @ local,
+                                       rtol=0, atol=1e-15)

@@ -147,24 +147,35 @@ def parameter_jacobian(direction: ca.Function) -> ca.Function:
 
 def backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, *, node_pos: list,
                      arc_len: float) -> ca.Function:
-    """Points along the backbone and the rods (the same arc kinematics), for plots."""
+    """Points along the backbone and the rods (the same arc kinematics), for plots: ``per_arc`` points of every
+    arc from one SX Function of an arc (its start frame and curvatures), mapped over the arcs, so the stored form
+    does not grow with the number of disks beyond the arcs' start frames."""
     n_arcs = q.shape[1]
     per_arc = max(1, CURVE_POINTS_PER_SUBSEGMENT // (n_arcs // robot.n_disks))
     rod_local = []
     if robot.rods is not None:
         rod_local = [ca.DM([robot.rods.radius * math.cos(a), robot.rods.radius * math.sin(a), 0.0])
                      for a in robot.rods.angles]
-    backbone, rods = [node_pos[0]], [ca.vertcat(*rod_local) if rod_local else ca.SX.zeros(0)]
-    for a in range(n_arcs):
-        for m in range(1, per_arc + 1):
-            r_s, p_s = arc_transform(q[:, a], m * arc_len / per_arc)
-            rotation, origin = ca.mtimes(node_rot[a], r_s), node_pos[a] + ca.mtimes(node_rot[a], p_s)
-            backbone.append(origin)
-            rods.append(ca.vertcat(*[origin + ca.mtimes(rotation, c) for c in rod_local]) if rod_local
-                        else ca.SX.zeros(0))
-    return ca.Function(
-        "backbone_curves", [q_in], [ca.horzcat(*backbone), ca.horzcat(*rods)], ["q"], ["backbone", "rods"]
-    )
+    r_prev, o_prev, q_arc = ca.SX.sym("R_prev", 3, 3), ca.SX.sym("O_prev", 3), ca.SX.sym("q", 3)
+    points, rod_points = [], []
+    for m in range(1, per_arc + 1):
+        r_s, p_s = arc_transform(q_arc, m * arc_len / per_arc)
+        rotation, origin = ca.mtimes(r_prev, r_s), o_prev + ca.mtimes(r_prev, p_s)
+        points.append(origin)
+        rod_points.append(ca.vertcat(*[origin + ca.mtimes(rotation, c) for c in rod_local]) if rod_local
+                          else ca.SX(0, 1))
+    arc_points = ca.Function("arc_curve_points", [r_prev, o_prev, q_arc],
+                             [ca.horzcat(*points), ca.horzcat(*rod_points)], ["R_prev", "O_prev", "q"],
+                             ["backbone", "rods"])
+    starts = ca.Function("arc_start_frames", [q_in],
+                         [ca.horzcat(*node_rot[:n_arcs]), ca.horzcat(*node_pos[:n_arcs]), q], ["q"],
+                         ["R_prev", "O_prev", "q_arcs"])
+    q_mx = ca.MX.sym("q", q_in.shape[0])
+    backbone, rods = arc_points.map("arc_curves", "serial", n_arcs, [], [])(*starts(q_mx))
+    base_rods = ca.DM(ca.vertcat(*rod_local)) if rod_local else ca.DM(0, 1)
+    return ca.Function("backbone_curves", [q_mx],
+                       [ca.horzcat(ca.DM(node_pos[0]), backbone), ca.horzcat(base_rods, rods)], ["q"],
+                       ["backbone", "rods"])
 
 
 def curvature_wrappers(functions: dict, n_x: int) -> dict:
