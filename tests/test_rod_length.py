@@ -14,6 +14,7 @@ import pytest
 from tdcr_nlp.analysis.sequence import run_sequence
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.model.loads import subsegment_rod_lengths
+from tdcr_nlp.model.jacobian import total_instructions
 from tdcr_nlp.model.problem import ModelOptions, build_core, geometry_key
 from tdcr_nlp.robot import seed_robot
 from tdcr_nlp.scenario import load_scenario
@@ -62,8 +63,8 @@ def test_without_twist_the_length_is_the_closed_form():
 
 def test_exact_rod_lengths_are_cheaper_than_ten_chords():
     rob = seed_robot(n_disks=8, lock_disks=(0, 4, 8))
-    counts = {rule: build_core(geometry_key(rob), ModelOptions(rod_length=rule), 1).functions["rod_lengths"]
-              .n_instructions() for rule in ("chords", "exact")}
+    counts = {rule: total_instructions(build_core(geometry_key(rob), ModelOptions(rod_length=rule), 1)
+                                       .functions["rod_lengths"]) for rule in ("chords", "exact")}
     assert counts["exact"] < counts["chords"] / 3, counts
 
 

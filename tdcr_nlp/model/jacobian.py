@@ -476,13 +476,14 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
 
 
 def total_instructions(function: ca.Function) -> int:
-    """Instructions of ``function`` plus those of every distinct sub-Function it calls (each counted once)."""
+    """Instructions of ``function`` plus those of every distinct sub-Function it calls (each counted once; a
+    ``map`` counts the Function it maps)."""
     seen: dict[str, int] = {}
 
     def walk(f: ca.Function) -> None:
         if f.name() in seen:
             return
-        seen[f.name()] = f.n_instructions()
+        seen[f.name()] = 0 if f.class_name() == "Map" else f.n_instructions()
         for sub in f.find_functions():
             walk(sub)
 

@@ -178,6 +178,22 @@ def backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, *, node
                        ["backbone", "rods"])
 
 
+def rod_lengths_function(robot: Robot, options: ModelOptions, arc_len: float,
+                         chords_per_arc: int | None) -> ca.Function:
+    """``rod_lengths(q) -> ell`` (n_b, n) [m]: one subsegment's rod lengths (its ``k`` arcs' unknowns, the same
+    :func:`~tdcr_nlp.model.loads.subsegment_rod_lengths` as the residual's) mapped over the subsegments."""
+    k, n_qc = options.arcs_per_subsegment, 1 if options.planar else 3
+    q_local = ca.SX.sym("q", n_qc, k)
+    q_arcs = ca.vertcat(q_local, ca.SX.zeros(2, k)) if options.planar else q_local
+    one = ca.Function("subsegment_rod_lengths", [ca.vec(q_local)],
+                      [subsegment_rod_lengths(robot, [q_arcs[:, a] for a in range(k)], arc_len, chords_per_arc)],
+                      ["q"], ["ell"])
+    q = ca.MX.sym("q", n_qc * k * robot.n_disks)
+    lengths = one.map("rod_lengths_per_subsegment", "serial", robot.n_disks, [], [])(ca.reshape(q, n_qc * k,
+                                                                                                 robot.n_disks))
+    return ca.Function("rod_lengths", [q], [lengths], ["q"], ["ell"])
+
+
 def curvature_wrappers(functions: dict, n_x: int) -> dict:
     """``disk_frames(x) -> T_base_disk`` (4, 4 (n+1)) and ``tip_pose_jacobian(x) -> (pose, J_pose)`` ((12,),
     (12, n_x)) as thin MX Functions of the whole unknown vector over the stored Functions of the curvatures
@@ -456,7 +472,9 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         "tip_pose_jacobian_of_curvatures", [q_in], [tip_pose, pose_jacobian], ["q"], ["pose", "J_pose_q"]
     )
     functions.update(curvature_wrappers(functions, n_x))
-    functions["rod_lengths"] = ca.Function("rod_lengths", [q_in], [rod_length], ["q"], ["ell"])
+    functions["rod_lengths"] = (
+        rod_lengths_function(robot, options, arc_len, chords_per_arc) if n_rods and not constant
+        else ca.Function("rod_lengths", [q_in], [rod_length], ["q"], ["ell"]))
     functions["tendon_piece_tensions"] = ca.Function(
         "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]
     )
