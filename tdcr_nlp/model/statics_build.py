@@ -76,8 +76,8 @@ from tdcr_nlp.robot import Robot
 
 
 # the Functions a build keeps on disk; ``residual_parameter_jacobian`` is derived from
-# ``residual_parameter_direction`` on load (its serialised form grows as n^2), and ``disk_frames`` and
-# ``tip_pose_jacobian`` of x from their Functions of the curvatures (:func:`curvature_wrappers`)
+# ``residual_parameter_direction`` on first use (:class:`FunctionTable`; its serialised form grows as n^2), and
+# ``disk_frames`` and ``tip_pose_jacobian`` of x from their Functions of the curvatures (:func:`curvature_wrappers`)
 FUNCTION_NAMES = (
     "residual",
     "residual_jacobian",
@@ -134,6 +134,24 @@ def statics_parameter_blocks(robot: Robot, n_portions: int, n_x: int, n_holes: i
 
 
 CURVE_POINTS_PER_SUBSEGMENT = 8
+
+
+class FunctionTable(dict):
+    """A core's named Functions; ``residual_parameter_jacobian`` is made from ``residual_parameter_direction`` when
+    first asked for (tests and offline use only: its map over every parameter takes 0.15 s to build at 128 disks,
+    on every load)."""
+
+    DERIVED = ("residual_parameter_jacobian",)
+
+    def __missing__(self, name: str) -> ca.Function:
+        if name != "residual_parameter_jacobian" or "residual_parameter_direction" not in self:
+            raise KeyError(name)
+        function = self[name] = parameter_jacobian(self["residual_parameter_direction"])
+        return function
+
+    def __contains__(self, name: object) -> bool:
+        return dict.__contains__(self, name) or (name in self.DERIVED
+                                                 and dict.__contains__(self, "residual_parameter_direction"))
 
 
 def parameter_jacobian(direction: ca.Function) -> ca.Function:
@@ -250,9 +268,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale), np.ones(n_h)]
                              + ([np.full(n_r, rod_force_scale(robot))] if n_r else []))
     if functions is not None:
-        functions = dict(functions)
-        functions.setdefault("residual_parameter_jacobian",
-                             parameter_jacobian(functions["residual_parameter_direction"]))
+        functions = FunctionTable(functions)
         functions.update(curvature_wrappers(functions, n_x))
         return StaticsCore(n_x, n_portions, n_m, blocks, x_scale, moment_scale, functions, time.perf_counter() - start,
                            n_holes=n_h + n_r, n_rod_holes=n_r)
@@ -431,7 +447,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
 
     # ---- named Functions
     q_in = ca.vec(q_unknown)
-    functions = {}
+    functions = FunctionTable()
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
     if constant or dense_reference or stick_slip or rod_friction:  # constant curvature: 3 rows and 3 unknowns,
         # the dense AD is small; stick-slip and rod friction: dense AD (the hole unknowns couple every piece tension,
@@ -459,7 +475,6 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     functions["residual_parameter_direction"] = ca.Function(
         "residual_parameter_direction", [x, p, dp], [ca.jtimes(r, p, dp)], ["x", "p", "dp"], ["dr"]
     )
-    functions["residual_parameter_jacobian"] = parameter_jacobian(functions["residual_parameter_direction"])
     frames = ca.horzcat(
         *[ca.vertcat(ca.horzcat(rot[j], pos[j]), ca.DM([[0, 0, 0, 1]])) for j in range(n + 1)]
     )
