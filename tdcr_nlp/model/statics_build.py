@@ -196,19 +196,26 @@ def backbone_curves(robot: Robot, q_in: ca.SX, q: ca.SX, node_rot: list, *, node
                        ["backbone", "rods"])
 
 
-def rod_lengths_function(robot: Robot, options: ModelOptions, arc_len: float,
-                         chords_per_arc: int | None) -> ca.Function:
-    """``rod_lengths(q) -> ell`` (n_b, n) [m]: one subsegment's rod lengths (its ``k`` arcs' unknowns, the same
-    :func:`~tdcr_nlp.model.loads.subsegment_rod_lengths` as the residual's) mapped over the subsegments."""
+def subsegment_rod_length_function(robot: Robot, options: ModelOptions, arc_len: float,
+                                   chords_per_arc: int | None) -> ca.Function:
+    """``subsegment_rod_lengths(q) -> ell`` (n_b,) [m] of one subsegment from its ``k`` arcs' curvature unknowns
+    (``vec`` of (3, k), or (1, k) planar): :func:`~tdcr_nlp.model.loads.subsegment_rod_lengths` built once and
+    called per subsegment, by the residual and by :func:`rod_lengths_function` (a call copies the built graph,
+    which is much faster than writing it again per subsegment from Python)."""
     k, n_qc = options.arcs_per_subsegment, 1 if options.planar else 3
     q_local = ca.SX.sym("q", n_qc, k)
     q_arcs = ca.vertcat(q_local, ca.SX.zeros(2, k)) if options.planar else q_local
-    one = ca.Function("subsegment_rod_lengths", [ca.vec(q_local)],
-                      [subsegment_rod_lengths(robot, [q_arcs[:, a] for a in range(k)], arc_len, chords_per_arc)],
-                      ["q"], ["ell"])
-    q = ca.MX.sym("q", n_qc * k * robot.n_disks)
-    lengths = one.map("rod_lengths_per_subsegment", "serial", robot.n_disks, [], [])(ca.reshape(q, n_qc * k,
-                                                                                                 robot.n_disks))
+    return ca.Function("subsegment_rod_lengths", [ca.vec(q_local)],
+                       [subsegment_rod_lengths(robot, [q_arcs[:, a] for a in range(k)], arc_len, chords_per_arc)],
+                       ["q"], ["ell"])
+
+
+def rod_lengths_function(one: ca.Function, n_disks: int) -> ca.Function:
+    """``rod_lengths(q) -> ell`` (n_b, n) [m]: ``one`` (:func:`subsegment_rod_length_function`) mapped over the
+    subsegments."""
+    per_subsegment = one.size1_in(0)
+    q = ca.MX.sym("q", per_subsegment * n_disks)
+    lengths = one.map("rod_lengths_per_subsegment", "serial", n_disks, [], [])(ca.reshape(q, per_subsegment, n_disks))
     return ca.Function("rod_lengths", [q], [lengths], ["q"], ["ell"])
 
 
@@ -310,10 +317,15 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     # ---- rod lengths per subsegment (chord sums: w chords per subsegment, split evenly over its arcs; or exact)
     chords_per_arc = None if options.rod_length == "exact" else max(1, math.ceil(options.rod_points / k_arcs))
     rod_length = ca.SX.zeros(max(n_rods, 1), n)
+    one_subsegment = None if constant or not n_rods else subsegment_rod_length_function(robot, options, arc_len,
+                                                                                         chords_per_arc)
     if n_rods:
         for j in range(n):
-            arcs = [q[:, a] for a in range(j * k_arcs, (j + 1) * k_arcs)]
-            rod_length[:n_rods, j] = subsegment_rod_lengths(robot, arcs, arc_len, chords_per_arc)
+            if one_subsegment is not None:
+                rod_length[:n_rods, j] = one_subsegment(ca.vec(q_unknown[:, j * k_arcs : (j + 1) * k_arcs]))
+            else:  # constant curvature: the three unknowns are every arc's
+                arcs = [q[:, a] for a in range(j * k_arcs, (j + 1) * k_arcs)]
+                rod_length[:n_rods, j] = subsegment_rod_lengths(robot, arcs, arc_len, chords_per_arc)
     # portion lengths (n_b, 1) each: sum over member subsegments
     portion_lengths = [ca.mtimes(rod_length, mask_matrix[:, i]) for i in range(n_portions)]
 
@@ -487,9 +499,8 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
         "tip_pose_jacobian_of_curvatures", [q_in], [tip_pose, pose_jacobian], ["q"], ["pose", "J_pose_q"]
     )
     functions.update(curvature_wrappers(functions, n_x))
-    functions["rod_lengths"] = (
-        rod_lengths_function(robot, options, arc_len, chords_per_arc) if n_rods and not constant
-        else ca.Function("rod_lengths", [q_in], [rod_length], ["q"], ["ell"]))
+    functions["rod_lengths"] = (rod_lengths_function(one_subsegment, n) if one_subsegment is not None
+                                else ca.Function("rod_lengths", [q_in], [rod_length], ["q"], ["ell"]))
     functions["tendon_piece_tensions"] = ca.Function(
         "tendon_piece_tensions", [x, p], [piece_tensions], ["x", "p"], ["t"]
     )
