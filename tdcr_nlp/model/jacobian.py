@@ -81,6 +81,7 @@ class JacobianSetup:
     portion_lengths: list  # [i] (n_b,) rod lengths of portion i
     length_rows: Callable[[list], list]  # lengths -> the locked-length rows (list of SX)
     rod_forces_of: Callable[[list], ca.SX] | None  # lengths -> rod forces (n_b, d), rod_axial only
+    twists: list  # [b - 1] (6, 3) base-frame twist of arc b (arc_twists), shared with the tip pose's Jacobian
 
 
 def _vee_columns(d_rotation: ca.SX, rotation: ca.SX) -> ca.SX:
@@ -103,7 +104,6 @@ class _LocalPieces:
         self.friction = setup.base_spec.friction is not None
         self.rod_axial = setup.rod_force is not None
         self._windows: dict = {}
-        self._twist: ca.Function | None = None
         self._balance: dict = {}
 
     def window(self, j: int) -> ca.Function:
@@ -163,12 +163,6 @@ class _LocalPieces:
         lengths = subsegment_rod_lengths(self.robot, [q_loc[:, i] for i in range(self.k)], self.setup.arc_length,
                                          self.setup.rod_chords)
         return local_piece_function("rod_length_jacobian", [q_loc], [ca.jacobian(lengths, ca.vec(q_loc))])
-
-    def twist(self) -> ca.Function:
-        """:func:`arc_twist_function` of this build's arc length."""
-        if self._twist is None:
-            self._twist = arc_twist_function(self.setup.arc_length)
-        return self._twist
 
     def balance(self, n_terms: int, m_size: int) -> ca.Function:
         """``(R_prev, O_prev, q_a, F, M, youngs, masks, M_int) -> (d/d rigid motion, d/d(F, M), d/dq_a)`` of the
@@ -255,14 +249,13 @@ def arc_twists(twist: ca.Function, q: ca.SX, node_rot: list, node_pos: list) -> 
     return twists
 
 
-def tip_pose_jacobian(q: ca.SX, node_rot: list, node_pos: list, *, arc_length: float, planar: bool) -> ca.SX:
-    """``d[O_n; vec(R_n)]/dq`` (12, n_q) of the last frame from the arc twists (:func:`arc_twists`): column
-    ``(b, c)`` is ``(phi x O_n + u; vec(skew(phi) R_n))`` of twist column ``c`` (``kx`` only when ``planar``), in
-    the order of ``vec(q_unknown)``. About 40 instructions per column, against a reverse sweep through every frame
-    per output for ``ca.jacobian``."""
-    rot_tip, pos_tip = node_rot[-1], node_pos[-1]
+def tip_pose_jacobian(twists: list, rot_tip: ca.SX, pos_tip: ca.SX, *, planar: bool) -> ca.SX:
+    """``d[O_n; vec(R_n)]/dq`` (12, n_q) of the last frame ``(rot_tip, pos_tip)`` from the arc twists
+    (:func:`arc_twists`): column ``(b, c)`` is ``(phi x O_n + u; vec(skew(phi) R_n))`` of twist column ``c``
+    (``kx`` only when ``planar``), in the order of ``vec(q_unknown)``. About 40 instructions per column, against a
+    reverse sweep through every frame per output for ``ca.jacobian``."""
     columns = []
-    for xi in arc_twists(arc_twist_function(arc_length), q, node_rot, node_pos):
+    for xi in twists:
         for c in [0] if planar else [0, 1, 2]:
             phi = xi[:3, c]
             columns.append(ca.vertcat(ca.cross(phi, pos_tip) + xi[3:, c], ca.vec(ca.mtimes(skew(phi), rot_tip))))
@@ -292,7 +285,7 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
     n_f = n_b * rod_force.shape[1] if rod_force is not None else 0
 
     # ---- per arc b: the base-frame twist xi_b (6 x 3) of everything beyond the arc
-    twists = arc_twists(pieces.twist(), setup.q, setup.node_rot, setup.node_pos)
+    twists = setup.twists
 
     # ---- disk windows: local derivatives of each disk's loads, mapped to the base frame
     dw_own: list[Any] = [None] * (n + 1)  # [j] (filled for j = 1..n)

@@ -61,7 +61,8 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.jacobian import JacobianSetup, jacobian_functions, tip_pose_jacobian
+from tdcr_nlp.model.jacobian import (JacobianSetup, arc_twist_function, arc_twists, jacobian_functions,
+                                    tip_pose_jacobian)
 from tdcr_nlp.model.kinematics import arc_transform
 from tdcr_nlp.model.parameters import VectorBlocks, model_parameters, parameter_blocks
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
@@ -459,6 +460,8 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
 
     # ---- named Functions
     q_in = ca.vec(q_unknown)
+    # the arcs' base-frame twists: the structured Jacobian's and the tip pose's (constant curvature uses AD)
+    twists = [] if constant else arc_twists(arc_twist_function(arc_len), q, node_rot, node_pos)
     functions = FunctionTable()
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
     if constant or dense_reference or stick_slip or rod_friction:  # constant curvature: 3 rows and 3 unknowns,
@@ -476,7 +479,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
             suffix=[ca.vertcat(suffix_force[m], suffix_moment[m]) for m in range(n + 2)],
             r=r, n_moment_rows=n_moment_rows, rod_force=rod_force_out[:n_rods, :] if rod_axial else None,
             masks=masks, rod_chords=chords_per_arc, portion_lengths=portion_lengths, length_rows=length_rows,
-            rod_forces_of=rod_forces_of,
+            rod_forces_of=rod_forces_of, twists=twists,
         )
         _, functions["residual_jacobian"] = jacobian_functions(setup)  # the factors are its sub-Function
     tip_wrench = p[blocks.slices["wrenches"]][6 * (n - 1) : 6 * n]
@@ -494,7 +497,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
                                                          ["T_base_disk"])
     tip_pose = ca.vertcat(pos[n], ca.vec(rot[n]))
     pose_jacobian = (ca.jacobian(tip_pose, q_in) if constant  # 3 unknowns shared by every arc
-                     else tip_pose_jacobian(q, node_rot, node_pos, arc_length=arc_len, planar=planar))
+                     else tip_pose_jacobian(twists, rot[n], pos[n], planar=planar))
     functions["tip_pose_jacobian_of_curvatures"] = ca.Function(
         "tip_pose_jacobian_of_curvatures", [q_in], [tip_pose, pose_jacobian], ["q"], ["pose", "J_pose_q"]
     )
