@@ -394,12 +394,15 @@ class SequenceRunner:
         if holes is not None:
             p_old, p_new = holes.apply(new_problem, p_old), holes.apply(new_problem, p_new)
         evaluator_ = evaluator(new_problem, self.chain.options.compiled)
-        offset = evaluator_.residual(x_init, p_old)
+        # the previous step's Jacobian is this step's first one when neither the layout nor the loads moved
+        reuse = previous.linearization if old_problem.core is new_problem.core else None
+        # the residual left by the layout change; the previous linearisation has it when it is at the same point
+        # (its residual comes from the same expressions, so the value is the same bit for bit)
+        offset = (reuse.residual.copy() if reuse is not None and reuse.at(x_init, p_old)
+                  else evaluator_.residual(x_init, p_old))
         iterations, substeps = 0, 0
         x = x_init
         report = PathReport(x=x, success=True, message="")
-        # the previous step's Jacobian is this step's first one when neither the layout nor the loads moved
-        reuse = previous.linearization if old_problem.core is new_problem.core else None
         settled = False  # the release settled directly under the new loads: the step is done
         if max_norm(offset) > 0.1 * self.chain.tolerance:
             # fade the layout change at the old loads: r(x, p_old) = s r0, s from 1 to 0
