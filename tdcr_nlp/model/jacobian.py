@@ -233,11 +233,12 @@ def arc_twist_function(arc_length: float) -> ca.Function:
     return local_piece_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
 
 
-def arc_twists(twist: ca.Function, q: ca.SX, node_rot: list, node_pos: list) -> list:
-    """Per arc ``b = 1..n_arcs`` (``q`` (3, n_arcs)): the base-frame twist ``xi_b = (phi; u)`` (6 x 3) that a change
-    of ``q_b`` gives everything beyond the arc: a point ``P`` there moves by ``phi dq x P + u dq`` and a frame
-    turns by ``phi dq`` (``phi = R_{b-1} omega_b``, ``u = R_{b-1} dp_b - phi x O_b``; ``twist``:
-    :func:`arc_twist_function`)."""
+def arc_twists(q: ca.SX, node_rot: list, node_pos: list, arc_length: float) -> list:
+    """Per arc ``b = 1..n_arcs`` (``q`` (3, n_arcs), arcs of ``arc_length`` [m]): the base-frame twist
+    ``xi_b = (phi; u)`` (6 x 3) that a change of ``q_b`` gives everything beyond the arc: a point ``P`` there moves
+    by ``phi dq x P + u dq`` and a frame turns by ``phi dq`` (``phi = R_{b-1} omega_b``,
+    ``u = R_{b-1} dp_b - phi x O_b``, ``omega_b`` and ``dp_b`` from :func:`arc_twist_function`)."""
+    twist = arc_twist_function(arc_length)
     twists = []
     for b in range(1, q.shape[1] + 1):
         omega, dp = twist(q[:, b - 1])

@@ -61,8 +61,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import ModelError
-from tdcr_nlp.model.jacobian import (JacobianSetup, arc_twist_function, arc_twists, jacobian_functions,
-                                    tip_pose_jacobian)
+from tdcr_nlp.model.jacobian import JacobianSetup, arc_twists, jacobian_functions, tip_pose_jacobian
 from tdcr_nlp.model.kinematics import arc_transform
 from tdcr_nlp.model.parameters import VectorBlocks, model_parameters, parameter_blocks
 from tdcr_nlp.model.loads import (ArcBalance, Geometry, LoadSpec, base_tensions, disk_loads, node_frames,
@@ -142,17 +141,17 @@ class FunctionTable(dict):
     first asked for (tests and offline use only: its map over every parameter takes 0.15 s to build at 128 disks,
     on every load)."""
 
-    DERIVED = ("residual_parameter_jacobian",)
+    def _derivable(self, name: object) -> bool:
+        return name == "residual_parameter_jacobian" and dict.__contains__(self, "residual_parameter_direction")
 
     def __missing__(self, name: str) -> ca.Function:
-        if name != "residual_parameter_jacobian" or "residual_parameter_direction" not in self:
+        if not self._derivable(name):
             raise KeyError(name)
         function = self[name] = parameter_jacobian(self["residual_parameter_direction"])
         return function
 
     def __contains__(self, name: object) -> bool:
-        return dict.__contains__(self, name) or (name in self.DERIVED
-                                                 and dict.__contains__(self, "residual_parameter_direction"))
+        return dict.__contains__(self, name) or self._derivable(name)
 
 
 def parameter_jacobian(direction: ca.Function) -> ca.Function:
@@ -461,7 +460,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     # ---- named Functions
     q_in = ca.vec(q_unknown)
     # the arcs' base-frame twists: the structured Jacobian's and the tip pose's (constant curvature uses AD)
-    twists = [] if constant else arc_twists(arc_twist_function(arc_len), q, node_rot, node_pos)
+    twists = [] if constant else arc_twists(q, node_rot, node_pos, arc_len)
     functions = FunctionTable()
     functions["residual"] = ca.Function("residual", [x, p], [r], ["x", "p"], ["r"])
     if constant or dense_reference or stick_slip or rod_friction:  # constant curvature: 3 rows and 3 unknowns,
