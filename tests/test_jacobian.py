@@ -154,6 +154,38 @@ def test_local_pieces_lose_their_repeated_subexpressions_and_keep_every_value_bi
         np.testing.assert_array_equal(local(value).full(), plain(value).full())
 
 
+@pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
+def test_local_pieces_stay_call_nodes_and_give_the_inlined_values_bit_for_bit(locking, monkeypatch):
+    """The factor Function calls each distinct local piece (``never_inline``) instead of copying it per disk and
+    arc: it stores far fewer instructions, and its Jacobian equals, bit for bit, that of the same build with every
+    piece inlined (friction, gravity, point wrenches, one locked portion)."""
+    import casadi as ca
+
+    from tdcr_nlp.model import jacobian as jacobian_module
+    from tdcr_nlp.model.statics_build import build_core_uncached
+
+    rob = small_robot(0.1)
+    options = ModelOptions(locking=locking)
+    called = build_core_uncached(geometry_key(rob), options, 1)
+    monkeypatch.setattr(jacobian_module, "local_piece_function",
+                        lambda name, inputs, outputs, call_node=True: ca.Function(name, inputs, ca.cse(outputs)))
+    inlined = build_core_uncached(geometry_key(rob), options, 1)
+
+    def factors(core):
+        return next(f for f in core.functions["residual_jacobian"].find_functions()
+                    if f.name() == "residual_jacobian_factors")
+
+    pieces = {f.name() for f in factors(called).find_functions()}
+    assert any(name.startswith("disk_window") for name in pieces)
+    assert any(name.startswith("arc_balance_derivative") for name in pieces)
+    assert not factors(inlined).find_functions()
+    assert factors(called).n_instructions() < 0.6 * factors(inlined).n_instructions()
+    for seed in range(3):
+        x, p = bent_state(called, rob, LOCKS[:2], seed)
+        np.testing.assert_array_equal(called.functions["residual_jacobian"](x, p)[0].full(),
+                                      inlined.functions["residual_jacobian"](x, p)[0].full())
+
+
 @pytest.mark.parametrize("locking,rod_length", [("internal_moment", "chords"), ("rod_axial", "chords"),
                                                 ("internal_moment", "exact"), ("rod_axial", "exact")])
 def test_jacobian_matches_central_differences_at_a_locked_bent_state(locking, rod_length):

@@ -20,7 +20,9 @@ one arc twist) plus suffix sums, so the SX Function ``residual_jacobian_factors`
 Each local piece's outputs pass through ``ca.cse`` (the repeated subexpressions of its derivatives evaluated
 once). That costs milliseconds per piece and changes no value, bit for bit. The same pass over the whole factor
 Function would cost about 0.8 s per build and changes values by rounding (docs/benchmarks.md, "Common
-subexpressions of the Jacobian's local pieces").
+subexpressions of the Jacobian's local pieces"). Each piece also stays one call node of the factor Function
+(CasADi's ``never_inline``): it is stored and deserialised once, not once per disk or arc, and gives the same
+values bit for bit (docs/benchmarks.md, "The Jacobian's local pieces as call nodes").
 ``residual_jacobian`` is an MX Function that calls it and forms ``J = D + M_l * (U V) + M_u * (RW Z)``
 (``M_l``, ``M_u`` block-triangular 0/1 masks), plus, for ``rod_axial``, the rank-``n_b d`` term of the rod
 forces, ``(dr/df) (df/dq)``; internal-moment columns and locked-length rows come from direct SX AD (they
@@ -45,10 +47,16 @@ if TYPE_CHECKING:
     from tdcr_nlp.model.problem import ModelOptions
 
 
-def local_piece_function(name: str, inputs: list, outputs: list) -> ca.Function:
+def local_piece_function(name: str, inputs: list, outputs: list, *, call_node: bool = True) -> ca.Function:
     """One local piece of the structured Jacobian, its outputs' common subexpressions eliminated (``ca.cse``: the
-    same values bit for bit; see the module docstring)."""
-    return ca.Function(name, inputs, ca.cse(outputs))
+    same values bit for bit; see the module docstring).
+
+    ``call_node``: the piece stays one call node in the SX graphs that call it (CasADi's ``never_inline``), so
+    the factor Function stores each distinct piece once instead of once per disk or arc: the same values bit for
+    bit, 3.5x fewer instructions to store and deserialise (docs/benchmarks.md, "The Jacobian's local pieces as
+    call nodes"). False for a piece whose callers are expanded and differentiated again (the arc twist, through
+    the tip pose's Jacobian in the inverse NLPs)."""
+    return ca.Function(name, inputs, ca.cse(outputs), {"never_inline": call_node})
 
 
 @dataclass
@@ -230,7 +238,7 @@ def arc_twist_function(arc_length: float) -> ca.Function:
     q = ca.SX.sym("q", 3)
     r_a, p_a = arc_transform(q, arc_length)
     omega = _vee_columns(ca.jacobian(ca.vec(r_a), q), r_a)
-    return local_piece_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
+    return local_piece_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)], call_node=False)
 
 
 def arc_twists(q: ca.SX, node_rot: list, node_pos: list, arc_length: float) -> list:
