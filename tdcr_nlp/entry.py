@@ -20,10 +20,22 @@ def interrupted_while_starting(signum, frame) -> None:
     raise SystemExit(130)
 
 
+def draws_shape_figures(arguments: list[str]) -> bool:
+    """Whether the command line ``arguments`` is a ``solve`` that draws its shape figures (no ``--no-plots``, no
+    help): a guess made before the parser is imported; a wrong one costs only an idle child process."""
+    words = [word for word in arguments if not word.startswith("-")]
+    flags = set(arguments)
+    return bool(words) and words[0] == "solve" and not flags & {"--no-plots", "-h", "--help"}
+
+
 def console_main() -> int:
     """Install the start-up Ctrl-C handler, import the command line and run it; the command line replaces the
     handler with its own before it parses the arguments (:func:`tdcr_nlp.cli.main`)."""
     signal.signal(signal.SIGINT, interrupted_while_starting)
+    if draws_shape_figures(sys.argv[1:]):
+        from tdcr_nlp.figure_files import start_early
+
+        start_early()  # matplotlib is imported there while the heavy imports run here
     from tdcr_nlp.cli import console_main as run_command  # the heavy imports
 
     try:

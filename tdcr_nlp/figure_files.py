@@ -19,8 +19,6 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tdcr_nlp.results_io import write_bytes
-
 if TYPE_CHECKING:
     from tdcr_nlp.analysis.sequence import StepResult
 
@@ -58,38 +56,59 @@ def _draw_shapes(connection, parent_end) -> None:
         return  # whatever was not delivered is drawn by the parent
 
 
+def _start_figure_process() -> tuple:
+    """``(process, connection)`` of a new figure process (:func:`_draw_shapes`), or ``(None, None)`` where there is
+    none to be had: ``TDCR_NLP_FIGURE_PROCESS=0``, more than one thread (a fork would copy their locks), no
+    ``fork`` start method, or no process."""
+    if (os.environ.get("TDCR_NLP_FIGURE_PROCESS", "1") == "0" or threading.active_count() != 1
+            or "fork" not in multiprocessing.get_all_start_methods()):
+        return None, None
+    context = multiprocessing.get_context("fork")
+    parent, child = context.Pipe()
+    sys.stdout.flush()
+    sys.stderr.flush()  # the child must not write the parent's buffered output again
+    try:
+        process = context.Process(target=_draw_shapes, args=(child, parent), daemon=True, name="tdcr-nlp figures")
+        process.start()
+    except OSError:  # no process to be had: draw here
+        parent.close()
+        return None, None
+    finally:
+        child.close()
+    return process, parent
+
+
+_EARLY: list[tuple] = []  # a figure process started before the heavy imports (start_early), for the next ShapeFigures
+
+
+def start_early() -> None:
+    """Start the figure process now, for the next :class:`ShapeFigures` to take over: called by the ``tdcr-nlp``
+    entry point before it imports numpy, CasADi and the package (about 0.25 s), when the command line asks for
+    ``solve`` with figures, so that the child imports matplotlib meanwhile instead of after them. A process
+    nobody takes over ends with this one (it is a daemon, and its end of the pipe closes)."""
+    if not _EARLY:
+        process, connection = _start_figure_process()
+        if process is not None:
+            _EARLY.append((process, connection))
+
+
 class ShapeFigures:
     """The shape figures of a solve (:func:`tdcr_nlp.plotting.plot_step`, PNG), drawn while the command goes on.
 
     :meth:`add` hands over a solved step (its geometry and heading are computed here, where the model's Functions
     are); :meth:`write` writes every figure added as ``out/<name>``, atomically, and returns the paths. When this
     process runs one thread and the system can ``fork`` (and ``TDCR_NLP_FIGURE_PROCESS`` is not ``0``), the
-    constructor starts a child process that imports matplotlib meanwhile and draws each figure when it is
-    added, so that both overlap the solve where a core is free (about 0.4 s and 0.2 s of CPU per figure on a
-    shared 2-core machine; docs/benchmarks.md, "Start-up of tdcr-nlp solve"). Otherwise, or for any figure the
-    child did not deliver, :meth:`write` draws it here.
+    constructor takes over the child that :func:`start_early` started, or starts one; that child imports
+    matplotlib meanwhile and draws each figure when it is added, so that both overlap the solve where a core is
+    free (about 0.4 s and 0.2 s of CPU per figure on a shared 2-core machine; docs/benchmarks.md, "Start-up of
+    tdcr-nlp solve"). Otherwise, or for any figure the child did not deliver, :meth:`write` draws it here.
     Either way the bytes are those of ``save_figure(path, plot_step(step, title))``. :meth:`close` ends the
     child (also done by :meth:`write`).
     """
 
     def __init__(self) -> None:
         self._added: dict[str, tuple] = {}
-        self._process = self._connection = None
-        if (os.environ.get("TDCR_NLP_FIGURE_PROCESS", "1") != "0" and threading.active_count() == 1
-                and "fork" in multiprocessing.get_all_start_methods()):
-            context = multiprocessing.get_context("fork")
-            parent, child = context.Pipe()
-            sys.stdout.flush()
-            sys.stderr.flush()  # the child must not write the parent's buffered output again
-            try:
-                process = context.Process(target=_draw_shapes, args=(child, parent), daemon=True,
-                                          name="tdcr-nlp figures")
-                process.start()
-            except OSError:  # no process to be had: draw here
-                parent.close()
-            else:
-                self._process, self._connection = process, parent
-            child.close()
+        self._process, self._connection = _EARLY.pop() if _EARLY else _start_figure_process()
 
     @property
     def child_pid(self) -> int | None:
@@ -132,6 +151,8 @@ class ShapeFigures:
 
     def write(self, out: Path) -> list[Path]:
         """Write every figure added as ``out/<name>`` (atomically); returns the paths."""
+        from tdcr_nlp.results_io import write_bytes  # (numpy, CasADi: not imported before the figure process starts)
+
         drawn = self._collect()
         written = []
         for name, (geometry, heading) in self._added.items():

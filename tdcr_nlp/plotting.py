@@ -10,15 +10,19 @@ same data as the HTML report's; nothing is re-solved.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import matplotlib
 
 matplotlib.use("Agg")
 from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no GUI state, a faster import)
 import numpy as np  # noqa: E402
 
-from tdcr_nlp.analysis.sequence import StepResult  # noqa: E402
 from tdcr_nlp.scene_geometry import (MM, StepGeometry, ellipsoid_points, shape_heading,  # noqa: E402, F401 (API)
                                      step_geometry)
+
+if TYPE_CHECKING:  # annotations only: the figure process imports no model (tdcr_nlp.figure_files)
+    from tdcr_nlp.analysis.sequence import StepResult
 
 
 def _set_equal_3d(ax, points: np.ndarray) -> None:

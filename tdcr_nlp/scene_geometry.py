@@ -11,10 +11,12 @@ re-solved.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tdcr_nlp.analysis.sequence import StepResult, step_problem
+if TYPE_CHECKING:  # the figure process draws from a StepGeometry without importing the model
+    from tdcr_nlp.analysis.sequence import StepResult
 
 MM = 1e3
 
@@ -60,6 +62,8 @@ class StepGeometry:
 def step_geometry(step: StepResult, ring_points: int = 40) -> StepGeometry:
     """Backbone, rod, disk and tendon points of a solved step [mm] (nothing is re-solved; the curves are the
     step's own problem's, :func:`~tdcr_nlp.analysis.sequence.step_problem`)."""
+    from tdcr_nlp.analysis.sequence import step_problem
+
     problem = step_problem(step)
     robot = step.robot
     backbone, rods = problem.backbone_curves(step.x[: problem.n_q])

@@ -174,3 +174,65 @@ def test_ctrl_c_with_the_figure_process_running_exits_130_and_leaves_no_process(
             return
         time.sleep(0.1)
     raise AssertionError("a process of the command's group outlived it")
+
+
+@pytest.mark.parametrize("arguments, draws", [
+    (["solve", "case.yaml", "--out", "o"], True),
+    (["--debug", "solve", "case.yaml", "--out", "o", "--quiet"], True),
+    (["solve", "case.yaml", "--out", "o", "--no-plots"], False),
+    (["solve", "--help"], False),
+    (["study", "s.yaml", "--out", "o"], False),
+    ([], False),
+])
+def test_the_entry_point_starts_the_figure_process_early_only_for_a_solve_with_figures(arguments, draws):
+    from tdcr_nlp.entry import draws_shape_figures
+
+    assert draws_shape_figures(arguments) is draws
+
+
+def test_a_figure_process_started_before_the_heavy_imports_is_taken_over_and_imports_no_model(tmp_path):
+    """``start_early`` (what the entry point calls for ``solve``) forks before numpy and CasADi are imported; the
+    next ShapeFigures takes that child over. Once the child has loaded matplotlib's libraries, its memory map still
+    names no CasADi library (it imports no model), and it draws the figure it is sent."""
+    if not Path("/proc/self/maps").exists():
+        pytest.skip("needs /proc to see the child's libraries")
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text(yaml.safe_dump(tiny_scenario()))
+    code = f"""
+import sys, time
+from pathlib import Path
+from tdcr_nlp import figure_files
+assert "casadi" not in sys.modules and "numpy" not in sys.modules
+figure_files.start_early()
+early = figure_files._EARLY[0][0].pid
+from tdcr_nlp.analysis.sequence import SequenceRunner
+from tdcr_nlp.scenario import load_scenario
+figures = figure_files.ShapeFigures()
+assert figures.child_pid == early and not figure_files._EARLY
+deadline = time.monotonic() + 120.0
+while "matplotlib" not in Path(f"/proc/{{early}}/maps").read_text() and time.monotonic() < deadline:
+    time.sleep(0.05)
+maps = Path(f"/proc/{{early}}/maps").read_text()
+scenario = load_scenario({str(scenario)!r})
+result = SequenceRunner(scenario.robot, scenario.model, scenario.solver).run(scenario.steps, scenario.environment)
+figures.add("shape_step1.png", result.steps[0], "tiny")
+drawn = figures._collect()
+print("matplotlib" in maps, "casadi" in maps, drawn["shape_step1.png"][:4] == b"\\x89PNG")
+"""
+    done = _python(code, env={"TDCR_NLP_CACHE": str(tmp_path / "c")})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", "False", "True"]
+
+
+def test_solve_through_the_entry_point_writes_the_figures_drawn_in_process(tmp_path):
+    """``python -m tdcr_nlp solve`` (the figure process started early) writes the PNG bytes that the same solve
+    draws in-process (``TDCR_NLP_FIGURE_PROCESS=0``)."""
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text(yaml.safe_dump(tiny_scenario()))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TDCR_NLP_CACHE=str(tmp_path / "c"))
+    for out, extra in (("early", {}), ("here", {"TDCR_NLP_FIGURE_PROCESS": "0"})):
+        done = subprocess.run([sys.executable, "-m", "tdcr_nlp", "solve", str(scenario), "--out", str(tmp_path / out),
+                               "--quiet"], cwd=ROOT, env={**env, **extra}, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+    drawn = sorted((tmp_path / "early").glob("*.png"))
+    assert drawn and all(path.read_bytes() == (tmp_path / "here" / path.name).read_bytes() for path in drawn)
