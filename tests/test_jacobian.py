@@ -130,7 +130,7 @@ def test_tip_pose_jacobian_from_the_arc_twists_equals_automatic_differentiation(
     assert np.max(np.abs(reference)) > 0.01  # d(tip)/d(kappa) is of the order of L^2 / 2 = 0.029 m^2
     np.testing.assert_allclose(ours, reference, rtol=0, atol=1e-13 * np.max(np.abs(reference)))
     if not constant:  # the pose and its Jacobian together, against the AD Jacobian alone
-        assert function.n_instructions() < automatic.n_instructions()
+        assert total_instructions(function) < automatic.n_instructions()
 
 
 def test_local_pieces_lose_their_repeated_subexpressions_and_keep_every_value_bit_for_bit():
@@ -157,8 +157,9 @@ def test_local_pieces_lose_their_repeated_subexpressions_and_keep_every_value_bi
 @pytest.mark.parametrize("locking", ["internal_moment", "rod_axial"])
 def test_local_pieces_stay_call_nodes_and_give_the_inlined_values_bit_for_bit(locking, monkeypatch):
     """The factor Function calls each distinct local piece (``never_inline``) instead of copying it per disk and
-    arc: it stores far fewer instructions, and its Jacobian equals, bit for bit, that of the same build with every
-    piece inlined (friction, gravity, point wrenches, one locked portion)."""
+    arc: it stores far fewer instructions, and its Jacobian (and the tip pose's, through the arc twists) equals,
+    bit for bit, that of the same build with every piece inlined (friction, gravity, point wrenches, one locked
+    portion)."""
     import casadi as ca
 
     from tdcr_nlp.model import jacobian as jacobian_module
@@ -168,7 +169,7 @@ def test_local_pieces_stay_call_nodes_and_give_the_inlined_values_bit_for_bit(lo
     options = ModelOptions(locking=locking)
     called = build_core_uncached(geometry_key(rob), options, 1)
     monkeypatch.setattr(jacobian_module, "local_piece_function",
-                        lambda name, inputs, outputs, call_node=True: ca.Function(name, inputs, ca.cse(outputs)))
+                        lambda name, inputs, outputs: ca.Function(name, inputs, ca.cse(outputs)))
     inlined = build_core_uncached(geometry_key(rob), options, 1)
 
     def factors(core):
@@ -184,6 +185,8 @@ def test_local_pieces_stay_call_nodes_and_give_the_inlined_values_bit_for_bit(lo
         x, p = bent_state(called, rob, LOCKS[:2], seed)
         np.testing.assert_array_equal(called.functions["residual_jacobian"](x, p)[0].full(),
                                       inlined.functions["residual_jacobian"](x, p)[0].full())
+        np.testing.assert_array_equal(called.functions["tip_pose_jacobian"](x)[1].full(),
+                                      inlined.functions["tip_pose_jacobian"](x)[1].full())
 
 
 @pytest.mark.parametrize("locking,rod_length", [("internal_moment", "chords"), ("rod_axial", "chords"),

@@ -47,16 +47,16 @@ if TYPE_CHECKING:
     from tdcr_nlp.model.problem import ModelOptions
 
 
-def local_piece_function(name: str, inputs: list, outputs: list, *, call_node: bool = True) -> ca.Function:
+def local_piece_function(name: str, inputs: list, outputs: list) -> ca.Function:
     """One local piece of the structured Jacobian, its outputs' common subexpressions eliminated (``ca.cse``: the
     same values bit for bit; see the module docstring).
 
-    ``call_node``: the piece stays one call node in the SX graphs that call it (CasADi's ``never_inline``), so
-    the factor Function stores each distinct piece once instead of once per disk or arc: the same values bit for
-    bit, 3.5x fewer instructions to store and deserialise (docs/benchmarks.md, "The Jacobian's local pieces as
-    call nodes"). False for a piece whose callers are expanded and differentiated again (the arc twist, through
-    the tip pose's Jacobian in the inverse NLPs)."""
-    return ca.Function(name, inputs, ca.cse(outputs), {"never_inline": call_node})
+    The piece stays one call node in the SX graphs that call it (CasADi's ``never_inline``), so the factor
+    Function and the tip pose's Jacobian store each distinct piece once instead of once per disk or arc: the same
+    values bit for bit, 3.5x fewer instructions to store and deserialise (docs/benchmarks.md, "The Jacobian's
+    local pieces as call nodes"). No expression that the inverse NLPs expand and differentiate again calls a
+    piece: they use the residual and the tip pose, not their Jacobians."""
+    return ca.Function(name, inputs, ca.cse(outputs), {"never_inline": True})
 
 
 @dataclass
@@ -238,7 +238,7 @@ def arc_twist_function(arc_length: float) -> ca.Function:
     q = ca.SX.sym("q", 3)
     r_a, p_a = arc_transform(q, arc_length)
     omega = _vee_columns(ca.jacobian(ca.vec(r_a), q), r_a)
-    return local_piece_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)], call_node=False)
+    return local_piece_function("arc_twist", [q], [omega, ca.jacobian(p_a, q)])
 
 
 def arc_twists(q: ca.SX, node_rot: list, node_pos: list, arc_length: float) -> list:
