@@ -84,8 +84,7 @@ def test_every_compiled_function_equals_the_function_it_was_generated_from(built
             for a, b in zip(ours.call(inputs), theirs.call(inputs), strict=True):
                 a, b = a.full(), b.full()
                 assert a.shape == b.shape, name
-                scale = max(1.0, float(np.max(np.abs(b))))
-                np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale, err_msg=name)
+                np.testing.assert_array_equal(a, b, err_msg=name)  # the same operations, rounded alike
     assert result.residual is result.functions["residual"]
 
 
@@ -162,3 +161,37 @@ def test_auto_means_compiled_only_where_built_models_are_kept(fresh, monkeypatch
     monkeypatch.setattr(disk_cache, "build_cache_directory", lambda: fresh)
     assert compiled.resolve_compiled("auto") is True
     assert compiled.resolve_compiled(False) is False
+
+
+@pytest.mark.parametrize("requested", [False, True])
+def test_result_json_says_which_path_evaluated_the_runner(requested, fresh, tmp_path, monkeypatch):
+    """``settings.solver`` of result.json gives ``compiled`` as asked for and ``evaluation``, what ran: compiled C
+    when asked for and a compiler works, the CasADi virtual machine otherwise (here also with no compiler)."""
+    import json
+
+    import yaml
+
+    from helpers import tiny_scenario
+    from tdcr_nlp.cli import main
+
+    scenario = tiny_scenario()
+    scenario["robot"].update(n_disks=1, lock_disks=[0, 1])  # one disk: its library compiles in about a second
+    scenario["robot"]["tendons"] = [dict(t, end_disk=1) for t in scenario["robot"]["tendons"]]
+    scenario["solver"] = {"compiled": requested}
+    path = tmp_path / "one.yaml"
+    path.write_text(yaml.safe_dump(scenario))
+    compilers = [True, False] if requested else [True]
+    for has_compiler in compilers:
+        if not has_compiler:
+            monkeypatch.setattr(compiled, "find_compiler", lambda: None)
+            compiled._LOADED.clear()
+            from tdcr_nlp.solve import engine
+
+            engine._EVALUATORS.clear()
+        out = tmp_path / f"out_{has_compiler}"
+        assert main(["solve", str(path), "--out", str(out), "--quiet", "--no-plots"]) == 0
+        solver = json.loads((out / "result.json").read_text())["settings"]["solver"]
+        expected = requested and has_compiler and compiled.find_compiler() is not None
+        assert solver["compiled"] is requested
+        assert solver["evaluation"] == ("compiled C" if expected else "CasADi virtual machine")
+    compiled._LOADED.clear()

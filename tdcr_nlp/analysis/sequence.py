@@ -261,6 +261,11 @@ class SequenceRunner:
             self.build_time_s += problem.build_time_s
         return problem
 
+    def ran_compiled(self, step: StepResult) -> bool:
+        """Whether the runner's Functions for ``step``'s problem ran as compiled C (``solver.compiled``), False
+        where they ran in the CasADi virtual machine (asked for, or no working C compiler)."""
+        return evaluator(step_problem(step), self.chain.options.compiled).compiled
+
     def _follow(self, problem: StaticsProblem, x: np.ndarray, p_start: np.ndarray, p_end: np.ndarray, *,
                 reuse: Linearization | None, holes: HoleState | None,
                 rescue: bool = True) -> tuple[PathReport, HoleState | None]:

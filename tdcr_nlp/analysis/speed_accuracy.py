@@ -116,7 +116,7 @@ def speed_accuracy_study(
                 tip, disk = (_errors(result.final.disk_positions, ref_positions) if ok and ref_positions is not None
                              else (float("nan"),) * 2)
                 rows.append({**base, "model": variant.label, "family": "pcc", "locking": variant.options.locking,
-                             "solver": solver_label, "compiled": solver_options.compiled, "success": ok,
+                             "solver": solver_label, "compiled": runner.ran_compiled(result.final), "success": ok,
                              "iterations": sum(s.iterations for s in result.steps),
                              "time_per_step_s": statistics.median(times) / len(scene.steps),
                              "tip_error_m": tip, "max_disk_error_m": disk, "unknowns": result.final.x.size})

@@ -35,7 +35,10 @@ import casadi as ca
 from tdcr_nlp.solve import disk_cache
 from tdcr_nlp.solve.disk_cache import default_root
 
-FLAGS = ("-O1", "-fPIC", "-shared")
+# -ffp-contract=off: no fused multiply-adds (GCC contracts by default where the target has them, e.g. aarch64),
+# so that compiled Functions round every operation as the CasADi virtual machine does: the same values bit for bit
+# (docs/benchmarks.md, "Compiled Functions inside the runner, again")
+FLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
 _LOCK = threading.Lock()
 # per symbolic core, and only as long as it lives (keyed by the object, not by id(): a collected core's address
 # can be reused by another model's core)
