@@ -40,7 +40,7 @@ from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions, build_core, geometry_key
-from tdcr_nlp.solve.disk_cache import core_key, set_build_cache
+from tdcr_nlp.solve.disk_cache import core_key, set_build_cache, wait_for_stores
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.compiled import compiler_status
@@ -152,7 +152,10 @@ def main() -> None:
             set_build_cache(cache)
             start = time.perf_counter()
             build_core(geometry_key(big), ModelOptions(), 0)
-            first = time.perf_counter() - start
+            first = time.perf_counter() - start  # its entries are written beside (STORE_BESIDE_DISKS)
+            start = time.perf_counter()
+            wait_for_stores()
+            stored_beside = time.perf_counter() - start
             build_core.cache_clear()
             start = time.perf_counter()
             build_core(geometry_key(big), ModelOptions(), 0)
@@ -162,7 +165,8 @@ def main() -> None:
             sizes = {entry.name: sum(f.stat().st_size for f in entry.rglob("*") if f.is_file())
                      for entry in Path(cache).rglob(seed_key + "*") if entry.is_dir()}
             set_build_cache(None)
-        report("first build at n = 128 (unlocked core)", f"{first:.2f} s", "<= 2 s", first <= 2.0)
+        report("first build at n = 128 (unlocked core)",
+               f"{first:.2f} s (its entries written beside: {stored_beside:.2f} s more)", "<= 2 s", first <= 2.0)
         report("cached build at n = 128", f"{cached:.2f} s", "<= 0.2 s", cached <= 0.2)
         entry = max(sizes.values()) if sizes else float("nan")
         report("seed-robot cache entry (one locked portion)", f"{entry / 1e6:.1f} MB", "<= 2 MB", entry <= 2e6)

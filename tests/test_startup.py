@@ -236,3 +236,38 @@ def test_solve_through_the_entry_point_writes_the_figures_drawn_in_process(tmp_p
         assert done.returncode == 0, done.stderr
     drawn = sorted((tmp_path / "early").glob("*.png"))
     assert drawn and all(path.read_bytes() == (tmp_path / "here" / path.name).read_bytes() for path in drawn)
+
+
+def test_a_large_robot_s_entries_are_stored_beside_the_build_and_written_when_the_process_ends(tmp_path):
+    """A robot with more than STORE_BESIDE_DISKS disks: ``build_core`` returns while a forked child writes its
+    entries; loading the same core waits for that child and gets the stored Functions (the same values bit for
+    bit). A process that builds one and exits has written its entries when it has ended (it waits at exit)."""
+    code = f"""
+import numpy as np
+from tdcr_nlp.model.problem import STORE_BESIDE_DISKS, ModelOptions, build_core, geometry_key
+from tdcr_nlp.robot import seed_robot
+from tdcr_nlp.solve import disk_cache
+disk_cache.set_build_cache({str(tmp_path / "a")!r})
+n = STORE_BESIDE_DISKS + 1
+robot = geometry_key(seed_robot(n_disks=n, lock_disks=(0, n)))
+built = build_core(robot, ModelOptions(rod_points=2), 0)
+assert disk_cache._BESIDE, "stored in this process"
+build_core.cache_clear()
+loaded = build_core(robot, ModelOptions(rod_points=2), 0)  # waits for the child, then loads
+assert not disk_cache._BESIDE
+x, p = np.full(built.n_x, 0.3), np.zeros(built.parameter_blocks.size)
+p[built.parameter_blocks.slices["tensions"]] = 1.0
+for name in ("residual", "residual_jacobian"):
+    assert loaded.functions[name] is not built.functions[name]
+    np.testing.assert_array_equal(loaded.functions[name](x, p)[0].full(), built.functions[name](x, p)[0].full())
+disk_cache.set_build_cache({str(tmp_path / "b")!r})
+build_core(robot, ModelOptions(rod_points=2), 0)
+assert disk_cache._BESIDE
+print("ok")
+"""
+    done = _python(code)
+    assert done.returncode == 0 and done.stdout.split() == ["ok"], done.stderr
+    for folder in ("a", "b"):  # both entries (the core's and its curvatures' Functions) complete, no .tmp left
+        entries = sorted(path.parent.name.split("_")[0] for path in (tmp_path / folder).rglob("MANIFEST.json"))
+        assert entries == ["core", "curvatures"], entries
+        assert not list((tmp_path / folder).rglob("*.tmp"))

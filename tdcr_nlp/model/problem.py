@@ -304,6 +304,11 @@ def _portion_free_functions(store, robot: Robot, options: ModelOptions) -> dict 
     return shared if shared is not None else store.load(robot, options, None, PORTION_FREE_FUNCTIONS)
 
 
+# a robot with more disks has its new entries stored by a forked child while the build's caller goes on: storing a
+# 128-disk core takes about as long as building it (docs/benchmarks.md, "Stored beside the build")
+STORE_BESIDE_DISKS = 32
+
+
 @lru_cache(maxsize=32)
 def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
     store = _CORE_STORE[0]
@@ -319,9 +324,11 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
         _remember_portion_free(robot, options, core.functions)
         return replace(core, build_time_s=time.perf_counter() - start)
     core = build_core_uncached(robot, options, n_portions)
-    store.save(robot, options, n_portions, {name: core.functions[name] for name in own_names})
+    beside = robot.n_disks > STORE_BESIDE_DISKS
+    store.save(robot, options, n_portions, {name: core.functions[name] for name in own_names}, beside=beside)
     if shared is None:
-        store.save(robot, options, None, {name: core.functions[name] for name in PORTION_FREE_FUNCTIONS})
+        store.save(robot, options, None, {name: core.functions[name] for name in PORTION_FREE_FUNCTIONS},
+                   beside=beside)
     _remember_portion_free(robot, options, core.functions)
     return core
 
