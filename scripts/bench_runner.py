@@ -40,7 +40,8 @@ from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions, build_core, geometry_key
-from tdcr_nlp.solve.disk_cache import core_key, set_build_cache, wait_for_stores
+from tdcr_nlp.solve.disk_cache import core_key, set_build_cache
+from tdcr_nlp.solve.store_beside import wait_for_stores
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.compiled import compiler_status

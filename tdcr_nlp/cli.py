@@ -229,9 +229,7 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
             print(f"warning: {compliance['warning']}", file=sys.stderr)
         if not args.quiet:
             print(f"compliance: CMI {compliance['cmi']:.4g} m/N")
-    settings["solver"]["compiled"] = scenario.solver.compiled  # asked for; and which path ran:
-    compiled_everywhere = all(runner.ran_compiled(s) for s in (result.rest, *result.steps))
-    settings["solver"]["evaluation"] = "compiled C" if compiled_everywhere else "CasADi virtual machine"
+    settings["solver"].update(compiled=scenario.solver.compiled, evaluation=runner.evaluation(result))  # asked, ran
     document = result_document(scenario.name, result, requested, settings, compliance)
     SESSION.where = f"writing {out / 'result.json'}"
     SESSION.salvage = None

@@ -246,15 +246,15 @@ def test_a_large_robot_s_entries_are_stored_beside_the_build_and_written_when_th
 import numpy as np
 from tdcr_nlp.model.problem import STORE_BESIDE_DISKS, ModelOptions, build_core, geometry_key
 from tdcr_nlp.robot import seed_robot
-from tdcr_nlp.solve import disk_cache
+from tdcr_nlp.solve import disk_cache, store_beside
 disk_cache.set_build_cache({str(tmp_path / "a")!r})
 n = STORE_BESIDE_DISKS + 1
 robot = geometry_key(seed_robot(n_disks=n, lock_disks=(0, n)))
 built = build_core(robot, ModelOptions(rod_points=2), 0)
-assert disk_cache._BESIDE, "stored in this process"
+assert store_beside.pending() == 2, "both entries stored by children"
 build_core.cache_clear()
 loaded = build_core(robot, ModelOptions(rod_points=2), 0)  # waits for the child, then loads
-assert not disk_cache._BESIDE
+assert store_beside.pending() == 0
 x, p = np.full(built.n_x, 0.3), np.zeros(built.parameter_blocks.size)
 p[built.parameter_blocks.slices["tensions"]] = 1.0
 for name in ("residual", "residual_jacobian"):
@@ -262,7 +262,7 @@ for name in ("residual", "residual_jacobian"):
     np.testing.assert_array_equal(loaded.functions[name](x, p)[0].full(), built.functions[name](x, p)[0].full())
 disk_cache.set_build_cache({str(tmp_path / "b")!r})
 build_core(robot, ModelOptions(rod_points=2), 0)
-assert disk_cache._BESIDE
+assert store_beside.pending() >= 1  # left to the exit handler
 print("ok")
 """
     done = _python(code)

@@ -266,6 +266,12 @@ class SequenceRunner:
         where they ran in the CasADi virtual machine (asked for, or no working C compiler)."""
         return evaluator(step_problem(step), self.chain.options.compiled).compiled
 
+    def evaluation(self, result: SequenceResult) -> str:
+        """What evaluated the runner's Functions for every state of ``result``: ``"compiled C"`` or ``"CasADi
+        virtual machine"`` (also when only some ran compiled)."""
+        steps = (result.rest, *result.steps)
+        return "compiled C" if all(self.ran_compiled(step) for step in steps) else "CasADi virtual machine"
+
     def _follow(self, problem: StaticsProblem, x: np.ndarray, p_start: np.ndarray, p_end: np.ndarray, *,
                 reuse: Linearization | None, holes: HoleState | None,
                 rescue: bool = True) -> tuple[PathReport, HoleState | None]:

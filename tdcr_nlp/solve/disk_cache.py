@@ -18,21 +18,17 @@ refreshed on each use) are evicted until the total size is at most :func:`max_by
 default 2000 MB). An unusable cache (read-only, a file where the folder should be) means running without one,
 with one warning line.
 
-``ROOT`` is ``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``.
+``ROOT`` is ``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``. A large core's entries are written by a forked child
+while the build goes on (:mod:`tdcr_nlp.solve.store_beside`).
 """
 
 from __future__ import annotations
 
-import atexit
 import hashlib
 import json
 import math
-import multiprocessing
 import os
 import shutil
-import signal
-import sys
-import threading
 import time
 import warnings
 import zlib
@@ -422,64 +418,6 @@ def store_functions(cache: DiskCache, namespace: str, key: str, functions: dict)
     return cache.store(namespace, key, write)
 
 
-# entries being written by a forked child (store_functions_beside): (namespace, key) -> (the pid of the process
-# that started it, the child); a process forked later inherits the table, but only its creator may wait for a child
-_BESIDE: dict[tuple[str, str], tuple[int, multiprocessing.process.BaseProcess]] = {}
-
-
-def _store_in_child(cache: DiskCache, namespace: str, key: str, functions: dict) -> None:
-    """The child of :func:`store_functions_beside`: a Ctrl-C ends it (with the command it belongs to)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-    if store_functions(cache, namespace, key, functions) is None:
-        sys.exit(1)
-
-
-def store_functions_beside(cache: DiskCache, namespace: str, key: str, functions: dict) -> bool:
-    """:func:`store_functions` in a forked child process, so that this one goes on while the entry is serialised
-    and compressed (about 1.3 s for a 128-disk core, most of its first build otherwise); True when a child took
-    it, False where none could (more than one thread: a fork would copy their locks; no ``fork``), and the caller
-    stores it itself. The entry appears atomically when the child is done; :func:`wait_for_stores` waits for it,
-    and runs when this process exits, so that an ended command has written its entries. A Ctrl-C ends the child
-    with the command; its half-written ``.tmp`` folder is removed by a later store."""
-    if ("fork" not in multiprocessing.get_all_start_methods() or threading.active_count() != 1
-            or not cache.usable):
-        return False
-    _reap(block=False)
-    sys.stdout.flush()
-    sys.stderr.flush()  # the child must not write this process's buffered output again
-    process = multiprocessing.get_context("fork").Process(
-        target=_store_in_child, args=(cache, namespace, key, functions), name="tdcr-nlp cache store")
-    try:
-        process.start()
-    except OSError:
-        return False
-    if not _BESIDE:
-        atexit.register(wait_for_stores)
-    _BESIDE[(namespace, key)] = (os.getpid(), process)
-    return True
-
-
-def _reap(block: bool, entries: set | None = None) -> None:
-    """Forget the children of :func:`store_functions_beside` that have ended (``block``: wait for them), all of
-    them or those writing ``entries``."""
-    for entry, (creator, process) in list(_BESIDE.items()):
-        if creator != os.getpid():  # inherited through a fork: another process's child
-            _BESIDE.pop(entry, None)
-            continue
-        if entries is not None and entry not in entries:
-            continue
-        if block:
-            process.join()
-        if not process.is_alive():
-            _BESIDE.pop(entry, None)
-
-
-def wait_for_stores(entries: set | None = None) -> None:
-    """Wait until the entries stored beside (:func:`store_functions_beside`) are written: every one, or those
-    ``(namespace, key)`` in ``entries``."""
-    _reap(block=True, entries=entries)
-
-
 _CACHES: dict[Path, DiskCache] = {}
 _DISABLED: list[bool] = [False]
 
@@ -539,16 +477,19 @@ class FunctionStore:
     def load(self, robot, options, n_portions: int | None, names: tuple[str, ...]) -> dict | None:
         """``{name: Function}`` of an intact entry, or None (missing or damaged: the caller builds and saves); an
         entry that this process is still storing beside is waited for."""
+        from tdcr_nlp.solve import store_beside  # (it stores through this module)
+
         key = core_key(robot, options, n_portions)
-        if ("functions", key) in _BESIDE:
-            wait_for_stores({("functions", key)})
+        store_beside.wait_for_stores({("functions", key)})
         return load_functions(self.cache, "functions", key, names)
 
     def save(self, robot, options, n_portions: int | None, functions: dict, *, beside: bool = False) -> None:
         """Keep ``functions`` (name -> Function) as the core's entry; ``beside``: written by a forked child while
-        this process goes on, where one can be forked (:func:`store_functions_beside`)."""
+        this process goes on, where one can be forked (:mod:`tdcr_nlp.solve.store_beside`)."""
+        from tdcr_nlp.solve import store_beside
+
         key = core_key(robot, options, n_portions)
-        if not (beside and store_functions_beside(self.cache, "functions", key, functions)):
+        if not (beside and store_beside.store_functions_beside(self.cache, "functions", key, functions)):
             store_functions(self.cache, "functions", key, functions)
 
 
