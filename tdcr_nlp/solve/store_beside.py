@@ -21,12 +21,17 @@ from tdcr_nlp.solve.disk_cache import DiskCache, store_functions
 # entries being written by a forked child (store_functions_beside): (namespace, key) -> (the pid of the process
 # that started it, the child); a process forked later inherits the table, but only its creator may wait for a child
 _BESIDE: dict[tuple[str, str], tuple[int, multiprocessing.process.BaseProcess]] = {}
+_AT_EXIT: list[bool] = []  # [True] once wait_for_stores is registered to run at exit
 
 
 def _store_in_child(cache: DiskCache, namespace: str, key: str, functions: dict) -> None:
     """The child of :func:`store_functions_beside`: a Ctrl-C ends it (with the command it belongs to)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-    if store_functions(cache, namespace, key, functions) is None:
+    try:
+        stored = store_functions(cache, namespace, key, functions) is not None
+    except Exception:  # noqa: BLE001 - a failed store (the entry is built again next time), never a traceback
+        stored = False
+    if not stored:
         sys.exit(1)
 
 
@@ -49,8 +54,9 @@ def store_functions_beside(cache: DiskCache, namespace: str, key: str, functions
         process.start()
     except OSError:
         return False
-    if not _BESIDE:
+    if not _AT_EXIT:
         atexit.register(wait_for_stores)
+        _AT_EXIT.append(True)
     _BESIDE[(namespace, key)] = (os.getpid(), process)
     return True
 
