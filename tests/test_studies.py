@@ -144,3 +144,43 @@ def test_same_shape_pairs_are_close(same_shape_pairs, locking):
     little under the later tension), so the gap is above 1 um."""
     for pair in same_shape_pairs[locking]:
         assert 1e-6 < pair.max_disk_distance_m < 5e-3, (pair.d, pair.max_disk_distance_m)
+
+
+def test_fig7_runs_share_their_first_step_and_give_the_rows_of_runs_solved_alone(monkeypatch):
+    """The runs of one shape and configuration share their rest state and first step (solved once: the lock at d
+    is a parameter that step does not use); every row equals, bit for bit, that of the same study with each run
+    solved alone."""
+    from tdcr_nlp.analysis import studies
+    from tdcr_nlp.analysis.sequence import SequenceRunner
+
+    first_steps = []
+    original = SequenceRunner.step
+
+    def counted(self, previous, step, index, environment, first):
+        if index == 1:
+            first_steps.append(step)
+        return original(self, previous, step, index, environment, first)
+
+    monkeypatch.setattr(SequenceRunner, "step", counted)
+    kwargs = dict(d_values=[3, 8, 13], lockings=("rod_axial",), shapes=("C", "S"))
+    shared = lock_position_study(seed_robot(), **kwargs)
+    # each distinct first step once: configuration 1's (the unlocked C-shape, the C- and the S-shape start alike)
+    # and configuration 2's of each shape
+    assert len(first_steps) == len(set(first_steps)) == 3
+    first_steps.clear()
+
+    class Forgetful(studies.BoundedCache):
+        def put(self, key, value):  # nothing is kept: every run solves its own first step
+            return None
+
+    monkeypatch.setattr(studies, "_SHARED_STARTS", Forgetful(16))
+    alone = lock_position_study(seed_robot(), **kwargs)
+    assert len(first_steps) == 1 + 4 * 3
+    assert len(shared) == len(alone) == 1 + 4 * 3
+    for ours, theirs in zip(shared, alone, strict=True):
+        assert ours.keys() == theirs.keys()
+        for key in ours:
+            if isinstance(ours[key], float) and math.isnan(ours[key]):
+                assert math.isnan(theirs[key]), key
+            else:
+                assert ours[key] == theirs[key], (key, ours[key], theirs[key])

@@ -474,16 +474,20 @@ class SequenceRunner:
                      f"of the new loads; {settled.message}"),
         )
 
-    def run(self, steps: tuple[Step, ...] | list[Step], environment: Environment = Environment()) -> SequenceResult:
+    def run(self, steps: tuple[Step, ...] | list[Step], environment: Environment = Environment(),
+            solved: tuple[StepResult, ...] = ()) -> SequenceResult:
         """Solve the rest state and every step in order, each from the previous one.
 
-        A failed step is reported (``success=False``) and the following steps are not solved.
+        A failed step is reported (``success=False``) and the following steps are not solved. ``solved``: the rest
+        state and the first ``len(solved) - 1`` steps, already solved (successfully) by a runner of the same
+        model and solver whose robot differs at most in lock positions those steps do not engage, which gives
+        the same results; they are taken as they are.
         """
-        rest = self.rest_state(environment)
-        results = []
-        previous = rest
+        rest = solved[0] if solved else self.rest_state(environment)
+        results = list(solved[1:])
+        previous = results[-1] if results else rest
         if rest.success:
-            for index, step in enumerate(steps, start=1):
+            for index, step in enumerate(steps[len(results):], start=len(results) + 1):
                 result = self.step(previous, step, index, environment, first=index == 1)
                 results.append(result)
                 if not result.success:

@@ -21,6 +21,7 @@ import numpy as np
 from tdcr_nlp.analysis.compliance import ComplianceResult, compliance
 from tdcr_nlp.analysis.executor import PieceOutput, Progress
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
+from tdcr_nlp.bounded_cache import BoundedCache
 from tdcr_nlp.errors import ModelError, OptionsError
 from tdcr_nlp.loading import Environment, Step
 from tdcr_nlp.model.problem import ModelOptions
@@ -116,18 +117,29 @@ def lock_position_tasks(
     return [LockPositionTask(robot, lk, c, s, d, tau, model, solver) for lk, c, s, d in jobs]
 
 
+# the rest state and first step that runs share (every d of a shape and configuration, and the unlocked C-shape
+# with configuration 1's: the first step engages lock 0 or n alone, and the lock at d is a parameter it does not
+# use), solved once per study
+_SHARED_STARTS: BoundedCache[tuple] = BoundedCache(16)
+
+
 def solve_lock_position(task: LockPositionTask) -> PieceOutput:
     """One run of :func:`lock_position_study`: its row, and its time apart."""
     robot, n, tau = task.robot, task.robot.n_disks, task.tau
     lock_disks = (0, n) if task.d < 0 else (0, task.d, n)
-    runner = SequenceRunner(_study_robot(robot, lock_disks), replace(task.model, locking=task.locking), task.solver)
+    model = replace(task.model, locking=task.locking)
+    runner = SequenceRunner(_study_robot(robot, lock_disks), model, task.solver)
     start = time.perf_counter()
     if task.configuration == 0:
         steps = [Step((0,), (tau, 0.0, 0.0), label="bend")]
     else:
         tau1, tau2 = shape_tensions(task.shape, task.configuration, tau, len(robot.tendons))
         steps = configuration_steps(task.configuration, task.d, n, tau1, tau2)
-    result = runner.run(steps, Environment())
+    shared_key = (_study_robot(robot, (0, n)), model, task.solver, steps[0])
+    shared = _SHARED_STARTS.get(shared_key)
+    result = runner.run(steps, Environment(), solved=shared or ())
+    if shared is None and result.steps and result.steps[0].success:
+        _SHARED_STARTS.put(shared_key, (result.rest, result.steps[0]))
     comp = compliance(result.final) if result.success and len(result.steps) == len(steps) else None
     row = _row(task.locking, task.configuration, task.shape, task.d, result=result, comp=comp)
     message = (f"{task.locking} configuration {task.configuration} {task.shape}-shape d={task.d}: "
@@ -155,6 +167,7 @@ def lock_position_study(
     """
     tasks = lock_position_tasks(robot, d_values=d_values, lockings=lockings, shapes=shapes,
                                 configurations=configurations, tau=tau, model=model, solver=solver)
+    _SHARED_STARTS.clear()  # each study solves its shared first steps itself, as a new process would
     rows: list[dict] = []
     for index, task in enumerate(tasks, start=1):
         output = solve_lock_position(task)
