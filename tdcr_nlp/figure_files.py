@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import contextlib
 import io
-import multiprocessing
 import os
 import signal
-import sys
-import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from tdcr_nlp.forking import can_fork, pipe, start_forked
 
 if TYPE_CHECKING:
     from tdcr_nlp.analysis.sequence import StepResult
@@ -60,21 +59,14 @@ def _start_figure_process() -> tuple:
     """``(process, connection)`` of a new figure process (:func:`_draw_shapes`), or ``(None, None)`` where there is
     none to be had: ``TDCR_NLP_FIGURE_PROCESS=0``, more than one thread (a fork would copy their locks), no
     ``fork`` start method, or no process."""
-    if (os.environ.get("TDCR_NLP_FIGURE_PROCESS", "1") == "0" or threading.active_count() != 1
-            or "fork" not in multiprocessing.get_all_start_methods()):
+    if os.environ.get("TDCR_NLP_FIGURE_PROCESS", "1") == "0" or not can_fork():
         return None, None
-    context = multiprocessing.get_context("fork")
-    parent, child = context.Pipe()
-    sys.stdout.flush()
-    sys.stderr.flush()  # the child must not write the parent's buffered output again
-    try:
-        process = context.Process(target=_draw_shapes, args=(child, parent), daemon=True, name="tdcr-nlp figures")
-        process.start()
-    except OSError:  # no process to be had: draw here
+    parent, child = pipe()
+    process = start_forked(_draw_shapes, (child, parent), name="tdcr-nlp figures", daemon=True)
+    child.close()
+    if process is None:  # no process to be had: draw here
         parent.close()
         return None, None
-    finally:
-        child.close()
     return process, parent
 
 

@@ -11,6 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "tdcr_nlp"
 LAYERS = {
     "errors": 0,
     "bounded_cache": 0,
+    "forking": 0,
     "robot": 1,
     "loading": 1,
     "model": 2,

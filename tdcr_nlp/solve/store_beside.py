@@ -14,8 +14,8 @@ import multiprocessing
 import os
 import signal
 import sys
-import threading
 
+from tdcr_nlp.forking import start_forked
 from tdcr_nlp.solve.disk_cache import DiskCache, store_functions
 
 # entries being written by a forked child (store_functions_beside): (namespace, key) -> (the pid of the process
@@ -42,17 +42,12 @@ def store_functions_beside(cache: DiskCache, namespace: str, key: str, functions
     stores it itself. The entry appears atomically when the child is done; :func:`wait_for_stores` waits for it,
     and runs when this process exits, so that an ended command has written its entries. A Ctrl-C ends the child
     with the command; its half-written ``.tmp`` folder is removed by a later store."""
-    if ("fork" not in multiprocessing.get_all_start_methods() or threading.active_count() != 1
-            or not cache.usable):
+    if not cache.usable:
         return False
     _reap(block=False)
-    sys.stdout.flush()
-    sys.stderr.flush()  # the child must not write this process's buffered output again
-    process = multiprocessing.get_context("fork").Process(
-        target=_store_in_child, args=(cache, namespace, key, functions), name="tdcr-nlp cache store")
-    try:
-        process.start()
-    except OSError:
+    process = start_forked(_store_in_child, (cache, namespace, key, functions), name="tdcr-nlp cache store",
+                           daemon=False)
+    if process is None:
         return False
     if not _AT_EXIT:
         atexit.register(wait_for_stores)
