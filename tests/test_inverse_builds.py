@@ -70,6 +70,29 @@ def test_cmi_phase_solver_reuses_the_shape_phase_constraint_jacobian():
         assert np.all(np.isfinite(j_own)) and np.count_nonzero(j_own) > cmi.n_w
 
 
+def test_inverse_solvers_build_no_lagrangian_gradient_and_solve_as_a_solver_with_it():
+    """``no_nlp_grad`` (driver.ipopt_options): CasADi builds no ``nlp_grad`` Function, and IPOPT's answer
+    (``x``, ``f``, ``g`` and the multipliers) is the same bit for bit as a solver's that builds it."""
+    driver.clear_solver_cache()
+    robot, model, options = _robot(), ModelOptions(), InverseOptions()
+    fit = build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,)))
+    solver, _ = driver.ipopt_solver(fit, options, "exact")
+    assert "nlp_grad" not in solver.get_function()
+    with_gradient = dict(driver.ipopt_options(options, "exact"), no_nlp_grad=False, calc_lam_p=True)
+    reference = ca.nlpsol("with_nlp_grad", "ipopt", fit.nlp, with_gradient)
+    assert "nlp_grad" in reference.get_function()
+    w, p = np.zeros(fit.n_w), fit.base_parameters(robot)
+    fit.set_layouts(p, (LAYOUTS,))
+    lbx, ubx = fit.variable_bounds(max_tension=5.0)
+    lbg, ubg = fit.constraint_bounds()
+    bounds = {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+    ours, theirs = solver(x0=w, p=p, **bounds), reference(x0=w, p=p, **bounds)
+    assert solver.stats()["iter_count"] == reference.stats()["iter_count"] > 0
+    assert solver.stats()["success"], solver.stats()["return_status"]
+    for name in ("x", "f", "g", "lam_x", "lam_g"):
+        assert np.array_equal(ours[name].full(), theirs[name].full()), name
+
+
 @pytest.mark.slow
 def test_same_shape_with_a_shared_jacobian_is_identical_to_separate_builds():
     """The whole two-phase answer, bit for bit: with the shared Jacobian and with each solver building its own.

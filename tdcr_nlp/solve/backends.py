@@ -194,6 +194,10 @@ class IpoptSolver(_Backend):
                 "ipopt.print_level": 0,
                 "ipopt.sb": "yes",
                 "print_time": False,
+                # no 'nlp_grad' Function (it serves only lam_p): the same iterates, a cheaper build
+                # (docs/benchmarks.md, "Inverse solvers without nlp_grad")
+                "no_nlp_grad": True,
+                "calc_lam_p": False,
             },
         }
         return ca.rootfinder("ipopt_residual", "nlpsol", problem.residual, opts)  # needs the SX graph

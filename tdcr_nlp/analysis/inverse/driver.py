@@ -99,6 +99,33 @@ _CONSTRAINT_JACOBIANS: BoundedCache[tuple] = BoundedCache(SOLVER_CACHE_SIZE)
 _SOLVER_NUMBERS = itertools.count()  # names of the built solvers: inverse_0, inverse_1, ...
 
 
+def ipopt_options(options: InverseOptions, hessian: str = "exact",
+                  ipopt_settings: tuple[tuple[str, int | float | str], ...] = ()) -> dict:
+    """The ``ca.nlpsol`` options of an inverse IPOPT solver (see :func:`ipopt_solver`).
+
+    ``no_nlp_grad``: CasADi makes no ``nlp_grad`` Function (the Lagrangian's gradient in ``x`` and ``p``). It
+    serves only ``lam_p``, which nothing reads, and IPOPT's iterates do not use it, so the answers are the same
+    bit for bit; for the CMI phases it would be a 2.2M-instruction SX Function (docs/benchmarks.md, "Inverse
+    solvers without nlp_grad").
+    """
+    opts = {
+        "expand": options.expand,
+        "print_time": False,
+        "no_nlp_grad": True,
+        "calc_lam_p": False,
+        "ipopt.print_level": 5 if options.verbose else 0,
+        "ipopt.sb": "yes",
+        "ipopt.tol": options.tolerance,
+        "ipopt.constr_viol_tol": options.tolerance,
+        "ipopt.acceptable_tol": 1e-7,
+        "ipopt.acceptable_constr_viol_tol": 1e-8,
+        "ipopt.max_iter": options.max_iterations,
+        "ipopt.hessian_approximation": hessian,
+    }
+    opts.update({f"ipopt.{name}": value for name, value in ipopt_settings})
+    return opts
+
+
 def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact", *,
                  ipopt_settings: tuple[tuple[str, int | float | str], ...] = ()) -> tuple[ca.Function, float]:
     """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached).
@@ -120,19 +147,7 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     blocks = (nlp.variables, nlp.parameters, nlp.constraints)
     jacobian_key = (nlp.spec.constraint_spec(), options.expand)
     shared = _CONSTRAINT_JACOBIANS.get(jacobian_key) if options.share_constraint_jacobian else None
-    opts = {
-        "expand": options.expand,
-        "print_time": False,
-        "ipopt.print_level": 5 if options.verbose else 0,
-        "ipopt.sb": "yes",
-        "ipopt.tol": options.tolerance,
-        "ipopt.constr_viol_tol": options.tolerance,
-        "ipopt.acceptable_tol": 1e-7,
-        "ipopt.acceptable_constr_viol_tol": 1e-8,
-        "ipopt.max_iter": options.max_iterations,
-        "ipopt.hessian_approximation": hessian,
-    }
-    opts.update({f"ipopt.{name}": value for name, value in ipopt_settings})
+    opts = ipopt_options(options, hessian, ipopt_settings)
     if shared is not None and shared[:3] == blocks:
         opts["jac_g"] = shared[3]
     solver = ca.nlpsol(f"inverse_{next(_SOLVER_NUMBERS)}", "ipopt", nlp.nlp, opts)
