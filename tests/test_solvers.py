@@ -8,7 +8,9 @@ import pytest
 from helpers import case1, chain, problem, robot
 from tdcr_nlp.analysis.sequence import stability, step_parameters, step_problem
 from tdcr_nlp.errors import ConvergenceError
-from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, residual_norm
+import casadi as ca
+
+from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, ipopt_rootfinder_options, residual_norm
 from tdcr_nlp.solve.results import SolveStatus
 
 
@@ -48,6 +50,33 @@ def test_backends_agree_on_tip(bend_solutions):
     # < ~1e-10 m at the tip; they actually agree to ~1e-15 m. 1e-9 m is the stated requirement.
     for method in METHODS[1:]:
         np.testing.assert_allclose(tips[method], tips[METHODS[0]], atol=1e-9, rtol=0)
+
+
+@pytest.mark.slow
+def test_the_expanded_ipopt_rootfinder_reaches_the_root_of_the_one_over_the_residual_call():
+    """``ipopt_rootfinder_options``: the NLP expanded to SX and no ``nlp_grad`` only make the build cheaper. From
+    straight to a 90-degree bend (unlocked) and to the seed's case 1 second step (locks {0, 8}, its locked
+    lengths), IPOPT takes as many iterations as the rootfinder without them (MX derivatives over a call of the
+    residual) and reaches the same root to rounding. Slow (four IPOPT builds, two of them the old 4 s kind)."""
+    shipped = ipopt_rootfinder_options(1e-10, 100)
+    plain = dict(shipped, nlpsol_options={key: value for key, value in shipped["nlpsol_options"].items()
+                                          if key not in ("expand", "no_nlp_grad", "calc_lam_p")})
+    second = case1("internal_moment").steps[1]
+    cases = [(problem("internal_moment", ()), None), (step_problem(second), second)]
+    for prob, step in cases:
+        p = _bend_parameters(prob) if step is None else step_parameters(prob, step)
+        runs = []
+        for options in (shipped, plain):
+            solver = ca.rootfinder("ipopt_residual", "nlpsol", prob.residual, options)
+            x = solver(np.zeros(prob.n_x), p).full().ravel()
+            runs.append((x, solver.stats()["nlpsol"]["iter_count"]))
+        (x_shipped, n_shipped), (x_plain, n_plain) = runs
+        assert n_shipped == n_plain > 1
+        # SX and MX derivatives round differently: the same root to rounding (1e-13 in x, 1e-15 m measured)
+        np.testing.assert_allclose(x_shipped, x_plain, rtol=0, atol=1e-11)
+        positions = [prob.frames(x)[:, :3, 3] for x in (x_shipped, x_plain)]
+        np.testing.assert_allclose(positions[0], positions[1], rtol=0, atol=1e-13)
+        assert residual_norm(prob, x_shipped, p) < 1e-10
 
 
 # ------------------------------------------------------------------------------ 15. failures are reported

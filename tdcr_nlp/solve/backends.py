@@ -178,29 +178,43 @@ class NewtonSolver(_Backend):
         return x, int(stats.get("iter_count", 0)), str(stats.get("return_status", "")) or "line search failed"
 
 
+def ipopt_rootfinder_options(tolerance: float, max_iterations: int) -> dict[str, Any]:
+    """The options of :class:`IpoptSolver`'s ``ca.rootfinder(..., "nlpsol", ...)``.
+
+    Two of them make the build cheaper (docs/benchmarks.md, "The IPOPT rootfinder expanded"):
+
+    * ``expand``: the NLP is expanded to SX, so IPOPT's Jacobian and Hessian are SX Functions of the residual's
+      graph rather than MX Functions over a call of it: a build of 4.1 -> 1.3 s for a locked seed core, and each
+      solve about 3x faster. The derivatives round differently: the same iterations and root to rounding
+      (1e-13 in ``x``), not bit for bit;
+    * ``no_nlp_grad`` (with ``calc_lam_p`` off, which it needs): no Function for the Lagrangian's gradient,
+      which serves only the multipliers of the parameters (the same iterates, bit for bit).
+    """
+    return {
+        "nlpsol": "ipopt",
+        "error_on_fail": False,
+        "nlpsol_options": {
+            "ipopt.tol": tolerance * 1e-2,
+            "ipopt.constr_viol_tol": tolerance * 1e-2,
+            "ipopt.max_iter": max_iterations,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+            "expand": True,
+            "no_nlp_grad": True,
+            "calc_lam_p": False,
+        },
+    }
+
+
 class IpoptSolver(_Backend):
     """IPOPT on the square system ``r(x, p) = 0`` (no objective), through CasADi's ``nlpsol`` rootfinder."""
 
     name = "ipopt"
 
     def _build(self, problem: Problem):
-        opts: dict[str, Any] = {
-            "nlpsol": "ipopt",
-            "error_on_fail": False,
-            "nlpsol_options": {
-                "ipopt.tol": self.tolerance * 1e-2,
-                "ipopt.constr_viol_tol": self.tolerance * 1e-2,
-                "ipopt.max_iter": self.max_iterations,
-                "ipopt.print_level": 0,
-                "ipopt.sb": "yes",
-                "print_time": False,
-                # no 'nlp_grad' Function (it serves only lam_p): the same iterates, a cheaper build
-                # (docs/benchmarks.md, "Inverse solvers without nlp_grad")
-                "no_nlp_grad": True,
-                "calc_lam_p": False,
-            },
-        }
-        return ca.rootfinder("ipopt_residual", "nlpsol", problem.residual, opts)  # needs the SX graph
+        return ca.rootfinder("ipopt_residual", "nlpsol", problem.residual,  # needs the SX graph
+                             ipopt_rootfinder_options(self.tolerance, self.max_iterations))
 
     def _run(self, problem, x0, p):
         solver = self.solver_for(problem)
