@@ -224,18 +224,29 @@ class IpoptSolver(_Backend):
         return x, int(inner.get("iter_count", 0)), str(inner.get("return_status", stats.get("return_status", "")))
 
 
+def jacobian_and_residual(buffers: FunctionBuffers, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(J, r)`` at ``(x, p)``, (n_x, n_x) and (n_x,), dense copies, through ``residual_jacobian``'s buffers
+    (:class:`~tdcr_nlp.solve.engine.FunctionBuffers`: the same Function and values as a call, without its
+    Python-level cost)."""
+    outputs = buffers(x, p)
+    return buffers.dense_column_major(0), outputs[1].copy()
+
+
 class LeastSquaresSolver(_Backend):
     """Levenberg-Marquardt on ``0.5 |r|^2`` with the exact Jacobian and Nielsen's damping update
     (:func:`tdcr_nlp.solve.least_squares.levenberg_marquardt`), stopped at a hundredth of the tolerance."""
 
     name = "least_squares"
 
+    def _build(self, problem: Problem):
+        return FunctionBuffers(self.functions(problem)[1])
+
     def _run(self, problem, x0, p):
-        residual_jacobian = self.functions(problem)[1]
+        buffers = self.solver_for(problem)
 
         def evaluate(x: np.ndarray, _step) -> tuple[np.ndarray, np.ndarray]:
-            jac, r = residual_jacobian(x, p)
-            return r.full().ravel(), jac.full()
+            jac, r = jacobian_and_residual(buffers, x, p)
+            return r, jac
 
         options = LevenbergMarquardtOptions(max_iterations=self.max_iterations,
                                             residual_tolerance=self.tolerance * 1e-2)
@@ -302,18 +313,20 @@ class PseudoTransientSolver(_Backend):
     largest_time_step = 1e12
     largest_move = 0.5  # scaled (curvature times L) per step
 
+    def _build(self, problem: Problem):
+        return FunctionBuffers(self.functions(problem)[1])
+
     def _run(self, problem, x0, p):
-        residual_jacobian = self.functions(problem)[1]
+        buffers = self.solver_for(problem)
         mass = problem.pseudo_time_matrix()
         scale = problem.x_scale
         moving = np.any(mass != 0.0, axis=0)  # the unknowns that move in pseudo-time (not the algebraic ones)
-        x, jac, r = self._consistent_start(residual_jacobian, np.array(x0, dtype=float), p, mass, moving)
+        x, jac, r = self._consistent_start(buffers, np.array(x0, dtype=float), p, mass, moving)
         norm, delta = float(np.linalg.norm(r)), self.initial_time_step
         start_norm = norm
 
         def evaluate(x_trial):
-            jac_trial, r_trial = residual_jacobian(x_trial, p)
-            r_trial = r_trial.full().ravel()
+            jac_trial, r_trial = jacobian_and_residual(buffers, x_trial, p)
             return (jac_trial, r_trial), r_trial
 
         for iteration in range(1, 5 * self.max_iterations + 1):
@@ -332,19 +345,18 @@ class PseudoTransientSolver(_Backend):
             if accepted is None:
                 return x, iteration, "time step collapsed", r
             step, (jac_trial, r_trial), norm, delta = accepted
-            x, jac, r = x + step, jac_trial.full(), r_trial
+            x, jac, r = x + step, jac_trial, r_trial
             if norm > 1e6 * max(start_norm, 1e-12):
                 return x, iteration, "diverged (the motion does not settle)", r
         return x, 5 * self.max_iterations, "max_iterations", r
 
     @staticmethod
-    def _consistent_start(residual_jacobian, x, p, mass, moving):
+    def _consistent_start(buffers, x, p, mass, moving):
         """Move the start onto the algebraic constraints before the motion begins (an index-2 system started
         off them makes its multipliers grow like ``1 / delta``): minimum-norm Gauss-Newton steps on the
         constraint rows for the moving unknowns, then the algebraic unknowns by least squares on the
-        dynamic rows. Returns ``(x, J, r)`` at the consistent start."""
-        jac, r = residual_jacobian(x, p)
-        jac, r = jac.full(), r.full().ravel()
+        dynamic rows. Returns ``(x, J, r)`` at the consistent start (``buffers``: ``residual_jacobian``'s)."""
+        jac, r = jacobian_and_residual(buffers, x, p)
         dynamic_rows = np.any(mass != 0.0, axis=1)
         if np.all(moving) or not np.all(np.isfinite(r)):
             return x, jac, r
@@ -354,11 +366,10 @@ class PseudoTransientSolver(_Backend):
             if np.max(np.abs(constraint), initial=0.0) <= 1e-12:
                 break
             x[moving] -= np.linalg.pinv(jac[np.ix_(algebraic_rows, moving)]) @ constraint
-            jac, r = residual_jacobian(x, p)
-            jac, r = jac.full(), r.full().ravel()
+            jac, r = jacobian_and_residual(buffers, x, p)
         x[algebraic] -= np.linalg.lstsq(jac[np.ix_(dynamic_rows, algebraic)], r[dynamic_rows], rcond=None)[0]
-        jac, r = residual_jacobian(x, p)
-        return x, jac.full(), r.full().ravel()
+        jac, r = jacobian_and_residual(buffers, x, p)
+        return x, jac, r
 
 
 class ChordNewtonSolver(_Backend):
