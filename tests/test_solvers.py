@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from helpers import case1, chain, problem, robot
 from tdcr_nlp.analysis.sequence import stability, step_parameters, step_problem
 from tdcr_nlp.errors import ConvergenceError
-import casadi as ca
-
 from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, ipopt_rootfinder_options, residual_norm
 from tdcr_nlp.solve.results import SolveStatus
 
