@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import OptionsError, interrupt_count, is_interrupt
-from tdcr_nlp.solve.engine import FunctionBuffers
+from tdcr_nlp.solve.engine import FunctionBuffers, jacobian_and_residual
 from tdcr_nlp.solve.least_squares import LevenbergMarquardtOptions, levenberg_marquardt
 from tdcr_nlp.solve.protocol import Problem
 from tdcr_nlp.solve.results import Attempt, EquilibriumSolution, SolveStatus
@@ -222,14 +222,6 @@ class IpoptSolver(_Backend):
         stats = solver.stats()
         inner = stats.get("nlpsol", {}) or {}
         return x, int(inner.get("iter_count", 0)), str(inner.get("return_status", stats.get("return_status", "")))
-
-
-def jacobian_and_residual(buffers: FunctionBuffers, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(J, r)`` at ``(x, p)``, (n_x, n_x) and (n_x,), dense copies, through ``residual_jacobian``'s buffers
-    (:class:`~tdcr_nlp.solve.engine.FunctionBuffers`: the same Function and values as a call, without its
-    Python-level cost)."""
-    outputs = buffers(x, p)
-    return buffers.dense_column_major(0), outputs[1].copy()
 
 
 class LeastSquaresSolver(_Backend):

@@ -74,6 +74,13 @@ class FunctionBuffers:
         return self.dense(index)
 
 
+def jacobian_and_residual(buffers: FunctionBuffers, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(J, r)`` at ``(x, p)``, (n_x, n_x) and (n_x,), dense copies, from ``residual_jacobian``'s buffers: the
+    same values as a call of the Function, without its Python-level cost."""
+    outputs = buffers(x, p)
+    return buffers.dense_column_major(0), outputs[1].copy()
+
+
 @dataclass(frozen=True)
 class Linearization:
     """The residual and its Jacobian at one point (dimensionless residual; SI unknowns).
@@ -137,9 +144,7 @@ class ProblemEvaluator:
         """``r`` and ``J`` at ``(x, p)`` from one Jacobian evaluation, with ``J``'s inverse."""
         x = np.array(x, dtype=float)
         p = np.array(p, dtype=float)
-        outputs = self._jacobian(x, p)
-        jacobian = self._jacobian.dense_column_major(0)
-        residual = outputs[1].copy()
+        jacobian, residual = jacobian_and_residual(self._jacobian, x, p)
         inverse = None
         if np.all(np.isfinite(jacobian)):
             try:
