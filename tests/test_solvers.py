@@ -9,6 +9,7 @@ import pytest
 from helpers import case1, chain, problem, robot
 from tdcr_nlp.analysis.sequence import stability, step_parameters, step_problem
 from tdcr_nlp.errors import ConvergenceError
+from tdcr_nlp.model.outputs import root_hessian_function
 from tdcr_nlp.solve.backends import METHODS, SolverChain, SolverOptions, ipopt_rootfinder_options, residual_norm
 from tdcr_nlp.solve.results import SolveStatus
 
@@ -56,7 +57,8 @@ def test_the_expanded_ipopt_rootfinder_reaches_the_root_of_the_one_over_the_resi
     """``ipopt_rootfinder_options``: the NLP expanded to SX and no ``nlp_grad`` only make the build cheaper. From
     straight to a 90-degree bend (unlocked) and to the seed's case 1 second step (locks {0, 8}, its locked
     lengths), IPOPT takes as many iterations as the rootfinder without them (MX derivatives over a call of the
-    residual) and reaches the same root to rounding. Slow (four IPOPT builds, two of them the old 4 s kind)."""
+    residual) and reaches the same root to rounding. Both with CasADi's exact Hessian (the back-end's zero one:
+    the next tests). Slow (four IPOPT builds, two of them the old 4 s kind)."""
     shipped = ipopt_rootfinder_options(1e-10, 100)
     plain = dict(shipped, nlpsol_options={key: value for key, value in shipped["nlpsol_options"].items()
                                           if key not in ("expand", "no_nlp_grad", "calc_lam_p")})
@@ -76,6 +78,49 @@ def test_the_expanded_ipopt_rootfinder_reaches_the_root_of_the_one_over_the_resi
         positions = [prob.frames(x)[:, :3, 3] for x in (x_shipped, x_plain)]
         np.testing.assert_allclose(positions[0], positions[1], rtol=0, atol=1e-13)
         assert residual_norm(prob, x_shipped, p) < 1e-10
+
+
+def _zero_and_exact_hessian_roots(prob, p):
+    """IPOPT's root of ``prob`` at ``p`` from straight, with the back-end's zero Hessian and with CasADi's exact
+    one (otherwise the same options): ``[(x, iterations, return status)] * 2``."""
+    runs = []
+    for hessian in (root_hessian_function(prob.residual), None):
+        solver = ca.rootfinder("ipopt_residual", "nlpsol", prob.residual, ipopt_rootfinder_options(1e-10, 100, hessian))
+        x = solver(np.zeros(prob.n_x), p).full().ravel()
+        stats = solver.stats()["nlpsol"]
+        runs.append((x, stats["iter_count"], stats["return_status"]))
+    return runs
+
+
+def test_the_ipopt_rootfinder_zero_hessian_has_the_exact_pattern_and_gives_its_iterates_bit_for_bit():
+    """``root_hessian_function``: zeros in the sparsity of the exact Hessian of ``lam' r`` (as CasADi builds it),
+    and IPOPT from straight to a 90-degree bend takes the same iterations to the same root, bit for bit, as with
+    the exact Hessian (its multipliers stay zero, so the exact Hessian is zero at every iterate)."""
+    prob = problem("internal_moment", ())
+    p = _bend_parameters(prob)
+    zero = root_hessian_function(prob.residual)
+    x, pp, lam = ca.SX.sym("x", prob.n_x), ca.SX.sym("p", len(p)), ca.SX.sym("lam", prob.n_x)
+    exact = ca.triu(ca.hessian(ca.dot(lam, prob.residual(x, pp)), x)[0])
+    values = zero(np.ones(prob.n_x), p, 1.0, np.ones(prob.n_x))
+    assert values.sparsity() == exact.sparsity() and values.nnz() > prob.n_x
+    assert np.all(values.nonzeros() == np.zeros(values.nnz()))
+    (x_zero, n_zero, status_zero), (x_exact, n_exact, status_exact) = _zero_and_exact_hessian_roots(prob, p)
+    assert status_zero == status_exact == "Solve_Succeeded" and n_zero == n_exact > 1
+    assert np.array_equal(x_zero, x_exact)
+    assert residual_norm(prob, x_zero, p) < 1e-10
+
+
+@pytest.mark.slow
+def test_the_ipopt_rootfinder_zero_hessian_gives_the_exact_hessian_iterates_on_a_locked_step():
+    """The same for the seed's case 1 second step (locks {0, 8}, its locked lengths). Slow (an exact-Hessian
+    build of a locked core, about 1.3 s)."""
+    second = case1("internal_moment").steps[1]
+    prob = step_problem(second)
+    p = step_parameters(prob, second)
+    (x_zero, n_zero, status_zero), (x_exact, n_exact, status_exact) = _zero_and_exact_hessian_roots(prob, p)
+    assert status_zero == status_exact == "Solve_Succeeded" and n_zero == n_exact > 1
+    assert np.array_equal(x_zero, x_exact)
+    assert residual_norm(prob, x_zero, p) < 1e-10
 
 
 # ------------------------------------------------------------------------------ 15. failures are reported

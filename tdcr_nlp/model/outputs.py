@@ -4,7 +4,10 @@
   rod and subsegment (n_b, n) [m], the tendon piece tensions (n_tendons, n) [N] and the rod-axial forces
   (n_b, d) [N] of :class:`tdcr_nlp.model.problem.StaticsProblem`;
 * ``compliance_terms(x, p) -> (Jw, pose, J_pose)``: ``dr/dw`` of the tip wrench (n_x, 6), the tip pose
-  ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian (12, n_x), for the implicit-function theorem.
+  ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian (12, n_x), for the implicit-function theorem;
+* ``root_hessian(x, p, lam_f, lam_g) -> triu_hess_gamma_x_x``: the Lagrangian's Hessian of the square NLP
+  ``min 0 s.t. r(x, p) = 0`` that the IPOPT back-end solves, as zeros with the exact Hessian's sparsity
+  (:func:`root_hessian_function` says why that is exact where it matters; built by the back-end once per core).
 
 The maths stays where it is written; these only compose it. Built once per symbolic core and kept as long as
 the core lives.
@@ -53,3 +56,28 @@ def compliance_terms_function(core) -> ca.Function:
         return [functions["residual_tip_wrench_jacobian"](x, p), pose, pose_jacobian], COMPLIANCE_TERM_NAMES
 
     return _composed(core, "compliance_terms", build)
+
+
+def root_hessian_function(residual: ca.Function) -> ca.Function:
+    """``root_hessian(x, p, lam_f, lam_g) -> triu_hess_gamma_x_x`` for a residual ``r(x, p)`` (an SX Function,
+    n_x rows): the upper triangle of the Hessian of the Lagrangian ``lam_f 0 + lam_g' r(x, p)`` of the square
+    NLP ``min 0 s.t. r(x, p) = 0``, given as zeros in the sparsity of the exact ``d2(lam_g' r)/dx2`` (found by
+    sparsity propagation through the residual's gradient, without building the Hessian).
+
+    Why zeros: with ``f = 0`` and no bounds, IPOPT's least-squares estimate of the constraint multipliers is
+    ``lam_g = 0``. While the KKT matrix needs no regularisation (a nonsingular square ``dr/dx`` gives it the
+    right inertia whatever the Hessian), the Newton step for ``lam_g`` is then zero too, so the exact Hessian
+    ``sum_i lam_i d2 r_i/dx2`` is zero at every iterate. Zeros in the same sparsity give the same KKT matrices,
+    so the same iterates bit for bit, without the Hessian's SX graph (about 700k instructions for a locked
+    seed core, 0.9 s to build and most of an iteration's cost). Where IPOPT regularises the KKT matrix (a
+    nearly singular ``dr/dx``) or enters its restoration phase, the multipliers are no longer zero and this is
+    IPOPT with a zero Hessian in place of the exact one (docs/benchmarks.md, "IPOPT's rootfinder without the
+    Hessian").
+    """
+    n_x, n_p = residual.size1_in(0), residual.size1_in(1)
+    x, p, lam_g = ca.SX.sym("x", n_x), ca.SX.sym("p", n_p), ca.SX.sym("lam_g", n_x)
+    gradient = ca.gradient(ca.dot(lam_g, residual(x, p)), x)
+    pattern = ca.triu(ca.jacobian_sparsity(gradient, x))
+    ins = [ca.MX.sym("x", n_x), ca.MX.sym("p", n_p), ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_x)]
+    return ca.Function("root_hessian", ins, [ca.MX(ca.DM(pattern, 0.0))], ["x", "p", "lam_f", "lam_g"],
+                       ["triu_hess_gamma_x_x"])

@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import OptionsError, interrupt_count, is_interrupt
+from tdcr_nlp.model.outputs import root_hessian_function
 from tdcr_nlp.solve.engine import FunctionBuffers, jacobian_and_residual
 from tdcr_nlp.solve.least_squares import LevenbergMarquardtOptions, levenberg_marquardt
 from tdcr_nlp.solve.protocol import Problem
@@ -178,10 +179,16 @@ class NewtonSolver(_Backend):
         return x, int(stats.get("iter_count", 0)), str(stats.get("return_status", "")) or "line search failed"
 
 
-def ipopt_rootfinder_options(tolerance: float, max_iterations: int) -> dict[str, Any]:
+def ipopt_rootfinder_options(tolerance: float, max_iterations: int,
+                             hessian: ca.Function | None = None) -> dict[str, Any]:
     """The options of :class:`IpoptSolver`'s ``ca.rootfinder(..., "nlpsol", ...)``.
 
-    Two of them make the build cheaper (docs/benchmarks.md, "The IPOPT rootfinder expanded"):
+    ``hessian``: the Lagrangian's Hessian Function IPOPT gets (``hess_lag``); the back-end passes
+    :func:`tdcr_nlp.model.outputs.root_hessian_function`, zeros in the exact Hessian's sparsity (the same
+    iterates while IPOPT needs no regularisation, without the Hessian's graph: docs/benchmarks.md, "IPOPT's
+    rootfinder without the Hessian"). None: CasADi builds the exact one.
+
+    Two more make the build cheaper (docs/benchmarks.md, "The IPOPT rootfinder expanded"):
 
     * ``expand``: the NLP is expanded to SX, so IPOPT's Jacobian and Hessian are SX Functions of the residual's
       graph rather than MX Functions over a call of it: a build of 4.1 -> 1.3 s for a locked seed core, and each
@@ -194,6 +201,7 @@ def ipopt_rootfinder_options(tolerance: float, max_iterations: int) -> dict[str,
         "nlpsol": "ipopt",
         "error_on_fail": False,
         "nlpsol_options": {
+            **({"hess_lag": hessian} if hessian is not None else {}),
             "ipopt.tol": tolerance * 1e-2,
             "ipopt.constr_viol_tol": tolerance * 1e-2,
             "ipopt.max_iter": max_iterations,
@@ -214,7 +222,8 @@ class IpoptSolver(_Backend):
 
     def _build(self, problem: Problem):
         return ca.rootfinder("ipopt_residual", "nlpsol", problem.residual,  # needs the SX graph
-                             ipopt_rootfinder_options(self.tolerance, self.max_iterations))
+                             ipopt_rootfinder_options(self.tolerance, self.max_iterations,
+                                                      root_hessian_function(problem.residual)))
 
     def _run(self, problem, x0, p):
         solver = self.solver_for(problem)
