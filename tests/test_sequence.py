@@ -28,6 +28,8 @@ from tdcr_nlp.analysis.robustness import total_bend_deg, equilibrium_census
 from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths, step_parameters, step_problem
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.solve import backends
+from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.path import ContinuationOptions
 
 
@@ -301,6 +303,37 @@ def test_larger_accepted_substeps_land_on_the_small_substeps_equilibrium(locking
         assert a.stability.stable == b.stability.stable
         np.testing.assert_allclose(a.disk_frames[:, :3, 3], b.disk_frames[:, :3, 3], rtol=0.0, atol=1e-9)
     assert sum(s.substeps for s in shipped.steps) < sum(s.substeps for s in strict.steps)
+
+
+def test_a_corrector_runs_the_configured_method_with_at_most_corrector_iterations(monkeypatch):
+    """``ContinuationOptions.corrector_iterations`` (30, below the solver's 100) caps the configured method in a
+    corrector: the seed's case 2 needs Newton correctors, and they run with that cap. With a cap of 1 they all
+    fail, the substeps halve instead, and every step lands on the same equilibrium."""
+    attempts = []
+    attempt = backends._Backend.attempt
+
+    def spy(self, problem, x0, p):
+        x, report = attempt(self, problem, x0, p)
+        attempts.append((self.name, self.max_iterations, report.success))
+        return x, report
+
+    monkeypatch.setattr(backends._Backend, "attempt", spy)
+    steps = (Step((16,), TAU1), Step((8, 16), TAU2))
+    env = Environment(GRAVITY)
+    results = {}
+    for cap in (ContinuationOptions().corrector_iterations, 1):
+        attempts.clear()
+        results[cap] = SequenceRunner(robot(), ModelOptions(),
+                                      continuation=ContinuationOptions(corrector_iterations=cap)).run(steps, env)
+        assert attempts and {name for name, _, _ in attempts} == {"newton"}
+        assert {limit for _, limit, _ in attempts} == {cap}
+        assert any(ok for _, _, ok in attempts) == (cap > 1)
+    assert ContinuationOptions().corrector_iterations == 30 < SolverOptions().max_iterations
+    shipped, capped = results[30], results[1]
+    for a, b in zip(_all_steps(shipped), _all_steps(capped), strict=True):
+        assert a.success and b.success, (a.message, b.message)
+        np.testing.assert_allclose(a.disk_frames, b.disk_frames, rtol=0, atol=1e-9)
+    assert sum(s.substeps for s in capped.steps) > sum(s.substeps for s in shipped.steps)
 
 
 def test_release_that_folds_snaps_to_the_stable_unlocked_equilibrium():

@@ -123,6 +123,18 @@ def test_the_ipopt_rootfinder_zero_hessian_gives_the_exact_hessian_iterates_on_a
     assert residual_norm(prob, x_zero, p) < 1e-10
 
 
+def test_a_chain_primary_with_fewer_iterations_is_made_once_per_cap():
+    """``SolverChain.primary(cap)``: the chain's own primary for no cap or one at least its own; below it a
+    back-end of that cap, the same object on every call, and for the stateful chord one of this chain's own."""
+    for method in ("newton", "chord"):
+        one, other = SolverChain(SolverOptions(method=method)), SolverChain(SolverOptions(method=method))
+        assert one.primary() is one.primary(100) is one.primary(500) is one.backends[0]
+        capped = one.primary(30)
+        assert capped.name == method and capped.max_iterations == 30 and capped is one.primary(30)
+        assert capped is not one.backends[0]
+        assert (capped is other.primary(30)) == (method == "newton")  # chord: per chain (it carries state)
+
+
 # ------------------------------------------------------------------------------ 15. failures are reported
 @pytest.mark.parametrize("method", METHODS)
 def test_iteration_limit_reports_failure(method):

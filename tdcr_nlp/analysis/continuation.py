@@ -183,7 +183,8 @@ def continue_along(
 
     def correct(x_pred: np.ndarray, lam: float, h: float) -> EquilibriumSolution:
         assert state.here is not None  # set by predict
-        return _correct(problem, chain, evaluator_, state.here, x_pred=x_pred, p_next=p_at(lam, h))
+        return _correct(problem, chain, evaluator_, state.here, x_pred=x_pred, p_next=p_at(lam, h),
+                        max_iterations=options.corrector_iterations)
 
     def lenient(sol: EquilibriumSolution, move: float, predicted: float, lam: float, h: float) -> bool:
         # at the smallest substeps, a move up to 1.5 predicted steps where the Jacobian is regular
@@ -262,10 +263,12 @@ def _correct(
     *,
     x_pred: np.ndarray,
     p_next: np.ndarray,
+    max_iterations: int | None = None,
 ) -> EquilibriumSolution:
     """The corrector of one substep: chord iterations with the last accepted point's Jacobian (for the Newton
-    methods), the chain's primary method from ``x_pred`` where they do not converge. Either way the residual
-    is re-evaluated at the returned point and judged against the chain's tolerance."""
+    methods), the chain's primary method from ``x_pred`` where they do not converge, with at most
+    ``max_iterations`` iterations (``ContinuationOptions.corrector_iterations``). Either way the residual is
+    re-evaluated at the returned point and judged against the chain's tolerance."""
     primary = chain.options.method
     if primary in CHORD_PRIMARIES:
         start = time.perf_counter()
@@ -276,7 +279,7 @@ def _correct(
                 residual_norm=chord.residual_norm, iterations=chord.iterations,
                 solve_time_s=time.perf_counter() - start, method=primary,
             )
-    return chain.solve(problem, x_pred, p_next, primary_only=True)
+    return chain.solve(problem, x_pred, p_next, primary_only=True, max_iterations=max_iterations)
 
 
 def max_norm(values: np.ndarray) -> float:

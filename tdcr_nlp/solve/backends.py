@@ -488,19 +488,32 @@ class SolverChain:
             chain_backend(name, self.options.tolerance, self.options.max_iterations, self.options.compiled)
             for name in names
         ]
+        self._capped: dict[int, _Backend] = {}  # the primary method with fewer iterations, per cap
 
     @property
     def tolerance(self) -> float:
         """Residual tolerance for success."""
         return self.options.tolerance
 
+    def primary(self, max_iterations: int | None = None) -> _Backend:
+        """The primary back-end; with ``max_iterations`` below the chain's, one of that cap (made once per chain
+        and cap by :func:`chain_backend`, so a stateful one keeps its own state)."""
+        if max_iterations is None or max_iterations >= self.options.max_iterations:
+            return self.backends[0]
+        if max_iterations not in self._capped:
+            self._capped[max_iterations] = chain_backend(self.options.method, self.options.tolerance, max_iterations,
+                                                         self.options.compiled)
+        return self._capped[max_iterations]
+
     def solve(
-        self, problem: Problem, x0: np.ndarray, p: np.ndarray, primary_only: bool = False
+        self, problem: Problem, x0: np.ndarray, p: np.ndarray, primary_only: bool = False,
+        max_iterations: int | None = None,
     ) -> EquilibriumSolution:
-        """Solve ``r(x, p) = 0`` from ``x0``; with ``primary_only`` no fallback is tried."""
+        """Solve ``r(x, p) = 0`` from ``x0``; with ``primary_only`` no fallback is tried; ``max_iterations``: the
+        primary method's iteration cap for this call where it is below the chain's (:meth:`primary`)."""
         attempts = []
         best_x, best = None, None
-        backends = self.backends[:1] if primary_only else self.backends
+        backends = [self.primary(max_iterations)] + ([] if primary_only else self.backends[1:])
         for backend in backends:
             x, attempt = backend.attempt(problem, x0, p)
             attempts.append(attempt)

@@ -39,6 +39,10 @@ class ContinuationOptions:
     friction_increments : int
         Stick-slip friction only: equal increments of each path, each with its own active-set iteration
         (:mod:`tdcr_nlp.analysis.stick_slip`; docs/model.md section 3.4).
+    corrector_iterations : int
+        Iteration cap of the configured method in a corrector (where the chord iterations did not converge; the
+        solver's own ``max_iterations`` when that is smaller): a corrector that needs more is not following the
+        path, and the substep is halved (docs/model.md section 8).
     """
 
     corrector_ratio: float = 0.5
@@ -47,6 +51,7 @@ class ContinuationOptions:
     max_snaps: int = 3
     first_substep: float = 1.0
     friction_increments: int = 8
+    corrector_iterations: int = 30
 
 
 @dataclass(frozen=True)
