@@ -117,3 +117,39 @@ def test_a_compiled_stick_slip_scene_gives_the_rows_of_the_virtual_machine_bit_f
     compiled = solve_scene(SceneTask(scene, (), model, SolverOptions(compiled=True))).rows
     assert all(r["continuation_success"] and r["stable"] for r in virtual_machine)
     assert compiled == virtual_machine
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(__import__("tdcr_nlp.solve.compiled", fromlist=["x"]).find_compiler() is None,
+                    reason="no C compiler on this machine")
+def test_a_compiled_scene_solves_its_direct_solves_and_census_compiled_with_the_rows_of_the_virtual_machine(
+        monkeypatch):
+    """A scene whose second step has no equilibrium (the 6-disk robot of the test above), with every method's
+    direct solves, solved through the CasADi virtual machine and with ``compiled`` on: the same rows bit for bit,
+    census included, and in the compiled run every back-end that evaluates the model's Functions (all but IPOPT,
+    which needs the SX graph) gets compiled ones, the direct solves' and the census's too (slow: one compile)."""
+    from tdcr_nlp.solve import backends
+    from tdcr_nlp.solve.backends import METHODS, SolverOptions
+    from tdcr_nlp.solve.compiled import resolve_compiled
+
+    monkeypatch.setattr(robustness, "equilibrium_census", partial(equilibrium_census, **SMALL_GRID))
+    evaluated: set[tuple[str, bool]] = set()
+    functions = backends._Backend.functions
+
+    def spy(self, problem):
+        evaluated.add((self.name, resolve_compiled(self.compiled)))
+        return functions(self, problem)
+
+    monkeypatch.setattr(backends._Backend, "functions", spy)
+    rough = seed_robot(n_disks=6, lock_disks=(0, 6), friction_coefficient=0.4)
+    tau = rough.ninety_degree_tension()
+    steps = (Step((), (3.0 * tau, 0.0, 0.0)), Step((), (2.0 * tau, 0.0, 0.0)))
+    scene = RandomScene(0, rough, steps, Environment(), 3.0)
+    virtual_machine = solve_scene(SceneTask(scene, METHODS, ModelOptions())).rows
+    assert virtual_machine[-1]["census_starts"] == 20 and not virtual_machine[-1]["continuation_success"]
+    assert {compiled for _, compiled in evaluated} == {False}
+    evaluated.clear()
+    compiled = solve_scene(SceneTask(scene, METHODS, ModelOptions(), SolverOptions(compiled=True))).rows
+    assert compiled == virtual_machine
+    assert {name for name, _ in evaluated} == set(METHODS) - {"ipopt"}
+    assert {compiled for _, compiled in evaluated} == {True}

@@ -103,11 +103,13 @@ def equilibrium_census(
     p: np.ndarray,
     bends_deg: tuple[float, ...] = tuple(range(30, 1000, 60)),
     directions_deg: tuple[float, ...] = tuple(range(0, 360, 30)),
+    compiled: bool | str = False,
 ) -> Census:
     """Every equilibrium at ``p`` that Newton (30 iterations at most) reaches from constant-curvature shapes
     (total bend ``bends_deg`` in the directions ``directions_deg``, internal moments zero), and whether each
-    is stable: does the model have a stable equilibrium there at all?"""
-    chain = SolverChain(SolverOptions(fallback=(), max_iterations=30))
+    is stable: does the model have a stable equilibrium there at all? ``compiled``: Newton's Functions as
+    compiled C (``SolverOptions.compiled``; the same values bit for bit)."""
+    chain = SolverChain(SolverOptions(fallback=(), max_iterations=30, compiled=compiled))
     length = problem.robot.length
     found: list[np.ndarray] = []
     stable_bends: list[float] = []
@@ -170,7 +172,8 @@ def solve_scene(task: SceneTask) -> PieceOutput:
     """
     scene = task.scene
     index = scene.index
-    backends = {name: chain_backend(name, DIRECT_TOLERANCE, DIRECT_MAX_ITERATIONS, False) for name in task.methods}
+    compiled = task.solver.compiled  # the direct solves and the census evaluate as the continuation does
+    backends = {name: chain_backend(name, DIRECT_TOLERANCE, DIRECT_MAX_ITERATIONS, compiled) for name in task.methods}
     runner = SequenceRunner(scene.robot, task.model, task.solver)
     start = time.perf_counter()
     result = runner.run(scene.steps, scene.environment)
@@ -199,7 +202,7 @@ def solve_scene(task: SceneTask) -> PieceOutput:
                     row[f"{name}_{start_name}_success"] = attempt.success
                     row[f"{name}_{start_name}_same_branch"] = bool(same)
         if not step_result.success:  # does the model have a stable equilibrium there at all?
-            census = equilibrium_census(problem, p)
+            census = equilibrium_census(problem, p, compiled=compiled)
             row.update(census_starts=census.starts, census_equilibria=census.equilibria, census_stable=census.stable)
         rows.append(row)
         previous = step_result
