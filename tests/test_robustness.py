@@ -87,7 +87,7 @@ def test_sweep_summary_names_the_failed_scene_with_its_census(monkeypatch):
 
 def test_stick_slip_study_draws_the_scenes_of_the_direction_rule_study_and_runs_them_compiled():
     """configs/studies/robustness_stick_slip.yaml: the scenes of robustness.yaml (seed and ranges unchanged),
-    under stick-slip, with the continuation compiled."""
+    under stick-slip; both studies run compiled."""
     from tdcr_nlp.study_config import load_study, study_pieces
 
     plans = [study_pieces(load_study(f"configs/studies/{name}.yaml"))
@@ -96,7 +96,7 @@ def test_stick_slip_study_draws_the_scenes_of_the_direction_rule_study_and_runs_
     (_, rule, _), (_, stick_slip, _) = plans  # type: ignore[misc]
     assert len(stick_slip) == 1000 and [t.scene for t in stick_slip] == [t.scene for t in rule]
     assert all(t.model.friction_model == "stick_slip" and t.solver.compiled is True for t in stick_slip)
-    assert all(t.model.friction_model == "direction_rule" and t.solver.compiled is False for t in rule)
+    assert all(t.model.friction_model == "direction_rule" and t.solver.compiled is True for t in rule)
 
 
 @pytest.mark.slow
