@@ -110,6 +110,24 @@ def test_the_ipopt_rootfinder_zero_hessian_has_the_exact_pattern_and_gives_its_i
     assert residual_norm(prob, x_zero, p) < 1e-10
 
 
+def test_the_ipopt_back_end_solves_on_the_structured_jacobian_with_the_iterations_of_casadi_s_own_derivatives():
+    """The ``ipopt`` back-end hands IPOPT and the rootfinder the core's ``residual_jacobian`` (no Jacobian graph of
+    their own) and the zero Hessian: from straight to a 90-degree bend it takes as many iterations as IPOPT with
+    CasADi's derivatives of the expanded residual, to the same root to rounding (the two Jacobians round
+    differently: 2.7e-13 in x at most over 64 solves of the robustness sweep)."""
+    prob = problem("internal_moment", ())
+    p = _bend_parameters(prob)
+    backend = SolverChain(SolverOptions(method="ipopt", fallback=())).backends[0]
+    solver = backend.solver_for(prob)
+    assert solver.get_function("jac_g_x").name() == prob.residual_jacobian.name()
+    x_shipped, attempt = backend.attempt(prob, np.zeros(prob.n_x), p)
+    plain = ca.rootfinder("ipopt_residual", "nlpsol", prob.residual, ipopt_rootfinder_options(1e-10, 100))
+    x_plain = plain(np.zeros(prob.n_x), p).full().ravel()
+    assert attempt.success and attempt.iterations == plain.stats()["nlpsol"]["iter_count"] > 1
+    np.testing.assert_allclose(x_shipped, x_plain, rtol=0, atol=1e-11)
+    assert residual_norm(prob, x_shipped, p) < 1e-10
+
+
 @pytest.mark.slow
 def test_the_ipopt_rootfinder_zero_hessian_gives_the_exact_hessian_iterates_on_a_locked_step():
     """The same for the seed's case 1 second step (locks {0, 8}, its locked lengths). Slow (an exact-Hessian

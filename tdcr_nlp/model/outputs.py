@@ -7,7 +7,9 @@
   ``[O_n; vec(Q_n)]`` (12,) and its x-Jacobian (12, n_x), for the implicit-function theorem;
 * ``root_hessian(x, p, lam_f, lam_g) -> triu_hess_gamma_x_x``: the Lagrangian's Hessian of the square NLP
   ``min 0 s.t. r(x, p) = 0`` that the IPOPT back-end solves, as zeros with the exact Hessian's sparsity
-  (:func:`root_hessian_function` says why that is exact where it matters; built by the back-end once per core).
+  (:func:`root_hessian_function` says why that is exact where it matters; built by the back-end once per core);
+* ``root_constraint_jacobian(x, p) -> (g, jac_g_x)``: that NLP's constraints and their Jacobian from the core's
+  structured ``residual_jacobian`` (compiled or not), in the form IPOPT's ``jac_g`` takes.
 
 The maths stays where it is written; these only compose it. Built once per symbolic core and kept as long as
 the core lives.
@@ -81,3 +83,14 @@ def root_hessian_function(residual: ca.Function) -> ca.Function:
     ins = [ca.MX.sym("x", n_x), ca.MX.sym("p", n_p), ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_x)]
     return ca.Function("root_hessian", ins, [ca.MX(ca.DM(pattern, 0.0))], ["x", "p", "lam_f", "lam_g"],
                        ["triu_hess_gamma_x_x"])
+
+
+def root_constraint_jacobian_function(residual_jacobian: ca.Function) -> ca.Function:
+    """``root_constraint_jacobian(x, p) -> (g, jac_g_x)``: ``r`` and ``dr/dx`` of ``residual_jacobian(x, p) ->
+    (J, r)`` (the core's structured Jacobian, or its compiled twin) as ``nlpsol``'s ``jac_g`` Function, so that
+    IPOPT on ``r(x, p) = 0`` needs no Jacobian graph of its own (docs/benchmarks.md, "IPOPT's rootfinder on the
+    structured Jacobian")."""
+    x = ca.MX.sym("x", residual_jacobian.size1_in(0))
+    p = ca.MX.sym("p", residual_jacobian.size1_in(1))
+    jacobian, residual = residual_jacobian(x, p)
+    return ca.Function("root_constraint_jacobian", [x, p], [residual, jacobian], ["x", "p"], ["g", "jac_g_x"])

@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from tdcr_nlp.errors import OptionsError, interrupt_count, is_interrupt
-from tdcr_nlp.model.outputs import root_hessian_function
+from tdcr_nlp.model.outputs import root_constraint_jacobian_function, root_hessian_function
 from tdcr_nlp.solve.engine import FunctionBuffers, jacobian_and_residual
 from tdcr_nlp.solve.least_squares import LevenbergMarquardtOptions, levenberg_marquardt
 from tdcr_nlp.solve.protocol import Problem
@@ -179,14 +179,19 @@ class NewtonSolver(_Backend):
         return x, int(stats.get("iter_count", 0)), str(stats.get("return_status", "")) or "line search failed"
 
 
-def ipopt_rootfinder_options(tolerance: float, max_iterations: int,
-                             hessian: ca.Function | None = None) -> dict[str, Any]:
+def ipopt_rootfinder_options(tolerance: float, max_iterations: int, hessian: ca.Function | None = None,
+                             jacobian: ca.Function | None = None) -> dict[str, Any]:
     """The options of :class:`IpoptSolver`'s ``ca.rootfinder(..., "nlpsol", ...)``.
 
     ``hessian``: the Lagrangian's Hessian Function IPOPT gets (``hess_lag``); the back-end passes
     :func:`tdcr_nlp.model.outputs.root_hessian_function`, zeros in the exact Hessian's sparsity (the same
     iterates while IPOPT needs no regularisation, without the Hessian's graph: docs/benchmarks.md, "IPOPT's
     rootfinder without the Hessian"). None: CasADi builds the exact one.
+
+    ``jacobian``: the core's ``residual_jacobian`` ``(x, p) -> (J, r)`` (compiled or not), given to IPOPT as its
+    constraint Jacobian (:func:`tdcr_nlp.model.outputs.root_constraint_jacobian_function`) and to the rootfinder
+    as its own, so that neither differentiates the residual again (docs/benchmarks.md, "IPOPT's rootfinder on
+    the structured Jacobian"). None: CasADi differentiates the expanded residual.
 
     Two more make the build cheaper (docs/benchmarks.md, "The IPOPT rootfinder expanded"):
 
@@ -200,8 +205,10 @@ def ipopt_rootfinder_options(tolerance: float, max_iterations: int,
     return {
         "nlpsol": "ipopt",
         "error_on_fail": False,
+        **({"jacobian_function": jacobian} if jacobian is not None else {}),
         "nlpsol_options": {
             **({"hess_lag": hessian} if hessian is not None else {}),
+            **({"jac_g": root_constraint_jacobian_function(jacobian)} if jacobian is not None else {}),
             "ipopt.tol": tolerance * 1e-2,
             "ipopt.constr_viol_tol": tolerance * 1e-2,
             "ipopt.max_iter": max_iterations,
@@ -221,9 +228,10 @@ class IpoptSolver(_Backend):
     name = "ipopt"
 
     def _build(self, problem: Problem):
+        _, jacobian = self.functions(problem)  # the structured Jacobian, compiled where asked for
         return ca.rootfinder("ipopt_residual", "nlpsol", problem.residual,  # needs the SX graph
                              ipopt_rootfinder_options(self.tolerance, self.max_iterations,
-                                                      root_hessian_function(problem.residual)))
+                                                      root_hessian_function(problem.residual), jacobian))
 
     def _run(self, problem, x0, p):
         solver = self.solver_for(problem)
