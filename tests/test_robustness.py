@@ -126,8 +126,8 @@ def test_a_compiled_scene_solves_its_direct_solves_and_census_compiled_with_the_
         monkeypatch):
     """A scene whose second step has no equilibrium (the 6-disk robot of the test above), with every method's
     direct solves, solved through the CasADi virtual machine and with ``compiled`` on: the same rows bit for bit,
-    census included, and in the compiled run every back-end that evaluates the model's Functions (all but IPOPT,
-    which needs the SX graph) gets compiled ones, the direct solves' and the census's too (slow: one compile)."""
+    census included, and in the compiled run every back-end gets compiled Functions (IPOPT for its constraint
+    Jacobian; its residual is the SX graph), the direct solves' and the census's too (slow: one compile)."""
     from tdcr_nlp.solve import backends
     from tdcr_nlp.solve.backends import METHODS, SolverOptions
     from tdcr_nlp.solve.compiled import resolve_compiled
@@ -151,5 +151,5 @@ def test_a_compiled_scene_solves_its_direct_solves_and_census_compiled_with_the_
     evaluated.clear()
     compiled = solve_scene(SceneTask(scene, METHODS, ModelOptions(), SolverOptions(compiled=True))).rows
     assert compiled == virtual_machine
-    assert {name for name, _ in evaluated} == set(METHODS) - {"ipopt"}
+    assert {name for name, _ in evaluated} == set(METHODS)
     assert {compiled for _, compiled in evaluated} == {True}
