@@ -4,7 +4,7 @@
 # first direct_subset scenes every step is also solved directly (warm and cold) by each method.
 # compiled: every Function the continuation, the direct solves and the census evaluate runs as compiled C (the
 # same rows bit for bit; about 58 s instead of 127 s on 2 cores once the 11 libraries are in the build cache,
-# whose first compile makes the first run about 3.4 min; the CasADi virtual machine where no C compiler works;
+# whose first compile makes the first run about 2.8 min; the CasADi virtual machine where no C compiler works;
 # docs/benchmarks.md, "The robustness study compiled, census and direct solves too").
 kind: robustness
 name: robustness
