@@ -28,6 +28,7 @@ from tdcr_nlp.analysis.robustness import total_bend_deg, equilibrium_census
 from tdcr_nlp.analysis.sequence import SequenceRunner, next_locked_lengths, step_parameters, step_problem
 from tdcr_nlp.loading import Environment, PointWrench, Step
 from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.errors import OptionsError
 from tdcr_nlp.solve import backends
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.path import ContinuationOptions
@@ -329,6 +330,8 @@ def test_a_corrector_runs_the_configured_method_with_at_most_corrector_iteration
         assert {limit for _, limit, _ in attempts} == {cap}
         assert any(ok for _, _, ok in attempts) == (cap > 1)
     assert ContinuationOptions().corrector_iterations == 30 < SolverOptions().max_iterations
+    with pytest.raises(OptionsError, match="corrector_iterations must be >= 1; got 0"):
+        ContinuationOptions(corrector_iterations=0)
     shipped, capped = results[30], results[1]
     for a, b in zip(_all_steps(shipped), _all_steps(capped), strict=True):
         assert a.success and b.success, (a.message, b.message)

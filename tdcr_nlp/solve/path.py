@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from tdcr_nlp.errors import OptionsError
 from tdcr_nlp.solve.results import EquilibriumSolution
 
 
@@ -52,6 +53,10 @@ class ContinuationOptions:
     first_substep: float = 1.0
     friction_increments: int = 8
     corrector_iterations: int = 30
+
+    def __post_init__(self) -> None:
+        if self.corrector_iterations < 1:
+            raise OptionsError(f"corrector_iterations must be >= 1; got {self.corrector_iterations}")
 
 
 @dataclass(frozen=True)
