@@ -195,8 +195,9 @@ def ipopt_rootfinder_options(tolerance: float, max_iterations: int, hessian: ca.
 
     Two more make the build cheaper (docs/benchmarks.md, "The IPOPT rootfinder expanded"):
 
-    * ``expand``: the NLP is expanded to SX, so IPOPT's Jacobian and Hessian are SX Functions of the residual's
-      graph rather than MX Functions over a call of it: a build of 4.1 -> 1.3 s for a locked seed core, and each
+    * ``expand``: the NLP is expanded to SX, so its constraints (and, where ``hessian`` or ``jacobian`` is None,
+      the derivatives CasADi builds) are SX Functions of the residual's graph rather than MX Functions over a
+      call of it: a build of 4.1 -> 1.3 s for a locked seed core before the back-end passed both, and each
       solve about 3x faster. The derivatives round differently: the same iterations and root to rounding
       (1e-13 in ``x``), not bit for bit;
     * ``no_nlp_grad`` (with ``calc_lam_p`` off, which it needs): no Function for the Lagrangian's gradient,
