@@ -48,7 +48,8 @@ mark("import numpy, casadi")
 import tdcr_nlp.cli
 from tdcr_nlp.scenario import load_scenario
 from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner
-from tdcr_nlp.results_io import compliance_record, result_document, write_json, write_result_html
+from tdcr_nlp.results_io import compliance_record, result_document, settings_record, write_json, write_result_html
+from tdcr_nlp.solve.compiled import command_solver_options, set_background_compiles
 from tdcr_nlp.solve.disk_cache import set_build_cache
 mark("import tdcr_nlp (cli, scenario, runner, results_io)")
 out, beside = sys.argv[2], sys.argv[3] == "beside"
@@ -59,7 +60,9 @@ if beside:
     from tdcr_nlp.figure_files import ShapeFigures
     figures = ShapeFigures()
     mark("start the figure process")
-runner = SequenceRunner(scenario.robot, scenario.model, scenario.solver)
+runner = SequenceRunner(scenario.robot, scenario.model, command_solver_options(scenario.solver,
+                                                                             scenario.compiled_given))
+set_background_compiles(False)  # (as the command does, the cores it lacks compiled by the command's runs)
 previous = rest = runner.rest_state(scenario.environment)
 steps = []
 for index, step in enumerate(scenario.steps, start=1):
@@ -71,7 +74,8 @@ result = SequenceResult(rest=rest, steps=tuple(steps), build_time_s=runner.build
 compliance = compliance_record(result.final) if scenario.compliance else None
 mark("load the cached Functions and solve")
 write_json(os.path.join(out, "result.json"), result_document(scenario.name, result, [s.locked for s in scenario.steps],
-                                                             tdcr_nlp.cli._settings(scenario), compliance))
+                                                             settings_record(scenario.model, scenario.solver),
+                                                             compliance))
 mark("result.json")
 write_result_html(os.path.join(out, "result.html"), scenario.name, [rest, *steps], compliance)
 mark("result.html")

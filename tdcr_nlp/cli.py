@@ -87,33 +87,6 @@ def _remove_stale_figures(out: Path, keep: set[str]) -> None:
             figure.unlink(missing_ok=True)
 
 
-def _summary_line(step) -> str:
-    tip = step.tip_position * 1e3
-    status = "ok    " if step.success else "FAILED"
-    stable = "stable" if step.stability.stable else "UNSTABLE"
-    return (
-        f"step {step.index} {status} locked={list(step.locked)} tip=({tip[0]:7.2f}, {tip[1]:7.2f}, {tip[2]:7.2f}) mm "
-        f"residual={step.residual_norm:.1e} iterations={step.iterations} time={step.solve_time_s * 1e3:.1f} ms "
-        f"{stable} [{step.method}]"
-    )
-
-
-def _settings(scenario) -> dict:
-    return {
-        "locking": scenario.model.locking,
-        "rod_points": scenario.model.rod_points,
-        "rod_length": scenario.model.rod_length,
-        "balance": scenario.model.balance,
-        "solver": {
-            "method": scenario.solver.method,
-            "tolerance": scenario.solver.tolerance,
-            "max_iterations": scenario.solver.max_iterations,
-            "fallback": list(scenario.solver.fallback),
-        },
-        "residual_norm_units": "dimensionless: moment rows / (E I_total / L), length rows / L",
-    }
-
-
 def solve_command(args: argparse.Namespace) -> int:
     """Validate, solve and write ``result.json`` (and figures) for one scenario."""
     from tdcr_nlp.results_io import check_output_dir
@@ -131,17 +104,34 @@ def solve_command(args: argparse.Namespace) -> int:
 
     _use_build_cache(args)
     figures = None if args.no_plots else ShapeFigures()  # drawn beside the solve (matplotlib is imported there)
+    from tdcr_nlp.solve.compiled import set_background_compiles
+
     try:
-        return _solve(args, scenario, out, figures)
+        code = _solve(args, scenario, out, figures)
+        _compile_for_later_runs(args)  # (not after a Ctrl-C or a crash)
+        return code
     finally:
         if figures is not None:
             figures.close()
+        set_background_compiles(False)
+
+
+def _compile_for_later_runs(args: argparse.Namespace) -> None:
+    """Start compiling, in the background, the libraries a ``compiled: auto`` solve lacked (one line says so)."""
+    from tdcr_nlp.solve.compiled import start_background_compiles
+
+    count = start_background_compiles()
+    if count and not args.quiet:
+        print(f"note: compiling {count} model core{'s' if count > 1 else ''} to C in the background (10-30 s of "
+              "CPU each, at low priority) for later runs of this robot; solver.compiled: false turns this off",
+              file=sys.stderr)
 
 
 def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
     """:func:`solve_command` once the scenario is read and the output folder checked."""
     from tdcr_nlp.analysis.sequence import SequenceResult, SequenceRunner, StepResult
-    from tdcr_nlp.results_io import compliance_record, result_document, to_record
+    from tdcr_nlp.results_io import compliance_record, result_document, settings_record, summary_line, to_record
+    from tdcr_nlp.solve.compiled import command_solver_options
 
     model, choice = scenario.model, None
     if scenario.model_auto:
@@ -157,14 +147,15 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
     if scenario.robot.n_disks > 32 and not args.quiet:
         print(f"building the model for {scenario.robot.n_disks} disks (the first build of a large robot takes a while)",
               file=sys.stderr, flush=True)
-    settings = _settings(scenario)
+    settings = settings_record(scenario.model, scenario.solver)
     if choice is not None:
         settings["model_choice"] = to_record(choice)
         settings["rod_points"] = model.rod_points
         settings["rod_length"] = model.rod_length
         settings["balance"] = model.balance
     requested = [s.locked for s in scenario.steps]
-    runner = SequenceRunner(scenario.robot, model, scenario.solver)
+    solver = command_solver_options(scenario.solver, scenario.compiled_given)
+    runner = SequenceRunner(scenario.robot, model, solver)
     solved: list[StepResult] = []
     rest: StepResult | None = None
 
@@ -208,9 +199,9 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
     if not args.quiet:
         print(f"{scenario.name}: {len(scenario.steps)} steps, {scenario.model.locking}, build "
               f"{result.build_time_s:.2f} s")
-        print("rest   " + _summary_line(result.rest)[7:])
+        print("rest   " + summary_line(result.rest)[7:])
         for step in result.steps:
-            print(_summary_line(step))
+            print(summary_line(step))
             if not step.success:
                 print(f"       {step.message}")
     for step in result.steps:
@@ -229,7 +220,7 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
             print(f"warning: {compliance['warning']}", file=sys.stderr)
         if not args.quiet:
             print(f"compliance: CMI {compliance['cmi']:.4g} m/N")
-    settings["solver"].update(compiled=scenario.solver.compiled, evaluation=runner.evaluation(result))  # asked, ran
+    settings["solver"].update(compiled=solver.compiled, evaluation=runner.evaluation(result))  # asked, ran
     document = result_document(scenario.name, result, requested, settings, compliance)
     SESSION.where = f"writing {out / 'result.json'}"
     SESSION.salvage = None

@@ -78,6 +78,35 @@ def _step_record(step: StepResult) -> dict[str, Any]:
     }
 
 
+def summary_line(step: StepResult) -> str:
+    """One console line of a solved step: status, locks, tip [mm], residual, iterations, time, stability."""
+    tip = step.tip_position * 1e3
+    status = "ok    " if step.success else "FAILED"
+    stable = "stable" if step.stability.stable else "UNSTABLE"
+    return (
+        f"step {step.index} {status} locked={list(step.locked)} tip=({tip[0]:7.2f}, {tip[1]:7.2f}, {tip[2]:7.2f}) mm "
+        f"residual={step.residual_norm:.1e} iterations={step.iterations} time={step.solve_time_s * 1e3:.1f} ms "
+        f"{stable} [{step.method}]"
+    )
+
+
+def settings_record(model, solver) -> dict:
+    """result.json's ``settings`` of a scenario's model and solver options (the command adds what ran)."""
+    return {
+        "locking": model.locking,
+        "rod_points": model.rod_points,
+        "rod_length": model.rod_length,
+        "balance": model.balance,
+        "solver": {
+            "method": solver.method,
+            "tolerance": solver.tolerance,
+            "max_iterations": solver.max_iterations,
+            "fallback": list(solver.fallback),
+        },
+        "residual_norm_units": "dimensionless: moment rows / (E I_total / L), length rows / L",
+    }
+
+
 def compliance_record(step: StepResult) -> dict:
     """``compliance`` entry of result.json: ``matrix``, ``cmi`` and diagnostics of ``step``'s tip compliance."""
     result = compliance(step)

@@ -51,6 +51,8 @@ class Scenario:
     compliance : bool
         Whether the tip compliance at the last step is wanted.
     solver : SolverOptions
+        ``compiled`` as the file gives it, False when it does not (``compiled_given``; ``tdcr-nlp solve`` then
+        runs with ``"auto"``, see :func:`tdcr_nlp.solve.compiled.compiled_functions`).
     source : str
         File path, or ``"<string>"``.
     """
@@ -66,6 +68,7 @@ class Scenario:
     model_auto: bool = False
     model_tolerance_m: float = 1e-6
     model_tolerance_reference: str = "discretisation"  # what model_tolerance_m is against (model_selection)
+    compiled_given: bool = False  # the file sets solver.compiled (otherwise ``tdcr-nlp solve`` means "auto")
 
 
 # --------------------------------------------------------------------------------- cross-field rules
@@ -259,6 +262,7 @@ def _to_domain(cfg: ScenarioFile, source: str, default_name: str) -> Scenario:
         compliance=cfg.compliance,
         solver=SolverOptions(**solver),
         source=source,
+        compiled_given="compiled" in solver,
     )
 
 

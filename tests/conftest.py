@@ -1,12 +1,16 @@
 """Test-session settings: one BLAS thread before anything imports numpy (as ``tdcr_nlp/__init__.py`` sets for
 the command line), so results computed in this process and in the study executor's worker processes are
-bit-identical (a different OpenBLAS thread count changes the last bits of matrix products)."""
+bit-identical (a different OpenBLAS thread count changes the last bits of matrix products); no background
+compiles."""
 
 import os
 
 import pytest
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# no test's `tdcr-nlp solve` starts compiling its cores in the background (tests/test_compiled.py turns it on
+# where it tests that)
+os.environ.setdefault("TDCR_NLP_BACKGROUND_COMPILE", "0")
 
 README_FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "figures")
 

@@ -152,6 +152,7 @@ def test_errors_raised_on_purpose_are_one_family():
 FILE_MODULES = {
     "tdcr_nlp.results_io", "tdcr_nlp.figure_files", "tdcr_nlp.scenario", "tdcr_nlp.yaml_reader",
     "tdcr_nlp.study_config", "tdcr_nlp.inverse_config", "tdcr_nlp.cli", "tdcr_nlp.solve.disk_cache",
+    "tdcr_nlp.solve.library_cache",
 }
 FILE_METHODS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "savefig", "write_html", "write_image",
                 "to_csv", "mkdir", "makedirs", "unlink", "rmdir", "rmtree", "touch", "rename", "fdopen", "mkstemp",

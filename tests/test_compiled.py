@@ -195,3 +195,80 @@ def test_result_json_says_which_path_evaluated_the_runner(requested, fresh, tmp_
         assert solver["compiled"] is requested
         assert solver["evaluation"] == ("compiled C" if expected else "CasADi virtual machine")
     compiled._LOADED.clear()
+
+
+@needs_compiler
+def test_a_cached_library_is_found_by_its_core_without_generating_its_c_code(built, monkeypatch):
+    """A core that build_core built names its library by its build key: a process that finds the library in
+    the cache opens it without generating the C source (0.5 s for the seed robot's cores)."""
+    folder, results = built
+    monkeypatch.setenv("TDCR_NLP_CACHE", str(folder))
+
+    def no_code(problem):
+        raise AssertionError("generated C for a cached library")
+
+    with _cache_on():
+        compiled._LOADED.clear()
+        monkeypatch.setattr(compiled, "_generator", no_code)
+        again = compiled.compiled_functions(_problem((0, 1)))
+    assert again.compiled and again.from_cache and again.library == results[(0, 1)].library
+    compiled._LOADED.clear()
+
+
+def _one_disk_scenario(tmp_path, solver=None):
+    import yaml
+
+    from helpers import tiny_scenario
+
+    scenario = tiny_scenario()
+    scenario["robot"].update(n_disks=1, lock_disks=[0, 1])  # one disk: its library compiles in about a second
+    scenario["robot"]["tendons"] = [dict(t, end_disk=1) for t in scenario["robot"]["tendons"]]
+    if solver is not None:
+        scenario["solver"] = solver
+    path = tmp_path / f"one_{len(list(tmp_path.glob('one_*.yaml')))}.yaml"
+    path.write_text(yaml.safe_dump(scenario))
+    return path
+
+
+def _new_process_state() -> None:
+    from tdcr_nlp.solve import engine
+
+    compiled._LOADED.clear()
+    engine._EVALUATORS.clear()
+
+
+@needs_compiler
+def test_solve_runs_the_vm_until_its_background_compile_has_kept_the_libraries(fresh, tmp_path, monkeypatch, capsys):
+    """Without ``solver.compiled`` in the file, ``tdcr-nlp solve`` runs ``compiled: auto``: a first run
+    evaluates in the VM, says it compiles in the background, and a detached process keeps the libraries; the
+    next run evaluates them compiled, with the same numbers. A file with ``compiled: false`` starts nothing."""
+    import json
+    import time
+
+    from tdcr_nlp.cli import main
+
+    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
+    _new_process_state()
+    off = _one_disk_scenario(tmp_path, {"compiled": False})
+    assert main(["solve", str(off), "--out", str(tmp_path / "off"), "--no-plots"]) == 0
+    assert "background" not in capsys.readouterr().err and not (fresh / "compiled").exists()
+    path = _one_disk_scenario(tmp_path)
+    _new_process_state()
+    assert main(["solve", str(path), "--out", str(tmp_path / "first"), "--no-plots"]) == 0
+    assert "to C in the background" in capsys.readouterr().err
+    first = json.loads((tmp_path / "first" / "result.json").read_text())
+    assert first["settings"]["solver"]["compiled"] == "auto"
+    assert first["settings"]["solver"]["evaluation"] == "CasADi virtual machine"
+    deadline = time.monotonic() + 180.0
+    while list((fresh / "compiled").glob("*.compiling")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not list((fresh / "compiled").glob("*.compiling"))
+    assert list((fresh / "compiled").glob("*/library.so"))
+    _new_process_state()
+    assert main(["solve", str(path), "--out", str(tmp_path / "second"), "--no-plots"]) == 0
+    assert "background" not in capsys.readouterr().err  # nothing left to compile
+    second = json.loads((tmp_path / "second" / "result.json").read_text())
+    assert second["settings"]["solver"]["evaluation"] == "compiled C"
+    for a, b in zip(first["steps"], second["steps"], strict=True):
+        assert a["tip_position_m"] == b["tip_position_m"] and a["residual_norm"] == b["residual_norm"]
+    _new_process_state()

@@ -145,6 +145,52 @@ def test_cores_loaded_from_the_store_share_the_functions_of_the_curvatures_alone
         set_build_cache(previous)
 
 
+def test_a_core_loaded_from_the_store_deserialises_a_function_only_when_it_is_first_asked_for(tmp_path):
+    """The store reads a core's entry, but each Function is deserialised when first asked for (a compiled run
+    asks for none of the VM's), once, and equals the freshly built one; ``disk_frames`` and ``tip_pose_jacobian``
+    are made on first use too."""
+    import numpy as np
+
+    from tdcr_nlp.model.problem import ModelOptions, build_core, build_core_uncached, geometry_key, set_core_store
+    from tdcr_nlp.model.statics_build import DeferredFunction
+    from tdcr_nlp.robot import seed_robot
+    from tdcr_nlp.solve import disk_cache
+
+    robot, options = geometry_key(seed_robot(n_disks=4, lock_disks=(0, 2, 4))), ModelOptions(rod_points=2)
+    previous = disk_cache.build_cache_directory()
+    made: list[str] = []
+    original = disk_cache.function_from_bytes
+
+    def counted(data):
+        function = original(data)
+        made.append(function.name())
+        return function
+
+    try:
+        set_core_store(disk_cache.FunctionStore(disk_cache.cache_at(tmp_path)))
+        build_core(robot, options, 1)  # built and stored
+        build_core.cache_clear()
+        disk_cache.function_from_bytes = counted
+        core = build_core(robot, options, 1)  # loaded
+        assert made == [] and core.build_key == (robot, options, 1)
+        entries = core.functions.entries(("residual", "rod_lengths"))
+        assert all(isinstance(f, DeferredFunction) for f in entries.values())
+        assert "residual_jacobian" in core.functions and not dict.__contains__(core.functions, "residual_jacobian")
+        first = core.functions["residual_jacobian"]
+        assert made == ["residual_jacobian"] and core.functions["residual_jacobian"] is first
+        frames = core.functions["disk_frames"]  # the wrappers, over the deferred Functions of the curvatures
+        assert made == ["residual_jacobian", "disk_frames_of_curvatures", "tip_pose_jacobian_of_curvatures"]
+        fresh = build_core_uncached(robot, options, 1)
+        rng = np.random.default_rng(4)
+        x, p = rng.normal(scale=2.0, size=core.n_x), rng.normal(size=core.parameter_blocks.size)
+        for ours, built in zip(first.call([x, p]), fresh.functions["residual_jacobian"].call([x, p]), strict=True):
+            np.testing.assert_array_equal(ours.full(), built.full())
+        np.testing.assert_array_equal(frames(x).full(), fresh.functions["disk_frames"](x).full())
+    finally:
+        disk_cache.function_from_bytes = original
+        disk_cache.set_build_cache(previous)
+
+
 def test_ctrl_c_with_the_figure_process_running_exits_130_and_leaves_no_process(tmp_path):
     """A real Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the models are built and
     the figure process is up (sent when that child process appears; seed case 1 with three more steps, so three

@@ -254,11 +254,15 @@ class SequenceRunner:
         self.build_time_s = 0.0
 
     def problem(self, layout: tuple[int, ...]) -> StaticsProblem:
-        """The (cached) problem of a lock layout; symbolic build time is accumulated in ``build_time_s``."""
+        """The (cached) problem of a lock layout; symbolic build time is accumulated in ``build_time_s``, with
+        the loading of the Functions the runner evaluates (a stored core's are deserialised on first use, a
+        compiled library is opened)."""
         before = core_cache_info().misses
         problem = build_statics_problem(self.robot, self.model, tuple(sorted(set(layout))))
         if core_cache_info().misses > before:
-            self.build_time_s += problem.build_time_s
+            start = time.perf_counter()
+            evaluator(problem, self.chain.options.compiled)
+            self.build_time_s += problem.build_time_s + time.perf_counter() - start
         return problem
 
     def ran_compiled(self, step: StepResult) -> bool:

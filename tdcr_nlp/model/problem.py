@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import numpy as np
 
@@ -19,8 +19,8 @@ from tdcr_nlp.model.layout import check_layout, layout_masks, locked_portions, s
 from tdcr_nlp.model.parameters import VectorBlocks, pack_parameters
 from tdcr_nlp.model.options import (BALANCES, LOCKING_FORMULATIONS, ROD_LENGTHS,  # noqa: F401 (part of this API)
                                     ModelOptions)
-from tdcr_nlp.model.statics_build import (FUNCTION_NAMES, StaticsCore, build_core_uncached,  # noqa: F401 (this API)
-                                          function_names)
+from tdcr_nlp.model.statics_build import (FUNCTION_NAMES, DeferredFunction, FunctionTable,  # noqa: F401 (this API)
+                                          StaticsCore, build_core_uncached, function_names)
 from tdcr_nlp.robot import Robot
 
 
@@ -286,6 +286,11 @@ def build_core(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsC
     return _build_core_cached(robot, options, n_portions)
 
 
+def _keyed(core: StaticsCore, robot: Robot, options: ModelOptions, n_portions: int, start: float | None = None):
+    build_time = core.build_time_s if start is None else time.perf_counter() - start
+    return replace(core, build_key=(robot, options, n_portions), build_time_s=build_time)
+
+
 # Functions of the curvatures alone, built the same for every number of locked portions: one entry of the store
 # per robot and model (``n_portions=None``) holds them, and a core loaded from the store takes them from a core
 # of the same robot and options already in memory instead of deserialising them again (docs/benchmarks.md
@@ -296,7 +301,23 @@ _PORTION_FREE: BoundedCache[dict] = BoundedCache(32)  # (robot, options) -> {nam
 
 
 def _remember_portion_free(robot: Robot, options: ModelOptions, functions: dict) -> None:
-    _PORTION_FREE.put((robot, options), {name: functions[name] for name in PORTION_FREE_FUNCTIONS})
+    assert isinstance(functions, FunctionTable)  # (a core's)
+    _PORTION_FREE.put((robot, options), functions.entries(PORTION_FREE_FUNCTIONS))  # (none deserialised for this)
+
+
+def _with_fallback(functions: dict, robot: Robot, options: ModelOptions, n_portions: int) -> dict:
+    """The store's deferred Functions, each built afresh (the whole core, once) should it fail to load."""
+    fresh: list = []
+
+    def rebuilt(name: str):
+        if not fresh:
+            fresh.append(build_core_uncached(robot, options, n_portions).functions)
+        return fresh[0][name]
+
+    for name, function in functions.items():
+        if isinstance(function, DeferredFunction) and function.fallback is None:
+            function.fallback = partial(rebuilt, name)
+    return functions
 
 
 def _portion_free_functions(store, robot: Robot, options: ModelOptions) -> dict | None:
@@ -313,16 +334,17 @@ STORE_BESIDE_DISKS = 32
 def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> StaticsCore:
     store = _CORE_STORE[0]
     if store is None:
-        return build_core_uncached(robot, options, n_portions)
+        return _keyed(build_core_uncached(robot, options, n_portions), robot, options, n_portions)
     start = time.perf_counter()
     own_names = tuple(name for name in function_names(robot, options, n_portions)
                       if name not in PORTION_FREE_FUNCTIONS)
     shared = _portion_free_functions(store, robot, options)
     functions = None if shared is None else store.load(robot, options, n_portions, own_names)
     if shared is not None and functions is not None:
-        core = build_core_uncached(robot, options, n_portions, functions={**functions, **shared})
+        core = build_core_uncached(robot, options, n_portions,
+                                   functions=_with_fallback({**functions, **shared}, robot, options, n_portions))
         _remember_portion_free(robot, options, core.functions)
-        return replace(core, build_time_s=time.perf_counter() - start)
+        return _keyed(core, robot, options, n_portions, start)
     core = build_core_uncached(robot, options, n_portions)
     beside = robot.n_disks > STORE_BESIDE_DISKS
     store.save(robot, options, n_portions, {name: core.functions[name] for name in own_names}, beside=beside)
@@ -330,7 +352,7 @@ def _build_core_cached(robot: Robot, options: ModelOptions, n_portions: int) -> 
         store.save(robot, options, None, {name: core.functions[name] for name in PORTION_FREE_FUNCTIONS},
                    beside=beside)
     _remember_portion_free(robot, options, core.functions)
-    return core
+    return _keyed(core, robot, options, n_portions)
 
 
 def _clear_core_caches() -> None:

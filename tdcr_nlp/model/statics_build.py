@@ -109,6 +109,9 @@ class StaticsCore:
     build_time_s: float
     n_holes: int = 0  # stick-slip hole unknowns at the end of x (0 for the direction rule), rod entries included
     n_rod_holes: int = 0  # of which rod-friction piece forces (docs/model.md section 3.5), the last ones
+    # (robot, options, n_portions) of build_core's cached builds, which determine the Functions (so a compiled
+    # library can be found by it without generating its C source); None for other builds (a dense reference)
+    build_key: tuple | None = None
 
 
 def uses_stick_slip(robot: Robot, options: ModelOptions) -> bool:
@@ -136,22 +139,73 @@ def statics_parameter_blocks(robot: Robot, n_portions: int, n_x: int, n_holes: i
 CURVE_POINTS_PER_SUBSEGMENT = 8
 
 
+class DeferredFunction:
+    """A Function made when first asked for (``make()``, once; then kept), e.g. deserialised from the build store
+    only when a run needs it (a compiled run needs few of a core's VM Functions). ``fallback()``, when given,
+    makes it instead if ``make`` fails (the store's entry then proved unusable: build it again)."""
+
+    def __init__(self, make: Callable[[], ca.Function], fallback: Callable[[], ca.Function] | None = None):
+        self._make, self.fallback = make, fallback
+        self._function: ca.Function | None = None
+
+    def get(self) -> ca.Function:
+        if self._function is None:
+            try:
+                self._function = self._make()
+            except KeyboardInterrupt:
+                raise
+            except Exception:
+                if self.fallback is None:
+                    raise
+                self._function = self.fallback()
+        return self._function
+
+
 class FunctionTable(dict):
-    """A core's named Functions; ``residual_parameter_jacobian`` is made from ``residual_parameter_direction`` when
-    first asked for (tests and offline use only: its map over every parameter takes 0.15 s to build at 128 disks,
-    on every load)."""
+    """A core's named Functions; some are made on first use, so that a run pays only for those it calls:
+
+    * a :class:`DeferredFunction` handed over (the build store's, deserialised when first asked for);
+    * ``disk_frames`` and ``tip_pose_jacobian`` of x (:func:`curvature_wrappers`), when ``n_x`` is given;
+    * ``residual_parameter_jacobian`` from ``residual_parameter_direction`` (tests and offline use only: its map
+      over every parameter takes 0.15 s to build at 128 disks, on every load).
+    """
+
+    def __init__(self, functions: dict | None = None, n_x: int | None = None):
+        functions = functions or {}
+        super().__init__({name: f for name, f in functions.items() if not isinstance(f, DeferredFunction)})
+        self._deferred = {name: f for name, f in functions.items() if isinstance(f, DeferredFunction)}
+        self._n_x = n_x
 
     def _derivable(self, name: object) -> bool:
-        return name == "residual_parameter_jacobian" and dict.__contains__(self, "residual_parameter_direction")
+        if name == "residual_parameter_jacobian":
+            return self._has("residual_parameter_direction")
+        if name in ("disk_frames", "tip_pose_jacobian"):
+            return self._n_x is not None and self._has("disk_frames_of_curvatures")
+        return False
+
+    def _has(self, name: object) -> bool:
+        return dict.__contains__(self, name) or name in self._deferred
 
     def __missing__(self, name: str) -> ca.Function:
+        if name in self._deferred:
+            function = self[name] = self._deferred.pop(name).get()
+            return function
         if not self._derivable(name):
             raise KeyError(name)
-        function = self[name] = parameter_jacobian(self["residual_parameter_direction"])
-        return function
+        if name == "residual_parameter_jacobian":
+            function = self[name] = parameter_jacobian(self["residual_parameter_direction"])
+            return function
+        assert self._n_x is not None
+        self.update(curvature_wrappers(self, self._n_x))
+        return dict.__getitem__(self, name)
 
     def __contains__(self, name: object) -> bool:
-        return dict.__contains__(self, name) or self._derivable(name)
+        return self._has(name) or self._derivable(name)
+
+    def entries(self, names: tuple[str, ...]) -> dict:
+        """``{name: Function or DeferredFunction}``: the named entries as they are, none made for this."""
+        return {name: dict.__getitem__(self, name) if dict.__contains__(self, name) else self._deferred[name]
+                for name in names}
 
 
 def parameter_jacobian(direction: ca.Function) -> ca.Function:
@@ -275,8 +329,7 @@ def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, fu
     x_scale = np.concatenate([np.full(n_q, 1.0 / total_length), np.full(n_m * n_portions, moment_scale), np.ones(n_h)]
                              + ([np.full(n_r, rod_force_scale(robot))] if n_r else []))
     if functions is not None:
-        functions = FunctionTable(functions)
-        functions.update(curvature_wrappers(functions, n_x))
+        functions = FunctionTable(functions, n_x=n_x)  # (the wrappers of the curvatures' Functions on first use)
         return StaticsCore(n_x, n_portions, n_m, blocks, x_scale, moment_scale, functions, time.perf_counter() - start,
                            n_holes=n_h + n_r, n_rod_holes=n_r)
 

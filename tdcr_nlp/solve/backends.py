@@ -80,12 +80,13 @@ class SolverOptions:
             raise OptionsError(f"max_iterations must be >= 1; got {self.max_iterations}")
 
 
-def residual_norm(problem: Problem, x: np.ndarray, p: np.ndarray) -> float:
+def residual_norm(problem: Problem, x: np.ndarray, p: np.ndarray, residual: ca.Function | None = None) -> float:
     """Max-norm of the residual at ``x`` (inf when anything is not finite): the one success measure of every
-    solve, for any problem with a ``residual(x, p)`` Function (PCC and Cosserat)."""
+    solve, for any problem with a ``residual(x, p)`` Function (PCC and Cosserat); ``residual``: that Function
+    as a back-end evaluates it (compiled or not: the same values)."""
     if not np.all(np.isfinite(x)):
         return float("inf")
-    r = problem.residual(x, p).full().ravel()
+    r = (problem.residual if residual is None else residual)(x, p).full().ravel()
     if not np.all(np.isfinite(r)):
         return float("inf")
     return float(np.max(np.abs(r))) if r.size else 0.0
@@ -108,7 +109,7 @@ class _Backend:
         from tdcr_nlp.solve.compiled import compiled_functions, resolve_compiled
 
         if resolve_compiled(self.compiled):
-            pair = compiled_functions(problem)
+            pair = compiled_functions(problem, build_missing=self.compiled is True)
             return pair.residual, pair.residual_jacobian
         return problem.residual, problem.residual_jacobian
 
@@ -149,7 +150,7 @@ class _Backend:
         if r_final is not None and np.all(np.isfinite(x)) and np.all(np.isfinite(r_final)):
             norm = float(np.max(np.abs(r_final), initial=0.0))
         else:
-            norm = residual_norm(problem, x, p)
+            norm = residual_norm(problem, x, p, None if self.compiled is False else self.functions(problem)[0])
         elapsed = time.perf_counter() - start
         success = bool(np.isfinite(norm) and norm <= self.tolerance)
         return x, Attempt(self.name, success, iterations, norm, elapsed, message)

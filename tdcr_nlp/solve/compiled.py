@@ -3,18 +3,27 @@
 ``compiled_functions(problem)`` returns every Function the sequence runner calls (``COMPILED_NAMES``: the
 residual, its Jacobian, its parameter-direction derivative, the step outputs and the compliance terms) loaded
 from one shared library per symbolic core (``ca.external``), built from the problem's own CasADi Functions,
-so the maths stays written once. :func:`resolve_compiled` decides what ``solver.compiled: auto`` means: compiled
-where a C compiler exists and built models are kept on disk (the command line's default), the CasADi virtual
-machine otherwise.
+so the maths stays written once.
 
-This module touches no file: the generated C source, the compiler's output and the cache entries are
-:func:`tdcr_nlp.solve.disk_cache.compiled_library`'s, which hands :func:`compile_library` the two paths. Libraries
-are cached by the SHA-256 of the generated C source plus compiler, flags and CasADi version, as verified
-``compiled/`` entries of :mod:`tdcr_nlp.solve.disk_cache` (``$TDCR_NLP_CACHE`` or ``~/.cache/tdcr_nlp``): a second
-run with the same symbolic core does not recompile, and a damaged library is rebuilt (its checksum is checked before
-it is loaded, so a truncated file never reaches ``dlopen``). Without a usable cache (``--no-cache``, read-only) the
-library is compiled into a temporary folder. Without a working C compiler the uncompiled CasADi virtual machine is
-used; :func:`compiler_status` reports which.
+``solver.compiled``: ``true`` compiles a core's library when it is not cached yet (10-30 s per core) and uses it;
+``false`` (the library's default) keeps the CasADi virtual machine; ``"auto"`` (what ``tdcr-nlp solve`` runs
+when the scenario file does not say) uses a library where one is cached and the VM otherwise, and the command
+then starts one detached, lowest-priority process that compiles the missing ones for later runs
+(:func:`start_background_compiles`; ``$TDCR_NLP_BACKGROUND_COMPILE=0`` turns that off). :func:`resolve_compiled`
+says whether compiling applies at all: a C compiler and a kept build cache for ``"auto"``. Compiled and VM
+Functions give the same values bit for bit (``-ffp-contract=off``), so which one ran never changes a result.
+
+This module touches no file: the generated C source, the compiler's output, the cache entries and the markers of
+libraries being compiled are :mod:`tdcr_nlp.solve.library_cache`'s (its ``compiled_library`` hands
+:func:`compile_library` the two paths). A core that :func:`tdcr_nlp.model.problem.build_core` built is
+known by its build key (robot, model options, portion count) plus compiler, flags, CasADi version and the
+sources (:func:`~tdcr_nlp.solve.library_cache.library_key`), so its cached library is found without generating the
+C source (0.5 s for the seed robot's cores); other cores' libraries by the SHA-256 of the generated C source.
+Entries are verified ``compiled/`` entries of :mod:`tdcr_nlp.solve.disk_cache` (``$TDCR_NLP_CACHE`` or
+``~/.cache/tdcr_nlp``): a damaged library is rebuilt (its checksum is checked before it is loaded, so a truncated
+file never reaches ``dlopen``). Without a usable cache (``--no-cache``, read-only) the library is compiled into a
+temporary folder. Without a working C compiler the uncompiled CasADi virtual machine is used;
+:func:`compiler_status` reports which.
 
 Compile flags are ``-O1`` (measured: ``-O2``/``-O3`` take 4-5x longer to compile for little gain here).
 """
@@ -32,7 +41,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from tdcr_nlp.solve import disk_cache
+from tdcr_nlp.solve import disk_cache, library_cache
 from tdcr_nlp.solve.disk_cache import default_root
 
 # -ffp-contract=off: no fused multiply-adds (GCC contracts by default where the target has them, e.g. aarch64),
@@ -45,6 +54,8 @@ _LOCK = threading.Lock()
 _LOADED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+# what the generated C holds and how (bump it when _generator changes: a library is found by its core's build key)
+LIBRARY_FORMAT = 1
 COMPILED_NAMES = ("residual", "residual_jacobian", "residual_parameter_direction", "step_outputs", "compliance_terms")
 
 
@@ -88,9 +99,10 @@ def _virtual_machine(problem, build_time: float, note: str) -> CompiledFunctions
 
 
 def resolve_compiled(requested: bool | str) -> bool:
-    """``solver.compiled`` as a decision: True/False as given; ``"auto"``: compiled when a C compiler exists and
-    built models are kept on disk (:func:`tdcr_nlp.solve.disk_cache.build_cache_directory`), since a compiled
-    library is worth its compile time only when it is kept."""
+    """Whether compiled Functions apply: True/False as given; ``"auto"``: when a C compiler exists and built
+    models are kept on disk (:func:`tdcr_nlp.solve.disk_cache.build_cache_directory`), since a compiled library
+    is worth its compile time only when it is kept (and then only a cached one is used: see the module
+    docstring)."""
     if requested != "auto":
         return bool(requested)
     return disk_cache.build_cache_directory() is not None and find_compiler() is not None
@@ -119,17 +131,39 @@ def compiler_status() -> str:
 
 def compile_library(compiler: str, source: Path, library: Path) -> str | None:
     """Compile the C file ``source`` into the shared library ``library`` (both paths given by
-    :func:`tdcr_nlp.solve.disk_cache.compiled_library`); None, or the start of the compiler's complaint."""
+    :func:`tdcr_nlp.solve.library_cache.compiled_library`); None, or the start of the compiler's complaint."""
     proc = subprocess.run([compiler, *FLAGS, "-o", str(library), str(source), "-lm"], capture_output=True, text=True)
     return None if proc.returncode == 0 else proc.stderr.strip()[:200]
 
 
-def compiled_functions(problem) -> CompiledFunctions:
+def _generator(problem) -> ca.CodeGenerator:
+    """The C code of the problem's hot-path Functions (each exported under its name in ``COMPILED_NAMES``)."""
+    hot_path = hot_path_functions(problem)
+    generator = ca.CodeGenerator("tdcr_nlp_core.c", {"with_header": False})
+    for name in COMPILED_NAMES:
+        assert hot_path[name].name() == name, (name, hot_path[name].name())
+        generator.add(hot_path[name])
+    return generator
+
+
+def _library_key(core, salt: bytes) -> str | None:
+    """The ``compiled/`` entry of a core that :func:`tdcr_nlp.model.problem.build_core` built (what determines
+    its Functions, the model's sources, :data:`LIBRARY_FORMAT`, compiler, flags and CasADi version), so that a
+    cached library is found without generating its C source (0.5 s for the seed robot's cores); None for other
+    cores: the entry is then named by the generated source."""
+    if core.build_key is None:
+        return None
+    return library_cache.library_key((core.build_key, COMPILED_NAMES, LIBRARY_FORMAT, salt))
+
+
+def compiled_functions(problem, build_missing: bool = True) -> CompiledFunctions:
     """The compiled hot-path Functions of ``problem`` (cached in memory and on disk).
 
     Falls back to the problem's own (uncompiled) Functions when no compiler works; ``compiled`` and
     ``note`` say which happened. The C source, the library and its cache entry are
-    :func:`tdcr_nlp.solve.disk_cache.compiled_library`'s.
+    :func:`tdcr_nlp.solve.library_cache.compiled_library`'s. ``build_missing=False`` (``compiled: auto``): a core
+    whose library is not in the cache runs in the VM, and is noted for :func:`start_background_compiles` when
+    background compiles are on (:func:`set_background_compiles`); nothing is generated or compiled here.
     """
     import time
 
@@ -143,12 +177,18 @@ def compiled_functions(problem) -> CompiledFunctions:
             result = _virtual_machine(problem, 0.0, "no C compiler found: CasADi virtual machine")
             _LOADED[key] = result
             return result
-        hot_path = hot_path_functions(problem)
-        generator = ca.CodeGenerator("tdcr_nlp_core.c", {"with_header": False})
-        for name in COMPILED_NAMES:
-            generator.add(hot_path[name])
         salt = compiler.encode() + " ".join(FLAGS).encode() + ca.__version__.encode()  # type: ignore[attr-defined]
-        with disk_cache.compiled_library(generator, salt, partial(compile_library, compiler)) as built:
+        library_key = _library_key(problem.core, salt)
+        lookup_only = not build_missing and library_key is not None
+        with library_cache.compiled_library(partial(_generator, problem), salt, partial(compile_library, compiler),
+                                         library_key, lookup_only=lookup_only) as built:
+            if built.path is None and lookup_only:  # not remembered: a later call may find it compiled
+                if _BACKGROUND["on"]:
+                    _BACKGROUND["pending"].setdefault(library_key, problem.core.build_key)
+                functions = problem.core.functions  # (composing the VM's step outputs is the evaluator's)
+                return CompiledFunctions(functions["residual"], functions["residual_jacobian"], False, None, False,
+                                         time.perf_counter() - start, "no compiled library yet: CasADi virtual "
+                                         "machine")
             if built.path is None:
                 result = _virtual_machine(problem, time.perf_counter() - start,
                                           f"compiler failed ({built.failure or 'no library'}): CasADi virtual machine")
@@ -157,7 +197,7 @@ def compiled_functions(problem) -> CompiledFunctions:
             library = built.path
             note = f"loaded {library}" if built.from_cache else f"compiled {library}"
             try:
-                functions = {name: ca.external(hot_path[name].name(), str(library)) for name in COMPILED_NAMES}
+                functions = {name: ca.external(name, str(library)) for name in COMPILED_NAMES}
             except RuntimeError as error:
                 if "KeyboardInterrupt" in str(error):
                     raise KeyboardInterrupt from None
@@ -170,3 +210,91 @@ def compiled_functions(problem) -> CompiledFunctions:
                                    built.from_cache, time.perf_counter() - start, note, functions)
         _LOADED[key] = result
         return result
+
+
+# ------------------------------------------------------------------------------ compiling in the background
+# ``compiled: auto`` (the default of ``tdcr-nlp solve``) runs a core without a cached library in the VM; with
+# background compiles on, its build key is noted here and, when the command has written its results, one detached
+# child process (``python -m tdcr_nlp.solve.compiled``, lowest priority) compiles the noted cores into the cache
+# for later runs. Compiled and VM Functions give the same values bit for bit, so which one ran never changes a
+# result (result.json ``settings.solver.evaluation`` says which did).
+_BACKGROUND: dict = {"on": False, "pending": {}}
+_DETACHED: list = []  # the compiling processes this one started (a process left running is no leak to warn of)
+BACKGROUND_ENV = "TDCR_NLP_BACKGROUND_COMPILE"  # "0": never compile in the background (the test suite sets it)
+
+
+def set_background_compiles(on: bool) -> None:
+    """Note cores without a cached library for :func:`start_background_compiles` (``on`` and
+    ``$TDCR_NLP_BACKGROUND_COMPILE`` not ``0``), or stop noting them."""
+    _BACKGROUND["on"] = bool(on) and os.environ.get(BACKGROUND_ENV, "1") != "0"
+    _BACKGROUND["pending"].clear()
+
+
+def command_solver_options(solver, compiled_given: bool):
+    """The solver options a command runs: as given where the file sets ``solver.compiled``; otherwise
+    ``compiled="auto"`` with background compiles on (:func:`set_background_compiles`: the caller starts them
+    with :func:`start_background_compiles` when it is done, and turns them off)."""
+    from dataclasses import replace
+
+    set_background_compiles(not compiled_given)
+    return solver if compiled_given else replace(solver, compiled="auto")
+
+
+def start_background_compiles() -> int:
+    """Start one detached, low-priority process that compiles the noted cores' libraries into the cache
+    (cores another process is compiling already are left to it); returns how many it compiles (0: none started).
+    The noted cores are forgotten either way."""
+    import pickle
+    import subprocess
+    import sys
+
+    pending = {key: build_key for key, build_key in _BACKGROUND["pending"].items()
+               if not library_cache.being_compiled(key)}
+    _BACKGROUND["pending"].clear()
+    if not pending or disk_cache.shared_cache() is None:
+        return 0
+    try:
+        for key in pending:
+            library_cache.mark_compiling(key, True)
+        child = subprocess.Popen([sys.executable, "-m", "tdcr_nlp.solve.compiled"], stdin=subprocess.PIPE,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                                 env=dict(os.environ, TDCR_NLP_CACHE=str(default_root())))
+        assert child.stdin is not None
+        child.stdin.write(pickle.dumps(list(pending.items())))
+        child.stdin.close()
+        _DETACHED[:] = [process for process in _DETACHED if process.poll() is None] + [child]  # (reaped here)
+    except (OSError, pickle.PicklingError):
+        for key in pending:
+            library_cache.mark_compiling(key, False)
+        return 0
+    return len(pending)
+
+
+class _CoreOnly:
+    """What :func:`compiled_functions` needs of a problem: its core."""
+
+    def __init__(self, core):
+        self.core = core
+
+
+def _compile_noted(items: list) -> None:
+    """The background process: compile each ``(library key, core build key)`` into the cache (the core itself
+    from the build store, or built), removing each marker when done."""
+    from tdcr_nlp.model.problem import build_core
+    from tdcr_nlp.solve.disk_cache import set_build_cache
+
+    with __import__("contextlib").suppress(OSError, AttributeError):
+        os.nice(19)
+    set_build_cache(default_root())
+    for key, (robot, options, n_portions) in items:
+        try:
+            compiled_functions(_CoreOnly(build_core(robot, options, n_portions)))
+        finally:
+            library_cache.mark_compiling(key, False)
+
+
+if __name__ == "__main__":
+    import pickle
+    import sys
+
+    _compile_noted(pickle.loads(sys.stdin.buffer.read()))

@@ -2,8 +2,9 @@
 
 Everything that keeps built things on disk goes through this module: the model's serialised Functions
 (:func:`set_build_cache` hands the model layer a :class:`FunctionStore`; :mod:`tdcr_nlp.model` itself knows no
-files) and the compiled libraries of :mod:`tdcr_nlp.solve.compiled` (:func:`compiled_library`: the generated C
-source, the compiler's output and the entries; :mod:`tdcr_nlp.solve.compiled` knows no files either);
+files) and the compiled libraries of :mod:`tdcr_nlp.solve.compiled` (their ``compiled/`` entries, the generated C
+source and the compiler's output through :mod:`tdcr_nlp.solve.library_cache`; :mod:`tdcr_nlp.solve.compiled`
+knows no files either);
 ``tdcr-nlp cache info|clear`` reads and empties it through :class:`DiskCache`.
 
 An entry is a folder ``ROOT/<namespace>/<key>/`` holding files (serialised CasADi Functions, compressed:
@@ -35,9 +36,7 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from collections.abc import Callable
-import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
+import functools
 
 import casadi as ca
 import numpy as np
@@ -391,21 +390,45 @@ def function_from_bytes(data: bytes):
     return ca.Function.deserialize(text)
 
 
-def load_functions(cache: DiskCache, namespace: str, key: str, names: tuple[str, ...]) -> dict | None:
+def load_functions(cache: DiskCache, namespace: str, key: str, names: tuple[str, ...],
+                   deferred: bool = False) -> dict | None:
     """``{name: Function}`` from an intact entry of :func:`store_functions`, or None (missing or damaged:
     rebuild and store). An entry that passes its checksum but still fails to decompress or deserialise is
-    discarded with a warning."""
+    discarded with a warning.
+
+    ``deferred``: the files are read now, but each Function is a
+    :class:`~tdcr_nlp.model.statics_build.DeferredFunction`, deserialised when first asked for (about 1 us per
+    instruction: a run that never calls one does not pay for it); one that then fails to load discards the entry
+    with the same warning and raises :class:`~tdcr_nlp.errors.InputError` (its ``fallback``, set by the caller,
+    builds it instead)."""
     folder = cache.lookup(namespace, key, tuple(f"{name}{FUNCTION_SUFFIX}" for name in names))
     if folder is None:
         return None
-    try:
-        return {name: function_from_bytes((folder / f"{name}{FUNCTION_SUFFIX}").read_bytes()) for name in names}
-    except (RuntimeError, ValueError, zlib.error, OSError) as error:
+
+    def discarded(error: BaseException) -> None:
         if "KeyboardInterrupt" in str(error):
             raise KeyboardInterrupt from None
         lines = str(error).strip().splitlines() or [type(error).__name__]
         cache.discard(namespace, key, f"does not load: {lines[-1][:200]}")
+
+    try:
+        stored = {name: (folder / f"{name}{FUNCTION_SUFFIX}").read_bytes() for name in names}
+        if not deferred:
+            return {name: function_from_bytes(data) for name, data in stored.items()}
+    except (RuntimeError, ValueError, zlib.error, OSError) as error:
+        discarded(error)
         return None
+
+    def load(data: bytes):
+        try:
+            return function_from_bytes(data)
+        except (RuntimeError, ValueError, zlib.error) as error:
+            discarded(error)
+            raise InputError(f"a stored Function of {namespace}/{key} does not load") from error
+
+    from tdcr_nlp.model.statics_build import DeferredFunction  # (the model's, not needed to manage the cache)
+
+    return {name: DeferredFunction(functools.partial(load, data)) for name, data in stored.items()}
 
 
 def store_functions(cache: DiskCache, namespace: str, key: str, functions: dict) -> Path | None:
@@ -444,8 +467,9 @@ def shared_cache() -> DiskCache | None:
 _MODEL_SOURCES = Path(__file__).resolve().parent.parent / "model"
 
 
+@functools.lru_cache(maxsize=1)
 def _model_sources_digest() -> bytes:
-    """The model package's sources (so a code change never reuses a stale build)."""
+    """The model package's sources (so a code change never reuses a stale build; read once per process)."""
     return b"".join(path.read_bytes() for path in sorted(_MODEL_SOURCES.glob("*.py")))
 
 
@@ -475,13 +499,13 @@ class FunctionStore:
         self.cache = cache
 
     def load(self, robot, options, n_portions: int | None, names: tuple[str, ...]) -> dict | None:
-        """``{name: Function}`` of an intact entry, or None (missing or damaged: the caller builds and saves); an
-        entry that this process is still storing beside is waited for."""
+        """``{name: DeferredFunction}`` of an intact entry (:func:`load_functions`), or None (missing or damaged:
+        the caller builds and saves); an entry that this process is still storing beside is waited for."""
         from tdcr_nlp.solve import store_beside  # (it stores through this module)
 
         key = core_key(robot, options, n_portions)
         store_beside.wait_for_stores({("functions", key)})
-        return load_functions(self.cache, "functions", key, names)
+        return load_functions(self.cache, "functions", key, names, deferred=True)
 
     def save(self, robot, options, n_portions: int | None, functions: dict, *, beside: bool = False) -> None:
         """Keep ``functions`` (name -> Function) as the core's entry; ``beside``: written by a forked child while
@@ -519,76 +543,3 @@ def set_build_cache(directory: str | os.PathLike | None) -> None:
 def build_cache_directory() -> Path | None:
     """Where built model Functions are kept on disk (None: not kept; see :func:`set_build_cache`)."""
     return _BUILD_DIRECTORY[0]
-
-
-# ------------------------------------------------------------------------------ compiled libraries
-LIBRARY = "library.so"
-
-
-class _BuildFailed(Exception):
-    """The library's build reported an error (control flow of :func:`compiled_library`)."""
-
-
-@dataclass(frozen=True)
-class Library:
-    """A shared library compiled from generated C code (:func:`compiled_library`).
-
-    Attributes
-    ----------
-    path : Path or None
-        The library file; None when the build failed.
-    from_cache : bool
-        Loaded from an intact ``compiled/`` entry (nothing compiled).
-    key : str
-        The entry name: SHA-256 of the C source and the build's salt.
-    failure : str
-        What the build reported when it failed ("" otherwise).
-    """
-
-    path: Path | None
-    from_cache: bool
-    key: str
-    failure: str = ""
-
-    def discard(self, reason: str) -> None:
-        """Remove the cache entry this library came from (it passed its checksum but does not load), with one
-        warning line; the next use rebuilds it."""
-        cache = shared_cache()
-        if self.from_cache and cache is not None:
-            cache.discard("compiled", self.key, reason)
-
-
-@contextmanager
-def compiled_library(generator: ca.CodeGenerator, salt: bytes,
-                     build: Callable[[Path, Path], str | None]) -> Iterator[Library]:
-    """The shared library of ``generator``'s C code, valid inside the ``with`` block (load it there).
-
-    The C source is generated into a temporary folder; its SHA-256 with ``salt`` (compiler, flags, CasADi version)
-    names a ``compiled/`` entry of :func:`shared_cache`. An intact entry is used as it is; otherwise
-    ``build(source, library)`` (the compiler: it writes ``library`` from ``source`` and returns None, or the error
-    it reports) fills a new entry, or, without a usable cache, a library in the temporary folder that is removed
-    when the block ends (a library loaded by then stays mapped). A failed build keeps nothing.
-    """
-    with tempfile.TemporaryDirectory() as tmp:
-        source = Path(generator.generate(tmp + os.sep))
-        key = hashlib.sha256(source.read_bytes() + salt).hexdigest()[:20]
-        cache = shared_cache()
-        folder = None if cache is None else cache.lookup("compiled", key, (LIBRARY,))
-        from_cache = folder is not None
-        failure: list[str] = []
-
-        def write(target: Path) -> None:
-            error = build(source, target / LIBRARY)
-            if error is not None:
-                failure.append(error)
-                raise _BuildFailed(error)
-
-        try:
-            if folder is None and cache is not None:
-                folder = cache.store("compiled", key, write)
-            if folder is None:  # no usable cache: build next to the source, for this block only
-                write(Path(tmp))
-                folder = Path(tmp)
-        except _BuildFailed:
-            folder = None
-        yield Library(None if folder is None else folder / LIBRARY, from_cache, key, failure[0] if failure else "")

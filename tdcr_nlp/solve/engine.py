@@ -212,14 +212,15 @@ def evaluator(problem, compiled: bool | str = False) -> ProblemEvaluator:
     from tdcr_nlp.solve.compiled import compiled_functions, resolve_compiled
 
     wanted = resolve_compiled(compiled)
+    slot = "auto" if compiled == "auto" else wanted  # auto: a library only where one is cached already
     per_core = _EVALUATORS.setdefault(problem.core, {})
-    if wanted not in per_core:
-        if wanted:
-            built = compiled_functions(problem)
-            per_core[wanted] = ProblemEvaluator(built.functions, built.compiled)
+    if slot not in per_core:
+        built = compiled_functions(problem, build_missing=compiled is True) if wanted else None
+        if built is not None and built.compiled:
+            per_core[slot] = ProblemEvaluator(built.functions, True)
         else:
-            per_core[wanted] = ProblemEvaluator(_VirtualMachineFunctions(problem.core), False)
-    return per_core[wanted]
+            per_core[slot] = ProblemEvaluator(_VirtualMachineFunctions(problem.core), False)
+    return per_core[slot]
 
 
 @dataclass(frozen=True)
