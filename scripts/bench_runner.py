@@ -22,6 +22,7 @@ Ratios are measured in the same run. Targets (docs/benchmarks.md):
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import platform
@@ -84,6 +85,16 @@ def warm_steps(robot: Robot, solver: SolverOptions, repeats: int,
         reported.append(previous.solve_time_s)
         assert previous.success, previous.message
     return statistics.median(reported), statistics.median(cpu), runner, previous
+
+
+def wait_for_background_compiles(timeout: float = 600.0) -> float:
+    """Wait until no library of the build cache is being compiled in the background; returns the wait [s]."""
+    from tdcr_nlp.solve.disk_cache import default_root
+
+    start = time.perf_counter()
+    while list((default_root() / "compiled").glob("*.compiling")) and time.perf_counter() - start < timeout:
+        time.sleep(0.5)
+    return time.perf_counter() - start
 
 
 def main() -> None:
@@ -180,14 +191,19 @@ def main() -> None:
         command = [sys.executable, "-m", "tdcr_nlp", "solve", str(ROOT / "configs/paper_case1.yaml"), "--out", out,
                    "--quiet"]
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        subprocess.run(command, check=True, env=env)  # warm the cache
+        subprocess.run(command, check=True, env=env)  # warm the cache (and start compiling its libraries)
+        waited = wait_for_background_compiles()
+        subprocess.run(command, check=True, env=env)
         samples = []
-        for _ in range(3):
+        for _ in range(5):
             start = time.perf_counter()
             subprocess.run(command, check=True, env=env)
             samples.append(time.perf_counter() - start)
+        evaluation = json.loads((Path(out) / "result.json").read_text())["settings"]["solver"]["evaluation"]
     whole = statistics.median(samples)
-    report("`tdcr-nlp solve configs/paper_case1.yaml`, warm cache, figures", f"{whole:.2f} s", "<= 0.6 s", whole <= 0.6)
+    report("`tdcr-nlp solve configs/paper_case1.yaml`, warm cache, figures",
+           f"{whole:.2f} s (median of 5, min {min(samples):.2f} s; {evaluation}; waited {waited:.0f} s for the "
+           "background compile)", "<= 0.6 s", whole <= 0.6)
     print(f"\n{sum(r[3] for r in rows)} of {len(rows)} targets met")
 
 

@@ -60,8 +60,8 @@ if beside:
     from tdcr_nlp.figure_files import ShapeFigures
     figures = ShapeFigures()
     mark("start the figure process")
-runner = SequenceRunner(scenario.robot, scenario.model, command_solver_options(scenario.solver,
-                                                                             scenario.compiled_given))
+solver = command_solver_options(scenario.solver, scenario.compiled_given)
+runner = SequenceRunner(scenario.robot, scenario.model, solver)
 set_background_compiles(False)  # (as the command does, the cores it lacks compiled by the command's runs)
 previous = rest = runner.rest_state(scenario.environment)
 steps = []
@@ -71,7 +71,7 @@ for index, step in enumerate(scenario.steps, start=1):
     if beside:
         figures.add(f"shape_step{index}.png", previous, scenario.name)
 result = SequenceResult(rest=rest, steps=tuple(steps), build_time_s=runner.build_time_s)
-compliance = compliance_record(result.final) if scenario.compliance else None
+compliance = compliance_record(result.final, solver.compiled) if scenario.compliance else None
 mark("load the cached Functions and solve")
 write_json(os.path.join(out, "result.json"), result_document(scenario.name, result, [s.locked for s in scenario.steps],
                                                              settings_record(scenario.model, scenario.solver),

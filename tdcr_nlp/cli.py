@@ -213,7 +213,7 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
     compliance = None
     if scenario.compliance and complete:
         SESSION.where = "computing the compliance"
-        compliance = compliance_record(result.final)
+        compliance = compliance_record(result.final, solver.compiled)
         if not result.final.stability.stable:
             compliance["warning"] = ("the equilibrium is unstable: this compliance describes no state the robot "
                                      "can stay in")

@@ -107,9 +107,10 @@ def settings_record(model, solver) -> dict:
     }
 
 
-def compliance_record(step: StepResult) -> dict:
-    """``compliance`` entry of result.json: ``matrix``, ``cmi`` and diagnostics of ``step``'s tip compliance."""
-    result = compliance(step)
+def compliance_record(step: StepResult, compiled: bool | str = False) -> dict:
+    """``compliance`` entry of result.json: ``matrix``, ``cmi`` and diagnostics of ``step``'s tip compliance
+    (``compiled``: evaluated as the runner evaluated the step, see :func:`tdcr_nlp.analysis.compliance.compliance`)."""
+    result = compliance(step, compiled)
     return {
         "matrix": result.matrix.tolist(),
         "cmi": result.cmi,

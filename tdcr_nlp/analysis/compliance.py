@@ -108,18 +108,21 @@ def _full_model_state(step: StepResult) -> tuple[StaticsProblem, np.ndarray, np.
     return full, x, step_parameters(full, step), True
 
 
-def compliance(step: StepResult) -> ComplianceResult:
+def compliance(step: StepResult, compiled: bool | str = False) -> ComplianceResult:
     """The exact 6x6 tip compliance of a solved step (see the module docstring).
 
     Steps solved with a reduced model (planar, or without wrench terms) are differentiated with the full
     model at the same state. The step's own Jacobian (its ``linearization``, the one the stability test used)
-    is reused where it is the full model's, so the compliance costs one more buffered evaluation.
+    is reused where it is the full model's, so the compliance costs one more buffered evaluation. ``compiled``:
+    ``solver.compiled`` of :func:`tdcr_nlp.solve.engine.evaluator` (the same values either way; pass the runner's
+    to evaluate as it did, without loading the other evaluation's Functions).
     """
     problem, x, p, reduced = _full_model_state(step)
     linearization = step.linearization
+    evaluator_ = evaluator(problem, compiled)
     if reduced or linearization is None or not linearization.at(x, p):
-        linearization = evaluator(problem).linearize(x, p)
-    terms = evaluator(problem).compliance_terms(x, p)
+        linearization = evaluator_.linearize(x, p)
+    terms = evaluator_.compliance_terms(x, p)
     if linearization.inverse is not None:
         dx_dw = -linearization.inverse @ terms["Jw"]
     else:  # singular: what a dense solve makes of it (NaN or a LinAlgError-free least effort)
