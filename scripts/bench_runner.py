@@ -40,12 +40,13 @@ from tdcr_nlp.analysis.compliance import compliance
 from tdcr_nlp.analysis.sequence import SequenceRunner
 from tdcr_nlp.analysis.studies import lock_position_study
 from tdcr_nlp.loading import Environment, Step
-from tdcr_nlp.model.problem import ModelOptions, build_core, geometry_key
+from tdcr_nlp.model.problem import ModelOptions, build_core, build_statics_problem, geometry_key
 from tdcr_nlp.solve.disk_cache import core_key, set_build_cache
 from tdcr_nlp.solve.store_beside import wait_for_stores
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.compiled import compiler_status
+from tdcr_nlp.solve.engine import evaluator
 
 GRAVITY = (0.0, 0.0, -9.81)
 CPP_TIP = np.array([0.127542, 0.143276, 0.336556])
@@ -120,11 +121,11 @@ def main() -> None:
            "<= 50 us", warm <= 50e-6)
 
     # ---- compliance against a warm step
-    compliance(last)
+    compliance(last, solver.compiled)
     samples = []
     for _ in range(args.repeats):
         start = time.perf_counter()
-        compliance(last)
+        compliance(last, solver.compiled)
         samples.append(time.perf_counter() - start)
     one = statistics.median(samples)
     report("one exact 6x6 compliance / one warm step", f"{one * 1e6:.0f} us / {warm * 1e6:.0f} us = {one / warm:.2f}",
@@ -169,8 +170,11 @@ def main() -> None:
             wait_for_stores()
             stored_beside = time.perf_counter() - start
             build_core.cache_clear()
+            build_statics_problem.cache_clear()
             start = time.perf_counter()
-            build_core(geometry_key(big), ModelOptions(), 0)
+            # what the runner counts as a cached build: the core, and the Functions its VM evaluation loads
+            # (a stored core deserialises each on first use)
+            evaluator(build_statics_problem(geometry_key(big), ModelOptions(), ()), False)
             cached = time.perf_counter() - start
             build_core(geometry_key(seed), ModelOptions(), 1)
             seed_key = core_key(geometry_key(seed), ModelOptions(), 1)
@@ -179,7 +183,8 @@ def main() -> None:
             set_build_cache(None)
         report("first build at n = 128 (unlocked core)",
                f"{first:.2f} s (its entries written beside: {stored_beside:.2f} s more)", "<= 2 s", first <= 2.0)
-        report("cached build at n = 128", f"{cached:.2f} s", "<= 0.2 s", cached <= 0.2)
+        report("cached build at n = 128 (the core and the Functions the VM runner loads)", f"{cached:.2f} s",
+               "<= 0.2 s", cached <= 0.2)
         entry = max(sizes.values()) if sizes else float("nan")
         report("seed-robot cache entry (one locked portion)", f"{entry / 1e6:.1f} MB", "<= 2 MB", entry <= 2e6)
         warm_big, _, _, _ = warm_steps(big, solver, max(5, args.repeats // 8))

@@ -122,7 +122,7 @@ def _compile_for_later_runs(args: argparse.Namespace) -> None:
 
     count = start_background_compiles()
     if count and not args.quiet:
-        print(f"note: compiling {count} model core{'s' if count > 1 else ''} to C in the background (10-30 s of "
+        print(f"note: compiling {count} model core{'s' if count > 1 else ''} to C in the background (15-60 s of "
               "CPU each, at low priority) for later runs of this robot; solver.compiled: false turns this off",
               file=sys.stderr)
 

@@ -255,6 +255,9 @@ def test_compiled_hot_path_equals_the_virtual_machine_and_falls_back_without_a_c
         for a, b in zip(vm.steps, fast.steps, strict=True):
             np.testing.assert_allclose(a.disk_frames, b.disk_frames, atol=1e-12)
             assert a.stability.stable == b.stability.stable
+        from tdcr_nlp.analysis.compliance import compliance
+
+        np.testing.assert_array_equal(compliance(vm.final).matrix, compliance(vm.final, True).matrix)  # bit for bit
     monkeypatch.setattr(compiled, "find_compiler", lambda: None)
     compiled._LOADED.clear()
     problem = step_problem(vm.final)

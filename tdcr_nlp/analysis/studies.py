@@ -140,7 +140,8 @@ def solve_lock_position(task: LockPositionTask) -> PieceOutput:
     result = runner.run(steps, Environment(), solved=shared or ())
     if shared is None and result.steps and result.steps[0].success:
         _SHARED_STARTS.put(shared_key, (result.rest, result.steps[0]))
-    comp = compliance(result.final) if result.success and len(result.steps) == len(steps) else None
+    comp = (compliance(result.final, runner.chain.options.compiled)
+            if result.success and len(result.steps) == len(steps) else None)
     row = _row(task.locking, task.configuration, task.shape, task.d, result=result, comp=comp)
     message = (f"{task.locking} configuration {task.configuration} {task.shape}-shape d={task.d}: "
                f"CMI {row['cmi_m_N']:.4g}")
@@ -248,8 +249,8 @@ def same_shape_study(
                 d=d,
                 proximal=proximal,
                 distal=distal,
-                proximal_compliance=compliance(proximal.final) if both else None,
-                distal_compliance=compliance(distal.final) if both else None,
+                proximal_compliance=compliance(proximal.final, runner.chain.options.compiled) if both else None,
+                distal_compliance=compliance(distal.final, runner.chain.options.compiled) if both else None,
                 max_disk_distance_m=gap,
             )
         )

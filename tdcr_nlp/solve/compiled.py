@@ -183,7 +183,7 @@ def compiled_functions(problem, build_missing: bool = True) -> CompiledFunctions
         with library_cache.compiled_library(partial(_generator, problem), salt, partial(compile_library, compiler),
                                          library_key, lookup_only=lookup_only) as built:
             if built.path is None and lookup_only:  # not remembered: a later call may find it compiled
-                if _BACKGROUND["on"]:
+                if _BACKGROUND["on"] and problem.core.build_key[0].n_disks <= BACKGROUND_MAX_DISKS:
                     _BACKGROUND["pending"].setdefault(library_key, problem.core.build_key)
                 functions = problem.core.functions  # (composing the VM's step outputs is the evaluator's)
                 return CompiledFunctions(functions["residual"], functions["residual_jacobian"], False, None, False,
@@ -214,12 +214,15 @@ def compiled_functions(problem, build_missing: bool = True) -> CompiledFunctions
 
 # ------------------------------------------------------------------------------ compiling in the background
 # ``compiled: auto`` (the default of ``tdcr-nlp solve``) runs a core without a cached library in the VM; with
-# background compiles on, its build key is noted here and, when the command has written its results, one detached
-# child process (``python -m tdcr_nlp.solve.compiled``, lowest priority) compiles the noted cores into the cache
-# for later runs. Compiled and VM Functions give the same values bit for bit, so which one ran never changes a
-# result (result.json ``settings.solver.evaluation`` says which did).
+# background compiles on, the build key of a robot of at most BACKGROUND_MAX_DISKS disks is noted here and, when
+# the command has written its results, one detached child process (``python -m tdcr_nlp.solve.compiled``, lowest
+# priority) compiles the noted cores into the cache for later runs. Compiled and VM Functions give the same
+# values bit for bit, so which one ran never changes a result (result.json ``settings.solver.evaluation`` says
+# which did).
 _BACKGROUND: dict = {"on": False, "pending": {}}
 _DETACHED: list = []  # the compiling processes this one started (a process left running is no leak to warn of)
+# a larger robot's C takes minutes to compile (13.5 MB of C at 128 disks): compiled only when asked for (true)
+BACKGROUND_MAX_DISKS = 32
 BACKGROUND_ENV = "TDCR_NLP_BACKGROUND_COMPILE"  # "0": never compile in the background (the test suite sets it)
 
 
