@@ -104,27 +104,30 @@ def solve_command(args: argparse.Namespace) -> int:
 
     _use_build_cache(args)
     figures = None if args.no_plots else ShapeFigures()  # drawn beside the solve (matplotlib is imported there)
-    from tdcr_nlp.solve.compiled import set_background_compiles
+    with _compiling_for_later_runs(args):
+        try:
+            return _solve(args, scenario, out, figures)
+        finally:
+            if figures is not None:
+                figures.close()
 
+
+@contextlib.contextmanager
+def _compiling_for_later_runs(args: argparse.Namespace):
+    """Within: a ``compiled: auto`` run notes the libraries the cache lacks; after it (not after a Ctrl-C or a
+    crash), one detached low-priority process compiles them for later runs, and one line says so."""
+    from tdcr_nlp.solve.compiled import set_background_compiles, start_background_compiles
+
+    set_background_compiles(True)
     try:
-        code = _solve(args, scenario, out, figures)
-        _compile_for_later_runs(args)  # (not after a Ctrl-C or a crash)
-        return code
+        yield
+        count = start_background_compiles()
+        if count and not getattr(args, "quiet", False):
+            print(f"note: compiling {count} model Function{'s' if count > 1 else ''} to C in the background (from "
+                  "15 s to a few minutes of CPU each, at low priority) for later runs; solver.compiled: false turns "
+                  "this off", file=sys.stderr)
     finally:
-        if figures is not None:
-            figures.close()
         set_background_compiles(False)
-
-
-def _compile_for_later_runs(args: argparse.Namespace) -> None:
-    """Start compiling, in the background, the libraries a ``compiled: auto`` solve lacked (one line says so)."""
-    from tdcr_nlp.solve.compiled import start_background_compiles
-
-    count = start_background_compiles()
-    if count and not args.quiet:
-        print(f"note: compiling {count} model core{'s' if count > 1 else ''} to C in the background (15-60 s of "
-              "CPU each, at low priority) for later runs of this robot; solver.compiled: false turns this off",
-              file=sys.stderr)
 
 
 def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
@@ -377,7 +380,8 @@ def inverse_command(args: argparse.Namespace) -> int:
     SESSION.where = f"running {args.command} {args.config}"
     args.execution = _execution(args, _use_build_cache(args))
     try:
-        return run(args)
+        with _compiling_for_later_runs(args):
+            return run(args)
     except KeyboardInterrupt:  # the workers are stopped by the executor; results are written only at the end
         print(f"interrupted: {args.command} stopped before writing its results; run it again to finish",
               file=sys.stderr)

@@ -59,6 +59,7 @@ from tdcr_nlp.errors import ModelError, OutputError, ScenarioError
 from tdcr_nlp.loading import PULL, RELEASE, Environment, PointWrench, Step
 from tdcr_nlp.results_io import check_output_dir, save_figure, to_record, write_csv, write_json, write_text
 from tdcr_nlp.scenario import Scenario, read_kinded_file, referenced_scenario
+from tdcr_nlp.solve.compiled import command_solver_options
 from tdcr_nlp.yaml_reader import read_at_most
 from tdcr_nlp.inverse_schema import (COMMAND_KIND, SCHEMAS, CalibrateFile, InverseFile, InverseStepFile, PlaceLocksFile,
                                      PlanFile, SameShapeFile)
@@ -356,7 +357,8 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
     """
     out = Path(out)
     cfg, scenario = config.config, config.scenario
-    robot, model, solver = scenario.robot, scenario.model, scenario.solver
+    robot, model = scenario.robot, scenario.model
+    solver = command_solver_options(scenario.solver, scenario.compiled_given)  # unset: compiled where cached
     tau = robot.ninety_degree_tension()
     progress = (lambda i, n, m: print(f"[{i:3d}/{n}] {m}", file=sys.stderr, flush=True)) if show_progress else None
     start = time.perf_counter()
@@ -495,6 +497,7 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     cfg, scenario = config.config, config.scenario
     assert isinstance(cfg, PlaceLocksFile) and cfg.task is not None  # called for a place-locks task
     task, robot = cfg.task, scenario.robot
+    solver = command_solver_options(scenario.solver, scenario.compiled_given)  # unset: compiled where cached
     if task.target is not None:
         t = task.target
         target = PlanTarget(tip_position=None if t.tip_position_m is None else tuple(t.tip_position_m),
@@ -504,14 +507,14 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     else:
         assert task.target_sequence is not None  # load_inverse checked: exactly one of target, target_sequence
         shape = target_from_sequence(robot, _steps(task.target_sequence, robot.ninety_degree_tension()),
-                                     config.environment, scenario.model, scenario.solver)
+                                     config.environment, scenario.model, solver)
         target = PlanTarget(disk_positions=shape, position_tolerance=task.shape_tolerance_m)
     result = place_locks_for_task(
         robot, target, tuple(task.candidate_disks), n_locks=cfg.n_locks, fixed_locks=tuple(task.fixed_locks),
         lock_order=task.lock_order,
         measure=task.measure, direction=None if task.direction is None else tuple(task.direction),
         objective=cfg.objective, tensions=task.tensions,
-        effort_weight=task.effort_weight, environment=config.environment, model=scenario.model, solver=scenario.solver,
+        effort_weight=task.effort_weight, environment=config.environment, model=scenario.model, solver=solver,
         options=config.options, progress=progress, execution=execution,
     )
     write_csv(out / "layouts.csv", result.rows())
@@ -522,7 +525,7 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     first = result.layouts[0] if result.layouts else None  # the best (or closest) layout, interactive
     page = ranked_page(config.name, robot=robot, first=first, layouts=engagement_layouts(first.order) if first else (),
                        feasible=best is not None, why=first.reason if first else "", environment=config.environment,
-                       model=scenario.model, solver=scenario.solver)
+                       model=scenario.model, solver=solver)
     if page is not None:
         write_text(out / "result.html", page)
     summary = (f"place locks for the task: {feasible} of {len(result.layouts)} layouts feasible; " +

@@ -272,3 +272,34 @@ def test_solve_runs_the_vm_until_its_background_compile_has_kept_the_libraries(f
     for a, b in zip(first["steps"], second["steps"], strict=True):
         assert a["tip_position_m"] == b["tip_position_m"] and a["residual_norm"] == b["residual_norm"]
     _new_process_state()
+
+
+@needs_compiler
+def test_a_stored_function_gets_a_compiled_twin_noted_then_compiled_and_found(fresh, monkeypatch):
+    """An inverse problem's Gauss-Newton Function is kept in the build cache; its compiled twin is looked up by
+    the stored entry's key: missing, it is noted for the background compile (background compiles on) and None is
+    returned; compiled (as the background process does), it is found next time and gives the same values bit
+    for bit, without the stored Function being deserialised."""
+    import casadi as ca
+
+    x = ca.SX.sym("x", 3)
+    y = ca.vertcat(ca.sin(x[0]) * x[1], ca.exp(x[2] / 3) - x[0] * x[2], x[1] ** 3)
+    function = ca.Function("gauss_newton", [x], [y, ca.jacobian(y, x)])
+    cache = disk_cache.shared_cache()
+    disk_cache.store_functions(cache, "functions", "gauss_newton_test", {"gauss_newton": function})
+    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
+    compiled.set_background_compiles(True)
+    try:
+        assert compiled.stored_function_library("gauss_newton_test", "gauss_newton") is None
+        noted = list(compiled._BACKGROUND["pending"].values())
+        assert noted == [("stored", "gauss_newton_test", "gauss_newton")]
+    finally:
+        compiled.set_background_compiles(False)
+    made = compiled.stored_function_library("gauss_newton_test", "gauss_newton", build_missing=True)
+    assert made is not None
+    monkeypatch.setattr(disk_cache, "function_from_bytes", lambda data: pytest.fail("deserialised"))
+    found = compiled.stored_function_library("gauss_newton_test", "gauss_newton")
+    assert found is not None
+    value = np.array([0.3, -1.7, 2.2])
+    for ours, theirs in zip(found(value), function(value), strict=True):
+        np.testing.assert_array_equal(ours.full(), theirs.full())

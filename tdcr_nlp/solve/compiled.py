@@ -41,6 +41,7 @@ from pathlib import Path
 
 import casadi as ca
 
+from tdcr_nlp.errors import InputError
 from tdcr_nlp.solve import disk_cache, library_cache
 from tdcr_nlp.solve.disk_cache import default_root
 
@@ -48,6 +49,10 @@ from tdcr_nlp.solve.disk_cache import default_root
 # so that compiled Functions round every operation as the CasADi virtual machine does: the same values bit for bit
 # (docs/benchmarks.md, "Compiled Functions inside the runner, again")
 FLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
+# one large Function of an inverse problem (a Gauss-Newton Function of 0.5-1M instructions, 13 MB of C): -O1
+# compiles it in about 2 minutes and evaluates it in half the VM's time; -O0 compiles in 28 s but evaluates 5x
+# slower than the VM (docs/benchmarks.md, "The calibration's Gauss-Newton Functions compiled")
+LARGE_FLAGS = FLAGS
 _LOCK = threading.Lock()
 # per symbolic core, and only as long as it lives (keyed by the object, not by id(): a collected core's address
 # can be reused by another model's core)
@@ -129,10 +134,10 @@ def compiler_status() -> str:
     return f"compiled with {compiler} {' '.join(FLAGS[:1])}"
 
 
-def compile_library(compiler: str, source: Path, library: Path) -> str | None:
+def compile_library(compiler: str, source: Path, library: Path, flags: tuple[str, ...] = FLAGS) -> str | None:
     """Compile the C file ``source`` into the shared library ``library`` (both paths given by
     :func:`tdcr_nlp.solve.library_cache.compiled_library`); None, or the start of the compiler's complaint."""
-    proc = subprocess.run([compiler, *FLAGS, "-o", str(library), str(source), "-lm"], capture_output=True, text=True)
+    proc = subprocess.run([compiler, *flags, "-o", str(library), str(source), "-lm"], capture_output=True, text=True)
     return None if proc.returncode == 0 else proc.stderr.strip()[:200]
 
 
@@ -144,6 +149,50 @@ def _generator(problem) -> ca.CodeGenerator:
         assert hot_path[name].name() == name, (name, hot_path[name].name())
         generator.add(hot_path[name])
     return generator
+
+
+def _salt(compiler: str, flags: tuple[str, ...]) -> bytes:
+    return compiler.encode() + " ".join(flags).encode() + ca.__version__.encode()  # type: ignore[attr-defined]
+
+
+def _one_function(function: ca.Function) -> ca.CodeGenerator:
+    generator = ca.CodeGenerator("tdcr_nlp_function.c", {"with_header": False})
+    generator.add(function)
+    return generator
+
+
+def stored_function_library(store_key: str, name: str, build_missing: bool = False) -> ca.Function | None:
+    """The compiled twin of the Function ``name`` kept in the build cache's ``functions/<store_key>`` entry (an
+    inverse problem's Gauss-Newton Function), from a cached library (:data:`LARGE_FLAGS`), or None: no compiler,
+    no cache, or no library yet. A missing library is compiled now with ``build_missing`` (from the stored
+    Function), otherwise noted for :func:`start_background_compiles` when background compiles are on. The twin
+    gives the stored Function's values bit for bit."""
+    compiler = find_compiler()
+    cache = disk_cache.shared_cache()
+    if compiler is None or cache is None:
+        return None
+    salt = _salt(compiler, LARGE_FLAGS)
+    key = library_cache.library_key(("stored", store_key, name, LIBRARY_FORMAT, salt))
+
+    def generator() -> ca.CodeGenerator:
+        stored = disk_cache.load_functions(cache, "functions", store_key, (name,))
+        if stored is None:
+            raise InputError(f"no stored Function {store_key}/{name} to compile")
+        return _one_function(stored[name])
+
+    with _LOCK, library_cache.compiled_library(generator, salt, partial(compile_library, compiler, flags=LARGE_FLAGS),
+                                               key, lookup_only=not build_missing) as built:
+        if built.path is None:
+            if not build_missing and _BACKGROUND["on"]:
+                _BACKGROUND["pending"].setdefault(key, ("stored", store_key, name))
+            return None
+        try:
+            return ca.external(name, str(built.path))
+        except RuntimeError as error:
+            if "KeyboardInterrupt" in str(error):
+                raise KeyboardInterrupt from None
+            built.discard("does not load")
+            return None
 
 
 def _library_key(core, salt: bytes) -> str | None:
@@ -177,14 +226,14 @@ def compiled_functions(problem, build_missing: bool = True) -> CompiledFunctions
             result = _virtual_machine(problem, 0.0, "no C compiler found: CasADi virtual machine")
             _LOADED[key] = result
             return result
-        salt = compiler.encode() + " ".join(FLAGS).encode() + ca.__version__.encode()  # type: ignore[attr-defined]
+        salt = _salt(compiler, FLAGS)
         library_key = _library_key(problem.core, salt)
         lookup_only = not build_missing and library_key is not None
         with library_cache.compiled_library(partial(_generator, problem), salt, partial(compile_library, compiler),
                                          library_key, lookup_only=lookup_only) as built:
             if built.path is None and lookup_only:  # not remembered: a later call may find it compiled
                 if _BACKGROUND["on"] and problem.core.build_key[0].n_disks <= BACKGROUND_MAX_DISKS:
-                    _BACKGROUND["pending"].setdefault(library_key, problem.core.build_key)
+                    _BACKGROUND["pending"].setdefault(library_key, ("core", problem.core.build_key))
                 functions = problem.core.functions  # (composing the VM's step outputs is the evaluator's)
                 return CompiledFunctions(functions["residual"], functions["residual_jacobian"], False, None, False,
                                          time.perf_counter() - start, "no compiled library yet: CasADi virtual "
@@ -235,11 +284,10 @@ def set_background_compiles(on: bool) -> None:
 
 def command_solver_options(solver, compiled_given: bool):
     """The solver options a command runs: as given where the file sets ``solver.compiled``; otherwise
-    ``compiled="auto"`` with background compiles on (:func:`set_background_compiles`: the caller starts them
+    ``compiled="auto"`` (the command turns background compiles on, :func:`set_background_compiles`, starts them
     with :func:`start_background_compiles` when it is done, and turns them off)."""
     from dataclasses import replace
 
-    set_background_compiles(not compiled_given)
     return solver if compiled_given else replace(solver, compiled="auto")
 
 
@@ -251,8 +299,7 @@ def start_background_compiles() -> int:
     import subprocess
     import sys
 
-    pending = {key: build_key for key, build_key in _BACKGROUND["pending"].items()
-               if not library_cache.being_compiled(key)}
+    pending = {key: job for key, job in _BACKGROUND["pending"].items() if not library_cache.being_compiled(key)}
     _BACKGROUND["pending"].clear()
     if not pending or disk_cache.shared_cache() is None:
         return 0
@@ -281,17 +328,21 @@ class _CoreOnly:
 
 
 def _compile_noted(items: list) -> None:
-    """The background process: compile each ``(library key, core build key)`` into the cache (the core itself
-    from the build store, or built), removing each marker when done."""
+    """The background process: compile each noted ``(library key, job)`` into the cache, removing each marker
+    when done. A job is ``("core", build key)`` (the core from the build store, or built) or ``("stored",
+    store key, name)`` (a Function of the build store: :func:`stored_function_library`)."""
     from tdcr_nlp.model.problem import build_core
     from tdcr_nlp.solve.disk_cache import set_build_cache
 
     with __import__("contextlib").suppress(OSError, AttributeError):
         os.nice(19)
     set_build_cache(default_root())
-    for key, (robot, options, n_portions) in items:
+    for key, job in items:
         try:
-            compiled_functions(_CoreOnly(build_core(robot, options, n_portions)))
+            if job[0] == "core":
+                compiled_functions(_CoreOnly(build_core(*job[1])))
+            else:
+                stored_function_library(job[1], job[2], build_missing=True)
         finally:
             library_cache.mark_compiling(key, False)
 

@@ -247,6 +247,7 @@ def calibrate(
     gravity = np.asarray(environment.gravity, dtype=float)
 
     # nominal forward runs (warm start) and the Kabsch start rotation
+    solver_options = solver if solver is not None else SolverOptions()
     nominal_env = environment
     nominal = {key: verify_forward(robot, list(configurations[key]), nominal_env, model, solver) for key in train}
     model_points, measured_points = [], []
@@ -262,19 +263,21 @@ def calibrate(
     fit, youngs_scale, angles = fit_function(
         robot, configurations, measurements, train=train, nominal=nominal, environment=environment,
         gravity_in_measurement_frame=gravity_in_measurement_frame, fit_e=fit_youngs_modulus, fit_r=fit_rotation,
-        initial_angles=initial_angles, model=model, options=options,
+        initial_angles=initial_angles, model=model, options=options, compiled=solver_options.compiled,
     )
     build = fit.build_time_s
     messages = [] if fit.success else [f"fit did not converge ({fit.status})"]
     youngs = robot.youngs_modulus * youngs_scale
     rotation = rotation_matrix(angles)
 
-    # forward predictions with the fitted values
+    # forward predictions with the fitted values (the fitted modulus makes cores of its own, which no other run is
+    # likely to share: not compiled for later runs)
     fitted = replace(robot, youngs_modulus=youngs)
+    fitted_solver = replace(solver_options, compiled=False) if solver_options.compiled == "auto" else solver
     env = Environment(tuple(rotation.T @ gravity)) if gravity_in_measurement_frame else environment
     per_config, errors_by_key, predictions = {}, {}, {}
     for key, steps in configurations.items():
-        result = predictions[key] = verify_forward(fitted, list(steps), env, model, solver)
+        result = predictions[key] = verify_forward(fitted, list(steps), env, model, fitted_solver)
         array = np.asarray(measurements[key])
         if not is_complete(result, steps):
             messages.append(f"prediction of {key!r} did not converge")
@@ -342,7 +345,7 @@ def _calibration_parameters(nlp, robot, s, steps, *, measured, gravity, p=None):
 
 
 def _fit_ipopt(robot, configurations, measurements, *, train, nominal, environment, gravity_in_measurement_frame, fit_e,
-               fit_r, initial_angles, model, options):
+               fit_r, initial_angles, model, options, compiled=False):
     """Full space: one NLP over every training configuration, exact Hessian (build time grows with the steps)."""
     gravity = np.asarray(environment.gravity, dtype=float)
     sequences = tuple(step_layouts(configurations[key]) for key in train)
@@ -401,8 +404,9 @@ class GaussNewtonState:
 
 
 def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, environment, gravity_in_measurement_frame,
-                      fit_e, fit_r, initial_angles, model, options, max_iterations=60):
-    """Levenberg-Marquardt on theta = (E / E_ref, angles) with implicit-function sensitivities.
+                      fit_e, fit_r, initial_angles, model, options, compiled=False, max_iterations=60):
+    """Levenberg-Marquardt on theta = (E / E_ref, angles) with implicit-function sensitivities (``compiled``:
+    the Gauss-Newton Functions' compiled twins where the cache has them, :func:`gauss_newton_function`).
 
     Per configuration (one Function per sequence signature): the equilibria of its steps ``g(x, theta) = 0`` are
     restored by Newton on the stacked steps (warm, so the branch is kept), then ``dx/dtheta = -g_x^{-1} g_theta``
@@ -422,7 +426,7 @@ def _fit_gauss_newton(robot, configurations, measurements, *, train, nominal, en
                         gravity_in_measurement_frame=gravity_in_measurement_frame)
         t0 = time.perf_counter()
         nlp = build_sequence_nlp(spec)
-        function = gauss_newton_function(nlp)
+        function = gauss_newton_function(nlp, compiled)
         build += time.perf_counter() - t0
         p = _calibration_parameters(nlp, robot, 0, steps, measured=measurements[key], gravity=gravity)
         nlp.set_layouts(p, (layouts,))

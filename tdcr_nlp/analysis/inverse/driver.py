@@ -25,6 +25,7 @@ from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
+from tdcr_nlp.solve.compiled import resolve_compiled, stored_function_library
 from tdcr_nlp.solve.disk_cache import build_cache_directory, cache_at, function_key, load_functions, store_functions
 
 
@@ -181,14 +182,18 @@ def cmi_phase_ipopt_settings(options: InverseOptions) -> tuple[tuple[str, int], 
 _GAUSS_NEWTON: BoundedCache[ca.Function] = BoundedCache(SOLVER_CACHE_SIZE)
 
 
-def gauss_newton_function(nlp: SequenceNlp) -> ca.Function:
+def gauss_newton_function(nlp: SequenceNlp, compiled: bool | str = False) -> ca.Function:
     """:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.gauss_newton_function` of ``nlp``, kept on disk when the
     build cache is on (:func:`tdcr_nlp.solve.disk_cache.set_build_cache`; a ``functions/gauss_newton_*`` entry
     keyed by the NLP's spec, the CasADi version and the model's sources).
 
     The loaded Function is the serialised SX of the built one, so it gives the same values; it loads in about
     half the time it takes to build (docs/benchmarks.md, "Inverse commands: where the time goes"). A damaged
-    entry is removed with a warning and rebuilt (:mod:`tdcr_nlp.solve.disk_cache`).
+    entry is removed with a warning and rebuilt (:mod:`tdcr_nlp.solve.disk_cache`). ``compiled`` (``solver.compiled``;
+    where :func:`~tdcr_nlp.solve.compiled.resolve_compiled` says it applies): its compiled twin from the cache
+    instead, bit for bit the same values, when there is one (``True``: compiled now when there is none, 25-60 s;
+    ``"auto"``: noted for the command's background compile;
+    :func:`~tdcr_nlp.solve.compiled.stored_function_library`).
     """
     remembered = _GAUSS_NEWTON.get(nlp.spec)
     if remembered is not None:
@@ -197,12 +202,17 @@ def gauss_newton_function(nlp: SequenceNlp) -> ca.Function:
     function = None
     if directory is not None:
         cache, key = cache_at(directory), function_key("gauss_newton", nlp.spec)
-        loaded = load_functions(cache, "functions", key, ("gauss_newton",))
-        if loaded is not None:
-            function = loaded["gauss_newton"]
-        else:
-            function = nlp.gauss_newton_function()
-            store_functions(cache, "functions", key, {"gauss_newton": function})
+        if resolve_compiled(compiled):
+            function = stored_function_library(key, "gauss_newton")
+        if function is None:
+            loaded = load_functions(cache, "functions", key, ("gauss_newton",))
+            if loaded is not None:
+                function = loaded["gauss_newton"]
+            else:
+                function = nlp.gauss_newton_function()
+                store_functions(cache, "functions", key, {"gauss_newton": function})
+            if compiled is True and resolve_compiled(compiled):
+                function = stored_function_library(key, "gauss_newton", build_missing=True) or function
     else:
         function = nlp.gauss_newton_function()
     _GAUSS_NEWTON.put(nlp.spec, function)
