@@ -32,6 +32,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from tdcr_nlp.solve.compiled import wait_for_background_compiles
+
 ROOT = Path(__file__).resolve().parents[1]
 COMMANDS = {
     "same-shape": ("configs/inverse/same_shape_vi_b.yaml", 1.0),
@@ -137,18 +139,6 @@ def _answers(reference: dict, found: dict) -> str:
     return f"max abs {max(d[1] for d in diffs):.2g}, max rel {max(d[2] for d in diffs):.2g}"
 
 
-def wait_for_background_compiles(cache: Path | None, timeout: float = 1800.0) -> float:
-    """Wait until no library of the build cache ``cache`` (default: ``$TDCR_NLP_CACHE``) is being compiled in
-    the background (``compiled/*.compiling`` markers); returns the wait [s]."""
-    from tdcr_nlp.solve.disk_cache import default_root
-
-    folder = (cache if cache is not None else default_root()) / "compiled"
-    start = time.perf_counter()
-    while list(folder.glob("*.compiling")) and time.perf_counter() - start < timeout:
-        time.sleep(0.5)
-    return time.perf_counter() - start
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -176,7 +166,7 @@ def main() -> None:
         if args.warm_up:
             for name, (root, cache) in checkouts.items():
                 run_once(command, config, outs[name], root, cache)
-                waited = wait_for_background_compiles(Path(cache) if cache else None)
+                waited = wait_for_background_compiles(root=Path(cache) if cache else None)
                 if waited > 1.0:
                     print(f"({command}: waited {waited:.0f} s for the background compile of its warm-up run)",
                           flush=True)

@@ -45,7 +45,7 @@ from tdcr_nlp.solve.disk_cache import core_key, set_build_cache
 from tdcr_nlp.solve.store_beside import wait_for_stores
 from tdcr_nlp.robot import Robot, Tendon, seed_robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.solve.compiled import compiler_status
+from tdcr_nlp.solve.compiled import compiler_status, wait_for_background_compiles
 from tdcr_nlp.solve.engine import evaluator
 
 GRAVITY = (0.0, 0.0, -9.81)
@@ -86,16 +86,6 @@ def warm_steps(robot: Robot, solver: SolverOptions, repeats: int,
         reported.append(previous.solve_time_s)
         assert previous.success, previous.message
     return statistics.median(reported), statistics.median(cpu), runner, previous
-
-
-def wait_for_background_compiles(timeout: float = 600.0) -> float:
-    """Wait until no library of the build cache is being compiled in the background; returns the wait [s]."""
-    from tdcr_nlp.solve.disk_cache import default_root
-
-    start = time.perf_counter()
-    while list((default_root() / "compiled").glob("*.compiling")) and time.perf_counter() - start < timeout:
-        time.sleep(0.5)
-    return time.perf_counter() - start
 
 
 def main() -> None:

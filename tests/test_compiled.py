@@ -243,7 +243,6 @@ def test_solve_runs_the_vm_until_its_background_compile_has_kept_the_libraries(f
     evaluates in the VM, says it compiles in the background, and a detached process keeps the libraries; the
     next run evaluates them compiled, with the same numbers. A file with ``compiled: false`` starts nothing."""
     import json
-    import time
 
     from tdcr_nlp.cli import main
 
@@ -259,9 +258,7 @@ def test_solve_runs_the_vm_until_its_background_compile_has_kept_the_libraries(f
     first = json.loads((tmp_path / "first" / "result.json").read_text())
     assert first["settings"]["solver"]["compiled"] == "auto"
     assert first["settings"]["solver"]["evaluation"] == "CasADi virtual machine"
-    deadline = time.monotonic() + 180.0
-    while list((fresh / "compiled").glob("*.compiling")) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    compiled.wait_for_background_compiles(timeout=180.0)
     assert not list((fresh / "compiled").glob("*.compiling"))
     assert list((fresh / "compiled").glob("*/library.so"))
     _new_process_state()

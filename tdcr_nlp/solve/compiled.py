@@ -320,6 +320,18 @@ def start_background_compiles() -> int:
     return len(pending)
 
 
+def wait_for_background_compiles(timeout: float = 1800.0, root: Path | None = None) -> float:
+    """Wait until no library of the build cache ``root`` (default: :func:`default_root`) is being compiled in the
+    background, or ``timeout`` [s] has passed; returns the wait [s]. For benchmarks and tests that time or check
+    what a later run does."""
+    import time
+
+    start = time.perf_counter()
+    while library_cache.compiles_in_progress(root) and time.perf_counter() - start < timeout:
+        time.sleep(0.2)
+    return time.perf_counter() - start
+
+
 class _CoreOnly:
     """What :func:`compiled_functions` needs of a problem: its core."""
 

@@ -80,13 +80,25 @@ def mark_compiling(key: str, compiling: bool) -> None:
         marker.unlink(missing_ok=True)
 
 
+def compiles_in_progress(root: Path | None = None) -> list[str]:
+    """The keys of the libraries marked as being compiled in the cache ``root`` (default:
+    :func:`~tdcr_nlp.solve.disk_cache.default_root`; markers younger than :data:`COMPILING_MARKER_SECONDS`)."""
+    folder = (default_root() if root is None else Path(root)) / "compiled"
+    markers = list(folder.glob("*.compiling")) if folder.is_dir() else []
+    return [marker.name[: -len(".compiling")] for marker in markers if _young(marker)]
+
+
+def _young(marker: Path) -> bool:
+    try:
+        return time.time() - marker.stat().st_mtime < COMPILING_MARKER_SECONDS
+    except OSError:
+        return False
+
+
 def being_compiled(key: str) -> bool:
     """Whether a process marked the library ``key`` as being compiled less than
     :data:`COMPILING_MARKER_SECONDS` ago (a marker left by a killed process counts no longer)."""
-    try:
-        return time.time() - _compiling_marker(key).stat().st_mtime < COMPILING_MARKER_SECONDS
-    except OSError:
-        return False
+    return _young(_compiling_marker(key))
 
 
 @contextmanager
