@@ -401,7 +401,8 @@ def explore_command(args: argparse.Namespace) -> int:
     from tdcr_nlp.explorer import ExplorerSession, build_app, make_server
 
     _use_build_cache(args)
-    session = ExplorerSession(scenario)
+    with _compiling_for_later_runs(args):  # (started now: the session goes on until Ctrl-C)
+        session = ExplorerSession(scenario)
     server = make_server(build_app(session), args.port)
     SESSION.where = f"serving the explorer of {scenario.name}"
     print(f"explorer of {scenario.name}: http://{server.host}:{server.port}/ (Ctrl-C to stop)", flush=True)

@@ -28,6 +28,7 @@ from tdcr_nlp.analysis.sequence import SequenceRunner, StepResult
 from tdcr_nlp.loading import Step
 from tdcr_nlp.model.options import default_rod_length
 from tdcr_nlp.scenario import Scenario, read_yaml_file
+from tdcr_nlp.solve.compiled import command_solver_options
 
 HOST = "127.0.0.1"
 
@@ -73,7 +74,9 @@ class ExplorerSession:
 
     def __init__(self, scenario: Scenario):
         self.scenario = scenario
-        self.runner = SequenceRunner(scenario.robot, scenario.model, scenario.solver)
+        # unset solver.compiled: compiled C where the build cache has the libraries, as tdcr-nlp solve
+        self.runner = SequenceRunner(scenario.robot, scenario.model,
+                                     command_solver_options(scenario.solver, scenario.compiled_given))
         self._lock = threading.Lock()
         result = self.runner.run(scenario.steps, scenario.environment)
         self.history: list[StepResult] = [result.rest, *[s for s in result.steps if s.success]]
@@ -106,7 +109,7 @@ class ExplorerSession:
 
     def _compliance(self, step: StepResult):
         try:
-            result = compliance(step)
+            result = compliance(step, self.runner.chain.options.compiled)
         except np.linalg.LinAlgError:  # a singular Jacobian: no compliance to show
             return None
         return result if np.isfinite(result.cmi) else None
