@@ -103,15 +103,23 @@ class _Backend:
         # solver objects per symbolic core, as long as it lives (a weak key: not its id(), which a collected
         # core's successor can reuse); cores themselves are bounded by the model's build cache
         self._cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+        self._functions: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core, as the evaluator's
 
     def functions(self, problem: Problem) -> tuple[ca.Function, ca.Function]:
-        """``(residual, residual_jacobian)``: compiled ones when asked for and available."""
+        """``(residual, residual_jacobian)``: compiled ones when asked for and available (decided once per core:
+        with ``"auto"``, looking for a library that is not there costs about 0.3 ms)."""
         from tdcr_nlp.solve.compiled import compiled_functions, resolve_compiled
 
-        if resolve_compiled(self.compiled):
-            pair = compiled_functions(problem, build_missing=self.compiled is True)
-            return pair.residual, pair.residual_jacobian
-        return problem.residual, problem.residual_jacobian
+        if self.compiled is False:
+            return problem.residual, problem.residual_jacobian
+        core = problem.core
+        if core not in self._functions:
+            if resolve_compiled(self.compiled):
+                pair = compiled_functions(problem, build_missing=self.compiled is True)
+                self._functions[core] = (pair.residual, pair.residual_jacobian)
+            else:
+                self._functions[core] = (problem.residual, problem.residual_jacobian)
+        return self._functions[core]
 
     def solver_for(self, problem: Problem):
         """The back-end's solver object, built once per symbolic core (lock layouts share it: they differ
