@@ -78,6 +78,21 @@ def reference(tmp_path_factory):
     return config, folder / "out"
 
 
+# A study long enough that it is still running when the first finished piece is seen and the signal sent: its
+# scenes past the second are one continuation each (tens of ms), so the 4-scene study's last pieces could
+# finish in the same 0.2 s as its first, before a SIGINT arrived (a CI run saw exit 0).
+LONG_STUDY_SCENES = 200
+
+
+@pytest.fixture(scope="module")
+def long_reference(tmp_path_factory):
+    """The long study, uninterrupted, in this process (--workers 1)."""
+    folder = tmp_path_factory.mktemp("long_reference")
+    config = _study(folder, scenes=LONG_STUDY_SCENES)
+    assert main(["study", str(config), "--out", str(folder / "out"), "--workers", "1", "--quiet"]) == 0
+    return config, folder / "out"
+
+
 def test_local_workers_return_every_piece_once():
     seen = {}
     assert execute(_square, list(range(7)), options=ExecutorOptions(workers=2), skip={3}, on_done=seen.__setitem__)
@@ -114,25 +129,25 @@ def test_a_dask_cluster_writes_the_same_bytes_as_one_process(reference, tmp_path
 
 
 @pytest.mark.slow
-def test_sigkill_then_resume_gives_the_uninterrupted_outputs(reference, tmp_path):
+def test_sigkill_then_resume_gives_the_uninterrupted_outputs(long_reference, tmp_path):
     """Slow (a study in a fresh interpreter, killed, then resumed here): the default run checks that Ctrl-C keeps
     the finished pieces in the checkpoint with rows of the uninterrupted run and that --resume refuses another
     configuration's checkpoint (below)."""
-    config, expected = reference
+    config, expected = long_reference
     proc = _cli("study", str(config), "--out", str(tmp_path), "--workers", "1", "--quiet")
     _wait_for_pieces(proc, tmp_path, 1)
     proc.kill()  # SIGKILL
     proc.communicate()
     finished = _finished_pieces(tmp_path)
-    assert 1 <= finished < 4  # killed part-way
+    assert 1 <= finished < LONG_STUDY_SCENES  # killed part-way
     assert main(["study", str(config), "--out", str(tmp_path), "--workers", "1", "--resume", "--quiet"]) == 0
     for name in OUTPUTS:
         assert (tmp_path / name).read_bytes() == (expected / name).read_bytes(), name
 
 
 @pytest.mark.slow  # a whole study in a subprocess; the default run keeps tests/test_faults.py's real SIGINT of solve
-def test_ctrl_c_stops_with_exit_130_keeping_the_finished_rows(reference, tmp_path):
-    config, expected = reference
+def test_ctrl_c_stops_with_exit_130_keeping_the_finished_rows(long_reference, tmp_path):
+    config, expected = long_reference
     proc = _cli("study", str(config), "--out", str(tmp_path), "--workers", "2")
     _wait_for_pieces(proc, tmp_path, 1)
     proc.send_signal(signal.SIGINT)
@@ -141,7 +156,8 @@ def test_ctrl_c_stops_with_exit_130_keeping_the_finished_rows(reference, tmp_pat
     assert "Traceback" not in stderr
     assert "interrupted:" in stderr and "--resume" in stderr and "checkpoint.sqlite" in stderr
     finished = _finished_pieces(tmp_path)
-    assert f"{finished} of 4 pieces finished" in stderr
+    assert 1 <= finished < LONG_STUDY_SCENES
+    assert f"{finished} of {LONG_STUDY_SCENES} pieces finished" in stderr
     partial = (tmp_path / "rows.csv").read_text().splitlines()
     scenes = {line.split(",")[0] for line in partial[1:]}
     assert len(scenes) == finished
