@@ -93,6 +93,34 @@ def long_reference(tmp_path_factory):
     return config, folder / "out"
 
 
+def _note_a_library(x: int) -> PieceOutput:
+    """A piece that misses a compiled library, as a forward run with ``compiled: auto`` does."""
+    from tdcr_nlp.solve import compiled
+
+    compiled.note_compiles({f"library_{x}": ("core", x)})
+    return PieceOutput(({"x": x, "noting": compiled.background_compiles_on()},), {"x": x})
+
+
+def test_libraries_missed_in_local_workers_reach_the_background_compile(monkeypatch):
+    """A command with background compiles on (``compiled: auto``) compiles, after its run, the libraries its
+    pieces missed, also those missed in worker processes (they come back with each piece's output)."""
+    from tdcr_nlp.solve import compiled
+
+    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
+    seen = {}
+    compiled.set_background_compiles(True)
+    try:
+        assert execute(_note_a_library, [0, 1, 2], options=ExecutorOptions(workers=2), on_done=seen.__setitem__)
+        noted = compiled.take_noted_compiles()
+    finally:
+        compiled.set_background_compiles(False)
+    assert all(seen[i].rows[0]["noting"] for i in range(3))
+    assert noted == {f"library_{x}": ("core", x) for x in range(3)}
+    # and workers of a process that compiles nothing in the background note nothing
+    assert execute(_note_a_library, [0, 1], options=ExecutorOptions(workers=2), on_done=seen.__setitem__)
+    assert not seen[0].rows[0]["noting"] and compiled.take_noted_compiles() == {}
+
+
 def test_local_workers_return_every_piece_once():
     seen = {}
     assert execute(_square, list(range(7)), options=ExecutorOptions(workers=2), skip={3}, on_done=seen.__setitem__)

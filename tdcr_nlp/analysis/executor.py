@@ -113,10 +113,15 @@ class StopFlag:
             self._previous = None
 
 
-def _prepare_worker(build_cache: str | None) -> None:
-    """Process set-up of a worker: the shared build cache; SIGINT is the parent's business."""
+def _prepare_worker(build_cache: str | None, note_compiles: bool = False) -> None:
+    """Process set-up of a worker: the shared build cache; SIGINT is the parent's business; ``note_compiles``:
+    note the compiled libraries it misses, for the parent's background compile (:func:`_call_noting`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _use_cache(build_cache)
+    if note_compiles:
+        from tdcr_nlp.solve.compiled import set_background_compiles
+
+        set_background_compiles(True)
 
 
 _WORKER_CACHE: list = ["unset"]
@@ -134,6 +139,14 @@ def _use_cache(build_cache: str | None) -> None:
 def _call(job: tuple[Callable, int, Any]) -> tuple[int, PieceOutput]:
     function, index, piece = job
     return index, function(piece)
+
+
+def _call_noting(job: tuple[Callable, int, Any]) -> tuple[int, PieceOutput, dict]:
+    """:func:`_call` in a local worker, with the libraries it noted for a background compile."""
+    from tdcr_nlp.solve.compiled import take_noted_compiles
+
+    index, output = _call(job)
+    return index, output, take_noted_compiles()
 
 
 def _call_on_cluster(function: Callable, build_cache: str | None, index: int, piece: Any) -> tuple[int, PieceOutput]:
@@ -191,15 +204,18 @@ def execute(
         return not stop.requested
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one BLAS thread per worker process
     context = multiprocessing.get_context("spawn")
-    pool = context.Pool(workers, initializer=_prepare_worker, initargs=(options.build_cache,))
+    from tdcr_nlp.solve.compiled import background_compiles_on, note_compiles
+
+    pool = context.Pool(workers, initializer=_prepare_worker, initargs=(options.build_cache, background_compiles_on()))
     try:
-        results = pool.imap_unordered(_call, todo, chunksize=1)
+        results = pool.imap_unordered(_call_noting, todo, chunksize=1)
         for _ in range(len(todo)):
             while True:
                 if stop.requested:
                     return False
                 try:
-                    index, output = results.next(timeout=POLL_S)
+                    index, output, noted = results.next(timeout=POLL_S)
+                    note_compiles(noted)
                     break
                 except multiprocessing.TimeoutError:
                     continue

@@ -282,6 +282,26 @@ def set_background_compiles(on: bool) -> None:
     _BACKGROUND["pending"].clear()
 
 
+def take_noted_compiles() -> dict:
+    """The libraries this process noted for a background compile (``library key -> job``), forgotten here: a
+    study worker hands them to the process that starts the compile (:mod:`tdcr_nlp.analysis.executor`)."""
+    noted = dict(_BACKGROUND["pending"])
+    _BACKGROUND["pending"].clear()
+    return noted
+
+
+def note_compiles(noted: dict) -> None:
+    """Note libraries another process noted (:func:`take_noted_compiles`), when background compiles are on."""
+    if _BACKGROUND["on"]:
+        for key, job in noted.items():
+            _BACKGROUND["pending"].setdefault(key, job)
+
+
+def background_compiles_on() -> bool:
+    """Whether this process notes libraries for a background compile (:func:`set_background_compiles`)."""
+    return bool(_BACKGROUND["on"])
+
+
 def command_solver_options(solver, compiled_given: bool):
     """The solver options a command runs: as given where the file sets ``solver.compiled``; otherwise
     ``compiled="auto"`` (the command turns background compiles on, :func:`set_background_compiles`, starts them
