@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -300,3 +301,31 @@ def test_a_stored_function_gets_a_compiled_twin_noted_then_compiled_and_found(fr
     value = np.array([0.3, -1.7, 2.2])
     for ours, theirs in zip(found(value), function(value), strict=True):
         np.testing.assert_array_equal(ours.full(), theirs.full())
+
+
+def test_a_library_that_would_need_more_memory_than_is_available_is_not_compiled(fresh, monkeypatch):
+    """The compiler is not run on a source whose compile would need more memory than the machine has available
+    (a compile of an inverse NLP's Hessian took 12 GB): the reason is the failure, nothing is kept, and the
+    caller keeps the VM."""
+    import casadi as ca
+
+    from tdcr_nlp.solve import library_cache
+
+    x = ca.SX.sym("x", 2)
+    function = ca.Function("f", [x], [ca.sin(x) * x[0]])
+    built = []
+    monkeypatch.setattr(library_cache, "available_memory", lambda: library_cache.COMPILE_MEMORY_BASE / 2)
+    with library_cache.compiled_library(lambda: compiled._one_function(function), b"salt",
+                                        lambda source, library: built.append(source) or pytest.fail("compiled"),
+                                        "memory_test") as library:
+        assert library.path is None and library.failure.startswith("not compiled:")
+        assert "GB available" in library.failure
+    assert not built and disk_cache.shared_cache().lookup("compiled", "memory_test", (library_cache.LIBRARY,)) is None
+
+
+def test_available_memory_is_read_where_the_system_reports_it():
+    from tdcr_nlp.solve import library_cache
+
+    memory = library_cache.available_memory()
+    if Path("/proc/meminfo").exists():
+        assert memory is not None and memory > 0

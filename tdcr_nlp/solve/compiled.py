@@ -136,7 +136,8 @@ def compiler_status() -> str:
 
 def compile_library(compiler: str, source: Path, library: Path, flags: tuple[str, ...] = FLAGS) -> str | None:
     """Compile the C file ``source`` into the shared library ``library`` (both paths given by
-    :func:`tdcr_nlp.solve.library_cache.compiled_library`); None, or the start of the compiler's complaint."""
+    :func:`tdcr_nlp.solve.library_cache.compiled_library`, which runs no compile that would need more memory
+    than is available); None, or the start of the compiler's complaint."""
     proc = subprocess.run([compiler, *flags, "-o", str(library), str(source), "-lm"], capture_output=True, text=True)
     return None if proc.returncode == 0 else proc.stderr.strip()[:200]
 

@@ -20,6 +20,36 @@ import casadi as ca
 from tdcr_nlp.solve.disk_cache import default_root, function_key, shared_cache
 
 LIBRARY = "library.so"
+# The compiler's peak memory on CasADi's generated C grows with the source: at -O1, 200-290 bytes per byte of C
+# for one straight-line function of 1.2-46 MB (4.25 GB for calibrate's 21 MB Gauss-Newton Function, 12 GB for an
+# inverse NLP's 46 MB Hessian; docs/benchmarks.md, "Third session of 2026-12-25"). A library needing more than the
+# memory available is not compiled (a swapping or killed compiler helps no one): its Functions stay in the VM.
+COMPILE_MEMORY_PER_SOURCE_BYTE = 300
+COMPILE_MEMORY_BASE = 200e6  # [bytes]
+
+
+def available_memory() -> float | None:
+    """Memory available to a new process [bytes] (Linux ``MemAvailable``), or None where unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def memory_refusal(source: Path) -> str | None:
+    """Why the C file ``source`` is not compiled here (its compile would need more memory than is available,
+    :data:`COMPILE_MEMORY_PER_SOURCE_BYTE`), or None."""
+    size = source.stat().st_size
+    needed = COMPILE_MEMORY_BASE + COMPILE_MEMORY_PER_SOURCE_BYTE * size
+    available = available_memory()
+    if available is None or needed <= available:
+        return None
+    return (f"not compiled: {size / 1e6:.0f} MB of C would need about {needed / 1e9:.1f} GB of memory to compile, "
+            f"{available / 1e9:.1f} GB available")
 
 
 class _BuildFailed(Exception):
@@ -135,7 +165,7 @@ def compiled_library(make_generator: Callable[[], ca.CodeGenerator], salt: bytes
         failure: list[str] = []
 
         def write(target: Path) -> None:
-            error = build(source, target / LIBRARY)
+            error = memory_refusal(source) or build(source, target / LIBRARY)
             if error is not None:
                 failure.append(error)
                 raise _BuildFailed(error)
