@@ -417,6 +417,7 @@ def explore_command(args: argparse.Namespace) -> int:
 
 def cache_command(args: argparse.Namespace) -> int:
     """``cache info`` (where, how many entries, size against the cap) or ``cache clear``."""
+    from tdcr_nlp.solve import library_cache
     from tdcr_nlp.solve.disk_cache import DiskCache, default_root
 
     cache = DiskCache(default_root())
@@ -433,6 +434,8 @@ def cache_command(args: argparse.Namespace) -> int:
     if info["other_bytes"] > 0:
         print(f"other files: {info['other_bytes'] / 1e6:.1f} MB (older cache layouts; 'tdcr-nlp cache clear' removes "
               "them)")
+    if failed := len(library_cache.failed_compiles(cache.root)):
+        print(f"compiled libraries whose build failed in the last day (not tried again in the background): {failed}")
     return EXIT_OK
 
 

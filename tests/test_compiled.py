@@ -303,12 +303,13 @@ def test_a_stored_function_gets_a_compiled_twin_noted_then_compiled_and_found(fr
         np.testing.assert_array_equal(ours.full(), theirs.full())
 
 
-def test_a_library_that_would_need_more_memory_than_is_available_is_not_compiled(fresh, monkeypatch):
+def test_a_library_that_would_need_more_memory_than_is_available_is_not_compiled(fresh, monkeypatch, capsys):
     """The compiler is not run on a source whose compile would need more memory than the machine has available
     (a compile of an inverse NLP's Hessian took 12 GB): the reason is the failure, nothing is kept, and the
     caller keeps the VM."""
     import casadi as ca
 
+    from tdcr_nlp.cli import main
     from tdcr_nlp.solve import library_cache
 
     x = ca.SX.sym("x", 2)
@@ -321,6 +322,24 @@ def test_a_library_that_would_need_more_memory_than_is_available_is_not_compiled
         assert library.path is None and library.failure.startswith("not compiled:")
         assert "GB available" in library.failure
     assert not built and disk_cache.shared_cache().lookup("compiled", "memory_test", (library_cache.LIBRARY,)) is None
+    # the failure is marked: the background compile does not start it again (for a day), and cache info says so
+    assert library_cache.recently_failed("memory_test") and library_cache.failed_compiles() == ["memory_test"]
+    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
+    compiled.set_background_compiles(True)
+    try:
+        compiled.note_compiles({"memory_test": ("stored", "memory_test", "f")})
+        assert compiled.start_background_compiles() == 0
+    finally:
+        compiled.set_background_compiles(False)
+    assert main(["cache", "info"]) == 0
+    assert "whose build failed in the last day (not tried again in the background): 1" in capsys.readouterr().out
+    # a build that succeeds removes the mark
+    monkeypatch.setattr(library_cache, "available_memory", lambda: None)
+    with library_cache.compiled_library(lambda: compiled._one_function(function), b"salt",
+                                        lambda source, library: library.write_bytes(b"not a real library") and None,
+                                        "memory_test") as library:
+        assert library.path is not None
+    assert not library_cache.recently_failed("memory_test")
 
 
 def test_available_memory_is_read_where_the_system_reports_it():

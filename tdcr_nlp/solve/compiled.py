@@ -314,13 +314,15 @@ def command_solver_options(solver, compiled_given: bool):
 
 def start_background_compiles() -> int:
     """Start one detached, low-priority process that compiles the noted cores' libraries into the cache
-    (cores another process is compiling already are left to it); returns how many it compiles (0: none started).
-    The noted cores are forgotten either way."""
+    (cores another process is compiling already are left to it, and libraries whose build failed within
+    :data:`~tdcr_nlp.solve.library_cache.FAILED_MARKER_SECONDS` are not tried again); returns how many it
+    compiles (0: none started). The noted cores are forgotten either way."""
     import pickle
     import subprocess
     import sys
 
-    pending = {key: job for key, job in _BACKGROUND["pending"].items() if not library_cache.being_compiled(key)}
+    pending = {key: job for key, job in _BACKGROUND["pending"].items()
+               if not (library_cache.being_compiled(key) or library_cache.recently_failed(key))}
     _BACKGROUND["pending"].clear()
     if not pending or disk_cache.shared_cache() is None:
         return 0

@@ -86,6 +86,9 @@ class Library:
 
 
 COMPILING_MARKER_SECONDS = 1800.0  # a ``compiled/<key>.compiling`` marker younger than this: being compiled
+# a ``compiled/<key>.failed`` marker younger than this: its last build failed (a compiler error, or not enough memory
+# to compile it), so the background compile does not try it again before (``tdcr-nlp cache clear`` removes it)
+FAILED_MARKER_SECONDS = 86400.0
 
 
 def library_key(description) -> str:
@@ -113,14 +116,40 @@ def mark_compiling(key: str, compiling: bool) -> None:
 def compiles_in_progress(root: Path | None = None) -> list[str]:
     """The keys of the libraries marked as being compiled in the cache ``root`` (default:
     :func:`~tdcr_nlp.solve.disk_cache.default_root`; markers younger than :data:`COMPILING_MARKER_SECONDS`)."""
-    folder = (default_root() if root is None else Path(root)) / "compiled"
-    markers = list(folder.glob("*.compiling")) if folder.is_dir() else []
-    return [marker.name[: -len(".compiling")] for marker in markers if _young(marker)]
+    return _marked(root, ".compiling", COMPILING_MARKER_SECONDS)
 
 
-def _young(marker: Path) -> bool:
+def failed_compiles(root: Path | None = None) -> list[str]:
+    """The keys of the libraries whose last build failed less than :data:`FAILED_MARKER_SECONDS` ago."""
+    return _marked(root, ".failed", FAILED_MARKER_SECONDS)
+
+
+def recently_failed(key: str) -> bool:
+    """Whether the last build of the library ``key`` failed less than :data:`FAILED_MARKER_SECONDS` ago."""
+    return _young(default_root() / "compiled" / f"{key}.failed", FAILED_MARKER_SECONDS)
+
+
+def _mark_failed(key: str, failed: bool) -> None:
+    marker = default_root() / "compiled" / f"{key}.failed"
     try:
-        return time.time() - marker.stat().st_mtime < COMPILING_MARKER_SECONDS
+        if failed:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.touch()
+        else:
+            marker.unlink(missing_ok=True)
+    except OSError:
+        pass  # a read-only cache: the next background compile tries again
+
+
+def _marked(root: Path | None, suffix: str, seconds: float) -> list[str]:
+    folder = (default_root() if root is None else Path(root)) / "compiled"
+    markers = list(folder.glob("*" + suffix)) if folder.is_dir() else []
+    return [marker.name[: -len(suffix)] for marker in markers if _young(marker, seconds)]
+
+
+def _young(marker: Path, seconds: float = COMPILING_MARKER_SECONDS) -> bool:
+    try:
+        return time.time() - marker.stat().st_mtime < seconds
     except OSError:
         return False
 
@@ -144,7 +173,8 @@ def compiled_library(make_generator: Callable[[], ca.CodeGenerator], salt: bytes
     version) names the entry. An intact entry is used as it is; otherwise ``build(source, library)`` (the
     compiler: it writes ``library`` from ``source`` and returns None, or the error it reports) fills a new entry,
     or, without a usable cache, a library in the temporary folder that is removed when the block ends (a library
-    loaded by then stays mapped). A failed build keeps nothing. ``lookup_only`` (with ``key``): nothing is
+    loaded by then stays mapped). A failed build keeps nothing but a marker that it failed (:func:`recently_failed`,
+    which the background compile heeds). ``lookup_only`` (with ``key``): nothing is
     generated or compiled; a library not in the cache is ``path=None`` with ``failure="not compiled yet"``.
     """
     cache = shared_cache()
@@ -178,4 +208,6 @@ def compiled_library(make_generator: Callable[[], ca.CodeGenerator], salt: bytes
                 folder = Path(tmp)
         except _BuildFailed:
             folder = None
+        if cache is not None and not from_cache:
+            _mark_failed(key, folder is None)
         yield Library(None if folder is None else folder / LIBRARY, from_cache, key, failure[0] if failure else "")
