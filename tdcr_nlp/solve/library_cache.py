@@ -98,19 +98,22 @@ def library_key(description) -> str:
     return function_key("compiled", description)
 
 
-def _compiling_marker(key: str) -> Path:
-    return default_root() / "compiled" / f"{key}.compiling"
+def _marker(key: str, suffix: str) -> Path:
+    return default_root() / "compiled" / f"{key}{suffix}"
+
+
+def _set_marker(marker: Path, on: bool) -> None:
+    if on:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+    else:
+        marker.unlink(missing_ok=True)
 
 
 def mark_compiling(key: str, compiling: bool) -> None:
     """Create (``compiling``) or remove the marker that a process is compiling the library ``key``
     (:func:`being_compiled`); raises OSError when it cannot be created."""
-    marker = _compiling_marker(key)
-    if compiling:
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.touch()
-    else:
-        marker.unlink(missing_ok=True)
+    _set_marker(_marker(key, ".compiling"), compiling)
 
 
 def compiles_in_progress(root: Path | None = None) -> list[str]:
@@ -126,17 +129,12 @@ def failed_compiles(root: Path | None = None) -> list[str]:
 
 def recently_failed(key: str) -> bool:
     """Whether the last build of the library ``key`` failed less than :data:`FAILED_MARKER_SECONDS` ago."""
-    return _young(default_root() / "compiled" / f"{key}.failed", FAILED_MARKER_SECONDS)
+    return _young(_marker(key, ".failed"), FAILED_MARKER_SECONDS)
 
 
 def _mark_failed(key: str, failed: bool) -> None:
-    marker = default_root() / "compiled" / f"{key}.failed"
     try:
-        if failed:
-            marker.parent.mkdir(parents=True, exist_ok=True)
-            marker.touch()
-        else:
-            marker.unlink(missing_ok=True)
+        _set_marker(_marker(key, ".failed"), failed)
     except OSError:
         pass  # a read-only cache: the next background compile tries again
 
@@ -157,7 +155,7 @@ def _young(marker: Path, seconds: float = COMPILING_MARKER_SECONDS) -> bool:
 def being_compiled(key: str) -> bool:
     """Whether a process marked the library ``key`` as being compiled less than
     :data:`COMPILING_MARKER_SECONDS` ago (a marker left by a killed process counts no longer)."""
-    return _young(_compiling_marker(key))
+    return _young(_marker(key, ".compiling"))
 
 
 @contextmanager
