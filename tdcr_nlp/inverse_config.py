@@ -427,7 +427,7 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
                 if best else plan.message))
             success = plan.success
         elif isinstance(cfg, PlaceLocksFile) and cfg.task is not None:
-            result, summary = _run_task_placement(config, out, progress, execution)
+            result, summary = _run_task_placement(config, out, progress, execution, solver)
             document["result"] = to_record(result)
             success = result.success
         elif isinstance(cfg, PlaceLocksFile):
@@ -488,8 +488,9 @@ def run_inverse(config: InverseConfig, out: str | os.PathLike, show_progress: bo
     return {"success": bool(success), "summary": summary, "elapsed_s": document["elapsed_s"]}
 
 
-def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
-    """``place-locks`` with a ``task``: ranked layouts (rows.csv), landscape and best shapes (PNG)."""
+def _run_task_placement(config: InverseConfig, out: Path, progress, execution, solver):
+    """``place-locks`` with a ``task``: ranked layouts (rows.csv), landscape and best shapes (PNG); ``solver``: the
+    command's solver options (:func:`run_inverse`'s)."""
     from tdcr_nlp.analysis.inverse.placement import place_locks_for_task
     from tdcr_nlp.inverse_report import ranked_page
     from tdcr_nlp.plotting import plot_layout_shapes, plot_task_landscape
@@ -497,7 +498,6 @@ def _run_task_placement(config: InverseConfig, out: Path, progress, execution):
     cfg, scenario = config.config, config.scenario
     assert isinstance(cfg, PlaceLocksFile) and cfg.task is not None  # called for a place-locks task
     task, robot = cfg.task, scenario.robot
-    solver = command_solver_options(scenario.solver, scenario.compiled_given)  # unset: compiled where cached
     if task.target is not None:
         t = task.target
         target = PlanTarget(tip_position=None if t.tip_position_m is None else tuple(t.tip_position_m),

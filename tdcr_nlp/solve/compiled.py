@@ -187,13 +187,21 @@ def stored_function_library(store_key: str, name: str, build_missing: bool = Fal
             if not build_missing and _BACKGROUND["on"]:
                 _BACKGROUND["pending"].setdefault(key, ("stored", store_key, name))
             return None
-        try:
-            return ca.external(name, str(built.path))
-        except RuntimeError as error:
-            if "KeyboardInterrupt" in str(error):
-                raise KeyboardInterrupt from None
-            built.discard("does not load")
-            return None
+        loaded = _externals(built, (name,))
+        return None if loaded is None else loaded[name]
+
+
+def _externals(built: library_cache.Library, names: tuple[str, ...]) -> dict | None:
+    """``{name: ca.external}`` of the Functions ``names`` of the library ``built``, or None when it does not load
+    (its cache entry is then discarded with a warning; a Ctrl-C while loading stays a Ctrl-C)."""
+    assert built.path is not None  # (a built library)
+    try:
+        return {name: ca.external(name, str(built.path)) for name in names}
+    except RuntimeError as error:
+        if "KeyboardInterrupt" in str(error):
+            raise KeyboardInterrupt from None
+        built.discard("does not load")
+        return None
 
 
 def _library_key(core, salt: bytes) -> str | None:
@@ -246,12 +254,8 @@ def compiled_functions(problem, build_missing: bool = True) -> CompiledFunctions
                 return result
             library = built.path
             note = f"loaded {library}" if built.from_cache else f"compiled {library}"
-            try:
-                functions = {name: ca.external(name, str(library)) for name in COMPILED_NAMES}
-            except RuntimeError as error:
-                if "KeyboardInterrupt" in str(error):
-                    raise KeyboardInterrupt from None
-                built.discard("does not load")
+            functions = _externals(built, COMPILED_NAMES)
+            if functions is None:
                 result = _virtual_machine(problem, time.perf_counter() - start,
                                           "compiled library does not load: CasADi virtual machine")
                 _LOADED[key] = result

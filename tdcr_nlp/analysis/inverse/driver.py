@@ -211,7 +211,7 @@ def gauss_newton_function(nlp: SequenceNlp, compiled: bool | str = False) -> ca.
             else:
                 function = nlp.gauss_newton_function()
                 store_functions(cache, "functions", key, {"gauss_newton": function})
-            if compiled is True and resolve_compiled(compiled):
+            if compiled is True:
                 function = stored_function_library(key, "gauss_newton", build_missing=True) or function
     else:
         function = nlp.gauss_newton_function()
