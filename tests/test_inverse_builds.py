@@ -108,7 +108,7 @@ def test_same_shape_with_a_shared_jacobian_is_identical_to_separate_builds():
 
     shared, separate = run(True), run(False)
     assert shared.success and separate.success, (shared.message, separate.message)
-    assert len(shared.phases) == len(separate.phases) == 2
+    assert len(shared.phases) == len(separate.phases) >= 2  # a third: the escape from a symmetric answer
     assert [p.iterations for p in shared.phases] == [p.iterations for p in separate.phases]
     for a, b in zip(shared.phases, separate.phases, strict=True):
         assert np.array_equal(a.w, b.w)

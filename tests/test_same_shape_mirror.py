@@ -76,3 +76,37 @@ def test_mirrored_starts_get_the_one_canonical_answer():
     # the optimum is genuinely not symmetric: its mirror is another shape, millimetres away
     assert np.max(np.abs(first.disk_positions[:, 1])) > 1e-3
     assert abs(first.tensions[0, 1] - first.tensions[0, 2]) > 0.1
+
+
+@pytest.mark.slow
+def test_same_shape_vi_b_answer_does_not_depend_on_rounding_of_the_cmi_phase_start(monkeypatch, tmp_path):
+    """``tdcr-nlp same-shape configs/inverse/same_shape_vi_b.yaml`` with the CMI phase's start moved by 1e-15
+    relative (seeded): without the escape from a mirror-symmetric answer, seeds 2 and 3 ended at the symmetric saddle
+    between the two mirror optima (tensions 0.024 N away, objective 2.10929 against 2.10927); every run now gives the
+    one canonical answer."""
+    import json
+
+    from tdcr_nlp.analysis.inverse import same_shape
+    from tdcr_nlp.cli import main
+
+    original = same_shape.run_ipopt
+    answers = []
+    for seed in range(4):
+        calls = []
+
+        def perturbed(nlp, solver, build, w0, p, seed=seed, calls=calls, **bounds):
+            calls.append(1)
+            if len(calls) == 1:  # the CMI phase (the shape fit runs in the driver)
+                w0 = np.asarray(w0) * (1 + 1e-15 * np.random.default_rng(seed).uniform(-1, 1, len(w0)))
+            return original(nlp, solver, build, w0, p, **bounds)
+
+        monkeypatch.setattr(same_shape, "run_ipopt", perturbed)
+        out = tmp_path / str(seed)
+        assert main(["same-shape", "configs/inverse/same_shape_vi_b.yaml", "--out", str(out), "--quiet"]) == 0
+        answers.append(json.loads((out / "result.json").read_text())["result"])
+    tensions = [np.array(answer["tensions_N"]) for answer in answers]
+    positions = [np.array(answer["disk_positions_m"]) for answer in answers]
+    for k in range(1, len(answers)):
+        np.testing.assert_allclose(tensions[k], tensions[0], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(positions[k], positions[0], rtol=0, atol=1e-9)
+    assert abs(tensions[0][0, 1] - tensions[0][0, 2]) > 0.01  # the mirror-asymmetric optimum

@@ -35,6 +35,11 @@ MIRROR_TARGET_TOLERANCE_M = 1e-12
 # Tensions [N] closer than this to their mirror's count as equal in the canonical order (the NLP's answers agree to
 # a few 1e-9 N across rounding; a genuinely mirror-asymmetric pair differs by far more)
 MIRROR_TENSION_TOLERANCE_N = 1e-6
+# A mirror-symmetric CMI-phase answer of a mirror-symmetric problem may be the saddle between a mirror pair of optima
+# (IPOPT stops at any KKT point, and from a symmetric start only rounding leaves the symmetric plane): the phase is
+# run again from the answer with every mirror pair's scaled tensions moved apart by this much, and the run that
+# ends lower is kept (docs/scenario.md, "Inverse problem kind: same_shape")
+MIRROR_ESCAPE_STEP = 1e-3
 
 
 # ====================================================================================== 1. same shape
@@ -128,6 +133,26 @@ def is_canonical(tensions: np.ndarray, permutation: np.ndarray) -> bool:
         if abs(difference) > MIRROR_TENSION_TOLERANCE_N:
             return bool(difference > 0.0)
     return True
+
+
+def _is_mirror_symmetric(tensions: np.ndarray, permutation: np.ndarray) -> bool:
+    """Whether ``tensions`` (T, n_tendons) [N] equal their mirror image to ``MIRROR_TENSION_TOLERANCE_N``."""
+    return bool(np.all(np.abs(tensions - tensions[:, permutation]) <= MIRROR_TENSION_TOLERANCE_N))
+
+
+def _mirror_asymmetric(nlp, w: np.ndarray, permutation: np.ndarray) -> np.ndarray:
+    """``w`` with the scaled tensions of every mirror pair ``(k, permutation[k])``, ``k < permutation[k]``, of every
+    step moved apart by ``MIRROR_ESCAPE_STEP`` (``k`` up, its mirror down)."""
+    moved = np.array(w, dtype=float)
+    pairs = [(k, int(m)) for k, m in enumerate(permutation) if k < m]
+    for e in nlp.steps[0]:
+        if e == 0:
+            continue
+        block = nlp.variables.slices[("tau", 0, e)]
+        for k, m in pairs:
+            moved[block.start + k] += MIRROR_ESCAPE_STEP
+            moved[block.start + m] -= MIRROR_ESCAPE_STEP
+    return moved
 
 
 def _weighted_stats(errors: np.ndarray, weights: np.ndarray) -> tuple[float, float]:
@@ -231,6 +256,14 @@ def find_same_shape(
             c_lbg, c_ubg = cnlp.constraint_bounds(distance_tolerance=shape_tolerance, weights=weights)
             phase2 = run_ipopt(cnlp, c_ipopt, c_build, cw0, cp, lbx=c_lbx, ubx=c_ubx, lbg=c_lbg, ubg=c_ubg)
             phases.append(phase2)
+            permutation = mirror_permutation(robot, steps, environment, target, weights)
+            if phase2.success and permutation is not None and _is_mirror_symmetric(
+                    nlp_tensions(cnlp, phase2.w), permutation):
+                escape = run_ipopt(cnlp, c_ipopt, 0.0, _mirror_asymmetric(cnlp, phase2.w, permutation), cp,
+                                   lbx=c_lbx, ubx=c_ubx, lbg=c_lbg, ubg=c_ubg)
+                phases.append(escape)
+                if escape.success and escape.objective < phase2.objective:
+                    phase2 = escape
             if phase2.success:
                 best, active_nlp, p = phase2, cnlp, cp
                 assert cnlp.cmi is not None  # built with compliance=True
