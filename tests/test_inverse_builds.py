@@ -1,7 +1,8 @@
 """Tests of what the inverse commands share between NLP builds (docs/benchmarks.md, "Inverse commands: where the
 time goes"): the CMI phase's solver reuses the shape-fit phase's constraint Jacobian, the Gauss-Newton
 Function differentiates only the equilibrium rows, and plan orders with one NLP signature are one executor
-piece. Each shortcut must give exactly the values (and so the iterates and answers) of the build it replaces.
+piece. Each shortcut must give exactly the values (and so the iterates and answers) of the build it replaces;
+the CMI phase's gradient by the adjoint gives them to rounding, and the answers to 1e-9 m.
 """
 
 from __future__ import annotations
@@ -210,3 +211,47 @@ def test_gauss_newton_functions_from_the_disk_cache_give_the_same_calibration(tm
         assert result.fit is not None and uncached.fit is not None
         assert result.fit.iterations == uncached.fit.iterations
         assert result.train_rms_m == uncached.train_rms_m
+
+
+def test_cmi_gradient_by_the_adjoint_equals_reverse_mode_through_the_objective():
+    """The CMI phase's ``grad_f`` (``SequenceNlp.objective_gradient_function``, docs/model.md section 11, "The CMI's
+    gradient"): the adjoint of the tip compliance gives CasADi's reverse-mode gradient of ``f`` to rounding (not bit
+    for bit: LU solves at run time instead of the symbolic solve), for every objective weight, at bent states."""
+    robot, model = _robot(), ModelOptions()
+    cmi = build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,), compliance=True))
+    assert cmi.objective_gradient_function() is not None
+    assert build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,))).objective_gradient_function() is None
+    lifted = build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,), compliance=True, compliance_form="lifted"))
+    assert lifted.objective_gradient_function() is None  # its CMI needs no solve: differentiated as it is
+    reverse = ca.Function("reverse", [cmi.nlp["x"], cmi.nlp["p"]],
+                          [cmi.nlp["f"], ca.gradient(cmi.nlp["f"], cmi.nlp["x"])]).expand()
+    adjoint = cmi.objective_gradient_function()
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        w = 0.2 * rng.standard_normal(cmi.n_w)  # bent (scaled curvatures up to about 0.5), tensions up to 0.6 tau_s
+        p = cmi.base_parameters(robot)
+        cmi.set_layouts(p, (LAYOUTS,))
+        for name in ("w_shape", "w_direction", "w_effort", "w_cmi"):
+            cmi.parameters.set(p, name, rng.uniform(-1.0, 1.0))
+        f_ref, g_ref = (v.full().ravel() for v in reverse(w, p))
+        f_adj, g_adj = (v.full().ravel() for v in adjoint(w, p))
+        assert np.all(np.isfinite(g_ref)) and np.max(np.abs(g_ref)) > 1e-3
+        assert f_adj[0] == pytest.approx(f_ref[0], rel=1e-10)
+        np.testing.assert_allclose(g_adj, g_ref, rtol=0, atol=1e-9 * np.max(np.abs(g_ref)))
+
+
+def test_cmi_phase_with_the_adjoint_gradient_reaches_the_automatic_gradient_answer():
+    robot = _robot()
+    target = target_from_sequence(robot, TARGET)
+    results = [find_same_shape(robot, target, START, cmi_objective="max", shape_tolerance=2e-3,
+                               options=InverseOptions(cmi_gradient=gradient)) for gradient in ("adjoint", "automatic")]
+    for result in results:
+        assert result.success, result.message
+        assert len(result.phases) >= 2 and result.phases[1].iterations > 5
+    adjoint, automatic = results
+    np.testing.assert_allclose(adjoint.disk_positions, automatic.disk_positions, rtol=0, atol=1e-9)
+    # the tendons' common mode barely moves the shape or the CMI (only the 1e-4 effort term holds it): 1e-6 N
+    np.testing.assert_allclose(adjoint.tensions, automatic.tensions, rtol=0, atol=1e-6)
+    assert adjoint.cmi == pytest.approx(automatic.cmi, rel=1e-9)
+    with pytest.raises(Exception, match="cmi_gradient"):
+        InverseOptions(cmi_gradient="finite differences")

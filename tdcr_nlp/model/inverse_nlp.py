@@ -59,6 +59,7 @@ from tdcr_nlp.model.layout import LockedLengthRule as Rule
 from tdcr_nlp.model.layout import layout_masks, locked_length_rules, locked_portions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.parameters import VectorBlocks
 from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key
+from tdcr_nlp.model.tip_compliance import det3, tip_compliance_function, tip_compliance_gradient_function
 from tdcr_nlp.robot import Robot
 
 COMPLIANCE_FORMS = ("solve", "lifted")
@@ -155,46 +156,14 @@ def sequence_signature(layouts) -> tuple:
     return (needs_rest, tuple(steps))
 
 
-# ------------------------------------------------------------------------------------------ tip compliance
-_TIP_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core while it lives (not by id())
-
-
-def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
-    """SX Function ``(x, p) -> (C_t, J, J_f, J_tip)`` of a core (cached per core).
-
-    ``J = dr/dx``, ``J_f = dr/df_tip`` (the tip-force entries of the ``wrenches`` block), ``J_tip = dO_n/dx`` and
-    the translational tip compliance ``C_t = -J_tip J^{-1} J_f`` [m/N] (a symbolic linear solve).
-    """
-    if core not in _TIP_CACHE:
-        x = ca.SX.sym("x", core.n_x)
-        p = ca.SX.sym("p", core.parameter_blocks.size)
-        r = core.functions["residual"](x, p)
-        start = core.parameter_blocks.slices["wrenches"].start + 6 * (n_disks - 1)
-        force = p[start : start + 3]
-        pose = core.functions["tip_pose_jacobian"](x)[0]
-        j_x, j_f, j_tip = ca.jacobian(r, x), ca.jacobian(r, force), ca.jacobian(pose[0:3], x)
-        c_t = -ca.mtimes(j_tip, ca.solve(j_x, j_f))
-        function = ca.Function("tip_compliance", [x, p], [c_t, j_x, j_f, j_tip], ["x", "p"],
-                               ["C_t", "J", "J_f", "J_tip"])
-        _TIP_CACHE[core] = function
-    return _TIP_CACHE[core]
-
-
 def curvature_count(core: StaticsCore) -> int:
     """Number of curvature unknowns of a core (the rest of ``x`` are internal moments)."""
     return core.n_x - core.n_moment_components * core.n_portions - core.n_holes
 
 
-def _det3(m) -> ca.MX:
-    return (
-        m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
-        - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-        + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
-    )
-
-
 # ------------------------------------------------------------------------------------------ the NLP
 _GN_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP while it lives (not by id())
+_GRADIENT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
 
 
 @dataclass(frozen=True)
@@ -308,6 +277,7 @@ class SequenceNlp:
     build_time_s: float
     shape_residuals: ca.MX | None = None
     sensitivity_start: ca.Function | None = None
+    cmi_objective: tuple | None = None
 
     @property
     def n_w(self) -> int:
@@ -318,6 +288,25 @@ class SequenceNlp:
         """Indices (int, in constraint order) of the equilibrium constraints ``("equilibrium", s, e)`` in ``g``."""
         return np.concatenate([np.arange(self.constraints.slices[key].start, self.constraints.slices[key].stop)
                                for key in self.constraints.keys("equilibrium")]).astype(int)
+
+    def objective_gradient_function(self) -> ca.Function | None:
+        """``(x, p) -> (f, grad_f_x)``: the objective and its exact gradient in ``w``, the CMI term's by its adjoint
+        (:func:`tip_compliance_gradient_function`, chained to ``w`` by one reverse sweep through the final step's
+        ``x`` and ``p``), in the signature of ``ca.nlpsol``'s ``grad_f`` option; None without a CMI term in the
+        ``solve`` form. An MX Function (its linear solves run at evaluation time, so it is not expanded); the
+        gradient equals CasADi's reverse mode through ``f`` to rounding, and ``f`` differs from ``nlp["f"]`` by
+        rounding only (its determinant from an LU instead of a QR factorisation). Cached per NLP."""
+        if self.cmi_objective is None:
+            return None
+        if self not in _GRADIENT_CACHE:
+            rest, w_cmi, x_final, p_final, gradient_function = self.cmi_objective
+            w = self.nlp["x"]
+            phi, phi_x, phi_p = gradient_function(x_final, p_final)
+            chained = ca.jtimes(ca.vertcat(x_final, p_final), w, ca.vertcat(phi_x, phi_p), True)
+            _GRADIENT_CACHE[self] = ca.Function(
+                "nlp_grad_f", [w, self.nlp["p"]], [rest + w_cmi * phi, ca.gradient(rest, w) + w_cmi * chained],
+                ["x", "p"], ["f", "grad_f_x"])
+        return _GRADIENT_CACHE[self]
 
     def gauss_newton_function(self) -> ca.Function:
         """``(w, p) -> (g_eq, dg_eq/dw, e, de/dw)``: the equilibrium constraints (rows :meth:`equilibrium_rows` of
@@ -537,12 +526,15 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
             c_t = ca.mtimes(j_tip, sensitivity)
             consistent = ca.vec(-ca.solve(j_x, j_f) / column_scale)  # S where the sensitivity equations hold
             sensitivity_start = (w, par, consistent)
-        det = _det3(c_t)
+        det = det3(c_t)
         objective_cmi = 0.5 * ca.log(det * det + 1e-300)
         cmi_function = ca.Function("cmi", [w.vector(), par.vector()], [ca.sqrt(det * det)], ["w", "p"], ["cmi"])
 
-    f = (w_shape * objective_shape + w_direction * objective_direction
-         + w_effort * objective_effort + w_cmi * objective_cmi)
+    objective_rest = w_shape * objective_shape + w_direction * objective_direction + w_effort * objective_effort
+    f = objective_rest + w_cmi * objective_cmi
+    cmi_objective = None
+    if spec.compliance and spec.compliance_form == "solve":
+        cmi_objective = (objective_rest, w_cmi, x0, p0, tip_compliance_gradient_function(core0, n))
     w_vec, p_vec, g_vec = w.vector(), par.vector(), con.vector()
     final_positions = ca.horzcat(*[c.functions["disk_frames"](xf)[0:3, list(range(3, 4 * (n + 1), 4))]
                                    for c, xf, _ in finals])
@@ -565,4 +557,5 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
         build_time_s=time.perf_counter() - start,
         shape_residuals=ca.vertcat(*residual_blocks),
         sensitivity_start=start_function,
+        cmi_objective=cmi_objective,
     )

@@ -65,6 +65,12 @@ class InverseOptions:
     share_constraint_jacobian : bool
         Solvers of NLPs with the same constraints reuse one constraint Jacobian Function (:func:`ipopt_solver`;
         the same values). False: every solver differentiates its own (for tests that compare the two).
+    cmi_gradient : str
+        ``adjoint`` (default) or ``automatic``: the gradient of a limited-memory CMI phase's objective by the
+        adjoint of the tip compliance (:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.objective_gradient_function`:
+        linear solves with the Jacobian at run time, 2-3x cheaper to evaluate, no symbolic differentiation of the
+        compliance's solve when the solver is built), or CasADi's reverse mode through the whole objective. The
+        same gradient to rounding (docs/benchmarks.md, "The CMI's gradient by its adjoint").
     """
 
     max_tension: float = 10.0
@@ -78,6 +84,7 @@ class InverseOptions:
     expand: bool = True
     verbose: bool = False
     share_constraint_jacobian: bool = True
+    cmi_gradient: str = "adjoint"
 
     def __post_init__(self) -> None:
         if not self.max_tension > 0:
@@ -85,6 +92,8 @@ class InverseOptions:
         if self.compliance_hessian not in ("limited-memory", "exact"):
             raise OptionsError("compliance_hessian must be 'limited-memory' or 'exact'; "
                                f"got {self.compliance_hessian!r}")
+        if self.cmi_gradient not in ("adjoint", "automatic"):
+            raise OptionsError(f"cmi_gradient must be 'adjoint' or 'automatic'; got {self.cmi_gradient!r}")
         if self.effort_weight < 0:
             raise OptionsError(f"effort_weight must be >= 0; got {self.effort_weight}")
 
@@ -137,10 +146,11 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     NLPs with the same constraints (:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlpSpec.constraint_spec`: the
     shape-fit phase and the CMI phase of same-shape and planning) share one constraint Jacobian: the second
     solver gets the first one's ``nlp_jac_g`` Function (the same SX, so the same values and iterates) instead of
-    differentiating ``g`` again (docs/benchmarks.md, "Inverse commands: where the time goes").
+    differentiating ``g`` again (docs/benchmarks.md, "Inverse commands: where the time goes"). A limited-memory
+    CMI phase gets its objective's gradient by the adjoint (``options.cmi_gradient``) as ``grad_f``.
     """
     key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand,
-           options.share_constraint_jacobian, tuple(ipopt_settings))
+           options.share_constraint_jacobian, options.cmi_gradient, tuple(ipopt_settings))
     cached = _SOLVERS.get(key)
     if cached is not None:
         return cached[1], 0.0
@@ -151,6 +161,10 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     opts = ipopt_options(options, hessian, ipopt_settings)
     if shared is not None and shared[:3] == blocks:
         opts["jac_g"] = shared[3]
+    if hessian == "limited-memory" and options.cmi_gradient == "adjoint":
+        gradient = nlp.objective_gradient_function()
+        if gradient is not None:
+            opts["grad_f"] = gradient
     solver = ca.nlpsol(f"inverse_{next(_SOLVER_NUMBERS)}", "ipopt", nlp.nlp, opts)
     if options.share_constraint_jacobian and shared is None:
         _CONSTRAINT_JACOBIANS.put(jacobian_key, (*blocks, solver.get_function("nlp_jac_g")))
