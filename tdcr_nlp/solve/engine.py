@@ -47,7 +47,11 @@ class FunctionBuffers:
             self.buffer.set_arg(i, memoryview(values))  # type: ignore[call-arg, arg-type]
         for i, values in enumerate(self.nonzeros):
             self.buffer.set_res(i, memoryview(values))  # type: ignore[call-arg, arg-type]
-        self._triplets = [sp.get_triplet() for sp in self.sparsity]
+        # per output, fixed: its shape, whether it is dense, and its nonzeros' (row, column) indices as index arrays
+        # (CasADi's Sparsity queries and list indexing cost microseconds per call on the hot path)
+        self._shapes = [sp.shape for sp in self.sparsity]
+        self._dense = [sp.is_dense() for sp in self.sparsity]
+        self._triplets = [tuple(np.asarray(v, dtype=np.intp) for v in sp.get_triplet()) for sp in self.sparsity]
         for i in range(function.n_in()):
             if not function.sparsity_in(i).is_dense():
                 raise ModelError(f"{function.name()}: input {i} must be dense for FunctionBuffers")
@@ -63,14 +67,14 @@ class FunctionBuffers:
     def dense(self, index: int) -> np.ndarray:
         """Output ``index`` of the last evaluation as a dense matrix."""
         rows, cols = self._triplets[index]
-        out = np.zeros(self.sparsity[index].shape)
+        out = np.zeros(self._shapes[index])
         out[rows, cols] = self.nonzeros[index]
         return out
 
     def dense_column_major(self, index: int) -> np.ndarray:
         """Output ``index`` of the last evaluation, dense, when its sparsity is dense (a copy)."""
-        if self.sparsity[index].is_dense():
-            return self.nonzeros[index].reshape(self.sparsity[index].shape, order="F").copy()
+        if self._dense[index]:
+            return self.nonzeros[index].reshape(self._shapes[index], order="F").copy()
         return self.dense(index)
 
 
