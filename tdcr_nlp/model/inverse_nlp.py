@@ -262,6 +262,9 @@ class SequenceNlp:
         ``vec(sqrt(W_s) (R^T m_s - O_s)) / L`` of every sequence (least-squares residuals).
     sensitivity_start : ca.Function or None
         ``(w, p) -> S`` (lifted form): the sensitivity unknowns consistent with ``w``'s equilibria (a start).
+    cmi_objective : tuple or None
+        ``(f without the CMI term, w_cmi, x, p, core)`` of sequence 0's final step (``solve`` form with a CMI
+        term): what :meth:`objective_gradient_function` differentiates.
     """
 
     spec: SequenceNlpSpec
@@ -299,9 +302,9 @@ class SequenceNlp:
         if self.cmi_objective is None:
             return None
         if self not in _GRADIENT_CACHE:
-            rest, w_cmi, x_final, p_final, gradient_function = self.cmi_objective
+            rest, w_cmi, x_final, p_final, core = self.cmi_objective
             w = self.nlp["x"]
-            phi, phi_x, phi_p = gradient_function(x_final, p_final)
+            phi, phi_x, phi_p = tip_compliance_gradient_function(core, self.spec.robot.n_disks)(x_final, p_final)
             chained = ca.jtimes(ca.vertcat(x_final, p_final), w, ca.vertcat(phi_x, phi_p), True)
             _GRADIENT_CACHE[self] = ca.Function(
                 "nlp_grad_f", [w, self.nlp["p"]], [rest + w_cmi * phi, ca.gradient(rest, w) + w_cmi * chained],
@@ -534,7 +537,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     f = objective_rest + w_cmi * objective_cmi
     cmi_objective = None
     if spec.compliance and spec.compliance_form == "solve":
-        cmi_objective = (objective_rest, w_cmi, x0, p0, tip_compliance_gradient_function(core0, n))
+        cmi_objective = (objective_rest, w_cmi, x0, p0, core0)
     w_vec, p_vec, g_vec = w.vector(), par.vector(), con.vector()
     final_positions = ca.horzcat(*[c.functions["disk_frames"](xf)[0:3, list(range(3, 4 * (n + 1), 4))]
                                    for c, xf, _ in finals])

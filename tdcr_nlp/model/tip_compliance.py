@@ -37,6 +37,11 @@ def cofactors3(m):
 _TIP_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core while it lives (not by id())
 
 
+def _tip_force_start(core: StaticsCore, n_disks: int) -> int:
+    """Index in ``p`` of the tip force (the first three entries of disk ``n``'s block of ``wrenches``)."""
+    return core.parameter_blocks.slices["wrenches"].start + 6 * (n_disks - 1)
+
+
 def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
     """SX Function ``(x, p) -> (C_t, J, J_f, J_tip)`` of a core (cached per core).
 
@@ -47,7 +52,7 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
         x = ca.SX.sym("x", core.n_x)
         p = ca.SX.sym("p", core.parameter_blocks.size)
         r = core.functions["residual"](x, p)
-        start = core.parameter_blocks.slices["wrenches"].start + 6 * (n_disks - 1)
+        start = _tip_force_start(core, n_disks)
         force = p[start : start + 3]
         pose = core.functions["tip_pose_jacobian"](x)[0]
         j_x, j_f, j_tip = ca.jacobian(r, x), ca.jacobian(r, force), ca.jacobian(pose[0:3], x)
@@ -83,7 +88,7 @@ def tip_compliance_gradient_function(core: StaticsCore, n_disks: int) -> ca.Func
         xs, ps = ca.SX.sym("x", n_x), ca.SX.sym("p", n_p)
         y_sym, v_sym, k_sym = ca.SX.sym("Y", n_x, 3), ca.SX.sym("V", n_x, 3), ca.SX.sym("K", 3, 3)
         r = core.functions["residual"](xs, ps)
-        start = core.parameter_blocks.slices["wrenches"].start + 6 * (n_disks - 1)
+        start = _tip_force_start(core, n_disks)
         direction = ca.SX.zeros(n_p, 3)
         for k in range(3):
             direction[start + k, k] = 1
