@@ -29,6 +29,19 @@ def _png(figure) -> bytes:
     return buffer.getvalue()
 
 
+def _skip_artist_set_docstrings() -> None:
+    """In the figure process only, which draws PNGs and exits: no ``set()`` signature and docstring for each
+    Artist class matplotlib defines. matplotlib composes them by introspecting every property setter of its
+    100-odd Artist classes as it imports them, 0.1-0.3 s of its 0.5 s import here, and nothing in this process
+    reads them (docs/benchmarks.md, "The figure process skips matplotlib's set() docstrings"). ``set()`` itself
+    is unchanged (each class keeps a parent's, which calls ``Artist.set``), and so are the figures' bytes. Where a
+    matplotlib version has no such hook, nothing is skipped."""
+    import matplotlib.artist
+
+    if hasattr(matplotlib.artist.Artist, "_update_set_signature_and_docstring"):
+        matplotlib.artist.Artist._update_set_signature_and_docstring = classmethod(lambda cls: None)
+
+
 def _draw_shapes(connection, parent_end) -> None:
     """The figure process: import matplotlib (while the parent solves), then draw every ``(name, geometry,
     heading)`` it is sent into PNG bytes, and send them all back when asked (``"collect"``); a figure that fails
@@ -36,6 +49,7 @@ def _draw_shapes(connection, parent_end) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the parent's to handle; it ends this process
     parent_end.close()  # so that the parent's end closing (it exits, however) ends this process
     try:
+        _skip_artist_set_docstrings()
         from tdcr_nlp.plotting import shape_figure
 
         drawn: dict[str, bytes | None] = {}
