@@ -232,6 +232,9 @@ def find_same_shape(
 
     nlp_cmi = float("nan")
     active_nlp = nlp
+    # a symmetric problem's answer and its mirror are both optima (the canonical one is returned, verified below),
+    # and a symmetric answer may be the saddle between them (the CMI phase's escape)
+    permutation = mirror_permutation(robot, steps, environment, target, weights)
     if cmi_objective is not None and phase1.success:
         assert shape_tolerance is not None  # checked above: the CMI objective needs it
         cnlp, c_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
@@ -256,7 +259,6 @@ def find_same_shape(
             c_lbg, c_ubg = cnlp.constraint_bounds(distance_tolerance=shape_tolerance, weights=weights)
             phase2 = run_ipopt(cnlp, c_ipopt, c_build, cw0, cp, lbx=c_lbx, ubx=c_ubx, lbg=c_lbg, ubg=c_ubg)
             phases.append(phase2)
-            permutation = mirror_permutation(robot, steps, environment, target, weights)
             if phase2.success and permutation is not None and _is_mirror_symmetric(
                     nlp_tensions(cnlp, phase2.w), permutation):
                 escape = run_ipopt(cnlp, c_ipopt, 0.0, _mirror_asymmetric(cnlp, phase2.w, permutation), cp,
@@ -273,8 +275,6 @@ def find_same_shape(
 
     tensions = nlp_tensions(active_nlp, best.w)
     nlp_positions = nlp_disk_positions(active_nlp, best.w, p)
-    # a symmetric problem's answer and its mirror are both optima: return the canonical one (verified below)
-    permutation = mirror_permutation(robot, steps, environment, target, weights)
     mirrored = permutation is not None and not is_canonical(tensions, permutation)
     if mirrored:
         assert permutation is not None  # mirrored only with a permutation
