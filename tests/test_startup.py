@@ -148,7 +148,7 @@ def test_cores_loaded_from_the_store_share_the_functions_of_the_curvatures_alone
 def test_a_core_loaded_from_the_store_deserialises_a_function_only_when_it_is_first_asked_for(tmp_path):
     """The store reads a core's entry, but each Function is deserialised when first asked for (a compiled run
     asks for none of the VM's), once, and equals the freshly built one; ``disk_frames`` and ``tip_pose_jacobian``
-    are made on first use too."""
+    are made on first use too, each loading only its own Function of the curvatures."""
     import numpy as np
 
     from tdcr_nlp.model.problem import ModelOptions, build_core, build_core_uncached, geometry_key, set_core_store
@@ -178,14 +178,19 @@ def test_a_core_loaded_from_the_store_deserialises_a_function_only_when_it_is_fi
         assert "residual_jacobian" in core.functions and not dict.__contains__(core.functions, "residual_jacobian")
         first = core.functions["residual_jacobian"]
         assert made == ["residual_jacobian"] and core.functions["residual_jacobian"] is first
-        frames = core.functions["disk_frames"]  # the wrappers, over the deferred Functions of the curvatures
+        frames = core.functions["disk_frames"]  # a wrapper over its own deferred Function of the curvatures only
+        assert made == ["residual_jacobian", "disk_frames_of_curvatures"]
+        pose = core.functions["tip_pose_jacobian"]  # (a run without a compliance never loads this one)
         assert made == ["residual_jacobian", "disk_frames_of_curvatures", "tip_pose_jacobian_of_curvatures"]
+        assert core.functions["disk_frames"] is frames and core.functions["tip_pose_jacobian"] is pose
         fresh = build_core_uncached(robot, options, 1)
         rng = np.random.default_rng(4)
         x, p = rng.normal(scale=2.0, size=core.n_x), rng.normal(size=core.parameter_blocks.size)
         for ours, built in zip(first.call([x, p]), fresh.functions["residual_jacobian"].call([x, p]), strict=True):
             np.testing.assert_array_equal(ours.full(), built.full())
         np.testing.assert_array_equal(frames(x).full(), fresh.functions["disk_frames"](x).full())
+        for ours, built in zip(pose.call([x]), fresh.functions["tip_pose_jacobian"].call([x]), strict=True):
+            np.testing.assert_array_equal(ours.full(), built.full())
     finally:
         disk_cache.function_from_bytes = original
         disk_cache.set_build_cache(previous)

@@ -90,6 +90,8 @@ FUNCTION_NAMES = (
     "rod_forces",
     "backbone_curves",
 )
+# the Functions of x made over the stored Functions of the curvatures (:func:`curvature_wrappers`)
+CURVATURE_WRAPPERS = ("disk_frames", "tip_pose_jacobian")
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,7 +181,7 @@ class FunctionTable(dict):
     def _derivable(self, name: object) -> bool:
         if name == "residual_parameter_jacobian":
             return self._has("residual_parameter_direction")
-        if name in ("disk_frames", "tip_pose_jacobian"):
+        if name in CURVATURE_WRAPPERS:
             return self._n_x is not None and self._has("disk_frames_of_curvatures")
         return False
 
@@ -196,8 +198,8 @@ class FunctionTable(dict):
             function = self[name] = parameter_jacobian(self["residual_parameter_direction"])
             return function
         assert self._n_x is not None
-        self.update(curvature_wrappers(self, self._n_x))
-        return dict.__getitem__(self, name)
+        function = self[name] = curvature_wrappers(self, self._n_x, (name,))[name]
+        return function
 
     def __contains__(self, name: object) -> bool:
         return self._has(name) or self._derivable(name)
@@ -273,22 +275,25 @@ def rod_lengths_function(one: ca.Function, n_disks: int) -> ca.Function:
     return ca.Function("rod_lengths", [q], [lengths], ["q"], ["ell"])
 
 
-def curvature_wrappers(functions: dict, n_x: int) -> dict:
+def curvature_wrappers(functions: dict, n_x: int, names: tuple[str, ...] = CURVATURE_WRAPPERS) -> dict:
     """``disk_frames(x) -> T_base_disk`` (4, 4 (n+1)) and ``tip_pose_jacobian(x) -> (pose, J_pose)`` ((12,),
     (12, n_x)) as thin MX Functions of the whole unknown vector over the stored Functions of the curvatures
     ``q = x[:n_q]`` (``*_of_curvatures``): the kinematics depends on the curvatures alone, so every portion count
     of one robot and model shares those (:data:`tdcr_nlp.model.problem.PORTION_FREE_FUNCTIONS`), and ``J_pose``
-    is zero in the other columns."""
-    frames_of_q, pose_of_q = functions["disk_frames_of_curvatures"], functions["tip_pose_jacobian_of_curvatures"]
-    n_q = frames_of_q.size1_in(0)
+    is zero in the other columns. ``names``: the wrappers to make (each takes only its own stored Function, so a
+    run that never computes a compliance never loads the tip pose's Jacobian)."""
+    n_q = functions["disk_frames_of_curvatures"].size1_in(0)
     x = ca.MX.sym("x", n_x)
-    pose, pose_jacobian_q = pose_of_q(x[:n_q])
-    pose_jacobian = ca.horzcat(pose_jacobian_q, ca.MX(pose_jacobian_q.size1(), n_x - n_q))
-    return {
-        "disk_frames": ca.Function("disk_frames", [x], [frames_of_q(x[:n_q])], ["x"], ["T_base_disk"]),
-        "tip_pose_jacobian": ca.Function("tip_pose_jacobian", [x], [pose, pose_jacobian], ["x"],
-                                         ["pose", "J_pose"]),
-    }
+    wrappers = {}
+    if "disk_frames" in names:
+        frames_of_q = functions["disk_frames_of_curvatures"]
+        wrappers["disk_frames"] = ca.Function("disk_frames", [x], [frames_of_q(x[:n_q])], ["x"], ["T_base_disk"])
+    if "tip_pose_jacobian" in names:
+        pose, pose_jacobian_q = functions["tip_pose_jacobian_of_curvatures"](x[:n_q])
+        pose_jacobian = ca.horzcat(pose_jacobian_q, ca.MX(pose_jacobian_q.size1(), n_x - n_q))
+        wrappers["tip_pose_jacobian"] = ca.Function("tip_pose_jacobian", [x], [pose, pose_jacobian], ["x"],
+                                                    ["pose", "J_pose"])
+    return wrappers
 
 
 def build_core_uncached(robot: Robot, options: ModelOptions, n_portions: int, functions: dict | None = None,
