@@ -42,11 +42,10 @@ from tdcr_nlp.model.inverse_nlp import (
     layout_masks,
     locked_length_rules,
     nlp_spec,
-    rotation_angles,
-    rotation_matrix,
     sequence_signature,
 )
 from tdcr_nlp.model.problem import ModelOptions
+from tdcr_nlp.model.rotations import rotation_angles, rotation_matrix
 from tdcr_nlp.results_io import to_record
 from tdcr_nlp.robot import seed_robot
 

@@ -58,16 +58,21 @@ def test_cmi_phase_solver_reuses_the_shape_phase_constraint_jacobian():
     cmi_solver, _ = driver.ipopt_solver(cmi, options, "limited-memory")
     shared = fit_solver.get_function("nlp_jac_g")
     assert hash(cmi_solver.get_function("nlp_jac_g")) == hash(shared)  # the same Function object
-    # the Jacobian the CMI solver would have made itself has exactly the same values
-    own = ca.nlpsol("own", "ipopt", cmi.nlp, {"expand": True, "print_time": False, "ipopt.print_level": 0,
-                                               "ipopt.hessian_approximation": "limited-memory"})
+    # the Jacobian the CMI solver would have made itself has exactly the same values: CasADi's from the expanded
+    # NLP, and the one the default CMI solver builds when nothing is shared (SequenceNlp.constraint_jacobian_function)
+    own = ca.nlpsol("own", "ipopt", cmi.differentiable_nlp(), {"expand": True, "print_time": False,
+                                                               "ipopt.print_level": 0,
+                                                               "ipopt.hessian_approximation": "limited-memory"})
     own_jacobian, own_g = own.get_function("nlp_jac_g"), own.get_function("nlp_g")
-    fit_g = fit_solver.get_function("nlp_g")
+    unshared = cmi.constraint_jacobian_function()
+    fit_g, cmi_g = fit_solver.get_function("nlp_g"), cmi_solver.get_function("nlp_g")
     for w, p in _points(cmi):
         g_shared, j_shared = (v.full() for v in shared(w, p))
-        g_own, j_own = (v.full() for v in own_jacobian(w, p))
-        assert np.array_equal(j_shared, j_own) and np.array_equal(g_shared, g_own)
+        for jacobian in (own_jacobian, unshared):
+            g_own, j_own = (v.full() for v in jacobian(w, p))
+            assert np.array_equal(j_shared, j_own) and np.array_equal(g_shared, g_own)
         assert np.array_equal(own_g(w, p).full(), fit_g(w, p).full())
+        assert np.array_equal(cmi_g(w, p).full(), fit_g(w, p).full())
         assert np.all(np.isfinite(j_own)) and np.count_nonzero(j_own) > cmi.n_w
 
 
@@ -223,9 +228,11 @@ def test_cmi_gradient_by_the_adjoint_equals_reverse_mode_through_the_objective()
     assert build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,))).objective_gradient_function() is None
     lifted = build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,), compliance=True, compliance_form="lifted"))
     assert lifted.objective_gradient_function() is None  # its CMI needs no solve: differentiated as it is
-    reverse = ca.Function("reverse", [cmi.nlp["x"], cmi.nlp["p"]],
-                          [cmi.nlp["f"], ca.gradient(cmi.nlp["f"], cmi.nlp["x"])]).expand()
+    symbolic = cmi.differentiable_nlp()  # C_t by the symbolic solve, which CasADi can expand and differentiate
+    reverse = ca.Function("reverse", [symbolic["x"], symbolic["p"]],
+                          [symbolic["f"], ca.gradient(symbolic["f"], symbolic["x"])]).expand()
     adjoint = cmi.objective_gradient_function()
+    objective = ca.Function("f", [cmi.nlp["x"], cmi.nlp["p"]], [cmi.nlp["f"]])  # what the CMI solver evaluates
     rng = np.random.default_rng(3)
     for _ in range(3):
         w = 0.2 * rng.standard_normal(cmi.n_w)  # bent (scaled curvatures up to about 0.5), tensions up to 0.6 tau_s
@@ -235,6 +242,7 @@ def test_cmi_gradient_by_the_adjoint_equals_reverse_mode_through_the_objective()
             cmi.parameters.set(p, name, rng.uniform(-1.0, 1.0))
         f_ref, g_ref = (v.full().ravel() for v in reverse(w, p))
         f_adj, g_adj = (v.full().ravel() for v in adjoint(w, p))
+        assert objective(w, p).full().ravel()[0] == f_adj[0]  # f and grad_f from the same LU solve, bit for bit
         assert np.all(np.isfinite(g_ref)) and np.max(np.abs(g_ref)) > 1e-3
         assert f_adj[0] == pytest.approx(f_ref[0], rel=1e-10)
         np.testing.assert_allclose(g_adj, g_ref, rtol=0, atol=1e-9 * np.max(np.abs(g_ref)))
@@ -255,3 +263,31 @@ def test_cmi_phase_with_the_adjoint_gradient_reaches_the_automatic_gradient_answ
     assert adjoint.cmi == pytest.approx(automatic.cmi, rel=1e-9)
     with pytest.raises(Exception, match="cmi_gradient"):
         InverseOptions(cmi_gradient="finite differences")
+
+
+def test_a_default_cmi_phase_solver_builds_no_symbolic_solve(monkeypatch):
+    """The CMI NLP's objective takes ``C_t`` from an LU at evaluation time, and the default CMI-phase solver
+    (limited-memory, the adjoint gradient) is given every derivative: neither builds the symbolic linear solve of
+    ``tip_compliance_function``. A solver that differentiates the objective (``cmi_gradient="automatic"``) gets
+    ``differentiable_nlp``, built then, with the same objective to rounding."""
+    from tdcr_nlp.model import inverse_nlp
+
+    driver.clear_solver_cache()
+    robot, model, options = _robot(), ModelOptions(rod_points=3), InverseOptions()  # a spec no other test builds
+    built = []
+    original = inverse_nlp.tip_compliance_function
+    monkeypatch.setattr(inverse_nlp, "tip_compliance_function", lambda *a: built.append(a) or original(*a))
+    cmi = build_sequence_nlp(nlp_spec(robot, model, (LAYOUTS,), compliance=True))
+    solver, _ = driver.ipopt_solver(cmi, options, "limited-memory")
+    assert built == [] and not solver.get_function("nlp_f").is_a("SXFunction")
+    automatic, _ = driver.ipopt_solver(cmi, InverseOptions(cmi_gradient="automatic"), "limited-memory")
+    assert len(built) == 1 and automatic.get_function("nlp_f").is_a("SXFunction")
+    runtime = ca.Function("f", [cmi.nlp["x"], cmi.nlp["p"]], [cmi.nlp["f"]])
+    symbolic = ca.Function("f", [cmi.nlp["x"], cmi.nlp["p"]], [cmi.differentiable_nlp()["f"]])
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        w = 0.2 * rng.standard_normal(cmi.n_w)  # bent states, as in the gradient's test above
+        p = cmi.base_parameters(robot)
+        cmi.set_layouts(p, (LAYOUTS,))
+        cmi.parameters.set(p, "w_cmi", 1.0)
+        assert float(runtime(w, p)) == pytest.approx(float(symbolic(w, p)), rel=1e-10)

@@ -30,8 +30,9 @@ Objective (the weights are NLP parameters, so one build serves every phase)::
 
 ``CMI = |det C_t|`` with ``C_t = -(dO_n/dx) (dr/dx)^{-1} (dr/df_tip)`` the translational tip compliance by the
 implicit-function theorem (docs/model.md section 11; the product of the singular values of a 3x3 matrix is the
-absolute value of its determinant). ``compliance_form="solve"``: the inverse is a symbolic linear solve in the
-graph; ``"lifted"``: ``S = dx/df_tip`` is an unknown with the linear constraints ``(dr/dx) S + dr/df_tip = 0``.
+absolute value of its determinant). ``compliance_form="solve"``: the inverse is a linear solve, by an LU at
+evaluation time in ``nlp["f"]`` and symbolic in :meth:`SequenceNlp.differentiable_nlp`; ``"lifted"``:
+``S = dx/df_tip`` is an unknown with the linear constraints ``(dr/dx) S + dr/df_tip = 0``.
 
 Lock layouts are NLP parameters (the portion masks and clamp flags of each step, as in the forward model), so
 one build serves every sequence with the same *signature*: per step, the number of portions and the rule that
@@ -59,7 +60,9 @@ from tdcr_nlp.model.layout import LockedLengthRule as Rule
 from tdcr_nlp.model.layout import layout_masks, locked_length_rules, locked_portions  # noqa: F401 (part of this API)
 from tdcr_nlp.model.parameters import VectorBlocks
 from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key
-from tdcr_nlp.model.tip_compliance import det3, tip_compliance_function, tip_compliance_gradient_function
+from tdcr_nlp.model.rotations import rotation_xyz
+from tdcr_nlp.model.tip_compliance import (det3, log_cmi_function, tip_compliance_function,
+                                           tip_compliance_gradient_function)
 from tdcr_nlp.robot import Robot
 
 COMPLIANCE_FORMS = ("solve", "lifted")
@@ -90,34 +93,6 @@ class _Builder:
 
     def named_blocks(self) -> VectorBlocks:
         return VectorBlocks(slices=dict(self.slices), size=self.size)
-
-
-# ------------------------------------------------------------------------------------------ rotations
-def rotation_xyz(angles) -> ca.MX:
-    """``Rz(c) Ry(b) Rx(a)`` for ``angles = (a, b, c)`` [rad] (symbolic)."""
-    a, b, c = angles[0], angles[1], angles[2]
-    rx = ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, ca.cos(a), -ca.sin(a)), ca.horzcat(0, ca.sin(a), ca.cos(a)))
-    ry = ca.vertcat(ca.horzcat(ca.cos(b), 0, ca.sin(b)), ca.horzcat(0, 1, 0), ca.horzcat(-ca.sin(b), 0, ca.cos(b)))
-    rz = ca.vertcat(ca.horzcat(ca.cos(c), -ca.sin(c), 0), ca.horzcat(ca.sin(c), ca.cos(c), 0), ca.horzcat(0, 0, 1))
-    return ca.mtimes(rz, ca.mtimes(ry, rx))
-
-
-def rotation_matrix(angles) -> np.ndarray:
-    """Numeric ``Rz(c) Ry(b) Rx(a)``, shape (3, 3), for ``angles = (a, b, c)`` [rad]."""
-    a, b, c = (float(v) for v in angles)
-    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
-    rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
-def rotation_angles(rotation: np.ndarray) -> np.ndarray:
-    """``(a, b, c)`` [rad] of ``rotation = Rz(c) Ry(b) Rx(a)`` (|b| < pi/2)."""
-    rotation = np.asarray(rotation, dtype=float)
-    b = -math.asin(max(-1.0, min(1.0, rotation[2, 0])))
-    a = math.atan2(rotation[2, 1], rotation[2, 2])
-    c = math.atan2(rotation[1, 0], rotation[0, 0])
-    return np.array([a, b, c])
 
 
 # ------------------------------------------------------------------------------------------ locked lengths
@@ -164,6 +139,9 @@ def curvature_count(core: StaticsCore) -> int:
 # ------------------------------------------------------------------------------------------ the NLP
 _GN_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP while it lives (not by id())
 _GRADIENT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
+_DIFFERENTIABLE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
+_EXPANDED_G_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
+_JAC_G_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
 
 
 @dataclass(frozen=True)
@@ -238,7 +216,9 @@ class SequenceNlp:
     Attributes
     ----------
     nlp : dict
-        ``{"x", "p", "f", "g"}`` for ``ca.nlpsol``.
+        ``{"x", "p", "f", "g"}`` for ``ca.nlpsol``. A CMI term of the ``solve`` form takes ``C_t`` from an LU at
+        evaluation time (:func:`~tdcr_nlp.model.tip_compliance.log_cmi_function`), so ``f`` is not expanded:
+        :meth:`differentiable_nlp` is the form a solver that differentiates it gets.
     variables, parameters, constraints : VectorBlocks
         Variables ``("x", s, e)`` (scaled), ``("tau", s, e)`` (over ``tension_scale``), ``"E"`` (over
         ``E_ref``), ``"angles"`` [rad], ``"S"``; parameters ``("tensions", s, e)`` [N] (fixed tensions),
@@ -310,6 +290,44 @@ class SequenceNlp:
                 "nlp_grad_f", [w, self.nlp["p"]], [rest + w_cmi * phi, ca.gradient(rest, w) + w_cmi * chained],
                 ["x", "p"], ["f", "grad_f_x"])
         return _GRADIENT_CACHE[self]
+
+    def differentiable_nlp(self) -> dict:
+        """``nlp`` in a form CasADi can expand to SX and differentiate (for solvers that differentiate the objective:
+        an exact Hessian, ``cmi_gradient="automatic"``): ``nlp`` itself, except that a CMI term of the ``solve`` form
+        takes ``C_t`` from :func:`tip_compliance_function`'s symbolic linear solve instead of ``nlp["f"]``'s LU at
+        evaluation time (the same objective to rounding). Built on first use (about 0.4 s at 16 disks), cached per
+        NLP."""
+        if self.cmi_objective is None:
+            return self.nlp
+        if self not in _DIFFERENTIABLE_CACHE:
+            rest, w_cmi, x_final, p_final, core = self.cmi_objective
+            det = det3(tip_compliance_function(core, self.spec.robot.n_disks)(x_final, p_final)[0])
+            _DIFFERENTIABLE_CACHE[self] = dict(self.nlp, f=rest + w_cmi * 0.5 * ca.log(det * det + 1e-300))
+        return _DIFFERENTIABLE_CACHE[self]
+
+    def _expanded_constraints(self) -> ca.Function:
+        """The constraints as an SX Function ``(x, p) -> g`` (``g`` expanded, as ``expand`` makes it); cached."""
+        if self not in _EXPANDED_G_CACHE:
+            _EXPANDED_G_CACHE[self] = ca.Function("nlp_g_expanded", [self.nlp["x"], self.nlp["p"]], [self.nlp["g"]],
+                                                  ["x", "p"], ["g"]).expand()
+        return _EXPANDED_G_CACHE[self]
+
+    def evaluated_nlp(self) -> dict:
+        """``{"x", "p", "f", "g"}`` for a solver given every derivative it needs (``grad_f``, ``jac_g``, no
+        Hessian): ``g`` the expanded SX of the constraints, ``f`` as ``nlp`` has it (MX; its CMI term's LU solve
+        runs at evaluation time, see :meth:`differentiable_nlp`)."""
+        w, p = self.nlp["x"], self.nlp["p"]
+        return {"x": w, "p": p, "f": self.nlp["f"], "g": self._expanded_constraints()(w, p)}
+
+    def constraint_jacobian_function(self) -> ca.Function:
+        """``nlp_jac_g(x, p) -> (g, jac_g_x)``: the SX Jacobian of the expanded constraints (what ``ca.nlpsol``
+        builds from them with ``expand``); built on first use, cached per NLP."""
+        if self not in _JAC_G_CACHE:
+            w, p = ca.SX.sym("x", self.n_w), ca.SX.sym("p", self.parameters.size)
+            g = self._expanded_constraints()(w, p)
+            _JAC_G_CACHE[self] = ca.Function("nlp_jac_g", [w, p], [g, ca.jacobian(g, w)], ["x", "p"],
+                                             ["g", "jac_g_x"])
+        return _JAC_G_CACHE[self]
 
     def gauss_newton_function(self) -> ca.Function:
         """``(w, p) -> (g_eq, dg_eq/dw, e, de/dw)``: the equilibrium constraints (rows :meth:`equilibrium_rows` of
@@ -518,20 +536,21 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
     cmi_function: ca.Function | None = None
     objective_cmi: Any = 0
     sensitivity_start: tuple | None = None
-    if spec.compliance:
-        c_t, j_x, j_f, j_tip = tip_compliance_function(core0, n)(x0, p0)
-        if spec.compliance_form == "lifted":
-            s_scaled = w.add("S", core0.n_x * 3)
-            unit = length / tension_scale  # dx/df in (x_scale * m/N-scale) units
-            column_scale = ca.repmat(ca.DM(core0.x_scale), 1, 3) * unit
-            sensitivity = ca.reshape(s_scaled, core0.n_x, 3) * column_scale
-            con.add("sensitivity", core0.n_x * 3, ca.vec(ca.mtimes(j_x, sensitivity) + j_f))
-            c_t = ca.mtimes(j_tip, sensitivity)
-            consistent = ca.vec(-ca.solve(j_x, j_f) / column_scale)  # S where the sensitivity equations hold
-            sensitivity_start = (w, par, consistent)
-        det = det3(c_t)
+    if spec.compliance and spec.compliance_form == "lifted":
+        _, j_x, j_f, j_tip = tip_compliance_function(core0, n)(x0, p0)
+        s_scaled = w.add("S", core0.n_x * 3)
+        unit = length / tension_scale  # dx/df in (x_scale * m/N-scale) units
+        column_scale = ca.repmat(ca.DM(core0.x_scale), 1, 3) * unit
+        sensitivity = ca.reshape(s_scaled, core0.n_x, 3) * column_scale
+        con.add("sensitivity", core0.n_x * 3, ca.vec(ca.mtimes(j_x, sensitivity) + j_f))
+        det = det3(ca.mtimes(j_tip, sensitivity))
+        consistent = ca.vec(-ca.solve(j_x, j_f) / column_scale)  # S where the sensitivity equations hold
+        sensitivity_start = (w, par, consistent)
         objective_cmi = 0.5 * ca.log(det * det + 1e-300)
         cmi_function = ca.Function("cmi", [w.vector(), par.vector()], [ca.sqrt(det * det)], ["w", "p"], ["cmi"])
+    elif spec.compliance:  # the solve form: C_t by an LU at evaluation time (differentiable_nlp: the symbolic one)
+        objective_cmi, cmi_value = log_cmi_function(core0)(x0, p0)
+        cmi_function = ca.Function("cmi", [w.vector(), par.vector()], [cmi_value], ["w", "p"], ["cmi"])
 
     objective_rest = w_shape * objective_shape + w_direction * objective_direction + w_effort * objective_effort
     f = objective_rest + w_cmi * objective_cmi

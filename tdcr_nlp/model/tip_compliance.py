@@ -4,6 +4,11 @@ the inverse problems' CMI objective (:mod:`tdcr_nlp.model.inverse_nlp`).
 ``C_t = -J_tip J^{-1} J_f`` [m/N] with ``J = dr/dx``, ``J_f = dr/df_tip`` and ``J_tip = dO_n/dx`` (the
 implicit-function theorem; docs/model.md section 11), ``CMI = |det C_t|``. The gradient of ``log CMI`` comes from
 the adjoint of ``C_t`` (docs/model.md section 11, "The CMI's gradient"), not from differentiating the linear solve.
+
+Two forms: :func:`tip_compliance_function` holds the linear solve symbolically (an SX graph CasADi can expand and
+differentiate again), while :func:`log_cmi_function` and :func:`tip_compliance_gradient_function` solve with
+LAPACK's LU at evaluation time (MX, not expanded; the same values to rounding, and nothing to build but the
+core's stored Functions).
 """
 
 from __future__ import annotations
@@ -64,6 +69,31 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
 
 
 _TIP_GRADIENT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core, like _TIP_CACHE
+_LOG_CMI_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core, like _TIP_CACHE
+
+
+def _solved_tip_compliance(core: StaticsCore, x: ca.MX, p: ca.MX) -> tuple:
+    """``(J, J_tip, Y, C_t, det C_t)`` at the MX symbols ``x``, ``p`` of a core: ``J`` from the core's structured
+    ``residual_jacobian``, ``Y = J^{-1} J_f`` (n_x, 3) by a LAPACK LU solve at evaluation time, ``C_t = -J_tip Y``."""
+    j_x = core.functions["residual_jacobian"](x, p)[0]
+    j_f = core.functions["residual_tip_wrench_jacobian"](x, p)[:, 0:3]
+    j_tip = core.functions["tip_pose_jacobian"](x)[1][0:3, :]
+    y_bar = ca.solve(j_x, j_f, "lapacklu")
+    c_t = -ca.mtimes(j_tip, y_bar)
+    return j_x, j_tip, y_bar, c_t, det3(c_t)
+
+
+def log_cmi_function(core: StaticsCore) -> ca.Function:
+    """MX Function ``(x, p) -> (phi, cmi)`` of a core (cached per core): ``phi = 0.5 log(det(C_t)^2 + 1e-300)``, the
+    log CMI as the inverse NLPs' objective has it, and ``CMI = |det C_t|`` [m^3/N^3], with ``C_t`` from an LU
+    solve at evaluation time. ``phi`` is :func:`tip_compliance_gradient_function`'s, bit for bit (the same
+    operations), and :func:`tip_compliance_function`'s to rounding."""
+    if core not in _LOG_CMI_CACHE:
+        x, p = ca.MX.sym("x", core.n_x), ca.MX.sym("p", core.parameter_blocks.size)
+        det = _solved_tip_compliance(core, x, p)[4]
+        _LOG_CMI_CACHE[core] = ca.Function("log_cmi", [x, p], [0.5 * ca.log(det * det + 1e-300), ca.sqrt(det * det)],
+                                           ["x", "p"], ["phi", "cmi"])
+    return _LOG_CMI_CACHE[core]
 
 
 def tip_compliance_gradient_function(core: StaticsCore, n_disks: int) -> ca.Function:
@@ -98,12 +128,7 @@ def tip_compliance_gradient_function(core: StaticsCore, n_disks: int) -> ca.Func
         adjoint = ca.Function("tip_compliance_adjoint", [xs, ps, y_sym, v_sym, k_sym],
                               [ca.gradient(psi, ca.vertcat(xs, ps))], ["x", "p", "Y", "V", "K"], ["psi_xp"])
         x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", n_p)
-        j_x = core.functions["residual_jacobian"](x, p)[0]
-        j_f = core.functions["residual_tip_wrench_jacobian"](x, p)[:, 0:3]
-        j_tip = core.functions["tip_pose_jacobian"](x)[1][0:3, :]
-        y_bar = ca.solve(j_x, j_f, "lapacklu")
-        c_t = -ca.mtimes(j_tip, y_bar)
-        det = det3(c_t)
+        j_x, j_tip, y_bar, c_t, det = _solved_tip_compliance(core, x, p)
         phi = 0.5 * ca.log(det * det + 1e-300)
         k_bar = det / (det * det + 1e-300) * cofactors3(c_t)
         v_bar = ca.solve(j_x.T, ca.mtimes(j_tip.T, k_bar), "lapacklu")

@@ -11,7 +11,8 @@ import numpy as np
 
 from tdcr_nlp.errors import ModelError
 from tdcr_nlp.loading import Environment, Step
-from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec, rotation_angles, rotation_matrix
+from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
+from tdcr_nlp.model.rotations import rotation_angles, rotation_matrix
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions

@@ -147,7 +147,9 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     shape-fit phase and the CMI phase of same-shape and planning) share one constraint Jacobian: the second
     solver gets the first one's ``nlp_jac_g`` Function (the same SX, so the same values and iterates) instead of
     differentiating ``g`` again (docs/benchmarks.md, "Inverse commands: where the time goes"). A limited-memory
-    CMI phase gets its objective's gradient by the adjoint (``options.cmi_gradient``) as ``grad_f``.
+    CMI phase gets its objective's gradient by the adjoint (``options.cmi_gradient``) as ``grad_f``, and then
+    differentiates nothing (:func:`_solver_of_given_derivatives`); every other solver gets
+    :meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.differentiable_nlp`.
     """
     key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand,
            options.share_constraint_jacobian, options.cmi_gradient, tuple(ipopt_settings))
@@ -161,15 +163,29 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     opts = ipopt_options(options, hessian, ipopt_settings)
     if shared is not None and shared[:3] == blocks:
         opts["jac_g"] = shared[3]
-    if hessian == "limited-memory" and options.cmi_gradient == "adjoint":
-        gradient = nlp.objective_gradient_function()
-        if gradient is not None:
-            opts["grad_f"] = gradient
-    solver = ca.nlpsol(f"inverse_{next(_SOLVER_NUMBERS)}", "ipopt", nlp.nlp, opts)
+    gradient = (nlp.objective_gradient_function() if hessian == "limited-memory" and options.cmi_gradient == "adjoint"
+                else None)
+    name = f"inverse_{next(_SOLVER_NUMBERS)}"
+    if gradient is not None:
+        solver = _solver_of_given_derivatives(name, nlp, dict(opts, grad_f=gradient))
+    else:
+        solver = ca.nlpsol(name, "ipopt", nlp.differentiable_nlp(), opts)
     if options.share_constraint_jacobian and shared is None:
         _CONSTRAINT_JACOBIANS.put(jacobian_key, (*blocks, solver.get_function("nlp_jac_g")))
     _SOLVERS.put(key, (nlp, solver))
     return solver, time.perf_counter() - start
+
+
+def _solver_of_given_derivatives(name: str, nlp: SequenceNlp, opts: dict) -> ca.Function:
+    """A limited-memory IPOPT solver of a CMI NLP whose objective gradient is given (``opts["grad_f"]``): it
+    differentiates nothing (:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.evaluated_nlp`, whose objective keeps
+    its LU solve at evaluation time). The constraint Jacobian is ``opts["jac_g"]`` when shared, else
+    :meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.constraint_jacobian_function`, the one ``ca.nlpsol`` would
+    build. Building it takes milliseconds instead of expanding the objective's symbolic solve (docs/benchmarks.md,
+    "The CMI objective's solve at evaluation time")."""
+    if "jac_g" not in opts:
+        opts = dict(opts, jac_g=nlp.constraint_jacobian_function())
+    return ca.nlpsol(name, "ipopt", nlp.evaluated_nlp(), dict(opts, expand=False))
 
 
 # The CMI phases' IPOPT settings (planning's stiffness phase and same-shape's CMI phase; docs/benchmarks.md, "The
