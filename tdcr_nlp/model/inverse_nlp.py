@@ -244,7 +244,8 @@ class SequenceNlp:
         ``(w, p) -> S`` (lifted form): the sensitivity unknowns consistent with ``w``'s equilibria (a start).
     cmi_objective : tuple or None
         ``(f without the CMI term, w_cmi, x, p, core)`` of sequence 0's final step (``solve`` form with a CMI
-        term): what :meth:`objective_gradient_function` differentiates.
+        term): what :meth:`objective_gradient_function` differentiates and :meth:`differentiable_nlp` rebuilds
+        with the symbolic solve.
     """
 
     spec: SequenceNlpSpec
@@ -277,8 +278,8 @@ class SequenceNlp:
         (:func:`tip_compliance_gradient_function`, chained to ``w`` by one reverse sweep through the final step's
         ``x`` and ``p``), in the signature of ``ca.nlpsol``'s ``grad_f`` option; None without a CMI term in the
         ``solve`` form. An MX Function (its linear solves run at evaluation time, so it is not expanded); the
-        gradient equals CasADi's reverse mode through ``f`` to rounding, and ``f`` differs from ``nlp["f"]`` by
-        rounding only (its determinant from an LU instead of a QR factorisation). Cached per NLP."""
+        gradient equals CasADi's reverse mode through :meth:`differentiable_nlp`'s ``f`` to rounding, and ``f``
+        equals ``nlp["f"]`` bit for bit (the same LU solve). Cached per NLP."""
         if self.cmi_objective is None:
             return None
         if self not in _GRADIENT_CACHE:
