@@ -39,5 +39,5 @@ def test_a_cache_holds_at_least_one_entry():
 
 
 def test_the_process_caches_of_built_objects_are_bounded():
-    for cache in (driver._SOLVERS, driver._CONSTRAINT_JACOBIANS, driver._GAUSS_NEWTON, problem._PORTION_FREE):
+    for cache in (driver._SOLVERS, driver._CONSTRAINT_JACOBIANS, driver._STORED, problem._PORTION_FREE):
         assert isinstance(cache, BoundedCache) and cache.maxsize <= 32

@@ -348,3 +348,50 @@ def test_available_memory_is_read_where_the_system_reports_it():
     memory = library_cache.available_memory()
     if Path("/proc/meminfo").exists():
         assert memory is not None and memory > 0
+
+
+@needs_compiler
+def test_the_cmi_gradients_adjoint_is_stored_for_its_compile_and_its_twin_gives_the_same_gradient(fresh, monkeypatch):
+    """``cmi_adjoint_function`` (the CMI phases' ``grad_f``): without a library it is the SX adjoint, built, stored
+    once as the source of a compile and noted for the background compile; compiled, the twin is found next time
+    (nothing built), and the CMI gradient through it equals the SX one bit for bit."""
+    from tdcr_nlp.analysis.inverse import driver
+    from tdcr_nlp.model.inverse_nlp import build_sequence_nlp, nlp_spec
+
+    nlp = build_sequence_nlp(nlp_spec(ROBOT, MODEL, (((1,), (0, 1)),), compliance=True))
+    previous = disk_cache.build_cache_directory()
+    disk_cache.set_build_cache(fresh)
+    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
+    try:
+        driver.clear_solver_cache()
+        compiled.set_background_compiles(True)
+        try:
+            built = driver.cmi_adjoint_function(nlp, "auto")
+            noted = compiled.take_noted_compiles()
+        finally:
+            compiled.set_background_compiles(False)
+        assert built.is_a("SXFunction") and built.name() == "tip_compliance_adjoint"
+        assert [job[0] for job in noted.values()] == ["stored"] and list(noted.values())[0][2] == built.name()
+        entries = [entry.name for entry in (fresh / "functions").iterdir() if entry.name.startswith(built.name())]
+        assert len(entries) == 1
+        driver.clear_solver_cache()
+        twin = driver.cmi_adjoint_function(nlp, True)  # compiled now, from the stored entry
+        assert twin.class_name() == "External"
+        driver.clear_solver_cache()
+        monkeypatch.setattr(driver, "tip_compliance_adjoint_function", lambda *a: pytest.fail("built again"))
+        found = driver.cmi_adjoint_function(nlp, "auto")
+        assert found.class_name() == "External"
+        rng = np.random.default_rng(11)
+        inputs = _random_inputs(built, rng)
+        np.testing.assert_array_equal(found(*inputs).full(), built(*inputs).full())
+        w = 0.2 * rng.standard_normal(nlp.n_w)
+        p = nlp.base_parameters(ROBOT)
+        nlp.set_layouts(p, (((1,), (0, 1)),))
+        nlp.parameters.set(p, "w_cmi", 1.0)
+        for ours, theirs in zip(nlp.objective_gradient_function(found)(w, p),
+                                nlp.objective_gradient_function(built)(w, p), strict=True):
+            assert np.all(np.isfinite(theirs.full())) and np.any(theirs.full() != 0.0)
+            np.testing.assert_array_equal(ours.full(), theirs.full())
+    finally:
+        driver.clear_solver_cache()
+        disk_cache.set_build_cache(previous)

@@ -138,7 +138,7 @@ def curvature_count(core: StaticsCore) -> int:
 
 # ------------------------------------------------------------------------------------------ the NLP
 _GN_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP while it lives (not by id())
-_GRADIENT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
+_GRADIENT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP: adjoint -> Function
 _DIFFERENTIABLE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
 _EXPANDED_G_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
 _JAC_G_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per NLP, like _GN_CACHE
@@ -273,24 +273,33 @@ class SequenceNlp:
         return np.concatenate([np.arange(self.constraints.slices[key].start, self.constraints.slices[key].stop)
                                for key in self.constraints.keys("equilibrium")]).astype(int)
 
-    def objective_gradient_function(self) -> ca.Function | None:
+    def objective_gradient_function(self, adjoint: ca.Function | None = None) -> ca.Function | None:
         """``(x, p) -> (f, grad_f_x)``: the objective and its exact gradient in ``w``, the CMI term's by its adjoint
         (:func:`tip_compliance_gradient_function`, chained to ``w`` by one reverse sweep through the final step's
         ``x`` and ``p``), in the signature of ``ca.nlpsol``'s ``grad_f`` option; None without a CMI term in the
         ``solve`` form. An MX Function (its linear solves run at evaluation time, so it is not expanded); the
         gradient equals CasADi's reverse mode through :meth:`differentiable_nlp`'s ``f`` to rounding, and ``f``
-        equals ``nlp["f"]`` bit for bit (the same LU solve). Cached per NLP."""
+        equals ``nlp["f"]`` bit for bit (the same LU solve). ``adjoint``: the final core's
+        :func:`~tdcr_nlp.model.tip_compliance.tip_compliance_adjoint_function` as given (e.g. its compiled twin;
+        the same values), None: built. Cached per NLP and ``adjoint``."""
         if self.cmi_objective is None:
             return None
-        if self not in _GRADIENT_CACHE:
+        per_nlp = _GRADIENT_CACHE.setdefault(self, {})
+        slot = None if adjoint is None else hash(adjoint)
+        if slot not in per_nlp:
             rest, w_cmi, x_final, p_final, core = self.cmi_objective
             w = self.nlp["x"]
-            phi, phi_x, phi_p = tip_compliance_gradient_function(core, self.spec.robot.n_disks)(x_final, p_final)
+            gradient = tip_compliance_gradient_function(core, self.spec.robot.n_disks, adjoint)
+            phi, phi_x, phi_p = gradient(x_final, p_final)
             chained = ca.jtimes(ca.vertcat(x_final, p_final), w, ca.vertcat(phi_x, phi_p), True)
-            _GRADIENT_CACHE[self] = ca.Function(
+            per_nlp[slot] = ca.Function(
                 "nlp_grad_f", [w, self.nlp["p"]], [rest + w_cmi * phi, ca.gradient(rest, w) + w_cmi * chained],
                 ["x", "p"], ["f", "grad_f_x"])
-        return _GRADIENT_CACHE[self]
+        return per_nlp[slot]
+
+    def cmi_core(self) -> StaticsCore | None:
+        """The core of the step whose CMI the objective holds (``solve`` form), else None."""
+        return None if self.cmi_objective is None else self.cmi_objective[4]
 
     def differentiable_nlp(self) -> dict:
         """``nlp`` in a form CasADi can expand to SX and differentiate (for solvers that differentiate the objective:

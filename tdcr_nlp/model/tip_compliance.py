@@ -68,7 +68,8 @@ def tip_compliance_function(core: StaticsCore, n_disks: int) -> ca.Function:
     return _TIP_CACHE[core]
 
 
-_TIP_GRADIENT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core, like _TIP_CACHE
+_TIP_GRADIENT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core: adjoint -> Function
+_TIP_ADJOINT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core, like _TIP_CACHE
 _LOG_CMI_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # per core, like _TIP_CACHE
 
 
@@ -96,24 +97,12 @@ def log_cmi_function(core: StaticsCore) -> ca.Function:
     return _LOG_CMI_CACHE[core]
 
 
-def tip_compliance_gradient_function(core: StaticsCore, n_disks: int) -> ca.Function:
-    """Function ``(x, p) -> (phi, dphi/dx, dphi/dp)`` of a core (cached per core): ``phi = log CMI`` as the NLP's
-    objective term has it, ``0.5 log(det(C_t)^2 + 1e-300)``, and its exact gradient by the adjoint of the tip
-    compliance (docs/model.md section 11).
-
-    With ``C_t = -J_tip Y``, ``Y = J^{-1} J_f`` (as :func:`tip_compliance_function`), ``K = dphi/dC_t =
-    det/(det^2 + 1e-300) cof(C_t)`` and the adjoint ``V = J^{-T} J_tip^T K`` (n_x, 3)::
-
-        dphi = -<dJ_tip, K Y^T> + <dJ, V Y^T> - <dJ_f, V>
-
-    so the gradient is that of ``psi = -<J_tip, K Y^T> + sum_k v_k^T J y_k - <J_f, V>`` with ``Y, V, K`` held
-    fixed: three forward directions of the residual and the tip position, then one reverse sweep (an SX Function,
-    about 0.3M instructions at 16 disks). ``J`` comes from the core's structured ``residual_jacobian``, and ``Y`` and
-    ``V`` from two LAPACK LU solves at evaluation time (MX, so this Function is not expanded). Differentiating
-    :func:`tip_compliance_function`'s symbolic solve instead builds a gradient of about 2M instructions
-    (docs/benchmarks.md, "The CMI's gradient by its adjoint").
-    """
-    if core not in _TIP_GRADIENT_CACHE:
+def tip_compliance_adjoint_function(core: StaticsCore, n_disks: int) -> ca.Function:
+    """SX Function ``tip_compliance_adjoint(x, p, Y, V, K) -> psi_xp`` (n_x + n_p,) of a core (cached per core): the
+    gradient in ``(x, p)`` of ``psi = -<J_tip, K Y^T> + sum_k v_k^T J y_k - <J_f, V>`` with ``Y``, ``V`` (n_x, 3)
+    and ``K`` (3, 3) held fixed (:func:`tip_compliance_gradient_function`): three forward directions of the
+    residual and the tip position, then one reverse sweep; about 0.37M instructions at 16 disks, 0.6 s to build."""
+    if core not in _TIP_ADJOINT_CACHE:
         n_x, n_p = core.n_x, core.parameter_blocks.size
         xs, ps = ca.SX.sym("x", n_x), ca.SX.sym("p", n_p)
         y_sym, v_sym, k_sym = ca.SX.sym("Y", n_x, 3), ca.SX.sym("V", n_x, 3), ca.SX.sym("K", 3, 3)
@@ -125,15 +114,41 @@ def tip_compliance_gradient_function(core: StaticsCore, n_disks: int) -> ca.Func
         position = core.functions["tip_pose_jacobian"](xs)[0][0:3]
         psi = (-ca.dot(ca.jtimes(position, xs, y_sym), k_sym) + ca.dot(ca.jtimes(r, xs, y_sym), v_sym)
                - ca.dot(ca.jtimes(r, ps, direction), v_sym))
-        adjoint = ca.Function("tip_compliance_adjoint", [xs, ps, y_sym, v_sym, k_sym],
-                              [ca.gradient(psi, ca.vertcat(xs, ps))], ["x", "p", "Y", "V", "K"], ["psi_xp"])
+        _TIP_ADJOINT_CACHE[core] = ca.Function("tip_compliance_adjoint", [xs, ps, y_sym, v_sym, k_sym],
+                                               [ca.gradient(psi, ca.vertcat(xs, ps))], ["x", "p", "Y", "V", "K"],
+                                               ["psi_xp"])
+    return _TIP_ADJOINT_CACHE[core]
+
+
+def tip_compliance_gradient_function(core: StaticsCore, n_disks: int,
+                                     adjoint: ca.Function | None = None) -> ca.Function:
+    """Function ``(x, p) -> (phi, dphi/dx, dphi/dp)`` of a core: ``phi = log CMI`` as the NLP's objective term has
+    it, ``0.5 log(det(C_t)^2 + 1e-300)``, and its exact gradient by the adjoint of the tip compliance
+    (docs/model.md section 11).
+
+    With ``C_t = -J_tip Y``, ``Y = J^{-1} J_f`` (as :func:`tip_compliance_function`), ``K = dphi/dC_t =
+    det/(det^2 + 1e-300) cof(C_t)`` and the adjoint ``V = J^{-T} J_tip^T K`` (n_x, 3)::
+
+        dphi = -<dJ_tip, K Y^T> + <dJ, V Y^T> - <dJ_f, V>
+
+    so the gradient is that of ``psi`` with ``Y, V, K`` held fixed (:func:`tip_compliance_adjoint_function`, or
+    ``adjoint``: a Function with its signature and values, such as the stored one's compiled twin). ``J`` comes
+    from the core's structured ``residual_jacobian``, and ``Y`` and ``V`` from two LAPACK LU solves at evaluation
+    time (MX, so this Function is not expanded). Differentiating :func:`tip_compliance_function`'s symbolic solve
+    instead builds a gradient of about 2M instructions (docs/benchmarks.md, "The CMI's gradient by its adjoint").
+    Cached per core and ``adjoint``.
+    """
+    per_core = _TIP_GRADIENT_CACHE.setdefault(core, {})
+    slot = None if adjoint is None else hash(adjoint)
+    if slot not in per_core:
+        adjoint = tip_compliance_adjoint_function(core, n_disks) if adjoint is None else adjoint
+        n_x, n_p = core.n_x, core.parameter_blocks.size
         x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", n_p)
         j_x, j_tip, y_bar, c_t, det = _solved_tip_compliance(core, x, p)
         phi = 0.5 * ca.log(det * det + 1e-300)
         k_bar = det / (det * det + 1e-300) * cofactors3(c_t)
         v_bar = ca.solve(j_x.T, ca.mtimes(j_tip.T, k_bar), "lapacklu")
         gradient = adjoint(x, p, y_bar, v_bar, k_bar)
-        function = ca.Function("tip_compliance_gradient", [x, p], [phi, gradient[:n_x], gradient[n_x:]],
-                               ["x", "p"], ["phi", "phi_x", "phi_p"])
-        _TIP_GRADIENT_CACHE[core] = function
-    return _TIP_GRADIENT_CACHE[core]
+        per_core[slot] = ca.Function("tip_compliance_gradient", [x, p], [phi, gradient[:n_x], gradient[n_x:]],
+                                     ["x", "p"], ["phi", "phi_x", "phi_p"])
+    return per_core[slot]

@@ -22,11 +22,13 @@ from tdcr_nlp.bounded_cache import BoundedCache
 from tdcr_nlp.errors import ModelError, OptionsError
 from tdcr_nlp.loading import Environment, Step, step_friction_direction, wrench_array
 from tdcr_nlp.model.inverse_nlp import SequenceNlp, build_sequence_nlp, nlp_spec
+from tdcr_nlp.model.tip_compliance import tip_compliance_adjoint_function
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
 from tdcr_nlp.solve.compiled import resolve_compiled, stored_function_library
-from tdcr_nlp.solve.disk_cache import build_cache_directory, cache_at, function_key, load_functions, store_functions
+from tdcr_nlp.solve.disk_cache import (FUNCTION_SUFFIX, build_cache_directory, cache_at, function_key, load_functions,
+                                      store_functions)
 
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -137,7 +139,8 @@ def ipopt_options(options: InverseOptions, hessian: str = "exact",
 
 
 def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exact", *,
-                 ipopt_settings: tuple[tuple[str, int | float | str], ...] = ()) -> tuple[ca.Function, float]:
+                 ipopt_settings: tuple[tuple[str, int | float | str], ...] = (),
+                 compiled: bool | str = False) -> tuple[ca.Function, float]:
     """The (cached) IPOPT solver of ``nlp``; returns it and the time its construction took now (0 if cached).
 
     ``ipopt_settings``: ``(name, value)`` pairs of IPOPT options that replace the defaults below for this solver
@@ -148,23 +151,26 @@ def ipopt_solver(nlp: SequenceNlp, options: InverseOptions, hessian: str = "exac
     solver gets the first one's ``nlp_jac_g`` Function (the same SX, so the same values and iterates) instead of
     differentiating ``g`` again (docs/benchmarks.md, "Inverse commands: where the time goes"). A limited-memory
     CMI phase gets its objective's gradient by the adjoint (``options.cmi_gradient``) as ``grad_f``, and then
-    differentiates nothing (:func:`_solver_of_given_derivatives`); every other solver gets
+    differentiates nothing (:func:`_solver_of_given_derivatives`; ``compiled``: the adjoint's compiled twin where
+    the cache has one, :func:`cmi_adjoint_function`); every other solver gets
     :meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.differentiable_nlp`.
     """
+    start = time.perf_counter()
+    by_adjoint = hessian == "limited-memory" and options.cmi_gradient == "adjoint"
+    adjoint = cmi_adjoint_function(nlp, compiled) if by_adjoint else None
     key = (nlp.spec, hessian, options.tolerance, options.max_iterations, options.verbose, options.expand,
-           options.share_constraint_jacobian, options.cmi_gradient, tuple(ipopt_settings))
+           options.share_constraint_jacobian, options.cmi_gradient, tuple(ipopt_settings),
+           None if adjoint is None else hash(adjoint))
     cached = _SOLVERS.get(key)
     if cached is not None:
         return cached[1], 0.0
-    start = time.perf_counter()
     blocks = (nlp.variables, nlp.parameters, nlp.constraints)
     jacobian_key = (nlp.spec.constraint_spec(), options.expand)
     shared = _CONSTRAINT_JACOBIANS.get(jacobian_key) if options.share_constraint_jacobian else None
     opts = ipopt_options(options, hessian, ipopt_settings)
     if shared is not None and shared[:3] == blocks:
         opts["jac_g"] = shared[3]
-    gradient = (nlp.objective_gradient_function() if hessian == "limited-memory" and options.cmi_gradient == "adjoint"
-                else None)
+    gradient = nlp.objective_gradient_function(adjoint) if adjoint is not None else None
     name = f"inverse_{next(_SOLVER_NUMBERS)}"
     if gradient is not None:
         solver = _solver_of_given_derivatives(name, nlp, dict(opts, grad_f=gradient))
@@ -208,53 +214,79 @@ def cmi_phase_ipopt_settings(options: InverseOptions) -> tuple[tuple[str, int], 
             ("max_iter", CMI_PHASE_ITERATIONS_FACTOR * options.max_iterations))
 
 
-# spec -> Gauss-Newton Function (built or loaded) in this process, bounded like the solvers
-_GAUSS_NEWTON: BoundedCache[ca.Function] = BoundedCache(SOLVER_CACHE_SIZE)
+# (kind, description) -> a stored Function (built, loaded or its compiled twin) in this process, bounded like the
+# solvers: the Gauss-Newton Functions and the CMI gradients' adjoints
+_STORED: BoundedCache[ca.Function] = BoundedCache(SOLVER_CACHE_SIZE)
 
 
-def gauss_newton_function(nlp: SequenceNlp, compiled: bool | str = False) -> ca.Function:
-    """:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.gauss_newton_function` of ``nlp``, kept on disk when the
-    build cache is on (:func:`tdcr_nlp.solve.disk_cache.set_build_cache`; a ``functions/gauss_newton_*`` entry
-    keyed by the NLP's spec, the CasADi version and the model's sources).
+def _stored_function(kind: str, description, build, compiled: bool | str, load: bool = True) -> ca.Function:
+    """The Function ``build()`` makes, kept on disk when the build cache is on (a ``functions/<kind>_*`` entry keyed
+    by ``description``, the CasADi version and the model's sources; :func:`tdcr_nlp.solve.disk_cache.function_key`).
 
-    The loaded Function is the serialised SX of the built one, so it gives the same values; it loads in about
-    half the time it takes to build (docs/benchmarks.md, "Inverse commands: where the time goes"). A damaged
-    entry is removed with a warning and rebuilt (:mod:`tdcr_nlp.solve.disk_cache`). ``compiled`` (``solver.compiled``;
-    where :func:`~tdcr_nlp.solve.compiled.resolve_compiled` says it applies): its compiled twin from the cache
-    instead, bit for bit the same values, when there is one (``True``: compiled now when there is none, 25-60 s;
-    ``"auto"``: noted for the command's background compile;
-    :func:`~tdcr_nlp.solve.compiled.stored_function_library`).
+    ``compiled`` (``solver.compiled``, where :func:`~tdcr_nlp.solve.compiled.resolve_compiled` says it applies):
+    its compiled twin from the cache when there is one, bit for bit the same values (``True``: compiled now when
+    there is none; ``"auto"``: noted for the command's background compile,
+    :func:`~tdcr_nlp.solve.compiled.stored_function_library`, which compiles it from the stored entry). ``load``:
+    a stored entry is loaded instead of built (False where loading takes as long as building: the entry then only
+    serves the compile). A damaged entry is removed with a warning and rebuilt (:mod:`tdcr_nlp.solve.disk_cache`).
     """
-    remembered = _GAUSS_NEWTON.get(nlp.spec)
+    remembered = _STORED.get((kind, description))
     if remembered is not None:
         return remembered
     directory = build_cache_directory()
     function = None
     if directory is not None:
-        cache, key = cache_at(directory), function_key("gauss_newton", nlp.spec)
+        cache, key = cache_at(directory), function_key(kind, description)
         if resolve_compiled(compiled):
-            function = stored_function_library(key, "gauss_newton")
+            function = stored_function_library(key, kind)
         if function is None:
-            loaded = load_functions(cache, "functions", key, ("gauss_newton",))
+            loaded = load_functions(cache, "functions", key, (kind,)) if load else None
             if loaded is not None:
-                function = loaded["gauss_newton"]
+                function = loaded[kind]
             else:
-                function = nlp.gauss_newton_function()
-                store_functions(cache, "functions", key, {"gauss_newton": function})
+                function = build()
+                if load or (resolve_compiled(compiled)
+                            and cache.lookup("functions", key, (f"{kind}{FUNCTION_SUFFIX}",)) is None):
+                    store_functions(cache, "functions", key, {kind: function})
             if compiled is True:
-                function = stored_function_library(key, "gauss_newton", build_missing=True) or function
+                function = stored_function_library(key, kind, build_missing=True) or function
     else:
-        function = nlp.gauss_newton_function()
-    _GAUSS_NEWTON.put(nlp.spec, function)
+        function = build()
+    _STORED.put((kind, description), function)
     return function
 
 
+def gauss_newton_function(nlp: SequenceNlp, compiled: bool | str = False) -> ca.Function:
+    """:meth:`~tdcr_nlp.model.inverse_nlp.SequenceNlp.gauss_newton_function` of ``nlp``, kept on disk when the
+    build cache is on (:func:`_stored_function`, keyed by the NLP's spec). The loaded Function is the serialised
+    SX of the built one, so it gives the same values; it loads in about half the time it takes to build
+    (docs/benchmarks.md, "Inverse commands: where the time goes"). ``compiled``: its compiled twin where the cache
+    has one (True: compiled now when there is none, 25-60 s)."""
+    return _stored_function("gauss_newton", nlp.spec, nlp.gauss_newton_function, compiled)
+
+
+def cmi_adjoint_function(nlp: SequenceNlp, compiled: bool | str = False) -> ca.Function | None:
+    """The SX adjoint of the CMI gradient of ``nlp``'s final core
+    (:func:`~tdcr_nlp.model.tip_compliance.tip_compliance_adjoint_function`), or its compiled twin where the build
+    cache has one and ``compiled`` applies (the same values bit for bit, about 3x faster; docs/benchmarks.md, "The
+    CMI gradient's adjoint compiled"); None without a CMI term. Building it takes about 0.6 s at 16 disks and
+    loading it as long, so it is stored only as the source of the twin's (background) compile."""
+    core = nlp.cmi_core()
+    if core is None:
+        return None
+    n_disks = nlp.spec.robot.n_disks
+    if core.build_key is None:
+        return tip_compliance_adjoint_function(core, n_disks)
+    return _stored_function("tip_compliance_adjoint", (core.build_key, n_disks),
+                            lambda: tip_compliance_adjoint_function(core, n_disks), compiled, load=False)
+
+
 def clear_solver_cache() -> None:
-    """Forget this process's IPOPT solvers, shared constraint Jacobians and Gauss-Newton Functions (they are
-    rebuilt, or loaded from the build cache, when next asked for)."""
+    """Forget this process's IPOPT solvers, shared constraint Jacobians and stored Functions (Gauss-Newton, the CMI
+    gradients' adjoints; they are rebuilt, or loaded from the build cache, when next asked for)."""
     _SOLVERS.clear()
     _CONSTRAINT_JACOBIANS.clear()
-    _GAUSS_NEWTON.clear()
+    _STORED.clear()
 
 
 @dataclass(frozen=True)

@@ -412,7 +412,8 @@ def _plan_one(robot, order, steps, *, target, target_positions, weights, directi
             snlp, s_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                           compliance_form=options.compliance_form))
             s_ipopt, s_build = ipopt_solver(snlp, options, options.compliance_hessian,
-                                            ipopt_settings=cmi_phase_ipopt_settings(options))
+                                            ipopt_settings=cmi_phase_ipopt_settings(options),
+                                            compiled=solver.compiled if solver is not None else False)
             build += s_nlp + s_build
             sp = _plan_parameters(snlp, robot, environment, steps, target_positions=target_positions, weights=weights,
                                   direction=direction)

@@ -240,7 +240,8 @@ def find_same_shape(
         cnlp, c_nlp = build_nlp(nlp_spec(robot, model, (layouts,), compliance=True,
                                       compliance_form=options.compliance_form))
         c_ipopt, c_build = ipopt_solver(cnlp, options, options.compliance_hessian,
-                                        ipopt_settings=cmi_phase_ipopt_settings(options))
+                                        ipopt_settings=cmi_phase_ipopt_settings(options),
+                                        compiled=solver.compiled if solver is not None else False)
         build += c_nlp + c_build
         cp = shape_parameters(cnlp, robot, environment, steps, target=target, weights=weights)
         copy_friction_directions(nlp, p, cnlp, cp)
