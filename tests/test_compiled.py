@@ -395,3 +395,31 @@ def test_the_cmi_gradients_adjoint_is_stored_for_its_compile_and_its_twin_gives_
     finally:
         driver.clear_solver_cache()
         disk_cache.set_build_cache(previous)
+
+
+@needs_compiler
+def test_the_cmi_gradients_adjoint_of_a_larger_robot_is_not_compiled_in_the_background(fresh, monkeypatch):
+    """As for the cores' libraries, ``compiled: auto`` compiles the CMI gradient's adjoint in the background only
+    for robots of at most ``BACKGROUND_MAX_DISKS`` disks: a larger one's is built, neither stored nor noted."""
+    from tdcr_nlp.analysis.inverse import driver
+    from tdcr_nlp.model.inverse_nlp import build_sequence_nlp, nlp_spec
+
+    nlp = build_sequence_nlp(nlp_spec(ROBOT, MODEL, (((1,), (0, 1)),), compliance=True))
+    previous = disk_cache.build_cache_directory()
+    disk_cache.set_build_cache(fresh)
+    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
+    monkeypatch.setattr(driver, "BACKGROUND_MAX_DISKS", ROBOT.n_disks - 1)
+    try:
+        driver.clear_solver_cache()
+        compiled.set_background_compiles(True)
+        try:
+            built = driver.cmi_adjoint_function(nlp, "auto")
+            noted = compiled.take_noted_compiles()
+        finally:
+            compiled.set_background_compiles(False)
+        assert built.is_a("SXFunction") and noted == {}
+        assert not (fresh / "functions").exists() or not any(
+            entry.name.startswith(built.name()) for entry in (fresh / "functions").iterdir())
+    finally:
+        driver.clear_solver_cache()
+        disk_cache.set_build_cache(previous)

@@ -26,7 +26,7 @@ from tdcr_nlp.model.tip_compliance import tip_compliance_adjoint_function
 from tdcr_nlp.model.problem import ModelOptions
 from tdcr_nlp.robot import Robot
 from tdcr_nlp.solve.backends import SolverOptions
-from tdcr_nlp.solve.compiled import resolve_compiled, stored_function_library
+from tdcr_nlp.solve.compiled import BACKGROUND_MAX_DISKS, resolve_compiled, stored_function_library
 from tdcr_nlp.solve.disk_cache import (FUNCTION_SUFFIX, build_cache_directory, cache_at, function_key, load_functions,
                                       store_functions)
 
@@ -270,13 +270,15 @@ def cmi_adjoint_function(nlp: SequenceNlp, compiled: bool | str = False) -> ca.F
     (:func:`~tdcr_nlp.model.tip_compliance.tip_compliance_adjoint_function`), or its compiled twin where the build
     cache has one and ``compiled`` applies (the same values bit for bit, about 3x faster; docs/benchmarks.md, "The
     CMI gradient's adjoint compiled"); None without a CMI term. Building it takes about 0.6 s at 16 disks and
-    loading it as long, so it is stored only as the source of the twin's (background) compile."""
+    loading it as long, so it is stored only as the source of the twin's (background) compile. As for the cores'
+    libraries, ``compiled="auto"`` compiles it in the background only for robots of at most
+    :data:`~tdcr_nlp.solve.compiled.BACKGROUND_MAX_DISKS` disks (its C grows with the disks: 9.8 MB at 16)."""
     core = nlp.cmi_core()
     if core is None:
         return None
     n_disks = nlp.spec.robot.n_disks
-    if core.build_key is None:
-        return tip_compliance_adjoint_function(core, n_disks)
+    if core.build_key is None or (compiled == "auto" and n_disks > BACKGROUND_MAX_DISKS):
+        return tip_compliance_adjoint_function(core, n_disks)  # (a larger robot's compiles only when asked for)
     return _stored_function("tip_compliance_adjoint", (core.build_key, n_disks),
                             lambda: tip_compliance_adjoint_function(core, n_disks), compiled, load=False)
 
