@@ -350,30 +350,55 @@ def test_available_memory_is_read_where_the_system_reports_it():
         assert memory is not None and memory > 0
 
 
+CMI_LAYOUTS = ((1,), (0, 1))
+
+
+@contextlib.contextmanager
+def _cmi_nlp_in(cache: Path, monkeypatch):
+    """A CMI NLP of ``ROBOT`` with the build cache at ``cache`` (background compiles allowed), then as before."""
+    from tdcr_nlp.analysis.inverse import driver
+    from tdcr_nlp.model.inverse_nlp import build_sequence_nlp, nlp_spec
+
+    nlp = build_sequence_nlp(nlp_spec(ROBOT, MODEL, (CMI_LAYOUTS,), compliance=True))
+    previous = disk_cache.build_cache_directory()
+    disk_cache.set_build_cache(cache)
+    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
+    driver.clear_solver_cache()
+    try:
+        yield nlp
+    finally:
+        driver.clear_solver_cache()
+        disk_cache.set_build_cache(previous)
+
+
+def _adjoint_and_noted_compiles(nlp):
+    """``cmi_adjoint_function(nlp, "auto")`` with background compiles on, and the compiles it noted."""
+    from tdcr_nlp.analysis.inverse import driver
+
+    compiled.set_background_compiles(True)
+    try:
+        return driver.cmi_adjoint_function(nlp, "auto"), compiled.take_noted_compiles()
+    finally:
+        compiled.set_background_compiles(False)
+
+
+def _stored_adjoints(cache: Path, name: str) -> list[str]:
+    folder = cache / "functions"
+    return [entry.name for entry in folder.iterdir() if entry.name.startswith(name)] if folder.exists() else []
+
+
 @needs_compiler
 def test_the_cmi_gradients_adjoint_is_stored_for_its_compile_and_its_twin_gives_the_same_gradient(fresh, monkeypatch):
     """``cmi_adjoint_function`` (the CMI phases' ``grad_f``): without a library it is the SX adjoint, built, stored
     once as the source of a compile and noted for the background compile; compiled, the twin is found next time
     (nothing built), and the CMI gradient through it equals the SX one bit for bit."""
     from tdcr_nlp.analysis.inverse import driver
-    from tdcr_nlp.model.inverse_nlp import build_sequence_nlp, nlp_spec
 
-    nlp = build_sequence_nlp(nlp_spec(ROBOT, MODEL, (((1,), (0, 1)),), compliance=True))
-    previous = disk_cache.build_cache_directory()
-    disk_cache.set_build_cache(fresh)
-    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
-    try:
-        driver.clear_solver_cache()
-        compiled.set_background_compiles(True)
-        try:
-            built = driver.cmi_adjoint_function(nlp, "auto")
-            noted = compiled.take_noted_compiles()
-        finally:
-            compiled.set_background_compiles(False)
+    with _cmi_nlp_in(fresh, monkeypatch) as nlp:
+        built, noted = _adjoint_and_noted_compiles(nlp)
         assert built.is_a("SXFunction") and built.name() == "tip_compliance_adjoint"
         assert [job[0] for job in noted.values()] == ["stored"] and list(noted.values())[0][2] == built.name()
-        entries = [entry.name for entry in (fresh / "functions").iterdir() if entry.name.startswith(built.name())]
-        assert len(entries) == 1
+        assert len(_stored_adjoints(fresh, built.name())) == 1
         driver.clear_solver_cache()
         twin = driver.cmi_adjoint_function(nlp, True)  # compiled now, from the stored entry
         assert twin.class_name() == "External"
@@ -386,15 +411,12 @@ def test_the_cmi_gradients_adjoint_is_stored_for_its_compile_and_its_twin_gives_
         np.testing.assert_array_equal(found(*inputs).full(), built(*inputs).full())
         w = 0.2 * rng.standard_normal(nlp.n_w)
         p = nlp.base_parameters(ROBOT)
-        nlp.set_layouts(p, (((1,), (0, 1)),))
+        nlp.set_layouts(p, (CMI_LAYOUTS,))
         nlp.parameters.set(p, "w_cmi", 1.0)
         for ours, theirs in zip(nlp.objective_gradient_function(found)(w, p),
                                 nlp.objective_gradient_function(built)(w, p), strict=True):
             assert np.all(np.isfinite(theirs.full())) and np.any(theirs.full() != 0.0)
             np.testing.assert_array_equal(ours.full(), theirs.full())
-    finally:
-        driver.clear_solver_cache()
-        disk_cache.set_build_cache(previous)
 
 
 @needs_compiler
@@ -402,24 +424,9 @@ def test_the_cmi_gradients_adjoint_of_a_larger_robot_is_not_compiled_in_the_back
     """As for the cores' libraries, ``compiled: auto`` compiles the CMI gradient's adjoint in the background only
     for robots of at most ``BACKGROUND_MAX_DISKS`` disks: a larger one's is built, neither stored nor noted."""
     from tdcr_nlp.analysis.inverse import driver
-    from tdcr_nlp.model.inverse_nlp import build_sequence_nlp, nlp_spec
 
-    nlp = build_sequence_nlp(nlp_spec(ROBOT, MODEL, (((1,), (0, 1)),), compliance=True))
-    previous = disk_cache.build_cache_directory()
-    disk_cache.set_build_cache(fresh)
-    monkeypatch.setenv(compiled.BACKGROUND_ENV, "1")
     monkeypatch.setattr(driver, "BACKGROUND_MAX_DISKS", ROBOT.n_disks - 1)
-    try:
-        driver.clear_solver_cache()
-        compiled.set_background_compiles(True)
-        try:
-            built = driver.cmi_adjoint_function(nlp, "auto")
-            noted = compiled.take_noted_compiles()
-        finally:
-            compiled.set_background_compiles(False)
+    with _cmi_nlp_in(fresh, monkeypatch) as nlp:
+        built, noted = _adjoint_and_noted_compiles(nlp)
         assert built.is_a("SXFunction") and noted == {}
-        assert not (fresh / "functions").exists() or not any(
-            entry.name.startswith(built.name()) for entry in (fresh / "functions").iterdir())
-    finally:
-        driver.clear_solver_cache()
-        disk_cache.set_build_cache(previous)
+        assert _stored_adjoints(fresh, built.name()) == []
