@@ -61,7 +61,7 @@ from tdcr_nlp.model.layout import layout_masks, locked_length_rules, locked_port
 from tdcr_nlp.model.parameters import VectorBlocks
 from tdcr_nlp.model.problem import ModelOptions, StaticsCore, build_core, geometry_key
 from tdcr_nlp.model.rotations import rotation_xyz
-from tdcr_nlp.model.tip_compliance import (det3, log_cmi_function, tip_compliance_function,
+from tdcr_nlp.model.tip_compliance import (det3, log_cmi, log_cmi_function, tip_compliance_function,
                                            tip_compliance_gradient_function)
 from tdcr_nlp.robot import Robot
 
@@ -312,7 +312,7 @@ class SequenceNlp:
         if self not in _DIFFERENTIABLE_CACHE:
             rest, w_cmi, x_final, p_final, core = self.cmi_objective
             det = det3(tip_compliance_function(core, self.spec.robot.n_disks)(x_final, p_final)[0])
-            _DIFFERENTIABLE_CACHE[self] = dict(self.nlp, f=rest + w_cmi * 0.5 * ca.log(det * det + 1e-300))
+            _DIFFERENTIABLE_CACHE[self] = dict(self.nlp, f=rest + w_cmi * log_cmi(det))
         return _DIFFERENTIABLE_CACHE[self]
 
     def _expanded_constraints(self) -> ca.Function:
@@ -556,7 +556,7 @@ def build_sequence_nlp(spec: SequenceNlpSpec) -> SequenceNlp:
         det = det3(ca.mtimes(j_tip, sensitivity))
         consistent = ca.vec(-ca.solve(j_x, j_f) / column_scale)  # S where the sensitivity equations hold
         sensitivity_start = (w, par, consistent)
-        objective_cmi = 0.5 * ca.log(det * det + 1e-300)
+        objective_cmi = log_cmi(det)
         cmi_function = ca.Function("cmi", [w.vector(), par.vector()], [ca.sqrt(det * det)], ["w", "p"], ["cmi"])
     elif spec.compliance:  # the solve form: C_t by an LU at evaluation time (differentiable_nlp: the symbolic one)
         objective_cmi, cmi_value = log_cmi_function(core0)(x0, p0)

@@ -29,6 +29,12 @@ def det3(m) -> ca.MX:
     )
 
 
+def log_cmi(det):
+    """``phi = 0.5 log(det^2 + 1e-300)`` of ``det = det C_t``: the log CMI as the inverse NLPs' objective has it
+    (finite where ``C_t`` is singular), in every form of it (symbolic)."""
+    return 0.5 * ca.log(det * det + 1e-300)
+
+
 def cofactors3(m):
     """The cofactor matrix of a 3x3 ``m``: ``d det(m) / d m_ij``."""
     rows = []
@@ -92,8 +98,8 @@ def log_cmi_function(core: StaticsCore) -> ca.Function:
     if core not in _LOG_CMI_CACHE:
         x, p = ca.MX.sym("x", core.n_x), ca.MX.sym("p", core.parameter_blocks.size)
         det = _solved_tip_compliance(core, x, p)[4]
-        _LOG_CMI_CACHE[core] = ca.Function("log_cmi", [x, p], [0.5 * ca.log(det * det + 1e-300), ca.sqrt(det * det)],
-                                           ["x", "p"], ["phi", "cmi"])
+        _LOG_CMI_CACHE[core] = ca.Function("log_cmi", [x, p], [log_cmi(det), ca.sqrt(det * det)], ["x", "p"],
+                                           ["phi", "cmi"])
     return _LOG_CMI_CACHE[core]
 
 
@@ -145,7 +151,7 @@ def tip_compliance_gradient_function(core: StaticsCore, n_disks: int,
         n_x, n_p = core.n_x, core.parameter_blocks.size
         x, p = ca.MX.sym("x", n_x), ca.MX.sym("p", n_p)
         j_x, j_tip, y_bar, c_t, det = _solved_tip_compliance(core, x, p)
-        phi = 0.5 * ca.log(det * det + 1e-300)
+        phi = log_cmi(det)
         k_bar = det / (det * det + 1e-300) * cofactors3(c_t)
         v_bar = ca.solve(j_x.T, ca.mtimes(j_tip.T, k_bar), "lapacklu")
         gradient = adjoint(x, p, y_bar, v_bar, k_bar)
