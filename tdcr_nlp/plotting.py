@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 from matplotlib.figure import Figure  # noqa: E402  (no pyplot: no GUI state, a faster import)
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 
 from tdcr_nlp.scene_geometry import (MM, StepGeometry, ellipsoid_points, shape_heading,  # noqa: E402, F401 (API)
@@ -63,7 +64,13 @@ def shape_figure(geometry: StepGeometry, heading: str) -> Figure:
     ax.set_ylabel("y [mm]")
     ax.set_zlabel("z [mm]")
     ax.set_title(heading, fontsize=9)
-    fig.tight_layout()
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):  # at most 5 intervals per axis: 3D ticks are costly to lay out
+        axis.set_major_locator(MaxNLocator(5))
+    # the margins tight_layout finds for this figure (one 3D axes, a title of `lines` lines at 9 pt), fixed:
+    # tight_layout draws the figure once more to measure it, a third of the figure's time (docs/benchmarks.md,
+    # "The shape figure drawn faster")
+    lines = heading.count("\n") + 1
+    fig.subplots_adjust(left=0.025, right=0.95, bottom=0.035, top=0.965 - 0.025 * lines)
     return fig
 
 
