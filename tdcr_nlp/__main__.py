@@ -2,6 +2,6 @@
 
 import sys
 
-from tdcr_nlp.entry import console_main
+from tdcr_nlp.entry import main
 
-sys.exit(console_main())
+sys.exit(main())

@@ -118,14 +118,19 @@ def test_the_private_import_scan_finds_what_it_should():
     assert private_imports("from tdcr_nlp import __version__\nself._x = 1\n") == []
 
 
+# public despite the underscore: the standard library documents os._exit as the way to end a process without its
+# cleanup (https://docs.python.org/3/library/os.html#os._exit); the entry point ends with it, after every exit handler
+DOCUMENTED_PUBLIC = {"tdcr_nlp/entry.py: os._exit"}
+
+
 def test_no_private_name_is_imported_from_another_module():
     """A name with a leading underscore is its module's own business: the package, its scripts and its tests use
     only public names of other modules (a shared helper is made public instead)."""
     root = PACKAGE.parent
     paths = [*sorted(PACKAGE.rglob("*.py")), *sorted((root / "scripts").glob("*.py")),
              *sorted((root / "tests").glob("*.py"))]
-    offenders = [f"{path.relative_to(root)}: {found}" for path in paths for found in private_imports(path.read_text())]
-    assert offenders == []
+    found = {f"{path.relative_to(root)}: {name}" for path in paths for name in private_imports(path.read_text())}
+    assert found - DOCUMENTED_PUBLIC == set()
 
 
 def test_errors_raised_on_purpose_are_one_family():

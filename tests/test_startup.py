@@ -322,3 +322,42 @@ print("ok")
         entries = sorted(path.parent.name.split("_")[0] for path in (tmp_path / folder).rglob("MANIFEST.json"))
         assert entries == ["core", "curvatures"], entries
         assert not list((tmp_path / folder).rglob("*.tmp"))
+
+
+# the entry point with a stand-in command: it registers an exit handler, writes to (buffered) stdout, keeps an
+# object whose finaliser speaks at the interpreter's teardown, and returns 7 or raises SystemExit(5)
+ENDING = """
+import atexit, sys
+import tdcr_nlp.entry as entry
+
+
+class Loud:
+    def __del__(self):
+        sys.stdout.write("torn down\\n")
+
+
+def command():
+    atexit.register(lambda: sys.stdout.write("handler ran\\n"))
+    sys.stdout.write("written\\n")
+    globals()["kept"] = Loud()
+    if sys.argv[1] == "raise":
+        raise SystemExit(5)
+    return 7
+
+
+entry.console_main = command
+sys.exit(entry.main())
+"""
+
+
+@pytest.mark.parametrize("how, code, torn_down", [("return", 7, False), ("raise", 5, True)])
+def test_the_entry_point_ends_after_every_exit_handler_without_the_teardown(how, code, torn_down):
+    """A command that returned: its exit code, everything it wrote to a pipe, the exit handlers it registered run,
+    and no interpreter teardown (the finaliser of an object still referenced does not run). A command that left by
+    an exception or SystemExit ends as Python ends it, teardown included."""
+    environment = dict(os.environ, PYTHONPATH=str(ROOT))
+    done = subprocess.run([sys.executable, "-c", ENDING, how], cwd=ROOT, env=environment, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == code, done.stderr
+    assert done.stdout.splitlines() == ["written", "handler ran"] + (["torn down"] if torn_down else [])
+    assert done.stderr == ""
