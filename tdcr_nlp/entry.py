@@ -51,8 +51,9 @@ def main() -> int:
 
 def _end_without_teardown() -> None:
     """The last exit handler: flush the standard streams and end the process with the command's exit code. Where
-    console_main did not return (an exception or ``SystemExit`` left it), Python ends the process as usual."""
-    if not _RETURNED:
+    console_main did not return (an exception or ``SystemExit`` left it), or a tracer runs (a debugger, coverage,
+    whose own exit handlers were registered before this one), Python ends the process as usual."""
+    if not _RETURNED or sys.gettrace() is not None or "coverage" in sys.modules:
         return
     for stream in (sys.stdout, sys.stderr):
         try:

@@ -327,18 +327,18 @@ print("ok")
 # the entry point with a stand-in command: it registers an exit handler, writes to (buffered) stdout, keeps an
 # object whose finaliser speaks at the interpreter's teardown, and returns 7 or raises SystemExit(5)
 ENDING = """
-import atexit, sys
+import atexit, os, sys
 import tdcr_nlp.entry as entry
 
 
 class Loud:
-    def __del__(self):
-        sys.stdout.write("torn down\\n")
+    def __del__(self, write=os.write):  # (bound now: the teardown may have cleared the module's names)
+        write(1, b"torn down\\n")
 
 
 def command():
     atexit.register(lambda: sys.stdout.write("handler ran\\n"))
-    sys.stdout.write("written\\n")
+    sys.stdout.write("written\\n")  # buffered (a pipe): written by the flush at the end
     globals()["kept"] = Loud()
     if sys.argv[1] == "raise":
         raise SystemExit(5)
@@ -346,15 +346,17 @@ def command():
 
 
 entry.console_main = command
+if sys.argv[1] == "traced":
+    sys.settrace(lambda frame, event, argument: None)  # as a debugger or coverage does
 sys.exit(entry.main())
 """
 
 
-@pytest.mark.parametrize("how, code, torn_down", [("return", 7, False), ("raise", 5, True)])
+@pytest.mark.parametrize("how, code, torn_down", [("return", 7, False), ("raise", 5, True), ("traced", 7, True)])
 def test_the_entry_point_ends_after_every_exit_handler_without_the_teardown(how, code, torn_down):
     """A command that returned: its exit code, everything it wrote to a pipe, the exit handlers it registered run,
     and no interpreter teardown (the finaliser of an object still referenced does not run). A command that left by
-    an exception or SystemExit ends as Python ends it, teardown included."""
+    an exception or SystemExit, or one run under a tracer, ends as Python ends it, teardown included."""
     environment = dict(os.environ, PYTHONPATH=str(ROOT))
     done = subprocess.run([sys.executable, "-c", ENDING, how], cwd=ROOT, env=environment, capture_output=True,
                           text=True, timeout=120)
