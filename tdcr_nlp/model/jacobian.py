@@ -26,7 +26,8 @@ values bit for bit (docs/benchmarks.md, "The Jacobian's local pieces as call nod
 ``residual_jacobian`` is an MX Function that calls it and forms ``J = D + M_l * (U V) + M_u * (RW Z)``
 (``M_l``, ``M_u`` block-triangular 0/1 masks), plus, for ``rod_axial``, the rank-``n_b d`` term of the rod
 forces, ``(dr/df) (df/dq)``; internal-moment columns and locked-length rows come from direct SX AD (they
-are few). The ``n^2`` work is in two dense products of thin matrices.
+are few). The ``n^2`` work is in the dense products of thin matrices, each formed only in the blocks its mask
+keeps.
 """
 
 from __future__ import annotations
@@ -456,15 +457,23 @@ def jacobian_functions(setup: JacobianSetup) -> tuple[ca.Function, ca.Function]:
         names += ["Jm", "Jlen"]
     factors = ca.Function("residual_jacobian_factors", [setup.x, setup.p], outputs, ["x", "p"], names)
 
-    # ---- the MX assembly: J = D + M_l (U V) + M_u (RW Z) [+ RF Fq]
+    # ---- the MX assembly: J = D + M_l (U V) + M_u (RW Z) [+ RF Fq], the masked products formed only where the
+    # masks are one: in block row i (the rows of subsegment i), U V for the columns of subsegments before it and
+    # RW Z for those after it (half the multiplications of the full products, each entry summed in the same order)
     x_mx, p_mx = ca.MX.sym("x", n_x), ca.MX.sym("p", setup.p.numel())
     factor: dict[str, Any] = dict(zip(names, factors(x_mx, p_mx), strict=True))
-    row_block = ca.DM([(a // len(rows)) // k for a in range(n_moment)])
-    col_block = ca.DM([(b // len(cols)) // k for b in range(n_q)]).T
-    row_index = ca.repmat(ca.MX(row_block), 1, n_q)
-    col_index = ca.repmat(ca.MX(col_block), n_moment, 1)
-    j_qq = (ca.densify(factor["D"]) + (col_index < row_index) * ca.mtimes(factor["U"], factor["V"])
-            + (col_index > row_index) * ca.mtimes(factor["RW"], factor["Z"]))
+    block_height, block_width = k * len(rows), k * len(cols)
+    n_blocks = n_moment // block_height
+    assert n_blocks * block_height == n_moment and n_blocks * block_width == n_q
+    block_rows = []
+    for i in range(n_blocks):
+        height = slice(i * block_height, (i + 1) * block_height)
+        parts = [ca.mtimes(factor["U"][height, :], factor["V"][:, : i * block_width])] if i else []
+        parts.append(ca.MX.zeros(block_height, block_width))  # the diagonal block: D's alone
+        if i + 1 < n_blocks:
+            parts.append(ca.mtimes(factor["RW"][height, :], factor["Z"][:, (i + 1) * block_width:]))
+        block_rows.append(ca.horzcat(*parts))
+    j_qq = ca.densify(factor["D"]) + ca.vertcat(*block_rows)
     if rod_axial:
         j_qq = j_qq + ca.mtimes(factor["RF"], factor["Fq"])
     if n_mi:
