@@ -225,3 +225,44 @@ def test_inverse_cli_wrong_kind_is_exit_2(tmp_path):
     path = ROOT / "configs" / "inverse" / "place_locks.yaml"
     assert main(["plan", str(path), "--out", str(tmp_path), "--quiet"]) == 2
     assert not (tmp_path / "result.json").exists()
+
+
+@pytest.mark.parametrize("unbuffered", ["1", ""], ids=["written_at_once", "written_at_the_end"])
+def test_a_reader_that_goes_away_ends_the_command_quietly(unbuffered):
+    """``tdcr-nlp validate ... | head -1`` with the reader gone before the lines are written (at each print, or by
+    the flush at the end): exit 0 and nothing on stderr, not an internal error per file."""
+    import os
+
+    env = {key: value for key, value in os.environ.items() if key != "PYTHONUNBUFFERED"}
+    env.update(PYTHONPATH=str(ROOT), OPENBLAS_NUM_THREADS="1")
+    if unbuffered:
+        env["PYTHONUNBUFFERED"] = unbuffered
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "validate", *map(str, SCENARIOS[:4])], cwd=ROOT,
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert process.stdout is not None and process.stderr is not None
+    process.stdout.close()  # the reader is gone before anything is written
+    with process.stderr:
+        err = process.stderr.read().decode()
+    assert process.wait(timeout=120) == 0, err
+    assert err == ""
+
+
+def test_solve_with_its_reader_gone_still_writes_its_results(tmp_path):
+    """``tdcr-nlp solve ... | head -1`` where the reader leaves before the step lines (written at each print): the
+    solve goes on, writes result.json and exits 0, quietly."""
+    import os
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1",
+               TDCR_NLP_CACHE=str(tmp_path / "cache"), TDCR_NLP_BACKGROUND_COMPILE="0")
+    out = tmp_path / "out"
+    process = subprocess.Popen([sys.executable, "-m", "tdcr_nlp", "solve", str(ROOT / "configs/paper_case1.yaml"),
+                                "--out", str(out), "--no-plots"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE)
+    assert process.stdout is not None and process.stderr is not None
+    process.stdout.close()
+    with process.stderr:
+        err = process.stderr.read().decode()
+    assert process.wait(timeout=300) == 0, err
+    assert err == ""
+    steps = json.loads((out / "result.json").read_text())["steps"]
+    assert len(steps) == 2 and all(step["success"] for step in steps)
