@@ -588,48 +588,10 @@ def _internal(error: Exception, debug: bool) -> int:
     print(_internal_line(error, where) + f"; {kept}", file=sys.stderr)
     return EXIT_INTERNAL
 
-class _UntilTheReaderLeaves:
-    """A standard stream that, once its reader has gone (a broken pipe: ``tdcr-nlp solve ... | head -1``),
-    discards what is written instead of raising, so that the command goes on and writes its results; the file
-    descriptor then points at ``os.devnull``, so that no later flush fails either."""
-
-    def __init__(self, stream):
-        self._stream = stream
-        self._gone = False
-
-    def _leave(self) -> None:
-        self._gone = True
-        with contextlib.suppress(OSError, ValueError):
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, self._stream.fileno())
-            os.close(devnull)
-
-    def write(self, text: str) -> int:
-        if not self._gone:
-            try:
-                return self._stream.write(text)
-            except BrokenPipeError:
-                self._leave()
-        return len(text)
-
-    def flush(self) -> None:
-        if not self._gone:
-            try:
-                self._stream.flush()
-            except BrokenPipeError:
-                self._leave()
-
-    def __getattr__(self, name: str):
-        return getattr(self._stream, name)
-
-
 def console_main() -> int:
     """The ``tdcr-nlp`` console script: :func:`main` owning the process's SIGINT handling (a Ctrl-C while the
     parser is built exits 130 with one line; one during interpreter shutdown, after the command has finished and
-    written everything, is ignored instead of killing the process by the signal) and its standard streams (a
-    reader that goes away ends what is shown, not the command: :class:`_UntilTheReaderLeaves`)."""
-    sys.stdout = _UntilTheReaderLeaves(sys.stdout)  # type: ignore[assignment]
-    sys.stderr = _UntilTheReaderLeaves(sys.stderr)  # type: ignore[assignment]
+    written everything, is ignored instead of killing the process by the signal)."""
     return main(console=True)
 
 

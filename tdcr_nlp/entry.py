@@ -8,6 +8,8 @@ cleanup of child processes, temporary folders), :func:`main` ends the process wi
 teardown: freeing the loaded CasADi graphs one by one took 0.1 s after a `solve` and 0.7 s after a `same-shape`
 (docs/benchmarks.md, "The command ends without the interpreter's teardown"). Everything the command writes is
 closed by then (every file is written through a ``with`` block, every study checkpoint committed and closed).
+:func:`main` also keeps the standard streams usable once their reader has gone (``tdcr-nlp solve ... | head -1``):
+what is written after that is discarded, and the command goes on to write its results.
 """
 
 from __future__ import annotations
@@ -36,13 +38,53 @@ def draws_shape_figures(arguments: list[str]) -> bool:
     return bool(words) and words[0] == "solve" and not flags & {"--no-plots", "-h", "--help"}
 
 
+class UntilTheReaderLeaves:
+    """A standard stream that, once its reader has gone (a broken pipe: ``tdcr-nlp solve ... | head -1``),
+    discards what is written instead of raising, so that the command goes on and writes its results; the file
+    descriptor then points at ``os.devnull``, so that no later flush fails either."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self._gone = False
+
+    def _leave(self) -> None:
+        self._gone = True
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):  # no file descriptor to point elsewhere: writes are discarded here anyway
+            pass
+
+    def write(self, text: str) -> int:
+        if not self._gone:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._leave()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self._gone:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._leave()
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
 _RETURNED: list[int] = []  # the exit code console_main returned (main's ending applies only then)
 
 
 def main() -> int:
-    """The ``tdcr-nlp`` console script and ``python -m tdcr_nlp``: :func:`console_main`, whose exit code the
-    caller passes to ``sys.exit``; the process then ends without the interpreter's teardown
+    """The ``tdcr-nlp`` console script and ``python -m tdcr_nlp``: :func:`console_main` with the process's
+    standard streams kept usable after their reader has gone (:class:`UntilTheReaderLeaves`), and its exit code,
+    which the caller passes to ``sys.exit``; the process then ends without the interpreter's teardown
     (:func:`_end_without_teardown`, see the module docstring)."""
+    sys.stdout = UntilTheReaderLeaves(sys.stdout)  # type: ignore[assignment]
+    sys.stderr = UntilTheReaderLeaves(sys.stderr)  # type: ignore[assignment]
     atexit.register(_end_without_teardown)  # registered first, so it runs after every exit handler added later
     code = console_main()
     _RETURNED.append(code)

@@ -157,7 +157,7 @@ def test_errors_raised_on_purpose_are_one_family():
 FILE_MODULES = {
     "tdcr_nlp.results_io", "tdcr_nlp.figure_files", "tdcr_nlp.scenario", "tdcr_nlp.yaml_reader",
     "tdcr_nlp.study_config", "tdcr_nlp.inverse_config", "tdcr_nlp.cli", "tdcr_nlp.solve.disk_cache",
-    "tdcr_nlp.solve.library_cache",
+    "tdcr_nlp.solve.library_cache", "tdcr_nlp.entry",  # (the entry point: os.devnull for a stream whose reader left)
 }
 FILE_METHODS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "savefig", "write_html", "write_image",
                 "to_csv", "mkdir", "makedirs", "unlink", "rmdir", "rmtree", "touch", "rename", "fdopen", "mkstemp",
@@ -195,8 +195,8 @@ def test_file_calls_are_recognised():
 
 
 def test_only_io_modules_read_or_write_files():
-    """No module outside results_io, the scenario and config loaders, the CLI and the disk cache touches files:
-    figures, pages and checkpoints are returned or handed to results_io."""
+    """No module outside results_io, the scenario and config loaders, the CLI, its entry point and the disk cache
+    touches files: figures, pages and checkpoints are returned or handed to results_io."""
     offenders = [f"{name}:{line} {call}" for name, path in modules() if name not in FILE_MODULES
                  for line, call in file_calls(ast.parse(path.read_text()))]
     assert offenders == []
