@@ -257,7 +257,7 @@ def validate_command(args: argparse.Namespace) -> int:
         except ScenarioError as error:
             print(str(error), file=sys.stderr)
             status = max(status, EXIT_INVALID)
-        except (KeyboardInterrupt, MemoryError, BrokenPipeError):  # (stdout closed: the command's end, quietly)
+        except (KeyboardInterrupt, MemoryError):
             raise
         except Exception as error:  # noqa: BLE001 - report it and go on with the next file
             print(_internal_line(error, f"checking {path}"), file=sys.stderr)
@@ -549,9 +549,6 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
         kept = _stopped("interrupted")
         print(f"interrupted while {SESSION.where}; {kept}", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except BrokenPipeError:  # stdout closed early (e.g. piped into head): not an error of the solve
-        sys.stderr.close()
-        return EXIT_OK
     except (ScenarioError, OutputError) as error:
         print(str(error), file=sys.stderr)
         return EXIT_INVALID
