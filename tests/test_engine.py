@@ -121,6 +121,34 @@ def test_a_warm_small_change_step_evaluates_one_jacobian(monkeypatch):
     np.testing.assert_allclose(step.disk_frames, newton.disk_frames, atol=1e-11)
 
 
+def test_a_path_of_one_load_evaluates_no_jacobian_beyond_its_first(monkeypatch):
+    """A rest state without gravity, and a step that loads nothing after it: each path starts at an exact
+    equilibrium of its one load, which its corrector accepts unmoved, so the point keeps its linearisation (the
+    Jacobian there, bit for bit) instead of evaluating it again."""
+    runner = SequenceRunner(robot(), ModelOptions(locking="rod_axial"))
+    counted = []
+    original = ProblemEvaluator.linearize
+
+    def counting(self, x, p):
+        counted.append(1)
+        return original(self, x, p)
+
+    monkeypatch.setattr(ProblemEvaluator, "linearize", counting)
+    weightless = Environment((0.0, 0.0, 0.0))
+    rest = runner.rest_state(weightless)
+    assert rest.success and len(counted) == 1  # the straight state's (it was two, both at that point)
+    counted.clear()
+    unloaded = runner.step(rest, Step((), (0.0, 0.0, 0.0)), 1, weightless, first=True)
+    assert unloaded.success and len(counted) == 0  # the rest state's is at this point and load
+    assert np.array_equal(unloaded.x, rest.x)
+    monkeypatch.setattr(ProblemEvaluator, "linearize", original)
+    for state in (rest, unloaded):
+        prob = step_problem(state)
+        fresh = evaluator(prob, False).linearize(state.x, step_parameters(prob, state))
+        assert state.linearization is not None and state.linearization.at(fresh.x, fresh.p)
+        assert np.array_equal(state.linearization.jacobian, fresh.jacobian)
+
+
 @pytest.mark.slow  # 12 random scenes; the default run keeps the engine's unit checks of the stability test
 def test_the_symmetric_part_test_never_contradicts_the_eigenvalues():
     """Over seeded random scenes of the robustness sweep (locks, friction, point loads, gravity) and the

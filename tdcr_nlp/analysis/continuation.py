@@ -159,8 +159,8 @@ def continue_along(
     first snap; at most ``options.max_snaps`` per path); when there is none, the path fails with the reason.
 
     One Jacobian is evaluated per accepted point (``linearization``: pass the one at ``(x0, p_start)`` when the
-    caller has it). It gives the next tangent and the chord corrector (:func:`_correct`); the report carries
-    the last one, at the path's end point.
+    caller has it), none where a path of one load accepts the point it started from. It gives the next tangent and
+    the chord corrector (:func:`_correct`); the report carries the last one, at the path's end point.
 
     ``stop_before_snap(x, lam, p)``, asked at the last equilibrium ``x`` (at ``lam``, load ``p``) where the path
     stalls, before any snap is tried: True ends the path there (``success=False``, ``last_x`` and
@@ -192,8 +192,12 @@ def continue_along(
             return False
         return move <= 1.5 * predicted + options.absolute_move and _regular(problem, sol.x, p_at(lam, h))
 
+    one_load = np.array_equal(p_start, p_end)  # (a rest state without gravity, a step that changes no load)
+
     def accepted(x: np.ndarray, lam: float, sol: EquilibriumSolution) -> None:
-        state.x_before, state.lam_before, state.last, state.here = x, lam, sol, None
+        # a point accepted where the last linearisation was made (one load, a corrector that did not move) keeps it
+        kept = state.here if one_load and state.here is not None and np.array_equal(sol.x, state.here.x) else None
+        state.x_before, state.lam_before, state.last, state.here = x, lam, sol, kept
         report.path.append(sol.x)
 
     def stalled(x: np.ndarray, lam: float, h: float, sol: EquilibriumSolution):
