@@ -98,11 +98,10 @@ def test_every_reported_residual_is_the_residual_at_the_returned_point(locking):
             assert step.success and independent <= 1e-10
 
 
-def test_a_warm_small_change_step_evaluates_one_jacobian(monkeypatch):
-    environment = Environment(GRAVITY)
-    runner = SequenceRunner(robot(), ModelOptions(locking="rod_axial"))
-    previous = runner.run([Step((0,), TAU1), Step((0, 8), TAU2)], environment).final
-    counted = []
+def _counting_jacobians(monkeypatch) -> list:
+    """From now on (until ``monkeypatch.undo()``), one entry per Jacobian the runner evaluates
+    (``ProblemEvaluator.linearize``)."""
+    counted: list = []
     original = ProblemEvaluator.linearize
 
     def counting(self, x, p):
@@ -110,12 +109,20 @@ def test_a_warm_small_change_step_evaluates_one_jacobian(monkeypatch):
         return original(self, x, p)
 
     monkeypatch.setattr(ProblemEvaluator, "linearize", counting)
+    return counted
+
+
+def test_a_warm_small_change_step_evaluates_one_jacobian(monkeypatch):
+    environment = Environment(GRAVITY)
+    runner = SequenceRunner(robot(), ModelOptions(locking="rod_axial"))
+    previous = runner.run([Step((0,), TAU1), Step((0, 8), TAU2)], environment).final
+    counted = _counting_jacobians(monkeypatch)
     nudged = Step((0, 8), tuple(np.array(TAU2) * 1.002))
     step = runner.step(previous, nudged, 3, environment, first=False)
     assert step.success and step.substeps == 1
     assert len(counted) == 1  # the new point's; the previous step's Jacobian gave the tangent and the corrector
     # and the result equals a full Newton corrector's (the chord is only a faster way to the same root)
-    monkeypatch.setattr(ProblemEvaluator, "linearize", original)
+    monkeypatch.undo()
     monkeypatch.setattr(continuation_module, "CHORD_PRIMARIES", ())
     newton = runner.step(previous, nudged, 3, environment, first=False)
     np.testing.assert_allclose(step.disk_frames, newton.disk_frames, atol=1e-11)
@@ -126,14 +133,7 @@ def test_a_path_of_one_load_evaluates_no_jacobian_beyond_its_first(monkeypatch):
     equilibrium of its one load, which its corrector accepts unmoved, so the point keeps its linearisation (the
     Jacobian there, bit for bit) instead of evaluating it again."""
     runner = SequenceRunner(robot(), ModelOptions(locking="rod_axial"))
-    counted = []
-    original = ProblemEvaluator.linearize
-
-    def counting(self, x, p):
-        counted.append(1)
-        return original(self, x, p)
-
-    monkeypatch.setattr(ProblemEvaluator, "linearize", counting)
+    counted = _counting_jacobians(monkeypatch)
     weightless = Environment((0.0, 0.0, 0.0))
     rest = runner.rest_state(weightless)
     assert rest.success and len(counted) == 1  # the straight state's (it was two, both at that point)
@@ -141,7 +141,7 @@ def test_a_path_of_one_load_evaluates_no_jacobian_beyond_its_first(monkeypatch):
     unloaded = runner.step(rest, Step((), (0.0, 0.0, 0.0)), 1, weightless, first=True)
     assert unloaded.success and len(counted) == 0  # the rest state's is at this point and load
     assert np.array_equal(unloaded.x, rest.x)
-    monkeypatch.setattr(ProblemEvaluator, "linearize", original)
+    monkeypatch.undo()
     for state in (rest, unloaded):
         prob = step_problem(state)
         fresh = evaluator(prob, False).linearize(state.x, step_parameters(prob, state))
