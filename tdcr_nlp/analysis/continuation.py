@@ -124,11 +124,17 @@ def _stop_reason(problem: StaticsProblem, lam: float, x: np.ndarray, p_here: np.
     return reason
 
 
+def _same_bits(a: np.ndarray | None, b: np.ndarray) -> bool:
+    """Whether ``a`` and ``b`` are the same float64 values bit for bit (the sign of a zero included)."""
+    return a is not None and a.shape == b.shape and np.asarray(a, float).tobytes() == np.asarray(b, float).tobytes()
+
+
 @dataclass
 class _PathState:
     """What :func:`continue_along`'s hooks keep between substeps."""
 
     here: Linearization | None = None  # at the last accepted point (None: to be evaluated)
+    p_next: np.ndarray | None = None  # the load of the last corrector
     last: EquilibriumSolution | None = None  # the last accepted solve
     x_before: np.ndarray | None = None  # the accepted point before the last one
     lam_before: float = 0.0
@@ -159,8 +165,9 @@ def continue_along(
     first snap; at most ``options.max_snaps`` per path); when there is none, the path fails with the reason.
 
     One Jacobian is evaluated per accepted point (``linearization``: pass the one at ``(x0, p_start)`` when the
-    caller has it), none where a path of one load accepts the point it started from. It gives the next tangent and
-    the chord corrector (:func:`_correct`); the report carries the last one, at the path's end point.
+    caller has it), none where the point and load accepted are those of the last one, bit for bit (a path of one
+    load that accepts the point it started from). It gives the next tangent and the chord corrector
+    (:func:`_correct`); the report carries the last one, at the path's end point.
 
     ``stop_before_snap(x, lam, p)``, asked at the last equilibrium ``x`` (at ``lam``, load ``p``) where the path
     stalls, before any snap is tried: True ends the path there (``success=False``, ``last_x`` and
@@ -183,7 +190,8 @@ def continue_along(
 
     def correct(x_pred: np.ndarray, lam: float, h: float) -> EquilibriumSolution:
         assert state.here is not None  # set by predict
-        return _correct(problem, chain, evaluator_, state.here, x_pred=x_pred, p_next=p_at(lam, h),
+        state.p_next = p_at(lam, h)
+        return _correct(problem, chain, evaluator_, state.here, x_pred=x_pred, p_next=state.p_next,
                         max_iterations=options.corrector_iterations)
 
     def lenient(sol: EquilibriumSolution, move: float, predicted: float, lam: float, h: float) -> bool:
@@ -192,11 +200,11 @@ def continue_along(
             return False
         return move <= 1.5 * predicted + options.absolute_move and _regular(problem, sol.x, p_at(lam, h))
 
-    one_load = np.array_equal(p_start, p_end)  # (a rest state without gravity, a step that changes no load)
-
     def accepted(x: np.ndarray, lam: float, sol: EquilibriumSolution) -> None:
-        # a point accepted where the last linearisation was made (one load, a corrector that did not move) keeps it
-        kept = state.here if one_load and state.here is not None and np.array_equal(sol.x, state.here.x) else None
+        # the last linearisation stays where it was made at the accepted point and load, bit for bit (a path of one
+        # load whose corrector did not move: a rest state without gravity, a step that loads nothing)
+        here = state.here
+        kept = here if here is not None and _same_bits(sol.x, here.x) and _same_bits(state.p_next, here.p) else None
         state.x_before, state.lam_before, state.last, state.here = x, lam, sol, kept
         report.path.append(sol.x)
 
