@@ -245,15 +245,15 @@ def _solve(args: argparse.Namespace, scenario, out: Path, figures) -> int:
 
 
 def validate_command(args: argparse.Namespace) -> int:
-    """Validate scenario files only; exit 2 if any is invalid (every file is checked)."""
-    from tdcr_nlp.scenario import load_scenario
+    """Validate scenario, study and inverse-problem files (each by its ``kind``) without solving; exit 2 if any is
+    invalid (every file is checked)."""
+    from tdcr_nlp.config_files import check_file
 
     status = EXIT_OK
     for path in args.scenarios:
         SESSION.where = f"checking {path}"
         try:
-            scenario = load_scenario(path)
-            print(f"{path}: ok ({scenario.name}, {len(scenario.steps)} steps)")
+            print(f"{path}: {check_file(path)}")
         except ScenarioError as error:
             print(str(error), file=sys.stderr)
             status = max(status, EXIT_INVALID)
@@ -481,9 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
     explore.add_argument("--port", type=int, default=8050, help="port on 127.0.0.1 (0: any free port)")
     explore.add_argument("--no-cache", action="store_true", help="do not keep built model Functions on disk")
     explore.set_defaults(handler=explore_command)
-    validate = sub.add_parser("validate", help="check scenario files without solving", parents=[common],
-                              epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    validate.add_argument("scenarios", nargs="+")
+    validate = sub.add_parser("validate", help="check scenario, study and inverse-problem files without solving",
+                              parents=[common], epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    validate.add_argument("scenarios", nargs="+", metavar="FILE")
     validate.set_defaults(handler=validate_command)
     cache = sub.add_parser("cache", help="the on-disk build cache: 'info' (size, entries) or 'clear'",
                            parents=[common], epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -19,6 +19,7 @@ LAYERS = {
     "analysis": 4,
     "scenario": 5,
     "scenario_schema": 5,
+    "config_files": 5,
     "yaml_reader": 5,
     "study_config": 5,
     "inverse_config": 5,

@@ -178,6 +178,30 @@ def test_validate_command(tmp_path, capsys):
     assert main(["validate", str(bad)]) == 2
 
 
+def test_validate_checks_every_kind_of_file_by_its_kind(tmp_path, capsys):
+    """``tdcr-nlp validate`` takes study and inverse-problem files too, each checked by its own loader (a
+    ``same_shape`` file as the study or the inverse problem it is), and names every problem of a bad one."""
+    shipped = sorted((ROOT / "configs" / "studies").glob("*.yaml")) + INVERSE_CONFIGS
+    assert main(["validate", *map(str, shipped)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(shipped) and all(": ok (" in line for line in lines)
+    assert any("a same_shape study" in line for line in lines)
+    assert any("a same_shape problem on" in line for line in lines)
+    study = tmp_path / "study.yaml"
+    study.write_text("kind: robustness\nscenes: -3\nseeed: 1\n")
+    typo = tmp_path / "same_shape.yaml"
+    typo.write_text((ROOT / "configs" / "inverse" / "same_shape_vi_b.yaml").read_text()
+                    .replace("shape_tolerance_m", "shape_tolerence_m").replace("../paper_case1.yaml",
+                                                                           str(ROOT / "configs" / "paper_case1.yaml")))
+    unknown = tmp_path / "unknown.yaml"
+    unknown.write_text("kind: robustnes\n")
+    assert main(["validate", str(study), str(typo), str(unknown)]) == 2
+    err = capsys.readouterr().err
+    assert "scenes: expected an integer >= 1; found -3" in err and "seeed: unknown key; did you mean 'seed'?" in err
+    assert "1 problem\n  shape_tolerence_m: unknown key; did you mean 'shape_tolerance_m'?" in err
+    assert "kind: expected a study kind (" in err and "found 'robustnes'" in err
+
+
 def test_study_configs_validate():
     from tdcr_nlp.study_config import load_study
 
