@@ -68,3 +68,24 @@ def _inverse_summary(path: Path) -> str:
 
     config = load_inverse(path)
     return f"ok ({config.name}, a {config.kind} problem on {config.scenario.name})"
+
+
+def other_file_problem(kind: object, expected: str) -> str | None:
+    """The problem of a file whose ``kind`` (None: no ``kind`` key, a scenario) is another file type's than the
+    ``expected`` one that a command reads, naming the command that reads it; None where ``kind`` is none of the
+    project's (the caller reports it as it would any unknown value)."""
+    from tdcr_nlp.inverse_schema import SCHEMAS as INVERSE_KINDS
+    from tdcr_nlp.study_config import SCHEMAS as STUDY_KINDS
+
+    if kind is None:
+        found, commands = "a scenario file (no kind)", ["solve"]
+    elif not isinstance(kind, str) or not (kind in STUDY_KINDS or kind in INVERSE_KINDS):
+        return None
+    else:
+        kinds = ([f"a {kind} study"] if kind in STUDY_KINDS else []) + (
+            [f"a {kind} inverse problem"] if kind in INVERSE_KINDS else [])
+        found = f"{' or '.join(kinds)} file"
+        commands = (["study"] if kind in STUDY_KINDS else []) + (
+            [kind.replace("_", "-")] if kind in INVERSE_KINDS else [])
+    runs = " or ".join(f"`tdcr-nlp {command} FILE --out DIR`" for command in commands)
+    return f"kind: expected {expected}; found {found}, which {runs} reads"

@@ -182,7 +182,8 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
     path = Path(path)
     kind, config, problems = read_kinded_file(path, SCHEMAS, "inverse-problem")
     if expected_kind is not None and kind != expected_kind:
-        raise ScenarioError(str(path), [f"kind: expected {expected_kind!r} for this command; found {kind!r}"])
+        raise ScenarioError(str(path), [f"kind: expected {expected_kind!r} for this command; found {kind!r}, which "
+                                        f"`tdcr-nlp {kind.replace('_', '-')} FILE --out DIR` reads"])
     scenario = None
     if config is not None:
         scenario, scenario_problems = referenced_scenario(path.parent, config.scenario, "scenario")

@@ -318,6 +318,12 @@ def scenario_from_yaml_text(text: str, source: str = "<string>", default_name: s
         On a YAML syntax error (with line and column) or any invalid key or value.
     """
     data, duplicates = read_yaml(text, source)
+    if isinstance(data, dict) and "kind" in data:  # a study or inverse-problem file: say which command reads it
+        from tdcr_nlp.config_files import other_file_problem
+
+        problem = other_file_problem(data["kind"], "a scenario file (no kind key)")
+        if problem is not None:
+            raise ScenarioError(source, duplicates + [problem])
     return _parse(data, source, default_name, duplicates)
 
 
@@ -345,7 +351,11 @@ def read_kinded_file(path: Path, schemas: Mapping[str, type[FileModel]],
         raise ScenarioError(str(path), [f"(root): expected a mapping of {what} keys; found {show_value(data)}"])
     kind = data.get("kind")
     if not isinstance(kind, str) or kind not in schemas:
-        raise ScenarioError(str(path), [f"kind: expected one of {', '.join(schemas)}; found {kind!r}"])
+        from tdcr_nlp.config_files import other_file_problem  # (another file type's: the command that reads it)
+
+        expected = f"{'an' if what[0] in 'aeiou' else 'a'} {what} file (kind one of {', '.join(schemas)})"
+        problem = other_file_problem(kind, expected) or f"kind: expected one of {', '.join(schemas)}; found {kind!r}"
+        raise ScenarioError(str(path), [problem])
     config, problems, _ = validate_file_schema(schemas[kind], data)
     return kind, config, problems
 

@@ -202,6 +202,29 @@ def test_validate_checks_every_kind_of_file_by_its_kind(tmp_path, capsys):
     assert "kind: expected a study kind (" in err and "found 'robustnes'" in err
 
 
+@pytest.mark.parametrize(("command", "path", "expected", "found"), [
+    ("solve", "configs/studies/robustness.yaml", "a scenario file",
+     "a robustness study file, which `tdcr-nlp study FILE --out DIR` reads"),
+    ("study", "configs/paper_case1.yaml", "a study file",
+     "a scenario file (no kind), which `tdcr-nlp solve FILE --out DIR` reads"),
+    ("study", "configs/inverse/plan_tip.yaml", "a study file",
+     "a plan inverse problem file, which `tdcr-nlp plan FILE --out DIR` reads"),
+    ("plan", "configs/studies/fig7_lock_position.yaml", "an inverse-problem file",
+     "a lock_position_compliance study file, which `tdcr-nlp study FILE --out DIR` reads"),
+    ("plan", "configs/inverse/same_shape_vi_b.yaml", "'plan' for this command",
+     "'same_shape', which `tdcr-nlp same-shape FILE --out DIR` reads"),
+])
+def test_a_file_given_to_another_command_names_the_command_that_reads_it(tmp_path, capsys, command, path, expected,
+                                                                         found):
+    """One problem instead of the other schema's unknown keys: what the command expected, what the file is and
+    which command reads it; exit 2 and nothing written."""
+    out = tmp_path / "out"
+    assert main([command, str(ROOT / path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "1 problem\n" in err and f"kind: expected {expected}" in err and f"; found {found}" in err
+    assert not out.exists()
+
+
 def test_study_configs_validate():
     from tdcr_nlp.study_config import load_study
 
