@@ -74,7 +74,7 @@ def other_file_problem(kind: object, expected: str) -> str | None:
     """The problem of a file whose ``kind`` (None: no ``kind`` key, a scenario) is another file type's than the
     ``expected`` one that a command reads, naming the command that reads it; None where ``kind`` is none of the
     project's (the caller reports it as it would any unknown value)."""
-    from tdcr_nlp.inverse_schema import SCHEMAS as INVERSE_KINDS
+    from tdcr_nlp.inverse_schema import KIND_COMMAND, SCHEMAS as INVERSE_KINDS
     from tdcr_nlp.study_config import SCHEMAS as STUDY_KINDS
 
     if kind is None:
@@ -86,6 +86,6 @@ def other_file_problem(kind: object, expected: str) -> str | None:
             [f"a {kind} inverse problem"] if kind in INVERSE_KINDS else [])
         found = f"{' or '.join(kinds)} file"
         commands = (["study"] if kind in STUDY_KINDS else []) + (
-            [kind.replace("_", "-")] if kind in INVERSE_KINDS else [])
+            [KIND_COMMAND[kind]] if kind in INVERSE_KINDS else [])
     runs = " or ".join(f"`tdcr-nlp {command} FILE --out DIR`" for command in commands)
     return f"kind: expected {expected}; found {found}, which {runs} reads"

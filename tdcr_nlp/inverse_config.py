@@ -61,8 +61,8 @@ from tdcr_nlp.results_io import check_output_dir, save_figure, to_record, write_
 from tdcr_nlp.scenario import Scenario, read_kinded_file, referenced_scenario
 from tdcr_nlp.solve.compiled import command_solver_options
 from tdcr_nlp.yaml_reader import read_at_most
-from tdcr_nlp.inverse_schema import (COMMAND_KIND, SCHEMAS, CalibrateFile, InverseFile, InverseStepFile, PlaceLocksFile,
-                                     PlanFile, SameShapeFile)
+from tdcr_nlp.inverse_schema import (COMMAND_KIND, KIND_COMMAND, SCHEMAS, CalibrateFile, InverseFile, InverseStepFile,
+                                     PlaceLocksFile, PlanFile, SameShapeFile)
 
 @dataclass(frozen=True)
 class InverseConfig:
@@ -183,7 +183,7 @@ def load_inverse(path: str | os.PathLike, expected_kind: str | None = None) -> I
     kind, config, problems = read_kinded_file(path, SCHEMAS, "inverse-problem")
     if expected_kind is not None and kind != expected_kind:
         raise ScenarioError(str(path), [f"kind: expected {expected_kind!r} for this command; found {kind!r}, which "
-                                        f"`tdcr-nlp {kind.replace('_', '-')} FILE --out DIR` reads"])
+                                        f"`tdcr-nlp {KIND_COMMAND[kind]} FILE --out DIR` reads"])
     scenario = None
     if config is not None:
         scenario, scenario_problems = referenced_scenario(path.parent, config.scenario, "scenario")

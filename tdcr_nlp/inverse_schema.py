@@ -12,6 +12,7 @@ from pydantic import Field
 from tdcr_nlp.scenario_schema import Direction, FileSchema, LoadFile, Rule, Vector3, one_of
 
 COMMAND_KIND = {"same-shape": "same_shape", "plan": "plan", "place-locks": "place_locks", "calibrate": "calibrate"}
+KIND_COMMAND = {kind: command for command, kind in COMMAND_KIND.items()}  # the command that reads each kind
 
 
 NonNegative = Annotated[float, Rule("a number >= 0", lambda v: v >= 0)]
